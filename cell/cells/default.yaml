@@ -1,0 +1,47 @@
+# Default inspection cell: an EC66 on a table with a laser line profiler on its flange, scanning
+# the built-in demo workpiece. World frame = robot base frame (DESIGN §3). Units: m, rad, kg, s.
+cell_id: cell1
+robot:
+  description: ec66            # cell/robots/<description>.yaml
+  X_WB:                         # robot base in world
+    position: [0.0, 0.0, 0.0]
+    quaternion: [0.0, 0.0, 0.0, 1.0]
+  limits: vendor                # vendor | paper: default limits for planning when a task has none
+
+table:
+  # Box, top face at top_z; the robot base stands on it (base_link vs table never checked).
+  center_xy: [0.35, 0.2]
+  size: [1.4, 1.2, 0.05]
+  top_z: 0.0
+
+workpiece:
+  source: builtin:door_panel    # builtin:<name> or a path to an STL/PLY mesh (m)
+  X_WP:                          # workpiece frame in world (its bottom face rests at z = 0)
+    position: [0.5, 0.3, 0.0]
+    quaternion: [0.0, 0.0, 0.0, 1.0]
+
+fixtures: []                     # extra static boxes: {name, center: [x,y,z], size: [x,y,z]}
+
+scanner:
+  mass_kg: 1.0
+  # Scanner body in the flange frame (box), and tcp (measuring origin, +z along the laser) in the flange frame.
+  X_FS:
+    position: [0.0, 0.0, 0.0]
+    quaternion: [0.0, 0.0, 0.0, 1.0]
+  body_size: [0.09, 0.06, 0.13]
+  body_center: [0.0, 0.0, 0.07]
+  X_FT:
+    position: [0.0, 0.0, 0.135]
+    quaternion: [0.0, 0.0, 0.0, 1.0]
+  profile_rate_hz: 200.0
+  points_per_profile: 640
+  fan_angle_deg: 30.0
+  measuring_range_m: [0.10, 0.30]    # along tcp z
+  standoff_m: 0.20                   # nominal scanning distance along tcp z
+  noise:
+    sigma_at_near_m: 0.00002
+    sigma_at_far_m: 0.00008
+    grazing_limit_deg: 70.0
+
+collision:
+  margin_m: 0.01                  # minimum clearance a published trajectory keeps

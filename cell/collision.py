@@ -1,0 +1,196 @@
+"""Collision scene with python-fcl: robot capsules and scanner box against the table, the workpiece,
+fixtures and each other (minus the ignored pairs).
+
+``SceneSpec`` is immutable and built once per cell (geometry, BVH of the workpiece, the pair list);
+``CollisionWorkspace`` owns the FCL objects whose poses a query sets. Poses of robot bodies come
+from Pinocchio frame placements of the payload model.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import fcl
+import numpy as np
+import pinocchio as pin
+from scipy.spatial.transform import Rotation
+
+from cell import transforms as tf
+
+
+@dataclass(frozen=True)
+class RobotBody:
+    name: str          # e.g. "link3/1"
+    link: str          # link (or "scanner") it belongs to
+    frame_id: int      # Pinocchio frame of that link
+    X_LG: np.ndarray   # (4, 4) geometry in the link frame
+    make: object       # () -> fcl geometry
+
+
+@dataclass(frozen=True)
+class EnvBody:
+    name: str
+    X_WG: np.ndarray
+    geometry: object   # shared fcl geometry (immutable after construction)
+    bound: object = None            # cheap fcl box enclosing a mesh: its distance bounds the mesh's from below
+    X_WBound: np.ndarray | None = None
+
+
+def _capsule_pose(p0: np.ndarray, p1: np.ndarray) -> tuple[np.ndarray, float]:
+    axis = p1 - p0
+    length = float(np.linalg.norm(axis))
+    R = np.eye(3) if length < 1e-12 else Rotation.align_vectors([axis / length], [[0.0, 0.0, 1.0]])[0].as_matrix()
+    return tf.make(R, (p0 + p1) / 2.0), length
+
+
+def _bvh(vertices: np.ndarray, triangles: np.ndarray) -> fcl.BVHModel:
+    m = fcl.BVHModel()
+    m.beginModel(len(vertices), len(triangles))
+    m.addSubModel(np.asarray(vertices, dtype=float), np.asarray(triangles, dtype=np.int64))
+    m.endModel()
+    return m
+
+
+@dataclass(frozen=True)
+class SceneSpec:
+    """Everything constant about collision checking in one cell."""
+
+    robot: tuple[RobotBody, ...]
+    env: tuple[EnvBody, ...]
+    pairs_env: tuple[tuple[int, int], ...]    # (robot body index, env body index)
+    pairs_self: tuple[tuple[int, int], ...]   # (robot body index, robot body index)
+    X_WB: np.ndarray
+    pin_model: object
+
+    @staticmethod
+    def from_cell(cell) -> "SceneSpec":
+        model = cell.pin_model
+        bodies: list[RobotBody] = []
+        counts: dict[str, int] = {}
+        for c in cell.robot.capsules:
+            X, length = _capsule_pose(c.p0, c.p1)
+            k = counts.get(c.link, 0)
+            counts[c.link] = k + 1
+            r = c.radius
+            bodies.append(RobotBody(f"{c.link}/{k}", c.link, model.getFrameId(c.link), tf.frozen(X),
+                                    lambda r=r, length=length: fcl.Capsule(r, length)))
+        s = cell.config.scanner
+        size = tuple(float(v) for v in s.body_size)
+        bodies.append(RobotBody("scanner/0", "scanner", model.getFrameId("scanner"),
+                                tf.frozen(tf.make(np.eye(3), s.body_center)), lambda size=size: fcl.Box(*size)))
+
+        cfg = cell.config
+        env: list[EnvBody] = []
+        tsize = cfg.table_size
+        center = np.array([cfg.table_center_xy[0], cfg.table_center_xy[1], cfg.table_top_z - tsize[2] / 2.0])
+        env.append(EnvBody("table", tf.frozen(tf.make(np.eye(3), center)), fcl.Box(*tsize)))
+        wp = cell.workpiece
+        lo, hi = wp.bounds
+        X_WBound = cfg.X_WP @ tf.make(np.eye(3), (lo + hi) / 2.0)
+        env.append(EnvBody("workpiece", tf.frozen(cfg.X_WP), _bvh(wp.vertices, wp.triangles),
+                           fcl.Box(*np.maximum(hi - lo, 1e-6)), tf.frozen(X_WBound)))
+        for f in cfg.fixtures:
+            env.append(EnvBody(f"fixture:{f.name}", tf.frozen(tf.make(np.eye(3), f.center)), fcl.Box(*f.size)))
+
+        ignored = cell.robot.self_collision_ignored
+        static = set(cell.robot.static_links)
+        pairs_env = tuple((i, j) for i, b in enumerate(bodies) for j, e in enumerate(env)
+                          if not (e.name == "table" and b.link in static))
+        pairs_self = tuple((i, j) for i in range(len(bodies)) for j in range(i + 1, len(bodies))
+                           if bodies[i].link != bodies[j].link
+                           and frozenset((bodies[i].link, bodies[j].link)) not in ignored)
+        return SceneSpec(tuple(bodies), tuple(env), pairs_env, pairs_self, cfg.X_WB, model)
+
+    def pair_names(self) -> list[tuple[str, str]]:
+        return ([(self.robot[i].name, self.env[j].name) for i, j in self.pairs_env]
+                + [(self.robot[i].name, self.robot[j].name) for i, j in self.pairs_self])
+
+
+@dataclass(frozen=True)
+class Contact:
+    """Closest or colliding pair of a configuration; distance < 0 is not reported (FCL gives 0 then)."""
+
+    distance_m: float
+    body_a: str
+    body_b: str
+
+
+def _fcl_tf(X: np.ndarray) -> fcl.Transform:
+    return fcl.Transform(X[:3, :3], X[:3, 3])
+
+
+class CollisionWorkspace:
+    """FCL objects for one thread; queries set robot poses from a configuration then test pairs."""
+
+    def __init__(self, spec: SceneSpec) -> None:
+        self.spec = spec
+        self.data = spec.pin_model.createData()
+        self.robot = [fcl.CollisionObject(b.make(), fcl.Transform()) for b in spec.robot]
+        self.env = [fcl.CollisionObject(e.geometry, _fcl_tf(e.X_WG)) for e in spec.env]
+        self.env_bound = [None if e.bound is None else fcl.CollisionObject(e.bound, _fcl_tf(e.X_WBound))
+                          for e in spec.env]
+        self._creq = fcl.CollisionRequest()
+        self._dreq = fcl.DistanceRequest()
+
+    def set_configuration(self, q: np.ndarray) -> None:
+        pin.framesForwardKinematics(self.spec.pin_model, self.data, np.asarray(q, dtype=float))
+        X_WB = self.spec.X_WB
+        for obj, body in zip(self.robot, self.spec.robot):
+            X = X_WB @ self.data.oMf[body.frame_id].homogeneous @ body.X_LG
+            obj.setTransform(_fcl_tf(X))
+
+    def _pairs(self):
+        for i, j in self.spec.pairs_env:
+            yield self.robot[i], self.env[j], i, ("env", j)
+        for i, j in self.spec.pairs_self:
+            yield self.robot[i], self.robot[j], i, ("robot", j)
+
+    def _name(self, kind_j) -> str:
+        kind, j = kind_j
+        return self.spec.env[j].name if kind == "env" else self.spec.robot[j].name
+
+    def in_collision(self, q: np.ndarray) -> bool:
+        """True if any checked pair touches at configuration q (6,)."""
+        return self.first_contact(q) is not None
+
+    def first_contact(self, q: np.ndarray) -> Contact | None:
+        """The first colliding pair at q, or None when q is free."""
+        self.set_configuration(q)
+        for a, b, i, kj in self._pairs():
+            res = fcl.CollisionResult()
+            if fcl.collide(a, b, self._creq, res):
+                return Contact(0.0, self.spec.robot[i].name, self._name(kj))
+        return None
+
+    def clearance(self, q: np.ndarray) -> Contact:
+        """Minimum distance over all checked pairs at q (0 when in collision), and the pair.
+
+        Exact: a mesh pair is skipped only when the distance to the mesh's bounding box (a lower
+        bound) already exceeds the best distance found.
+        """
+        self.set_configuration(q)
+        best_d, best = np.inf, ("", "")
+        deferred = []
+        for a, b, i, kj in self._pairs():
+            bound = self.env_bound[kj[1]] if kj[0] == "env" else None
+            if bound is not None:
+                deferred.append((fcl.distance(a, bound, self._dreq, fcl.DistanceResult()), a, b, i, kj))
+                continue
+            d = fcl.distance(a, b, self._dreq, fcl.DistanceResult())
+            if d < best_d:
+                best_d, best = d, (self.spec.robot[i].name, self._name(kj))
+        deferred.sort(key=lambda t: t[0])
+        for lower, a, b, i, kj in deferred:
+            if lower >= best_d:
+                break
+            d = fcl.distance(a, b, self._dreq, fcl.DistanceResult())
+            if d < best_d:
+                best_d, best = d, (self.spec.robot[i].name, self._name(kj))
+        return Contact(max(float(best_d), 0.0), *best)
+
+    def in_collision_batch(self, Q: np.ndarray) -> np.ndarray:
+        """(N,) bool for configurations Q (N, 6)."""
+        return np.array([self.in_collision(q) for q in np.asarray(Q, dtype=float)], dtype=bool)
+
+    def clearance_batch(self, Q: np.ndarray) -> np.ndarray:
+        """(N,) minimum clearance in m for configurations Q (N, 6)."""
+        return np.array([self.clearance(q).distance_m for q in np.asarray(Q, dtype=float)])

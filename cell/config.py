@@ -1,0 +1,270 @@
+"""Cell and robot description files: loading, validation, typed immutable views.
+
+A bad file raises :class:`cell.errors.CellConfigError` naming the dotted field and the problem.
+"""
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+
+import jsonschema
+import numpy as np
+import yaml
+
+from cell import transforms as tf
+from cell.errors import CellConfigError
+from cell.units import parse_angle
+
+CELL_DIR = Path(__file__).resolve().parent
+DEFAULT_CELL = CELL_DIR / "cells" / "default.yaml"
+ROBOT_DIR = CELL_DIR / "robots"
+
+
+def schema(name: str) -> dict:
+    """A JSON Schema shipped in the ``schemas`` package."""
+    return json.loads(resources.files("schemas").joinpath(f"{name}.schema.json").read_text())
+
+
+def _field(path) -> str:
+    out = ""
+    for part in path:
+        out += f"[{part}]" if isinstance(part, int) else (f".{part}" if out else str(part))
+    return out or "(root)"
+
+
+def validate(document: object, schema_name: str, source: str = "") -> None:
+    """Validate against a shipped schema; the first error (by path) becomes a CellConfigError."""
+    validator = jsonschema.Draft202012Validator(schema(schema_name))
+    errors = sorted(validator.iter_errors(document), key=lambda e: list(map(str, e.absolute_path)))
+    if errors:
+        e = errors[0]
+        raise CellConfigError(_field(e.absolute_path), e.message, source)
+
+
+def read_yaml(path: Path) -> dict:
+    try:
+        text = Path(path).read_text()
+    except OSError as exc:
+        raise CellConfigError("(file)", f"cannot read {path}: {exc.strerror}", str(path)) from exc
+    try:
+        doc = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        raise CellConfigError("(file)", f"not valid YAML: {exc}", str(path)) from exc
+    if not isinstance(doc, dict):
+        raise CellConfigError("(root)", "expected a mapping at the top level", str(path))
+    return doc
+
+
+@dataclass(frozen=True)
+class ScannerSpec:
+    """Laser line profiler mounted on the flange (frames S: scanner body, T: tcp)."""
+
+    mass_kg: float
+    X_FS: np.ndarray            # (4, 4) scanner body frame in flange
+    body_size: np.ndarray       # (3,) box edge lengths in S
+    body_center: np.ndarray     # (3,) box centre in S
+    X_FT: np.ndarray            # (4, 4) tcp (measuring origin, +z along the laser) in flange
+    profile_rate_hz: float
+    points_per_profile: int
+    fan_angle_deg: float
+    measuring_range_m: tuple[float, float]
+    standoff_m: float
+    sigma_at_near_m: float
+    sigma_at_far_m: float
+    grazing_limit_deg: float
+
+
+@dataclass(frozen=True)
+class Fixture:
+    name: str
+    center: np.ndarray  # (3,) world
+    size: np.ndarray    # (3,)
+
+
+@dataclass(frozen=True)
+class CellConfig:
+    """The validated contents of a cell YAML file."""
+
+    cell_id: str
+    robot_description: str
+    X_WB: np.ndarray
+    default_limits: str
+    table_center_xy: np.ndarray
+    table_size: np.ndarray
+    table_top_z: float
+    workpiece_source: str
+    workpiece_scale: float
+    X_WP: np.ndarray
+    fixtures: tuple[Fixture, ...]
+    scanner: ScannerSpec
+    collision_margin_m: float
+    source: str
+    raw: dict
+
+
+def _pose(doc: dict, field: str, source: str) -> np.ndarray:
+    try:
+        return tf.frozen(tf.from_pose(doc))
+    except ValueError as exc:
+        raise CellConfigError(field, str(exc), source) from exc
+
+
+def parse_cell(doc: dict, source: str = "<memory>", base_dir: Path | None = None) -> CellConfig:
+    """Validate a cell document (schema, then semantics) and return its typed view."""
+    validate(doc, "cell", source)
+    s = doc["scanner"]
+    near, far = s["measuring_range_m"]
+    if not near < far:
+        raise CellConfigError("scanner.measuring_range_m", f"near ({near}) must be less than far ({far})", source)
+    if not near <= s["standoff_m"] <= far:
+        raise CellConfigError("scanner.standoff_m",
+                              f"{s['standoff_m']} m lies outside the measuring range [{near}, {far}] m", source)
+    noise = s["noise"]
+    scanner = ScannerSpec(
+        mass_kg=float(s["mass_kg"]),
+        X_FS=_pose(s["X_FS"], "scanner.X_FS", source),
+        body_size=tf.frozen(s["body_size"]),
+        body_center=tf.frozen(s["body_center"]),
+        X_FT=_pose(s["X_FT"], "scanner.X_FT", source),
+        profile_rate_hz=float(s["profile_rate_hz"]),
+        points_per_profile=int(s["points_per_profile"]),
+        fan_angle_deg=float(s["fan_angle_deg"]),
+        measuring_range_m=(float(near), float(far)),
+        standoff_m=float(s["standoff_m"]),
+        sigma_at_near_m=float(noise["sigma_at_near_m"]),
+        sigma_at_far_m=float(noise["sigma_at_far_m"]),
+        grazing_limit_deg=float(noise["grazing_limit_deg"]),
+    )
+    robot = doc["robot"]
+    if not (ROBOT_DIR / f"{robot['description']}.yaml").is_file():
+        known = sorted(p.stem for p in ROBOT_DIR.glob("*.yaml"))
+        raise CellConfigError("robot.description", f"unknown robot '{robot['description']}'; known: {known}", source)
+    wp = doc["workpiece"]
+    src = wp["source"]
+    if not src.startswith("builtin:"):
+        path = Path(src)
+        if not path.is_absolute() and base_dir is not None:
+            path = base_dir / path
+        if path.suffix.lower() not in (".stl", ".ply", ".obj"):
+            raise CellConfigError("workpiece.source", f"'{src}' is neither builtin:<name> nor an .stl/.ply/.obj mesh", source)
+        if not path.is_file():
+            raise CellConfigError("workpiece.source", f"mesh file '{path}' does not exist", source)
+        src = str(path)
+    names = [f["name"] for f in doc.get("fixtures", [])]
+    if len(set(names)) != len(names):
+        raise CellConfigError("fixtures", f"fixture names must be unique, got {names}", source)
+    fixtures = tuple(Fixture(f["name"], tf.frozen(f["center"]), tf.frozen(f["size"])) for f in doc.get("fixtures", []))
+    table = doc["table"]
+    return CellConfig(
+        cell_id=doc["cell_id"],
+        robot_description=robot["description"],
+        X_WB=_pose(robot["X_WB"], "robot.X_WB", source),
+        default_limits=robot.get("limits", "vendor"),
+        table_center_xy=tf.frozen(table["center_xy"]),
+        table_size=tf.frozen(table["size"]),
+        table_top_z=float(table["top_z"]),
+        workpiece_source=src,
+        workpiece_scale=float(wp.get("scale", 1.0)),
+        X_WP=_pose(wp["X_WP"], "workpiece.X_WP", source),
+        fixtures=fixtures,
+        scanner=scanner,
+        collision_margin_m=float(doc.get("collision", {}).get("margin_m", 0.01)),
+        source=source,
+        raw=doc,
+    )
+
+
+def load_cell(path: Path | str | None = None) -> CellConfig:
+    """Load and validate a cell YAML file (the default cell when ``path`` is None)."""
+    path = Path(path) if path is not None else DEFAULT_CELL
+    return parse_cell(read_yaml(path), str(path), path.parent)
+
+
+@dataclass(frozen=True)
+class JointSpec:
+    name: str
+    parent: str
+    child: str
+    xyz: np.ndarray  # (3,)
+    rpy: np.ndarray  # (3,)
+
+
+@dataclass(frozen=True)
+class Capsule:
+    link: str
+    p0: np.ndarray  # (3,) in link frame
+    p1: np.ndarray  # (3,)
+    radius: float
+
+
+@dataclass(frozen=True)
+class DHTable:
+    """Standard DH rows (alpha, a, d) and the controller-to-DH map theta = offset + sign * q."""
+
+    rows: np.ndarray    # (6, 3)
+    offset: np.ndarray  # (6,)
+    sign: np.ndarray    # (6,)
+
+
+@dataclass(frozen=True)
+class RobotDescription:
+    name: str
+    base_link: str
+    flange_link: str
+    joints: tuple[JointSpec, ...]
+    home_q: np.ndarray
+    links: dict
+    position_rad: np.ndarray        # (6, 2)
+    velocity_rad_s: np.ndarray      # (6,)
+    effort_nm: np.ndarray           # (6,)
+    acceleration_rad_s2: np.ndarray  # (6,)
+    jerk_rad_s3: np.ndarray         # (6,)
+    paper_limits: dict
+    dh_paper: DHTable
+    dh_ik: DHTable
+    capsules: tuple[Capsule, ...]
+    static_links: tuple[str, ...]
+    self_collision_ignored: frozenset
+    source: str
+
+
+def _dh(doc: dict, field: str, source: str) -> DHTable:
+    rows = np.array([[parse_angle(v, f"{field}.rows") for v in r] for r in doc["rows"]])
+    if rows.shape != (6, 3):
+        raise CellConfigError(f"{field}.rows", f"expected 6 rows of [alpha, a, d], got shape {rows.shape}", source)
+    return DHTable(tf.frozen(rows), tf.frozen([parse_angle(v, f"{field}.offset_rad") for v in doc["offset_rad"]]),
+                   tf.frozen(doc["sign"]))
+
+
+def load_robot(name: str) -> RobotDescription:
+    """Load ``cell/robots/<name>.yaml``."""
+    path = ROBOT_DIR / f"{name}.yaml"
+    d = read_yaml(path)
+    src = str(path)
+    try:
+        joints = tuple(
+            JointSpec(j["name"], j["parent"], j["child"],
+                      tf.frozen([parse_angle(v, f"joints[{i}].xyz") for v in j["xyz"]]),
+                      tf.frozen([parse_angle(v, f"joints[{i}].rpy") for v in j["rpy"]]))
+            for i, j in enumerate(d["joints"]))
+        lim = d["limits"]
+        caps = tuple(Capsule(link, tf.frozen(c["p0"]), tf.frozen(c["p1"]), float(c["radius"]))
+                     for link, cs in d["collision"].items() for c in cs)
+        desc = RobotDescription(
+            name=d["name"], base_link=d["base_link"], flange_link=d["flange_link"], joints=joints,
+            home_q=tf.frozen(d["home_q"]), links=d["links"],
+            position_rad=tf.frozen(lim["position_rad"]), velocity_rad_s=tf.frozen(lim["velocity_rad_s"]),
+            effort_nm=tf.frozen(lim["effort_nm"]), acceleration_rad_s2=tf.frozen(lim["acceleration_rad_s2"]),
+            jerk_rad_s3=tf.frozen(lim["jerk_rad_s3"]), paper_limits=d["limits_paper"],
+            dh_paper=_dh(d["dh_paper"], "dh_paper", src), dh_ik=_dh(d["dh_ik"], "dh_ik", src),
+            capsules=caps, static_links=tuple(d.get("static_links", [d["base_link"]])),
+            self_collision_ignored=frozenset(frozenset(p) for p in d["self_collision_ignored"]),
+            source=src,
+        )
+    except KeyError as exc:
+        raise CellConfigError(str(exc.args[0]), "missing", src) from exc
+    if len(desc.joints) != 6:
+        raise CellConfigError("joints", f"expected 6 joints, got {len(desc.joints)}", src)
+    return desc

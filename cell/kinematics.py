@@ -1,0 +1,224 @@
+"""Forward and analytic inverse kinematics of the arm (world, flange and tcp frames).
+
+FK of single configurations uses Pinocchio on the URDF; batched FK and the IK use the standard
+DH table ``dh_ik`` of the robot YAML, which is checked at load time to equal the URDF chain.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import Enum
+
+import numpy as np
+import pinocchio as pin
+
+from cell import transforms as tf
+from cell.config import DHTable
+
+_TWO_PI = 2.0 * np.pi
+
+
+def dh_fk(table: DHTable, q: np.ndarray) -> np.ndarray:
+    """(..., 4, 4) pose of DH frame 6 in DH frame 0 for controller angles q (..., 6)."""
+    q = np.asarray(q, dtype=float)
+    theta = table.offset + table.sign * q
+    X = np.broadcast_to(np.eye(4), q.shape[:-1] + (4, 4)).copy()
+    for i in range(6):
+        alpha, a, d = table.rows[i]
+        ct, st = np.cos(theta[..., i]), np.sin(theta[..., i])
+        ca, sa = np.cos(alpha), np.sin(alpha)
+        A = np.zeros(q.shape[:-1] + (4, 4))
+        A[..., 0, 0] = ct
+        A[..., 0, 1] = -st * ca
+        A[..., 0, 2] = st * sa
+        A[..., 0, 3] = a * ct
+        A[..., 1, 0] = st
+        A[..., 1, 1] = ct * ca
+        A[..., 1, 2] = -ct * sa
+        A[..., 1, 3] = a * st
+        A[..., 2, 1] = sa
+        A[..., 2, 2] = ca
+        A[..., 2, 3] = d
+        A[..., 3, 3] = 1.0
+        X = X @ A
+    return X
+
+
+def fk(model, ws, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(X_WF, X_WT): flange and tcp in world, each (4, 4), from Pinocchio."""
+    q = np.asarray(q, dtype=float)
+    pin.framesForwardKinematics(model.pin_model, ws.data, q)
+    X_BF = ws.data.oMf[model.flange_frame].homogeneous
+    X_BT = ws.data.oMf[model.tcp_frame].homogeneous
+    return model.X_WB @ X_BF, model.X_WB @ X_BT
+
+
+def fk_batch(model, Q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(X_WF, X_WT) for a batch of configurations Q (N, 6): two (N, 4, 4) arrays."""
+    X_WF = model.X_WB @ dh_fk(model.robot.dh_ik, Q)
+    return X_WF, X_WF @ model.X_FT
+
+
+def check_ik_table(model, n: int = 64, tol: float = 1e-9) -> None:
+    """Raise if the IK's DH table does not reproduce the URDF flange (the IK would be wrong)."""
+    from cell.errors import CellConfigError
+
+    data = model.pin_model.createData()
+    rng = np.random.default_rng(0)
+    Q = rng.uniform(-np.pi, np.pi, (n, 6))
+    X_dh = dh_fk(model.robot.dh_ik, Q)
+    worst = 0.0
+    for q, X in zip(Q, X_dh):
+        pin.framesForwardKinematics(model.pin_model, data, q)
+        dp, dr = tf.pose_error(data.oMf[model.flange_frame].homogeneous, X)
+        worst = max(worst, dp, dr)
+    if worst > tol:
+        raise CellConfigError("dh_ik", f"DH table differs from the joint chain by {worst:.3g} (m or rad)",
+                              model.robot.source)
+
+
+class IKStatus(str, Enum):
+    OK = "OK"
+    UNREACHABLE = "UNREACHABLE"
+
+
+@dataclass(frozen=True)
+class IKResult:
+    """All IK branches within the joint ranges, nearest to the reference first.
+
+    ``solutions`` is (K, 6); ``status`` is UNREACHABLE with a ``reason`` when K == 0.
+    ``branches`` names each solution's (shoulder, elbow, wrist) branch.
+    """
+
+    status: IKStatus
+    solutions: np.ndarray
+    branches: tuple[tuple[int, int, int], ...]
+    reason: str = ""
+
+    @property
+    def ok(self) -> bool:
+        return self.status is IKStatus.OK
+
+
+def _wrap(a: np.ndarray) -> np.ndarray:
+    return (a + np.pi) % _TWO_PI - np.pi
+
+
+def ik_dh(table: DHTable, X_0F: np.ndarray, singular_tol: float = 1e-9,
+          q6_free: float = 0.0) -> tuple[list[tuple[np.ndarray, tuple[int, int, int]]], str]:
+    """All (up to 8) analytic solutions for the flange pose X_0F (4, 4) in DH frame 0.
+
+    For arms with a spherical-free UR-like wrist (axes 2, 3, 4 parallel). Returns the solutions as
+    controller angles wrapped to (-pi, pi], each with its (shoulder, elbow, wrist) branch signs, and
+    the reason when there are none. At the wrist singularity (q5 = 0 or pi) q6 takes ``q6_free``.
+    """
+    rows = table.rows
+    d1, a2, a3, d4, d5, d6 = rows[0, 2], rows[1, 1], rows[2, 1], rows[3, 2], rows[4, 2], rows[5, 2]
+    R = X_0F[:3, :3]
+    p = X_0F[:3, 3]
+    x6, y6, z6 = R[:, 0], R[:, 1], R[:, 2]
+    p5 = p - d6 * z6
+    r = np.hypot(p5[0], p5[1])
+    D = -d4
+    if r < abs(D) - 1e-12:
+        return [], (f"wrist centre {r:.4f} m from the base axis, closer than the shoulder offset "
+                    f"{abs(D):.4f} m: no shoulder angle reaches it")
+    phi = np.arctan2(p5[0], p5[1])
+    c = np.clip(D / r, -1.0, 1.0) if r > 0 else 1.0
+    reasons = []
+    out = []
+    for s1 in (1, -1):
+        th1 = -phi + s1 * np.arccos(c)
+        z1 = np.array([-np.sin(th1), np.cos(th1), 0.0])
+        c5 = -float(z6 @ z1)
+        c5 = float(np.clip(c5, -1.0, 1.0))
+        for s5 in (1, -1):
+            th5 = s5 * np.arccos(c5)
+            s5v = np.sin(th5)
+            if abs(s5v) < singular_tol:
+                th6 = q6_free  # wrist singular: q4 and q6 are coupled, pick q6 and solve q4
+            else:
+                th6 = np.arctan2((y6 @ z1) / s5v, -(x6 @ z1) / s5v)
+            X01 = _dh_link(rows[0], th1)
+            X45 = _dh_link(rows[4], th5)
+            X56 = _dh_link(rows[5], th6)
+            X14 = tf.inverse(X01) @ X_0F @ tf.inverse(X45 @ X56)
+            x, y = X14[0, 3], X14[1, 3]
+            c3 = (x * x + y * y - a2 * a2 - a3 * a3) / (2.0 * a2 * a3)
+            if abs(c3) > 1.0 + 1e-12:
+                reasons.append(f"wrist {np.hypot(x, y):.4f} m from the shoulder, outside the arm's reach "
+                               f"[{abs(abs(a2) - abs(a3)):.4f}, {abs(a2) + abs(a3):.4f}] m")
+                continue
+            c3 = float(np.clip(c3, -1.0, 1.0))
+            for s3 in (1, -1):
+                th3 = s3 * np.arccos(c3)
+                th2 = np.arctan2(y, x) - np.arctan2(a3 * np.sin(th3), a2 + a3 * np.cos(th3))
+                M = X14[:3, :3] @ _rx(rows[3, 0]).T @ _rx(rows[2, 0]).T
+                phi4 = np.arctan2(M[1, 0], M[0, 0])
+                th4 = th2 + th3 - phi4
+                theta = np.array([th1, th2, th3, th4, th5, th6])
+                q = _wrap((theta - table.offset) * table.sign)
+                out.append((q, (s1, s3, s5)))
+    return out, "; ".join(dict.fromkeys(reasons))
+
+
+def _rx(alpha: float) -> np.ndarray:
+    c, s = np.cos(alpha), np.sin(alpha)
+    return np.array([[1.0, 0, 0], [0, c, -s], [0, s, c]])
+
+
+def _dh_link(row: np.ndarray, theta: float) -> np.ndarray:
+    alpha, a, d = row
+    ct, st, ca, sa = np.cos(theta), np.sin(theta), np.cos(alpha), np.sin(alpha)
+    return np.array([[ct, -st * ca, st * sa, a * ct], [st, ct * ca, -ct * sa, a * st], [0, sa, ca, d], [0, 0, 0, 1.0]])
+
+
+def ik(model, X_W: np.ndarray, frame: str = "flange", q_near: np.ndarray | None = None,
+       position_rad: np.ndarray | None = None, tol: float = 1e-9) -> IKResult:
+    """All IK branches for a flange or tcp pose X_W (4, 4) in world, within joint ranges.
+
+    Each geometric branch (shoulder, elbow, wrist: up to 8) is returned once, as the 2*pi-equivalent
+    closest to ``q_near`` (default: home) inside ``position_rad`` (6, 2) (default: the arm's ranges).
+    Solutions are sorted by distance to ``q_near``; each is checked against the Pinocchio FK to ``tol``.
+    """
+    if frame not in ("flange", "tcp"):
+        raise ValueError(f"frame must be 'flange' or 'tcp', got {frame!r}")
+    q_ref = np.asarray(model.robot.home_q if q_near is None else q_near, dtype=float)
+    ranges = np.asarray(model.robot.position_rad if position_rad is None else position_rad, dtype=float)
+    X_WF = X_W if frame == "flange" else X_W @ tf.inverse(model.X_FT)
+    X_BF = tf.inverse(model.X_WB) @ X_WF
+    raw, reason = ik_dh(model.robot.dh_ik, X_BF, q6_free=float(q_ref[5]))
+    if not raw:
+        return IKResult(IKStatus.UNREACHABLE, np.zeros((0, 6)), (), reason)
+    sols, branches, out_of_range = [], [], 0
+    for q, br in raw:
+        k = np.round((q_ref - q) / _TWO_PI)
+        cand = q + k * _TWO_PI
+        # nearest equivalent may lie outside the range: try the neighbours
+        options = [cand, cand - _TWO_PI, cand + _TWO_PI]
+        best = None
+        for j in range(6):
+            vals = [o[j] for o in options if ranges[j, 0] - 1e-12 <= o[j] <= ranges[j, 1] + 1e-12]
+            if not vals:
+                best = None
+                break
+            v = min(vals, key=lambda v: abs(v - q_ref[j]))
+            best = cand.copy() if best is None else best
+            best[j] = v
+        if best is None:
+            out_of_range += 1
+            continue
+        sols.append(best)
+        branches.append(br)
+    if not sols:
+        return IKResult(IKStatus.UNREACHABLE, np.zeros((0, 6)), (),
+                        f"all {len(raw)} IK branches violate the joint ranges")
+    S = np.array(sols)
+    order = np.argsort(np.linalg.norm(S - q_ref, axis=1), kind="stable")
+    S = S[order]
+    branches = tuple(branches[i] for i in order)
+    X_check = model.X_WB @ dh_fk(model.robot.dh_ik, S)
+    keep = [i for i in range(len(S)) if max(tf.pose_error(X_check[i], X_WF)) <= tol]
+    if not keep:
+        return IKResult(IKStatus.UNREACHABLE, np.zeros((0, 6)), (), "no branch reproduces the pose (numerical)")
+    S = tf.frozen(S[keep])
+    return IKResult(IKStatus.OK, S, tuple(branches[i] for i in keep))
