@@ -158,7 +158,7 @@ def ik_dh(table: DHTable, X_0F: np.ndarray, singular_tol: float = 1e-9,
                 theta = np.array([th1, th2, th3, th4, th5, th6])
                 q = _wrap((theta - table.offset) * table.sign)
                 out.append((q, (s1, s3, s5)))
-    return out, "; ".join(dict.fromkeys(reasons))
+    return out, (reasons[0] if reasons else "")
 
 
 def _rx(alpha: float) -> np.ndarray:

@@ -38,6 +38,8 @@ class CellModel:
     workpiece: Workpiece
     limits_vendor: JointLimits
     limits_paper: JointLimits
+    rnea: object = None           # cell.dynamics.RneaParams of pin_model
+    rnea_bare: object = None
     _scene: object = field(default=None, repr=False)
 
     @property
@@ -96,6 +98,7 @@ def _pin_model(urdf: str, X_WB: np.ndarray) -> pin.Model:
 def build(config: CellConfig) -> CellModel:
     """Build the immutable cell model from a validated cell config."""
     from cell.collision import SceneSpec
+    from cell.dynamics import RneaParams
     from cell.kinematics import check_ik_table
 
     robot = load_robot(config.robot_description)
@@ -111,6 +114,7 @@ def build(config: CellConfig) -> CellModel:
         config=config, robot=robot, urdf=urdf, pin_model=model, pin_model_bare=bare, pin_geometry=geom,
         flange_frame=model.getFrameId("flange"), tcp_frame=model.getFrameId("tcp"), workpiece=wp,
         limits_vendor=JointLimits.vendor(robot), limits_paper=JointLimits.paper(robot),
+        rnea=RneaParams.from_pinocchio(model), rnea_bare=RneaParams.from_pinocchio(bare),
     )
     check_ik_table(cell)
     object.__setattr__(cell, "_scene", SceneSpec.from_cell(cell))

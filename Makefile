@@ -1,0 +1,14 @@
+# The README's two commands. Each does its own set-up (scripts/setup.sh) first.
+.PHONY: demo test bench setup
+
+setup:
+	@bash scripts/setup.sh
+
+demo: setup
+	.venv/bin/scancell paper --out out/paper
+
+test: setup
+	.venv/bin/python -m pytest -q
+
+bench: setup
+	.venv/bin/python benchmarks/bench_cell.py

@@ -1,0 +1,157 @@
+"""The ``scancell`` command line: JSON on stdout for programs, human text on stderr.
+
+Exit status: 0 success, 2 usage error, 3 a contract error (its JSON on stdout), 1 unexpected failure.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from service.errors import ErrorCode, PlanError
+
+
+def _emit(obj: object) -> None:
+    json.dump(obj, sys.stdout, indent=2, allow_nan=False)
+    sys.stdout.write("\n")
+    sys.stdout.flush()
+
+
+def _info(msg: str) -> None:
+    print(msg, file=sys.stderr, flush=True)
+
+
+def _finite(values, name: str, n: int) -> np.ndarray:
+    arr = np.asarray(values, dtype=float)
+    if arr.shape != (n,) or not np.all(np.isfinite(arr)):
+        raise PlanError(ErrorCode.INVALID_REQUEST, f"--{name} needs {n} finite numbers, got {list(values)}",
+                        {"field": name})
+    return arr
+
+
+def _load_cell(path: str | None):
+    from cell import model as cell_model
+    from cell.errors import CellConfigError
+
+    try:
+        return cell_model.load(path)
+    except CellConfigError as exc:
+        raise PlanError(ErrorCode.INVALID_REQUEST, str(exc), {"field": exc.field, "file": exc.source}) from exc
+
+
+def cmd_fk(args) -> int:
+    from cell import transforms as tf
+    from cell.kinematics import fk
+
+    q = _finite(args.joints, "joints", 6)
+    cell = _load_cell(args.cell)
+    X_WF, X_WT = fk(cell, cell.workspace(), q)
+    lo, hi = cell.robot.position_rad[:, 0], cell.robot.position_rad[:, 1]
+    _emit({"frame": "world", "flange": tf.to_pose(X_WF), "tcp": tf.to_pose(X_WT),
+           "in_range": bool(np.all((q >= lo) & (q <= hi)))})
+    return 0
+
+
+def cmd_ik(args) -> int:
+    from cell import transforms as tf
+    from cell.kinematics import ik
+
+    p = _finite(args.position, "position", 3)
+    quat = _finite(args.quaternion, "quaternion", 4)
+    if np.linalg.norm(quat) < 1e-9:
+        raise PlanError(ErrorCode.INVALID_REQUEST, "--quaternion must be a non-zero [x y z w]", {"field": "quaternion"})
+    cell = _load_cell(args.cell)
+    near = _finite(args.near, "near", 6) if args.near is not None else None
+    X = tf.from_pose({"position": p.tolist(), "quaternion": quat.tolist()})
+    res = ik(cell, X, args.frame, q_near=near)
+    if not res.ok:
+        raise PlanError(ErrorCode.UNREACHABLE, f"pose of the {args.frame} is unreachable: {res.reason}",
+                        {"frame": args.frame, "reason": res.reason})
+    _emit({"frame": args.frame, "solutions": [
+        {"joints": [float(v) for v in s], "branch": {"shoulder": b[0], "elbow": b[1], "wrist": b[2]}}
+        for s, b in zip(res.solutions, res.branches)]})
+    return 0
+
+
+def cmd_urdf(args) -> int:
+    cell = _load_cell(args.cell)
+    sys.stdout.write(cell.urdf)
+    return 0
+
+
+def cmd_cell(args) -> int:
+    from cell import transforms as tf
+
+    cell = _load_cell(args.cell)
+    lo, hi = cell.workpiece.bounds
+    _emit({"cell_id": cell.cell_id, "source": cell.config.source, "robot": cell.robot.name,
+           "X_WB": tf.to_pose(cell.X_WB), "workpiece": {"name": cell.workpiece.name,
+           "triangles": int(len(cell.workpiece.triangles)), "bounds_m": [lo.tolist(), hi.tolist()],
+           "X_WP": tf.to_pose(cell.X_WP)},
+           "collision_bodies": [b.name for b in cell.scene.robot] + [e.name for e in cell.scene.env],
+           "checked_pairs": len(cell.scene.pairs_env) + len(cell.scene.pairs_self),
+           "default_limits": cell.default_limits.as_dict()})
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="scancell", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    def add(name: str, help_: str, func) -> argparse.ArgumentParser:
+        p = sub.add_parser(name, help=help_, description=help_)
+        p.set_defaults(func=func)
+        return p
+
+    p = add("fk", "Forward kinematics: flange and tcp poses in world for joint angles (rad).", cmd_fk)
+    p.add_argument("--joints", nargs=6, type=float, required=True, metavar="Q", help="joint1..joint6 in rad")
+    p.add_argument("--cell", help="cell YAML (default: the built-in default cell)")
+
+    p = add("ik", "Inverse kinematics: every joint solution for a flange or tcp pose, nearest first.", cmd_ik)
+    p.add_argument("--position", nargs=3, type=float, required=True, metavar=("X", "Y", "Z"), help="m, world")
+    p.add_argument("--quaternion", nargs=4, type=float, required=True, metavar=("X", "Y", "Z", "W"))
+    p.add_argument("--frame", choices=("flange", "tcp"), default="flange")
+    p.add_argument("--near", nargs=6, type=float, metavar="Q", help="reference configuration (default: home)")
+    p.add_argument("--cell", help="cell YAML (default: the built-in default cell)")
+
+    p = add("urdf", "Print the URDF of the cell's arm with its scanner.", cmd_urdf)
+    p.add_argument("--cell", help="cell YAML (default: the built-in default cell)")
+
+    p = add("cell", "Validate a cell YAML and print a summary of the loaded model.", cmd_cell)
+    p.add_argument("cell", nargs="?", help="cell YAML (default: the built-in default cell)")
+
+    for extra in _extra_commands():
+        extra(add)
+    return parser
+
+
+def _extra_commands():
+    """Subcommands of later pipeline stages register here."""
+    return []
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except PlanError as exc:
+        _emit(exc.to_dict())
+        _info(f"scancell {args.command}: {exc.code.value}: {exc.message}")
+        return 3
+    except KeyboardInterrupt:
+        _info("interrupted")
+        return 130
+    except BrokenPipeError:
+        import os
+
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 141
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,63 @@
+"""The ``scancell`` entry point, run as a user runs it (a subprocess of the installed script)."""
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+SCRIPT = Path(sys.executable).parent / "scancell"
+
+
+def run(*args, check_code=0):
+    proc = subprocess.run([str(SCRIPT), *args], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == check_code, proc.stderr
+    return proc
+
+
+def test_help_on_every_subcommand():
+    top = run("--help").stdout
+    commands = [c for c in ("fk", "ik", "urdf", "cell", "paper") if c in top]
+    assert {"fk", "ik", "urdf", "cell"} <= set(commands)
+    for c in commands:
+        assert "usage: scancell " + c in run(c, "--help").stdout
+
+
+def test_fk_then_ik_round_trip():
+    q = [0.4, -1.1, 1.2, -1.5, 1.4, 0.3]
+    fk = json.loads(run("fk", "--joints", *map(str, q)).stdout)
+    assert fk["frame"] == "world" and fk["in_range"]
+    tcp = fk["tcp"]
+    out = run("ik", "--position", *map(str, tcp["position"]), "--quaternion", *map(str, tcp["quaternion"]),
+              "--frame", "tcp", "--near", *map(str, q)).stdout
+    sols = json.loads(out)["solutions"]
+    assert 1 <= len(sols) <= 8
+    assert np.allclose(sols[0]["joints"], q, atol=1e-6)
+
+
+def test_ik_unreachable_exits_nonzero_with_json():
+    proc = run("ik", "--position", "3", "0", "0", "--quaternion", "0", "0", "0", "1", check_code=3)
+    err = json.loads(proc.stdout)
+    assert err["code"] == "UNREACHABLE" and "reach" in err["message"]
+    assert "UNREACHABLE" in proc.stderr
+
+
+def test_bad_input_is_a_structured_error(tmp_path):
+    proc = run("fk", "--joints", "nan", "0", "0", "0", "0", "0", check_code=3)
+    assert json.loads(proc.stdout)["code"] == "INVALID_REQUEST"
+    proc = run("ik", "--position", "0.3", "0", "0.3", "--quaternion", "0", "0", "0", "0", check_code=3)
+    assert "quaternion" in json.loads(proc.stdout)["message"]
+    bad = tmp_path / "cell.yaml"
+    bad.write_text("cell_id: x\n")
+    proc = run("cell", str(bad), check_code=3)
+    err = json.loads(proc.stdout)
+    assert err["code"] == "INVALID_REQUEST" and err["details"]["field"] == "(root)"
+    assert run("fk", "--joints", "1", "2", check_code=2).returncode == 2
+
+
+def test_cell_summary_and_urdf():
+    summary = json.loads(run("cell").stdout)
+    assert summary["cell_id"] == "cell1" and "workpiece" in summary["collision_bodies"]
+    urdf = run("urdf").stdout
+    assert urdf.startswith("<?xml") and 'name="tcp"' in urdf
