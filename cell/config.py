@@ -227,6 +227,7 @@ class RobotDescription:
     capsules: tuple[Capsule, ...]
     static_links: tuple[str, ...]
     self_collision_ignored: frozenset
+    motor_model: dict | None
     source: str
 
 
@@ -261,6 +262,7 @@ def load_robot(name: str) -> RobotDescription:
             dh_paper=_dh(d["dh_paper"], "dh_paper", src), dh_ik=_dh(d["dh_ik"], "dh_ik", src),
             capsules=caps, static_links=tuple(d.get("static_links", [d["base_link"]])),
             self_collision_ignored=frozenset(frozenset(p) for p in d["self_collision_ignored"]),
+            motor_model=d.get("motor_model"),
             source=src,
         )
     except KeyError as exc:

@@ -38,6 +38,15 @@ limits:
   acceleration_rad_s2: [10.0, 10.0, 10.0, 15.0, 15.0, 15.0]
   jerk_rad_s3: [100.0, 100.0, 100.0, 150.0, 150.0, 150.0]
 
+# Drive figures for the 'motor' energy model (service/energy.py). ASSUMED values typical of
+# harmonic-drive cobot joints of this size, not vendor data: swap them when measured.
+motor_model:
+  gear_ratio: [101, 101, 101, 101, 101, 101]
+  torque_constant_nm_a: [0.13, 0.13, 0.13, 0.07, 0.07, 0.07]
+  winding_resistance_ohm: [0.4, 0.4, 0.4, 1.2, 1.2, 1.2]
+  coulomb_friction_nm: [3.0, 3.0, 2.0, 0.8, 0.8, 0.8]
+  viscous_friction_nms: [2.0, 2.0, 1.5, 0.5, 0.5, 0.5]
+
 # The seed paper's experiment limits (Table 1), in degrees as printed, same for all joints.
 limits_paper:
   position_range_deg: [360, 270, 270, 270, 270, 360]
