@@ -67,6 +67,7 @@ class Evaluation:
     peaks: dict = field(default_factory=dict)
     min_position: np.ndarray | None = None
     max_position: np.ndarray | None = None
+    G_segments: np.ndarray | None = None   # (P, n, 5, J): the same constraints per segment
 
     @property
     def feasible(self) -> np.ndarray:
@@ -79,55 +80,59 @@ class Evaluation:
         return KINDS[k // J], joint_names[k % J], float(self.G[p, k] + 1.0)
 
 
-def _quadratic_peak(e: np.ndarray, h: np.ndarray) -> np.ndarray:
-    """max |e0 + e1 s + e2 s^2| over s in [0, h]; e (..., 3), h (...)."""
-    e0, e1, e2 = e[..., 0], e[..., 1], e[..., 2]
-    peak = np.maximum(np.abs(e0), np.abs(e0 + e1 * h + e2 * h * h))
-    with np.errstate(divide="ignore", invalid="ignore"):
-        s = np.where(np.abs(e2) > 0, -e1 / (2.0 * e2), -1.0)
-    inside = (s > 0) & (s < h)
-    v = e0 + e1 * s + e2 * s * s
-    return np.where(inside, np.maximum(peak, np.abs(v)), peak)
-
-
-def _cubic_peak(c: np.ndarray, e: np.ndarray, h: np.ndarray) -> np.ndarray:
-    """max |c0 + c1 s + c2 s^2 + c3 s^3| over [0, h] where e is its derivative (e0 + e1 s + e2 s^2)."""
-    def val(s):
-        return c[..., 0] + s * (c[..., 1] + s * (c[..., 2] + s * c[..., 3]))
-
-    peak = np.maximum(np.abs(val(np.zeros_like(h))), np.abs(val(h)))
-    e0, e1, e2 = e[..., 0], e[..., 1], e[..., 2]
-    disc = e1 * e1 - 4.0 * e0 * e2
-    with np.errstate(divide="ignore", invalid="ignore"):
-        sq = np.sqrt(np.maximum(disc, 0.0))
-        quad = np.abs(e2) > 1e-300
-        # numerically stable roots of the quadratic; linear fallback when e2 == 0
-        qq = -0.5 * (e1 + np.copysign(sq, e1))
-        r1 = np.where(quad, qq / e2, -e0 / e1)
-        r2 = np.where(quad, e0 / qq, -1.0)
-    for r in (r1, r2):
-        ok = (disc >= 0) & np.isfinite(r) & (r > 0) & (r < h)
-        peak = np.where(ok, np.maximum(peak, np.abs(val(np.where(ok, r, 0.0)))), peak)
-    return peak
+@njit(cache=True, nogil=True)
+def _segment_kernel(coeffs, H, jerk_peak, acc_peak, jerk_sq):  # pragma: no cover
+    """Exact per-segment peaks of |jerk| (quadratic) and |acceleration| (cubic, extremes at the real
+    roots of the jerk), and the exact integral of jerk^2, from power coefficients (P, n, J, 6)."""
+    P, n, J, _ = coeffs.shape
+    for p in range(P):
+        for i in range(n):
+            h = H[p, i]
+            for j in range(J):
+                c2, c3, c4, c5 = coeffs[p, i, j, 2], coeffs[p, i, j, 3], coeffs[p, i, j, 4], coeffs[p, i, j, 5]
+                e0, e1, e2 = 6.0 * c3, 24.0 * c4, 60.0 * c5           # jerk = e0 + e1 s + e2 s^2
+                jp = max(abs(e0), abs(e0 + e1 * h + e2 * h * h))
+                if e2 != 0.0:
+                    sv = -e1 / (2.0 * e2)
+                    if 0.0 < sv < h:
+                        jp = max(jp, abs(e0 + e1 * sv + e2 * sv * sv))
+                jerk_peak[p, i, j] = jp
+                a0, a1, a2, a3 = 2.0 * c2, 6.0 * c3, 12.0 * c4, 20.0 * c5  # acc = a0 + a1 s + a2 s^2 + a3 s^3
+                ap = max(abs(a0), abs(a0 + h * (a1 + h * (a2 + h * a3))))
+                if e2 != 0.0:
+                    disc = e1 * e1 - 4.0 * e0 * e2
+                    if disc >= 0.0:
+                        sq = np.sqrt(disc)
+                        qq = -0.5 * (e1 + (sq if e1 >= 0.0 else -sq))
+                        for r in (qq / e2, e0 / qq if qq != 0.0 else -1.0):
+                            if 0.0 < r < h:
+                                ap = max(ap, abs(a0 + r * (a1 + r * (a2 + r * a3))))
+                elif e1 != 0.0:
+                    r = -e0 / e1
+                    if 0.0 < r < h:
+                        ap = max(ap, abs(a0 + r * (a1 + r * (a2 + r * a3))))
+                acc_peak[p, i, j] = ap
+                h2 = h * h
+                jerk_sq[p, i, j] = (e0 * e0 * h + e0 * e1 * h2 + (e1 * e1 + 2.0 * e0 * e2) * h2 * h / 3.0
+                                    + e1 * e2 * h2 * h2 / 2.0 + e2 * e2 * h2 * h2 * h / 5.0)
 
 
 @njit(cache=True, nogil=True, fastmath=True, parallel=True)
 def _sampled_kernel(R_parent, p_parent, mass, com, inertia_c, armature, gravity,
                     q, cq, sq, qd, qdd, w, H, motor, copper, coulomb, viscous,
                     qd_max, q_max, q_min, tau_max, energy):  # pragma: no cover
-    """Per-sample inverse dynamics and power, reduced in place: per segment max|qd|, max q, min q
-    (P, n, J); per individual max|tau| (P, J) and energy (P,) by the weights w (S,) of the rule."""
+    """Per-sample inverse dynamics and power, reduced in place: per segment max|qd|, max q, min q,
+    max|tau| (P, n, J); energy (P,) by the weights w (S,) of the integration rule."""
     P, n, S, J = q.shape
     for p in prange(P):
         F = np.empty((J, 3))
         M = np.empty((J, 3))
         tau = np.empty(J)
         e = 0.0
-        for j in range(J):
-            tau_max[p, j] = 0.0
         for i in range(n):
             seg = 0.0
             for j in range(J):
+                tau_max[p, i, j] = 0.0
                 qd_max[p, i, j] = 0.0
                 q_max[p, i, j] = -np.inf
                 q_min[p, i, j] = np.inf
@@ -147,7 +152,7 @@ def _sampled_kernel(R_parent, p_parent, mass, com, inertia_c, armature, gravity,
                     qd_max[p, i, j] = max(qd_max[p, i, j], abs(v))
                     q_max[p, i, j] = max(q_max[p, i, j], q[p, i, k, j])
                     q_min[p, i, j] = min(q_min[p, i, j], q[p, i, k, j])
-                    tau_max[p, j] = max(tau_max[p, j], abs(t))
+                    tau_max[p, i, j] = max(tau_max[p, i, j], abs(t))
                 seg += w[k] * power
             e += seg * H[p, i]
         energy[p] = e
@@ -161,19 +166,14 @@ def evaluate(problem: TimingProblem, H: np.ndarray, S: int) -> Evaluation:
     lim = problem.limits
     T = H.sum(axis=1)
 
-    # jerk: exact peak and exact integral of its square (quadratic per segment)
-    e = pp.jerk_coeffs()                                    # (P, n, J, 3)
+    # jerk and acceleration: exact peaks per segment, exact integral of jerk^2
     h = H[:, :, None]
-    jerk_peak_seg = _quadratic_peak(e, h)                   # (P, n, J)
-    e0, e1, e2 = e[..., 0], e[..., 1], e[..., 2]
-    int_j2 = (e0 * e0 * h + e0 * e1 * h ** 2 + (e1 * e1 + 2 * e0 * e2) * h ** 3 / 3.0
-              + e1 * e2 * h ** 4 / 2.0 + e2 * e2 * h ** 5 / 5.0).sum(axis=1)  # (P, J)
+    jerk_peak_seg = np.empty((P, n, J))
+    acc_peak_seg = np.empty((P, n, J))
+    jerk_sq = np.empty((P, n, J))
+    _segment_kernel(pp.coeffs, H, jerk_peak_seg, acc_peak_seg, jerk_sq)
+    int_j2 = jerk_sq.sum(axis=1)
     jerk_obj = np.degrees(np.sqrt(np.maximum(int_j2, 0.0) / T[:, None])).sum(axis=1)
-
-    # acceleration: exact peak (cubic; extremes at roots of the jerk)
-    c = pp.coeffs
-    acc_c = np.stack([2 * c[..., 2], 6 * c[..., 3], 12 * c[..., 4], 20 * c[..., 5]], axis=-1)
-    acc_peak_seg = _cubic_peak(acc_c, e, h)
 
     # sampled velocity/position/torque at S+1 points per segment (ends included)
     u = np.linspace(0.0, 1.0, S + 1)
@@ -181,17 +181,21 @@ def evaluate(problem: TimingProblem, H: np.ndarray, S: int) -> Evaluation:
     qd_seg = np.empty((P, n, J))
     qmax_seg = np.empty((P, n, J))
     qmin_seg = np.empty((P, n, J))
-    tau_peak = np.empty((P, J))
+    tau_seg = np.empty((P, n, J))
     energy = np.empty(P)
     rp, em = problem.rnea_params, problem.energy
     _sampled_kernel(rp.R_parent, rp.p_parent, rp.mass, rp.com, rp.inertia_c, rp.armature, rp.gravity,
                     q, np.cos(q), np.sin(q), qd, qdd, em.weights(u), H, em.name == "motor",
-                    *em.kernel_arrays(J), qd_seg, qmax_seg, qmin_seg, tau_peak, energy)
+                    *em.kernel_arrays(J), qd_seg, qmax_seg, qmin_seg, tau_seg, energy)
     d2 = (h / S) ** 2 / 8.0                                  # (P, n, 1)
-    vel_peak = (qd_seg + d2 * jerk_peak_seg).max(axis=1)
+    vel_seg = qd_seg + d2 * jerk_peak_seg
     pos_slack = d2 * acc_peak_seg
-    q_max = (qmax_seg + pos_slack).max(axis=1)
-    q_min = (qmin_seg - pos_slack).min(axis=1)
+    qmax_seg = qmax_seg + pos_slack
+    qmin_seg = qmin_seg - pos_slack
+    vel_peak = vel_seg.max(axis=1)
+    q_max = qmax_seg.max(axis=1)
+    q_min = qmin_seg.min(axis=1)
+    tau_peak = tau_seg.max(axis=1)
 
     peaks = {
         "velocity_rad_s": vel_peak,
@@ -201,16 +205,18 @@ def evaluate(problem: TimingProblem, H: np.ndarray, S: int) -> Evaluation:
     }
     lo, hi = lim.position_rad[:, 0], lim.position_rad[:, 1]
     half = (hi - lo) / 2.0
-    G = np.concatenate([
-        np.maximum(q_max - hi, lo - q_min) / half,
-        peaks["velocity_rad_s"] / lim.velocity_rad_s - 1.0,
-        peaks["acceleration_rad_s2"] / lim.acceleration_rad_s2 - 1.0,
-        peaks["jerk_rad_s3"] / lim.jerk_rad_s3 - 1.0,
-        tau_peak * (1.0 + problem.torque_margin) / lim.torque_nm - 1.0,
-    ], axis=1)
+    G_seg = np.stack([
+        np.maximum(qmax_seg - hi, lo - qmin_seg) / half,
+        vel_seg / lim.velocity_rad_s - 1.0,
+        acc_peak_seg / lim.acceleration_rad_s2 - 1.0,
+        jerk_peak_seg / lim.jerk_rad_s3 - 1.0,
+        tau_seg * (1.0 + problem.torque_margin) / lim.torque_nm - 1.0,
+    ], axis=2)                                               # (P, n, 5, J)
+    G = G_seg.max(axis=1).reshape(P, -1)
     F = np.stack([T, jerk_obj, energy], axis=1)
     bad = ~np.all(np.isfinite(F), axis=1) | ~np.all(np.isfinite(G), axis=1)
     if bad.any():
         F = np.where(bad[:, None], np.inf, F)
         G = np.where(bad[:, None], np.inf, G)
-    return Evaluation(F, G, peaks, q_min, q_max)
+        G_seg = np.where(bad[:, None, None, None], np.inf, G_seg)
+    return Evaluation(F, G, peaks, q_min, q_max, G_seg)

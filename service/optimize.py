@@ -1,0 +1,321 @@
+"""Duration optimisation: the time-optimal anchor, NSGA-II over (time, jerk, energy), and the
+paper's weighted-sum method (grey wolf optimiser, and pymoo's DE for comparison).
+
+Problem (:class:`service.timing.TimingProblem`), algorithm settings (:class:`OptimizerSettings`),
+termination (generations) and result (:class:`TimingResult`) are kept apart, as in pymoo.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+from pymoo.core.callback import Callback
+from pymoo.core.problem import Problem
+from scipy.optimize import minimize as scipy_minimize
+
+from service.errors import ErrorCode, PlanError
+from service.timing import Evaluation, TimingProblem
+
+
+@dataclass(frozen=True)
+class OptimizerSettings:
+    """The paper's NSGA-II settings are the defaults (population 50, 200 generations, crossover 0.8,
+    mutation 0.05 per variable); GWO uses its 10 agents and 10 iterations."""
+
+    algorithm: str = "nsga2"            # nsga2 | weighted
+    population: int = 50
+    generations: int = 200
+    seed: int = 1
+    crossover: float = 0.8
+    mutation: float = 0.05
+    weights: tuple[float, float, float] = (0.2, 0.3, 0.5)
+    weighted_solver: str = "gwo"        # gwo | de
+    gwo_agents: int = 10
+    gwo_iterations: int = 10
+    de_population: int = 50
+    de_generations: int = 100
+
+
+@dataclass(frozen=True)
+class Anchor:
+    durations_s: np.ndarray
+    evaluation: Evaluation
+
+
+@dataclass
+class TimingResult:
+    """Non-dominated feasible duration vectors X (K, n) with objectives F (K, 3), and the anchors."""
+
+    X: np.ndarray
+    F: np.ndarray
+    evaluation: Evaluation
+    fastest: Anchor
+    slowest: Anchor
+    algorithm: str
+    n_evaluations: int
+    timings_ms: dict = field(default_factory=dict)
+    history: list = field(default_factory=list)   # per generation: (gen, n_front, min F)
+
+
+ProgressFn = Callable[[str, int, int, np.ndarray | None], None]
+
+
+def _feasible_scale(problem: TimingProblem, h: np.ndarray, lo: float = 1e-3, hi: float = 1e3) -> float:
+    """Smallest uniform factor s in [lo, hi] with s * h feasible (kinematic limits scale monotonically)."""
+    grid = np.geomspace(lo, hi, 48)
+    for _ in range(4):
+        ev = problem.evaluate(grid[:, None] * h[None, :])
+        ok = ev.feasible
+        if not ok.any():
+            return np.inf
+        k = int(np.argmax(ok))
+        if k == 0:
+            return float(grid[0])
+        grid = np.geomspace(grid[k - 1], grid[k], 16)
+    ok = problem.evaluate(grid[:, None] * h[None, :]).feasible
+    return float(grid[int(np.argmax(ok))])
+
+
+def rest_to_rest_estimate(problem: TimingProblem) -> np.ndarray:
+    """Per-segment durations of a rest-to-rest quintic under the limits: a shape for the first guess."""
+    dq = np.abs(np.diff(problem.via_points, axis=0))          # (n, J)
+    lim = problem.limits
+    t = np.maximum.reduce([1.875 * dq / lim.velocity_rad_s,
+                           np.sqrt(5.7735 * dq / lim.acceleration_rad_s2),
+                           np.cbrt(60.0 * dq / lim.jerk_rad_s3)])
+    return np.maximum(t.max(axis=1), 1e-2)
+
+
+def time_optimal(problem: TimingProblem, max_iter: int = 80) -> Anchor:
+    """The fastest feasible duration vector under the problem's limits.
+
+    A rest-to-rest estimate scaled to feasibility, refined by SLSQP on sum(h) with the per-segment
+    constraints (finite-difference Jacobian from one batched evaluation), then scaled back inside
+    the feasible set. Raises INFEASIBLE naming the binding limit when nothing is feasible.
+    """
+    h0 = rest_to_rest_estimate(problem)
+    s = _feasible_scale(problem, h0)
+    if not np.isfinite(s):
+        ev = problem.evaluate(h0[None] * 1e3)
+        kind, joint, ratio = ev.binding(0, _joint_names(problem))
+        raise PlanError(ErrorCode.INFEASIBLE,
+                        f"no timing satisfies the limits even when very slow: {kind} of {joint} at "
+                        f"{ratio:.2f}x its limit; check the via-points against the joint ranges",
+                        {"limit": kind, "joint": joint, "ratio": ratio})
+    x0 = s * h0 * 1.02
+    n = len(x0)
+    eps = 1e-6
+    cache: dict = {}
+
+    def batch(x):
+        key = x.tobytes()
+        if key not in cache:
+            X = np.vstack([x, x + eps * np.eye(n) * np.maximum(x, 1e-3)[:, None]])
+            g = problem.evaluate(X).G_segments.reshape(n + 1, -1)
+            g = np.nan_to_num(g, nan=1e3, posinf=1e3)
+            cache.clear()
+            cache[key] = (g[0], (g[1:] - g[0]) / (eps * np.maximum(x, 1e-3)[:, None]))
+        return cache[key]
+
+    res = scipy_minimize(
+        lambda x: float(x.sum()), x0, jac=lambda x: np.ones(n), method="SLSQP",
+        bounds=[(1e-3, None)] * n,
+        constraints=[{"type": "ineq", "fun": lambda x: -batch(x)[0], "jac": lambda x: -batch(x)[1].T}],
+        options={"maxiter": max_iter, "ftol": 1e-7},
+    )
+    x = np.maximum(res.x, 1e-3)
+    best = x0
+    if problem.evaluate(x[None]).feasible[0]:
+        best = x
+    else:
+        sx = _feasible_scale(problem, x, 0.9, 1.2)
+        if np.isfinite(sx) and sx * x.sum() < x0.sum():
+            best = sx * x
+    return Anchor(best, problem.evaluate(best[None]))
+
+
+def _joint_names(problem: TimingProblem) -> tuple[str, ...]:
+    return tuple(f"joint{i + 1}" for i in range(problem.via_points.shape[1]))
+
+
+class _PymooTiming(Problem):
+    """pymoo view of a TimingProblem: vectorised over the population."""
+
+    def __init__(self, problem: TimingProblem, xl: np.ndarray, xu: np.ndarray):
+        super().__init__(n_var=len(xl), n_obj=3, n_ieq_constr=problem.n_constraints, xl=xl, xu=xu)
+        self.timing = problem
+        self.n_calls = 0
+
+    def _evaluate(self, X, out, *args, **kwargs):
+        ev = self.timing.evaluate(X)
+        self.n_calls += len(X)
+        out["F"] = np.where(np.isfinite(ev.F), ev.F, 1e12)
+        out["G"] = np.where(np.isfinite(ev.G), ev.G, 1e12)
+
+
+class _Progress(Callback):
+    """Reports every ``total // 40`` generations (reading the front costs as much as a generation)."""
+
+    def __init__(self, progress: ProgressFn | None, total: int, history: list):
+        super().__init__()
+        self.progress, self.total, self.history = progress, total, history
+        self.every = max(1, total // 40)
+
+    def notify(self, algorithm):
+        if algorithm.n_gen % self.every and algorithm.n_gen != self.total:
+            return
+        opt = algorithm.opt
+        F = opt.get("F") if opt is not None and len(opt) else None
+        feas = opt.get("feasible").ravel() if F is not None else None
+        best = F[feas].min(axis=0) if F is not None and feas.any() else None
+        self.history.append((algorithm.n_gen, 0 if F is None else int(len(F)), best))
+        if self.progress is not None:
+            self.progress("optimise", algorithm.n_gen, self.total, best)
+
+
+def bounds(problem: TimingProblem, fastest: Anchor) -> tuple[np.ndarray, np.ndarray]:
+    """Decision bounds: at most the problem's upper bound, and never excluding the time-optimal vector."""
+    xl = np.minimum(problem.lower_s, fastest.durations_s)
+    xu = np.maximum(problem.upper_s, fastest.durations_s)
+    return xl, xu
+
+
+def seeded_population(fastest: np.ndarray, slowest: np.ndarray, size: int, rng: np.random.Generator) -> np.ndarray:
+    """Anchors and geometric blends between them (the front's extremes and its spine), then random
+    log-uniform vectors in the same box for diversity."""
+    k = max(2, min(size // 4, 12))
+    alphas = np.linspace(0.0, 1.0, k)
+    blends = fastest[None] ** (1 - alphas[:, None]) * slowest[None] ** alphas[:, None]
+    m = size - k
+    lo, hi = np.log(fastest), np.log(slowest)
+    rand = np.exp(lo + (hi - lo) * rng.random((m, len(fastest))))
+    return np.vstack([blends, rand])[:size]
+
+
+def nsga2(problem: TimingProblem, settings: OptimizerSettings, progress: ProgressFn | None = None) -> TimingResult:
+    """NSGA-II (pymoo's own, with its constraint handling) seeded with the time-optimal and slowest anchors."""
+    from pymoo.algorithms.moo.nsga2 import NSGA2
+    from pymoo.core.duplicate import HashDuplicateElimination
+    from pymoo.operators.crossover.sbx import SBX
+    from pymoo.operators.mutation.pm import PM
+    from pymoo.optimize import minimize
+
+    timings = {}
+    t0 = time.perf_counter()
+    fastest = time_optimal(problem)
+    xl, xu = bounds(problem, fastest)
+    slowest = Anchor(xu.copy(), problem.evaluate(xu[None]))
+    timings["anchors"] = (time.perf_counter() - t0) * 1e3
+    rng = np.random.default_rng(settings.seed)
+    X0 = seeded_population(fastest.durations_s, xu, settings.population, rng)
+    pm_problem = _PymooTiming(problem, xl, xu)
+    algorithm = NSGA2(pop_size=settings.population, sampling=X0,
+                      crossover=SBX(prob=settings.crossover, eta=15),
+                      mutation=PM(prob=1.0, prob_var=settings.mutation, eta=20),
+                      eliminate_duplicates=HashDuplicateElimination())
+    history: list = []
+    t1 = time.perf_counter()
+    res = minimize(pm_problem, algorithm, ("n_gen", settings.generations), seed=settings.seed,
+                   callback=_Progress(progress, settings.generations, history), verbose=False)
+    timings["nsga2"] = (time.perf_counter() - t1) * 1e3
+    if res.X is None:
+        ev = fastest.evaluation
+        kind, joint, ratio = ev.binding(0, _joint_names(problem))
+        raise PlanError(ErrorCode.INFEASIBLE, f"NSGA-II found no feasible timing; binding: {kind} of {joint}",
+                        {"limit": kind, "joint": joint, "ratio": ratio})
+    X = np.atleast_2d(res.X)
+    X, ev = _front(problem, np.vstack([X, fastest.durations_s[None]]))
+    return TimingResult(X, ev.F, ev, fastest, slowest, "nsga2", pm_problem.n_calls, timings, history)
+
+
+def _front(problem: TimingProblem, X: np.ndarray) -> tuple[np.ndarray, Evaluation]:
+    """Feasible, mutually non-dominated, unique rows of X sorted by time, with their evaluation."""
+    from pymoo.util.nds.non_dominated_sorting import NonDominatedSorting
+
+    X = np.unique(np.round(X, 12), axis=0)
+    ev = problem.evaluate(X)
+    X = X[ev.feasible]
+    ev = problem.evaluate(X)
+    nd = NonDominatedSorting().do(ev.F, only_non_dominated_front=True)
+    X = X[nd]
+    X = X[np.argsort(problem.evaluate(X).F[:, 0], kind="stable")]
+    return X, problem.evaluate(X)
+
+
+def normalised_weighted(F: np.ndarray, w: np.ndarray, f_min: np.ndarray, f_max: np.ndarray) -> np.ndarray:
+    """The paper's weighted sum of objectives normalised to [0, 1] by the anchors' values."""
+    span = np.where(f_max - f_min > 1e-12, f_max - f_min, 1.0)
+    return ((F - f_min) / span) @ w
+
+
+def gwo(fitness: Callable[[np.ndarray], np.ndarray], xl: np.ndarray, xu: np.ndarray, agents: int, iterations: int,
+        rng: np.random.Generator, init: np.ndarray | None = None) -> tuple[np.ndarray, float, int]:
+    """Grey wolf optimiser (Mirjalili et al. 2014), vectorised over the pack. Returns (x, f, evaluations)."""
+    X = xl + (xu - xl) * rng.random((agents, len(xl)))
+    if init is not None:
+        X[: len(init)] = init[:agents]
+    f = fitness(X)
+    n_eval = agents
+    order = np.argsort(f)
+    leaders = X[order[:3]].copy()
+    lf = f[order[:3]].copy()
+    for it in range(iterations):
+        a = 2.0 - 2.0 * it / max(iterations, 1)
+        new = np.zeros_like(X)
+        for L in leaders:
+            A = 2 * a * rng.random(X.shape) - a
+            C = 2 * rng.random(X.shape)
+            new += L - A * np.abs(C * L - X)
+        X = np.clip(new / 3.0, xl, xu)
+        f = fitness(X)
+        n_eval += agents
+        allX = np.vstack([leaders, X])
+        allf = np.concatenate([lf, f])
+        order = np.argsort(allf)[:3]
+        leaders, lf = allX[order].copy(), allf[order].copy()
+    return leaders[0], float(lf[0]), n_eval
+
+
+def weighted(problem: TimingProblem, settings: OptimizerSettings, weights=None, solver: str | None = None,
+             fastest: Anchor | None = None) -> tuple[np.ndarray, Evaluation, int]:
+    """The paper's weighted-sum method for one weight vector: (durations, evaluation, evaluations used)."""
+    w = np.asarray(weights if weights is not None else settings.weights, dtype=float)
+    solver = solver or settings.weighted_solver
+    fastest = fastest or time_optimal(problem)
+    xl, xu = bounds(problem, fastest)
+    slow = problem.evaluate(xu[None])
+    anchors = np.vstack([fastest.evaluation.F, slow.F])
+    f_min, f_max = anchors.min(axis=0), anchors.max(axis=0)
+    rng = np.random.default_rng(settings.seed)
+
+    def fitness(X):
+        ev = problem.evaluate(X)
+        penalty = 1e3 * np.clip(ev.G, 0.0, 1e3).sum(axis=1)
+        return normalised_weighted(ev.F, w, f_min, f_max) + penalty
+
+    if solver == "gwo":
+        x, _, n = gwo(fitness, xl, xu, settings.gwo_agents, settings.gwo_iterations, rng)
+    elif solver == "de":
+        from pymoo.algorithms.soo.nonconvex.de import DE
+        from pymoo.optimize import minimize
+
+        class _Weighted(Problem):
+            def __init__(self):
+                super().__init__(n_var=len(xl), n_obj=1, n_ieq_constr=problem.n_constraints, xl=xl, xu=xu)
+
+            def _evaluate(self, X, out, *args, **kwargs):
+                ev = problem.evaluate(X)
+                f = normalised_weighted(ev.F, w, f_min, f_max)
+                out["F"] = np.where(np.isfinite(f), f, 1e12)[:, None]
+                out["G"] = np.where(np.isfinite(ev.G), ev.G, 1e12)
+
+        X0 = seeded_population(fastest.durations_s, xu, settings.de_population, rng)
+        res = minimize(_Weighted(), DE(pop_size=settings.de_population, sampling=X0, variant="DE/rand/1/bin"),
+                       ("n_gen", settings.de_generations), seed=settings.seed, verbose=False)
+        x = np.atleast_2d(res.X)[0] if res.X is not None else fastest.durations_s
+        n = settings.de_population * settings.de_generations
+    else:
+        raise ValueError(f"unknown weighted solver {solver!r}")
+    return x, problem.evaluate(x[None]), n
