@@ -129,9 +129,41 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def cmd_paper(args) -> int:
+    from service import paper
+    from service.optimize import OptimizerSettings
+
+    ref = paper.reference()
+    settings = OptimizerSettings(population=args.population or ref["nsga2"]["population"],
+                                 generations=args.generations or ref["nsga2"]["generations"], seed=args.seed,
+                                 crossover=ref["nsga2"]["crossover"], mutation=ref["nsga2"]["mutation"],
+                                 gwo_agents=ref["gwo"]["agents"], gwo_iterations=ref["gwo"]["iterations"])
+    if settings.population < 4 or settings.generations < 1:
+        raise PlanError(ErrorCode.INVALID_REQUEST, "--population must be >= 4 and --generations >= 1")
+    cell = _load_cell(args.cell)
+    summary = paper.run(cell, Path(args.out), settings, args.energy, _info)
+    _emit({"out": str(Path(args.out).resolve()), "front_size": summary["front_size"],
+           "time_optimal_s": summary["time_optimal_s"], "fastest_on_front_s": summary["fastest_on_front_s"],
+           "nsga2_ms": summary["nsga2_ms"], "verified": summary["verified"],
+           "hypervolume": summary["hypervolume"]["ours"], "files": ["pareto.json", "report.md", "pareto.png",
+                                                                    *summary["figures"].values()]})
+    return 0
+
+
+def _add_paper(add):
+    p = add("paper", "Reproduce the seed paper's experiment (Table 2 via-points, Table 1 limits).", cmd_paper)
+    p.add_argument("--out", default="out/paper", help="output directory (default: out/paper)")
+    p.add_argument("--population", type=int, help="NSGA-II population (default: the paper's 50)")
+    p.add_argument("--generations", type=int, help="NSGA-II generations (default: the paper's 200)")
+    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--energy", choices=("rigid", "motor"), default="rigid",
+                   help="energy model: eq. 13 on rigid-body torques, or with motor copper/friction losses")
+    p.add_argument("--cell", help="cell YAML (default: the built-in default cell)")
+
+
 def _extra_commands():
     """Subcommands of later pipeline stages register here."""
-    return []
+    return [_add_paper]
 
 
 def main(argv: list[str] | None = None) -> int:

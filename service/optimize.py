@@ -156,19 +156,19 @@ class _PymooTiming(Problem):
 
 
 class _Progress(Callback):
-    """Reports every ``total // 40`` generations (reading the front costs as much as a generation)."""
+    """Reports every ``total // 10`` generations (reading the front costs as much as a generation)."""
 
     def __init__(self, progress: ProgressFn | None, total: int, history: list):
         super().__init__()
         self.progress, self.total, self.history = progress, total, history
-        self.every = max(1, total // 40)
+        self.every = max(1, total // 10)
 
     def notify(self, algorithm):
         if algorithm.n_gen % self.every and algorithm.n_gen != self.total:
             return
         opt = algorithm.opt
         F = opt.get("F") if opt is not None and len(opt) else None
-        feas = opt.get("feasible").ravel() if F is not None else None
+        feas = opt.get("FEAS").ravel() if F is not None else None
         best = F[feas].min(axis=0) if F is not None and feas.any() else None
         self.history.append((algorithm.n_gen, 0 if F is None else int(len(F)), best))
         if self.progress is not None:

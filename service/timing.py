@@ -5,11 +5,10 @@ Objectives (DESIGN §4): time F1 = sum(h) [s]; jerk F2 = sum_j sqrt(1/T int jerk
 with the scanner payload), or the ``motor`` model (:mod:`service.energy`).
 
 Constraints hold for all t, not only at samples:
-- jerk is quadratic per segment and acceleration cubic: their peaks are computed exactly (vertex and
-  roots of the jerk);
-- velocity and position are sampled at spacing d = h/S including the segment ends, plus the
-  interpolation bound d^2/8 * max|f''| (f'' being the exact jerk or acceleration peak of that segment),
-  so the reported peak is an upper bound of the true one;
+- jerk is quadratic per segment, acceleration cubic and velocity quartic: their peaks are computed
+  exactly (ends, vertex of the jerk, real roots of the jerk and of the acceleration);
+- position is sampled at spacing d = h/S including the segment ends, plus the interpolation bound
+  d^2/8 * max|q''| (the exact acceleration peak of that segment): an upper bound of the true range;
 - torque is sampled at the same points with a relative margin (the verifier checks it at 1 ms).
 
 Everything is evaluated for a whole population (P, n) at once.
@@ -41,7 +40,9 @@ class TimingProblem:
     rnea_params: object
     energy: EnergyModel
     samples_per_segment: int = 8
-    torque_margin: float = 0.05
+    torque_margin: float = 0.05        # sampled torque times (1 + margin) must stay within the limit
+    kinematic_margin: float = 1e-3     # planned peaks stay below (1 - margin) x limit, so the verifier's
+                                       # inter-sample bound at 1 ms never flips a tight constraint
     name: str = "timing"
 
     @property
@@ -80,16 +81,75 @@ class Evaluation:
         return KINDS[k // J], joint_names[k % J], float(self.G[p, k] + 1.0)
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _cubic_roots(a3, a2, a1, a0, roots):  # pragma: no cover
+    """Real roots of a3 s^3 + a2 s^2 + a1 s + a0 into roots (3,); returns their count. Closed form
+    (trigonometric / Cardano), then two Newton steps each for full precision."""
+    scale = max(abs(a3), abs(a2), abs(a1), abs(a0))
+    if scale == 0.0:
+        return 0
+    if abs(a3) <= 1e-12 * scale:
+        if abs(a2) <= 1e-12 * scale:
+            if a1 == 0.0:
+                return 0
+            roots[0] = -a0 / a1
+            return 1
+        disc = a1 * a1 - 4.0 * a2 * a0
+        if disc < 0.0:
+            return 0
+        sq = np.sqrt(disc)
+        qq = -0.5 * (a1 + (sq if a1 >= 0.0 else -sq))
+        roots[0] = qq / a2
+        if qq == 0.0:
+            return 1
+        roots[1] = a0 / qq
+        return 2
+    b, c, d = a2 / a3, a1 / a3, a0 / a3
+    p = c - b * b / 3.0
+    q = 2.0 * b * b * b / 27.0 - b * c / 3.0 + d
+    shift = -b / 3.0
+    disc = q * q / 4.0 + p * p * p / 27.0
+    if disc > 0.0:
+        sq = np.sqrt(disc)
+        u = np.cbrt(-q / 2.0 + sq)
+        v = np.cbrt(-q / 2.0 - sq)
+        roots[0] = u + v + shift
+        count = 1
+    elif p == 0.0:
+        roots[0] = shift
+        count = 1
+    else:
+        r = 2.0 * np.sqrt(-p / 3.0)
+        arg = 3.0 * q / (p * r)
+        arg = min(1.0, max(-1.0, arg))
+        phi = np.arccos(arg) / 3.0
+        for k in range(3):
+            roots[k] = r * np.cos(phi - 2.0 * np.pi * k / 3.0) + shift
+        count = 3
+    for k in range(count):
+        x = roots[k]
+        for _ in range(2):
+            f = ((a3 * x + a2) * x + a1) * x + a0
+            df = (3.0 * a3 * x + 2.0 * a2) * x + a1
+            if df != 0.0:
+                x -= f / df
+        roots[k] = x
+    return count
+
+
 @njit(cache=True, nogil=True)
-def _segment_kernel(coeffs, H, jerk_peak, acc_peak, jerk_sq):  # pragma: no cover
-    """Exact per-segment peaks of |jerk| (quadratic) and |acceleration| (cubic, extremes at the real
-    roots of the jerk), and the exact integral of jerk^2, from power coefficients (P, n, J, 6)."""
+def _segment_kernel(coeffs, H, vel_peak, jerk_peak, acc_peak, jerk_sq):  # pragma: no cover
+    """Exact per-segment peaks of |velocity| (quartic, extremes at the real roots of the acceleration),
+    |acceleration| (cubic, at the roots of the jerk) and |jerk| (quadratic), and the exact integral of
+    jerk^2, from power coefficients (P, n, J, 6)."""
     P, n, J, _ = coeffs.shape
+    roots = np.empty(3)
     for p in range(P):
         for i in range(n):
             h = H[p, i]
             for j in range(J):
-                c2, c3, c4, c5 = coeffs[p, i, j, 2], coeffs[p, i, j, 3], coeffs[p, i, j, 4], coeffs[p, i, j, 5]
+                c1, c2, c3, c4, c5 = (coeffs[p, i, j, 1], coeffs[p, i, j, 2], coeffs[p, i, j, 3],
+                                      coeffs[p, i, j, 4], coeffs[p, i, j, 5])
                 e0, e1, e2 = 6.0 * c3, 24.0 * c4, 60.0 * c5           # jerk = e0 + e1 s + e2 s^2
                 jp = max(abs(e0), abs(e0 + e1 * h + e2 * h * h))
                 if e2 != 0.0:
@@ -112,6 +172,13 @@ def _segment_kernel(coeffs, H, jerk_peak, acc_peak, jerk_sq):  # pragma: no cove
                     if 0.0 < r < h:
                         ap = max(ap, abs(a0 + r * (a1 + r * (a2 + r * a3))))
                 acc_peak[p, i, j] = ap
+                vp = max(abs(c1), abs(c1 + h * (2.0 * c2 + h * (3.0 * c3 + h * (4.0 * c4 + h * 5.0 * c5)))))
+                nr = _cubic_roots(a3, a2, a1, a0, roots)
+                for k in range(nr):
+                    r = roots[k]
+                    if 0.0 < r < h:
+                        vp = max(vp, abs(c1 + r * (2.0 * c2 + r * (3.0 * c3 + r * (4.0 * c4 + r * 5.0 * c5)))))
+                vel_peak[p, i, j] = vp
                 h2 = h * h
                 jerk_sq[p, i, j] = (e0 * e0 * h + e0 * e1 * h2 + (e1 * e1 + 2.0 * e0 * e2) * h2 * h / 3.0
                                     + e1 * e2 * h2 * h2 / 2.0 + e2 * e2 * h2 * h2 * h / 5.0)
@@ -168,10 +235,11 @@ def evaluate(problem: TimingProblem, H: np.ndarray, S: int) -> Evaluation:
 
     # jerk and acceleration: exact peaks per segment, exact integral of jerk^2
     h = H[:, :, None]
+    vel_seg = np.empty((P, n, J))
     jerk_peak_seg = np.empty((P, n, J))
     acc_peak_seg = np.empty((P, n, J))
     jerk_sq = np.empty((P, n, J))
-    _segment_kernel(pp.coeffs, H, jerk_peak_seg, acc_peak_seg, jerk_sq)
+    _segment_kernel(pp.coeffs, H, vel_seg, jerk_peak_seg, acc_peak_seg, jerk_sq)
     int_j2 = jerk_sq.sum(axis=1)
     jerk_obj = np.degrees(np.sqrt(np.maximum(int_j2, 0.0) / T[:, None])).sum(axis=1)
 
@@ -188,7 +256,6 @@ def evaluate(problem: TimingProblem, H: np.ndarray, S: int) -> Evaluation:
                     q, np.cos(q), np.sin(q), qd, qdd, em.weights(u), H, em.name == "motor",
                     *em.kernel_arrays(J), qd_seg, qmax_seg, qmin_seg, tau_seg, energy)
     d2 = (h / S) ** 2 / 8.0                                  # (P, n, 1)
-    vel_seg = qd_seg + d2 * jerk_peak_seg
     pos_slack = d2 * acc_peak_seg
     qmax_seg = qmax_seg + pos_slack
     qmin_seg = qmin_seg - pos_slack
@@ -205,11 +272,12 @@ def evaluate(problem: TimingProblem, H: np.ndarray, S: int) -> Evaluation:
     }
     lo, hi = lim.position_rad[:, 0], lim.position_rad[:, 1]
     half = (hi - lo) / 2.0
+    km = 1.0 - problem.kinematic_margin
     G_seg = np.stack([
-        np.maximum(qmax_seg - hi, lo - qmin_seg) / half,
-        vel_seg / lim.velocity_rad_s - 1.0,
-        acc_peak_seg / lim.acceleration_rad_s2 - 1.0,
-        jerk_peak_seg / lim.jerk_rad_s3 - 1.0,
+        np.maximum(qmax_seg - hi, lo - qmin_seg) / half + problem.kinematic_margin,
+        vel_seg / (km * lim.velocity_rad_s) - 1.0,
+        acc_peak_seg / (km * lim.acceleration_rad_s2) - 1.0,
+        jerk_peak_seg / (km * lim.jerk_rad_s3) - 1.0,
         tau_seg * (1.0 + problem.torque_margin) / lim.torque_nm - 1.0,
     ], axis=2)                                               # (P, n, 5, J)
     G = G_seg.max(axis=1).reshape(P, -1)

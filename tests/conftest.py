@@ -3,22 +3,11 @@ import pytest
 
 from cell import model as cell_model
 
+from cell.config import CELL_DIR, read_yaml
+
+PAPER = read_yaml(CELL_DIR / "reference" / "paper.yaml")
 # The seed paper's Table 2: 13 joint-space via-points (rad, controller convention).
-PAPER_VIA_POINTS = np.array([
-    [1.3840, -1.0507, 0.6405, -1.2793, 1.6493, 0.0506],
-    [1.1118, -1.0331, 0.6417, -1.3247, 1.7313, 0.1993],
-    [1.0132, -1.1058, 0.5884, -1.1677, 1.9146, 0.0352],
-    [0.8016, -1.2078, 0.5614, -1.0210, 1.9729, 0.1052],
-    [0.7102, -1.1540, 0.6475, -0.8477, 2.1802, 0.1698],
-    [0.49035, -1.2337, 0.4708, -0.6496, 2.1555, 0.0064],
-    [0.1477, -1.4881, 0.3355, -0.5948, 2.0083, -0.1353],
-    [0.0544, -1.4903, 0.2705, -0.5592, 1.7672, 0.0276],
-    [-0.0405, -1.5492, 0.0876, -0.5059, 1.6770, 0.1031],
-    [-0.1625, -1.4811, 0.3320, -0.7340, 1.7123, 0.0868],
-    [-0.1903, -1.3265, 0.5831, -0.9949, 1.6491, 0.0730],
-    [-0.2333, -1.1043, 0.9517, -1.3523, 1.5455, 0.0625],
-    [-0.2356, -1.0751, 0.9913, -1.4190, 1.5463, 0.0506],
-])
+PAPER_VIA_POINTS = np.array(PAPER["via_points_rad"], dtype=float)
 
 
 @pytest.fixture(scope="session")
@@ -34,3 +23,10 @@ def ws(cell):
 @pytest.fixture()
 def rng():
     return np.random.default_rng(20261212)
+
+
+@pytest.fixture(scope="session")
+def paper_problem(cell):
+    from service import paper
+
+    return paper.problem(cell)

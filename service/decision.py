@@ -1,0 +1,75 @@
+"""Decision making on a Pareto front: knee, per-objective extremes and pseudo-weights (pymoo's MCDM).
+
+Fronts are F (K, 3) = [time_s, jerk_deg_s3, energy_j]; all functions normalise to [0, 1] per
+objective first so that trade-offs between seconds, degrees and joules are comparable.
+"""
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+
+POLICIES = ("knee", "min_time", "min_jerk", "min_energy")
+
+
+def normalise(F: np.ndarray) -> np.ndarray:
+    lo, hi = F.min(axis=0), F.max(axis=0)
+    span = np.where(hi - lo > 1e-12, hi - lo, 1.0)
+    return (F - lo) / span
+
+
+def knee(F: np.ndarray) -> int:
+    """The knee: among pymoo's high trade-off points the one nearest the ideal point; when pymoo
+    finds none (small or evenly curved fronts), the point nearest the ideal point."""
+    F = np.asarray(F, dtype=float)
+    if len(F) <= 2:
+        return int(np.argmin(np.linalg.norm(normalise(F), axis=1)))
+    from pymoo.mcdm.high_tradeoff import HighTradeoffPoints
+
+    N = normalise(F)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        try:
+            idx = HighTradeoffPoints().do(N)
+        except (ValueError, IndexError):
+            idx = None
+    dist = np.linalg.norm(N, axis=1)
+    if idx is None or len(np.atleast_1d(idx)) == 0:
+        return int(np.argmin(dist))
+    idx = np.atleast_1d(idx)
+    return int(idx[np.argmin(dist[idx])])
+
+
+def select(F: np.ndarray, policy: str) -> int:
+    """Index of the candidate a policy picks."""
+    F = np.asarray(F, dtype=float)
+    if policy == "knee":
+        return knee(F)
+    columns = {"min_time": 0, "min_jerk": 1, "min_energy": 2}
+    if policy not in columns:
+        raise ValueError(f"unknown policy {policy!r}; one of {POLICIES}")
+    c = columns[policy]
+    # ties on the chosen objective are broken by the normalised sum of the others
+    order = np.lexsort((normalise(F).sum(axis=1), np.round(F[:, c], 9)))
+    return int(order[0])
+
+
+def pseudo_weights(F: np.ndarray) -> np.ndarray:
+    """(K, 3) pseudo-weights of every candidate (pymoo's PseudoWeights), rows summing to 1."""
+    from pymoo.mcdm.pseudo_weights import PseudoWeights
+
+    F = np.asarray(F, dtype=float)
+    if len(F) == 1:
+        return np.full((1, F.shape[1]), 1.0 / F.shape[1])
+    N = normalise(F)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        _, w = PseudoWeights(np.full(F.shape[1], 1.0 / F.shape[1])).do(N, return_pseudo_weights=True)
+    w = np.nan_to_num(w, nan=0.0)
+    s = w.sum(axis=1, keepdims=True)
+    return np.where(s > 0, w / np.where(s > 0, s, 1.0), 1.0 / F.shape[1])
+
+
+def by_pseudo_weight(F: np.ndarray, weights) -> int:
+    """The candidate whose pseudo-weights are closest to the given preference weights."""
+    w = np.asarray(weights, dtype=float)
+    return int(np.argmin(np.abs(pseudo_weights(F) - w / w.sum()).sum(axis=1)))

@@ -1,0 +1,253 @@
+"""The seed paper's experiment end to end: Table 2 via-points, Table 1 limits, NSGA-II and the
+weighted-sum method, the paper's own A/B/C timings re-evaluated, a report, plots and a PlanResult."""
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import replace
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from cell.config import CELL_DIR, read_yaml
+from service import decision, plots
+from service.energy import EnergyModel
+from service.optimize import OptimizerSettings, nsga2, weighted
+from service.results import PlanResult, candidates_from
+from service.timing import TimingProblem
+from service.trajectory import Trajectory
+from service.verify import verify
+
+REFERENCE = CELL_DIR / "reference" / "paper.yaml"
+
+
+def reference() -> dict:
+    return read_yaml(REFERENCE)
+
+
+def problem(cell, energy: str = "rigid", ref: dict | None = None) -> TimingProblem:
+    ref = ref or reference()
+    Q = np.array(ref["via_points_rad"], dtype=float)
+    n = len(Q) - 1
+    lo, hi = ref["bounds_s"]
+    model = EnergyModel.motor(cell.robot) if energy == "motor" else EnergyModel.rigid()
+    return TimingProblem(Q, cell.limits_paper, np.full(n, float(lo)), np.full(n, float(hi)), cell.rnea, model,
+                         name="paper-table2")
+
+
+def _hypervolume(F: np.ndarray, ideal: np.ndarray, nadir: np.ndarray) -> float:
+    from pymoo.indicators.hv import HV
+
+    if len(F) == 0:
+        return 0.0
+    N = (F - ideal) / np.where(nadir - ideal > 0, nadir - ideal, 1.0)
+    return float(HV(ref_point=np.full(F.shape[1], 1.1))(N))
+
+
+def run(cell, out_dir: Path, settings: OptimizerSettings | None = None, energy: str = "rigid",
+        progress: Callable[[str], None] = lambda s: None) -> dict:
+    """Run the experiment and write pareto.json, report.md, pareto.png and joint plots into out_dir."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    ref = reference()
+    settings = settings or OptimizerSettings(
+        population=ref["nsga2"]["population"], generations=ref["nsga2"]["generations"],
+        crossover=ref["nsga2"]["crossover"], mutation=ref["nsga2"]["mutation"],
+        gwo_agents=ref["gwo"]["agents"], gwo_iterations=ref["gwo"]["iterations"])
+    prob = problem(cell, energy, ref)
+    timings = {}
+    names = cell.joint_names
+
+    def report_gen(stage, gen, total, best):
+        if best is not None:
+            progress(f"  NSGA-II generation {gen:4d}/{total}: fastest {best[0]:.2f} s, "
+                     f"smoothest {best[1]:.2f} deg/s³, least energy {best[2]:.1f} J")
+
+    progress(f"NSGA-II: population {settings.population}, {settings.generations} generations, seed {settings.seed}")
+    t0 = time.perf_counter()
+    res = nsga2(prob, settings, report_gen)
+    timings.update({f"optimise_{k}": v for k, v in res.timings_ms.items()})
+    X, F = res.X, res.F
+    progress(f"front: {len(X)} candidates, {res.n_evaluations} evaluations, "
+             f"{(time.perf_counter() - t0):.2f} s")
+
+    # the paper's own duration vectors in our model (dense evaluation)
+    t1 = time.perf_counter()
+    paper_eval = {}
+    for name, p in ref["points"].items():
+        h = np.array(p["durations_s"], dtype=float)
+        ev = prob.evaluate(h[None], 64)
+        rep = verify(Trajectory.through(prob.via_points, h), prob.limits, cell)
+        kind, joint, ratio = ev.binding(0, names)
+        paper_eval[name] = {"durations_s": h.tolist(), "time_s": float(ev.F[0, 0]), "jerk_deg_s3": float(ev.F[0, 1]),
+                            "energy_j": float(ev.F[0, 2]), "feasible": bool(rep.ok), "verifier": rep.summary(),
+                            "binding": {"kind": kind, "joint": joint, "ratio_to_limit": ratio},
+                            "reported": {k: p[k] for k in ("time_s", "jerk_deg_s3", "energy_j")}}
+    timings["paper_points_ms"] = (time.perf_counter() - t1) * 1e3
+
+    # weighted-sum method: the paper's GWO settings and pymoo's DE
+    t2 = time.perf_counter()
+    weighted_rows = []
+    for row in ref["table3"]:
+        entry = {"weights": row["weights"], "paper_fitness": row["fitness"],
+                 "paper_durations_printed": row["durations_s_printed"]}
+        for solver in ("gwo", "de"):
+            x, ev, n_eval = weighted(prob, settings, row["weights"], solver, res.fastest)
+            entry[solver] = {"durations_s": x.tolist(), "time_s": float(ev.F[0, 0]), "jerk_deg_s3": float(ev.F[0, 1]),
+                             "energy_j": float(ev.F[0, 2]), "feasible": bool(ev.feasible[0]), "evaluations": n_eval}
+        weighted_rows.append(entry)
+        progress(f"weighted {row['weights']}: GWO {entry['gwo']['time_s']:.2f} s, DE {entry['de']['time_s']:.2f} s")
+    timings["weighted_ms"] = (time.perf_counter() - t2) * 1e3
+
+    # decision making and independent verification of every candidate
+    t3 = time.perf_counter()
+    chosen = {"min_time": decision.select(F, "min_time"), "knee": decision.select(F, "knee"),
+              "min_jerk": decision.select(F, "min_jerk"), "min_energy": decision.select(F, "min_energy")}
+    reports = [verify(Trajectory.through(prob.via_points, x), prob.limits, cell) for x in X]
+    n_ok = sum(r.ok for r in reports)
+    progress(f"verifier: {n_ok}/{len(X)} candidates hold every limit at 1 ms")
+    ws = cell.workspace()
+    clear = []
+    for x in X:
+        tr = Trajectory.through(prob.via_points, x)
+        clear.append(float(ws.collision.clearance_batch(tr.evaluate(tr.times(0.1))).min()))
+    collision_reports = {}
+    for name in ("min_time", "knee", "min_jerk"):
+        rep = verify(Trajectory.through(prob.via_points, X[chosen[name]]), prob.limits, cell, check_collision=True)
+        collision_reports[name] = rep.to_dict() | {"summary": rep.summary()}
+    timings["verify_ms"] = (time.perf_counter() - t3) * 1e3
+
+    pw = decision.pseudo_weights(F)
+    cands = candidates_from(X, res.evaluation, clear, pw)
+    all_F = np.vstack([F] + [np.array([[v["time_s"], v["jerk_deg_s3"], v["energy_j"]]]) for v in paper_eval.values()])
+    ideal, nadir = all_F.min(axis=0), all_F.max(axis=0)
+    paper_feasible = np.array([[v["time_s"], v["jerk_deg_s3"], v["energy_j"]] for v in paper_eval.values() if v["feasible"]])
+    hv = {"ours": _hypervolume(F, ideal, nadir),
+          "paper_points_reevaluated_feasible": _hypervolume(paper_feasible.reshape(-1, 3), ideal, nadir),
+          "normalisation": {"ideal": ideal.tolist(), "nadir": nadir.tolist(), "reference_point": 1.1}}
+    for name, v in paper_eval.items():
+        p = np.array([v["time_s"], v["jerk_deg_s3"], v["energy_j"]])
+        dom = np.all(F <= p, axis=1) & np.any(F < p, axis=1)
+        v["dominated_by"] = int(dom.sum())
+    result = PlanResult(
+        task_id="paper-table2", candidates=cands, recommended=chosen["knee"], via_points=prob.via_points,
+        timings_ms=timings,
+        extra={"algorithm": "nsga2", "energy_model": prob.energy.name, "limits": prob.limits.as_dict(),
+               "bounds_s": [prob.lower_s.tolist(), prob.upper_s.tolist()],
+               "settings": {"population": settings.population, "generations": settings.generations,
+                            "seed": settings.seed, "crossover": settings.crossover, "mutation": settings.mutation},
+               "clearance_period_s": 0.1,
+               "policies": chosen, "hypervolume": hv,
+               "time_optimal_s": float(res.fastest.durations_s.sum())})
+    (out_dir / "pareto.json").write_text(json.dumps(result.to_dict(), indent=1, allow_nan=False))
+
+    marks = {"min time": chosen["min_time"], "knee": chosen["knee"], "min jerk": chosen["min_jerk"]}
+    others = {f"paper {k}": [v["time_s"], v["jerk_deg_s3"], v["energy_j"]] for k, v in paper_eval.items()}
+    plots.pareto(out_dir / "pareto.png", F, marks, others,
+                 f"NSGA-II front, Table 2 via-points, Table 1 limits ({prob.energy.name} energy)")
+    figures = {}
+    for name in ("min_time", "knee", "min_jerk"):
+        x = X[chosen[name]]
+        path = out_dir / f"joints_{name}.png"
+        plots.joint_profiles(path, Trajectory.through(prob.via_points, x), prob.limits,
+                             f"{name}: T = {F[chosen[name], 0]:.2f} s, jerk {F[chosen[name], 1]:.2f} deg/s³, "
+                             f"energy {F[chosen[name], 2]:.1f} J", np.concatenate([[0], np.cumsum(x)]))
+        figures[name] = path.name
+    summary = {"front_size": len(X), "time_optimal_s": float(res.fastest.durations_s.sum()),
+               "fastest_on_front_s": float(F[:, 0].min()), "nsga2_ms": res.timings_ms.get("nsga2"),
+               "anchors_ms": res.timings_ms.get("anchors"), "verified": f"{n_ok}/{len(X)}", "hypervolume": hv,
+               "paper_points": paper_eval, "weighted": weighted_rows, "policies": chosen,
+               "collision": collision_reports, "figures": figures}
+    (out_dir / "report.md").write_text(_report(summary, result, ref, prob, settings))
+    progress(f"wrote {out_dir / 'pareto.json'}, {out_dir / 'report.md'}, {out_dir / 'pareto.png'}, "
+             + ", ".join(str(out_dir / f) for f in figures.values()))
+    return summary
+
+
+def _f(x, nd=2):
+    return "—" if x is None else f"{x:.{nd}f}"
+
+
+def _report(s: dict, result: PlanResult, ref: dict, prob: TimingProblem, settings: OptimizerSettings) -> str:
+    c = {k: result.candidates[i] for k, i in s["policies"].items()}
+    lim = prob.limits
+    L = []
+    L.append("# Reproduction of the seed paper's experiment\n")
+    L.append("Via-points: Table 2 (13 nodes). Limits: Table 1 (velocity 100 deg/s, acceleration 800 deg/s², "
+             "jerk 60 deg/s³ on every joint; ranges ±180/±135 deg), torque: the vendor effort limits. "
+             f"Durations in [{prob.lower_s[0]:g}, {prob.upper_s[0]:g}] s per segment. NSGA-II (pymoo): population "
+             f"{settings.population}, {settings.generations} generations, SBX crossover {settings.crossover}, "
+             f"polynomial mutation {settings.mutation} per variable, seed {settings.seed}. Energy model: "
+             f"`{prob.energy.name}` (eq. 13 on Pinocchio inverse dynamics of our EC66 model with a "
+             f"{'1.0'} kg scanner).\n")
+    L.append("## Summary\n")
+    L.append("| figure | value |\n|---|---:|")
+    L.append(f"| NSGA-II run (50 x 200, 3 objectives, constraints) | {_f(s['nsga2_ms'] / 1e3, 3)} s |")
+    L.append(f"| time-optimal anchor (SLSQP) | {_f(s['anchors_ms'] / 1e3, 3)} s |")
+    L.append(f"| front size | {s['front_size']} |")
+    L.append(f"| time-optimal timing under Table 1 limits | {_f(s['time_optimal_s'])} s |")
+    L.append(f"| fastest on the front | {_f(s['fastest_on_front_s'])} s |")
+    L.append(f"| candidates passing the independent verifier (1 ms) | {s['verified']} |")
+    hv = s["hypervolume"]
+    L.append(f"| hypervolume of our front (normalised, ref 1.1) | {hv['ours']:.4f} |")
+    L.append(f"| hypervolume of the paper's feasible A/B/C, same normalisation | "
+             f"{hv['paper_points_reevaluated_feasible']:.4f} |\n")
+
+    L.append("## Table 5 (Fig. 6(b)) side by side\n")
+    L.append("Paper: the values it reports. Re-evaluated: the paper's own duration vectors (Fig. 6(b) text) "
+             "through our spline and model; *feasible* means they pass our verifier under Table 1 limits. "
+             "Ours: the front's min-time, knee and min-jerk candidates.\n")
+    L.append("| point | paper T [s] | paper jerk [deg/s³] | paper energy [J] | re-eval. T | re-eval. jerk | "
+             "re-eval. energy | feasible | binding limit (ratio) | our front points dominating it |")
+    L.append("|---|---:|---:|---:|---:|---:|---:|:-:|---|---:|")
+    for name, v in s["paper_points"].items():
+        t5 = ref["table5"][name]
+        b = v["binding"]
+        L.append(f"| {name} | {t5['time_s']} | {t5['jerk_deg_s3']} | {t5['energy_j']} | {_f(v['time_s'])} | "
+                 f"{_f(v['jerk_deg_s3'])} | {_f(v['energy_j'], 1)} | {'yes' if v['feasible'] else 'no'} | "
+                 f"{b['kind']} {b['joint']} ({b['ratio_to_limit']:.2f}) | {v['dominated_by']} |")
+    L.append("")
+    L.append("| ours | T [s] | jerk [deg/s³] | energy [J] | peak velocity [deg/s] | peak acceleration [deg/s²] | "
+             "peak jerk [deg/s³] | min clearance [m] |")
+    L.append("|---|---:|---:|---:|---:|---:|---:|---:|")
+    for name in ("min_time", "knee", "min_jerk", "min_energy"):
+        k = c[name]
+        L.append(f"| {name} | {_f(k.time_s)} | {_f(k.jerk_deg_s3)} | {_f(k.energy_j, 1)} | "
+                 f"{_f(np.degrees(k.peaks['velocity_rad_s']).max(), 1)} | "
+                 f"{_f(np.degrees(k.peaks['acceleration_rad_s2']).max(), 1)} | "
+                 f"{_f(np.degrees(k.peaks['jerk_rad_s3']).max(), 1)} | {_f(k.min_clearance_m, 3)} |")
+    L.append("")
+    L.append("Reported by the paper for Fig. 6(a) (Table 4): " + ", ".join(
+        f"{k}: T {v['time_s']} s, energy {v['energy_j']} J, jerk {v['jerk_deg_s3']} deg/s³" for k, v in ref["table4"].items())
+        + ".\n")
+    L.append("The paper's point A is faster than its own jerk limit allows in our model; its energies are an "
+             "order of magnitude above ours: with our CAD inertias (10 kg moving) and these slow motions the "
+             "energy of eq. 13 is dominated by gravity work along the (fixed) path, which barely depends on "
+             "timing. The `motor` energy model (copper and friction losses, `--energy motor`) makes slower "
+             "trajectories cost more, the trade-off a real drive shows.\n")
+    L.append("## Table 3: weighted-sum method\n")
+    L.append("Objectives normalised to [0, 1] between the time-optimal and the slowest (upper-bound) timing. "
+             f"GWO: the paper's settings ({settings.gwo_agents} agents, {settings.gwo_iterations} iterations). "
+             f"DE: pymoo's DE/rand/1/bin, population {settings.de_population}, {settings.de_generations} "
+             "generations, with pymoo's constraint handling.\n")
+    L.append("| weights | paper fitness | paper durations | GWO T / jerk / energy | GWO feasible | DE T / jerk / energy | DE feasible |")
+    L.append("|---|---:|---|---|:-:|---|:-:|")
+    for row in s["weighted"]:
+        g, d = row["gwo"], row["de"]
+        L.append(f"| {row['weights']} | {row['paper_fitness']} | {row['paper_durations_printed']} | "
+                 f"{_f(g['time_s'])} / {_f(g['jerk_deg_s3'])} / {_f(g['energy_j'], 1)} | {'yes' if g['feasible'] else 'no'} | "
+                 f"{_f(d['time_s'])} / {_f(d['jerk_deg_s3'])} / {_f(d['energy_j'], 1)} | {'yes' if d['feasible'] else 'no'} |")
+    L.append("\nThe paper's fitness values are not comparable (its normalisation is not stated).\n")
+    L.append("## Verification\n")
+    L.append("Every candidate was re-checked by `service/verify.py` (scipy B-spline, `pinocchio.rnea`) at 1 ms "
+             f"against Table 1 and the torque limits: {s['verified']} pass. Collision (FCL, every 1 ms) and "
+             "clearance (every 10 ms) of the chosen candidates in the default cell:\n")
+    for name, rep in s["collision"].items():
+        L.append(f"- {name}: {rep['summary']}; minimum clearance {rep['min_clearance_m']:.3f} m")
+    L.append("\n## Files\n")
+    L.append("- `pareto.json`: the PlanResult (candidates with durations, objectives, per-joint peaks, clearance)")
+    L.append("- `pareto.png`: the front (three projections and 3-D), with the paper's A/B/C re-evaluated")
+    for name, f in s["figures"].items():
+        L.append(f"- `{f}`: joint position, velocity, acceleration and jerk of the {name} candidate (Figs. 8-10)")
+    return "\n".join(L) + "\n"

@@ -1,0 +1,56 @@
+"""Plan results in the wire form of DESIGN §5 (``PlanResult``), built from a timing result."""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from service.timing import Evaluation
+
+
+@dataclass(frozen=True)
+class Candidate:
+    index: int
+    durations_s: np.ndarray
+    time_s: float
+    jerk_deg_s3: float
+    energy_j: float
+    peaks: dict
+    min_clearance_m: float | None
+    pseudo_weights: np.ndarray | None = None
+
+    def to_dict(self) -> dict:
+        d = {"index": self.index, "durations_s": [float(v) for v in self.durations_s], "time_s": self.time_s,
+             "jerk_deg_s3": self.jerk_deg_s3, "energy_j": self.energy_j,
+             "peaks": {k: [float(x) for x in v] for k, v in self.peaks.items()},
+             "min_clearance_m": self.min_clearance_m}
+        if self.pseudo_weights is not None:
+            d["pseudo_weights"] = [float(x) for x in self.pseudo_weights]
+        return d
+
+
+def candidates_from(X: np.ndarray, ev: Evaluation, clearances=None, weights=None) -> list[Candidate]:
+    out = []
+    for i in range(len(X)):
+        peaks = {k: np.asarray(v[i]) for k, v in ev.peaks.items()}
+        out.append(Candidate(i, np.asarray(X[i]), float(ev.F[i, 0]), float(ev.F[i, 1]), float(ev.F[i, 2]), peaks,
+                             None if clearances is None else float(clearances[i]),
+                             None if weights is None else np.asarray(weights[i])))
+    return out
+
+
+@dataclass
+class PlanResult:
+    task_id: str
+    candidates: list
+    recommended: int
+    via_points: np.ndarray
+    timings_ms: dict = field(default_factory=dict)
+    extra: dict = field(default_factory=dict)
+
+    def to_dict(self) -> dict:
+        d = {"task_id": self.task_id, "candidates": [c.to_dict() for c in self.candidates],
+             "recommended": int(self.recommended), "via_points": np.asarray(self.via_points).tolist(),
+             "timings_ms": {k: float(v) for k, v in self.timings_ms.items()}}
+        d.update(self.extra)
+        return d

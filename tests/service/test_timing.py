@@ -1,0 +1,89 @@
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from service.energy import EnergyModel
+from service.timing import TimingProblem
+from service.trajectory import Trajectory
+from tests.conftest import PAPER, PAPER_VIA_POINTS
+
+ABC = np.array([PAPER["points"][k]["durations_s"] for k in "ABC"])
+
+
+def test_paper_execution_times_are_exact(paper_problem):
+    ev = paper_problem.evaluate(ABC)
+    assert ev.F[:, 0].tolist() == pytest.approx([14.86, 19.92, 34.79], abs=1e-12)
+
+
+def test_peaks_bound_the_dense_truth(paper_problem, rng):
+    """Exact jerk/acceleration peaks equal the dense maximum; velocity/position bounds are above it."""
+    H = rng.uniform(0.5, 4.0, (20, 12))
+    ev = paper_problem.evaluate(H)
+    for p in range(len(H)):
+        tr = Trajectory.through(PAPER_VIA_POINTS, H[p])
+        t = tr.times(1e-3)
+        for key, order in (("velocity_rad_s", 1), ("acceleration_rad_s2", 2), ("jerk_rad_s3", 3)):
+            dense = np.abs(tr.evaluate(t, order)).max(axis=0)
+            assert np.all(ev.peaks[key][p] >= dense - 1e-9)
+            tol = 1e-5  # the 1 ms samples miss the true peak by up to dt^2/8 max|f"|
+            assert np.all(ev.peaks[key][p] <= dense * (1 + tol) + 1e-9)
+        q = tr.evaluate(t)
+        assert np.all(ev.max_position[p] >= q.max(axis=0) - 1e-12)
+        assert np.all(ev.min_position[p] <= q.min(axis=0) + 1e-12)
+
+
+def test_jerk_objective_is_eq12(paper_problem):
+    """F2 = sum_j sqrt(1/T int jerk_j^2) in deg/s^3, against dense quadrature of the B-spline."""
+    ev = paper_problem.evaluate(ABC)
+    for p, h in enumerate(ABC):
+        tr = Trajectory.through(PAPER_VIA_POINTS, h)
+        t = np.linspace(0, tr.duration_s, 200001)
+        j = np.degrees(tr.evaluate(t, 3))
+        ref = np.sqrt(np.trapezoid(j ** 2, t, axis=0) / tr.duration_s).sum()
+        assert ev.F[p, 1] == pytest.approx(ref, rel=1e-6)
+
+
+def test_energy_is_eq13_from_pinocchio(cell, paper_problem):
+    """F3 = sum_j int |tau_j qd_j| dt with tau from pinocchio.rnea (payload model), 1 ms trapezoid."""
+    ev = paper_problem.evaluate(ABC, samples_per_segment=64)
+    data = cell.pin_model.createData()
+    for p, h in enumerate(ABC):
+        tr = Trajectory.through(PAPER_VIA_POINTS, h)
+        t = tr.times(1e-3)
+        q, qd, qdd = (tr.evaluate(t, k) for k in range(3))
+        tau = np.array([pin.rnea(cell.pin_model, data, a, b, c) for a, b, c in zip(q, qd, qdd)])
+        ref = np.trapezoid(np.abs(tau * qd).sum(axis=1), t)
+        assert ev.F[p, 2] == pytest.approx(ref, rel=2e-3)
+
+
+def test_motor_energy_model(cell):
+    """At rest holding a pose the motor model pays copper losses; the rigid model pays nothing."""
+    Q = np.array([cell.robot.home_q, cell.robot.home_q])
+    motor = EnergyModel.motor(cell.robot)
+    for model, expect_zero in ((EnergyModel.rigid(), True), (motor, False)):
+        prob = TimingProblem(Q, cell.limits_vendor, np.full(1, 0.1), np.full(1, 10.0), cell.rnea, model)
+        e = prob.evaluate(np.array([[2.0], [4.0]])).F[:, 2]
+        if expect_zero:
+            assert np.allclose(e, 0.0)
+        else:
+            assert e[1] == pytest.approx(2 * e[0], rel=1e-9) and e[0] > 0
+    tau = np.array([[10.0, 0, 0, 0, 0, 0]])
+    qd = np.array([[1.0, 0, 0, 0, 0, 0]])
+    expected = (10 + motor.coulomb_nm[0] + motor.viscous_nms[0]) * (1 + motor.copper_coeff[0] * 0) + \
+        motor.copper_coeff[0] * (10 + motor.coulomb_nm[0] + motor.viscous_nms[0]) ** 2
+    assert motor.power(tau, qd)[0] == pytest.approx(expected)
+
+
+def test_feasibility_and_binding(cell, paper_problem):
+    ev = paper_problem.evaluate(ABC)
+    assert ev.feasible.tolist() == [False, True, True]
+    kind, joint, ratio = ev.binding(0, cell.joint_names)
+    assert (kind, joint) == ("jerk", "joint1") and ratio > 1.2
+
+
+def test_bad_durations_give_infinite_objectives_not_nan(paper_problem):
+    H = np.vstack([np.full(12, 1.0), np.full(12, 1e-12), np.r_[np.full(11, 1.0), np.nan]])
+    ev = paper_problem.evaluate(H)
+    assert not np.isnan(ev.F).any() and not np.isnan(ev.G).any()
+    assert ev.feasible.tolist() == [False, False, False] or ev.feasible[0]
+    assert np.isinf(ev.F[2]).all()
