@@ -134,8 +134,9 @@ def cmd_paper(args) -> int:
     from service.optimize import OptimizerSettings
 
     ref = paper.reference()
-    settings = OptimizerSettings(population=args.population or ref["nsga2"]["population"],
-                                 generations=args.generations or ref["nsga2"]["generations"], seed=args.seed,
+    pick = lambda v, default: default if v is None else v  # noqa: E731
+    settings = OptimizerSettings(population=pick(args.population, ref["nsga2"]["population"]),
+                                 generations=pick(args.generations, ref["nsga2"]["generations"]), seed=args.seed,
                                  crossover=ref["nsga2"]["crossover"], mutation=ref["nsga2"]["mutation"],
                                  gwo_agents=ref["gwo"]["agents"], gwo_iterations=ref["gwo"]["iterations"])
     if settings.population < 4 or settings.generations < 1:

@@ -61,3 +61,20 @@ def test_cell_summary_and_urdf():
     assert summary["cell_id"] == "cell1" and "workpiece" in summary["collision_bodies"]
     urdf = run("urdf").stdout
     assert urdf.startswith("<?xml") and 'name="tcp"' in urdf
+
+
+def test_paper_reproduction_writes_its_files(tmp_path):
+    proc = run("paper", "--out", str(tmp_path), "--population", "16", "--generations", "12")
+    summary = json.loads(proc.stdout)
+    assert summary["verified"].split("/")[0] == summary["verified"].split("/")[1]
+    for name in summary["files"]:
+        assert (tmp_path / name).stat().st_size > 0
+    result = json.loads((tmp_path / "pareto.json").read_text())
+    assert result["task_id"] == "paper-table2" and len(result["via_points"]) == 13
+    c = result["candidates"][result["recommended"]]
+    assert set(c["peaks"]) == {"velocity_rad_s", "acceleration_rad_s2", "jerk_rad_s3", "torque_nm"}
+    assert len(c["durations_s"]) == 12 and c["min_clearance_m"] > 0
+    report = (tmp_path / "report.md").read_text()
+    assert "Table 5" in report and "Table 3" in report and "14.86" in report
+    assert "NSGA-II generation" in proc.stderr
+    assert run("paper", "--generations", "0", "--out", str(tmp_path), check_code=3).returncode == 3
