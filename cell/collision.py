@@ -42,6 +42,32 @@ def _capsule_pose(p0: np.ndarray, p1: np.ndarray) -> tuple[np.ndarray, float]:
     return tf.make(R, (p0 + p1) / 2.0), length
 
 
+def _body_extent(body: RobotBody, cell) -> float:
+    """Largest distance of a point of the body from its link frame origin."""
+    if body.link == "scanner":
+        half = np.asarray(cell.config.scanner.body_size) / 2.0
+        corners = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)]) * half
+        return float(np.linalg.norm(corners + body.X_LG[:3, 3], axis=1).max())
+    cap = next(c for c in cell.robot.capsules if c.link == body.link
+               and np.allclose((c.p0 + c.p1) / 2.0, body.X_LG[:3, 3]))
+    return float(max(np.linalg.norm(cap.p0), np.linalg.norm(cap.p1)) + cap.radius)
+
+
+def _axis_reach(model, bodies, cell) -> np.ndarray:
+    """R_j (6,) by the triangle inequality along the chain: for a joint displacement dq, no robot point
+    moves farther than sum_j R_j |dq_j|. Used to certify clearance between sampled configurations."""
+    n = model.njoints - 1
+    R = np.zeros(n)
+    for b in bodies:
+        frame = model.frames[b.frame_id]
+        k = frame.parentJoint                       # 1-based joint carrying the body
+        local = float(np.linalg.norm(frame.placement.translation)) + _body_extent(b, cell)
+        for j in range(1, k + 1):
+            chain = sum(float(np.linalg.norm(model.jointPlacements[i].translation)) for i in range(j + 1, k + 1))
+            R[j - 1] = max(R[j - 1], chain + local)
+    return R
+
+
 def _bvh(vertices: np.ndarray, triangles: np.ndarray) -> fcl.BVHModel:
     m = fcl.BVHModel()
     m.beginModel(len(vertices), len(triangles))
@@ -60,6 +86,7 @@ class SceneSpec:
     pairs_self: tuple[tuple[int, int], ...]   # (robot body index, robot body index)
     X_WB: np.ndarray
     pin_model: object
+    axis_reach: np.ndarray = None   # (6,) R_j: no robot-body point is farther than R_j from joint j's axis
 
     @staticmethod
     def from_cell(cell) -> "SceneSpec":
@@ -98,7 +125,8 @@ class SceneSpec:
         pairs_self = tuple((i, j) for i in range(len(bodies)) for j in range(i + 1, len(bodies))
                            if bodies[i].link != bodies[j].link
                            and frozenset((bodies[i].link, bodies[j].link)) not in ignored)
-        return SceneSpec(tuple(bodies), tuple(env), pairs_env, pairs_self, cfg.X_WB, model)
+        return SceneSpec(tuple(bodies), tuple(env), pairs_env, pairs_self, cfg.X_WB, model,
+                         tf.frozen(_axis_reach(model, bodies, cell)))
 
     def pair_names(self) -> list[tuple[str, str]]:
         return ([(self.robot[i].name, self.env[j].name) for i, j in self.pairs_env]
@@ -187,6 +215,18 @@ class CollisionWorkspace:
                 best_d, best = d, (self.spec.robot[i].name, self._name(kj))
         return Contact(max(float(best_d), 0.0), *best)
 
+    def has_clearance(self, q: np.ndarray, required_m: float) -> bool:
+        """True if every checked pair is at least ``required_m`` apart at q; stops at the first pair
+        that is closer, and skips a mesh when its bounding box is already far enough."""
+        self.set_configuration(q)
+        for a, b, i, kj in self._pairs():
+            bound = self.env_bound[kj[1]] if kj[0] == "env" else None
+            if bound is not None and fcl.distance(a, bound, self._dreq, fcl.DistanceResult()) >= required_m:
+                continue
+            if fcl.distance(a, b, self._dreq, fcl.DistanceResult()) < required_m:
+                return False
+        return True
+
     def in_collision_batch(self, Q: np.ndarray) -> np.ndarray:
         """(N,) bool for configurations Q (N, 6)."""
         return np.array([self.in_collision(q) for q in np.asarray(Q, dtype=float)], dtype=bool)
@@ -194,3 +234,57 @@ class CollisionWorkspace:
     def clearance_batch(self, Q: np.ndarray) -> np.ndarray:
         """(N,) minimum clearance in m for configurations Q (N, 6)."""
         return np.array([self.clearance(q).distance_m for q in np.asarray(Q, dtype=float)])
+
+    def motion_bound(self, dq: np.ndarray) -> np.ndarray:
+        """Upper bound (...) of how far any robot point moves for joint displacements dq (..., 6)."""
+        return np.abs(dq) @ self.spec.axis_reach
+
+    def certify_segment(self, qa: np.ndarray, qb: np.ndarray, required_m: float, tol_m: float = 1e-3,
+                        max_checks: int = 4000) -> tuple[bool, float, int]:
+        """Is the straight joint motion qa -> qb at least ``required_m`` from every obstacle, for all s?
+
+        Conservative advancement: with clearances d_a, d_b at the ends and L the motion bound of the
+        segment, every intermediate configuration has clearance >= (d_a + d_b - L) / 2; segments whose
+        bound is below ``required_m`` are split. Returns (certified, lower bound of the minimum
+        clearance, clearance queries used); the bound is within ``tol_m`` of the sampled minimum.
+        """
+        qa, qb = np.asarray(qa, float), np.asarray(qb, float)
+        da, db = self.clearance(qa).distance_m, self.clearance(qb).distance_m
+        checks = 2
+        stack = [(qa, qb, da, db)]
+        lower = np.inf
+        sampled_min = min(da, db)
+        while stack:
+            a, b, d0, d1 = stack.pop()
+            L = float(self.motion_bound(b - a))
+            lb = (d0 + d1 - L) / 2.0
+            if lb >= required_m and lb >= sampled_min - tol_m or L <= tol_m:
+                lower = min(lower, max(lb, min(d0, d1) - L) if L <= tol_m else lb)
+                continue
+            if min(d0, d1) < required_m or checks >= max_checks:
+                lower = min(lower, min(d0, d1, lb))
+                if min(d0, d1) < required_m:
+                    return False, float(min(lower, d0, d1)), checks
+                continue
+            m = (a + b) / 2.0
+            dm = self.clearance(m).distance_m
+            checks += 1
+            sampled_min = min(sampled_min, dm)
+            stack.append((a, m, d0, dm))
+            stack.append((m, b, dm, d1))
+        lower = min(lower, sampled_min)
+        return bool(lower >= required_m), float(lower), checks
+
+    def certify_samples(self, Q: np.ndarray, required_m: float, tol_m: float = 1e-3) -> tuple[bool, float, int, int]:
+        """Certify the polyline through configurations Q (N, 6) as :meth:`certify_segment` does; returns
+        (certified, lower bound of the minimum clearance, index of the worst segment, queries used)."""
+        worst, worst_i, total, ok = np.inf, 0, 0, True
+        for i in range(len(Q) - 1):
+            good, lb, n = self.certify_segment(Q[i], Q[i + 1], required_m, tol_m)
+            total += n
+            if lb < worst:
+                worst, worst_i = lb, i
+            if not good:
+                ok = False
+                break
+        return ok, float(worst), worst_i, total

@@ -10,6 +10,7 @@ from enum import Enum
 
 import numpy as np
 import pinocchio as pin
+from numba import njit, prange
 
 from cell import transforms as tf
 from cell.config import DHTable
@@ -222,3 +223,59 @@ def ik(model, X_W: np.ndarray, frame: str = "flange", q_near: np.ndarray | None 
         return IKResult(IKStatus.UNREACHABLE, np.zeros((0, 6)), (), "no branch reproduces the pose (numerical)")
     S = tf.frozen(S[keep])
     return IKResult(IKStatus.OK, S, tuple(branches[i] for i in keep))
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def _tcp_speed_kernel(rows, offset, sign, R_WB, X_6T, q, qd, out):  # pragma: no cover
+    """|linear velocity| of the tcp in world for configurations q (N, 6) moving at qd (N, 6)."""
+    N = q.shape[0]
+    ca = np.cos(rows[:, 0])
+    sa = np.sin(rows[:, 0])
+    for k in prange(N):
+        R = np.eye(3)
+        p = np.zeros(3)
+        org = np.empty((6, 3))
+        zax = np.empty((6, 3))
+        for i in range(6):
+            org[i, 0], org[i, 1], org[i, 2] = p[0], p[1], p[2]
+            zax[i, 0], zax[i, 1], zax[i, 2] = R[0, 2], R[1, 2], R[2, 2]
+            th = offset[i] + sign[i] * q[k, i]
+            ct, st = np.cos(th), np.sin(th)
+            a, d = rows[i, 1], rows[i, 2]
+            # p += R @ [a ct, a st, d];  R = R @ Rz(th) Rx(alpha)
+            for r in range(3):
+                p[r] += R[r, 0] * a * ct + R[r, 1] * a * st + R[r, 2] * d
+            for r in range(3):
+                x0 = R[r, 0] * ct + R[r, 1] * st
+                x1 = -R[r, 0] * st + R[r, 1] * ct
+                x2 = R[r, 2]
+                R[r, 0] = x0
+                R[r, 1] = x1 * ca[i] + x2 * sa[i]
+                R[r, 2] = -x1 * sa[i] + x2 * ca[i]
+        tx = p[0] + R[0, 0] * X_6T[0, 3] + R[0, 1] * X_6T[1, 3] + R[0, 2] * X_6T[2, 3]
+        ty = p[1] + R[1, 0] * X_6T[0, 3] + R[1, 1] * X_6T[1, 3] + R[1, 2] * X_6T[2, 3]
+        tz = p[2] + R[2, 0] * X_6T[0, 3] + R[2, 1] * X_6T[1, 3] + R[2, 2] * X_6T[2, 3]
+        v0 = 0.0
+        v1 = 0.0
+        v2 = 0.0
+        for i in range(6):
+            w = sign[i] * qd[k, i]
+            rx, ry, rz = tx - org[i, 0], ty - org[i, 1], tz - org[i, 2]
+            zx, zy, zz = zax[i, 0], zax[i, 1], zax[i, 2]
+            v0 += w * (zy * rz - zz * ry)
+            v1 += w * (zz * rx - zx * rz)
+            v2 += w * (zx * ry - zy * rx)
+        out[k] = np.sqrt(v0 * v0 + v1 * v1 + v2 * v2)  # rotation by R_WB keeps the norm
+
+
+def tcp_speed(model, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
+    """TCP linear speed (...) in m/s for configurations q (..., 6) and joint velocities qd (..., 6)."""
+    q = np.asarray(q, dtype=float)
+    shape = q.shape[:-1]
+    Q = np.ascontiguousarray(q.reshape(-1, 6))
+    Qd = np.ascontiguousarray(np.broadcast_to(qd, q.shape).reshape(-1, 6))
+    out = np.empty(len(Q))
+    t = model.robot.dh_ik
+    _tcp_speed_kernel(np.ascontiguousarray(t.rows), np.ascontiguousarray(t.offset), np.ascontiguousarray(t.sign),
+                      np.ascontiguousarray(model.X_WB[:3, :3]), np.ascontiguousarray(model.X_FT), Q, Qd, out)
+    return out.reshape(shape)

@@ -99,11 +99,14 @@ def time_optimal(problem: TimingProblem, max_iter: int = 80) -> Anchor:
     s = _feasible_scale(problem, h0)
     if not np.isfinite(s):
         ev = problem.evaluate(h0[None] * 1e3)
-        kind, joint, ratio = ev.binding(0, _joint_names(problem))
+        kind, joint, ratio = ev.binding(0, _joint_names(problem), problem.extra_kinds)
+        where = f" of {joint}" if joint else ""
         raise PlanError(ErrorCode.INFEASIBLE,
-                        f"no timing satisfies the limits even when very slow: {kind} of {joint} at "
+                        f"no timing satisfies the limits even when very slow: {kind}{where} at "
                         f"{ratio:.2f}x its limit; check the via-points against the joint ranges",
-                        {"limit": kind, "joint": joint, "ratio": ratio})
+                        {"limit": kind, "joint": joint, "ratio": ratio,
+                         "segments": np.flatnonzero(ev.G_extra_segments[0].max(axis=1) > 0).tolist()
+                         if ev.G_extra_segments.shape[2] else []})
     x0 = s * h0 * 1.02
     n = len(x0)
     eps = 1e-6
@@ -113,7 +116,8 @@ def time_optimal(problem: TimingProblem, max_iter: int = 80) -> Anchor:
         key = x.tobytes()
         if key not in cache:
             X = np.vstack([x, x + eps * np.eye(n) * np.maximum(x, 1e-3)[:, None]])
-            g = problem.evaluate(X).G_segments.reshape(n + 1, -1)
+            ev = problem.evaluate(X)
+            g = np.concatenate([ev.G_segments.reshape(n + 1, -1), ev.G_extra_segments.reshape(n + 1, -1)], axis=1)
             g = np.nan_to_num(g, nan=1e3, posinf=1e3)
             cache.clear()
             cache[key] = (g[0], (g[1:] - g[0]) / (eps * np.maximum(x, 1e-3)[:, None]))
@@ -222,7 +226,7 @@ def nsga2(problem: TimingProblem, settings: OptimizerSettings, progress: Progres
     timings["nsga2"] = (time.perf_counter() - t1) * 1e3
     if res.X is None:
         ev = fastest.evaluation
-        kind, joint, ratio = ev.binding(0, _joint_names(problem))
+        kind, joint, ratio = ev.binding(0, _joint_names(problem), problem.extra_kinds)
         raise PlanError(ErrorCode.INFEASIBLE, f"NSGA-II found no feasible timing; binding: {kind} of {joint}",
                         {"limit": kind, "joint": joint, "ratio": ratio})
     X = np.atleast_2d(res.X)

@@ -22,6 +22,7 @@ import numpy as np
 from numba import njit, prange
 
 from cell.dynamics import rnea_point
+from cell.kinematics import tcp_speed
 from cell.limits import JointLimits
 from service import spline
 from service.energy import EnergyModel
@@ -44,14 +45,32 @@ class TimingProblem:
     kinematic_margin: float = 1e-3     # planned peaks stay below (1 - margin) x limit, so the verifier's
                                        # inter-sample bound at 1 ms never flips a tight constraint
     name: str = "timing"
+    # collision tube: per segment the spline may deviate from the certified-free chord by at most
+    # tube_m[i] (m, at any robot point); deviation is bounded by sum_j axis_reach_j |q_j - chord_j|
+    tube_m: np.ndarray | None = None
+    axis_reach: np.ndarray | None = None
+    # scan speed: on segments flagged in scan_segments the tcp speed stays below max_tcp_speed_m_s
+    scan_segments: np.ndarray | None = None
+    max_tcp_speed_m_s: float | None = None
+    speed_margin: float = 0.03
+    cell: object = None                # for the tcp kinematics of the scan-speed constraint
 
     @property
     def n_segments(self) -> int:
         return self.via_points.shape[0] - 1
 
     @property
+    def extra_kinds(self) -> tuple[str, ...]:
+        kinds = ()
+        if self.tube_m is not None:
+            kinds += ("clearance",)
+        if self.scan_segments is not None and self.scan_segments.any():
+            kinds += ("scan_speed",)
+        return kinds
+
+    @property
     def n_constraints(self) -> int:
-        return len(KINDS) * self.via_points.shape[1]
+        return len(KINDS) * self.via_points.shape[1] + len(self.extra_kinds)
 
     def evaluate(self, durations: np.ndarray, samples_per_segment: int | None = None) -> "Evaluation":
         return evaluate(self, np.atleast_2d(np.asarray(durations, dtype=float)),
@@ -69,15 +88,20 @@ class Evaluation:
     min_position: np.ndarray | None = None
     max_position: np.ndarray | None = None
     G_segments: np.ndarray | None = None   # (P, n, 5, J): the same constraints per segment
+    G_extra_segments: np.ndarray | None = None  # (P, n, k): clearance tube, scan speed per segment
+    deviation_m: np.ndarray | None = None  # (P, n) bound of any robot point's distance from the chord
+    tcp_speed_m_s: np.ndarray | None = None  # (P,) peak sampled tcp speed on scan segments
 
     @property
     def feasible(self) -> np.ndarray:
         return np.all(self.G <= 0.0, axis=1)
 
-    def binding(self, p: int, joint_names) -> tuple[str, str, float]:
+    def binding(self, p: int, joint_names, extra_kinds=("clearance", "scan_speed")) -> tuple[str, str | None, float]:
         """(kind, joint, ratio) of the most violated (or tightest) constraint of individual p."""
         J = len(joint_names)
         k = int(np.argmax(self.G[p]))
+        if k >= len(KINDS) * J:
+            return extra_kinds[k - len(KINDS) * J], None, float(self.G[p, k] + 1.0)
         return KINDS[k // J], joint_names[k % J], float(self.G[p, k] + 1.0)
 
 
@@ -281,10 +305,26 @@ def evaluate(problem: TimingProblem, H: np.ndarray, S: int) -> Evaluation:
         tau_seg * (1.0 + problem.torque_margin) / lim.torque_nm - 1.0,
     ], axis=2)                                               # (P, n, 5, J)
     G = G_seg.max(axis=1).reshape(P, -1)
+    extra, dev_cart, v_peak = [], None, None
+    if problem.tube_m is not None:
+        lerp = Q[None, :-1, None, :] + u[None, None, :, None] * np.diff(Q, axis=0)[None, :, None, :]
+        dev = np.abs(q - lerp).max(axis=2) + d2 * acc_peak_seg           # (P, n, J), all t
+        dev_cart = dev @ problem.axis_reach                               # (P, n)
+        extra.append(dev_cart / np.maximum(problem.tube_m, 1e-6)[None, :] - 1.0)
+    if "scan_speed" in problem.extra_kinds:
+        m = problem.scan_segments
+        v = tcp_speed(problem.cell, q[:, m], qd[:, m]).max(axis=2)      # (P, n_scan)
+        g = np.full((P, n), -1.0)
+        g[:, m] = v * (1.0 + problem.speed_margin) / problem.max_tcp_speed_m_s - 1.0
+        extra.append(g)
+        v_peak = v.max(axis=1)
+    G_extra = np.stack(extra, axis=2) if extra else np.zeros((P, n, 0))
+    G = np.concatenate([G, G_extra.max(axis=1)], axis=1)
     F = np.stack([T, jerk_obj, energy], axis=1)
     bad = ~np.all(np.isfinite(F), axis=1) | ~np.all(np.isfinite(G), axis=1)
     if bad.any():
         F = np.where(bad[:, None], np.inf, F)
         G = np.where(bad[:, None], np.inf, G)
         G_seg = np.where(bad[:, None, None, None], np.inf, G_seg)
-    return Evaluation(F, G, peaks, q_min, q_max, G_seg)
+        G_extra = np.where(bad[:, None, None], np.inf, G_extra)
+    return Evaluation(F, G, peaks, q_min, q_max, G_seg, G_extra, dev_cart, v_peak)

@@ -20,7 +20,10 @@ workpiece:
     position: [0.5, 0.3, 0.0]
     quaternion: [0.0, 0.0, 0.0, 1.0]
 
-fixtures: []                     # extra static boxes: {name, center: [x,y,z], size: [x,y,z]}
+# Extra static boxes {name, center: [x, y, z], size: [x, y, z]} in world. The clamp bridge holds the
+# panel down across its middle and stands taller than the scanner's working height over the panel.
+fixtures:
+  - { name: clamp_bridge, center: [0.5, 0.3, 0.17], size: [0.04, 0.40, 0.34] }
 
 scanner:
   mass_kg: 1.0

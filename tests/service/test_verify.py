@@ -72,7 +72,7 @@ def test_collision_is_caught(cell):
     tr = Trajectory.through(np.stack([up, down]), np.array([6.0]))
     rep = verify(tr, cell.limits_vendor, cell, check_collision=True)
     v = next(v for v in rep.violations if v.kind == "collision")
-    assert v.bodies[1] in ("table", "workpiece") and 0 < v.t_s < 6.0
+    assert v.bodies[1] in ("table", "workpiece", "fixture:clamp_bridge") and 0 < v.t_s < 6.0
     assert "collision of" in v.describe()
     assert rep.min_clearance_m == 0.0
 

@@ -1,0 +1,167 @@
+"""Collision-free joint-space connections: straight when certified free, else OMPL's RRT*.
+
+Validity of a state is FCL clearance >= ``clearance_m`` (the cell margin plus a planning slack);
+OMPL validates motions at ``resolution_rad`` and simplifies the path (PathSimplifier.simplifyMax).
+Every resulting segment is then certified for all s by conservative advancement
+(:meth:`cell.collision.CollisionWorkspace.certify_segment`), and the path is densified so that no
+via-point step exceeds ``max_step_rad``; each segment carries its certified clearance, which bounds
+how far the spline may stray from it.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from service.errors import ErrorCode, PlanError
+
+
+@dataclass(frozen=True)
+class PlannerSettings:
+    time_budget_s: float = 1.2
+    range_rad: float = 0.3
+    resolution_rad: float = 0.03
+    clearance_m: float = 0.02
+    max_step_rad: float = 0.3
+    box_pads_rad: tuple = (0.4, 0.9, 1.6)
+    seed: int = 1
+
+    @staticmethod
+    def from_cell(cell) -> "PlannerSettings":
+        d = cell.config.raw.get("planning", {})
+        margin = cell.config.collision_margin_m
+        return PlannerSettings(
+            time_budget_s=float(d.get("rrt_time_budget_s", 1.0)), range_rad=float(d.get("rrt_range_rad", 0.5)),
+            resolution_rad=float(d.get("motion_resolution_rad", 0.02)),
+            clearance_m=margin + float(d.get("planning_slack_m", 0.01)),
+            max_step_rad=float(d.get("max_via_step_rad", 0.3)),
+            box_pads_rad=tuple(float(v) for v in d.get("rrt_box_pads_rad", (0.4, 0.9, 1.6))))
+
+
+@dataclass(frozen=True)
+class Connection:
+    """Via-points (k, 6) from start to goal inclusive; per segment certified clearance (k-1,)."""
+
+    Q: np.ndarray
+    clearance_m: np.ndarray
+    method: str                 # straight | rrtstar
+    planning_ms: float
+    states_checked: int
+
+
+def densify(Q: np.ndarray, max_step: float) -> np.ndarray:
+    out = [Q[0]]
+    for a, b in zip(Q[:-1], Q[1:]):
+        k = max(1, int(np.ceil(np.abs(b - a).max() / max_step)))
+        for i in range(1, k + 1):
+            out.append(a + (b - a) * i / k)
+    return np.array(out)
+
+
+def certify_path(ws, Q: np.ndarray, required_m: float) -> tuple[bool, np.ndarray, int]:
+    """Certified clearance lower bound of every segment of the polyline Q (k, 6)."""
+    lbs, total, ok = [], 0, True
+    for a, b in zip(Q[:-1], Q[1:]):
+        good, lb, n = ws.collision.certify_segment(a, b, required_m)
+        lbs.append(max(lb, 0.0))
+        total += n
+        ok &= good
+    return ok, np.array(lbs), total
+
+
+_SEEDED = False
+
+
+def _seed_ompl(seed: int) -> None:
+    global _SEEDED
+    if not _SEEDED:
+        from ompl import util as ou
+
+        ou.RNG.setSeed(int(seed) & 0x7FFFFFFF or 1)
+        ou.setLogLevel(ou.LOG_WARN)
+        _SEEDED = True
+
+
+def rrt_star(cell, ws, qa: np.ndarray, qb: np.ndarray, settings: PlannerSettings, ranges: np.ndarray,
+             label: str) -> tuple[np.ndarray, int]:
+    """OMPL RRT* in joint space; returns the simplified path (k, 6) and the number of validity checks.
+
+    The sampling box grows over attempts (``settings.box_pads_rad`` around the two configurations),
+    each with an equal share of the time budget: a tight box finds the usual detour quickly, a wide
+    one the rare long way round.
+    """
+    from ompl import base as ob
+    from ompl import geometric as og
+
+    _seed_ompl(settings.seed)
+    n = len(qa)
+    counter = [0]
+    q = np.empty(n)
+    required = settings.clearance_m
+
+    def valid(state) -> bool:
+        counter[0] += 1
+        for j in range(n):
+            q[j] = state[j]
+        return ws.collision.has_clearance(q, required)
+
+    share = settings.time_budget_s / len(settings.box_pads_rad)
+    for pad in settings.box_pads_rad:
+        lo = np.maximum(np.minimum(qa, qb) - pad, ranges[:, 0])
+        hi = np.minimum(np.maximum(qa, qb) + pad, ranges[:, 1])
+        space = ob.RealVectorStateSpace(n)
+        bounds = ob.RealVectorBounds(n)
+        for j in range(n):
+            bounds.setLow(j, float(lo[j]))
+            bounds.setHigh(j, float(hi[j]))
+        space.setBounds(bounds)
+        si = ob.SpaceInformation(space)
+        si.setStateValidityChecker(valid)
+        si.setStateValidityCheckingResolution(settings.resolution_rad / space.getMaximumExtent())
+        si.setup()
+        start, goal = space.allocState(), space.allocState()
+        for j in range(n):
+            start[j], goal[j] = float(qa[j]), float(qb[j])
+        pdef = ob.ProblemDefinition(si)
+        pdef.setStartAndGoalStates(start, goal)
+        pdef.setOptimizationObjective(ob.PathLengthOptimizationObjective(si))
+        planner = og.RRTstar(si)
+        planner.setRange(min(settings.range_rad, pad / 2.0))
+        planner.setGoalBias(0.3)
+        planner.setProblemDefinition(pdef)
+        planner.setup()
+        planner.solve(share)
+        if pdef.hasExactSolution():
+            path = pdef.getSolutionPath()
+            og.PathSimplifier(si).simplifyMax(path)
+            out = np.array([[path.getState(i)[j] for j in range(n)] for i in range(path.getStateCount())])
+            return out, counter[0]
+    raise PlanError(ErrorCode.NO_PATH, f"RRT* found no collision-free path for {label} within "
+                    f"{settings.time_budget_s:g} s (clearance {required:.3f} m)",
+                    {"transition": label, "budget_s": settings.time_budget_s, "states_checked": counter[0]})
+
+
+def connect(cell, ws, qa: np.ndarray, qb: np.ndarray, settings: PlannerSettings, ranges: np.ndarray,
+            label: str) -> Connection:
+    """Connect two configurations collision-free; straight joint motion when it is certified free."""
+    t0 = time.perf_counter()
+    qa, qb = np.asarray(qa, float), np.asarray(qb, float)
+    margin = cell.config.collision_margin_m
+    for q, where in ((qa, "start"), (qb, "goal")):
+        contact = ws.collision.first_contact(q)
+        if contact is not None:
+            raise PlanError(ErrorCode.IN_COLLISION, f"the {where} of {label} is in collision: {contact.body_a} "
+                            f"touches {contact.body_b}", {"transition": label, "bodies": [contact.body_a, contact.body_b]})
+    ok, lb, checks = certify_path(ws, np.stack([qa, qb]), settings.clearance_m)
+    if ok:
+        Q = densify(np.stack([qa, qb]), settings.max_step_rad)
+        ok2, lbs, n2 = certify_path(ws, Q, margin)
+        return Connection(Q, lbs, "straight", (time.perf_counter() - t0) * 1e3, checks + n2)
+    path, n_rrt = rrt_star(cell, ws, qa, qb, settings, ranges, label)
+    Q = densify(path, settings.max_step_rad)
+    ok, lbs, n2 = certify_path(ws, Q, margin)
+    if not ok:
+        raise PlanError(ErrorCode.NO_PATH, f"the RRT* path for {label} could not be certified collision-free "
+                        f"with {margin} m clearance", {"transition": label, "min_clearance_m": float(lbs.min())})
+    return Connection(Q, lbs, "rrtstar", (time.perf_counter() - t0) * 1e3, checks + n_rrt + n2)
