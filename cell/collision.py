@@ -53,19 +53,33 @@ def _body_extent(body: RobotBody, cell) -> float:
     return float(max(np.linalg.norm(cap.p0), np.linalg.norm(cap.p1)) + cap.radius)
 
 
-def _axis_reach(model, bodies, cell) -> np.ndarray:
-    """R_j (6,) by the triangle inequality along the chain: for a joint displacement dq, no robot point
-    moves farther than sum_j R_j |dq_j|. Used to certify clearance between sampled configurations."""
+def _body_reach(model, body: RobotBody, cell) -> tuple[int, np.ndarray]:
+    """(k, r): the body rides on joint k (1-based, 0 for the base) and r[j] (6,) bounds its points'
+    distance from joint j+1's axis, by the triangle inequality along the chain."""
     n = model.njoints - 1
-    R = np.zeros(n)
-    for b in bodies:
-        frame = model.frames[b.frame_id]
-        k = frame.parentJoint                       # 1-based joint carrying the body
-        local = float(np.linalg.norm(frame.placement.translation)) + _body_extent(b, cell)
-        for j in range(1, k + 1):
-            chain = sum(float(np.linalg.norm(model.jointPlacements[i].translation)) for i in range(j + 1, k + 1))
-            R[j - 1] = max(R[j - 1], chain + local)
-    return R
+    frame = model.frames[body.frame_id]
+    k = int(frame.parentJoint)
+    local = float(np.linalg.norm(frame.placement.translation)) + _body_extent(body, cell)
+    r = np.zeros(n)
+    for j in range(1, k + 1):
+        chain = sum(float(np.linalg.norm(model.jointPlacements[i].translation)) for i in range(j + 1, k + 1))
+        r[j - 1] = chain + local
+    return k, r
+
+
+def _pair_weights(model, bodies, cell, pairs_env, pairs_self) -> np.ndarray:
+    """W (pairs, 6): for a joint displacement dq, the distance of a checked pair changes by at most
+    W @ |dq|. A body against the environment moves with every joint up to its own; two robot bodies
+    move relative to each other only through the joints between them."""
+    reach = [_body_reach(model, b, cell) for b in bodies]
+    rows = [reach[i][1] for i, _ in pairs_env]
+    for i, j in pairs_self:
+        (ki, ri), (kj, rj) = reach[i], reach[j]
+        lo, hi, r = (ki, kj, rj) if ki <= kj else (kj, ki, ri)
+        w = np.zeros_like(r)
+        w[lo:hi] = r[lo:hi]
+        rows.append(w)
+    return np.array(rows)
 
 
 def _bvh(vertices: np.ndarray, triangles: np.ndarray) -> fcl.BVHModel:
@@ -87,6 +101,7 @@ class SceneSpec:
     X_WB: np.ndarray
     pin_model: object
     axis_reach: np.ndarray = None   # (6,) R_j: no robot-body point is farther than R_j from joint j's axis
+    pair_weights: np.ndarray = None  # (pairs, 6): a pair's distance changes by at most W @ |dq|
 
     @staticmethod
     def from_cell(cell) -> "SceneSpec":
@@ -125,8 +140,9 @@ class SceneSpec:
         pairs_self = tuple((i, j) for i in range(len(bodies)) for j in range(i + 1, len(bodies))
                            if bodies[i].link != bodies[j].link
                            and frozenset((bodies[i].link, bodies[j].link)) not in ignored)
+        W = _pair_weights(model, bodies, cell, pairs_env, pairs_self)
         return SceneSpec(tuple(bodies), tuple(env), pairs_env, pairs_self, cfg.X_WB, model,
-                         tf.frozen(_axis_reach(model, bodies, cell)))
+                         tf.frozen(W.max(axis=0)), tf.frozen(W))
 
     def pair_names(self) -> list[tuple[str, str]]:
         return ([(self.robot[i].name, self.env[j].name) for i, j in self.pairs_env]
@@ -239,52 +255,52 @@ class CollisionWorkspace:
         """Upper bound (...) of how far any robot point moves for joint displacements dq (..., 6)."""
         return np.abs(dq) @ self.spec.axis_reach
 
-    def certify_segment(self, qa: np.ndarray, qb: np.ndarray, required_m: float, tol_m: float = 1e-3,
-                        max_checks: int = 4000) -> tuple[bool, float, int]:
+    def pair_distances(self, q: np.ndarray, cap_m: float = 0.3) -> np.ndarray:
+        """(pairs,) lower bounds of every checked pair's distance at q (0 when touching), exact below
+        ``cap_m``; a mesh pair whose bounding box is already ``cap_m`` away reports the box distance."""
+        self.set_configuration(q)
+        out = np.empty(len(self.spec.pairs_env) + len(self.spec.pairs_self))
+        for k, (a, b, i, kj) in enumerate(self._pairs()):
+            bound = self.env_bound[kj[1]] if kj[0] == "env" else None
+            if bound is not None:
+                d = fcl.distance(a, bound, self._dreq, fcl.DistanceResult())
+                if d >= cap_m:
+                    out[k] = d
+                    continue
+            out[k] = fcl.distance(a, b, self._dreq, fcl.DistanceResult())
+        return np.maximum(out, 0.0)
+
+    def certify_segment(self, qa: np.ndarray, qb: np.ndarray, required_m: float, tol_m: float = 3e-3,
+                        near_m: float = 0.08, max_checks: int = 2000) -> tuple[bool, np.ndarray, int]:
         """Is the straight joint motion qa -> qb at least ``required_m`` from every obstacle, for all s?
 
-        Conservative advancement: with clearances d_a, d_b at the ends and L the motion bound of the
-        segment, every intermediate configuration has clearance >= (d_a + d_b - L) / 2; segments whose
-        bound is below ``required_m`` are split. Returns (certified, lower bound of the minimum
-        clearance, clearance queries used); the bound is within ``tol_m`` of the sampled minimum.
+        Conservative advancement per pair: with distances d_a, d_b at the ends and the pair's motion
+        bound L = W @ |qb - qa|, every intermediate configuration has the pair at least
+        (d_a + d_b - L) / 2 apart; sub-segments whose bound is below ``required_m`` are bisected.
+        Returns (certified, per-pair lower bounds (pairs,) over the whole segment, queries used).
         """
         qa, qb = np.asarray(qa, float), np.asarray(qb, float)
-        da, db = self.clearance(qa).distance_m, self.clearance(qb).distance_m
+        W = self.spec.pair_weights
+        da, db = self.pair_distances(qa), self.pair_distances(qb)
         checks = 2
+        lower = np.full(len(da), np.inf)
         stack = [(qa, qb, da, db)]
-        lower = np.inf
-        sampled_min = min(da, db)
         while stack:
             a, b, d0, d1 = stack.pop()
-            L = float(self.motion_bound(b - a))
+            L = W @ np.abs(b - a)
             lb = (d0 + d1 - L) / 2.0
-            if lb >= required_m and lb >= sampled_min - tol_m or L <= tol_m:
-                lower = min(lower, max(lb, min(d0, d1) - L) if L <= tol_m else lb)
-                continue
-            if min(d0, d1) < required_m or checks >= max_checks:
-                lower = min(lower, min(d0, d1, lb))
-                if min(d0, d1) < required_m:
-                    return False, float(min(lower, d0, d1)), checks
+            sampled = np.minimum(d0, d1)
+            if min(d0.min(), d1.min()) < required_m:
+                lower = np.minimum(lower, np.minimum(lb, sampled))
+                return False, np.maximum(lower, 0.0), checks
+            near = sampled < near_m
+            if (lb.min() >= required_m and np.all(lb[near] >= sampled[near] - tol_m)) or L.max() <= tol_m \
+                    or checks >= max_checks:
+                lower = np.minimum(lower, lb)
                 continue
             m = (a + b) / 2.0
-            dm = self.clearance(m).distance_m
+            dm = self.pair_distances(m)
             checks += 1
-            sampled_min = min(sampled_min, dm)
             stack.append((a, m, d0, dm))
             stack.append((m, b, dm, d1))
-        lower = min(lower, sampled_min)
-        return bool(lower >= required_m), float(lower), checks
-
-    def certify_samples(self, Q: np.ndarray, required_m: float, tol_m: float = 1e-3) -> tuple[bool, float, int, int]:
-        """Certify the polyline through configurations Q (N, 6) as :meth:`certify_segment` does; returns
-        (certified, lower bound of the minimum clearance, index of the worst segment, queries used)."""
-        worst, worst_i, total, ok = np.inf, 0, 0, True
-        for i in range(len(Q) - 1):
-            good, lb, n = self.certify_segment(Q[i], Q[i + 1], required_m, tol_m)
-            total += n
-            if lb < worst:
-                worst, worst_i = lb, i
-            if not good:
-                ok = False
-                break
-        return ok, float(worst), worst_i, total
+        return bool(lower.min() >= required_m), np.maximum(lower, 0.0), checks

@@ -198,7 +198,8 @@ def seeded_population(fastest: np.ndarray, slowest: np.ndarray, size: int, rng: 
     return np.vstack([blends, rand])[:size]
 
 
-def nsga2(problem: TimingProblem, settings: OptimizerSettings, progress: ProgressFn | None = None) -> TimingResult:
+def nsga2(problem: TimingProblem, settings: OptimizerSettings, progress: ProgressFn | None = None,
+          fastest: Anchor | None = None) -> TimingResult:
     """NSGA-II (pymoo's own, with its constraint handling) seeded with the time-optimal and slowest anchors."""
     from pymoo.algorithms.moo.nsga2 import NSGA2
     from pymoo.core.duplicate import HashDuplicateElimination
@@ -208,7 +209,7 @@ def nsga2(problem: TimingProblem, settings: OptimizerSettings, progress: Progres
 
     timings = {}
     t0 = time.perf_counter()
-    fastest = time_optimal(problem)
+    fastest = fastest or time_optimal(problem)
     xl, xu = bounds(problem, fastest)
     slowest = Anchor(xu.copy(), problem.evaluate(xu[None]))
     timings["anchors"] = (time.perf_counter() - t0) * 1e3

@@ -41,13 +41,18 @@ class PlannerSettings:
 
 @dataclass(frozen=True)
 class Connection:
-    """Via-points (k, 6) from start to goal inclusive; per segment certified clearance (k-1,)."""
+    """Via-points (k, 6) from start to goal inclusive; per segment and checked pair the certified
+    clearance (k-1, pairs); ``clearance_m`` (k-1,) is its minimum over pairs."""
 
     Q: np.ndarray
-    clearance_m: np.ndarray
+    pair_clearance_m: np.ndarray
     method: str                 # straight | rrtstar
     planning_ms: float
     states_checked: int
+
+    @property
+    def clearance_m(self) -> np.ndarray:
+        return self.pair_clearance_m.min(axis=1)
 
 
 def densify(Q: np.ndarray, max_step: float) -> np.ndarray:
@@ -60,13 +65,15 @@ def densify(Q: np.ndarray, max_step: float) -> np.ndarray:
 
 
 def certify_path(ws, Q: np.ndarray, required_m: float) -> tuple[bool, np.ndarray, int]:
-    """Certified clearance lower bound of every segment of the polyline Q (k, 6)."""
+    """Per segment and pair the certified clearance (k-1, pairs) of the polyline Q (k, 6)."""
     lbs, total, ok = [], 0, True
     for a, b in zip(Q[:-1], Q[1:]):
         good, lb, n = ws.collision.certify_segment(a, b, required_m)
-        lbs.append(max(lb, 0.0))
+        lbs.append(lb)
         total += n
         ok &= good
+        if not good:
+            break
     return ok, np.array(lbs), total
 
 
@@ -98,7 +105,9 @@ def rrt_star(cell, ws, qa: np.ndarray, qb: np.ndarray, settings: PlannerSettings
     n = len(qa)
     counter = [0]
     q = np.empty(n)
-    required = settings.clearance_m
+    # the ends may sit closer than the planning clearance (scan poses near a fixture): relax to them
+    ends = min(ws.collision.clearance(qa).distance_m, ws.collision.clearance(qb).distance_m)
+    required = max(min(settings.clearance_m, ends - 1e-4), cell.config.collision_margin_m)
 
     def valid(state) -> bool:
         counter[0] += 1
@@ -153,7 +162,7 @@ def connect(cell, ws, qa: np.ndarray, qb: np.ndarray, settings: PlannerSettings,
         if contact is not None:
             raise PlanError(ErrorCode.IN_COLLISION, f"the {where} of {label} is in collision: {contact.body_a} "
                             f"touches {contact.body_b}", {"transition": label, "bodies": [contact.body_a, contact.body_b]})
-    ok, lb, checks = certify_path(ws, np.stack([qa, qb]), settings.clearance_m)
+    ok, _, checks = certify_path(ws, np.stack([qa, qb]), settings.clearance_m)
     if ok:
         Q = densify(np.stack([qa, qb]), settings.max_step_rad)
         ok2, lbs, n2 = certify_path(ws, Q, margin)

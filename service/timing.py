@@ -45,10 +45,12 @@ class TimingProblem:
     kinematic_margin: float = 1e-3     # planned peaks stay below (1 - margin) x limit, so the verifier's
                                        # inter-sample bound at 1 ms never flips a tight constraint
     name: str = "timing"
-    # collision tube: per segment the spline may deviate from the certified-free chord by at most
-    # tube_m[i] (m, at any robot point); deviation is bounded by sum_j axis_reach_j |q_j - chord_j|
-    tube_m: np.ndarray | None = None
-    axis_reach: np.ndarray | None = None
+    # collision tube: per segment i and checked pair k the chord is certified pair_clearance_m[i, k]
+    # clear; the spline's deviation dq from the chord changes that pair's distance by at most
+    # pair_weights[k] @ |dq|, and the result must stay >= clearance_margin_m
+    pair_clearance_m: np.ndarray | None = None
+    pair_weights: np.ndarray | None = None
+    clearance_margin_m: float = 0.0
     # scan speed: on segments flagged in scan_segments the tcp speed stays below max_tcp_speed_m_s
     scan_segments: np.ndarray | None = None
     max_tcp_speed_m_s: float | None = None
@@ -62,7 +64,7 @@ class TimingProblem:
     @property
     def extra_kinds(self) -> tuple[str, ...]:
         kinds = ()
-        if self.tube_m is not None:
+        if self.pair_clearance_m is not None:
             kinds += ("clearance",)
         if self.scan_segments is not None and self.scan_segments.any():
             kinds += ("scan_speed",)
@@ -89,7 +91,7 @@ class Evaluation:
     max_position: np.ndarray | None = None
     G_segments: np.ndarray | None = None   # (P, n, 5, J): the same constraints per segment
     G_extra_segments: np.ndarray | None = None  # (P, n, k): clearance tube, scan speed per segment
-    deviation_m: np.ndarray | None = None  # (P, n) bound of any robot point's distance from the chord
+    clearance_bound_m: np.ndarray | None = None  # (P, n) certified lower bound of the clearance per segment
     tcp_speed_m_s: np.ndarray | None = None  # (P,) peak sampled tcp speed on scan segments
 
     @property
@@ -306,11 +308,12 @@ def evaluate(problem: TimingProblem, H: np.ndarray, S: int) -> Evaluation:
     ], axis=2)                                               # (P, n, 5, J)
     G = G_seg.max(axis=1).reshape(P, -1)
     extra, dev_cart, v_peak = [], None, None
-    if problem.tube_m is not None:
+    if problem.pair_clearance_m is not None:
         lerp = Q[None, :-1, None, :] + u[None, None, :, None] * np.diff(Q, axis=0)[None, :, None, :]
         dev = np.abs(q - lerp).max(axis=2) + d2 * acc_peak_seg           # (P, n, J), all t
-        dev_cart = dev @ problem.axis_reach                               # (P, n)
-        extra.append(dev_cart / np.maximum(problem.tube_m, 1e-6)[None, :] - 1.0)
+        bound = problem.pair_clearance_m[None] - dev @ problem.pair_weights.T  # (P, n, pairs)
+        dev_cart = bound.min(axis=2)                                      # (P, n)
+        extra.append((problem.clearance_margin_m - dev_cart) / 0.01)
     if "scan_speed" in problem.extra_kinds:
         m = problem.scan_segments
         v = tcp_speed(problem.cell, q[:, m], qd[:, m]).max(axis=2)      # (P, n_scan)

@@ -21,7 +21,8 @@ from service.trajectory import Trajectory
 
 @dataclass(frozen=True)
 class Violation:
-    kind: str          # position | velocity | acceleration | jerk | torque | rest | start | collision | clearance | shape
+    kind: str          # position | velocity | acceleration | jerk | torque | rest | start | end | collision
+                       # | clearance | scan_speed | shape
     joint: str | None
     t_s: float
     value: float
@@ -70,10 +71,47 @@ def _first_exceed(values: np.ndarray, bound: np.ndarray, t: np.ndarray, kind: st
     return out
 
 
+def certify_clearance(traj: Trajectory, ws, required_m: float, period_s: float = 0.05,
+                      tol_m: float = 2e-3) -> tuple[bool, float, float]:
+    """Clearance of the trajectory for all t by conservative advancement per checked pair: between
+    samples t_k, t_k+1 a pair's distance changes by at most L = W @ (max|qd| (t_k+1 - t_k)), so it is
+    at least (d_k + d_k+1 - L) / 2 there; intervals whose bound is below ``required_m`` are bisected.
+    Returns (certified, certified lower bound, time of the lowest bound)."""
+    t = traj.times(period_s)
+    qd_max = np.abs(traj.evaluate(traj.times(min(period_s, 1e-3)), 1)).max(axis=0) * 1.001
+    W = ws.collision.spec.pair_weights
+    rate = W @ qd_max                                   # (pairs,) m/s
+    d = [ws.collision.pair_distances(q) for q in traj.evaluate(t)]
+    stack = [(t[i], t[i + 1], d[i], d[i + 1]) for i in range(len(t) - 1)]
+    lower, t_low = np.inf, 0.0
+    while stack:
+        a, b, da, db = stack.pop()
+        lb = (da + db - rate * (b - a)) / 2.0
+        worst_sample = min(da.min(), db.min())
+        if worst_sample < required_m:
+            return False, max(float(worst_sample), 0.0), float(a if da.min() < db.min() else b)
+        if (lb.min() >= required_m and lb.min() >= min(da.min(), db.min()) - tol_m) or (b - a) < 1e-4:
+            if lb.min() < lower:
+                lower, t_low = float(lb.min()), (a + b) / 2.0
+            continue
+        m = (a + b) / 2.0
+        dm = ws.collision.pair_distances(traj.evaluate([m])[0])
+        stack += [(a, m, da, dm), (m, b, dm, db)]
+    return bool(lower >= required_m), float(max(lower, 0.0)), float(t_low)
+
+
 def verify(traj: Trajectory, limits: JointLimits, cell=None, period_s: float = 1e-3, start_q=None,
            check_collision: bool = False, clearance_margin_m: float | None = None,
-           clearance_period_s: float = 0.01, rest_tol: float = 1e-6, start_tol: float = 1e-6) -> VerificationReport:
-    """Check ``traj`` at ``period_s`` (<= 1 ms) against ``limits``; torque and collision need ``cell``."""
+           clearance_period_s: float = 0.01, rest_tol: float = 1e-6, start_tol: float = 1e-6,
+           certify_collision: bool = False, scan_windows=None, max_tcp_speed_m_s: float | None = None,
+           end_q=None) -> VerificationReport:
+    """Check ``traj`` at ``period_s`` (<= 1 ms) against ``limits``; torque and collision need ``cell``.
+
+    ``check_collision`` tests FCL contact at every sample and clearance every ``clearance_period_s``;
+    ``certify_collision`` proves clearance >= the margin for all t (:func:`certify_clearance`).
+    ``scan_windows`` [(t0, t1), ...] with ``max_tcp_speed_m_s``: the tcp speed (Pinocchio frame
+    velocity) at every sample inside a window must stay within it.
+    """
     if period_s > 1e-3:
         raise ValueError("the verifier samples at 1 ms or finer")
     names = tuple(cell.joint_names) if cell is not None else tuple(f"joint{i + 1}" for i in range(6))
@@ -103,11 +141,13 @@ def verify(traj: Trajectory, limits: JointLimits, cell=None, period_s: float = 1
             if v.max() > rest_tol:
                 j = int(np.argmax(v))
                 viol.append(Violation("rest", names[j], float(t[idx]), float(v[j]), rest_tol))
-    if start_q is not None:
-        dev = np.abs(d[0][0] - np.asarray(start_q, dtype=float))
+    for q_expect, idx, kind in ((start_q, 0, "start"), (end_q, -1, "end")):
+        if q_expect is None:
+            continue
+        dev = np.abs(d[0][idx] - np.asarray(q_expect, dtype=float))
         if dev.max() > start_tol:
             j = int(np.argmax(dev))
-            viol.append(Violation("start", names[j], 0.0, float(d[0][0][j]), float(np.asarray(start_q)[j])))
+            viol.append(Violation(kind, names[j], float(t[idx]), float(d[0][idx][j]), float(np.asarray(q_expect)[j])))
     min_clear = None
     if cell is not None:
         model = cell.pin_model
@@ -116,6 +156,25 @@ def verify(traj: Trajectory, limits: JointLimits, cell=None, period_s: float = 1
         peaks["torque"] = np.abs(tau).max(axis=0)
         viol += _first_exceed(np.abs(tau), np.asarray(limits.torque_nm) * (1 + 1e-9), t, "torque", names,
                               limits.torque_nm)
+        margin = cell.config.collision_margin_m if clearance_margin_m is None else clearance_margin_m
+        if scan_windows and max_tcp_speed_m_s is not None:
+            inside = np.zeros(len(t), dtype=bool)
+            for a, b in scan_windows:
+                inside |= (t >= a) & (t <= b)
+            speeds = np.zeros(len(t))
+            for i in np.flatnonzero(inside):
+                pin.forwardKinematics(model, data, d[0][i], d[1][i])
+                speeds[i] = np.linalg.norm(pin.getFrameVelocity(model, data, cell.tcp_frame,
+                                                                pin.LOCAL_WORLD_ALIGNED).linear)
+            peaks["tcp_speed"] = np.array([speeds.max()])
+            if speeds.max() > max_tcp_speed_m_s * (1 + 1e-9):
+                i = int(np.argmax(speeds > max_tcp_speed_m_s * (1 + 1e-9)))
+                viol.append(Violation("scan_speed", None, float(t[i]), float(speeds[i]), max_tcp_speed_m_s))
+        if certify_collision:
+            ok, lower, t_low = certify_clearance(traj, cell.workspace(), margin)
+            min_clear = lower
+            if not ok:
+                viol.append(Violation("clearance", None, t_low, lower, margin))
         if check_collision:
             ws = cell.workspace()
             for ti, q in zip(t, d[0]):
@@ -125,9 +184,8 @@ def verify(traj: Trajectory, limits: JointLimits, cell=None, period_s: float = 1
                     break
             tc = traj.times(clearance_period_s)
             clear = ws.collision.clearance_batch(traj.evaluate(tc))
-            min_clear = float(clear.min())
-            margin = cell.config.collision_margin_m if clearance_margin_m is None else clearance_margin_m
-            if min_clear < margin:
+            min_clear = float(clear.min()) if min_clear is None else min(min_clear, float(clear.min()))
+            if float(clear.min()) < margin:
                 i = int(np.argmin(clear))
                 viol.append(Violation("clearance", None, float(tc[i]), min_clear, margin))
     return VerificationReport(not viol, period_s, len(t), viol, peaks, min_clear)
