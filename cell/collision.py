@@ -82,6 +82,30 @@ def _pair_weights(model, bodies, cell, pairs_env, pairs_self) -> np.ndarray:
     return np.array(rows)
 
 
+def _pair_movers(model, bodies, pairs_env, pairs_self):
+    """Per pair: the body whose motion changes the pair's distance and the joints [lo, hi) that move
+    it relative to the other side."""
+    k = [int(model.frames[b.frame_id].parentJoint) for b in bodies]
+    mover, lo, hi = [], [], []
+    for i, _ in pairs_env:
+        mover.append(i), lo.append(0), hi.append(k[i])
+    for i, j in pairs_self:
+        a, b = (i, j) if k[i] <= k[j] else (j, i)
+        mover.append(b), lo.append(k[a]), hi.append(k[b])
+    return np.array(mover), np.array(lo), np.array(hi)
+
+
+def _body_points(body: RobotBody, cell) -> tuple[np.ndarray, float]:
+    """Points (m, 3) in the link frame whose spheres of the returned radius cover the body."""
+    if body.link == "scanner":
+        half = np.asarray(cell.config.scanner.body_size) / 2.0
+        corners = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)]) * half
+        return corners + body.X_LG[:3, 3], 0.0
+    cap = next(c for c in cell.robot.capsules if c.link == body.link
+               and np.allclose((c.p0 + c.p1) / 2.0, body.X_LG[:3, 3]))
+    return np.stack([cap.p0, cap.p1]), float(cap.radius)
+
+
 def _bvh(vertices: np.ndarray, triangles: np.ndarray) -> fcl.BVHModel:
     m = fcl.BVHModel()
     m.beginModel(len(vertices), len(triangles))
@@ -102,6 +126,10 @@ class SceneSpec:
     pin_model: object
     axis_reach: np.ndarray = None   # (6,) R_j: no robot-body point is farther than R_j from joint j's axis
     pair_weights: np.ndarray = None  # (pairs, 6): a pair's distance changes by at most W @ |dq|
+    pair_mover: np.ndarray = None    # (pairs,) body index whose motion changes the pair's distance
+    pair_joints: np.ndarray = None   # (pairs, 2) joints [lo, hi) that move it
+    body_reach: np.ndarray = None    # (bodies, 6) chain bound of each body's distance from each joint axis
+    body_points: tuple = ()          # per body: (points (m, 3) in its link frame, radius)
 
     @staticmethod
     def from_cell(cell) -> "SceneSpec":
@@ -141,8 +169,11 @@ class SceneSpec:
                            if bodies[i].link != bodies[j].link
                            and frozenset((bodies[i].link, bodies[j].link)) not in ignored)
         W = _pair_weights(model, bodies, cell, pairs_env, pairs_self)
+        mover, lo, hi = _pair_movers(model, bodies, pairs_env, pairs_self)
+        reach = np.array([_body_reach(model, b, cell)[1] for b in bodies])
         return SceneSpec(tuple(bodies), tuple(env), pairs_env, pairs_self, cfg.X_WB, model,
-                         tf.frozen(W.max(axis=0)), tf.frozen(W))
+                         tf.frozen(W.max(axis=0)), tf.frozen(W), mover, np.stack([lo, hi], 1), tf.frozen(reach),
+                         tuple(_body_points(b, cell) for b in bodies))
 
     def pair_names(self) -> list[tuple[str, str]]:
         return ([(self.robot[i].name, self.env[j].name) for i, j in self.pairs_env]
@@ -255,7 +286,47 @@ class CollisionWorkspace:
         """Upper bound (...) of how far any robot point moves for joint displacements dq (..., 6)."""
         return np.abs(dq) @ self.spec.axis_reach
 
-    def pair_distances(self, q: np.ndarray, cap_m: float = 0.3) -> np.ndarray:
+    def axis_distances(self, q: np.ndarray) -> np.ndarray:
+        """(bodies, 6): the largest distance of each robot body from each joint's axis at q."""
+        spec = self.spec
+        self.set_configuration(q)
+        model, data = spec.pin_model, self.data
+        out = np.zeros((len(spec.robot), model.njoints - 1))
+        axes = [(data.oMi[j].translation, data.oMi[j].rotation[:, 2]) for j in range(1, model.njoints)]
+        for b, body in enumerate(spec.robot):
+            pts, radius = spec.body_points[b]
+            X = data.oMf[body.frame_id].homogeneous
+            P = pts @ X[:3, :3].T + X[:3, 3]
+            k = int(model.frames[body.frame_id].parentJoint)
+            for j in range(k):
+                o, z = axes[j]
+                r = P - o
+                out[b, j] = np.linalg.norm(r - np.outer(r @ z, z), axis=1).max() + radius
+        return out
+
+    def segment_weights(self, qa: np.ndarray, qb: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Tight motion bounds for the chord qa -> qb and small deviations dq from it.
+
+        Returns (base (pairs, 6), U (pairs, 6, 6)) such that any pair's distance at chord point plus
+        dq differs from its chord value by at most base @ |dq| + |dq| @ U @ |dq|: the pair's mover is
+        at most base_j from joint j's axis along the chord (its actual distances at the ends plus
+        half the motion the later joints give it), and the later joints' share of dq adds U.
+        """
+        spec = self.spec
+        Da, Db = self.axis_distances(qa), self.axis_distances(qb)
+        dq = np.abs(np.asarray(qb, float) - np.asarray(qa, float))
+        R = spec.body_reach                                        # (bodies, 6)
+        later = np.triu(np.ones((6, 6)), 1)                        # later[j, i] = 1 for i > j
+        chord = (R * dq[None, :]) @ later.T                        # (bodies, 6): sum_{i>j} R_i |dq_i|
+        per_body = (Da + Db + chord) / 2.0
+        mover, (lo, hi) = spec.pair_mover, spec.pair_joints.T
+        J = np.arange(6)
+        active = (J[None, :] >= lo[:, None]) & (J[None, :] < hi[:, None])   # (pairs, 6)
+        base = np.where(active, np.minimum(np.maximum(per_body[mover], 0.0), spec.pair_weights), 0.0)
+        U = active[:, :, None] * later[None] * R[mover][:, None, :]
+        return base, U
+
+    def pair_distances(self, q: np.ndarray, cap_m: float = 0.08) -> np.ndarray:
         """(pairs,) lower bounds of every checked pair's distance at q (0 when touching), exact below
         ``cap_m``; a mesh pair whose bounding box is already ``cap_m`` away reports the box distance."""
         self.set_configuration(q)
@@ -270,8 +341,9 @@ class CollisionWorkspace:
             out[k] = fcl.distance(a, b, self._dreq, fcl.DistanceResult())
         return np.maximum(out, 0.0)
 
-    def certify_segment(self, qa: np.ndarray, qb: np.ndarray, required_m: float, tol_m: float = 3e-3,
-                        near_m: float = 0.08, max_checks: int = 2000) -> tuple[bool, np.ndarray, int]:
+    def certify_segment(self, qa: np.ndarray, qb: np.ndarray, required_m: float, tol_m: float = 2e-3,
+                        near_m: float = 0.06, max_checks: int = 2000, da: np.ndarray | None = None,
+                        db: np.ndarray | None = None) -> tuple[bool, np.ndarray, int]:
         """Is the straight joint motion qa -> qb at least ``required_m`` from every obstacle, for all s?
 
         Conservative advancement per pair: with distances d_a, d_b at the ends and the pair's motion
@@ -281,8 +353,9 @@ class CollisionWorkspace:
         """
         qa, qb = np.asarray(qa, float), np.asarray(qb, float)
         W = self.spec.pair_weights
-        da, db = self.pair_distances(qa), self.pair_distances(qb)
-        checks = 2
+        checks = int(da is None) + int(db is None)
+        da = self.pair_distances(qa) if da is None else da
+        db = self.pair_distances(qb) if db is None else db
         lower = np.full(len(da), np.inf)
         stack = [(qa, qb, da, db)]
         while stack:
@@ -293,8 +366,7 @@ class CollisionWorkspace:
             if min(d0.min(), d1.min()) < required_m:
                 lower = np.minimum(lower, np.minimum(lb, sampled))
                 return False, np.maximum(lower, 0.0), checks
-            near = sampled < near_m
-            if (lb.min() >= required_m and np.all(lb[near] >= sampled[near] - tol_m)) or L.max() <= tol_m \
+            if (lb.min() >= required_m and np.all(lb >= np.minimum(sampled - tol_m, near_m))) or L.max() <= tol_m \
                     or checks >= max_checks:
                 lower = np.minimum(lower, lb)
                 continue

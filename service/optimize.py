@@ -88,12 +88,59 @@ def rest_to_rest_estimate(problem: TimingProblem) -> np.ndarray:
     return np.maximum(t.max(axis=1), 1e-2)
 
 
-def time_optimal(problem: TimingProblem, max_iter: int = 80) -> Anchor:
+_ORDERS = (0.0, 1.0, 2.0, 3.0, 2.0)   # how position, velocity, acceleration, jerk, torque scale with 1/h
+
+
+def _segment_ratios(ev: Evaluation, extra_orders) -> np.ndarray:
+    """(P, n) per segment the factor its duration should grow by to meet its tightest limit."""
+    G = ev.G_segments                                          # (P, n, 5, J)
+    ratio = np.ones(G.shape[:2])
+    for k, order in enumerate(_ORDERS):
+        if order:
+            r = np.maximum(G[:, :, k, :].max(axis=2) + 1.0, 1e-9) ** (1.0 / order)
+            ratio = np.maximum(ratio * 0 + ratio, r) if k == 1 else np.maximum(ratio, r)
+    for k, order in enumerate(extra_orders):
+        if order:
+            r = np.maximum(ev.G_extra_segments[:, :, k] + 1.0, 1e-9) ** (1.0 / order)
+            ratio = np.maximum(ratio, r)
+    return ratio
+
+
+def _rebalance(problem: TimingProblem, h: np.ndarray, iterations: int = 30) -> np.ndarray:
+    """Per-segment rescaling towards every segment being as tight as its neighbours allow: each
+    segment's duration moves by the (damped) factor its tightest limit asks for, then the vector is
+    scaled back to feasibility. Keeps the best feasible vector; cheap for many segments."""
+    extra_orders = tuple(1.0 if k == "scan_speed" else 0.0 for k in problem.extra_kinds)
+    best = h.copy()
+    ev = problem.evaluate(h[None])
+    for _ in range(iterations):
+        ratio = _segment_ratios(ev, extra_orders)[0]
+        cand = h * ratio ** 0.6
+        # scale up until feasible: a few batched tries instead of a search
+        tries = np.max(ratio) ** np.linspace(0.0, 1.0, 6)[:, None] * np.geomspace(1.0, 1.05, 6)[:, None] * cand[None]
+        evs = problem.evaluate(tries)
+        ok = np.flatnonzero(evs.feasible)
+        if not len(ok):
+            break
+        k = int(ok[np.argmin(tries[ok].sum(axis=1))])
+        h = tries[k]
+        ev = problem.evaluate(h[None])
+        if h.sum() < best.sum():
+            best = h.copy()
+        if np.all(np.abs(ratio - 1.0) < 2e-3):
+            break
+    return best
+
+
+def time_optimal(problem: TimingProblem, max_iter: int = 60, max_slsqp_segments: int = 40) -> Anchor:
     """The fastest feasible duration vector under the problem's limits.
 
-    A rest-to-rest estimate scaled to feasibility, refined by SLSQP on sum(h) with the per-segment
-    constraints (finite-difference Jacobian from one batched evaluation), then scaled back inside
-    the feasible set. Raises INFEASIBLE naming the binding limit when nothing is feasible.
+    A rest-to-rest estimate scaled to feasibility, rebalanced segment by segment, then refined by
+    SLSQP on sum(h) with one constraint per segment (its tightest limit; finite-difference Jacobian
+    from one batched evaluation) when there are at most ``max_slsqp_segments`` segments (its cost
+    grows with n^3; beyond that the rebalanced vector is within a few per cent), and scaled back
+    inside the feasible set. Raises INFEASIBLE naming
+    the binding limit when nothing is feasible.
     """
     h0 = rest_to_rest_estimate(problem)
     s = _feasible_scale(problem, h0)
@@ -107,18 +154,22 @@ def time_optimal(problem: TimingProblem, max_iter: int = 80) -> Anchor:
                         {"limit": kind, "joint": joint, "ratio": ratio,
                          "segments": np.flatnonzero(ev.G_extra_segments[0].max(axis=1) > 0).tolist()
                          if ev.G_extra_segments.shape[2] else []})
-    x0 = s * h0 * 1.02
+    x0 = _rebalance(problem, s * h0 * 1.02)
     n = len(x0)
+    if n > max_slsqp_segments:
+        return Anchor(x0, problem.evaluate(x0[None]))
     eps = 1e-6
     cache: dict = {}
+
+    def seg_constraints(ev):
+        g = np.concatenate([ev.G_segments.reshape(len(ev.F), n, -1), ev.G_extra_segments], axis=2)
+        return np.nan_to_num(g.max(axis=2), nan=1e3, posinf=1e3)
 
     def batch(x):
         key = x.tobytes()
         if key not in cache:
             X = np.vstack([x, x + eps * np.eye(n) * np.maximum(x, 1e-3)[:, None]])
-            ev = problem.evaluate(X)
-            g = np.concatenate([ev.G_segments.reshape(n + 1, -1), ev.G_extra_segments.reshape(n + 1, -1)], axis=1)
-            g = np.nan_to_num(g, nan=1e3, posinf=1e3)
+            g = seg_constraints(problem.evaluate(X))
             cache.clear()
             cache[key] = (g[0], (g[1:] - g[0]) / (eps * np.maximum(x, 1e-3)[:, None]))
         return cache[key]
@@ -131,7 +182,7 @@ def time_optimal(problem: TimingProblem, max_iter: int = 80) -> Anchor:
     )
     x = np.maximum(res.x, 1e-3)
     best = x0
-    if problem.evaluate(x[None]).feasible[0]:
+    if problem.evaluate(x[None]).feasible[0] and x.sum() < best.sum():
         best = x
     else:
         sx = _feasible_scale(problem, x, 0.9, 1.2)

@@ -159,7 +159,7 @@ def _scan_route(cell, ws, task: ScanTask, start: np.ndarray, ranges, settings, c
     # drop poses the scanner cannot take (near fixtures), splitting passes
     pieces = []
     for k, p in enumerate(plan0.passes):
-        for a, b in collision_free_runs(cell, ws, p.X_WT, start, ranges, margin):
+        for a, b in collision_free_runs(cell, ws, p.X_WT, start, ranges, 2 * settings.clearance_m - margin):
             arc0 = np.searchsorted(np.cumsum(np.r_[0, np.linalg.norm(np.diff(p.trace, axis=0), axis=1)]),
                                    0.0)
             sub = type(p)(p.X_WT[a:b], p.surface_points[a:b], p.normals[a:b], _trace_between(p, a, b), p.tilt_deg)
@@ -180,7 +180,7 @@ def _scan_route(cell, ws, task: ScanTask, start: np.ndarray, ranges, settings, c
     windows = []
     q = np.asarray(start, float)
     for k, p in enumerate(plan.passes):
-        chain = solve_chain(cell, ws, p.X_WT, q, ranges, margin, label=f"pass {k} pose")
+        chain = solve_chain(cell, ws, p.X_WT, q, ranges, settings.clearance_m, label=f"pass {k} pose")
         _free_or_connect(cell, ws, route, q, chain.Q[0], settings, ranges, f"to pass {k}", counters)
         ok, lbs, n = certify_path(ws, chain.Q, margin)
         if not ok:
@@ -256,11 +256,19 @@ def plan(task: ScanTask | dict, cell, progress: Progress | None = None) -> PlanR
     energy = EnergyModel.motor(cell.robot) if task.energy_model == "motor" else EnergyModel.rigid()
     vmax = cell.config.scanner.profile_rate_hz * task.scan.profile_spacing_m if task.kind == "scan" else None
     given = task.kind == "joints"
-    for attempt in range(6):
+    weights_cache: dict = {}
+    for attempt in range(8):
         Q, scan, clear = route.arrays()
         n = len(Q) - 1
+        W = []
+        for a, b in zip(Q[:-1], Q[1:]):
+            key = a.tobytes() + b.tobytes()
+            if key not in weights_cache:
+                weights_cache[key] = ws.collision.segment_weights(a, b)
+            W.append(weights_cache[key][0])
+        U = weights_cache[key][1]
         problem = TimingProblem(Q, limits, np.full(n, 1e-2), np.full(n, np.inf), cell.rnea, energy,
-                                pair_clearance_m=clear, pair_weights=cell.scene.pair_weights,
+                                pair_clearance_m=clear, pair_weights=np.array(W), pair_quadratic=U,
                                 clearance_margin_m=margin, scan_segments=scan if scan.any() else None,
                                 max_tcp_speed_m_s=vmax, cell=cell, name=task.task_id)
         # the spline's shape (not its speed) decides how far it strays from the chords: check the

@@ -128,9 +128,10 @@ def _region(cell, spec: ScanSpec, scene: _Scene):
 
 def keep_out_m(cell) -> float:
     """Surface closer than this (horizontally) to a fixture is not scannable: the scanner body would
-    touch the fixture. Half the body's largest horizontal extent plus the collision margin and 1 cm."""
+    come too close to the fixture. Half the body's largest horizontal extent, the collision margin
+    and 3 cm of room for the path to the next pass."""
     size = np.asarray(cell.config.scanner.body_size)
-    return float(max(size[0], size[1]) / 2.0 + cell.config.collision_margin_m + 0.01)
+    return float(max(size[0], size[1]) / 2.0 + cell.config.collision_margin_m + 0.03)
 
 
 def _footprint_normals(points: np.ndarray, tree: cKDTree, normals: np.ndarray, areas: np.ndarray,

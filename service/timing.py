@@ -47,9 +47,11 @@ class TimingProblem:
     name: str = "timing"
     # collision tube: per segment i and checked pair k the chord is certified pair_clearance_m[i, k]
     # clear; the spline's deviation dq from the chord changes that pair's distance by at most
-    # pair_weights[k] @ |dq|, and the result must stay >= clearance_margin_m
+    # pair_weights[i, k] @ |dq| + |dq| @ pair_quadratic[k] @ |dq| (see
+    # cell.collision.CollisionWorkspace.segment_weights), and the result must stay >= clearance_margin_m
     pair_clearance_m: np.ndarray | None = None
-    pair_weights: np.ndarray | None = None
+    pair_weights: np.ndarray | None = None       # (n, pairs, J)
+    pair_quadratic: np.ndarray | None = None     # (pairs, J, J)
     clearance_margin_m: float = 0.0
     # scan speed: on segments flagged in scan_segments the tcp speed stays below max_tcp_speed_m_s
     scan_segments: np.ndarray | None = None
@@ -311,7 +313,9 @@ def evaluate(problem: TimingProblem, H: np.ndarray, S: int) -> Evaluation:
     if problem.pair_clearance_m is not None:
         lerp = Q[None, :-1, None, :] + u[None, None, :, None] * np.diff(Q, axis=0)[None, :, None, :]
         dev = np.abs(q - lerp).max(axis=2) + d2 * acc_peak_seg           # (P, n, J), all t
-        bound = problem.pair_clearance_m[None] - dev @ problem.pair_weights.T  # (P, n, pairs)
+        lin = np.einsum("pnj,nkj->pnk", dev, problem.pair_weights, optimize=True)
+        quad = np.einsum("pnj,kji,pni->pnk", dev, problem.pair_quadratic, dev, optimize=True)
+        bound = problem.pair_clearance_m[None] - lin - quad                 # (P, n, pairs)
         dev_cart = bound.min(axis=2)                                      # (P, n)
         extra.append((problem.clearance_margin_m - dev_cart) / 0.01)
     if "scan_speed" in problem.extra_kinds:

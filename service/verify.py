@@ -78,15 +78,21 @@ def certify_clearance(traj: Trajectory, ws, required_m: float, period_s: float =
     at least (d_k + d_k+1 - L) / 2 there; intervals whose bound is below ``required_m`` are bisected.
     Returns (certified, certified lower bound, time of the lowest bound)."""
     t = traj.times(period_s)
-    qd_max = np.abs(traj.evaluate(traj.times(min(period_s, 1e-3)), 1)).max(axis=0) * 1.001
+    jerk_peak = np.abs(traj.evaluate(traj.times(1e-3), 3)).max(axis=0) * 1.01
     W = ws.collision.spec.pair_weights
-    rate = W @ qd_max                                   # (pairs,) m/s
     d = [ws.collision.pair_distances(q) for q in traj.evaluate(t)]
-    stack = [(t[i], t[i + 1], d[i], d[i + 1]) for i in range(len(t) - 1)]
+    qd = {float(ti): np.abs(v) for ti, v in zip(t, traj.evaluate(t, 1))}
+
+    def rate(a, b):
+        # |qd| on [a, b] is at most the larger end value plus (b - a)^2 / 8 max|jerk|
+        bound = np.maximum(qd[a], qd[b]) + (b - a) ** 2 / 8.0 * jerk_peak
+        return W @ bound
+
+    stack = [(float(t[i]), float(t[i + 1]), d[i], d[i + 1]) for i in range(len(t) - 1)]
     lower, t_low = np.inf, 0.0
     while stack:
         a, b, da, db = stack.pop()
-        lb = (da + db - rate * (b - a)) / 2.0
+        lb = (da + db - rate(a, b) * (b - a)) / 2.0
         worst_sample = min(da.min(), db.min())
         if worst_sample < required_m:
             return False, max(float(worst_sample), 0.0), float(a if da.min() < db.min() else b)
@@ -96,6 +102,7 @@ def certify_clearance(traj: Trajectory, ws, required_m: float, period_s: float =
             continue
         m = (a + b) / 2.0
         dm = ws.collision.pair_distances(traj.evaluate([m])[0])
+        qd[m] = np.abs(traj.evaluate([m], 1)[0])
         stack += [(a, m, da, dm), (m, b, dm, db)]
     return bool(lower >= required_m), float(max(lower, 0.0)), float(t_low)
 
