@@ -151,6 +151,53 @@ def cmd_paper(args) -> int:
     return 0
 
 
+def cmd_plan(args) -> int:
+    from service import plan as planner
+    from service.task import loads, parse
+
+    try:
+        payload = Path(args.task).read_bytes()
+    except OSError as exc:
+        raise PlanError(ErrorCode.INVALID_REQUEST, f"cannot read task file {args.task}: {exc.strerror}",
+                        {"field": "(file)"}) from exc
+    task = parse(loads(payload))
+    if not args.local:
+        raise PlanError(ErrorCode.INVALID_REQUEST, "planning through a running service needs `scancell serve`; "
+                        "plan in this process with --local", {"field": "--local"})
+    cell = _load_cell(args.cell)
+
+    def progress(stage, info):
+        if stage == "optimise" and "generation" in info and info.get("best"):
+            b = info["best"]
+            _info(f"  optimise: generation {info['generation']}/{info['generations']}: fastest {b[0]:.2f} s, "
+                  f"smoothest {b[1]:.2f} deg/s³, least energy {b[2]:.1f} J")
+        elif stage != "optimise" or "via_points" in info:
+            _info(f"{stage}: {info}" if info else stage)
+
+    try:
+        result = planner.plan(task, cell, progress)
+    except PlanError as exc:
+        exc.task_id = exc.task_id or task.task_id
+        raise
+    doc = result.to_dict()
+    if args.out:
+        out = Path(args.out)
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "plan.json").write_text(json.dumps(doc, indent=1, allow_nan=False))
+        files = planner.write_figures(result, cell, out)
+        _info("wrote " + ", ".join(str(out / f) for f in ["plan.json", *files]))
+    _emit(doc)
+    return 0
+
+
+def _add_plan(add):
+    p = add("plan", "Plan a scan task (ScanTask JSON) and print the PlanResult.", cmd_plan)
+    p.add_argument("task", help="ScanTask JSON file (see examples/ and schemas/scan_task.schema.json)")
+    p.add_argument("--local", action="store_true", help="run the pipeline in this process (no Zenoh)")
+    p.add_argument("--out", help="also write plan.json and the chosen trajectory's joint, TCP and 3-D path plots here")
+    p.add_argument("--cell", help="cell YAML (default: the built-in default cell)")
+
+
 def _add_paper(add):
     p = add("paper", "Reproduce the seed paper's experiment (Table 2 via-points, Table 1 limits).", cmd_paper)
     p.add_argument("--out", default="out/paper", help="output directory (default: out/paper)")
@@ -164,7 +211,7 @@ def _add_paper(add):
 
 def _extra_commands():
     """Subcommands of later pipeline stages register here."""
-    return [_add_paper]
+    return [_add_paper, _add_plan]
 
 
 def main(argv: list[str] | None = None) -> int:

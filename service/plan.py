@@ -234,7 +234,7 @@ def plan(task: ScanTask | dict, cell, progress: Progress | None = None) -> PlanR
         _given_legs(cell, ws, route, Q, settings, ranges, counters, "via-point")
     elif task.kind == "tool_poses":
         X = task.tool_poses if task.pose_frame == "world" else cell.X_WP @ task.tool_poses
-        chain = solve_chain(cell, ws, X, start, ranges, margin, label="tool pose")
+        chain = solve_chain(cell, ws, X, start, ranges, margin, max_step_rad=np.pi, label="tool pose")
         timer.lap("waypoints")
         route = Route()
         route.Q.append(np.asarray(start, float))
@@ -336,3 +336,34 @@ def _trace_between(p, a: int, b: int) -> np.ndarray:
     i1 = int(np.argmin(np.linalg.norm(tr - p.surface_points[b - 1], axis=1)))
     lo, hi = min(i0, i1), max(i0, i1)
     return tr[lo:hi + 1]
+
+
+def chosen_trajectory(result: PlanResult, index: int | None = None) -> tuple[Trajectory, list]:
+    """The trajectory of a candidate (default: the recommended one) and its scan windows in seconds."""
+    i = result.recommended if index is None else index
+    x = result.candidates[i].durations_s
+    knots = np.concatenate([[0.0], np.cumsum(x)])
+    windows = [(knots[a], knots[b]) for a, b in result.extra.get("scan", {}).get("pass_windows", [])]
+    return Trajectory.through(result.via_points, x), windows
+
+
+def write_figures(result: PlanResult, cell, out) -> list[str]:
+    """Joint, TCP and 3-D path plots of the recommended candidate, and the Pareto front."""
+    from pathlib import Path
+
+    from service import plots
+
+    out = Path(out)
+    traj, windows = chosen_trajectory(result)
+    c = result.candidates[result.recommended]
+    title = f"{result.task_id}: candidate {c.index}, T = {c.time_s:.2f} s, jerk {c.jerk_deg_s3:.2f} deg/s³, " \
+            f"energy {c.energy_j:.1f} J"
+    limits = JointLimits(**{k: np.asarray(v) for k, v in result.extra["limits"].items() if k != "name"},
+                         name=result.extra["limits"]["name"])
+    plots.joint_profiles(out / "joints.png", traj, limits, title, traj.knots[5:-5])
+    vmax = result.extra.get("scan", {}).get("max_tcp_speed_m_s")
+    plots.tcp_profile(out / "tcp.png", traj, cell, windows, vmax, title)
+    plots.path_3d(out / "path3d.png", traj, cell, windows, title)
+    F = np.array([[k.time_s, k.jerk_deg_s3, k.energy_j] for k in result.candidates])
+    plots.pareto(out / "pareto.png", F, {"recommended": result.recommended}, None, f"{result.task_id}: Pareto front")
+    return ["joints.png", "tcp.png", "path3d.png", "pareto.png"]

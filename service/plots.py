@@ -70,3 +70,76 @@ def joint_profiles(path: Path, traj: Trajectory, limits, title: str = "", knots:
     fig.savefig(path, dpi=100)
     plt.close(fig)
     return path
+
+
+def tcp_profile(path: Path, traj: Trajectory, cell, windows_s=(), max_speed_m_s: float | None = None,
+                title: str = "") -> Path:
+    """TCP position and speed over time; scan passes shaded, the scan-speed limit dashed."""
+    from cell.kinematics import fk_batch, tcp_speed
+
+    t = traj.times(min(0.01, traj.duration_s / 1000))
+    q, qd = traj.evaluate(t), traj.evaluate(t, 1)
+    _, X_WT = fk_batch(cell, q)
+    v = tcp_speed(cell, q, qd)
+    fig, axes = plt.subplots(2, 1, figsize=(10, 6.5), sharex=True)
+    for k, name in enumerate("xyz"):
+        axes[0].plot(t, X_WT[:, k, 3], label=f"tcp {name}")
+    axes[0].set_ylabel("position in world [m]")
+    axes[0].legend(ncol=3, fontsize=8)
+    axes[1].plot(t, v, color="k", lw=1.2, label="tcp speed")
+    if max_speed_m_s is not None:
+        axes[1].axhline(max_speed_m_s, ls="--", color="red", lw=0.9, label="scan-speed limit")
+    for a, b in windows_s:
+        for ax in axes:
+            ax.axvspan(a, b, color="tab:green", alpha=0.12)
+    axes[1].set_ylabel("speed [m/s]")
+    axes[1].set_xlabel("t [s] (scan passes shaded)")
+    axes[1].legend(fontsize=8)
+    for ax in axes:
+        ax.grid(alpha=0.3)
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
+def path_3d(path: Path, traj: Trajectory, cell, windows_s=(), title: str = "") -> Path:
+    """The tcp path in 3-D over the workpiece and fixtures; scan passes in green, transitions grey."""
+    from cell.kinematics import fk_batch
+
+    t = traj.times(min(0.01, traj.duration_s / 2000))
+    _, X_WT = fk_batch(cell, traj.evaluate(t))
+    p = X_WT[:, :3, 3]
+    fig = plt.figure(figsize=(9, 7))
+    ax = fig.add_subplot(projection="3d")
+    wp = cell.workpiece
+    V = wp.transformed(cell.X_WP)
+    step = max(1, len(wp.triangles) // 3000)
+    ax.plot_trisurf(V[:, 0], V[:, 1], V[:, 2], triangles=np.asarray(wp.triangles)[::step], color="lightsteelblue",
+                    alpha=0.5, linewidth=0)
+    for f in cell.config.fixtures:
+        c, s = np.asarray(f.center), np.asarray(f.size) / 2
+        for dx in (-1, 1):
+            for dy in (-1, 1):
+                ax.plot([c[0] + dx * s[0]] * 2, [c[1] + dy * s[1]] * 2, [c[2] - s[2], c[2] + s[2]], color="sienna")
+        for dz in (-1, 1):
+            xs = c[0] + s[0] * np.array([-1, 1, 1, -1, -1])
+            ys = c[1] + s[1] * np.array([-1, -1, 1, 1, -1])
+            ax.plot(xs, ys, np.full(5, c[2] + dz * s[2]), color="sienna")
+    scan = np.zeros(len(t), dtype=bool)
+    for a, b in windows_s:
+        scan |= (t >= a) & (t <= b)
+    ax.plot(p[:, 0], p[:, 1], p[:, 2], color="grey", lw=0.8, label="transitions")
+    pts = np.where(scan[:, None], p, np.nan)
+    ax.plot(pts[:, 0], pts[:, 1], pts[:, 2], color="tab:green", lw=2.0, label="scan passes")
+    ax.scatter(*p[0], color="k", s=20, label="start")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_zlabel("z [m]")
+    ax.legend(fontsize=8)
+    ax.set_title(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path

@@ -18,7 +18,7 @@ def run(*args, check_code=0):
 
 def test_help_on_every_subcommand():
     top = run("--help").stdout
-    commands = [c for c in ("fk", "ik", "urdf", "cell", "paper") if c in top]
+    commands = [c for c in ("fk", "ik", "urdf", "cell", "paper", "plan") if c in top]
     assert {"fk", "ik", "urdf", "cell"} <= set(commands)
     for c in commands:
         assert "usage: scancell " + c in run(c, "--help").stdout
@@ -78,3 +78,28 @@ def test_paper_reproduction_writes_its_files(tmp_path):
     assert "Table 5" in report and "Table 3" in report and "14.86" in report
     assert "NSGA-II generation" in proc.stderr
     assert run("paper", "--generations", "0", "--out", str(tmp_path), check_code=3).returncode == 3
+
+
+def test_plan_local_example_with_figures(tmp_path):
+    examples = Path(__file__).resolve().parents[2] / "examples"
+    task = json.loads((examples / "tool_poses.json").read_text())
+    task["optimizer"] = {"population": 12, "generations": 6}
+    f = tmp_path / "task.json"
+    f.write_text(json.dumps(task))
+    proc = run("plan", str(f), "--local", "--out", str(tmp_path / "out"))
+    result = json.loads(proc.stdout)
+    assert result["task_id"] == "tool-poses-demo" and result["candidates"]
+    assert result["verification"]["ok"]
+    for name in ("plan.json", "joints.png", "tcp.png", "path3d.png", "pareto.png"):
+        assert (tmp_path / "out" / name).stat().st_size > 0
+
+
+def test_plan_errors_are_structured(tmp_path):
+    f = tmp_path / "bad.json"
+    f.write_text('{"task_id": "x", "waypoints": {"joints": [[0, 0, 0, 0, 0, NaN], [0, 0, 0, 0, 0, 0]]}}')
+    err = json.loads(run("plan", str(f), "--local", check_code=3).stdout)
+    assert err["code"] == "INVALID_REQUEST" and "JSON" in err["message"]
+    f.write_text('{"task_id": "far", "waypoints": {"tool_poses": [{"position": [3, 0, 0], "quaternion": [1, 0, 0, 0]}]}}')
+    err = json.loads(run("plan", str(f), "--local", check_code=3).stdout)
+    assert err["code"] == "UNREACHABLE" and err["task_id"] == "far"
+    assert run("plan", str(tmp_path / "missing.json"), "--local", check_code=3)
