@@ -13,3 +13,4 @@ test: setup
 bench: setup
 	.venv/bin/python benchmarks/bench_cell.py
 	.venv/bin/python benchmarks/bench_nsga2.py
+	.venv/bin/python benchmarks/bench_planning.py

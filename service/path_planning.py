@@ -46,7 +46,7 @@ class Connection:
 
     Q: np.ndarray
     pair_clearance_m: np.ndarray
-    method: str                 # straight | rrtstar
+    method: str                 # straight | rrtstar | rrtconnect (when RRT* found nothing in its budget)
     planning_ms: float
     states_checked: int
 
@@ -93,7 +93,7 @@ def _seed_ompl(seed: int) -> None:
 
 
 def rrt_star(cell, ws, qa: np.ndarray, qb: np.ndarray, settings: PlannerSettings, ranges: np.ndarray,
-             label: str) -> tuple[np.ndarray, int]:
+             label: str, planner_name: str = "RRTstar") -> tuple[np.ndarray, int]:
     """OMPL RRT* in joint space; returns the simplified path (k, 6) and the number of validity checks.
 
     The sampling box grows over attempts (``settings.box_pads_rad`` around the two configurations),
@@ -137,18 +137,23 @@ def rrt_star(cell, ws, qa: np.ndarray, qb: np.ndarray, settings: PlannerSettings
         pdef = ob.ProblemDefinition(si)
         pdef.setStartAndGoalStates(start, goal)
         pdef.setOptimizationObjective(ob.PathLengthOptimizationObjective(si))
-        planner = og.RRTstar(si)
+        planner = getattr(og, planner_name)(si)
         planner.setRange(min(settings.range_rad, pad / 2.0))
-        planner.setGoalBias(0.3)
+        if hasattr(planner, "setGoalBias"):
+            planner.setGoalBias(0.3)
         planner.setProblemDefinition(pdef)
         planner.setup()
-        planner.solve(share)
+        if planner_name == "RRTstar":
+            planner.solve(share)
+        else:  # a feasibility planner: stop at its first solution
+            planner.solve(ob.plannerOrTerminationCondition(ob.timedPlannerTerminationCondition(share),
+                                                           ob.exactSolnPlannerTerminationCondition(pdef)))
         if pdef.hasExactSolution():
             path = pdef.getSolutionPath()
             og.PathSimplifier(si).simplifyMax(path)
             out = np.array([[path.getState(i)[j] for j in range(n)] for i in range(path.getStateCount())])
             return out, counter[0]
-    raise PlanError(ErrorCode.NO_PATH, f"RRT* found no collision-free path for {label} within "
+    raise PlanError(ErrorCode.NO_PATH, f"{planner_name} found no collision-free path for {label} within "
                     f"{settings.time_budget_s:g} s (clearance {required:.3f} m)",
                     {"transition": label, "budget_s": settings.time_budget_s, "states_checked": counter[0]})
 
@@ -169,10 +174,23 @@ def connect(cell, ws, qa: np.ndarray, qb: np.ndarray, settings: PlannerSettings,
         Q = densify(np.stack([qa, qb]), settings.max_step_rad)
         ok2, lbs, n2 = certify_path(ws, Q, margin)
         return Connection(Q, lbs, "straight", (time.perf_counter() - t0) * 1e3, checks + n2)
-    path, n_rrt = rrt_star(cell, ws, qa, qb, settings, ranges, label)
+    try:
+        path, n_rrt = rrt_star(cell, ws, qa, qb, settings, ranges, label)
+        method = "rrtstar"
+    except PlanError as first:
+        # RRT* grows one tree and may miss a narrow approach to the goal within the budget; OMPL's
+        # bidirectional RRT-Connect then finds a path with the same validity, simplified the same way
+        try:
+            path, n_rrt = rrt_star(cell, ws, qa, qb, settings, ranges, label, "RRTConnect")
+        except PlanError:
+            raise PlanError(ErrorCode.NO_PATH, f"no collision-free path for {label}: RRT* and RRT-Connect found "
+                            f"none within {settings.time_budget_s:g} s each (clearance {settings.clearance_m:.3f} m)",
+                            first.details) from first
+        n_rrt += first.details.get("states_checked", 0)
+        method = "rrtconnect"
     Q = densify(path, settings.max_step_rad)
     ok, lbs, n2 = certify_path(ws, Q, margin)
     if not ok:
-        raise PlanError(ErrorCode.NO_PATH, f"the RRT* path for {label} could not be certified collision-free "
+        raise PlanError(ErrorCode.NO_PATH, f"the {method} path for {label} could not be certified collision-free "
                         f"with {margin} m clearance", {"transition": label, "min_clearance_m": float(lbs.min())})
-    return Connection(Q, lbs, "rrtstar", (time.perf_counter() - t0) * 1e3, checks + n_rrt + n2)
+    return Connection(Q, lbs, method, (time.perf_counter() - t0) * 1e3, checks + n_rrt + n2)
