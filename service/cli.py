@@ -151,6 +151,143 @@ def cmd_paper(args) -> int:
     return 0
 
 
+def _zenoh_args(p: argparse.ArgumentParser, server: bool) -> None:
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--zenoh", metavar="CONFIG.json5", help="a Zenoh configuration file")
+    g.add_argument("--connect", metavar="ENDPOINT", action="append",
+                   help="join a router or peer at this endpoint, e.g. tcp/10.0.0.5:7447 (repeatable)")
+    g.add_argument("--listen", metavar="ENDPOINT", action="append",
+                   help="listen on this endpoint (repeatable)")
+    p.add_argument("--cell-id", help="cell id in the key expressions (default: the cell file's cell_id)")
+    del server
+
+
+def _session(args, server: bool):
+    import zenoh
+
+    from service.zenoh_service import DEFAULT_ENDPOINT, zenoh_config
+
+    if args.zenoh:
+        conf = zenoh_config(config_file=args.zenoh)
+    elif args.connect:
+        conf = zenoh_config(connect=args.connect)
+    elif args.listen:
+        conf = zenoh_config(listen=args.listen)
+    else:
+        conf = zenoh_config(listen=[DEFAULT_ENDPOINT]) if server else zenoh_config(connect=[DEFAULT_ENDPOINT])
+    try:
+        return zenoh.open(conf)
+    except Exception as exc:  # noqa: BLE001 - zenoh raises its own error type
+        raise PlanError(ErrorCode.INTERNAL, f"cannot open the Zenoh session: {exc}", {}) from exc
+
+
+def _cell_id(args) -> str:
+    if getattr(args, "cell_id", None):
+        return args.cell_id
+    from cell.config import load_cell
+    from cell.errors import CellConfigError
+
+    try:
+        return load_cell(getattr(args, "cell", None)).cell_id
+    except CellConfigError as exc:
+        raise PlanError(ErrorCode.INVALID_REQUEST, str(exc), {"field": exc.field}) from exc
+
+
+def cmd_serve(args) -> int:
+    import signal
+    import threading
+
+    from service.zenoh_service import PlannerService
+
+    cell = _load_cell(args.cell)
+    if args.cell_id and args.cell_id != cell.cell_id:
+        raise PlanError(ErrorCode.INVALID_REQUEST, f"--cell-id {args.cell_id} differs from the cell file's "
+                        f"cell_id {cell.cell_id}", {"field": "--cell-id"})
+    session = _session(args, server=True)
+    stop = threading.Event()
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, lambda *_: stop.set())
+    service = PlannerService(cell, session, workers=args.workers, queue=args.queue, log=_info)
+    _info(f"scancell planner for cell '{cell.cell_id}' ready on scancell/{cell.cell_id}/planner/** "
+          f"(workers {args.workers}, queue {args.queue})")
+    while not stop.wait(0.2):
+        pass
+    _info(f"shutting down: draining for up to {args.drain_s:g} s")
+    service.close(args.drain_s)
+    session.close()
+    _info(f"stopped: {service.counts}")
+    return 0
+
+
+def cmd_select(args) -> int:
+    from service.zenoh_service import PlannerClient
+
+    session = _session(args, server=False)
+    try:
+        ok, doc = PlannerClient(session, _cell_id(args)).select(args.task_id, args.candidate, args.policy,
+                                                                 args.operator, args.timeout)
+    finally:
+        session.close()
+    if not ok:
+        raise PlanError(ErrorCode(doc["code"]), doc["message"], doc.get("details"), doc.get("task_id"))
+    _emit(doc)
+    return 0
+
+
+def cmd_watch(args) -> int:
+    import time
+
+    session = _session(args, server=False)
+    cell_id = _cell_id(args)
+    print(f"{'time':>12}  {'topic':<34} what", flush=True)
+
+    def row(sample):
+        key = str(sample.key_expr).split(f"scancell/{cell_id}/", 1)[-1]
+        try:
+            d = json.loads(sample.payload.to_bytes())
+        except ValueError:
+            d = {}
+        what = ""
+        if key.startswith("planner/progress/"):
+            best = d.get("best")
+            what = f"{d.get('task_id')}: {d.get('stage')}"
+            if d.get("generation") is not None:
+                what += f" {d['generation']}/{d.get('generations')}"
+            if best:
+                what += f"  T {best[0]:.2f} s  jerk {best[1]:.1f}  E {best[2]:.1f} J"
+            if d.get("code"):
+                what += f"  {d['code']}: {d.get('message', '')[:60]}"
+        elif key.startswith("pareto/"):
+            c = d.get("candidates", [])
+            r = d.get("recommended", 0)
+            what = f"{d.get('task_id')}: {len(c)} candidates, recommended {r}"
+            if c:
+                what += f" (T {c[r]['time_s']:.2f} s)"
+        elif key == "robot/trajectory":
+            what = f"{d.get('trajectory_id')}: {d['knots'][-1]:.2f} s" if d.get("knots") else "trajectory"
+        elif key == "robot/status":
+            what = f"{d.get('state')} {d.get('trajectory_id') or ''} {100 * d.get('progress', 0):.0f}%"
+            if d.get("reason"):
+                what += f" {d['reason']}"
+        elif key == "robot/joint_states":
+            return
+        else:
+            what = f"{len(sample.payload.to_bytes())} bytes"
+        print(f"{time.strftime('%H:%M:%S'):>12}  {key[:34]:<34} {what}", flush=True)
+
+    sub = session.declare_subscriber(f"scancell/{cell_id}/**", row)
+    t_end = None if args.duration is None else time.monotonic() + args.duration
+    try:
+        while t_end is None or time.monotonic() < t_end:
+            time.sleep(0.1)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        sub.undeclare()
+        session.close()
+    return 0
+
+
 def cmd_plan(args) -> int:
     from service import plan as planner
     from service.task import loads, parse
@@ -162,11 +299,12 @@ def cmd_plan(args) -> int:
                         {"field": "(file)"}) from exc
     task = parse(loads(payload))
     if not args.local:
-        raise PlanError(ErrorCode.INVALID_REQUEST, "planning through a running service needs `scancell serve`; "
-                        "plan in this process with --local", {"field": "--local"})
+        return _plan_remote(args, payload, task)
     cell = _load_cell(args.cell)
 
     def progress(stage, info):
+        if stage == "optimise" and "generation" in info and not info.get("best"):
+            return
         if stage == "optimise" and "generation" in info and info.get("best"):
             b = info["best"]
             _info(f"  optimise: generation {info['generation']}/{info['generations']}: fastest {b[0]:.2f} s, "
@@ -190,12 +328,65 @@ def cmd_plan(args) -> int:
     return 0
 
 
+def _plan_remote(args, payload: bytes, task) -> int:
+    from service.zenoh_service import PlannerClient
+
+    session = _session(args, server=False)
+
+    def progress(d):
+        if d.get("best"):
+            b = d["best"]
+            _info(f"  {d['stage']}: generation {d.get('generation')}/{d.get('generations')}: fastest {b[0]:.2f} s, "
+                  f"smoothest {b[1]:.2f} deg/s³, least energy {b[2]:.1f} J")
+        elif d.get("generation") is None:
+            _info(f"{d['stage']} ({d['elapsed_ms'] / 1e3:.1f} s)")
+
+    try:
+        ok, doc = PlannerClient(session, _cell_id(args)).plan(payload, args.timeout, progress)
+    finally:
+        session.close()
+    if not ok:
+        raise PlanError(ErrorCode(doc["code"]), doc["message"], doc.get("details"), doc.get("task_id"))
+    if args.out:
+        out = Path(args.out)
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "plan.json").write_text(json.dumps(doc, indent=1))
+    _emit(doc)
+    return 0
+
+
 def _add_plan(add):
-    p = add("plan", "Plan a scan task (ScanTask JSON) and print the PlanResult.", cmd_plan)
+    p = add("plan", "Plan a scan task (ScanTask JSON) and print the PlanResult: through the running service "
+            "over Zenoh, or in this process with --local.", cmd_plan)
     p.add_argument("task", help="ScanTask JSON file (see examples/ and schemas/scan_task.schema.json)")
     p.add_argument("--local", action="store_true", help="run the pipeline in this process (no Zenoh)")
-    p.add_argument("--out", help="also write plan.json and the chosen trajectory's joint, TCP and 3-D path plots here")
+    p.add_argument("--out", help="also write plan.json (and with --local the joint, TCP and 3-D path plots) here")
     p.add_argument("--cell", help="cell YAML (default: the built-in default cell)")
+    p.add_argument("--timeout", type=float, default=600.0, help="seconds to wait for the PlanResult")
+    _zenoh_args(p, server=False)
+
+
+def _add_service(add):
+    p = add("serve", "Run the planning service on Zenoh (embedded default: a loopback peer on "
+            "tcp/127.0.0.1:7447, multicast scouting off).", cmd_serve)
+    p.add_argument("--cell", help="cell YAML (default: the built-in default cell)")
+    p.add_argument("--workers", type=int, default=2, help="planning threads")
+    p.add_argument("--queue", type=int, default=2, help="tasks waiting beyond the workers before BUSY")
+    p.add_argument("--drain-s", type=float, default=30.0, help="on SIGTERM, how long running tasks may finish")
+    _zenoh_args(p, server=True)
+    p = add("select", "Choose a candidate of a planned task; the verified trajectory goes to the robot.", cmd_select)
+    p.add_argument("task_id")
+    g = p.add_mutually_exclusive_group(required=True)
+    g.add_argument("--candidate", type=int)
+    g.add_argument("--policy", choices=("knee", "min_time", "min_jerk", "min_energy"))
+    p.add_argument("--operator", default=None, help="who chooses (recorded in the audit trail)")
+    p.add_argument("--timeout", type=float, default=60.0)
+    p.add_argument("--cell", help="cell YAML, for its cell_id")
+    _zenoh_args(p, server=False)
+    p = add("watch", "Live view of planning progress, Pareto fronts, trajectories and robot status.", cmd_watch)
+    p.add_argument("--duration", type=float, help="stop after this many seconds (default: until Ctrl-C)")
+    p.add_argument("--cell", help="cell YAML, for its cell_id")
+    _zenoh_args(p, server=False)
 
 
 def _add_paper(add):
@@ -211,7 +402,7 @@ def _add_paper(add):
 
 def _extra_commands():
     """Subcommands of later pipeline stages register here."""
-    return [_add_paper, _add_plan]
+    return [_add_paper, _add_plan, _add_service]
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -220,6 +220,8 @@ class _Progress(Callback):
 
     def notify(self, algorithm):
         if algorithm.n_gen % self.every and algorithm.n_gen != self.total:
+            if self.progress is not None:
+                self.progress("optimise", algorithm.n_gen, self.total, None)  # a tick: deadlines, cancellation
             return
         opt = algorithm.opt
         F = opt.get("F") if opt is not None and len(opt) else None
