@@ -39,6 +39,9 @@ def loads(payload: bytes | str, max_bytes: int = MAX_PAYLOAD_BYTES) -> object:
                         {"field": "(payload)", "size_bytes": len(raw), "limit_bytes": max_bytes})
     try:
         return json.loads(raw.decode("utf-8"), parse_constant=_reject_constant)
+    except RecursionError as exc:
+        raise PlanError(ErrorCode.INVALID_REQUEST, "payload is nested too deeply; send a flat ScanTask object",
+                        {"field": "(payload)"}) from exc
     except UnicodeDecodeError as exc:
         raise PlanError(ErrorCode.INVALID_REQUEST, "payload is not UTF-8 text; send a JSON object",
                         {"field": "(payload)"}) from exc
@@ -61,7 +64,13 @@ def _check_finite(obj, path="") -> None:
 
 def validate_message(doc: object, schema_name: str) -> None:
     """Raise INVALID_REQUEST naming the field if doc does not satisfy the named schema."""
-    _check_finite(doc)
+    if not isinstance(doc, dict):
+        raise PlanError(ErrorCode.INVALID_REQUEST, f"expected a JSON object ({schema_name}), got "
+                        f"{type(doc).__name__}", {"field": "(root)", "schema": f"{schema_name}.schema.json"})
+    try:
+        _check_finite(doc)
+    except RecursionError as exc:
+        raise PlanError(ErrorCode.INVALID_REQUEST, "payload is nested too deeply", {"field": "(payload)"}) from exc
     validator = jsonschema.Draft202012Validator(schema(schema_name))
     err = jsonschema.exceptions.best_match(validator.iter_errors(doc))
     if err is not None:
