@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
+import os
 import sys
 from pathlib import Path
 
@@ -406,6 +406,17 @@ def _extra_commands():
 
 
 def main(argv: list[str] | None = None) -> int:
+    rc = _main(argv)
+    if "ompl" in sys.modules:
+        # OMPL's nanobind bindings report their module-level objects as leaks at interpreter exit;
+        # the work is done and flushed, so leave without the teardown noise.
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(rc)
+    return rc
+
+
+def _main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
@@ -418,8 +429,6 @@ def main(argv: list[str] | None = None) -> int:
         _info("interrupted")
         return 130
     except BrokenPipeError:
-        import os
-
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 141
 

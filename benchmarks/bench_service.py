@@ -1,0 +1,65 @@
+"""Request-to-PlanResult latency over Zenoh on loopback (a real service and client session).
+
+Run: ``.venv/bin/python benchmarks/bench_service.py [--repeat N]``. Tasks as in examples/ (the paper
+task with its 50 x 200 NSGA-II settings, the scan task with the cell's default optimiser).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import socket
+import statistics
+import time
+from pathlib import Path
+
+import zenoh
+
+from cell import model as cell_model
+from service.zenoh_service import PlannerClient, PlannerService, zenoh_config
+
+EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--repeat", type=int, default=3)
+    args = ap.parse_args()
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    ep = f"tcp/127.0.0.1:{port}"
+    cell = cell_model.load()
+    server = zenoh.open(zenoh_config(listen=[ep]))
+    service = PlannerService(cell, server, workers=1, queue=4)
+    client_session = zenoh.open(zenoh_config(connect=[ep]))
+    client = PlannerClient(client_session)
+    time.sleep(0.5)
+    rows = []
+    try:
+        for name in ("paper_joints", "scan_door_panel"):
+            task = json.loads((EXAMPLES / f"{name}.json").read_text())
+            task["selection"] = {"mode": "operator"}
+            lat, inner = [], []
+            for i in range(args.repeat + 1):
+                task["task_id"] = f"bench-{name}-{i}"
+                t = time.perf_counter()
+                ok, doc = client.plan(json.dumps(task).encode(), 600)
+                if not ok:
+                    raise SystemExit(f"{name}: {doc}")
+                if i:  # the first run warms caches
+                    lat.append(time.perf_counter() - t)
+                    inner.append(sum(doc["timings_ms"].values()) / 1e3)
+            rows.append((name, statistics.median(lat), statistics.median(inner), len(doc["candidates"])))
+    finally:
+        service.close(5)
+        client_session.close()
+        server.close()
+    print(f"## Request to PlanResult over Zenoh loopback (median of {args.repeat})\n")
+    print("| task | request-to-result [s] | of which planning [s] | candidates |")
+    print("|---|---:|---:|---:|")
+    for name, a, b, n in rows:
+        print(f"| {name} | {a:.2f} | {b:.2f} | {n} |")
+
+
+if __name__ == "__main__":
+    main()
