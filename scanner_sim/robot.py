@@ -1,0 +1,181 @@
+"""Simulated EC66 controller: verifies every trajectory on its own, executes accepted ones on a
+clock and streams JointState / RobotStatus.
+
+Like a real controller's safety layer it refuses, with a fault naming the check, joint, time,
+value and limit: trajectories that break the cell's joint limits (position, velocity,
+acceleration, jerk, torque), that do not start where the arm is, or that collide. A refused
+trajectory never moves the arm. A new trajectory while executing is refused; a stop request
+brings the arm to rest within the limits.
+"""
+from __future__ import annotations
+
+import json
+import threading
+import time
+
+import numpy as np
+import pinocchio as pin
+
+from service import messages
+from service.errors import PlanError
+from service.task import loads, validate_message
+from service.trajectory import Trajectory
+from service.verify import verify
+
+
+def stop_trajectory(q: np.ndarray, qd: np.ndarray, qdd: np.ndarray, limits, cell) -> Trajectory:
+    """The shortest rest-to-rest-at-the-end quintic from the state (q, qd, qdd) to a stop that the
+    verifier accepts: a degree-5 Bezier segment with the current state at the start."""
+    for T in np.geomspace(0.05, 20.0, 60):
+        q_end = q + qd * T / 2.0
+        # Bezier control points matching position, velocity and acceleration at both ends
+        c0 = q
+        c1 = q + qd * T / 5.0
+        c2 = q + 2 * qd * T / 5.0 + qdd * T * T / 20.0
+        c5 = q_end
+        c4 = c5
+        c3 = c5
+        C = np.stack([c0, c1, c2, c3, c4, c5])
+        knots = np.r_[np.zeros(6), np.full(6, T)]
+        traj = Trajectory(knots, C)
+        rep = verify(traj, limits, cell, rest_tol=np.inf)
+        if rep.ok:
+            return traj
+    raise PlanError("INTERNAL", "no stopping trajectory within the limits")
+
+
+class RobotSimulator:
+    def __init__(self, cell, session, rate_hz: float = 250.0, speed: float = 1.0, idle_rate_hz: float = 10.0,
+                 q0: np.ndarray | None = None, log=lambda m: None):
+        self.cell, self.session, self.log = cell, session, log
+        self.rate_hz, self.speed, self.idle_rate_hz = rate_hz, speed, idle_rate_hz
+        root = f"scancell/{cell.cell_id}"
+        self.limits = cell.limits_vendor
+        self.q = np.array(cell.robot.home_q if q0 is None else q0, dtype=float)
+        self.qd = np.zeros(6)
+        self.qdd = np.zeros(6)
+        self.model, self.data = cell.pin_model, cell.pin_model.createData()
+        self.lock = threading.RLock()
+        self.traj: Trajectory | None = None
+        self.traj_id: str | None = None
+        self.t_sim = 0.0
+        self.state = "idle"
+        self.stop_flag = threading.Event()
+        self.pub_js = session.declare_publisher(f"{root}/robot/joint_states")
+        self.pub_st = session.declare_publisher(f"{root}/robot/status")
+        self.sub = session.declare_subscriber(f"{root}/robot/trajectory", self._on_trajectory)
+        self.sub_stop = session.declare_subscriber(f"{root}/robot/stop", self._on_stop)
+        self.token = session.liveliness().declare_token(f"{root}/alive/robot")
+        self.counts = {"accepted": 0, "refused": 0, "states": 0}
+        self.thread = threading.Thread(target=self._loop, name="robot-sim", daemon=True)
+        self.thread.start()
+        self._status("idle", None, 0.0, None)
+
+    def _status(self, state: str, traj_id, progress: float, reason) -> None:
+        doc = {"stamp_ns": time.time_ns(), "state": state, "trajectory_id": traj_id, "progress": float(progress),
+               "reason": reason}
+        self.pub_st.put(messages.dumps(messages.checked(doc, "robot_status")))
+
+    def _fault(self, traj_id, reason: dict) -> None:
+        with self.lock:
+            self.counts["refused"] += 1
+        self.log(f"refused {traj_id}: {reason}")
+        self._status("fault", traj_id, 0.0, reason)
+
+    def _on_trajectory(self, sample) -> None:
+        traj_id = None
+        try:
+            doc = loads(sample.payload.to_bytes(), max_bytes=64 << 20)
+            if isinstance(doc, dict):
+                traj_id = doc.get("trajectory_id")
+            validate_message(doc, "joint_trajectory")
+            traj = Trajectory.from_message(doc)
+        except PlanError as exc:
+            self._fault(traj_id, {"check": "message", "message": exc.message})
+            return
+        with self.lock:
+            busy = self.state == "executing"
+            q_now = self.q.copy()
+        if busy:
+            self._fault(traj_id, {"check": "busy", "message": f"executing {self.traj_id}; send a stop request first"})
+            return
+        rep = verify(traj, self.limits, self.cell, start_q=q_now, start_tol=1e-3, certify_collision=True)
+        if not rep.ok:
+            v = rep.violations[0]
+            reason = {"check": v.kind, "joint": v.joint, "t_s": v.t_s, "value": v.value, "limit": v.limit,
+                      "message": v.describe()}
+            if v.bodies:
+                reason["bodies"] = list(v.bodies)
+            self._fault(traj_id, reason)
+            return
+        with self.lock:
+            self.traj, self.traj_id, self.t_sim, self.state = traj, traj_id, 0.0, "executing"
+            self.counts["accepted"] += 1
+        self.log(f"executing {traj_id} ({traj.duration_s:.2f} s)")
+        self._status("executing", traj_id, 0.0, None)
+
+    def _on_stop(self, sample) -> None:
+        with self.lock:
+            if self.state != "executing":
+                return
+            stop = stop_trajectory(self.q, self.qd, self.qdd, self.limits, self.cell)
+            self.traj, self.t_sim = stop, 0.0
+            self.traj_id = f"{self.traj_id}:stop"
+        self.log("protective stop")
+
+    def _publish_state(self, stamp_ns: int, t_traj: float | None = None) -> None:
+        tau = pin.rnea(self.model, self.data, self.q, self.qd, self.qdd)
+        doc = {"stamp_ns": int(stamp_ns), "name": list(self.cell.joint_names), "position": self.q.tolist(),
+               "velocity": self.qd.tolist(), "effort": np.asarray(tau).tolist(), "trajectory_id": self.traj_id,
+               "trajectory_time_s": t_traj}
+        self.pub_js.put(messages.dumps(doc))
+        self.counts["states"] += 1
+
+    def _loop(self) -> None:
+        period = 1.0 / self.rate_hz
+        next_wall = time.monotonic()
+        last_status = 0.0
+        epoch_ns = time.time_ns()
+        idle_every = max(1, int(self.rate_hz / self.idle_rate_hz))
+        k = 0
+        while not self.stop_flag.is_set():
+            with self.lock:
+                executing = self.state == "executing"
+                if executing:
+                    self.t_sim = min(self.t_sim + period, self.traj.duration_s)
+                    t = self.t_sim
+                    self.q, self.qd, self.qdd = (self.traj.evaluate([t], r)[0] for r in range(3))
+                    done = t >= self.traj.duration_s - 1e-12
+                    traj_id, progress = self.traj_id, t / self.traj.duration_s
+                    stamp = epoch_ns + int(round(k * period * 1e9))
+                    self._publish_state(stamp, t)
+                    if done:
+                        self.q = np.asarray(self.traj.evaluate([self.traj.duration_s])[0])
+                        self.qd[:] = 0.0
+                        self.qdd[:] = 0.0
+                        self.state = "done"
+                elif k % idle_every == 0:
+                    self._publish_state(epoch_ns + int(round(k * period * 1e9)))
+            if executing:
+                if done:
+                    self._status("done", traj_id, 1.0, None)
+                    self.log(f"done {traj_id}")
+                elif time.monotonic() - last_status > 0.1:
+                    self._status("executing", traj_id, progress, None)
+                    last_status = time.monotonic()
+            k += 1
+            next_wall += period / self.speed
+            delay = next_wall - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+            elif delay < -0.5:
+                next_wall = time.monotonic()
+
+    def close(self) -> None:
+        self.stop_flag.set()
+        self.thread.join(5)
+        for e in (self.sub, self.sub_stop, self.pub_js, self.pub_st, self.token):
+            try:
+                e.undeclare()
+            except Exception:  # noqa: BLE001
+                pass

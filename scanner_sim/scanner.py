@@ -1,0 +1,179 @@
+"""Simulated laser line profiler on the tcp frame, driven by the robot's joint states.
+
+Each exposure casts a fan of rays (points per profile, fan angle) in the tcp x-z plane with
+open3d's RaycastingScene against the workpiece, the table and the fixtures. A return is kept when
+it lies in the measuring range and the incidence angle is below the grazing limit; its range gets
+Gaussian noise growing linearly from ``sigma_at_near_m`` to ``sigma_at_far_m`` over the range. The
+pose comes from the latest joint state (FK), so lag or gaps in the joint states show in the data.
+Profiles are published only inside the scan passes of the executing trajectory.
+"""
+from __future__ import annotations
+
+import base64
+import json
+import threading
+
+import numpy as np
+
+from cell import transforms as tf
+from cell.kinematics import fk_batch
+from service import messages
+
+
+class LaserModel:
+    """The optics and noise of the profiler (pure; no transport)."""
+
+    def __init__(self, cell):
+        import open3d as o3d
+
+        self.cell = cell
+        sc = cell.config.scanner
+        self.n = sc.points_per_profile
+        half = np.radians(sc.fan_angle_deg) / 2.0
+        th = np.linspace(-half, half, self.n)
+        self.dirs_T = np.stack([np.sin(th), np.zeros(self.n), np.cos(th)], axis=1)   # (n, 3) in tcp frame
+        self.near, self.far = sc.measuring_range_m
+        self.s_near, self.s_far = sc.sigma_at_near_m, sc.sigma_at_far_m
+        self.grazing = np.radians(sc.grazing_limit_deg)
+        self.scene = o3d.t.geometry.RaycastingScene()
+        wp = cell.workpiece
+        self.scene.add_triangles(wp.transformed(cell.X_WP).astype(np.float32), np.asarray(wp.triangles, np.uint32))
+        t = o3d.geometry.TriangleMesh.create_box(*cell.config.table_size)
+        c = np.r_[cell.config.table_center_xy, cell.config.table_top_z - cell.config.table_size[2] / 2]
+        t.translate(c - np.asarray(cell.config.table_size) / 2)
+        self.scene.add_triangles(np.asarray(t.vertices, np.float32), np.asarray(t.triangles, np.uint32))
+        for f in cell.config.fixtures:
+            b = o3d.geometry.TriangleMesh.create_box(*f.size)
+            b.translate(np.asarray(f.center) - np.asarray(f.size) / 2)
+            self.scene.add_triangles(np.asarray(b.vertices, np.float32), np.asarray(b.triangles, np.uint32))
+        self.o3d = o3d
+
+    def sigma(self, r: np.ndarray) -> np.ndarray:
+        a = np.clip((r - self.near) / (self.far - self.near), 0.0, 1.0)
+        return self.s_near + a * (self.s_far - self.s_near)
+
+    def profile(self, X_WT: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+        """Points (n, 3) in the tcp frame (0 where invalid) and validity (n,) for one exposure."""
+        pts, valid = self.profiles(X_WT[None], rng)
+        return pts[0], valid[0]
+
+    def profiles(self, X_WT: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+        """Points (E, n, 3) in each tcp frame and validity (E, n) for E exposures at poses X_WT (E, 4, 4),
+        cast in one batch."""
+        E = len(X_WT)
+        d_W = np.einsum("kd,erd->ekr", self.dirs_T, X_WT[:, :3, :3])          # (E, n, 3)
+        o_W = np.broadcast_to(X_WT[:, None, :3, 3], d_W.shape)
+        rays = self.o3d.core.Tensor(np.concatenate([o_W, d_W], axis=2).reshape(-1, 6).astype(np.float32))
+        hit = self.scene.cast_rays(rays)
+        t = hit["t_hit"].numpy().astype(float).reshape(E, self.n)
+        nrm = hit["primitive_normals"].numpy().astype(float).reshape(E, self.n, 3)
+        cos_inc = np.abs((nrm * d_W).sum(axis=2))
+        valid = np.isfinite(t) & (t >= self.near) & (t <= self.far) & (cos_inc >= np.cos(self.grazing))
+        tt = np.where(valid, t, self.near)
+        r = np.where(valid, tt + rng.normal(0.0, 1.0, (E, self.n)) * self.sigma(tt), 0.0)
+        pts = self.dirs_T[None] * r[:, :, None]
+        pts[~valid] = 0.0
+        return pts, valid
+
+
+def encode_profile(pts: np.ndarray, valid: np.ndarray) -> tuple[str, str]:
+    return (base64.b64encode(np.ascontiguousarray(pts, dtype="<f4").tobytes()).decode(),
+            base64.b64encode(valid.astype(np.uint8).tobytes()).decode())
+
+
+def decode_profile(doc: dict) -> tuple[np.ndarray, np.ndarray]:
+    n = doc["n_points"]
+    pts = np.frombuffer(base64.b64decode(doc["points_f32_b64"]), dtype="<f4").reshape(n, 3).astype(float)
+    valid = np.frombuffer(base64.b64decode(doc["valid_u8_b64"]), dtype=np.uint8).astype(bool)
+    return pts, valid
+
+
+class ScannerSimulator:
+    """Zenoh component: joint states in, LaserProfile out during scan passes."""
+
+    def __init__(self, cell, session, seed: int = 0, log=lambda m: None):
+        self.cell, self.session, self.log = cell, session, log
+        self.model = LaserModel(cell)
+        self.rng = np.random.default_rng(seed)
+        root = f"scancell/{cell.cell_id}"
+        self.period_ns = int(round(1e9 / cell.config.scanner.profile_rate_hz))
+        self.windows: dict[str, list] = {}
+        self.task_of: dict[str, str] = {}
+        self.last_exposure_ns: int | None = None
+        self.lock = threading.Lock()
+        self.count = 0
+        self.pending: list = []
+        self.wake = threading.Event()
+        self.stopping = threading.Event()
+        self.pub = session.declare_publisher(f"{root}/scanner/profile")
+        self.worker = threading.Thread(target=self._work, name="scanner-sim", daemon=True)
+        self.worker.start()
+        self.sub_traj = session.declare_subscriber(f"{root}/robot/trajectory", self._on_trajectory)
+        self.sub_js = session.declare_subscriber(f"{root}/robot/joint_states", self._on_state)
+        self.token = session.liveliness().declare_token(f"{root}/alive/scanner")
+
+    def _on_trajectory(self, sample) -> None:
+        try:
+            d = json.loads(sample.payload.to_bytes())
+            with self.lock:
+                self.windows[d["trajectory_id"]] = [tuple(w) for w in d.get("scan_windows_s", [])]
+                self.task_of[d["trajectory_id"]] = d.get("task_id")
+        except (ValueError, KeyError, TypeError):
+            return
+
+    def _on_state(self, sample) -> None:
+        try:
+            d = json.loads(sample.payload.to_bytes())
+        except ValueError:
+            return
+        tid, t = d.get("trajectory_id"), d.get("trajectory_time_s")
+        if tid is None or t is None:
+            return
+        with self.lock:
+            windows = self.windows.get(tid, [])
+            k = next((i for i, (a, b) in enumerate(windows) if a <= t <= b), None)
+            if k is None:
+                return
+            stamp = int(d["stamp_ns"])
+            if self.last_exposure_ns is not None and stamp - self.last_exposure_ns < self.period_ns and \
+                    stamp >= self.last_exposure_ns:
+                return
+            self.last_exposure_ns = stamp
+            self.pending.append((stamp, np.asarray(d["position"], float), tid, self.task_of.get(tid), int(k)))
+        self.wake.set()
+
+    def _work(self) -> None:
+        """Exposures queued by the joint-state callback, cast in batches (the callback stays short)."""
+        while not self.stopping.is_set():
+            self.wake.wait(0.05)
+            self.wake.clear()
+            with self.lock:
+                batch, self.pending = self.pending, []
+            if not batch:
+                continue
+            Q = np.array([b[1] for b in batch])
+            X_WT = fk_batch(self.cell, Q)[1]
+            pts, valid = self.model.profiles(X_WT, self.rng)
+            for (stamp, _, tid, task, k), X, p, v in zip(batch, X_WT, pts, valid):
+                p64, v64 = encode_profile(p, v)
+                doc = {"stamp_ns": stamp, "trajectory_id": tid, "task_id": task, "n_points": len(v),
+                       "points_f32_b64": p64, "valid_u8_b64": v64, "X_WT": tf.to_pose(X), "pass_index": k}
+                try:
+                    self.pub.put(messages.dumps(doc))
+                except Exception:  # noqa: BLE001 - closed while publishing
+                    return
+                self.count += 1
+
+    @property
+    def backlog(self) -> int:
+        with self.lock:
+            return len(self.pending)
+
+    def close(self) -> None:
+        self.stopping.set()
+        self.worker.join(5)
+        for e in (self.sub_traj, self.sub_js, self.pub, self.token):
+            try:
+                e.undeclare()
+            except Exception:  # noqa: BLE001
+                pass
