@@ -69,7 +69,16 @@ def _frozen_int(a: np.ndarray) -> np.ndarray:
     return b
 
 
-BUILTIN = {"door_panel": door_panel}
+def plate(length: float = 0.36, width: float = 0.28, thickness: float = 0.02) -> Workpiece:
+    """A flat plate (a closed box), for checking the scanner chain against a known height."""
+    x, y, z = length / 2, width / 2, thickness
+    V = np.array([[-x, -y, 0], [x, -y, 0], [x, y, 0], [-x, y, 0], [-x, -y, z], [x, -y, z], [x, y, z], [-x, y, z]])
+    T = np.array([[0, 2, 1], [0, 3, 2], [4, 5, 6], [4, 6, 7], [0, 1, 5], [0, 5, 4], [1, 2, 6], [1, 6, 5],
+                  [2, 3, 7], [2, 7, 6], [3, 0, 4], [3, 4, 7]])
+    return Workpiece("plate", tf.frozen(V), _frozen_int(T))
+
+
+BUILTIN = {"door_panel": door_panel, "plate": plate}
 
 
 def load_mesh(path: str | Path, scale: float = 1.0) -> Workpiece:

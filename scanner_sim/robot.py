@@ -103,7 +103,7 @@ class RobotSimulator:
         if not rep.ok:
             v = rep.violations[0]
             reason = {"check": v.kind, "joint": v.joint, "t_s": v.t_s, "value": v.value, "limit": v.limit,
-                      "message": v.describe()}
+                      "message": v.describe(), "violations": [x.to_dict() for x in rep.violations]}
             if v.bodies:
                 reason["bodies"] = list(v.bodies)
             self._fault(traj_id, reason)

@@ -366,6 +366,38 @@ def _add_plan(add):
     _zenoh_args(p, server=False)
 
 
+def cmd_sim(args) -> int:
+    import signal
+    import threading
+
+    cell = _load_cell(args.cell)
+    session = _session(args, server=False if args.connect else True)
+    parts = []
+    which = ("robot", "scanner", "assembler") if args.component == "all" else (args.component,)
+    if "robot" in which:
+        from scanner_sim.robot import RobotSimulator
+
+        parts.append(RobotSimulator(cell, session, rate_hz=args.rate_hz, speed=args.speed, log=_info))
+    if "scanner" in which:
+        from scanner_sim.scanner import ScannerSimulator
+
+        parts.append(ScannerSimulator(cell, session, seed=args.seed, log=_info))
+    if "assembler" in which:
+        from scanner_sim.assembler import Assembler
+
+        parts.append(Assembler(cell, session, Path(args.out), log=_info))
+    stop = threading.Event()
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, lambda *_: stop.set())
+    _info(f"simulating {', '.join(which)} for cell '{cell.cell_id}' (speed x{args.speed:g})")
+    while not stop.wait(0.2):
+        pass
+    for p in parts:
+        p.close()
+    session.close()
+    return 0
+
+
 def _add_service(add):
     p = add("serve", "Run the planning service on Zenoh (embedded default: a loopback peer on "
             "tcp/127.0.0.1:7447, multicast scouting off).", cmd_serve)
@@ -382,6 +414,15 @@ def _add_service(add):
     p.add_argument("--operator", default=None, help="who chooses (recorded in the audit trail)")
     p.add_argument("--timeout", type=float, default=60.0)
     p.add_argument("--cell", help="cell YAML, for its cell_id")
+    _zenoh_args(p, server=False)
+    p = add("sim", "Run the simulated hardware: the EC66 controller, the laser scanner, the point-cloud "
+            "assembler, or all three.", cmd_sim)
+    p.add_argument("component", choices=("robot", "scanner", "assembler", "all"))
+    p.add_argument("--speed", type=float, default=1.0, help="simulated time per wall-clock second")
+    p.add_argument("--rate-hz", type=float, default=250.0, help="controller rate of the robot")
+    p.add_argument("--seed", type=int, default=0, help="scanner noise seed")
+    p.add_argument("--out", default="out/clouds", help="where the assembler writes PLY and quality files")
+    p.add_argument("--cell", help="cell YAML (default: the built-in default cell)")
     _zenoh_args(p, server=False)
     p = add("watch", "Live view of planning progress, Pareto fronts, trajectories and robot status.", cmd_watch)
     p.add_argument("--duration", type=float, help="stop after this many seconds (default: until Ctrl-C)")

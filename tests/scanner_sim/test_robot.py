@@ -1,0 +1,161 @@
+"""The simulated controller on real loopback Zenoh sessions."""
+import json
+import socket
+import time
+
+import numpy as np
+import pytest
+import zenoh
+
+from scanner_sim.robot import RobotSimulator
+from service import messages
+from service.task import validate_message
+from service.trajectory import Trajectory
+from service.zenoh_service import zenoh_config
+
+
+def free_port():
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class Rig:
+    def __init__(self, cell, speed=40.0):
+        ep = f"tcp/127.0.0.1:{free_port()}"
+        self.a = zenoh.open(zenoh_config(listen=[ep]))
+        self.b = zenoh.open(zenoh_config(connect=[ep]))
+        self.robot = RobotSimulator(cell, self.a, speed=speed)
+        self.states, self.status = [], []
+        self.s1 = self.b.declare_subscriber("scancell/cell1/robot/joint_states",
+                                            lambda s: self.states.append(json.loads(s.payload.to_bytes())))
+        self.s2 = self.b.declare_subscriber("scancell/cell1/robot/status",
+                                            lambda s: self.status.append(json.loads(s.payload.to_bytes())))
+        self.pub = self.b.declare_publisher("scancell/cell1/robot/trajectory")
+        time.sleep(0.5)
+
+    def send(self, traj: Trajectory, tid: str):
+        msg = traj.to_message(tid, "t", [f"joint{i}" for i in range(1, 7)], 0.05)
+        self.pub.put(messages.dumps(msg))
+
+    def wait_status(self, tid, states, timeout=30):
+        t = time.time() + timeout
+        while time.time() < t:
+            hit = [s for s in self.status if s["trajectory_id"] == tid and s["state"] in states]
+            if hit:
+                return hit[-1]
+            time.sleep(0.05)
+        raise AssertionError(f"no {states} for {tid}: {self.status[-3:]}")
+
+    def close(self):
+        self.robot.close()
+        self.b.close()
+        self.a.close()
+
+
+@pytest.fixture(scope="module")
+def rig(cell):
+    r = Rig(cell)
+    yield r
+    r.close()
+
+
+def home(cell):
+    return np.array(cell.robot.home_q)
+
+
+def move(cell, dq, T):
+    q0 = home(cell)
+    return Trajectory.through(np.stack([q0, q0 + dq]), np.array([T]))
+
+
+def e(j, v):
+    x = np.zeros(6)
+    x[j] = v
+    return x
+
+
+REFUSED = [
+    ("position", lambda c: move(c, e(2, 1.3), 6.0)),                       # joint3 to 2.87 rad > 2.79
+    ("velocity", lambda c: move(c, e(0, 2.0), 1.3)),
+    ("acceleration", lambda c: move(c, e(0, 1.0), 0.6)),
+    ("jerk", lambda c: move(c, e(0, 0.05), 0.12)),
+    ("torque", lambda c: move(c, e(1, 0.4), 0.08)),
+    ("start", lambda c: Trajectory.through(np.stack([home(c) + 0.05, home(c) + 0.1]), np.array([3.0]))),
+]
+
+
+@pytest.mark.parametrize("kind,make", REFUSED, ids=[k for k, _ in REFUSED])
+def test_violations_are_refused_and_the_arm_stays(cell, rig, kind, make):
+    n0 = len(rig.states)
+    rig.send(make(cell), f"bad-{kind}")
+    st = rig.wait_status(f"bad-{kind}", ("fault", "executing"))
+    assert st["state"] == "fault", st
+    validate_message(st, "robot_status")
+    kinds = {v["kind"] for v in st["reason"]["violations"]}
+    assert kind in kinds, st["reason"]
+    assert st["reason"]["message"]
+    time.sleep(0.3)
+    for s in rig.states[n0:]:
+        assert np.allclose(s["position"], home(cell), atol=1e-12)
+
+
+def test_collision_is_refused(cell, rig):
+    from cell import transforms as tf
+    from cell.kinematics import ik
+
+    def q_at(x, y):
+        X = tf.make(np.diag([1.0, -1.0, -1.0]), [x, y, 0.3])
+        return ik(cell, X, "tcp", q_near=np.array([0.5, -1.2, 1.4, -1.8, -1.57, 0.0])).solutions[0]
+
+    qa, qb = q_at(0.4, 0.3), q_at(0.6, 0.3)
+    go = Trajectory.through(np.stack([home(cell), qa]), np.array([8.0]))
+    rig.send(go, "to-bridge")
+    assert rig.wait_status("to-bridge", ("done", "fault"))["state"] == "done"
+    n0 = len(rig.states)
+    rig.send(Trajectory.through(np.stack([qa, qb]), np.array([6.0])), "through-bridge")
+    st = rig.wait_status("through-bridge", ("fault", "executing"))
+    assert st["state"] == "fault" and st["reason"]["check"] in ("collision", "clearance")
+    time.sleep(0.3)
+    for s in rig.states[n0:]:
+        assert np.allclose(s["position"], qa, atol=1e-9)
+    back = Trajectory.through(np.stack([qa, home(cell)]), np.array([8.0]))
+    rig.send(back, "back-home")
+    assert rig.wait_status("back-home", ("done", "fault"))["state"] == "done"
+
+
+def test_accepted_trajectory_is_executed_on_the_spline(cell, rig):
+    q0 = home(cell)
+    Q = np.stack([q0, q0 + [0.3, 0.2, -0.2, 0.3, 0.4, 0.5], q0 + [0.5, 0.1, -0.1, 0.1, 0.2, 0.3]])
+    traj = Trajectory.through(Q, np.array([2.0, 2.0]))
+    n0 = len(rig.states)
+    rig.send(traj, "good")
+    assert rig.wait_status("good", ("done", "fault"))["state"] == "done"
+    time.sleep(0.2)
+    run = [s for s in rig.states[n0:] if s["trajectory_id"] == "good" and s["trajectory_time_s"] is not None]
+    assert len(run) >= 0.9 * 4.0 * 250
+    for s in run:
+        validate_message(s, "joint_state")
+        assert np.allclose(s["position"], traj.evaluate([s["trajectory_time_s"]])[0], atol=1e-6)
+    stamps = np.array([s["stamp_ns"] for s in run])
+    assert np.all(np.diff(stamps) > 0)
+    assert np.allclose(np.diff(stamps), 4e6, atol=1e3)              # 250 Hz on the controller clock
+    assert np.allclose(run[-1]["position"], Q[-1], atol=1e-9)
+    back = Trajectory.through(np.stack([Q[-1], q0]), np.array([4.0]))
+    rig.send(back, "good-back")
+    assert rig.wait_status("good-back", ("done", "fault"))["state"] == "done"
+
+
+def test_new_trajectory_while_executing_is_refused_and_stop_brings_rest(cell, rig):
+    q0 = home(cell)
+    slow = Trajectory.through(np.stack([q0, q0 + e(0, 1.0)]), np.array([60.0]))
+    rig.send(slow, "long")
+    rig.wait_status("long", ("executing",))
+    rig.send(move(cell, e(0, 0.1), 5.0), "intruder")
+    st = rig.wait_status("intruder", ("fault",))
+    assert st["reason"]["check"] == "busy"
+    rig.b.put("scancell/cell1/robot/stop", b"{}")
+    st = rig.wait_status("long:stop", ("done",))
+    last = rig.states[-1]
+    assert np.allclose(last["velocity"], 0.0, atol=1e-9)
+    assert 0.0 < last["position"][0] - q0[0] < 1.0
