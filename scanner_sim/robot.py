@@ -14,6 +14,7 @@ import threading
 import time
 
 import numpy as np
+import zenoh
 import pinocchio as pin
 
 from service import messages
@@ -61,8 +62,10 @@ class RobotSimulator:
         self.t_sim = 0.0
         self.state = "idle"
         self.stop_flag = threading.Event()
-        self.pub_js = session.declare_publisher(f"{root}/robot/joint_states")
-        self.pub_st = session.declare_publisher(f"{root}/robot/status")
+        self.pub_js = session.declare_publisher(f"{root}/robot/joint_states",
+                                                congestion_control=zenoh.CongestionControl.BLOCK)
+        self.pub_st = session.declare_publisher(f"{root}/robot/status",
+                                                congestion_control=zenoh.CongestionControl.BLOCK)
         self.sub = session.declare_subscriber(f"{root}/robot/trajectory", self._on_trajectory)
         self.sub_stop = session.declare_subscriber(f"{root}/robot/stop", self._on_stop)
         self.token = session.liveliness().declare_token(f"{root}/alive/robot")

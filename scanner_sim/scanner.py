@@ -14,6 +14,7 @@ import json
 import threading
 
 import numpy as np
+import zenoh
 
 from cell import transforms as tf
 from cell.kinematics import fk_batch
@@ -105,7 +106,8 @@ class ScannerSimulator:
         self.pending: list = []
         self.wake = threading.Event()
         self.stopping = threading.Event()
-        self.pub = session.declare_publisher(f"{root}/scanner/profile")
+        self.pub = session.declare_publisher(f"{root}/scanner/profile",
+                                             congestion_control=zenoh.CongestionControl.BLOCK)
         self.worker = threading.Thread(target=self._work, name="scanner-sim", daemon=True)
         self.worker.start()
         self.sub_traj = session.declare_subscriber(f"{root}/robot/trajectory", self._on_trajectory)

@@ -86,7 +86,7 @@ class PlannerService:
         self._q_plan = session.declare_queryable(self.k["plan"], self._on_plan)
         self._q_select = session.declare_queryable(self.k["select"], self._on_select)
         self._q_pareto = session.declare_queryable(self.k["pareto"] + "/**", self._on_pareto_query)
-        self._pub_traj = session.declare_publisher(self.k["trajectory"])
+        self._pub_traj = session.declare_publisher(self.k["trajectory"], congestion_control=zenoh.CongestionControl.BLOCK)
         self._token = session.liveliness().declare_token(self.k["alive"])
 
     # --- plan -----------------------------------------------------------------------------
