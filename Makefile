@@ -15,3 +15,4 @@ bench: setup
 	.venv/bin/python benchmarks/bench_nsga2.py
 	.venv/bin/python benchmarks/bench_planning.py
 	.venv/bin/python benchmarks/bench_service.py
+	.venv/bin/python benchmarks/bench_sim.py

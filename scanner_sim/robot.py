@@ -17,6 +17,8 @@ import numpy as np
 import zenoh
 import pinocchio as pin
 
+from cell.dynamics import inverse_dynamics
+
 from service import messages
 from service.errors import PlanError
 from service.task import loads, validate_message
@@ -56,6 +58,7 @@ class RobotSimulator:
         self.qd = np.zeros(6)
         self.qdd = np.zeros(6)
         self.model, self.data = cell.pin_model, cell.pin_model.createData()
+        self.names = list(cell.joint_names)
         self.lock = threading.RLock()
         self.traj: Trajectory | None = None
         self.traj_id: str | None = None
@@ -112,7 +115,7 @@ class RobotSimulator:
             self._fault(traj_id, reason)
             return
         with self.lock:
-            self.traj, self.traj_id, self.t_sim, self.state = traj, traj_id, 0.0, "executing"
+            self._set(traj, traj_id)
             self.counts["accepted"] += 1
         self.log(f"executing {traj_id} ({traj.duration_s:.2f} s)")
         self._status("executing", traj_id, 0.0, None)
@@ -122,16 +125,28 @@ class RobotSimulator:
             if self.state != "executing":
                 return
             stop = stop_trajectory(self.q, self.qd, self.qdd, self.limits, self.cell)
-            self.traj, self.t_sim = stop, 0.0
-            self.traj_id = f"{self.traj_id}:stop"
+            self._set(stop, f"{self.traj_id}:stop")
         self.log("protective stop")
 
-    def _publish_state(self, stamp_ns: int, t_traj: float | None = None) -> None:
-        tau = pin.rnea(self.model, self.data, self.q, self.qd, self.qdd)
-        doc = {"stamp_ns": int(stamp_ns), "name": list(self.cell.joint_names), "position": self.q.tolist(),
+    def _set(self, traj: Trajectory, traj_id: str) -> None:
+        """Sample the whole trajectory at the controller period once (positions, velocities,
+        accelerations and the efforts of the payload model): the control loop then only streams."""
+        period = 1.0 / self.rate_hz
+        n = int(np.ceil(traj.duration_s / period - 1e-9))
+        t = np.minimum(np.arange(1, n + 1) * period, traj.duration_s)
+        q, qd, qdd = (traj.evaluate(t, r) for r in range(3))
+        tau = inverse_dynamics(self.cell, q, qd, qdd)
+        self.traj, self.traj_id, self.t_sim, self.state = traj, traj_id, 0.0, "executing"
+        self.plan_t, self.plan = t, (q, qd, qdd, tau)
+        self.tick = 0
+
+    def _publish_state(self, stamp_ns: int, t_traj: float | None = None, tau=None) -> None:
+        if tau is None:
+            tau = pin.rnea(self.model, self.data, self.q, self.qd, self.qdd)
+        doc = {"stamp_ns": int(stamp_ns), "name": self.names, "position": self.q.tolist(),
                "velocity": self.qd.tolist(), "effort": np.asarray(tau).tolist(), "trajectory_id": self.traj_id,
                "trajectory_time_s": t_traj}
-        self.pub_js.put(messages.dumps(doc))
+        self.pub_js.put(json.dumps(doc).encode())
         self.counts["states"] += 1
 
     def _loop(self) -> None:
@@ -145,17 +160,20 @@ class RobotSimulator:
             with self.lock:
                 executing = self.state == "executing"
                 if executing:
-                    self.t_sim = min(self.t_sim + period, self.traj.duration_s)
-                    t = self.t_sim
-                    self.q, self.qd, self.qdd = (self.traj.evaluate([t], r)[0] for r in range(3))
-                    done = t >= self.traj.duration_s - 1e-12
+                    i = self.tick
+                    self.tick += 1
+                    t = float(self.plan_t[i])
+                    self.t_sim = t
+                    q, qd, qdd, tau = self.plan
+                    self.q, self.qd, self.qdd = q[i], qd[i], qdd[i]
+                    done = i == len(self.plan_t) - 1
                     traj_id, progress = self.traj_id, t / self.traj.duration_s
                     stamp = epoch_ns + int(round(k * period * 1e9))
-                    self._publish_state(stamp, t)
+                    self._publish_state(stamp, t, tau[i])
                     if done:
                         self.q = np.asarray(self.traj.evaluate([self.traj.duration_s])[0])
-                        self.qd[:] = 0.0
-                        self.qdd[:] = 0.0
+                        self.qd = np.zeros(6)
+                        self.qdd = np.zeros(6)
                         self.state = "done"
                 elif k % idle_every == 0:
                     self._publish_state(epoch_ns + int(round(k * period * 1e9)))
@@ -171,8 +189,8 @@ class RobotSimulator:
             delay = next_wall - time.monotonic()
             if delay > 0:
                 time.sleep(delay)
-            elif delay < -0.5:
-                next_wall = time.monotonic()
+            elif delay < -2 * period / self.speed:
+                next_wall = time.monotonic()  # behind: run slower than commanded rather than burst
 
     def close(self) -> None:
         self.stop_flag.set()
