@@ -159,3 +159,33 @@ def test_new_trajectory_while_executing_is_refused_and_stop_brings_rest(cell, ri
     last = rig.states[-1]
     assert np.allclose(last["velocity"], 0.0, atol=1e-9)
     assert 0.0 < last["position"][0] - q0[0] < 1.0
+
+
+def test_sim_all_components_run_as_a_process(tmp_path):
+    import signal
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    port = free_port()
+    ep = f"tcp/127.0.0.1:{port}"
+    proc = subprocess.Popen([str(Path(sys.executable).parent / "scancell"), "sim", "all", "--listen", ep,
+                             "--speed", "10", "--out", str(tmp_path)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
+    try:
+        s = zenoh.open(zenoh_config(connect=[ep]))
+        try:
+            found = set()
+            deadline = time.time() + 60
+            while time.time() < deadline and len(found) < 3:
+                found = {str(r.ok.key_expr).rsplit("/", 1)[-1]
+                         for r in s.liveliness().get("scancell/cell1/alive/**", timeout=1) if r.ok is not None}
+                time.sleep(0.2)
+            assert found == {"robot", "scanner", "assembler"}
+        finally:
+            s.close()
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(30) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
