@@ -78,6 +78,7 @@ def main() -> None:
     print(f"| real-time factor | {cand['time_s'] / t_exec:.1f}x |")
     print(f"| laser rays per second (batched open3d casting) | {rays:,.0f} |")
     print(f"| profiles | {q['profiles']} |")
+    print(f"| assembly (filters, normals, PLY, quality) | {q['assembly_s']:.2f} s |")
     print(f"| cloud points (after voxel and outlier filters) | {q['cloud_points']:,} |")
     print(f"| coverage (within {q['coverage_radius_m'] * 1e3:g} mm) | {q['coverage']:.1%} |")
     print(f"| accuracy RMS / 95th percentile | {q['accuracy_rms_m'] * 1e6:.0f} µm / {q['accuracy_p95_m'] * 1e6:.0f} µm |")

@@ -150,6 +150,7 @@ class Assembler:
             a = self.acc.pop(trajectory_id, None)
         if a is None or not a.points:
             return None
+        t0 = time.perf_counter()
         P = np.vstack(a.points)
         q = quality(self.cell, P, np.concatenate(a.pass_ids), np.concatenate(a.profile_ids))
         q["profiles"] = a.n_profiles
@@ -161,6 +162,7 @@ class Assembler:
         o3d.io.write_point_cloud(str(ply), pc)
         q["cloud_points"] = int(len(pc.points))
         q["ply"] = str(ply)
+        q["assembly_s"] = time.perf_counter() - t0
         (self.out / f"{name}.quality.json").write_text(json.dumps(q, indent=1))
         msg = foxglove_cloud(np.asarray(pc.points), time.time_ns(), a.task_id, trajectory_id, q)
         self.session.put(f"{self.root}/scanner/cloud/{name}", messages.dumps(messages.checked(msg, "point_cloud")))

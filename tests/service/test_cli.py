@@ -2,6 +2,7 @@
 import json
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -103,3 +104,40 @@ def test_plan_errors_are_structured(tmp_path):
     err = json.loads(run("plan", str(f), "--local", check_code=3).stdout)
     assert err["code"] == "UNREACHABLE" and err["task_id"] == "far"
     assert run("plan", str(tmp_path / "missing.json"), "--local", check_code=3)
+
+
+def test_serve_plan_select_watch_through_the_entry_point(tmp_path):
+    import signal
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        ep = f"tcp/127.0.0.1:{s.getsockname()[1]}"
+    server = subprocess.Popen([str(SCRIPT), "serve", "--listen", ep], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                              text=True)
+    try:
+        time.sleep(4)
+        watch = subprocess.Popen([str(SCRIPT), "watch", "--connect", ep, "--duration", "25"], stdout=subprocess.PIPE,
+                                 stderr=subprocess.PIPE, text=True)
+        time.sleep(1)
+        examples = Path(__file__).resolve().parents[2] / "examples"
+        task = json.loads((examples / "paper_joints.json").read_text())
+        task.update(task_id="cli-remote", optimizer={"population": 12, "generations": 6},
+                    selection={"mode": "operator"})
+        f = tmp_path / "t.json"
+        f.write_text(json.dumps(task))
+        proc = run("plan", str(f), "--connect", ep)
+        result = json.loads(proc.stdout)
+        assert result["task_id"] == "cli-remote" and result["candidates"]
+        assert "done" in proc.stderr
+        ack = json.loads(run("select", "cli-remote", "--candidate", "0", "--operator", "carol", "--connect", ep).stdout)
+        assert ack["candidate"] == 0 and ack["operator"] == "carol"
+        err = json.loads(run("select", "nobody", "--policy", "knee", "--connect", ep, check_code=3).stdout)
+        assert err["code"] == "UNKNOWN_TASK"
+        time.sleep(1)
+        watch.send_signal(signal.SIGINT)
+        out = watch.communicate(timeout=30)[0]
+        assert "planner/progress/cli-remote" in out and "pareto/cli-remote" in out and "robot/trajectory" in out
+    finally:
+        server.send_signal(signal.SIGTERM)
+        assert server.wait(30) == 0
