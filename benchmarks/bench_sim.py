@@ -7,7 +7,10 @@ from __future__ import annotations
 
 import argparse
 import json
+import signal
 import socket
+import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -27,6 +30,8 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--speed", type=float, default=20.0)
     ap.add_argument("--out", default="out/bench_sim")
+    ap.add_argument("--processes", action=argparse.BooleanOptionalAction, default=True,
+                    help="run the robot and scanner simulators as separate processes (as deployed)")
     args = ap.parse_args()
     cell = cell_model.load()
 
@@ -46,9 +51,23 @@ def main() -> None:
         ep = f"tcp/127.0.0.1:{s.getsockname()[1]}"
     S = [zenoh.open(zenoh_config(listen=[ep]))] + [zenoh.open(zenoh_config(connect=[ep])) for _ in range(4)]
     svc = PlannerService(cell, S[0])
-    robot = RobotSimulator(cell, S[1], speed=args.speed)
-    scanner = ScannerSimulator(cell, S[2])
     asm = Assembler(cell, S[3], Path(args.out))
+    procs, robot, scanner = [], None, None
+    if args.processes:
+        # deployed as in compose: the robot and the scanner are processes of their own
+        exe = str(Path(sys.executable).parent / "scancell")
+        for comp in ("robot", "scanner"):
+            procs.append(subprocess.Popen([exe, "sim", comp, "--connect", ep, "--speed", str(args.speed)],
+                                          stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+        deadline = time.time() + 60
+        while time.time() < deadline:
+            alive = {str(r.ok.key_expr).rsplit("/", 1)[-1] for r in S[4].liveliness().get("scancell/cell1/alive/**", timeout=1)
+                     if r.ok is not None}
+            if {"robot", "scanner"} <= alive:
+                break
+    else:
+        robot = RobotSimulator(cell, S[1], speed=args.speed)
+        scanner = ScannerSimulator(cell, S[2])
     status = []
     S[4].declare_subscriber("scancell/cell1/robot/status", lambda x: status.append((time.perf_counter(), json.loads(x.payload.to_bytes()))))
     time.sleep(0.5)
@@ -65,12 +84,17 @@ def main() -> None:
     q = asm.results[traj_id]
     t_asm = max(t for t, _ in status) if False else None
     for x in (asm, scanner, robot):
-        x.close()
+        if x is not None:
+            x.close()
+    for p in procs:
+        p.send_signal(signal.SIGTERM)
+        p.wait(30)
     svc.close(2)
     for s in S:
         s.close()
     cand = result["candidates"][result["recommended"]]
-    print(f"## Simulated scan of examples/scan_door_panel.json at --speed {args.speed:g}\n")
+    where = "robot and scanner as separate processes" if args.processes else "all components in one process"
+    print(f"## Simulated scan of examples/scan_door_panel.json at --speed {args.speed:g} ({where})\n")
     print("| figure | value |")
     print("|---|---:|")
     print(f"| trajectory duration (simulated) | {cand['time_s']:.2f} s |")

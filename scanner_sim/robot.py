@@ -189,8 +189,8 @@ class RobotSimulator:
             delay = next_wall - time.monotonic()
             if delay > 0:
                 time.sleep(delay)
-            elif delay < -2 * period / self.speed:
-                next_wall = time.monotonic()  # behind: run slower than commanded rather than burst
+            elif delay < -0.05:
+                next_wall = time.monotonic()  # far behind: run slower than commanded rather than burst
 
     def close(self) -> None:
         self.stop_flag.set()
