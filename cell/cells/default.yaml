@@ -51,10 +51,10 @@ collision:
 
 # Path planning and default optimisation for tasks (service/path_planning.py, service/plan.py).
 planning:
-  rrt_time_budget_s: 0.6        # per transition, split over the sampling boxes below
+  rrt_time_budget_s: 0.5        # per transition, split over the sampling boxes below
   rrt_box_pads_rad: [0.4, 0.9, 1.6]
   rrt_range_rad: 0.3
   motion_resolution_rad: 0.03   # OMPL motion validation step; segments are then certified for all s
   planning_slack_m: 0.01        # RRT* keeps margin + slack from obstacles
   max_via_step_rad: 0.25        # transitions are densified to this joint step
-  optimizer: { population: 40, generations: 60, seed: 1 }
+  optimizer: { population: 40, generations: 50, seed: 1 }
