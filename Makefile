@@ -5,7 +5,7 @@ setup:
 	@bash scripts/setup.sh
 
 demo: setup
-	.venv/bin/scancell paper --out out/paper
+	.venv/bin/scancell demo --out out/demo
 
 test: setup
 	.venv/bin/python -m pytest -q

@@ -93,7 +93,8 @@ def build_cloud(points: np.ndarray, voxel_m: float = 0.0005):
 
 def foxglove_cloud(points: np.ndarray, stamp_ns: int, task_id, trajectory_id, quality_doc: dict) -> dict:
     return {"timestamp": {"sec": stamp_ns // 1_000_000_000, "nsec": stamp_ns % 1_000_000_000}, "frame_id": "world",
-            "pose": {"position": [0.0, 0.0, 0.0], "quaternion": [0.0, 0.0, 0.0, 1.0]}, "point_stride": 12,
+            "pose": {"position": {"x": 0.0, "y": 0.0, "z": 0.0}, "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}},
+            "point_stride": 12,
             "fields": [{"name": n, "offset": 4 * i, "type": 7} for i, n in enumerate("xyz")],
             "data": base64.b64encode(np.ascontiguousarray(points, dtype="<f4").tobytes()).decode(),
             "task_id": task_id, "trajectory_id": trajectory_id, "quality": quality_doc}

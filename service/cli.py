@@ -398,6 +398,66 @@ def cmd_sim(args) -> int:
     return 0
 
 
+def _wait_signal() -> None:
+    import signal
+    import threading
+
+    stop = threading.Event()
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, lambda *_: stop.set())
+    while not stop.wait(0.2):
+        pass
+
+
+def cmd_router(args) -> int:
+    import zenoh
+
+    from service.zenoh_service import DEFAULT_ENDPOINT, zenoh_config
+
+    conf = zenoh_config(listen=args.listen or [DEFAULT_ENDPOINT], mode="router")
+    session = zenoh.open(conf)
+    _info(f"zenoh router listening on {', '.join(args.listen or [DEFAULT_ENDPOINT])}")
+    _wait_signal()
+    session.close()
+    return 0
+
+
+def cmd_record(args) -> int:
+    from service.recorder import Recorder
+
+    cell = _load_cell(args.cell)
+    session = _session(args, server=False if args.connect else True)
+    rec = Recorder(cell, session, Path(args.out), log=_info, chunk_s=args.chunk_s)
+    _info(f"recording scancell/{cell.cell_id}/** to {rec.mcap.path}")
+    _wait_signal()
+    rec.close()
+    session.close()
+    _info(f"wrote {', '.join(str(p) for p in rec.mcap.files)} ({rec.mcap.count} messages)")
+    return 0
+
+
+def cmd_audit(args) -> int:
+    from service import audit
+
+    if not Path(args.file).is_file():
+        raise PlanError(ErrorCode.INVALID_REQUEST, f"no such recording: {args.file}", {"field": "file"})
+    text, chain = audit.report(args.file, args.task)
+    if args.json:
+        _emit(chain)
+    else:
+        print(text, flush=True)
+    return 0 if chain["integrity"].startswith("OK") else 5
+
+
+def cmd_demo(args) -> int:
+    from service import demo
+
+    summary = demo.run(Path(args.out), operator=args.operator, population=args.population,
+                       generations=args.generations, speed=args.speed, log=_info)
+    _emit(summary)
+    return 0
+
+
 def _add_service(add):
     p = add("serve", "Run the planning service on Zenoh (embedded default: a loopback peer on "
             "tcp/127.0.0.1:7447, multicast scouting off).", cmd_serve)
@@ -424,6 +484,26 @@ def _add_service(add):
     p.add_argument("--out", default="out/clouds", help="where the assembler writes PLY and quality files")
     p.add_argument("--cell", help="cell YAML (default: the built-in default cell)")
     _zenoh_args(p, server=False)
+    p = add("router", "Run a Zenoh router (the Python binding in router mode) for a multi-process cell.", cmd_router)
+    p.add_argument("--listen", metavar="ENDPOINT", action="append", help="default tcp/127.0.0.1:7447")
+    p = add("record", "Record every message of a cell to MCAP (JSON schemas, Foxglove point clouds and frames).",
+            cmd_record)
+    p.add_argument("--out", default="out/recordings", help="directory of the MCAP files")
+    p.add_argument("--chunk-s", type=float, default=1.0, help="close and flush a chunk at least this often")
+    p.add_argument("--cell", help="cell YAML (default: the built-in default cell)")
+    _zenoh_args(p, server=False)
+    p = add("audit", "Audit an MCAP recording: a task's request, front, selection, trajectory, execution, scan "
+            "quality, and the file's integrity.", cmd_audit)
+    p.add_argument("file")
+    p.add_argument("--task", help="task id (default: the last task recorded)")
+    p.add_argument("--json", action="store_true", help="machine-readable output")
+    p = add("demo", "The whole cell in one command: planner, simulators, assembler and recorder on a loopback "
+            "Zenoh network; plans, executes and scans the example task and writes a report.", cmd_demo)
+    p.add_argument("--out", default="out/demo")
+    p.add_argument("--operator", action="store_true", help="wait for `scancell select` instead of auto-selecting")
+    p.add_argument("--population", type=int, help="NSGA-II population (default: the cell's)")
+    p.add_argument("--generations", type=int, help="NSGA-II generations (default: the cell's)")
+    p.add_argument("--speed", type=float, default=20.0, help="simulation speed factor")
     p = add("watch", "Live view of planning progress, Pareto fronts, trajectories and robot status.", cmd_watch)
     p.add_argument("--duration", type=float, help="stop after this many seconds (default: until Ctrl-C)")
     p.add_argument("--cell", help="cell YAML, for its cell_id")

@@ -125,6 +125,9 @@ class PlannerService:
                                     {"capacity": self.capacity})
                 rec = TaskRecord(task.task_id, digest, task=task)
                 self._remember(rec)
+            req = {"task_id": task.task_id, "received_ns": messages.now_ns(), "operator": task.operator,
+                   "source": str(query.key_expr), "digest": digest, "task": doc}
+            self.session.put(f"{self.k['root']}/planner/request/{task.task_id}", messages.dumps(req))
             self._progress(task.task_id, "queued", 0.0)
             self.pool.submit(self._run, query, rec)
         except PlanError as exc:
@@ -190,6 +193,7 @@ class PlannerService:
             mode = task.selection.get("mode", "operator")
             front = messages.checked(messages.pareto_front(doc, mode), "pareto_front")
             self.session.put(f"{self.k['pareto']}/{task.task_id}", messages.dumps(front))
+            self.session.put(f"{self.k['root']}/planner/result/{task.task_id}", messages.dumps(doc))
             query.reply(self.k["plan"], messages.dumps(doc))
             query.drop()
             self.log(f"planned {task.task_id}: {len(result.candidates)} candidates in {(time.perf_counter() - t0):.2f} s")
@@ -285,7 +289,9 @@ class PlannerService:
         ack = {"task_id": rec.task_id, "candidate": int(candidate), "trajectory_id": trajectory_id,
                "operator": operator, "stamp_ns": rec.selected_ns,
                "verification": {"ok": True, "min_clearance_m": report.min_clearance_m, "samples": report.n_samples}}
-        return messages.checked(ack, "selection_ack")
+        ack = messages.checked(ack, "selection_ack")
+        self.session.put(f"{self.k['root']}/planner/selection/{rec.task_id}", messages.dumps(ack))
+        return ack
 
     # --- late joiners ---------------------------------------------------------------------
     def _on_pareto_query(self, query) -> None:

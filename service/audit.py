@@ -1,0 +1,164 @@
+"""Audit of an MCAP recording: the chain of a task, readable by a person, and the file's integrity.
+
+The file is read record by record (``mcap.stream_reader``) with CRC validation, so a truncated
+file (a recorder killed mid-chunk) still yields everything up to its last complete chunk and is
+reported as truncated, and a modified one is reported as corrupt.
+"""
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from mcap import records as R
+from mcap.stream_reader import StreamReader
+
+from service.trajectory import Trajectory
+
+
+@dataclass
+class Recording:
+    messages: list = field(default_factory=list)       # (topic, log_ns, data: bytes)
+    attachments: list = field(default_factory=list)    # (name, media_type, size)
+    metadata: dict = field(default_factory=dict)
+    complete: bool = False
+    error: str | None = None
+
+    def of(self, suffix: str) -> list[tuple[int, dict]]:
+        out = []
+        for topic, t, data in self.messages:
+            if topic.endswith(suffix) or f"/{suffix}" in topic:
+                try:
+                    out.append((t, json.loads(data)))
+                except ValueError:
+                    continue
+        return out
+
+
+def read(path: str | Path) -> Recording:
+    rec = Recording()
+    channels: dict[int, str] = {}
+    try:
+        with open(path, "rb") as f:
+            for r in StreamReader(f, validate_crcs=True).records:
+                if isinstance(r, R.Channel):
+                    channels[r.id] = r.topic
+                elif isinstance(r, R.Message):
+                    rec.messages.append((channels.get(r.channel_id, "?"), r.log_time, r.data))
+                elif isinstance(r, R.Attachment):
+                    rec.attachments.append((r.name, r.media_type, len(r.data)))
+                elif isinstance(r, R.Metadata):
+                    rec.metadata[r.name] = dict(r.metadata)
+                elif isinstance(r, R.Footer):
+                    rec.complete = True
+    except Exception as exc:  # noqa: BLE001 - every reader failure is a finding about the file
+        rec.error = f"{type(exc).__name__}: {exc}"
+    return rec
+
+
+def integrity(rec: Recording) -> str:
+    if rec.error and ("crc" in rec.error.lower() or "CRC" in rec.error):
+        return f"CORRUPT: a CRC check failed ({rec.error}); {len(rec.messages)} messages read before it"
+    if rec.error or not rec.complete:
+        why = rec.error or "no footer"
+        return (f"TRUNCATED ({why}): recovered {len(rec.messages)} messages up to the last complete chunk")
+    return f"OK: complete, CRCs valid, {len(rec.messages)} messages"
+
+
+def task_chain(rec: Recording, task_id: str | None = None) -> dict:
+    """Request -> front -> selection -> trajectory -> execution -> cloud, for one task."""
+    requests = rec.of("planner/request/")
+    if task_id is None and requests:
+        task_id = requests[-1][1]["task_id"]
+    pick = [d for _, d in requests if d.get("task_id") == task_id]
+    out: dict = {"task_id": task_id, "request": None}
+    if pick:
+        r = pick[-1]
+        out["request"] = {"operator": r.get("operator"), "received_ns": r["received_ns"], "source": r.get("source"),
+                          "kind": next(iter(r["task"].get("waypoints", {"?": 0}))), "digest": r["digest"]}
+    results = [d for _, d in rec.of("planner/result/") if d.get("task_id") == task_id]
+    result = results[-1] if results else None
+    fronts = [d for _, d in rec.of("pareto/") if d.get("task_id") == task_id]
+    if fronts:
+        f = fronts[-1]
+        c = f["candidates"][f["recommended"]]
+        out["front"] = {"candidates": len(f["candidates"]), "recommended": f["recommended"],
+                        "recommended_objectives": [c["time_s"], c["jerk_deg_s3"], c["energy_j"]]}
+    sels = [(t, d) for t, d in rec.of("planner/selection/") if d.get("task_id") == task_id]
+    if sels:
+        t, s = sels[-1]
+        out["selection"] = {"operator": s.get("operator"), "candidate": s["candidate"],
+                            "trajectory_id": s["trajectory_id"], "stamp_ns": s.get("stamp_ns", t)}
+        tid = s["trajectory_id"]
+        trajs = [d for _, d in rec.of("robot/trajectory") if d.get("trajectory_id") == tid]
+        if trajs and result is not None:
+            sent = Trajectory.from_message(trajs[-1])
+            cand = result["candidates"][s["candidate"]]
+            chosen = Trajectory.through(np.asarray(result["via_points"]), np.asarray(cand["durations_s"]))
+            same_shape = sent.control_points.shape == chosen.control_points.shape
+            diff = float(np.abs(sent.control_points - chosen.control_points).max()) if same_shape else float("inf")
+            out["trajectory"] = {"trajectory_id": tid, "duration_s": sent.duration_s,
+                                 "equals_selected_candidate": bool(same_shape and diff < 1e-9), "max_difference": diff}
+            states = [d for _, d in rec.of("robot/joint_states")
+                      if d.get("trajectory_id") == tid and d.get("trajectory_time_s") is not None]
+            if states:
+                t = np.array([d["trajectory_time_s"] for d in states])
+                q = np.array([d["position"] for d in states])
+                dev = float(np.abs(q - sent.evaluate(t)).max())
+                out["execution"] = {"joint_states": len(states), "max_deviation_rad": dev,
+                                    "executed_equals_selected": dev < 1e-6}
+        status = [d for _, d in rec.of("robot/status") if d.get("trajectory_id") == tid]
+        out["robot"] = {"final_state": status[-1]["state"] if status else None,
+                        "faults": [d["reason"] for d in status if d["state"] == "fault"]}
+    clouds = [d for _, d in rec.of("scanner/cloud/") if d.get("task_id") == task_id]
+    if clouds:
+        out["scan_quality"] = clouds[-1].get("quality")
+    return out
+
+
+def report(path: str | Path, task_id: str | None = None) -> tuple[str, dict]:
+    rec = read(path)
+    chain = task_chain(rec, task_id)
+    lines = [f"MCAP {path}", f"  integrity: {integrity(rec)}"]
+    meta = rec.metadata.get("scancell", {})
+    lines.append(f"  recorded by scancell {meta.get('version', '?')} for cell {meta.get('cell_id', '?')}; "
+                 f"attachments: {', '.join(a[0] for a in rec.attachments) or 'none'}")
+    lines.append(f"task {chain['task_id']}")
+    r = chain.get("request")
+    lines.append(f"  request: {r['kind']} task from {r['operator'] or 'unnamed sender'} at {_t(r['received_ns'])} "
+                 f"(digest {r['digest'][:12]})" if r else "  request: not in the recording")
+    f = chain.get("front")
+    if f:
+        o = f["recommended_objectives"]
+        lines.append(f"  Pareto front: {f['candidates']} candidates; recommended {f['recommended']} "
+                     f"(T {o[0]:.2f} s, jerk {o[1]:.1f} deg/s³, energy {o[2]:.1f} J)")
+    s = chain.get("selection")
+    lines.append(f"  selection: candidate {s['candidate']} by {s['operator']} at {_t(s['stamp_ns'])} -> trajectory "
+                 f"{s['trajectory_id']}" if s else "  selection: none recorded")
+    tr = chain.get("trajectory")
+    if tr:
+        lines.append(f"  trajectory sent: {tr['duration_s']:.2f} s; equals the selected candidate: "
+                     f"{'yes' if tr['equals_selected_candidate'] else 'NO'} (max difference {tr['max_difference']:.2e})")
+    ex = chain.get("execution")
+    if ex:
+        lines.append(f"  executed: {ex['joint_states']} joint states; executed equals selected: "
+                     f"{'yes' if ex['executed_equals_selected'] else 'NO'} (max deviation {ex['max_deviation_rad']:.2e} rad)")
+    rb = chain.get("robot")
+    if rb:
+        lines.append(f"  robot: final state {rb['final_state']}; faults: {rb['faults'] or 'none'}")
+    q = chain.get("scan_quality")
+    if q:
+        lines.append(f"  scan quality: coverage {q['coverage']:.1%} (within {q['coverage_radius_m'] * 1e3:g} mm), "
+                     f"accuracy RMS {q['accuracy_rms_m'] * 1e6:.0f} µm / p95 {q['accuracy_p95_m'] * 1e6:.0f} µm, "
+                     f"{q.get('cloud_points', 0)} cloud points")
+    chain["integrity"] = integrity(rec)
+    chain["messages"] = len(rec.messages)
+    chain["topics"] = sorted({m[0] for m in rec.messages})
+    return "\n".join(lines), chain
+
+
+def _t(ns: int) -> str:
+    import time
+
+    return time.strftime("%Y-%m-%d %H:%M:%S", time.gmtime(ns / 1e9)) + f".{int(ns % 1e9 / 1e6):03d} UTC"

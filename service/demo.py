@@ -1,0 +1,213 @@
+"""The one-command demo: a router and every component as child processes on loopback, the example
+scan task sent as a cell controller would, executed, scanned, assembled, recorded and reported."""
+from __future__ import annotations
+
+import json
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import zenoh
+
+from service.zenoh_service import PlannerClient, zenoh_config
+
+EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "scan_door_panel.json"
+COMPONENTS = ("planner", "robot", "scanner", "assembler", "recorder")
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _exe() -> str:
+    here = Path(sys.executable).parent / "scancell"
+    return str(here) if here.exists() else "scancell"
+
+
+def start_cell(out: Path, speed: float, log) -> tuple[str, list]:
+    """Router plus planner, simulators and recorder as processes; returns (endpoint, processes)."""
+    ep = f"tcp/127.0.0.1:{_free_port()}"
+    exe = _exe()
+    logs = out / "logs"
+    logs.mkdir(parents=True, exist_ok=True)
+    cmds = [("router", [exe, "router", "--listen", ep]),
+            ("planner", [exe, "serve", "--connect", ep]),
+            ("sim", [exe, "sim", "all", "--connect", ep, "--speed", str(speed), "--out", str(out / "clouds")]),
+            ("recorder", [exe, "record", "--connect", ep, "--out", str(out / "recording"), "--chunk-s", "0.5"])]
+    procs = []
+    for name, cmd in cmds:
+        f = open(logs / f"{name}.log", "w")
+        procs.append((name, subprocess.Popen(cmd, stdout=f, stderr=subprocess.STDOUT)))
+        if name == "router":
+            _wait_port(int(ep.rsplit(":", 1)[1]))
+    log(f"started router on {ep}, planner, simulators and recorder (logs in {logs})")
+    return ep, procs
+
+
+def _wait_port(port: int, timeout: float = 30.0) -> None:
+    deadline = time.time() + timeout
+    while time.time() < deadline:
+        try:
+            with socket.create_connection(("127.0.0.1", port), timeout=0.5):
+                return
+        except OSError:
+            time.sleep(0.1)
+    raise RuntimeError(f"the router did not open port {port} within {timeout:g} s")
+
+
+def wait_alive(session, cell_id: str, timeout: float = 90.0) -> set:
+    deadline = time.time() + timeout
+    alive: set = set()
+    while time.time() < deadline:
+        alive = {str(r.ok.key_expr).rsplit("/", 1)[-1]
+                 for r in session.liveliness().get(f"scancell/{cell_id}/alive/**", timeout=1.0) if r.ok is not None}
+        if set(COMPONENTS) <= alive:
+            return alive
+        time.sleep(0.3)
+    raise RuntimeError(f"components not alive after {timeout:g} s: missing {sorted(set(COMPONENTS) - alive)}")
+
+
+def stop_cell(procs) -> None:
+    for name, p in reversed(procs):
+        if name != "router" and p.poll() is None:
+            p.send_signal(signal.SIGTERM)
+    for name, p in reversed(procs):
+        if name != "router":
+            try:
+                p.wait(30)
+            except subprocess.TimeoutExpired:
+                p.kill()
+    for name, p in procs:
+        if name == "router" and p.poll() is None:
+            p.send_signal(signal.SIGTERM)
+            try:
+                p.wait(10)
+            except subprocess.TimeoutExpired:
+                p.kill()
+
+
+def run(out: Path, operator: bool = False, population: int | None = None, generations: int | None = None,
+        speed: float = 20.0, log=print) -> dict:
+    from cell import model as cell_model
+    from service import audit
+    from service.plan import write_figures
+    from service.results import PlanResult, candidates_from  # noqa: F401
+
+    t0 = time.perf_counter()
+    out = Path(out)
+    if out.exists():
+        for sub in ("recording", "clouds"):
+            shutil.rmtree(out / sub, ignore_errors=True)
+    out.mkdir(parents=True, exist_ok=True)
+    cell = cell_model.load()
+    ep, procs = start_cell(out, speed, log)
+    stages = {}
+    try:
+        session = zenoh.open(zenoh_config(connect=[ep], mode="client"))
+        clouds, trajectories = [], []
+        session.declare_subscriber(f"scancell/{cell.cell_id}/scanner/cloud/**",
+                                   lambda s: clouds.append(json.loads(s.payload.to_bytes())))
+        session.declare_subscriber(f"scancell/{cell.cell_id}/robot/trajectory",
+                                   lambda s: trajectories.append(json.loads(s.payload.to_bytes())))
+        wait_alive(session, cell.cell_id)
+        stages["start_s"] = time.perf_counter() - t0
+        task = json.loads(EXAMPLE.read_text())
+        task["task_id"] = f"demo-{time.strftime('%Y%m%d-%H%M%S')}"
+        task["operator"] = "cell-controller"
+        if population or generations:
+            task["optimizer"] = {k: v for k, v in (("population", population), ("generations", generations)) if v}
+        task["selection"] = {"mode": "operator"} if operator else {"mode": "auto", "policy": "knee"}
+        log(f"sending {task['task_id']} (scan of the demo panel) to the planner")
+
+        def progress(d):
+            if d.get("best"):
+                b = d["best"]
+                log(f"  planning: generation {d.get('generation')}/{d.get('generations')}: fastest {b[0]:.2f} s")
+            elif d.get("generation") is None:
+                log(f"  planning: {d['stage']} ({d['elapsed_ms'] / 1e3:.1f} s)")
+
+        t1 = time.perf_counter()
+        ok, result = PlannerClient(session, cell.cell_id).plan(json.dumps(task).encode(), 300, progress)
+        if not ok:
+            raise RuntimeError(f"planning failed: {result['code']}: {result['message']}")
+        stages["plan_s"] = time.perf_counter() - t1
+        if operator:
+            log(f"waiting for an operator: scancell select {task['task_id']} --candidate N --connect {ep}")
+        t2 = time.perf_counter()
+        deadline = time.time() + (3600 if operator else 240)
+        while time.time() < deadline and not clouds:
+            time.sleep(0.2)
+        if not clouds:
+            raise RuntimeError("no point cloud arrived (see the logs)")
+        stages["execute_scan_assemble_s"] = time.perf_counter() - t2
+        session.close()
+    finally:
+        stop_cell(procs)
+    cloud = clouds[-1]
+    q = cloud["quality"]
+    mcaps = sorted((out / "recording").glob("*.mcap"))
+    ply = out / "cloud.ply"
+    shutil.copy(q["ply"], ply)
+    # plots of the chosen candidate
+    from service.plan import chosen_trajectory  # noqa: F401
+
+    res = _result_from_doc(result, trajectories, task)
+    figures = write_figures(res, cell, out)
+    text, chain = audit.report(mcaps[-1], task["task_id"])
+    (out / "audit.txt").write_text(text + "\n")
+    stages["total_s"] = time.perf_counter() - t0
+    _report(out, task, result, res, q, stages, chain, mcaps[-1], figures)
+    files = [str(out / f) for f in ("report.md", *figures, "cloud.ply", "audit.txt")] + [str(mcaps[-1])]
+    log("wrote:\n  " + "\n  ".join(files))
+    return {"task_id": task["task_id"], "candidate": res.recommended, "coverage": q["coverage"],
+            "accuracy_rms_m": q["accuracy_rms_m"], "total_s": stages["total_s"], "files": files,
+            "audit_integrity": chain["integrity"]}
+
+
+def _result_from_doc(doc: dict, trajectories: list, task: dict):
+    """A PlanResult view of the wire document, with the candidate that was actually executed as the
+    recommended one (the operator's choice in --operator mode)."""
+    import numpy as np
+
+    from service.results import Candidate, PlanResult
+
+    cands = [Candidate(c["index"], np.asarray(c["durations_s"]), c["time_s"], c["jerk_deg_s3"], c["energy_j"],
+                       {k: np.asarray(v) for k, v in c["peaks"].items()}, c["min_clearance_m"])
+             for c in doc["candidates"]]
+    rec = doc["recommended"]
+    for t in trajectories:
+        if t.get("task_id") == task["task_id"]:
+            rec = int(t["trajectory_id"].split("-")[-2])
+    extra = {k: v for k, v in doc.items() if k not in ("task_id", "candidates", "recommended", "via_points", "timings_ms")}
+    return PlanResult(doc["task_id"], cands, rec, np.asarray(doc["via_points"]), doc["timings_ms"], extra)
+
+
+def _report(out, task, doc, res, q, stages, chain, mcap_path, figures) -> None:
+    c = res.candidates[res.recommended]
+    L = [f"# scancell demo: {task['task_id']}", "",
+         "The example scan task (`examples/scan_door_panel.json`) sent over Zenoh to the planner, the chosen "
+         "candidate executed by the simulated EC66, scanned by the simulated profiler, assembled and recorded.", "",
+         "| figure | value |", "|---|---:|",
+         f"| candidates on the Pareto front | {len(res.candidates)} |",
+         f"| executed candidate | {res.recommended} ({'auto: knee' if task['selection']['mode'] == 'auto' else 'operator'}) |",
+         f"| execution time | {c.time_s:.2f} s |", f"| jerk (eq. 12) | {c.jerk_deg_s3:.2f} deg/s³ |",
+         f"| energy (eq. 13) | {c.energy_j:.1f} J |",
+         f"| certified minimum clearance | {c.min_clearance_m * 1e3:.1f} mm |",
+         f"| scan passes | {doc.get('scan', {}).get('passes')} |",
+         f"| scan coverage (within {q['coverage_radius_m'] * 1e3:g} mm) | {q['coverage']:.1%} |",
+         f"| accuracy RMS / 95th percentile | {q['accuracy_rms_m'] * 1e6:.0f} µm / {q['accuracy_p95_m'] * 1e6:.0f} µm |",
+         f"| cloud points | {q['cloud_points']:,} |", "", "## Timings", "", "| stage | time |", "|---|---:|"]
+    for k, v in doc["timings_ms"].items():
+        L.append(f"| planner: {k} | {v / 1e3:.2f} s |")
+    for k, v in stages.items():
+        L.append(f"| demo: {k.removesuffix('_s').replace('_', ', ')} | {v:.2f} s |")
+    L += ["", "## Audit of the recording", "", "```", (out / "audit.txt").read_text().rstrip(), "```", "",
+          "## Files", ""]
+    L += [f"- `{f}`" for f in figures] + ["- `cloud.ply`: the assembled point cloud", f"- `{mcap_path}`: the MCAP recording (opens in Foxglove)", "- `audit.txt`"]
+    (out / "report.md").write_text("\n".join(L) + "\n")

@@ -1,0 +1,195 @@
+"""MCAP audit recorder: every publication on ``scancell/{cell}/**`` into MCAP with its JSON Schema.
+
+One channel per key expression, JSON encoding, the schema from ``schemas/`` (the cloud as
+``foxglove.PointCloud``); flange and tcp poses from the joint states as ``foxglove.FrameTransform``
+on ``scancell/{cell}/tf`` (at most ``tf_rate_hz``), so a recording opens in Foxglove. The cell YAML,
+the URDF and the workpiece mesh are attachments at the start, each task as it arrives; software
+version and cell id are metadata.
+
+Files: one per recorder run, ``{cell}_{start time}.mcap``, rolled to a new file past ``max_bytes``.
+Crash tolerance: chunks are closed and flushed at most every ``chunk_s`` seconds (or
+``chunk_bytes``), so a ``kill -9`` loses at most the open chunk and the file reads back with
+``mcap``'s stream reader.
+"""
+from __future__ import annotations
+
+import json
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+from mcap.writer import CompressionType, Writer
+
+from cell import transforms as tf
+from cell.config import schema as load_schema
+from cell.kinematics import fk_batch
+
+SCHEMA_FOR = (  # (key suffix prefix, schema file, schema name in MCAP)
+    ("planner/request/", "plan_request", "scancell.PlanRequest"),
+    ("planner/result/", "plan_result", "scancell.PlanResult"),
+    ("planner/selection/", "selection_ack", "scancell.SelectionAck"),
+    ("planner/progress/", "plan_progress", "scancell.PlanProgress"),
+    ("pareto/", "pareto_front", "scancell.ParetoFront"),
+    ("robot/trajectory", "joint_trajectory", "scancell.JointTrajectory"),
+    ("robot/joint_states", "joint_state", "scancell.JointState"),
+    ("robot/status", "robot_status", "scancell.RobotStatus"),
+    ("scanner/profile", "laser_profile", "scancell.LaserProfile"),
+    ("scanner/cloud/", "point_cloud", "foxglove.PointCloud"),
+    ("tf", "frame_transform", "foxglove.FrameTransform"),
+)
+
+
+def software_version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("scancell")
+    except PackageNotFoundError:
+        return "unknown"
+
+
+class McapLog:
+    """The MCAP side (no transport): channels by topic, bounded chunks, attachments, rolling."""
+
+    def __init__(self, out_dir: Path, cell, chunk_bytes: int = 256 << 10, chunk_s: float = 1.0,
+                 max_bytes: int = 1 << 30):
+        self.out_dir = Path(out_dir)
+        self.out_dir.mkdir(parents=True, exist_ok=True)
+        self.cell, self.chunk_bytes, self.chunk_s, self.max_bytes = cell, chunk_bytes, chunk_s, max_bytes
+        self.lock = threading.Lock()
+        self.files: list[Path] = []
+        self.count = 0
+        self._open()
+
+    def _open(self) -> None:
+        name = f"{self.cell.cell_id}_{time.strftime('%Y%m%dT%H%M%S')}_{len(self.files):03d}.mcap"
+        self.path = self.out_dir / name
+        self.stream = open(self.path, "wb")
+        self.writer = Writer(self.stream, chunk_size=self.chunk_bytes, compression=CompressionType.ZSTD)
+        self.writer.start(profile="", library=f"scancell {software_version()}")
+        self.schemas: dict[str, int] = {}
+        self.channels: dict[str, int] = {}
+        self.files.append(self.path)
+        self.last_flush = time.monotonic()
+        now = time.time_ns()
+        self.writer.add_metadata("scancell", {"version": software_version(), "cell_id": self.cell.cell_id,
+                                              "started_ns": str(now), "file_index": str(len(self.files) - 1)})
+        cfg = self.cell.config
+        src = Path(cfg.source)
+        if src.is_file():
+            self.writer.add_attachment(now, now, "cell.yaml", "application/yaml", src.read_bytes())
+        self.writer.add_attachment(now, now, "robot.urdf", "application/xml", self.cell.urdf.encode())
+        self.writer.add_attachment(now, now, f"workpiece_{self.cell.workpiece.name}.ply", "application/ply",
+                                   _ply_bytes(self.cell.workpiece))
+        self.writer.flush()
+
+    def _channel(self, topic: str, suffix: str) -> int:
+        if topic in self.channels:
+            return self.channels[topic]
+        sid = 0
+        for prefix, file, name in SCHEMA_FOR:
+            if suffix.startswith(prefix):
+                if name not in self.schemas:
+                    self.schemas[name] = self.writer.register_schema(name, "jsonschema",
+                                                                     json.dumps(load_schema(file)).encode())
+                sid = self.schemas[name]
+                break
+        self.channels[topic] = self.writer.register_channel(topic, "json", sid, {"key_expr": topic})
+        return self.channels[topic]
+
+    def write(self, topic: str, suffix: str, data: bytes, log_ns: int, publish_ns: int | None = None) -> None:
+        with self.lock:
+            ch = self._channel(topic, suffix)
+            self.writer.add_message(ch, log_ns, data, publish_ns or log_ns, self.count)
+            self.count += 1
+            if time.monotonic() - self.last_flush >= self.chunk_s:
+                self.writer.flush()
+                self.last_flush = time.monotonic()
+            if self.stream.tell() > self.max_bytes:
+                self._close_file()
+                self._open()
+
+    def attach(self, name: str, media_type: str, data: bytes) -> None:
+        with self.lock:
+            now = time.time_ns()
+            self.writer.add_attachment(now, now, name, media_type, data)
+
+    def tick(self) -> None:
+        with self.lock:
+            if time.monotonic() - self.last_flush >= self.chunk_s:
+                self.writer.flush()
+                self.last_flush = time.monotonic()
+
+    def _close_file(self) -> None:
+        self.writer.finish()
+        self.stream.close()
+
+    def close(self) -> None:
+        with self.lock:
+            self._close_file()
+
+
+def _ply_bytes(wp) -> bytes:
+    head = (f"ply\nformat ascii 1.0\nelement vertex {len(wp.vertices)}\nproperty float x\nproperty float y\n"
+            f"property float z\nelement face {len(wp.triangles)}\nproperty list uchar int vertex_indices\nend_header\n")
+    v = "\n".join(f"{x:.6f} {y:.6f} {z:.6f}" for x, y, z in wp.vertices)
+    f = "\n".join(f"3 {a} {b} {c}" for a, b, c in wp.triangles)
+    return (head + v + "\n" + f + "\n").encode()
+
+
+class Recorder:
+    """Zenoh component: subscribes to the cell's keys and writes them through an McapLog."""
+
+    def __init__(self, cell, session, out_dir: Path, tf_rate_hz: float = 50.0, log=lambda m: None, **mcap_opts):
+        self.cell, self.session, self.log = cell, session, log
+        self.root = f"scancell/{cell.cell_id}"
+        self.mcap = McapLog(out_dir, cell, **mcap_opts)
+        self.tf_period_ns = int(1e9 / tf_rate_hz)
+        self.last_tf = 0
+        self.sub = session.declare_subscriber(f"{self.root}/**", self._on_sample)
+        self.token = session.liveliness().declare_token(f"{self.root}/alive/recorder")
+        self.stop = threading.Event()
+        self.timer = threading.Thread(target=self._flusher, daemon=True)
+        self.timer.start()
+
+    def _flusher(self) -> None:
+        while not self.stop.wait(0.25):
+            self.mcap.tick()
+
+    def _on_sample(self, sample) -> None:
+        topic = str(sample.key_expr)
+        suffix = topic[len(self.root) + 1:]
+        data = sample.payload.to_bytes()
+        now = time.time_ns()
+        try:
+            self.mcap.write(topic, suffix, data, now)
+            if suffix.startswith("planner/request/"):
+                d = json.loads(data)
+                self.mcap.attach(f"task_{d['task_id']}.json", "application/json", json.dumps(d["task"]).encode())
+            elif suffix == "robot/joint_states":
+                d = json.loads(data)
+                if d["stamp_ns"] - self.last_tf >= self.tf_period_ns:
+                    self.last_tf = d["stamp_ns"]
+                    self._transforms(d)
+        except Exception as exc:  # noqa: BLE001 - a bad sample must not stop the recording
+            self.log(f"recorder: {topic}: {exc!r}")
+
+    def _transforms(self, js: dict) -> None:
+        X_WF, X_WT = fk_batch(self.cell, np.asarray(js["position"], float)[None])
+        stamp = int(js["stamp_ns"])
+        for child, X in (("flange", X_WF[0]), ("tcp", X_WT[0])):
+            p = tf.to_pose(X)
+            doc = {"timestamp": {"sec": stamp // 1_000_000_000, "nsec": stamp % 1_000_000_000},
+                   "parent_frame_id": "world", "child_frame_id": child,
+                   "translation": dict(zip("xyz", p["position"])), "rotation": dict(zip("xyzw", p["quaternion"]))}
+            self.mcap.write(f"{self.root}/tf", "tf", json.dumps(doc).encode(), time.time_ns(), stamp)
+
+    def close(self) -> None:
+        self.stop.set()
+        try:
+            self.sub.undeclare()
+            self.token.undeclare()
+        except Exception:  # noqa: BLE001
+            pass
+        self.mcap.close()
