@@ -66,7 +66,8 @@ class McapLog:
         name = f"{self.cell.cell_id}_{time.strftime('%Y%m%dT%H%M%S')}_{len(self.files):03d}.mcap"
         self.path = self.out_dir / name
         self.stream = open(self.path, "wb")
-        self.writer = Writer(self.stream, chunk_size=self.chunk_bytes, compression=CompressionType.ZSTD)
+        self.writer = Writer(self.stream, chunk_size=self.chunk_bytes, compression=CompressionType.ZSTD,
+                             enable_crcs=True, enable_data_crcs=True)
         self.writer.start(profile="", library=f"scancell {software_version()}")
         self.schemas: dict[str, int] = {}
         self.channels: dict[str, int] = {}

@@ -1,0 +1,231 @@
+"""Deployment: the compose topology checked statically, and the same topology run as separate OS
+processes connected only through a Zenoh router; MCAP crash tolerance and audit integrity."""
+import json
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+import zenoh
+
+from service import audit
+from service.zenoh_service import PlannerClient, zenoh_config
+
+ROOT = Path(__file__).resolve().parents[2]
+EXE = str(Path(sys.executable).parent / "scancell")
+
+
+def free_port():
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def wait_port(port, timeout=30):
+    t = time.time() + timeout
+    while time.time() < t:
+        try:
+            with socket.create_connection(("127.0.0.1", port), timeout=0.5):
+                return
+        except OSError:
+            time.sleep(0.1)
+    raise AssertionError("router did not start")
+
+
+def subcommands():
+    from service.cli import build_parser
+
+    p = build_parser()
+    return set(next(a for a in p._actions if a.dest == "command").choices)
+
+
+def test_compose_names_real_subcommands_and_matching_ports():
+    doc = yaml.safe_load((ROOT / "compose.yaml").read_text())
+    services = doc["services"]
+    assert set(services) == {"router", "planner", "robot", "scanner", "assembler", "recorder"}
+    router = services["router"]
+    assert router["image"].startswith("eclipse/zenoh:")
+    from importlib.metadata import version
+
+    assert router["image"].split(":")[1] == version("eclipse-zenoh")
+    assert "tcp/0.0.0.0:7447" in router["command"] and "7447:7447" in router["ports"]
+    known = subcommands()
+    for name, svc in services.items():
+        if name == "router":
+            continue
+        cmd = svc["command"]
+        assert cmd[0] in known, (name, cmd)
+        assert cmd[cmd.index("--connect") + 1] == "tcp/router:7447"
+        # the command line parses with the real CLI
+        from service.cli import build_parser
+
+        build_parser().parse_args([c.replace("${CELL_FILE:-default.yaml}", "default.yaml") for c in cmd])
+    assert (ROOT / "Dockerfile").read_text().count("scancell") >= 1
+
+
+def start(args, log):
+    return subprocess.Popen([EXE, *args], stdout=log, stderr=subprocess.STDOUT)
+
+
+def stop(procs):
+    for p in procs:
+        if p.poll() is None:
+            p.send_signal(signal.SIGTERM)
+    for p in procs:
+        try:
+            p.wait(30)
+        except subprocess.TimeoutExpired:
+            p.kill()
+
+
+def test_every_component_as_a_process_through_the_router(tmp_path, cell):
+    port = free_port()
+    ep = f"tcp/127.0.0.1:{port}"
+    log = open(tmp_path / "log.txt", "w")
+    router = start(["router", "--listen", ep], log)
+    wait_port(port)
+    procs = [start(a, log) for a in (["serve", "--connect", ep], ["sim", "robot", "--connect", ep, "--speed", "25"],
+                                     ["sim", "scanner", "--connect", ep],
+                                     ["sim", "assembler", "--connect", ep, "--out", str(tmp_path / "clouds")],
+                                     ["record", "--connect", ep, "--out", str(tmp_path / "rec"), "--chunk-s", "0.5"])]
+    try:
+        s = zenoh.open(zenoh_config(connect=[ep], mode="client"))
+        clouds = []
+        s.declare_subscriber("scancell/cell1/scanner/cloud/**", lambda x: clouds.append(json.loads(x.payload.to_bytes())))
+        deadline = time.time() + 90
+        want = {"planner", "robot", "scanner", "assembler", "recorder"}
+        while time.time() < deadline:
+            alive = {str(r.ok.key_expr).rsplit("/", 1)[-1] for r in s.liveliness().get("scancell/cell1/alive/**", timeout=1)
+                     if r.ok is not None}
+            if want <= alive:
+                break
+        assert want <= alive
+        task = json.loads((ROOT / "examples" / "scan_door_panel.json").read_text())
+        task.update(task_id="through-router", optimizer={"population": 14, "generations": 8})
+        ok, result = PlannerClient(s).plan(json.dumps(task).encode(), 180)
+        assert ok, result
+        deadline = time.time() + 120
+        while time.time() < deadline and not clouds:
+            time.sleep(0.2)
+        assert clouds and clouds[0]["quality"]["coverage"] > 0.85
+        s.close()
+    finally:
+        stop(procs)
+        stop([router])
+    files = sorted((tmp_path / "rec").glob("*.mcap"))
+    assert len(files) == 1
+    text, chain = audit.report(files[0], "through-router")
+    assert chain["integrity"].startswith("OK"), text
+    assert chain["request"]["kind"] == "scan"
+    assert chain["front"]["candidates"] == len(result["candidates"])
+    assert chain["selection"]["operator"] == "auto:knee"
+    assert chain["trajectory"]["equals_selected_candidate"]
+    assert chain["execution"]["executed_equals_selected"]
+    assert chain["robot"]["final_state"] == "done" and not chain["robot"]["faults"]
+    assert chain["scan_quality"]["coverage"] > 0.85
+    topics = {t.split("scancell/cell1/", 1)[1].split("/")[0] + "/" + t.split("scancell/cell1/", 1)[1].split("/")[1]
+              if t.count("/") > 2 else t.split("scancell/cell1/", 1)[1] for t in chain["topics"]}
+    assert {"planner/request", "planner/result", "planner/selection", "planner/progress", "robot/trajectory",
+            "robot/joint_states", "robot/status", "scanner/profile", "scanner/cloud", "tf"} <= topics
+
+
+def test_recorder_survives_kill_9(tmp_path):
+    port = free_port()
+    ep = f"tcp/127.0.0.1:{port}"
+    log = open(tmp_path / "log.txt", "w")
+    router = start(["router", "--listen", ep], log)
+    wait_port(port)
+    rec = start(["record", "--connect", ep, "--out", str(tmp_path), "--chunk-s", "0.3"], log)
+    s = zenoh.open(zenoh_config(connect=[ep], mode="client"))
+    try:
+        deadline = time.time() + 60
+        while time.time() < deadline:
+            if any(r.ok is not None for r in s.liveliness().get("scancell/cell1/alive/recorder", timeout=1)):
+                break
+        time.sleep(0.5)
+        pub = s.declare_publisher("scancell/cell1/robot/status")
+        sent_at = []
+        for i in range(300):
+            doc = {"stamp_ns": time.time_ns(), "state": "executing", "trajectory_id": f"seq-{i}", "progress": i / 300,
+                   "reason": None}
+            pub.put(json.dumps(doc).encode())
+            sent_at.append(time.monotonic())
+            time.sleep(0.01)
+        killed_at = time.monotonic()
+        rec.send_signal(signal.SIGKILL)
+        rec.wait(10)
+    finally:
+        s.close()
+        stop([router])
+    files = sorted(tmp_path.glob("*.mcap"))
+    assert len(files) == 1
+    r = audit.read(files[0])
+    assert not r.complete
+    assert "TRUNCATED" in audit.integrity(r)
+    got = [json.loads(d)["trajectory_id"] for t, _, d in r.messages if t.endswith("robot/status")]
+    seq = [int(x.split("-")[1]) for x in got]
+    assert seq == list(range(len(seq)))                       # a prefix, in order, nothing corrupt
+    must_have = sum(1 for t in sent_at if t < killed_at - 1.0)  # everything older than a chunk period + slack
+    assert len(seq) >= must_have > 100
+    assert {a[0] for a in r.attachments} >= {"cell.yaml", "robot.urdf"}
+
+
+def test_audit_flags_tampering_and_truncation(tmp_path):
+    from cell import model as cell_model
+    from service.recorder import McapLog
+
+    cell = cell_model.load()
+    log = McapLog(tmp_path, cell, chunk_bytes=4096, chunk_s=0.0)
+    for i in range(500):
+        log.write("scancell/cell1/robot/status", "robot/status",
+                  json.dumps({"stamp_ns": i, "state": "idle", "trajectory_id": None, "progress": 0.0,
+                              "reason": None}).encode(), i + 1)
+    log.close()
+    good = log.files[0]
+    assert audit.integrity(audit.read(good)).startswith("OK")
+    raw = bytearray(good.read_bytes())
+    bad = tmp_path / "tampered.mcap"
+    mid = len(raw) // 2
+    raw[mid:mid + 8] = bytes(b ^ 0xFF for b in raw[mid:mid + 8])
+    bad.write_bytes(bytes(raw))
+    assert not audit.integrity(audit.read(bad)).startswith("OK")
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(good.read_bytes()[: len(raw) * 2 // 3])
+    msg = audit.integrity(audit.read(cut))
+    assert msg.startswith("TRUNCATED") and "recovered" in msg
+
+
+def test_demo_runs_and_writes_non_trivial_outputs(tmp_path, cell):
+    out = tmp_path / "demo"
+    proc = subprocess.run([EXE, "demo", "--out", str(out), "--population", "14", "--generations", "8"],
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    summary = json.loads(proc.stdout)
+    for f in summary["files"]:
+        assert Path(f).stat().st_size > 1000, f
+    assert summary["audit_integrity"].startswith("OK")
+    import open3d as o3d
+
+    P = np.asarray(o3d.io.read_point_cloud(str(out / "cloud.ply")).points)
+    assert len(P) > 10000
+    V = cell.workpiece.transformed(cell.X_WP)
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(V.astype(np.float32), np.asarray(cell.workpiece.triangles, np.uint32))
+    d = scene.compute_distance(o3d.core.Tensor(P.astype(np.float32))).numpy()
+    assert np.mean(d < 0.002) > 0.95                          # the points are on the workpiece
+    report = (out / "report.md").read_text()
+    assert "coverage" in report and "executed equals selected: yes" in report
+    mcap = next(Path(f) for f in summary["files"] if f.endswith(".mcap"))
+    _, chain = audit.report(mcap)
+    names = " ".join(chain["topics"])
+    for key in ("planner/request", "planner/result", "planner/selection", "planner/progress", "pareto/",
+                "robot/trajectory", "robot/joint_states", "robot/status", "scanner/profile", "scanner/cloud", "/tf"):
+        assert key in names, key
+    assert "wrote:" in proc.stderr
