@@ -170,7 +170,8 @@ def _session(args, server: bool):
     if args.zenoh:
         conf = zenoh_config(config_file=args.zenoh)
     elif args.connect:
-        conf = zenoh_config(connect=args.connect)
+        # joining a router (or a listening peer) as a client: everything is routed through it
+        conf = zenoh_config(connect=args.connect, mode="client")
     elif args.listen:
         conf = zenoh_config(listen=args.listen)
     else:
@@ -427,7 +428,7 @@ def cmd_record(args) -> int:
 
     cell = _load_cell(args.cell)
     session = _session(args, server=False if args.connect else True)
-    rec = Recorder(cell, session, Path(args.out), log=_info, chunk_s=args.chunk_s)
+    rec = Recorder(cell, session, Path(args.out), log=_info, chunk_s=args.chunk_s, cell_id=args.cell_id)
     _info(f"recording scancell/{cell.cell_id}/** to {rec.mcap.path}")
     _wait_signal()
     rec.close()

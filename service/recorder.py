@@ -142,9 +142,10 @@ def _ply_bytes(wp) -> bytes:
 class Recorder:
     """Zenoh component: subscribes to the cell's keys and writes them through an McapLog."""
 
-    def __init__(self, cell, session, out_dir: Path, tf_rate_hz: float = 50.0, log=lambda m: None, **mcap_opts):
+    def __init__(self, cell, session, out_dir: Path, tf_rate_hz: float = 50.0, log=lambda m: None,
+                 cell_id: str | None = None, **mcap_opts):
         self.cell, self.session, self.log = cell, session, log
-        self.root = f"scancell/{cell.cell_id}"
+        self.root = f"scancell/{cell_id or cell.cell_id}"
         self.mcap = McapLog(out_dir, cell, **mcap_opts)
         self.tf_period_ns = int(1e9 / tf_rate_hz)
         self.last_tf = 0

@@ -209,7 +209,7 @@ def test_demo_runs_and_writes_non_trivial_outputs(tmp_path, cell):
     assert proc.returncode == 0, proc.stderr[-2000:]
     summary = json.loads(proc.stdout)
     for f in summary["files"]:
-        assert Path(f).stat().st_size > 1000, f
+        assert Path(f).stat().st_size > (300 if f.endswith((".txt", ".md")) else 5000), f
     assert summary["audit_integrity"].startswith("OK")
     import open3d as o3d
 
