@@ -30,3 +30,12 @@ def paper_problem(cell):
     from service import paper
 
     return paper.problem(cell)
+
+
+def free_port() -> int:
+    """A free TCP port on loopback for a Zenoh endpoint of one test."""
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]

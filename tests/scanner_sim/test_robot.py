@@ -7,6 +7,8 @@ import numpy as np
 import pytest
 import zenoh
 
+from tests.conftest import free_port
+
 from scanner_sim.robot import RobotSimulator
 from service import messages
 from service.task import validate_message
@@ -14,10 +16,6 @@ from service.trajectory import Trajectory
 from service.zenoh_service import zenoh_config
 
 
-def free_port():
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 class Rig:

@@ -9,6 +9,8 @@ import numpy as np
 import pytest
 import zenoh
 
+from tests.conftest import free_port
+
 from cell import model as cell_model
 from cell import transforms as tf
 from cell.config import load_cell
@@ -68,10 +70,6 @@ def test_profile_encoding_round_trip():
     assert np.allclose(back, pts, atol=1e-6) and np.array_equal(bv, valid)
 
 
-def free_port():
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def run_chain(cell, task, out_dir):

@@ -15,6 +15,8 @@ import pytest
 import yaml
 import zenoh
 
+from tests.conftest import free_port
+
 from service import audit
 from service.zenoh_service import PlannerClient, zenoh_config
 
@@ -22,21 +24,9 @@ ROOT = Path(__file__).resolve().parents[2]
 EXE = str(Path(sys.executable).parent / "scancell")
 
 
-def free_port():
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
-def wait_port(port, timeout=30):
-    t = time.time() + timeout
-    while time.time() < t:
-        try:
-            with socket.create_connection(("127.0.0.1", port), timeout=0.5):
-                return
-        except OSError:
-            time.sleep(0.1)
-    raise AssertionError("router did not start")
+from service.demo import _wait_port as wait_port
 
 
 def subcommands():

@@ -14,6 +14,8 @@ import numpy as np
 import pytest
 import zenoh
 
+from tests.conftest import free_port
+
 from service.task import validate_message
 from service.trajectory import Trajectory
 from service.verify import verify
@@ -23,10 +25,6 @@ EXAMPLES = Path(__file__).resolve().parents[2] / "examples"
 SMALL = {"population": 14, "generations": 8, "seed": 5}
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def paper_task(task_id: str, **extra) -> dict:
