@@ -82,7 +82,6 @@ def main() -> None:
     t_exec = dones[0][0] - starts[0]
     traj_id = dones[0][1]["trajectory_id"]
     q = asm.results[traj_id]
-    t_asm = max(t for t, _ in status) if False else None
     for x in (asm, scanner, robot):
         if x is not None:
             x.close()
@@ -107,7 +106,6 @@ def main() -> None:
     print(f"| coverage (within {q['coverage_radius_m'] * 1e3:g} mm) | {q['coverage']:.1%} |")
     print(f"| accuracy RMS / 95th percentile | {q['accuracy_rms_m'] * 1e6:.0f} µm / {q['accuracy_p95_m'] * 1e6:.0f} µm |")
     print(f"| spacing along / across passes | {q['spacing_along_pass_m'] * 1e3:.2f} mm / {q['spacing_across_pass_m'] * 1e3:.2f} mm |")
-    del t_asm
 
 
 if __name__ == "__main__":

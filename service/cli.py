@@ -151,7 +151,7 @@ def cmd_paper(args) -> int:
     return 0
 
 
-def _zenoh_args(p: argparse.ArgumentParser, server: bool) -> None:
+def _zenoh_args(p: argparse.ArgumentParser) -> None:
     g = p.add_mutually_exclusive_group()
     g.add_argument("--zenoh", metavar="CONFIG.json5", help="a Zenoh configuration file")
     g.add_argument("--connect", metavar="ENDPOINT", action="append",
@@ -159,7 +159,6 @@ def _zenoh_args(p: argparse.ArgumentParser, server: bool) -> None:
     g.add_argument("--listen", metavar="ENDPOINT", action="append",
                    help="listen on this endpoint (repeatable)")
     p.add_argument("--cell-id", help="cell id in the key expressions (default: the cell file's cell_id)")
-    del server
 
 
 def _session(args, server: bool):
@@ -364,7 +363,7 @@ def _add_plan(add):
     p.add_argument("--out", help="also write plan.json (and with --local the joint, TCP and 3-D path plots) here")
     p.add_argument("--cell", help="cell YAML (default: the built-in default cell)")
     p.add_argument("--timeout", type=float, default=600.0, help="seconds to wait for the PlanResult")
-    _zenoh_args(p, server=False)
+    _zenoh_args(p)
 
 
 def cmd_sim(args) -> int:
@@ -466,7 +465,7 @@ def _add_service(add):
     p.add_argument("--workers", type=int, default=2, help="planning threads")
     p.add_argument("--queue", type=int, default=2, help="tasks waiting beyond the workers before BUSY")
     p.add_argument("--drain-s", type=float, default=30.0, help="on SIGTERM, how long running tasks may finish")
-    _zenoh_args(p, server=True)
+    _zenoh_args(p)
     p = add("select", "Choose a candidate of a planned task; the verified trajectory goes to the robot.", cmd_select)
     p.add_argument("task_id")
     g = p.add_mutually_exclusive_group(required=True)
@@ -475,7 +474,7 @@ def _add_service(add):
     p.add_argument("--operator", default=None, help="who chooses (recorded in the audit trail)")
     p.add_argument("--timeout", type=float, default=60.0)
     p.add_argument("--cell", help="cell YAML, for its cell_id")
-    _zenoh_args(p, server=False)
+    _zenoh_args(p)
     p = add("sim", "Run the simulated hardware: the EC66 controller, the laser scanner, the point-cloud "
             "assembler, or all three.", cmd_sim)
     p.add_argument("component", choices=("robot", "scanner", "assembler", "all"))
@@ -484,7 +483,7 @@ def _add_service(add):
     p.add_argument("--seed", type=int, default=0, help="scanner noise seed")
     p.add_argument("--out", default="out/clouds", help="where the assembler writes PLY and quality files")
     p.add_argument("--cell", help="cell YAML (default: the built-in default cell)")
-    _zenoh_args(p, server=False)
+    _zenoh_args(p)
     p = add("router", "Run a Zenoh router (the Python binding in router mode) for a multi-process cell.", cmd_router)
     p.add_argument("--listen", metavar="ENDPOINT", action="append", help="default tcp/127.0.0.1:7447")
     p = add("record", "Record every message of a cell to MCAP (JSON schemas, Foxglove point clouds and frames).",
@@ -492,7 +491,7 @@ def _add_service(add):
     p.add_argument("--out", default="out/recordings", help="directory of the MCAP files")
     p.add_argument("--chunk-s", type=float, default=1.0, help="close and flush a chunk at least this often")
     p.add_argument("--cell", help="cell YAML (default: the built-in default cell)")
-    _zenoh_args(p, server=False)
+    _zenoh_args(p)
     p = add("audit", "Audit an MCAP recording: a task's request, front, selection, trajectory, execution, scan "
             "quality, and the file's integrity.", cmd_audit)
     p.add_argument("file")
@@ -508,7 +507,7 @@ def _add_service(add):
     p = add("watch", "Live view of planning progress, Pareto fronts, trajectories and robot status.", cmd_watch)
     p.add_argument("--duration", type=float, help="stop after this many seconds (default: until Ctrl-C)")
     p.add_argument("--cell", help="cell YAML, for its cell_id")
-    _zenoh_args(p, server=False)
+    _zenoh_args(p)
 
 
 def _add_paper(add):

@@ -97,7 +97,6 @@ def run(out: Path, operator: bool = False, population: int | None = None, genera
     from cell import model as cell_model
     from service import audit
     from service.plan import write_figures
-    from service.results import PlanResult, candidates_from  # noqa: F401
 
     t0 = time.perf_counter()
     out = Path(out)
@@ -154,9 +153,6 @@ def run(out: Path, operator: bool = False, population: int | None = None, genera
     mcaps = sorted((out / "recording").glob("*.mcap"))
     ply = out / "cloud.ply"
     shutil.copy(q["ply"], ply)
-    # plots of the chosen candidate
-    from service.plan import chosen_trajectory  # noqa: F401
-
     res = _result_from_doc(result, trajectories, task)
     figures = write_figures(res, cell, out)
     text, chain = audit.report(mcaps[-1], task["task_id"])

@@ -57,8 +57,3 @@ class EnergyModel:
         if self.name == "rigid":
             return z, z, z
         return self.copper_coeff, self.coulomb_nm, self.viscous_nms
-
-    def energy(self, tau: np.ndarray, qd: np.ndarray, H: np.ndarray, u: np.ndarray) -> np.ndarray:
-        """Energy (P,) of samples tau, qd (P, n, S+1, J) at fractions u (S+1,) of durations H (P, n)."""
-        p = self.power(tau, qd)                            # (P, n, S+1)
-        return (np.tensordot(p, self.weights(u), axes=([2], [0])) * H).sum(axis=1)

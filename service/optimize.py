@@ -98,7 +98,7 @@ def _segment_ratios(ev: Evaluation, extra_orders) -> np.ndarray:
     for k, order in enumerate(_ORDERS):
         if order:
             r = np.maximum(G[:, :, k, :].max(axis=2) + 1.0, 1e-9) ** (1.0 / order)
-            ratio = np.maximum(ratio * 0 + ratio, r) if k == 1 else np.maximum(ratio, r)
+            ratio = np.maximum(ratio, r)
     for k, order in enumerate(extra_orders):
         if order:
             r = np.maximum(ev.G_extra_segments[:, :, k] + 1.0, 1e-9) ** (1.0 / order)

@@ -158,7 +158,7 @@ def run(cell, out_dir: Path, settings: OptimizerSettings | None = None, energy: 
                "fastest_on_front_s": float(F[:, 0].min()), "nsga2_ms": res.timings_ms.get("nsga2"),
                "anchors_ms": res.timings_ms.get("anchors"), "verified": f"{n_ok}/{len(X)}", "hypervolume": hv,
                "paper_points": paper_eval, "weighted": weighted_rows, "policies": chosen,
-               "collision": collision_reports, "figures": figures}
+               "collision": collision_reports, "figures": figures, "scanner_kg": cell.config.scanner.mass_kg}
     (out_dir / "report.md").write_text(_report(summary, result, ref, prob, settings))
     progress(f"wrote {out_dir / 'pareto.json'}, {out_dir / 'report.md'}, {out_dir / 'pareto.png'}, "
              + ", ".join(str(out_dir / f) for f in figures.values()))
@@ -180,7 +180,7 @@ def _report(s: dict, result: PlanResult, ref: dict, prob: TimingProblem, setting
              f"{settings.population}, {settings.generations} generations, SBX crossover {settings.crossover}, "
              f"polynomial mutation {settings.mutation} per variable, seed {settings.seed}. Energy model: "
              f"`{prob.energy.name}` (eq. 13 on Pinocchio inverse dynamics of our EC66 model with a "
-             f"{'1.0'} kg scanner).\n")
+             f"{s['scanner_kg']:g} kg scanner).\n")
     L.append("## Summary\n")
     L.append("| figure | value |\n|---|---:|")
     L.append(f"| NSGA-II run (50 x 200, 3 objectives, constraints) | {_f(s['nsga2_ms'] / 1e3, 3)} s |")

@@ -160,10 +160,7 @@ def _scan_route(cell, ws, task: ScanTask, start: np.ndarray, ranges, settings, c
     pieces = []
     for k, p in enumerate(plan0.passes):
         for a, b in collision_free_runs(cell, ws, p.X_WT, start, ranges, 2 * settings.clearance_m - margin):
-            arc0 = np.searchsorted(np.cumsum(np.r_[0, np.linalg.norm(np.diff(p.trace, axis=0), axis=1)]),
-                                   0.0)
             sub = type(p)(p.X_WT[a:b], p.surface_points[a:b], p.normals[a:b], _trace_between(p, a, b), p.tilt_deg)
-            del arc0
             pieces.append(sub)
     if not pieces:
         raise PlanError(ErrorCode.UNREACHABLE, "no scan pose is reachable without collision", {"field": "waypoints.scan"})
@@ -189,12 +186,6 @@ def _scan_route(cell, ws, task: ScanTask, start: np.ndarray, ranges, settings, c
         route.add(chain.Q, True, lbs, f"pass {k}", pass_id=k)
         q = chain.Q[-1]
     return route, plan, route.windows()
-
-
-def _tube_repair(problem: TimingProblem, Q: np.ndarray, scan: np.ndarray, clear: np.ndarray, ws, margin) -> tuple:
-    """Insert midpoints on segments whose tube constraint binds at the time-optimal-like shape."""
-    H = problem.lower_s.copy()
-    return Q, scan, clear, H
 
 
 def plan(task: ScanTask | dict, cell, progress: Progress | None = None) -> PlanResult:
