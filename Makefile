@@ -1,11 +1,14 @@
 # The README's two commands. Each does its own set-up (scripts/setup.sh) first.
-.PHONY: demo test bench setup
+.PHONY: demo test bench setup paper
 
 setup:
 	@bash scripts/setup.sh
 
 demo: setup
 	.venv/bin/scancell demo --out out/demo
+
+paper: setup
+	.venv/bin/scancell paper --out out/paper
 
 test: setup
 	.venv/bin/python -m pytest -q
