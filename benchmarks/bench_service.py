@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import socket
 import statistics
 import time
 from pathlib import Path
@@ -15,7 +14,7 @@ from pathlib import Path
 import zenoh
 
 from cell import model as cell_model
-from service.zenoh_service import PlannerClient, PlannerService, zenoh_config
+from service.zenoh_service import PlannerClient, PlannerService, free_port, zenoh_config
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 
@@ -24,10 +23,7 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--repeat", type=int, default=3)
     args = ap.parse_args()
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
-    ep = f"tcp/127.0.0.1:{port}"
+    ep = f"tcp/127.0.0.1:{free_port()}"
     cell = cell_model.load()
     server = zenoh.open(zenoh_config(listen=[ep]))
     service = PlannerService(cell, server, workers=1, queue=4)

@@ -8,7 +8,6 @@ from __future__ import annotations
 import argparse
 import json
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -21,7 +20,7 @@ from cell import model as cell_model
 from scanner_sim.assembler import Assembler
 from scanner_sim.robot import RobotSimulator
 from scanner_sim.scanner import LaserModel, ScannerSimulator
-from service.zenoh_service import PlannerClient, PlannerService, zenoh_config
+from service.zenoh_service import PlannerClient, PlannerService, free_port, wait_alive, zenoh_config
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 
@@ -46,9 +45,7 @@ def main() -> None:
         laser.profiles(X, rng)
     rays = 5 * 200 * laser.n / (time.perf_counter() - t)
 
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        ep = f"tcp/127.0.0.1:{s.getsockname()[1]}"
+    ep = f"tcp/127.0.0.1:{free_port()}"
     S = [zenoh.open(zenoh_config(listen=[ep]))] + [zenoh.open(zenoh_config(connect=[ep])) for _ in range(4)]
     svc = PlannerService(cell, S[0])
     asm = Assembler(cell, S[3], Path(args.out))
@@ -59,12 +56,7 @@ def main() -> None:
         for comp in ("robot", "scanner"):
             procs.append(subprocess.Popen([exe, "sim", comp, "--connect", ep, "--speed", str(args.speed)],
                                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
-        deadline = time.time() + 60
-        while time.time() < deadline:
-            alive = {str(r.ok.key_expr).rsplit("/", 1)[-1] for r in S[4].liveliness().get("scancell/cell1/alive/**", timeout=1)
-                     if r.ok is not None}
-            if {"robot", "scanner"} <= alive:
-                break
+        wait_alive(S[4], cell.cell_id, {"robot", "scanner"}, 60)
     else:
         robot = RobotSimulator(cell, S[1], speed=args.speed)
         scanner = ScannerSimulator(cell, S[2])

@@ -20,6 +20,7 @@ from scipy.spatial import cKDTree
 from cell import transforms as tf
 from scanner_sim.scanner import decode_profile
 from service import messages
+from service.zenoh_service import undeclare
 
 
 @dataclass
@@ -180,8 +181,4 @@ class Assembler:
             return self.results.get(trajectory_id)
 
     def close(self) -> None:
-        for e in (self.sub_p, self.sub_s, self.token):
-            try:
-                e.undeclare()
-            except Exception:  # noqa: BLE001
-                pass
+        undeclare(self.sub_p, self.sub_s, self.token)

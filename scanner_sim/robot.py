@@ -20,6 +20,7 @@ import pinocchio as pin
 from cell.dynamics import inverse_dynamics
 
 from service import messages
+from service.zenoh_service import undeclare
 from service.errors import PlanError
 from service.task import loads, validate_message
 from service.trajectory import Trajectory
@@ -195,8 +196,4 @@ class RobotSimulator:
     def close(self) -> None:
         self.stop_flag.set()
         self.thread.join(5)
-        for e in (self.sub, self.sub_stop, self.pub_js, self.pub_st, self.token):
-            try:
-                e.undeclare()
-            except Exception:  # noqa: BLE001
-                pass
+        undeclare(self.sub, self.sub_stop, self.pub_js, self.pub_st, self.token)

@@ -19,6 +19,7 @@ import zenoh
 from cell import transforms as tf
 from cell.kinematics import fk_batch
 from service import messages
+from service.zenoh_service import undeclare
 
 
 class LaserModel:
@@ -174,8 +175,4 @@ class ScannerSimulator:
     def close(self) -> None:
         self.stopping.set()
         self.worker.join(5)
-        for e in (self.sub_traj, self.sub_js, self.pub, self.token):
-            try:
-                e.undeclare()
-            except Exception:  # noqa: BLE001
-                pass
+        undeclare(self.sub_traj, self.sub_js, self.pub, self.token)

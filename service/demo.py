@@ -13,16 +13,10 @@ from pathlib import Path
 
 import zenoh
 
-from service.zenoh_service import PlannerClient, zenoh_config
+from service.zenoh_service import PlannerClient, free_port, wait_alive, zenoh_config
 
 EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "scan_door_panel.json"
 COMPONENTS = ("planner", "robot", "scanner", "assembler", "recorder")
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _exe() -> str:
@@ -32,7 +26,7 @@ def _exe() -> str:
 
 def start_cell(out: Path, speed: float, log) -> tuple[str, list]:
     """Router plus planner, simulators and recorder as processes; returns (endpoint, processes)."""
-    ep = f"tcp/127.0.0.1:{_free_port()}"
+    ep = f"tcp/127.0.0.1:{free_port()}"
     exe = _exe()
     logs = out / "logs"
     logs.mkdir(parents=True, exist_ok=True)
@@ -59,18 +53,6 @@ def _wait_port(port: int, timeout: float = 30.0) -> None:
         except OSError:
             time.sleep(0.1)
     raise RuntimeError(f"the router did not open port {port} within {timeout:g} s")
-
-
-def wait_alive(session, cell_id: str, timeout: float = 90.0) -> set:
-    deadline = time.time() + timeout
-    alive: set = set()
-    while time.time() < deadline:
-        alive = {str(r.ok.key_expr).rsplit("/", 1)[-1]
-                 for r in session.liveliness().get(f"scancell/{cell_id}/alive/**", timeout=1.0) if r.ok is not None}
-        if set(COMPONENTS) <= alive:
-            return alive
-        time.sleep(0.3)
-    raise RuntimeError(f"components not alive after {timeout:g} s: missing {sorted(set(COMPONENTS) - alive)}")
 
 
 def stop_cell(procs) -> None:
@@ -109,12 +91,12 @@ def run(out: Path, operator: bool = False, population: int | None = None, genera
     stages = {}
     try:
         session = zenoh.open(zenoh_config(connect=[ep], mode="client"))
-        clouds, trajectories = [], []
+        clouds, selections = [], []
         session.declare_subscriber(f"scancell/{cell.cell_id}/scanner/cloud/**",
                                    lambda s: clouds.append(json.loads(s.payload.to_bytes())))
-        session.declare_subscriber(f"scancell/{cell.cell_id}/robot/trajectory",
-                                   lambda s: trajectories.append(json.loads(s.payload.to_bytes())))
-        wait_alive(session, cell.cell_id)
+        session.declare_subscriber(f"scancell/{cell.cell_id}/planner/selection/**",
+                                   lambda s: selections.append(json.loads(s.payload.to_bytes())))
+        wait_alive(session, cell.cell_id, COMPONENTS)
         stages["start_s"] = time.perf_counter() - t0
         task = json.loads(EXAMPLE.read_text())
         task["task_id"] = f"demo-{time.strftime('%Y%m%d-%H%M%S')}"
@@ -153,7 +135,7 @@ def run(out: Path, operator: bool = False, population: int | None = None, genera
     mcaps = sorted((out / "recording").glob("*.mcap"))
     ply = out / "cloud.ply"
     shutil.copy(q["ply"], ply)
-    res = _result_from_doc(result, trajectories, task)
+    res = _result_from_doc(result, selections, task)
     figures = write_figures(res, cell, out)
     text, chain = audit.report(mcaps[-1], task["task_id"])
     (out / "audit.txt").write_text(text + "\n")
@@ -166,7 +148,7 @@ def run(out: Path, operator: bool = False, population: int | None = None, genera
             "audit_integrity": chain["integrity"]}
 
 
-def _result_from_doc(doc: dict, trajectories: list, task: dict):
+def _result_from_doc(doc: dict, selections: list, task: dict):
     """A PlanResult view of the wire document, with the candidate that was actually executed as the
     recommended one (the operator's choice in --operator mode)."""
     import numpy as np
@@ -177,9 +159,9 @@ def _result_from_doc(doc: dict, trajectories: list, task: dict):
                        {k: np.asarray(v) for k, v in c["peaks"].items()}, c["min_clearance_m"])
              for c in doc["candidates"]]
     rec = doc["recommended"]
-    for t in trajectories:
-        if t.get("task_id") == task["task_id"]:
-            rec = int(t["trajectory_id"].split("-")[-2])
+    for ack in selections:
+        if ack.get("task_id") == task["task_id"]:
+            rec = int(ack["candidate"])
     extra = {k: v for k, v in doc.items() if k not in ("task_id", "candidates", "recommended", "via_points", "timings_ms")}
     return PlanResult(doc["task_id"], cands, rec, np.asarray(doc["via_points"]), doc["timings_ms"], extra)
 

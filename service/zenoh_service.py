@@ -44,6 +44,42 @@ def zenoh_config(listen: list[str] | None = None, connect: list[str] | None = No
     return conf
 
 
+def free_port() -> int:
+    """A free TCP port on loopback, for an explicit endpoint."""
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def alive(session: zenoh.Session, cell_id: str, timeout: float = 1.0) -> set[str]:
+    """Components of the cell whose liveliness tokens are declared now."""
+    return {str(r.ok.key_expr).rsplit("/", 1)[-1]
+            for r in session.liveliness().get(f"scancell/{cell_id}/alive/**", timeout=timeout) if r.ok is not None}
+
+
+def wait_alive(session: zenoh.Session, cell_id: str, want, timeout: float = 90.0) -> set[str]:
+    """Wait until every component in ``want`` has declared its liveliness token."""
+    deadline = time.time() + timeout
+    found: set[str] = set()
+    while time.time() < deadline:
+        found = alive(session, cell_id)
+        if set(want) <= found:
+            return found
+        time.sleep(0.2)
+    raise TimeoutError(f"components not alive after {timeout:g} s: missing {sorted(set(want) - found)}")
+
+
+def undeclare(*entities) -> None:
+    """Undeclare Zenoh entities on shutdown; an entity already gone with its session is fine."""
+    for ent in entities:
+        try:
+            ent.undeclare()
+        except Exception:  # noqa: BLE001
+            pass
+
+
 def keys(cell_id: str) -> dict:
     root = f"scancell/{cell_id}"
     return {"plan": f"{root}/planner/plan", "select": f"{root}/planner/select",
@@ -320,11 +356,7 @@ class PlannerService:
             time.sleep(0.05)
         self.cancel.set()
         self.pool.shutdown(wait=True, cancel_futures=False)
-        for ent in (self._q_plan, self._q_select, self._q_pareto, self._pub_traj, self._token):
-            try:
-                ent.undeclare()
-            except Exception:  # noqa: BLE001 - already gone with the session
-                pass
+        undeclare(self._q_plan, self._q_select, self._q_pareto, self._pub_traj, self._token)
 
 
 class PlannerClient:

@@ -2,6 +2,7 @@ import numpy as np
 import pytest
 
 from cell import model as cell_model
+from service.zenoh_service import free_port  # noqa: F401  (shared by the loopback tests)
 
 from cell.config import CELL_DIR, read_yaml
 
@@ -31,11 +32,3 @@ def paper_problem(cell):
 
     return paper.problem(cell)
 
-
-def free_port() -> int:
-    """A free TCP port on loopback for a Zenoh endpoint of one test."""
-    import socket
-
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]

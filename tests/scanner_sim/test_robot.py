@@ -13,7 +13,7 @@ from scanner_sim.robot import RobotSimulator
 from service import messages
 from service.task import validate_message
 from service.trajectory import Trajectory
-from service.zenoh_service import zenoh_config
+from service.zenoh_service import wait_alive, zenoh_config
 
 
 
@@ -173,13 +173,7 @@ def test_sim_all_components_run_as_a_process(tmp_path):
     try:
         s = zenoh.open(zenoh_config(connect=[ep]))
         try:
-            found = set()
-            deadline = time.time() + 60
-            while time.time() < deadline and len(found) < 3:
-                found = {str(r.ok.key_expr).rsplit("/", 1)[-1]
-                         for r in s.liveliness().get("scancell/cell1/alive/**", timeout=1) if r.ok is not None}
-                time.sleep(0.2)
-            assert found == {"robot", "scanner", "assembler"}
+            assert wait_alive(s, "cell1", {"robot", "scanner", "assembler"}, 60) == {"robot", "scanner", "assembler"}
         finally:
             s.close()
         proc.send_signal(signal.SIGTERM)

@@ -18,10 +18,15 @@ def run(*args, check_code=0):
 
 
 def test_help_on_every_subcommand():
+    from service.cli import build_parser
+
+    parser = build_parser()
+    commands = set(next(a for a in parser._actions if a.dest == "command").choices)
+    assert {"fk", "ik", "urdf", "cell", "paper", "plan", "serve", "select", "watch", "sim", "router", "record",
+            "audit", "demo"} == commands
     top = run("--help").stdout
-    commands = [c for c in ("fk", "ik", "urdf", "cell", "paper", "plan") if c in top]
-    assert {"fk", "ik", "urdf", "cell"} <= set(commands)
     for c in commands:
+        assert c in top
         assert "usage: scancell " + c in run(c, "--help").stdout
 
 
@@ -108,11 +113,10 @@ def test_plan_errors_are_structured(tmp_path):
 
 def test_serve_plan_select_watch_through_the_entry_point(tmp_path):
     import signal
-    import socket
 
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        ep = f"tcp/127.0.0.1:{s.getsockname()[1]}"
+    from service.zenoh_service import free_port
+
+    ep = f"tcp/127.0.0.1:{free_port()}"
     server = subprocess.Popen([str(SCRIPT), "serve", "--listen", ep], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                               text=True)
     try:

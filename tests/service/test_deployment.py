@@ -4,7 +4,6 @@ import json
 import os
 import shutil
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -18,7 +17,7 @@ import zenoh
 from tests.conftest import free_port
 
 from service import audit
-from service.zenoh_service import PlannerClient, zenoh_config
+from service.zenoh_service import PlannerClient, wait_alive, zenoh_config
 
 ROOT = Path(__file__).resolve().parents[2]
 EXE = str(Path(sys.executable).parent / "scancell")
@@ -89,14 +88,7 @@ def test_every_component_as_a_process_through_the_router(tmp_path, cell):
         s = zenoh.open(zenoh_config(connect=[ep], mode="client"))
         clouds = []
         s.declare_subscriber("scancell/cell1/scanner/cloud/**", lambda x: clouds.append(json.loads(x.payload.to_bytes())))
-        deadline = time.time() + 90
-        want = {"planner", "robot", "scanner", "assembler", "recorder"}
-        while time.time() < deadline:
-            alive = {str(r.ok.key_expr).rsplit("/", 1)[-1] for r in s.liveliness().get("scancell/cell1/alive/**", timeout=1)
-                     if r.ok is not None}
-            if want <= alive:
-                break
-        assert want <= alive
+        wait_alive(s, "cell1", {"planner", "robot", "scanner", "assembler", "recorder"})
         task = json.loads((ROOT / "examples" / "scan_door_panel.json").read_text())
         task.update(task_id="through-router", optimizer={"population": 14, "generations": 8})
         ok, result = PlannerClient(s).plan(json.dumps(task).encode(), 180)
@@ -135,10 +127,7 @@ def test_recorder_survives_kill_9(tmp_path):
     rec = start(["record", "--connect", ep, "--out", str(tmp_path), "--chunk-s", "0.3"], log)
     s = zenoh.open(zenoh_config(connect=[ep], mode="client"))
     try:
-        deadline = time.time() + 60
-        while time.time() < deadline:
-            if any(r.ok is not None for r in s.liveliness().get("scancell/cell1/alive/recorder", timeout=1)):
-                break
+        wait_alive(s, "cell1", {"recorder"}, 60)
         time.sleep(0.5)
         pub = s.declare_publisher("scancell/cell1/robot/status")
         sent_at = []

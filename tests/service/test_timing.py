@@ -85,5 +85,5 @@ def test_bad_durations_give_infinite_objectives_not_nan(paper_problem):
     H = np.vstack([np.full(12, 1.0), np.full(12, 1e-12), np.r_[np.full(11, 1.0), np.nan]])
     ev = paper_problem.evaluate(H)
     assert not np.isnan(ev.F).any() and not np.isnan(ev.G).any()
-    assert ev.feasible.tolist() == [False, False, False] or ev.feasible[0]
-    assert np.isinf(ev.F[2]).all()
+    assert ev.feasible.tolist() == [False, False, False]     # 1 s segments break the 60 deg/s^3 jerk limit
+    assert np.isinf(ev.F[2]).all() and np.isinf(ev.G[2]).all()

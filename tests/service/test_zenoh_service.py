@@ -19,7 +19,7 @@ from tests.conftest import free_port
 from service.task import validate_message
 from service.trajectory import Trajectory
 from service.verify import verify
-from service.zenoh_service import PlannerClient, PlannerService, zenoh_config
+from service.zenoh_service import PlannerClient, PlannerService, wait_alive, zenoh_config
 
 EXAMPLES = Path(__file__).resolve().parents[2] / "examples"
 SMALL = {"population": 14, "generations": 8, "seed": 5}
@@ -238,13 +238,9 @@ def test_serve_exits_cleanly_on_sigterm(tmp_path):
     proc = subprocess.Popen([str(Path(sys.executable).parent / "scancell"), "serve", "--listen", f"tcp/127.0.0.1:{port}"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        deadline = time.time() + 60
         s = zenoh.open(zenoh_config(connect=[f"tcp/127.0.0.1:{port}"]))
         try:
-            while time.time() < deadline:
-                if any(r.ok is not None for r in s.liveliness().get("scancell/cell1/alive/planner", timeout=1)):
-                    break
-                time.sleep(0.2)
+            wait_alive(s, "cell1", {"planner"}, 60)
             result = {}
             th = threading.Thread(target=lambda: result.update(zip(("ok", "doc"), PlannerClient(s).plan(
                 json.dumps(paper_task("sigterm")).encode(), 120))))
