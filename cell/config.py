@@ -166,7 +166,7 @@ def parse_cell(doc: dict, source: str = "<memory>", base_dir: Path | None = None
         table_size=tf.frozen(table["size"]),
         table_top_z=float(table["top_z"]),
         workpiece_source=src,
-        workpiece_scale=float(wp.get("scale", 1.0)),
+        workpiece_scale=float(wp.get("scale", 1.0)) * {"m": 1.0, "mm": 1e-3}[wp.get("units", "m")],
         X_WP=_pose(wp["X_WP"], "workpiece.X_WP", source),
         fixtures=fixtures,
         scanner=scanner,

@@ -225,17 +225,22 @@ def ik(model, X_W: np.ndarray, frame: str = "flange", q_near: np.ndarray | None 
     return IKResult(IKStatus.OK, S, tuple(branches[i] for i in keep))
 
 
-@njit(cache=True, nogil=True, parallel=True)
-def _tcp_speed_kernel(rows, offset, sign, R_WB, X_6T, q, qd, out):  # pragma: no cover
-    """|linear velocity| of the tcp in world for configurations q (N, 6) moving at qd (N, 6)."""
+@njit(cache=True, nogil=True)
+def _tcp_state_kernel(rows, offset, sign, X_6T, q, qd, pos, vel):  # pragma: no cover
+    """tcp position pos (N, 3) and linear velocity vel (N, 3) in the base frame for configurations
+    q (N, 6) moving at qd (N, 6), from the DH chain."""
     N = q.shape[0]
     ca = np.cos(rows[:, 0])
     sa = np.sin(rows[:, 0])
-    for k in prange(N):
-        R = np.eye(3)
-        p = np.zeros(3)
-        org = np.empty((6, 3))
-        zax = np.empty((6, 3))
+    R = np.empty((3, 3))
+    p = np.empty(3)
+    org = np.empty((6, 3))
+    zax = np.empty((6, 3))
+    for k in range(N):
+        for r in range(3):
+            p[r] = 0.0
+            for c in range(3):
+                R[r, c] = 1.0 if r == c else 0.0
         for i in range(6):
             org[i, 0], org[i, 1], org[i, 2] = p[0], p[1], p[2]
             zax[i, 0], zax[i, 1], zax[i, 2] = R[0, 2], R[1, 2], R[2, 2]
@@ -265,17 +270,25 @@ def _tcp_speed_kernel(rows, offset, sign, R_WB, X_6T, q, qd, out):  # pragma: no
             v0 += w * (zy * rz - zz * ry)
             v1 += w * (zz * rx - zx * rz)
             v2 += w * (zx * ry - zy * rx)
-        out[k] = np.sqrt(v0 * v0 + v1 * v1 + v2 * v2)  # rotation by R_WB keeps the norm
+        pos[k, 0], pos[k, 1], pos[k, 2] = tx, ty, tz
+        vel[k, 0], vel[k, 1], vel[k, 2] = v0, v1, v2
 
 
-def tcp_speed(model, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
-    """TCP linear speed (...) in m/s for configurations q (..., 6) and joint velocities qd (..., 6)."""
+def tcp_state(model, q: np.ndarray, qd: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """tcp position (..., 3) and linear velocity (..., 3) in world for configurations q (..., 6)
+    moving at qd (..., 6)."""
     q = np.asarray(q, dtype=float)
     shape = q.shape[:-1]
     Q = np.ascontiguousarray(q.reshape(-1, 6))
     Qd = np.ascontiguousarray(np.broadcast_to(qd, q.shape).reshape(-1, 6))
-    out = np.empty(len(Q))
+    pos, vel = np.empty((len(Q), 3)), np.empty((len(Q), 3))
     t = model.robot.dh_ik
-    _tcp_speed_kernel(np.ascontiguousarray(t.rows), np.ascontiguousarray(t.offset), np.ascontiguousarray(t.sign),
-                      np.ascontiguousarray(model.X_WB[:3, :3]), np.ascontiguousarray(model.X_FT), Q, Qd, out)
-    return out.reshape(shape)
+    _tcp_state_kernel(np.ascontiguousarray(t.rows), np.ascontiguousarray(t.offset), np.ascontiguousarray(t.sign),
+                      np.ascontiguousarray(model.X_FT), Q, Qd, pos, vel)
+    R, p = model.X_WB[:3, :3], model.X_WB[:3, 3]
+    return (pos @ R.T + p).reshape(shape + (3,)), (vel @ R.T).reshape(shape + (3,))
+
+
+def tcp_speed(model, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
+    """TCP linear speed (...) in m/s for configurations q (..., 6) and joint velocities qd (..., 6)."""
+    return np.linalg.norm(tcp_state(model, q, qd)[1], axis=-1)

@@ -128,3 +128,25 @@ def load(path: Path | str | None = None) -> CellModel:
 
 def from_document(doc: dict, source: str = "<memory>", base_dir: Path | None = None) -> CellModel:
     return build(parse_cell(doc, source, base_dir))
+
+
+def with_workpiece(cell: CellModel, source: str | None = None, X_WP: dict | None = None,
+                   scale: float | None = None) -> CellModel:
+    """The cell with another workpiece (``builtin:<name>`` or a mesh path), pose or scale; a relative
+    mesh path resolves against the cell file's folder, as in the cell file itself. Returns ``cell``
+    itself when nothing changes."""
+    doc = dict(cell.config.raw)
+    wp = dict(doc["workpiece"])
+    if source is not None:
+        wp["source"] = source
+    if X_WP is not None:
+        wp["X_WP"] = X_WP
+    if scale is not None:
+        wp["scale"] = scale           # the whole factor: it replaces units and scale
+        wp.pop("units", None)
+    if wp == doc["workpiece"]:
+        return cell
+    doc["workpiece"] = wp
+    src = cell.config.source
+    base = Path(src).parent if src and not src.startswith("<") else None
+    return from_document(doc, src, base)

@@ -97,7 +97,7 @@ def load_mesh(path: str | Path, scale: float = 1.0) -> Workpiece:
     extent = np.ptp(verts, axis=0).max()
     if extent > 5.0:
         raise CellConfigError("workpiece.source",
-                              f"'{path}' is {extent:.1f} m across; meshes are read in metres (set workpiece.scale, e.g. 0.001 for mm)")
+                              f"'{path}' is {extent:.1f} m across; meshes are read in metres (set workpiece.units: mm, or workpiece.scale)")
     return Workpiece(path.stem, tf.frozen(verts), _frozen_int(np.asarray(mesh.triangles)))
 
 

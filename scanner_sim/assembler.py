@@ -18,9 +18,16 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from cell import transforms as tf
+from cell.raycast import CellScene
+from scanner_sim.cell_state import SimCells
 from scanner_sim.scanner import decode_profile
+from service import coverage as cov
+from service.scan_path import COVERAGE_RADIUS_M, ScanSpec
 from service import messages
 from service.zenoh_service import undeclare
+
+
+ACCURACY_SAMPLES = 200_000   # points drawn (seeded) for the accuracy figures
 
 
 @dataclass
@@ -32,49 +39,55 @@ class Accumulator:
     n_profiles: int = 0
 
 
-def quality(cell, points: np.ndarray, pass_ids: np.ndarray, profile_ids: np.ndarray, coverage_radius_m: float = 0.002,
-            region_mask=None) -> dict:
-    """Coverage of the targeted surface, accuracy against the mesh and point densities.
+def quality(cell, points: np.ndarray, pass_ids: np.ndarray, profile_ids: np.ndarray, spec=None,
+            coverage_radius_m: float = COVERAGE_RADIUS_M) -> dict:
+    """Scan quality over the task's region (``spec``: its ScanSpec; default the top faces).
 
-    Targeted surface: the scan region of ``service.scan_path`` (default spec). Coverage is the area
-    fraction of its triangles with a measured point within ``coverage_radius_m`` of the centroid...
-    measured on the triangle (the distance from its centroid, plus its circumradius).
+    Coverage is the planner's measure (:mod:`service.coverage`): the area fraction of the region's
+    samples with a measured point on the part within ``coverage_radius_m``. Accuracy is the distance
+    of the points over the region to the mesh; spacing along a pass is between consecutive profile
+    centres, across between neighbouring points of a profile.
     """
     import open3d as o3d
 
-    from service.scan_path import ScanSpec, _region, _Scene
-
-    scene = _Scene(cell)
-    cen, area, _, _ = _region(cell, ScanSpec(), scene)
-    V = cell.workpiece.transformed(cell.X_WP)
+    scene = CellScene(cell)
+    region = cov.sample_region(cell, spec or ScanSpec(), scene, np.random.default_rng(0))
+    base = {"coverage_radius_m": coverage_radius_m, "region_area_m2": region.area_m2}
+    if len(points) == 0 or region.n == 0:
+        return {"points": int(len(points)), "coverage": 0.0, **base}
     rc = o3d.t.geometry.RaycastingScene()
-    rc.add_triangles(V.astype(np.float32), np.asarray(cell.workpiece.triangles, np.uint32))
-    if len(points) == 0:
-        return {"points": 0, "coverage": 0.0, "coverage_radius_m": coverage_radius_m}
-    dist = rc.compute_distance(o3d.core.Tensor(points.astype(np.float32))).numpy().astype(float)
-    on_part = dist < 0.01
-    tree = cKDTree(points[on_part]) if on_part.any() else None
-    d_cov = tree.query(cen)[0] if tree is not None else np.full(len(cen), np.inf)
-    covered = d_cov <= coverage_radius_m
-    # densities: along a pass (between consecutive profiles) and across (within a profile)
+    rc.add_triangles(scene.V.astype(np.float32), scene.T.astype(np.uint32))
+    rng = np.random.default_rng(0)
+    sub = np.sort(rng.choice(len(points), size=min(len(points), ACCURACY_SAMPLES), replace=False))
+    dist = rc.compute_distance(o3d.core.Tensor(points[sub].astype(np.float32))).numpy().astype(float)
+    # coverage from the cloud thinned to 0.5 mm voxels (the radius is 2 mm), kept on the part
+    thin = np.asarray(o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points)).voxel_down_sample(5e-4).points)
+    d_thin = rc.compute_distance(o3d.core.Tensor(thin.astype(np.float32))).numpy()
+    covered = cov.covered_by(region, thin[d_thin < 0.01], coverage_radius_m)
+    d_reg, _ = cKDTree(region.points).query(points[sub], distance_upper_bound=max(2.0 * region.spacing_m,
+                                                                                   coverage_radius_m))
+    near = (dist < 0.01) & np.isfinite(d_reg)
     along, across = [], []
-    for p in np.unique(pass_ids):
-        sel = pass_ids == p
-        prof = profile_ids[sel]
-        P = points[sel]
-        centres = np.array([P[prof == k].mean(axis=0) for k in np.unique(prof)])
-        if len(centres) > 1:
-            along.append(np.median(np.linalg.norm(np.diff(centres, axis=0), axis=1)))
-        for k in np.unique(prof)[:: max(1, len(np.unique(prof)) // 20)]:
-            Q = P[prof == k]
-            if len(Q) > 1:
-                across.append(np.median(np.linalg.norm(np.diff(Q, axis=0), axis=1)))
-    d = dist[on_part]
-    return {"points": int(len(points)), "points_on_part": int(on_part.sum()),
-            "coverage": float(area[covered].sum() / area.sum()), "coverage_radius_m": coverage_radius_m,
-            "region_area_m2": float(area.sum()),
+    order = np.argsort(profile_ids, kind="stable")
+    bounds = np.flatnonzero(np.diff(np.r_[-1, profile_ids[order], -2]))
+    pass_of, centres = [], []
+    for a, b in zip(bounds[:-1], bounds[1:]):
+        idx = order[a:b]
+        pass_of.append(pass_ids[idx[0]])
+        centres.append(points[idx].mean(axis=0))
+        if len(idx) > 1 and len(centres) % 20 == 1:
+            across.append(np.median(np.linalg.norm(np.diff(points[idx], axis=0), axis=1)))
+    pass_of, centres = np.array(pass_of), np.array(centres)
+    for p in np.unique(pass_of):
+        c = centres[pass_of == p]
+        if len(c) > 1:
+            along.append(np.median(np.linalg.norm(np.diff(c, axis=0), axis=1)))
+    d = dist[near]
+    return {"points": int(len(points)), "points_on_part_sampled": float((dist < 0.01).mean()),
+            "coverage": float(covered.mean()), **base,
             "accuracy_rms_m": float(np.sqrt(np.mean(d ** 2))) if len(d) else None,
             "accuracy_p95_m": float(np.percentile(d, 95)) if len(d) else None,
+            "accuracy_points": int(len(d)),
             "spacing_along_pass_m": float(np.median(along)) if along else None,
             "spacing_across_pass_m": float(np.median(across)) if across else None}
 
@@ -114,6 +127,9 @@ class Assembler:
         self.done = threading.Condition(self.lock)
         self.sub_p = session.declare_subscriber(f"{self.root}/scanner/profile", self._on_profile)
         self.sub_s = session.declare_subscriber(f"{self.root}/robot/status", self._on_status)
+        self.cells = SimCells(cell)
+        self.scan_of: dict[str, tuple] = {}          # trajectory id -> (cell, ScanSpec) of its task
+        self.sub_t = session.declare_subscriber(f"{self.root}/robot/trajectory", self._on_trajectory)
         self.token = session.liveliness().declare_token(f"{self.root}/alive/assembler")
 
     def _on_profile(self, sample) -> None:
@@ -131,6 +147,19 @@ class Assembler:
             a.profile_ids.append(np.full(len(W), a.n_profiles))
             a.pass_ids.append(np.full(len(W), d.get("pass_index", 0)))
             a.n_profiles += 1
+
+    def _on_trajectory(self, sample) -> None:
+        try:
+            d = json.loads(sample.payload.to_bytes())
+            scan = d.get("scan") or {}
+            spec = ScanSpec.from_dict({"region": scan["region"]}) if isinstance(scan.get("region"), dict) else None
+            entry = (self.cells.for_message(d), spec)
+        except Exception:  # noqa: BLE001 - the robot refuses malformed trajectories; quality falls back
+            return
+        with self.lock:
+            self.scan_of[str(d.get("trajectory_id"))] = entry
+            while len(self.scan_of) > 64:
+                self.scan_of.pop(next(iter(self.scan_of)))
 
     def _on_status(self, sample) -> None:
         try:
@@ -154,7 +183,9 @@ class Assembler:
             return None
         t0 = time.perf_counter()
         P = np.vstack(a.points)
-        q = quality(self.cell, P, np.concatenate(a.pass_ids), np.concatenate(a.profile_ids))
+        with self.lock:
+            cell, spec = self.scan_of.get(trajectory_id, (self.cell, None))
+        q = quality(cell, P, np.concatenate(a.pass_ids), np.concatenate(a.profile_ids), spec)
         q["profiles"] = a.n_profiles
         pc = build_cloud(P)
         import open3d as o3d
@@ -181,4 +212,4 @@ class Assembler:
             return self.results.get(trajectory_id)
 
     def close(self) -> None:
-        undeclare(self.sub_p, self.sub_s, self.token)
+        undeclare(self.sub_p, self.sub_s, self.sub_t, self.token)

@@ -24,7 +24,9 @@ from service.zenoh_service import undeclare
 from service.errors import PlanError
 from service.task import loads, validate_message
 from service.trajectory import Trajectory
-from service.verify import verify
+from service.verify import PassSpec, verify
+from cell.errors import CellConfigError
+from scanner_sim.cell_state import SimCells
 
 
 def stop_trajectory(q: np.ndarray, qd: np.ndarray, qdd: np.ndarray, limits, cell) -> Trajectory:
@@ -59,6 +61,7 @@ class RobotSimulator:
         self.qd = np.zeros(6)
         self.qdd = np.zeros(6)
         self.model, self.data = cell.pin_model, cell.pin_model.createData()
+        self.cells = SimCells(cell)
         self.names = list(cell.joint_names)
         self.lock = threading.RLock()
         self.traj: Trajectory | None = None
@@ -106,7 +109,13 @@ class RobotSimulator:
         if busy:
             self._fault(traj_id, {"check": "busy", "message": f"executing {self.traj_id}; send a stop request first"})
             return
-        rep = verify(traj, self.limits, self.cell, start_q=q_now, start_tol=1e-3, certify_collision=True)
+        try:
+            cell = self.cells.for_message(doc)
+            passes = [PassSpec.from_dict(p) for p in (doc.get("scan") or {}).get("passes", [])]
+        except (CellConfigError, ValueError, KeyError) as exc:
+            self._fault(traj_id, {"check": "message", "message": f"scan section: {exc}"})
+            return
+        rep = verify(traj, self.limits, cell, start_q=q_now, start_tol=1e-3, certify_collision=True, passes=passes)
         if not rep.ok:
             v = rep.violations[0]
             reason = {"check": v.kind, "joint": v.joint, "t_s": v.t_s, "value": v.value, "limit": v.limit,

@@ -18,37 +18,25 @@ import zenoh
 
 from cell import transforms as tf
 from cell.kinematics import fk_batch
+from cell.raycast import CellScene, LaserOptics
+from scanner_sim.cell_state import SimCells
 from service import messages
 from service.zenoh_service import undeclare
 
 
 class LaserModel:
-    """The optics and noise of the profiler (pure; no transport)."""
+    """The optics (cell.raycast.LaserOptics, shared with the planner's coverage prediction) and the
+    noise of the profiler (pure; no transport)."""
 
     def __init__(self, cell):
-        import open3d as o3d
-
-        self.cell = cell
         sc = cell.config.scanner
-        self.n = sc.points_per_profile
-        half = np.radians(sc.fan_angle_deg) / 2.0
-        th = np.linspace(-half, half, self.n)
-        self.dirs_T = np.stack([np.sin(th), np.zeros(self.n), np.cos(th)], axis=1)   # (n, 3) in tcp frame
-        self.near, self.far = sc.measuring_range_m
+        self.cell = cell
+        self.optics = LaserOptics(sc)
+        self.scene = CellScene(cell)
+        self.n = self.optics.n
+        self.dirs_T = self.optics.dirs_T
+        self.near, self.far = self.optics.near, self.optics.far
         self.s_near, self.s_far = sc.sigma_at_near_m, sc.sigma_at_far_m
-        self.grazing = np.radians(sc.grazing_limit_deg)
-        self.scene = o3d.t.geometry.RaycastingScene()
-        wp = cell.workpiece
-        self.scene.add_triangles(wp.transformed(cell.X_WP).astype(np.float32), np.asarray(wp.triangles, np.uint32))
-        t = o3d.geometry.TriangleMesh.create_box(*cell.config.table_size)
-        c = np.r_[cell.config.table_center_xy, cell.config.table_top_z - cell.config.table_size[2] / 2]
-        t.translate(c - np.asarray(cell.config.table_size) / 2)
-        self.scene.add_triangles(np.asarray(t.vertices, np.float32), np.asarray(t.triangles, np.uint32))
-        for f in cell.config.fixtures:
-            b = o3d.geometry.TriangleMesh.create_box(*f.size)
-            b.translate(np.asarray(f.center) - np.asarray(f.size) / 2)
-            self.scene.add_triangles(np.asarray(b.vertices, np.float32), np.asarray(b.triangles, np.uint32))
-        self.o3d = o3d
 
     def sigma(self, r: np.ndarray) -> np.ndarray:
         a = np.clip((r - self.near) / (self.far - self.near), 0.0, 1.0)
@@ -63,19 +51,39 @@ class LaserModel:
         """Points (E, n, 3) in each tcp frame and validity (E, n) for E exposures at poses X_WT (E, 4, 4),
         cast in one batch."""
         E = len(X_WT)
-        d_W = np.einsum("kd,erd->ekr", self.dirs_T, X_WT[:, :3, :3])          # (E, n, 3)
-        o_W = np.broadcast_to(X_WT[:, None, :3, 3], d_W.shape)
-        rays = self.o3d.core.Tensor(np.concatenate([o_W, d_W], axis=2).reshape(-1, 6).astype(np.float32))
-        hit = self.scene.cast_rays(rays)
-        t = hit["t_hit"].numpy().astype(float).reshape(E, self.n)
-        nrm = hit["primitive_normals"].numpy().astype(float).reshape(E, self.n, 3)
-        cos_inc = np.abs((nrm * d_W).sum(axis=2))
-        valid = np.isfinite(t) & (t >= self.near) & (t <= self.far) & (cos_inc >= np.cos(self.grazing))
-        tt = np.where(valid, t, self.near)
+        c = self.optics.cast(self.scene, X_WT)
+        valid = c["valid"]
+        tt = np.where(valid, c["t"], self.near)
         r = np.where(valid, tt + rng.normal(0.0, 1.0, (E, self.n)) * self.sigma(tt), 0.0)
         pts = self.dirs_T[None] * r[:, :, None]
         pts[~valid] = 0.0
         return pts, valid
+
+
+def simulate_scan(cell, traj, windows, rng: np.random.Generator, model: LaserModel | None = None) -> dict:
+    """The scanner on an ideal controller: exposures at the profile rate inside each window
+    [(t0, t1), ...] of the trajectory, in world. Returns ``points`` (M, 3), ``pass_ids`` (M,),
+    ``profile_ids`` (M,) and the exposure count, as the assembler accumulates them."""
+    model = model or LaserModel(cell)
+    period = 1.0 / cell.config.scanner.profile_rate_hz
+    pts_all, pass_ids, prof_ids, n_prof = [], [], [], 0
+    for k, (a, b) in enumerate(windows):
+        t = np.arange(a, b + 1e-12, period)
+        if not len(t):
+            continue
+        X = fk_batch(cell, traj.evaluate(t))[1]
+        for i in range(0, len(X), 512):
+            P, V = model.profiles(X[i:i + 512], rng)
+            for j in range(len(P)):
+                W = P[j][V[j]] @ X[i + j][:3, :3].T + X[i + j][:3, 3]
+                pts_all.append(W)
+                pass_ids.append(np.full(len(W), k))
+                prof_ids.append(np.full(len(W), n_prof))
+                n_prof += 1
+    if not pts_all:
+        return {"points": np.zeros((0, 3)), "pass_ids": np.zeros(0, int), "profile_ids": np.zeros(0, int), "profiles": 0}
+    return {"points": np.vstack(pts_all), "pass_ids": np.concatenate(pass_ids), "profile_ids": np.concatenate(prof_ids),
+            "profiles": n_prof}
 
 
 def encode_profile(pts: np.ndarray, valid: np.ndarray) -> tuple[str, str]:
@@ -96,6 +104,9 @@ class ScannerSimulator:
     def __init__(self, cell, session, seed: int = 0, log=lambda m: None):
         self.cell, self.session, self.log = cell, session, log
         self.model = LaserModel(cell)
+        self.cells = SimCells(cell)
+        self.models: dict[int, LaserModel] = {id(cell): self.model}
+        self.model_of: dict[str, LaserModel] = {}
         self.rng = np.random.default_rng(seed)
         root = f"scancell/{cell.cell_id}"
         self.period_ns = int(round(1e9 / cell.config.scanner.profile_rate_hz))
@@ -118,10 +129,13 @@ class ScannerSimulator:
     def _on_trajectory(self, sample) -> None:
         try:
             d = json.loads(sample.payload.to_bytes())
+            cell = self.cells.for_message(d)
+            model = self.models.get(id(cell)) or self.models.setdefault(id(cell), LaserModel(cell))
             with self.lock:
                 self.windows[d["trajectory_id"]] = [tuple(w) for w in d.get("scan_windows_s", [])]
                 self.task_of[d["trajectory_id"]] = d.get("task_id")
-        except (ValueError, KeyError, TypeError):
+                self.model_of[d["trajectory_id"]] = model
+        except Exception:  # noqa: BLE001 - a malformed trajectory is the robot's to refuse
             return
 
     def _on_state(self, sample) -> None:
@@ -156,7 +170,9 @@ class ScannerSimulator:
                 continue
             Q = np.array([b[1] for b in batch])
             X_WT = fk_batch(self.cell, Q)[1]
-            pts, valid = self.model.profiles(X_WT, self.rng)
+            with self.lock:
+                model = self.model_of.get(batch[0][2], self.model)
+            pts, valid = model.profiles(X_WT, self.rng)
             for (stamp, _, tid, task, k), X, p, v in zip(batch, X_WT, pts, valid):
                 p64, v64 = encode_profile(p, v)
                 doc = {"stamp_ns": stamp, "trajectory_id": tid, "task_id": task, "n_points": len(v),

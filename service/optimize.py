@@ -40,13 +40,20 @@ class OptimizerSettings:
 
 @dataclass(frozen=True)
 class Anchor:
-    durations_s: np.ndarray
+    """A decision vector x (m,) and its evaluation; ``durations_s`` (n,) are its segment durations."""
+
+    x: np.ndarray
     evaluation: Evaluation
+
+    @property
+    def durations_s(self) -> np.ndarray:
+        return self.evaluation.H[0]
 
 
 @dataclass
 class TimingResult:
-    """Non-dominated feasible duration vectors X (K, n) with objectives F (K, 3), and the anchors."""
+    """Non-dominated feasible decision vectors X (K, m) with objectives F (K, 3), and the anchors
+    (``evaluation.H`` (K, n) holds their segment durations)."""
 
     X: np.ndarray
     F: np.ndarray
@@ -91,10 +98,10 @@ def rest_to_rest_estimate(problem: TimingProblem) -> np.ndarray:
 _ORDERS = (0.0, 1.0, 2.0, 3.0, 2.0)   # how position, velocity, acceleration, jerk, torque scale with 1/h
 
 
-def _segment_ratios(ev: Evaluation, extra_orders) -> np.ndarray:
+def _segment_ratios(ev: Evaluation, extra_orders) -> np.ndarray:  # (P, n)
     """(P, n) per segment the factor its duration should grow by to meet its tightest limit."""
     G = ev.G_segments                                          # (P, n, 5, J)
-    ratio = np.ones(G.shape[:2])
+    ratio = np.zeros(G.shape[:2])
     for k, order in enumerate(_ORDERS):
         if order:
             r = np.maximum(G[:, :, k, :].max(axis=2) + 1.0, 1e-9) ** (1.0 / order)
@@ -103,29 +110,31 @@ def _segment_ratios(ev: Evaluation, extra_orders) -> np.ndarray:
         if order:
             r = np.maximum(ev.G_extra_segments[:, :, k] + 1.0, 1e-9) ** (1.0 / order)
             ratio = np.maximum(ratio, r)
-    return ratio
+    return np.where(ratio > 0, ratio, 1.0)
 
 
 def _rebalance(problem: TimingProblem, h: np.ndarray, iterations: int = 30) -> np.ndarray:
     """Per-segment rescaling towards every segment being as tight as its neighbours allow: each
     segment's duration moves by the (damped) factor its tightest limit asks for, then the vector is
     scaled back to feasibility. Keeps the best feasible vector; cheap for many segments."""
-    extra_orders = tuple(1.0 if k == "scan_speed" else 0.0 for k in problem.extra_kinds)
+    extra_orders = tuple(c.order for c in problem.constraints)
+    w = problem.time_weights
     best = h.copy()
     ev = problem.evaluate(h[None])
     for _ in range(iterations):
-        ratio = _segment_ratios(ev, extra_orders)[0]
-        cand = h * ratio ** 0.6
-        # scale up until feasible: a few batched tries instead of a search
-        tries = np.max(ratio) ** np.linspace(0.0, 1.0, 6)[:, None] * np.geomspace(1.0, 1.05, 6)[:, None] * cand[None]
+        ratio = _segment_ratios(ev, extra_orders)
+        ratio = (ratio if problem.variables is None else problem.variables.per_variable_max(ratio))[0]
+        # damped steps, each scaled up towards feasibility: a batch of tries instead of a search
+        # (constraints that do not scale with the durations, such as pass tracking, can refuse a full step)
+        tries = np.vstack([np.geomspace(1.0, 1.3, 8)[:, None] * (h * ratio ** damp)[None] for damp in (0.6, 0.3, 0.1)])
         evs = problem.evaluate(tries)
         ok = np.flatnonzero(evs.feasible)
         if not len(ok):
             break
-        k = int(ok[np.argmin(tries[ok].sum(axis=1))])
+        k = int(ok[np.argmin(tries[ok] @ w)])
         h = tries[k]
         ev = problem.evaluate(h[None])
-        if h.sum() < best.sum():
+        if h @ w < best @ w:
             best = h.copy()
         if np.all(np.abs(ratio - 1.0) < 2e-3):
             break
@@ -142,7 +151,7 @@ def time_optimal(problem: TimingProblem, max_iter: int = 60, max_slsqp_segments:
     inside the feasible set. Raises INFEASIBLE naming
     the binding limit when nothing is feasible.
     """
-    h0 = rest_to_rest_estimate(problem)
+    h0 = problem.variables_from(rest_to_rest_estimate(problem))
     s = _feasible_scale(problem, h0)
     if not np.isfinite(s):
         ev = problem.evaluate(h0[None] * 1e3)
@@ -156,13 +165,15 @@ def time_optimal(problem: TimingProblem, max_iter: int = 60, max_slsqp_segments:
                          if ev.G_extra_segments.shape[2] else []})
     x0 = _rebalance(problem, s * h0 * 1.02)
     n = len(x0)
-    if n > max_slsqp_segments:
+    if n > max_slsqp_segments or n * problem.n_segments > 4000:
         return Anchor(x0, problem.evaluate(x0[None]))
+    n_seg = problem.n_segments
+    w = problem.time_weights
     eps = 1e-6
     cache: dict = {}
 
     def seg_constraints(ev):
-        g = np.concatenate([ev.G_segments.reshape(len(ev.F), n, -1), ev.G_extra_segments], axis=2)
+        g = np.concatenate([ev.G_segments.reshape(len(ev.F), n_seg, -1), ev.G_extra_segments], axis=2)
         return np.nan_to_num(g.max(axis=2), nan=1e3, posinf=1e3)
 
     def batch(x):
@@ -175,18 +186,18 @@ def time_optimal(problem: TimingProblem, max_iter: int = 60, max_slsqp_segments:
         return cache[key]
 
     res = scipy_minimize(
-        lambda x: float(x.sum()), x0, jac=lambda x: np.ones(n), method="SLSQP",
+        lambda x: float(x @ w), x0, jac=lambda x: w, method="SLSQP",
         bounds=[(1e-3, None)] * n,
         constraints=[{"type": "ineq", "fun": lambda x: -batch(x)[0], "jac": lambda x: -batch(x)[1].T}],
         options={"maxiter": max_iter, "ftol": 1e-7},
     )
     x = np.maximum(res.x, 1e-3)
     best = x0
-    if problem.evaluate(x[None]).feasible[0] and x.sum() < best.sum():
+    if problem.evaluate(x[None]).feasible[0] and x @ w < best @ w:
         best = x
     else:
         sx = _feasible_scale(problem, x, 0.9, 1.2)
-        if np.isfinite(sx) and sx * x.sum() < x0.sum():
+        if np.isfinite(sx) and sx * (x @ w) < x0 @ w:
             best = sx * x
     return Anchor(best, problem.evaluate(best[None]))
 
@@ -234,8 +245,8 @@ class _Progress(Callback):
 
 def bounds(problem: TimingProblem, fastest: Anchor) -> tuple[np.ndarray, np.ndarray]:
     """Decision bounds: at most the problem's upper bound, and never excluding the time-optimal vector."""
-    xl = np.minimum(problem.lower_s, fastest.durations_s)
-    xu = np.maximum(problem.upper_s, fastest.durations_s)
+    xl = np.minimum(problem.lower_s, fastest.x)
+    xu = np.maximum(problem.upper_s, fastest.x)
     return xl, xu
 
 
@@ -267,7 +278,7 @@ def nsga2(problem: TimingProblem, settings: OptimizerSettings, progress: Progres
     slowest = Anchor(xu.copy(), problem.evaluate(xu[None]))
     timings["anchors"] = (time.perf_counter() - t0) * 1e3
     rng = np.random.default_rng(settings.seed)
-    X0 = seeded_population(fastest.durations_s, xu, settings.population, rng)
+    X0 = seeded_population(fastest.x, xu, settings.population, rng)
     pm_problem = _PymooTiming(problem, xl, xu)
     algorithm = NSGA2(pop_size=settings.population, sampling=X0,
                       crossover=SBX(prob=settings.crossover, eta=15),
@@ -284,7 +295,7 @@ def nsga2(problem: TimingProblem, settings: OptimizerSettings, progress: Progres
         raise PlanError(ErrorCode.INFEASIBLE, f"NSGA-II found no feasible timing; binding: {kind} of {joint}",
                         {"limit": kind, "joint": joint, "ratio": ratio})
     X = np.atleast_2d(res.X)
-    X, ev = _front(problem, np.vstack([X, fastest.durations_s[None]]))
+    X, ev = _front(problem, np.vstack([X, fastest.x[None]]))
     return TimingResult(X, ev.F, ev, fastest, slowest, "nsga2", pm_problem.n_calls, timings, history)
 
 
@@ -338,7 +349,7 @@ def gwo(fitness: Callable[[np.ndarray], np.ndarray], xl: np.ndarray, xu: np.ndar
 
 def weighted(problem: TimingProblem, settings: OptimizerSettings, weights=None, solver: str | None = None,
              fastest: Anchor | None = None) -> tuple[np.ndarray, Evaluation, int]:
-    """The paper's weighted-sum method for one weight vector: (durations, evaluation, evaluations used)."""
+    """The paper's weighted-sum method for one weight vector: (decision vector, evaluation, evaluations used)."""
     w = np.asarray(weights if weights is not None else settings.weights, dtype=float)
     solver = solver or settings.weighted_solver
     fastest = fastest or time_optimal(problem)
@@ -369,10 +380,10 @@ def weighted(problem: TimingProblem, settings: OptimizerSettings, weights=None, 
                 out["F"] = np.where(np.isfinite(f), f, 1e12)[:, None]
                 out["G"] = np.where(np.isfinite(ev.G), ev.G, 1e12)
 
-        X0 = seeded_population(fastest.durations_s, xu, settings.de_population, rng)
+        X0 = seeded_population(fastest.x, xu, settings.de_population, rng)
         res = minimize(_Weighted(), DE(pop_size=settings.de_population, sampling=X0, variant="DE/rand/1/bin"),
                        ("n_gen", settings.de_generations), seed=settings.seed, verbose=False)
-        x = np.atleast_2d(res.X)[0] if res.X is not None else fastest.durations_s
+        x = np.atleast_2d(res.X)[0] if res.X is not None else fastest.x
         n = settings.de_population * settings.de_generations
     else:
         raise ValueError(f"unknown weighted solver {solver!r}")

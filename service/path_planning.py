@@ -64,13 +64,14 @@ def densify(Q: np.ndarray, max_step: float) -> np.ndarray:
     return np.array(out)
 
 
-def certify_path(ws, Q: np.ndarray, required_m: float) -> tuple[bool, np.ndarray, int]:
-    """Per segment and pair the certified clearance (k-1, pairs) of the polyline Q (k, 6)."""
+def certify_path(ws, Q: np.ndarray, required_m: float, tol_m: float = 2e-3) -> tuple[bool, np.ndarray, int]:
+    """Per segment and pair the certified clearance (k-1, pairs) of the polyline Q (k, 6); a pair's
+    bound is refined until within ``tol_m`` of its sampled distance (or 6 cm clear)."""
     lbs, total, ok = [], 0, True
     d = [ws.collision.pair_distances(q) for q in Q]
     total = len(Q)
     for i, (a, b) in enumerate(zip(Q[:-1], Q[1:])):
-        good, lb, n = ws.collision.certify_segment(a, b, required_m, da=d[i], db=d[i + 1])
+        good, lb, n = ws.collision.certify_segment(a, b, required_m, tol_m=tol_m, da=d[i], db=d[i + 1])
         lbs.append(lb)
         total += n
         ok &= good

@@ -22,57 +22,89 @@ from service.errors import ErrorCode, PlanError
 from service.optimize import OptimizerSettings, nsga2, rest_to_rest_estimate, time_optimal, weighted
 from service.path_planning import PlannerSettings, certify_path, connect
 from service.results import PlanResult, candidates_from
-from service.scan_path import ScanPlan, coverage, generate, order_passes
+from service import coverage as cov
+from service.scan_path import ScanPlan, _cause_text, generate, restate
 from service.task import ScanTask, parse
-from service.timing import TimingProblem
+from service.timing import ClearanceTube, PassSpeedCeiling, PassTracking, TimingProblem, VariableMap
 from service.trajectory import Trajectory
-from service.verify import verify
-from service.waypoints import collision_free_runs, solve_chain
+from service.verify import PassSpec, simplify_path, verify
+from service.waypoints import pose_codes, solve_chain
 
 Progress = Callable[[str, dict], None]
+PLANNED_SHARE = 0.6   # the optimiser keeps pass tracking within this share of the task's tolerances
 
 
 @dataclass
 class Route:
-    """Joint via-points with, per segment, whether it scans and its certified chord clearance."""
+    """Joint via-points with, per segment, whether it belongs to a scan pass, its certified chord
+    clearance, its pass (-1 for a transition), its pace coefficient (a pass segment lasts pace x
+    coefficient) and whether it is in the pass's measured section."""
 
     Q: list = field(default_factory=list)
     scan: list = field(default_factory=list)
     clearance: list = field(default_factory=list)
     labels: list = field(default_factory=list)
-    pass_id: list = field(default_factory=list)     # per segment: scan pass index, -1 for a transition
+    pass_id: list = field(default_factory=list)
+    coeff: list = field(default_factory=list)
+    measured: list = field(default_factory=list)
+    group: list = field(default_factory=list)
 
-    def add(self, Q: np.ndarray, scan: bool, clearance: np.ndarray, label: str, pass_id: int = -1) -> None:
-        """Append a leg; ``clearance`` (k-1, pairs) per segment and checked pair."""
+    def add(self, Q: np.ndarray, scan: bool, clearance: np.ndarray, label: str, pass_id: int = -1,
+            coeff: np.ndarray | None = None, measured: tuple[int, int] | None = None, group=None) -> None:
+        """Append a leg; ``clearance`` (k-1, pairs) per segment and checked pair. Segments of one
+        ``group`` share a decision variable (segment i lasts coeff[i] x it); without a group each
+        segment is its own."""
         first = 0 if not self.Q else 1
         if self.Q and np.abs(np.asarray(self.Q[-1]) - Q[0]).max() > 1e-9:
             raise AssertionError("route legs must join")
         for k in range(first, len(Q)):
             self.Q.append(np.asarray(Q[k], float))
             self.labels.append(label)
-        self.scan += [scan] * (len(Q) - 1)
-        self.pass_id += [pass_id] * (len(Q) - 1)
+        n = len(Q) - 1
+        self.scan += [scan] * n
+        self.pass_id += [pass_id] * n
+        self.coeff += list(np.full(n, np.nan) if coeff is None else np.asarray(coeff, float))
+        self.measured += [measured is not None and measured[0] <= i < measured[1] for i in range(n)]
+        self.group += [group] * n
         self.clearance += [np.asarray(c, float) for c in clearance]
 
     def arrays(self):
         return np.array(self.Q), np.array(self.scan, bool), np.array(self.clearance)
 
     def split(self, segments) -> None:
-        """Insert the chord midpoint into each given segment; the halves keep the segment's certified
-        clearance (they lie on its chord)."""
-        for i in sorted(set(int(k) for k in segments), reverse=True):
+        """Insert the chord midpoint into each given transition segment; the halves keep the segment's
+        certified clearance (they lie on its chord). Pass segments are never split: their via poses
+        are the planned path."""
+        for i in sorted(set(int(k) for k in segments if self.pass_id[int(k)] < 0), reverse=True):
             mid = (self.Q[i] + self.Q[i + 1]) / 2.0
             self.Q.insert(i + 1, mid)
             self.labels.insert(i + 1, self.labels[i + 1])
-            for lst in (self.scan, self.pass_id, self.clearance):
+            self.coeff[i] /= 2.0
+            for lst in (self.scan, self.pass_id, self.clearance, self.coeff, self.measured, self.group):
                 lst.insert(i + 1, lst[i])
 
+    def variables(self) -> VariableMap:
+        """One variable per group (a pass's pace, a transition's duration), one per other segment."""
+        var, coeff, k, of = [], [], 0, {}
+        for g, c in zip(self.group, self.coeff):
+            if g is None:
+                var.append(k)
+                coeff.append(1.0)
+                k += 1
+            else:
+                if g not in of:
+                    of[g] = k
+                    k += 1
+                var.append(of[g])
+                coeff.append(c)
+        return VariableMap(np.array(var, int), np.array(coeff, float), k)
+
     def windows(self) -> list[tuple[int, int]]:
-        """(first, last) via-point index of every scan pass."""
+        """(first, last) via-point index of the measured section of every scan pass."""
         out = []
-        ids = np.array(self.pass_id)
+        ids, meas = np.array(self.pass_id), np.array(self.measured, bool)
         for p in sorted(set(ids[ids >= 0].tolist())):
-            seg = np.flatnonzero(ids == p)
+            seg = np.flatnonzero((ids == p) & meas)
             out.append((int(seg[0]), int(seg[-1] + 1)))
         return out
 
@@ -104,22 +136,25 @@ def resolve_limits(task: ScanTask, cell) -> JointLimits:
     return base.with_overrides(over)
 
 
-def _cell_for(task: ScanTask, cell):
-    """The cell with the task's workpiece (name and pose) when it differs from the cell's."""
+def task_cell(task: ScanTask, cell):
+    """The cell with the task's workpiece (source or name, units, scale, pose) when it differs."""
     if not task.workpiece:
         return cell
-    from cell import model as cell_model
     from cell.errors import CellConfigError
+    from cell.model import with_workpiece
 
-    doc = dict(cell.config.raw)
-    wp = dict(doc["workpiece"])
-    if "name" in task.workpiece:
-        wp["source"] = f"builtin:{task.workpiece['name']}"
-    if "pose" in task.workpiece:
-        wp["X_WP"] = task.workpiece["pose"]
-    doc["workpiece"] = wp
+    wp = task.workpiece
+    source = wp.get("source") or (f"builtin:{wp['name']}" if "name" in wp else None)
+    if source is not None and not source.startswith("builtin:"):
+        parts = source.replace("\\", "/").split("/")
+        if source.startswith("/") or ".." in parts or ":" in source:
+            raise PlanError(ErrorCode.INVALID_REQUEST, "workpiece.source must be builtin:<name> or a mesh path "
+                            "relative to the cell file's folder (no absolute paths, no '..')",
+                            {"field": "workpiece.source"})
+    scale = wp.get("scale", 1.0) * {"m": 1.0, "mm": 1e-3}[wp.get("units", "m")] \
+        if ("scale" in wp or "units" in wp) else None
     try:
-        return cell_model.from_document(doc, cell.config.source)
+        return with_workpiece(cell, source, wp.get("pose"), scale)
     except CellConfigError as exc:
         raise PlanError(ErrorCode.INVALID_REQUEST, f"workpiece: {exc.problem}", {"field": "workpiece"}) from exc
 
@@ -133,9 +168,38 @@ def _check_joints(Q: np.ndarray, ranges: np.ndarray, field_name: str) -> None:
                         f"range [{lo[j]:.4f}, {hi[j]:.4f}]", {"field": f"{field_name}[{i}][{j}]"})
 
 
-def _free_or_connect(cell, ws, route: Route, qa, qb, settings, ranges, label, counters) -> None:
+def rest_to_rest_stations(Q: np.ndarray, clearance: np.ndarray, stations: int = 8) -> tuple:
+    """A connection (k, 6) as one rest-to-rest motion: extra via-points on its chords where a quintic
+    smoothstep in time puts the arm, so the leg leaves and reaches its ends at near rest (the scan
+    passes it joins then run at their own speed). Returns (via-points, per-segment clearance, time
+    coefficients summing to 1): segment i lasts T x coeff[i] for the leg's duration T."""
+    arc = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(Q, axis=0), axis=1))]
+    L = arc[-1]
+    if L <= 0:
+        return Q, clearance, np.full(len(Q) - 1, 1.0 / max(len(Q) - 1, 1))
+    x = np.linspace(0.0, 1.0, 2001)
+    psi = x ** 3 * (10.0 - 15.0 * x + 6.0 * x * x)                    # rest-to-rest position profile
+    s_st = L * np.interp(np.arange(1, stations) / stations, x, psi)
+    gap = np.abs(s_st[:, None] - arc[None, :]).min(axis=1)
+    s_all = np.unique(np.r_[arc, s_st[gap > 0.05 * L / stations]])
+    seg = np.clip(np.searchsorted(arc, s_all, side="right") - 1, 0, len(Q) - 2)
+    f = (s_all - arc[seg]) / np.maximum(arc[seg + 1] - arc[seg], 1e-300)
+    Q2 = Q[seg] + f[:, None] * (Q[seg + 1] - Q[seg])
+    Q2[-1] = Q[-1]
+    tau = np.interp(s_all / L, psi, x)
+    mid = (s_all[:-1] + s_all[1:]) / 2.0
+    seg_of = np.clip(np.searchsorted(arc, mid, side="right") - 1, 0, len(Q) - 2)
+    return Q2, clearance[seg_of], np.diff(tau)
+
+
+def _free_or_connect(cell, ws, route: Route, qa, qb, settings, ranges, label, counters, leg=None) -> None:
+    """Connect to qb; with ``leg`` (a group key) the connection is one rest-to-rest motion."""
     c = connect(cell, ws, qa, qb, settings, ranges, label)
-    route.add(c.Q, False, c.pair_clearance_m, label)
+    if leg is None:
+        route.add(c.Q, False, c.pair_clearance_m, label)
+    else:
+        Q, lbs, coeff = rest_to_rest_stations(c.Q, c.pair_clearance_m)
+        route.add(Q, False, lbs, label, coeff=coeff, group=leg)
     counters["transitions"].append({"label": label, "method": c.method, "via_points": int(len(c.Q)),
                                     "planning_ms": c.planning_ms, "states_checked": c.states_checked,
                                     "min_clearance_m": float(c.clearance_m.min())})
@@ -152,40 +216,83 @@ def _given_legs(cell, ws, route: Route, Q: np.ndarray, settings, ranges, counter
             _free_or_connect(cell, ws, route, Q[i], Q[i + 1], settings, ranges, f"{label} {i} -> {i + 1}", counters)
 
 
-def _scan_route(cell, ws, task: ScanTask, start: np.ndarray, ranges, settings, counters) -> tuple[Route, ScanPlan, list]:
+def _scan_route(cell, ws, task: ScanTask, start: np.ndarray, ranges, settings, counters) -> tuple[Route, ScanPlan]:
+    """Scan passes chosen for the region, each an IK chain on one branch, joined by certified
+    connections; a pass whose chain or certificate fails is dropped and its area reported."""
     margin = cell.config.collision_margin_m
     _, X_WT0 = fk(cell, ws, start)
-    plan0 = generate(cell, task.scan, X_WT0[:3, 3])
-    # drop poses the scanner cannot take (near fixtures), splitting passes
-    pieces = []
-    for k, p in enumerate(plan0.passes):
-        for a, b in collision_free_runs(cell, ws, p.X_WT, start, ranges, 2 * settings.clearance_m - margin):
-            sub = type(p)(p.X_WT[a:b], p.surface_points[a:b], p.normals[a:b], _trace_between(p, a, b), p.tilt_deg)
-            pieces.append(sub)
-    if not pieces:
-        raise PlanError(ErrorCode.UNREACHABLE, "no scan pose is reachable without collision", {"field": "waypoints.scan"})
-    ordered = order_passes(pieces, X_WT0[:3, 3])
-    plan = replace(plan0, passes=tuple(ordered))
-    plan = replace(plan, coverage=coverage(cell, plan))
-    if plan.coverage < task.scan.coverage:
-        raise PlanError(ErrorCode.UNREACHABLE, f"the reachable scan passes cover {plan.coverage:.1%} of the region, "
-                        f"below the required {task.scan.coverage:.0%}; lower scan.coverage or move the workpiece",
-                        {"field": "waypoints.scan.coverage", "coverage": plan.coverage})
+    pose_clearance = 2 * settings.clearance_m - margin
+
+    def check(X_WT):
+        """Codes of poses at least 8 mm apart; the poses between take their nearest checked neighbour's."""
+        p = X_WT[:, :3, 3]
+        pick, last = [0], p[0]
+        for i in range(1, len(p)):
+            if np.linalg.norm(p[i] - last) >= 0.008 or i == len(p) - 1:
+                pick.append(i)
+                last = p[i]
+        codes = pose_codes(cell, ws, X_WT[pick], start, ranges, pose_clearance)
+        near = np.abs(np.arange(len(p))[:, None] - np.array(pick)[None, :]).argmin(axis=1)
+        return codes[near]
+
+    plan0 = generate(cell, task.scan, X_WT0[:3, 3], check)
     route = Route()
     route.Q.append(np.asarray(start, float))
     route.labels.append("start")
-    windows = []
     q = np.asarray(start, float)
-    for k, p in enumerate(plan.passes):
-        chain = solve_chain(cell, ws, p.X_WT, q, ranges, settings.clearance_m, label=f"pass {k} pose")
-        _free_or_connect(cell, ws, route, q, chain.Q[0], settings, ranges, f"to pass {k}", counters)
-        ok, lbs, n = certify_path(ws, chain.Q, margin)
+    keep, reasons, legs = [], {}, []
+    for k, p in enumerate(plan0.passes):
+        try:
+            chain = solve_chain(cell, ws, p.X_WT, q, ranges, settings.clearance_m, label=f"pass {k} pose")
+        except PlanError as exc:
+            reasons[k] = cov.COLLISION if exc.code is ErrorCode.IN_COLLISION else cov.REACH
+            continue
+        ok, lbs, _ = certify_path(ws, chain.Q, margin, tol_m=0.01)
         if not ok:
-            raise PlanError(ErrorCode.IN_COLLISION, f"pass {k} comes within {margin} m of an obstacle between poses",
-                            {"pass": k, "min_clearance_m": float(lbs.min())})
-        route.add(chain.Q, True, lbs, f"pass {k}", pass_id=k)
+            reasons[k] = cov.COLLISION
+            continue
+        keep.append(k)
+        legs.append((chain.Q, lbs, p))
         q = chain.Q[-1]
-    return route, plan, route.windows()
+    plan = restate(cell, plan0, keep, reasons)
+    if plan.coverage < task.scan.coverage or not plan.passes:
+        short = plan.shortfall(cell)
+        cause = max(short, key=lambda r: short[r]["fraction"]) if short else "gap"
+        raise PlanError(ErrorCode.UNREACHABLE, f"the scan passes cover {plan.coverage:.1%} of the region, below the "
+                        f"required {task.scan.coverage:.0%}; the largest uncovered part "
+                        f"({short.get(cause, {}).get('fraction', 0.0):.1%}) is {cause}: {_cause_text(cause)}",
+                        {"field": "waypoints.scan.coverage", "coverage": plan.coverage, "uncovered": short})
+    q = np.asarray(start, float)
+    for k, (Q, lbs, p) in enumerate(legs):
+        _free_or_connect(cell, ws, route, q, Q[0], settings, ranges, f"to pass {k}", counters, leg=("leg", k))
+        route.add(Q, True, lbs, f"pass {k}", pass_id=k, coeff=p.pace_coeff_m, measured=p.measured, group=("pass", k))
+        q = Q[-1]
+    return route, plan
+
+
+def _pass_constraints(cell, route: Route, plan: ScanPlan, variables: VariableMap, vmax: float) -> tuple:
+    """The tracking and speed-ceiling constraints of every pass's measured section."""
+    spec = plan.spec
+    seg, lines = [], []
+    pass_id = np.array(route.pass_id)
+    meas = np.array(route.measured, bool)
+    for k, p in enumerate(plan.passes):
+        idx = np.flatnonzero((pass_id == k) & meas)
+        seg += idx.tolist()
+        lines += p.measured_lines()
+    if not seg:
+        return ()
+    seg = np.array(seg, int)
+    L = max(len(x) for x in lines)
+    arr = np.zeros((len(lines), L, 3))
+    for i, x in enumerate(lines):
+        arr[i, :len(x)] = x
+        arr[i, len(x):] = x[-1]
+    pace = variables.var[seg]
+    tol_speed = np.full(len(seg), PLANNED_SHARE * spec.speed_tolerance)
+    return (PassTracking(seg, pace, arr, np.array([len(x) for x in lines]), np.full(len(seg), PLANNED_SHARE *
+                         spec.path_tolerance_m), tol_speed, cell),
+            PassSpeedCeiling(seg, pace, vmax, tol_speed))
 
 
 def plan(task: ScanTask | dict, cell, progress: Progress | None = None) -> PlanResult:
@@ -193,7 +300,7 @@ def plan(task: ScanTask | dict, cell, progress: Progress | None = None) -> PlanR
     timer = _Timer()
     say = progress or (lambda stage, info: None)
     task = task if isinstance(task, ScanTask) else parse(task)
-    cell = _cell_for(task, cell)
+    cell = task_cell(task, cell)
     limits = resolve_limits(task, cell)
     ranges = np.asarray(limits.position_rad)
     ws = cell.workspace()
@@ -213,7 +320,7 @@ def plan(task: ScanTask | dict, cell, progress: Progress | None = None) -> PlanR
     timer.lap("validate")
     say("waypoints", {})
 
-    scan_plan, windows = None, []
+    scan_plan = None
     if task.kind == "joints":
         route = Route()
         route.Q.append(np.asarray(start, float))
@@ -234,11 +341,12 @@ def plan(task: ScanTask | dict, cell, progress: Progress | None = None) -> PlanR
             _free_or_connect(cell, ws, route, start, chain.Q[0], settings, ranges, "start -> tool pose 0", counters)
         _given_legs(cell, ws, route, chain.Q, settings, ranges, counters, "tool pose")
     else:
-        route, scan_plan, windows = _scan_route(cell, ws, task, start, ranges, settings, counters)
+        route, scan_plan = _scan_route(cell, ws, task, start, ranges, settings, counters)
         timer.lap("waypoints")
     end_q = {"start": start, "home": home}.get(task.end)
     if end_q is not None and np.abs(np.asarray(route.Q[-1]) - end_q).max() > 1e-9:
-        _free_or_connect(cell, ws, route, route.Q[-1], end_q, settings, ranges, f"to {task.end}", counters)
+        _free_or_connect(cell, ws, route, route.Q[-1], end_q, settings, ranges, f"to {task.end}", counters,
+                         leg=("leg", "end") if task.kind == "scan" else None)
     if len(route.Q) < 2:
         raise PlanError(ErrorCode.INVALID_REQUEST, "the task has a single configuration: nothing to move",
                         {"field": "waypoints"})
@@ -246,7 +354,6 @@ def plan(task: ScanTask | dict, cell, progress: Progress | None = None) -> PlanR
 
     energy = EnergyModel.motor(cell.robot) if task.energy_model == "motor" else EnergyModel.rigid()
     vmax = cell.config.scanner.profile_rate_hz * task.scan.profile_spacing_m if task.kind == "scan" else None
-    given = task.kind == "joints"
     weights_cache: dict = {}
     for attempt in range(8):
         Q, scan, clear = route.arrays()
@@ -258,21 +365,25 @@ def plan(task: ScanTask | dict, cell, progress: Progress | None = None) -> PlanR
                 weights_cache[key] = ws.collision.segment_weights(a, b)
             W.append(weights_cache[key][0])
         U = weights_cache[key][1]
-        problem = TimingProblem(Q, limits, np.full(n, 1e-2), np.full(n, np.inf), cell.rnea, energy,
-                                pair_clearance_m=clear, pair_weights=np.array(W), pair_quadratic=U,
-                                clearance_margin_m=margin, scan_segments=scan if scan.any() else None,
-                                max_tcp_speed_m_s=vmax, cell=cell, name=task.task_id)
+        variables = route.variables() if scan_plan is not None else None
+        constraints: list = [ClearanceTube(clear, np.array(W), U, margin)]
+        if scan_plan is not None:
+            constraints += _pass_constraints(cell, route, scan_plan, variables, vmax)
+        m = n if variables is None else variables.n
+        problem = TimingProblem(Q, limits, np.full(m, 1e-3), np.full(m, np.inf), cell.rnea, energy, name=task.task_id,
+                                constraints=tuple(constraints), variables=variables,
+                                samples_per_segment=8 if variables is None else 4)
         # the spline's shape (not its speed) decides how far it strays from the chords: check the
-        # rest-to-rest shape and split the segments that stray too far
-        ev = problem.evaluate(rest_to_rest_estimate(problem)[None] * 4.0)
-        bad = np.flatnonzero(ev.clearance_bound_m[0] < margin)
-        if not len(bad):
+        # rest-to-rest shape and split the transition segments that stray too far
+        ev = problem.evaluate(problem.variables_from(rest_to_rest_estimate(problem))[None] * 4.0)
+        bad = [i for i in np.flatnonzero(ev.clearance_bound_m[0] < margin) if route.pass_id[i] < 0]
+        if not bad:
             break
         route.split(bad)
     windows = route.windows()
     say("optimise", {"via_points": len(Q)})
     fastest = time_optimal(problem)
-    h = fastest.durations_s
+    h = fastest.x
     problem = replace(problem, lower_s=0.5 * h, upper_s=np.maximum(3.0 * h, h + 0.5))
     defaults = cell.config.raw.get("planning", {}).get("optimizer", {})
     opt = {**defaults, **task.optimizer}
@@ -294,48 +405,94 @@ def plan(task: ScanTask | dict, cell, progress: Progress | None = None) -> PlanR
         X, ev_all = res.X, res.evaluation
     timer.lap("optimise")
 
+    H = ev_all.H
     policy = task.selection.get("policy", "knee") if task.selection.get("mode") == "auto" else "knee"
     rec = decision.select(ev_all.F, policy) if len(X) > 1 else 0
-    knots = [np.concatenate([[0.0], np.cumsum(x)]) for x in X]
-    scan_windows_rec = [(knots[rec][a], knots[rec][b]) for a, b in windows]
-    report = verify(Trajectory.through(Q, X[rec]), limits, cell, start_q=start, certify_collision=True,
-                    scan_windows=scan_windows_rec, max_tcp_speed_m_s=vmax)
+    speeds = None
+    scan_doc = None
+    if scan_plan is not None:
+        pace_vars = [int(variables.var[a]) for a, _ in windows]
+        speeds = 1.0 / X[:, pace_vars]
+        scan_doc = _scan_document(cell, scan_plan, windows, vmax)
+    traj = Trajectory.through(Q, H[rec])
+    specs = pass_specs(scan_doc, traj.knots[5:-5], None if speeds is None else speeds[rec])
+    report = verify(traj, limits, cell, start_q=start, certify_collision=True,
+                    scan_windows=[s.window_s for s in specs], max_tcp_speed_m_s=vmax, passes=specs)
     if not report.ok:
         raise PlanError(ErrorCode.INTERNAL, f"the recommended trajectory failed independent verification: "
                         f"{report.summary()}", {"violations": [v.to_dict() for v in report.violations[:5]]})
     timer.lap("verify")
     clearances = np.maximum(ev_all.clearance_bound_m, 0.0).min(axis=1)
-    cands = candidates_from(X, ev_all, clearances, decision.pseudo_weights(ev_all.F))
+    cands = candidates_from(H, ev_all, clearances, decision.pseudo_weights(ev_all.F), speeds)
     extra = {"limits": limits.as_dict(), "energy_model": energy.name,
              "segments": {"scan": scan.tolist(), "chord_clearance_m": clear.min(axis=1).tolist()},
              "transitions": counters["transitions"], "verification": report.to_dict() | {"candidate": int(rec)},
-             "policy": policy, "time_optimal_s": float(h.sum())}
-    if scan_plan is not None:
-        extra["scan"] = {"passes": len(scan_plan.passes), "coverage": scan_plan.coverage,
-                         "line_width_m": scan_plan.line_width_m, "standoff_m": scan_plan.standoff_m,
-                         "max_tcp_speed_m_s": vmax, "pass_windows": [[int(a), int(b)] for a, b in windows],
-                         "region_area_m2": scan_plan.region_area_m2}
+             "policy": policy, "time_optimal_s": float(fastest.durations_s.sum())}
+    if scan_doc is not None:
+        rate = cell.config.scanner.profile_rate_hz
+        for fig, p in zip(report.passes, scan_doc["passes"]):
+            fig.update(length_m=p["length_m"], profile_spacing_m=fig["speed_m_s"] / rate)
+        scan_doc["report"] = report.passes
+        extra["scan"] = scan_doc
     result = PlanResult(task.task_id, cands, rec, Q, timer.ms, extra)
     say("done", {"candidates": len(cands)})
     return result
 
 
-def _trace_between(p, a: int, b: int) -> np.ndarray:
-    """The part of a pass's dense trace between its poses a and b - 1."""
-    tr = p.trace
-    i0 = int(np.argmin(np.linalg.norm(tr - p.surface_points[a], axis=1)))
-    i1 = int(np.argmin(np.linalg.norm(tr - p.surface_points[b - 1], axis=1)))
-    lo, hi = min(i0, i1), max(i0, i1)
-    return tr[lo:hi + 1]
+def _scan_document(cell, plan: ScanPlan, windows, vmax: float) -> dict:
+    """The scan part of a PlanResult: the passes (planned path, tolerances, via-point window), the
+    region's coverage and, for what is not covered, how much, where and why."""
+    spec = plan.spec
+    passes = []
+    for k, (p, (a, b)) in enumerate(zip(plan.passes, windows)):
+        passes.append({"index": k, "via_window": [int(a), int(b)], "length_m": p.length_m,
+                       "path_m": np.round(simplify_path(p.path_W), 7).tolist(), "standoff_m": plan.standoff_m,
+                       "path_tolerance_m": spec.path_tolerance_m, "speed_tolerance": spec.speed_tolerance,
+                       "standoff_tolerance_m": spec.standoff_tolerance_m,
+                       "max_normal_angle_deg": spec.max_normal_angle_deg})
+    return {"pass_count": len(plan.passes), "passes": passes, "coverage": plan.coverage,
+            "required_coverage": spec.coverage, "uncovered": plan.shortfall(cell), "region": spec.to_dict()["region"],
+            "region_area_m2": plan.region_area_m2, "line_width_m": plan.line_width_m, "standoff_m": plan.standoff_m,
+            "direction_deg": plan.direction_deg, "max_tcp_speed_m_s": vmax,
+            "pass_windows": [[int(a), int(b)] for a, b in windows]}
 
 
-def chosen_trajectory(result: PlanResult, index: int | None = None) -> tuple[Trajectory, list]:
-    """The trajectory of a candidate (default: the recommended one) and its scan windows in seconds."""
+def pass_specs(scan_doc: dict | None, knots_s: np.ndarray, speeds_m_s) -> list[PassSpec]:
+    """The passes of a scan result as verifier specs for one candidate (its knot times and pass speeds)."""
+    if not scan_doc:
+        return []
+    out = []
+    for p, v in zip(scan_doc["passes"], speeds_m_s):
+        a, b = p["via_window"]
+        out.append(PassSpec((float(knots_s[a]), float(knots_s[b])), np.asarray(p["path_m"], float), float(v),
+                            p["standoff_m"], p["path_tolerance_m"], p["speed_tolerance"], p["standoff_tolerance_m"],
+                            p["max_normal_angle_deg"]))
+    return out
+
+
+def chosen_trajectory(result: PlanResult, index: int | None = None) -> tuple[Trajectory, list, list]:
+    """The trajectory of a candidate (default: the recommended one), its scan windows in seconds and
+    its passes as verifier specs."""
     i = result.recommended if index is None else index
-    x = result.candidates[i].durations_s
-    knots = np.concatenate([[0.0], np.cumsum(x)])
-    windows = [(knots[a], knots[b]) for a, b in result.extra.get("scan", {}).get("pass_windows", [])]
-    return Trajectory.through(result.via_points, x), windows
+    c = result.candidates[i]
+    traj = Trajectory.through(result.via_points, c.durations_s)
+    specs = pass_specs(result.extra.get("scan"), traj.knots[5:-5], c.pass_speeds_m_s)
+    return traj, [s.window_s for s in specs], specs
+
+
+def trajectory_message(result: PlanResult, candidate: int, trajectory_id: str, cell) -> dict:
+    """The wire JointTrajectory of a candidate: the spline, streaming samples, the scan windows and,
+    for scan tasks, what each measured section must do and the workpiece it was planned for."""
+    traj, windows, specs = chosen_trajectory(result, candidate)
+    msg = traj.to_message(trajectory_id, result.task_id, cell.joint_names)
+    msg["scan_windows_s"] = [[float(a), float(b)] for a, b in windows]
+    scan = result.extra.get("scan")
+    if scan:
+        wp = cell.config.raw["workpiece"]
+        msg["scan"] = {"passes": [s.to_dict() for s in specs], "region": scan["region"], "coverage": scan["coverage"],
+                       "workpiece": {"source": cell.config.workpiece_source, "scale": cell.config.workpiece_scale,
+                                     "X_WP": wp["X_WP"]}}
+    return msg
 
 
 def write_figures(result: PlanResult, cell, out) -> list[str]:
@@ -345,7 +502,7 @@ def write_figures(result: PlanResult, cell, out) -> list[str]:
     from service import plots
 
     out = Path(out)
-    traj, windows = chosen_trajectory(result)
+    traj, windows, _ = chosen_trajectory(result)
     c = result.candidates[result.recommended]
     title = f"{result.task_id}: candidate {c.index}, T = {c.time_s:.2f} s, jerk {c.jerk_deg_s3:.2f} deg/s³, " \
             f"energy {c.energy_j:.1f} J"

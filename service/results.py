@@ -18,6 +18,7 @@ class Candidate:
     peaks: dict
     min_clearance_m: float | None
     pseudo_weights: np.ndarray | None = None
+    pass_speeds_m_s: np.ndarray | None = None    # scan tasks: the tcp speed of each pass's measured section
 
     def to_dict(self) -> dict:
         d = {"index": self.index, "durations_s": [float(v) for v in self.durations_s], "time_s": self.time_s,
@@ -26,16 +27,20 @@ class Candidate:
              "min_clearance_m": self.min_clearance_m}
         if self.pseudo_weights is not None:
             d["pseudo_weights"] = [float(x) for x in self.pseudo_weights]
+        if self.pass_speeds_m_s is not None:
+            d["pass_speeds_m_s"] = [float(x) for x in self.pass_speeds_m_s]
         return d
 
 
-def candidates_from(X: np.ndarray, ev: Evaluation, clearances=None, weights=None) -> list[Candidate]:
+def candidates_from(H: np.ndarray, ev: Evaluation, clearances=None, weights=None, speeds=None) -> list[Candidate]:
+    """Candidates from segment durations H (K, n) and their evaluation."""
     out = []
-    for i in range(len(X)):
+    for i in range(len(H)):
         peaks = {k: np.asarray(v[i]) for k, v in ev.peaks.items()}
-        out.append(Candidate(i, np.asarray(X[i]), float(ev.F[i, 0]), float(ev.F[i, 1]), float(ev.F[i, 2]), peaks,
+        out.append(Candidate(i, np.asarray(H[i]), float(ev.F[i, 0]), float(ev.F[i, 1]), float(ev.F[i, 2]), peaks,
                              None if clearances is None else float(clearances[i]),
-                             None if weights is None else np.asarray(weights[i])))
+                             None if weights is None else np.asarray(weights[i]),
+                             None if speeds is None else np.asarray(speeds[i])))
     return out
 
 

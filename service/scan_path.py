@@ -1,22 +1,44 @@
-"""Scan-pass generation: raster passes over a workpiece surface as tcp poses.
+"""Scan passes as controlled motions over the workpiece surface.
 
-The region is the part of the workpiece surface whose normal is within ``max_normal_angle_deg`` of
-the workpiece +z axis (optionally inside an xy rectangle of the workpiece frame), seen from above
-(not under a fixture) and not within :func:`keep_out_m` of a fixture. Raster lines run along ``direction_deg`` in the workpiece xy
-plane, ``line_width * (1 - overlap)`` apart; each is ray-cast (open3d) onto the part and split where
-it leaves the region. Poses put the tcp at ``standoff_m`` along the smoothed surface normal with the
-laser (+z of tcp) pointing at the surface, the laser line (x of tcp) across the pass and y of tcp
-along the raster direction for every pass, so passes differ by position only. Passes are ordered by
-nearest endpoint from the start, each traversed in whichever direction is nearer.
+A pass is a raster line in the workpiece xy plane along ``direction_deg``, ray-cast (open3d) onto
+the region every millimetre. Its *measured section* follows the surface: the laser centre meets the
+surface at the standoff, the laser axis is the footprint-averaged surface normal (smoothed along the
+pass, never more than ``max_tilt_deg`` from the local normal), the laser line (tcp x) lies across
+the pass and tcp y along the raster direction on every pass. A pass is split where it leaves the
+region, where the surface steps (the standoff would jump), and where the scanner body would come too
+close to a fixture. Before and after the measured section the tcp runs in and out along the path's
+tangent over ``run_in_m``: from near rest to the pass speed with a quintic smoothstep profile, so
+the arm accelerates outside the measured section.
+
+Timing is part of the pass: the via-poses of the measured section are spaced by the path's
+curvature (at most ``pose_spacing_m``) and each segment lasts ``pace * arc length``; the run-in and
+run-out stations are placed so that the same pace gives the smoothstep profile. One pace (1 / pass
+speed) per pass is the optimiser's variable (see :mod:`service.timing`).
+
+Passes are chosen from candidate lines (the regular raster and the lines halfway between) by a
+greedy set cover of the region's area samples that the laser is predicted to see
+(:mod:`service.coverage`), then ordered by nearest endpoint from the start.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
+from typing import Callable
 
 import numpy as np
+from scipy.ndimage import gaussian_filter1d, maximum_filter1d
 from scipy.spatial import cKDTree
 
+from cell.raycast import CellScene, LaserOptics
+from service import coverage as cov
 from service.errors import ErrorCode, PlanError
+
+TRACE_STEP_M = 0.001        # ray spacing of a pass trace
+RUN_SEGMENTS = 5            # segments of a run-in (and of a run-out)
+PREDICT_STEP_M = 0.002      # exposure spacing of the coverage prediction
+COVERAGE_RADIUS_M = 0.002   # a sample is covered by a return within this distance
+BODY_ROOM_M = 0.02          # room kept between the scanner body and a fixture, beyond the margin
+MIN_PASS_M = 0.005          # shorter measured sections are not scanned
+GRADING = 0.25              # via spacing grows by at most this per metre of path
 
 
 @dataclass(frozen=True)
@@ -27,39 +49,85 @@ class ScanSpec:
     standoff_m: float | None = None        # default: the scanner's nominal standoff
     line_width_m: float | None = None      # default: the laser line's width at the standoff
     overlap: float = 0.2
-    direction_deg: float = 0.0
+    direction_deg: float | None = None     # default: the region's long axis or its normal, whichever covers more
     max_tilt_deg: float = 20.0
     profile_spacing_m: float = 0.001       # required spacing of profiles along a pass
-    pose_spacing_m: float = 0.04           # spacing of tcp via-poses along a pass
+    pose_spacing_m: float = 0.03           # largest spacing of tcp via-poses along a measured section
     coverage: float = 0.85                 # required covered fraction of the region
+    path_tolerance_m: float = 5e-4         # tcp within this of the planned path on measured sections
+    standoff_tolerance_m: float = 1e-3     # laser centre range within this of the standoff
+    speed_tolerance: float = 0.02          # tcp speed within this fraction of the pass speed
+    run_in_m: float = 0.03                 # run-in and run-out length outside the measured section
 
     @staticmethod
     def from_dict(d: dict) -> "ScanSpec":
         region = d.get("region", {})
         b = region.get("bounds_m")
+        keys = ("standoff_m", "line_width_m", "overlap", "direction_deg", "max_tilt_deg", "profile_spacing_m",
+                "pose_spacing_m", "coverage", "path_tolerance_m", "standoff_tolerance_m", "speed_tolerance",
+                "run_in_m")
         return ScanSpec(faces=region.get("faces", "top"),
                         max_normal_angle_deg=float(region.get("max_normal_angle_deg", 40.0)),
                         bounds_m=None if b is None else (tuple(b[0]), tuple(b[1])),
-                        **{k: d[k] for k in ("standoff_m", "line_width_m", "overlap", "direction_deg", "max_tilt_deg",
-                                             "profile_spacing_m", "pose_spacing_m", "coverage") if k in d})
+                        **{k: d[k] for k in keys if k in d})
+
+    def to_dict(self) -> dict:
+        region: dict = {"faces": self.faces, "max_normal_angle_deg": self.max_normal_angle_deg}
+        if self.bounds_m is not None:
+            region["bounds_m"] = [list(self.bounds_m[0]), list(self.bounds_m[1])]
+        d = {"region": region}
+        for k in ("standoff_m", "line_width_m", "overlap", "direction_deg", "max_tilt_deg", "profile_spacing_m",
+                  "pose_spacing_m", "coverage", "path_tolerance_m", "standoff_tolerance_m", "speed_tolerance",
+                  "run_in_m"):
+            v = getattr(self, k)
+            if v is not None:
+                d[k] = float(v)
+        return d
 
 
 @dataclass(frozen=True)
 class ScanPass:
-    """One pass: K tcp poses X_WT (K, 4, 4) over surface points (K, 3) with smoothed normals (K, 3)."""
+    """One pass. Via poses ``X_WT`` (K, 4, 4): run-in stations, the measured section's poses
+    ``measured[0]..measured[1]``, run-out stations; segment i lasts ``pace * pace_coeff_m[i]`` (K-1,).
+    ``path_W`` (M, 3) is the planned tcp path of the measured section in travel order (1 mm),
+    ``axis_W`` (M, 3) the laser axis along it and ``surface_W`` (M, 3) where the laser centre meets
+    the surface."""
 
     X_WT: np.ndarray
-    surface_points: np.ndarray
-    normals: np.ndarray
-    trace: np.ndarray              # (M, 3) densely ray-cast surface points along the pass
-    tilt_deg: float                # largest angle between the laser axis and the surface normal
+    measured: tuple[int, int]
+    pace_coeff_m: np.ndarray
+    path_W: np.ndarray
+    axis_W: np.ndarray
+    surface_W: np.ndarray
+    offset_m: float = 0.0
+    covers: np.ndarray | None = field(default=None, repr=False)   # (N,) region samples it is predicted to cover
 
     @property
     def length_m(self) -> float:
-        return float(np.linalg.norm(np.diff(self.surface_points, axis=0), axis=1).sum())
+        return float(np.linalg.norm(np.diff(self.path_W, axis=0), axis=1).sum())
+
+    @property
+    def n_segments(self) -> int:
+        return len(self.X_WT) - 1
+
+    def measured_lines(self) -> list[np.ndarray]:
+        """Per measured segment the planned tcp path between its two via poses (k_i, 3)."""
+        arc = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(self.path_W, axis=0), axis=1))]
+        a, b = self.measured
+        at = np.r_[0.0, np.cumsum(self.pace_coeff_m[a:b])]
+        at *= arc[-1] / at[-1] if at[-1] > 0 else 1.0
+        out = []
+        for s0, s1 in zip(at[:-1], at[1:]):
+            inner = (arc > s0) & (arc < s1)
+            ends = _interp(arc, self.path_W, np.array([s0, s1]))
+            out.append(np.vstack([ends[:1], self.path_W[inner], ends[1:]]))
+        return out
 
     def reversed(self) -> "ScanPass":
-        return ScanPass(self.X_WT[::-1], self.surface_points[::-1], self.normals[::-1], self.trace[::-1], self.tilt_deg)
+        K = len(self.X_WT)
+        a, b = self.measured
+        return replace(self, X_WT=self.X_WT[::-1], measured=(K - 1 - b, K - 1 - a), pace_coeff_m=self.pace_coeff_m[::-1],
+                       path_W=self.path_W[::-1], axis_W=self.axis_W[::-1], surface_W=self.surface_W[::-1])
 
 
 @dataclass(frozen=True)
@@ -68,118 +136,308 @@ class ScanPlan:
     spec: ScanSpec
     standoff_m: float
     line_width_m: float
-    region_area_m2: float
-    coverage: float
-    max_speed_m_s: float          # profile rate x profile spacing
+    region: cov.Region
+    state: np.ndarray              # (N,) per region sample: an index into coverage.REASONS
+    max_speed_m_s: float           # profile rate x profile spacing
+    direction_deg: float
+
+    @property
+    def region_area_m2(self) -> float:
+        return self.region.area_m2
+
+    @property
+    def coverage(self) -> float:
+        return cov.fractions(self.region, self.state)["covered"]
+
+    def shortfall(self, cell) -> dict:
+        """Uncovered area fractions per cause, with where each lies (workpiece frame)."""
+        fr = cov.fractions(self.region, self.state)
+        out = {}
+        for k, r in enumerate(cov.REASONS[1:], start=1):
+            if fr[r] > 0:
+                out[r] = {"fraction": fr[r], **(cov.where(cell, self.region, self.state == k) or {})}
+        return out
 
 
-class _Scene:
-    """open3d ray casting over the workpiece (geometry id 0) and the fixtures, in world."""
-
-    def __init__(self, cell):
-        import open3d as o3d
-
-        self.o3d = o3d
-        self.scene = o3d.t.geometry.RaycastingScene()
-        wp = cell.workpiece
-        V = wp.transformed(cell.X_WP).astype(np.float32)
-        self.wp_id = self.scene.add_triangles(V, np.asarray(wp.triangles, dtype=np.uint32))
-        for f in cell.config.fixtures:
-            box = o3d.geometry.TriangleMesh.create_box(*f.size)
-            box.translate(np.asarray(f.center) - np.asarray(f.size) / 2.0)
-            self.scene.add_triangles(np.asarray(box.vertices, np.float32), np.asarray(box.triangles, np.uint32))
-        self.V = wp.transformed(cell.X_WP)
-        self.T = np.asarray(wp.triangles)
-
-    def cast(self, origins: np.ndarray, directions: np.ndarray) -> dict:
-        rays = np.hstack([origins, directions]).astype(np.float32)
-        return {k: v.numpy() for k, v in self.scene.cast_rays(self.o3d.core.Tensor(rays)).items()}
+PoseCheck = Callable[[np.ndarray], np.ndarray]
+"""Feasibility of tcp poses (K, 4, 4) -> (K,) codes: 0 reachable and clear, coverage.REACH or coverage.COLLISION."""
 
 
-def _region(cell, spec: ScanSpec, scene: _Scene):
-    """Region triangles: (centroids (F, 3) world, areas (F,), normals (F, 3), mask over all triangles)."""
-    if spec.faces != "top":
-        raise PlanError(ErrorCode.INVALID_REQUEST, f"scan.region.faces '{spec.faces}' is not supported; use 'top'",
-                        {"field": "waypoints.scan.region.faces"})
-    V, T = scene.V, scene.T
-    a, b, c = V[T[:, 0]], V[T[:, 1]], V[T[:, 2]]
-    cr = np.cross(b - a, c - a)
-    area = np.linalg.norm(cr, axis=1) / 2.0
-    n = cr / np.maximum(2.0 * area, 1e-15)[:, None]
-    z_P = cell.X_WP[:3, 2]
-    mask = n @ z_P >= np.cos(np.radians(spec.max_normal_angle_deg))
-    cen = (a + b + c) / 3.0
-    if spec.bounds_m is not None:
-        P = (cen - cell.X_WP[:3, 3]) @ cell.X_WP[:3, :3]
-        (x0, y0), (x1, y1) = spec.bounds_m
-        mask &= (P[:, 0] >= x0) & (P[:, 0] <= x1) & (P[:, 1] >= y0) & (P[:, 1] <= y1)
-    keep_out = keep_out_m(cell)
-    for f in cell.config.fixtures:
-        lo, hi = np.asarray(f.center) - np.asarray(f.size) / 2.0, np.asarray(f.center) + np.asarray(f.size) / 2.0
-        gap = np.maximum(np.maximum(lo[:2] - cen[:, :2], cen[:, :2] - hi[:2]), 0.0)
-        mask &= ~((np.linalg.norm(gap, axis=1) < keep_out) & (cen[:, 2] < hi[2]))
-    idx = np.flatnonzero(mask)
-    if len(idx):
-        hit = scene.cast(cen[idx] + 2.0 * z_P, np.broadcast_to(-z_P, (len(idx), 3)))
-        seen = (hit["geometry_ids"] == scene.wp_id) & (hit["primitive_ids"] == idx)
-        mask[idx[~seen]] = False
-    return cen[mask], area[mask], n[mask], mask
+@dataclass
+class _Run:
+    """A contiguous stretch of one raster line on the region (1 mm samples, trace order)."""
+
+    surface: np.ndarray     # (M, 3)
+    axis: np.ndarray        # (M, 3)
+    tcp: np.ndarray         # (M, 3)
+    offset: float
+
+    @property
+    def arc(self) -> np.ndarray:
+        return np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(self.tcp, axis=0), axis=1))]
+
+    def cut(self, a: int, b: int) -> "_Run":
+        return _Run(self.surface[a:b], self.axis[a:b], self.tcp[a:b], self.offset)
 
 
-def keep_out_m(cell) -> float:
-    """Surface closer than this (horizontally) to a fixture is not scannable: the scanner body would
-    come too close to the fixture. Half the body's largest horizontal extent, the collision margin
-    and 3 cm of room for the path to the next pass."""
-    size = np.asarray(cell.config.scanner.body_size)
-    return float(max(size[0], size[1]) / 2.0 + cell.config.collision_margin_m + 0.03)
+def _smoothstep_integral(x: np.ndarray) -> np.ndarray:
+    """Distance under the quintic smoothstep speed profile 6x^5 - 15x^4 + 10x^3 (integral 0..x)."""
+    return x ** 6 - 3.0 * x ** 5 + 2.5 * x ** 4
 
 
-def _footprint_normals(points: np.ndarray, tree: cKDTree, normals: np.ndarray, areas: np.ndarray,
-                       radius: float) -> np.ndarray:
-    """Area-weighted mean normal of the region within ``radius`` of each point (the laser footprint)."""
-    out = np.empty_like(points)
-    for i, nb in enumerate(tree.query_ball_point(points, radius)):
-        v = (normals[nb] * areas[nb, None]).sum(axis=0) if nb else normals[tree.query(points[i])[1]]
-        out[i] = v / np.linalg.norm(v)
-    return out
-
-
-def _along(normals: np.ndarray, s: np.ndarray, window: float) -> np.ndarray:
-    """Normals averaged along the pass over ``window`` (removes facet noise, keeps the surface shape)."""
-    out = np.empty_like(normals)
-    for i in range(len(s)):
-        v = normals[np.abs(s - s[i]) <= window / 2.0].sum(axis=0)
-        out[i] = v / np.linalg.norm(v)
-    return out
-
-
-def _clamp_towards(a: np.ndarray, b: np.ndarray, max_angle: float) -> np.ndarray:
-    """Rotate unit vectors a (K, 3) towards b (K, 3) until their angle is at most max_angle (rad)."""
-    ang = np.arccos(np.clip((a * b).sum(axis=1), -1.0, 1.0))
-    out = a.copy()
-    over = ang > max_angle
-    if over.any():
-        t = 1.0 - max_angle / ang[over]
-        v = (1 - t)[:, None] * a[over] + t[:, None] * b[over]
-        # re-tighten: normalised linear blend, then one correction step
-        v /= np.linalg.norm(v, axis=1, keepdims=True)
-        out[over] = v
-    return out
-
-
-def _tcp_poses(points, normals, standoff, d_W) -> np.ndarray:
-    z = -normals
+def _frames(axis: np.ndarray, d_W: np.ndarray) -> np.ndarray:
+    """Rotations (K, 3, 3): z = -axis (laser towards the part), y = raster direction made orthogonal."""
+    z = -axis / np.linalg.norm(axis, axis=1, keepdims=True)
     y = d_W[None, :] - (z @ d_W)[:, None] * z
     y /= np.linalg.norm(y, axis=1, keepdims=True)
-    x = np.cross(y, z)
-    X = np.tile(np.eye(4), (len(points), 1, 1))
-    X[:, :3, 0], X[:, :3, 1], X[:, :3, 2] = x, y, z
-    X[:, :3, 3] = points + standoff * normals
+    R = np.empty((len(z), 3, 3))
+    R[:, :, 0], R[:, :, 1], R[:, :, 2] = np.cross(y, z), y, z
+    return R
+
+
+def _poses(p: np.ndarray, axis: np.ndarray, d_W: np.ndarray) -> np.ndarray:
+    X = np.tile(np.eye(4), (len(p), 1, 1))
+    X[:, :3, :3] = _frames(axis, d_W)
+    X[:, :3, 3] = p
     return X
 
 
-def generate(cell, spec: ScanSpec, start_tcp: np.ndarray | None = None) -> ScanPlan:
-    """Raster passes over the region, ordered from ``start_tcp`` (3,) (default: above the part)."""
+def _interp(arc: np.ndarray, values: np.ndarray, at: np.ndarray) -> np.ndarray:
+    return np.stack([np.interp(at, arc, values[:, k]) for k in range(values.shape[1])], axis=1)
+
+
+class _Builder:
+    """Pass construction for one task: the scene, the region and the settings."""
+
+    def __init__(self, cell, spec: ScanSpec, scene: CellScene, region: cov.Region, standoff: float, width: float,
+                 d_W: np.ndarray):
+        self.cell, self.spec, self.scene, self.region, self.d_W = cell, spec, scene, region, d_W
+        self.standoff, self.width = standoff, width
+        sc = cell.config.scanner
+        self.optics = LaserOptics(sc, n_rays=int(min(sc.points_per_profile, np.ceil(width / 0.0008) + 1)))
+        self.R_WP, self.o_P = cell.X_WP[:3, :3], cell.X_WP[:3, 3]
+        self.z_W = self.R_WP[:, 2]
+        self.cos_max = np.cos(np.radians(spec.max_normal_angle_deg))
+        self.tree = cKDTree(region.points) if region.n else None
+        body = np.asarray(sc.body_size, float)
+        self.half_body = body[:2] / 2.0 + cell.config.collision_margin_m + BODY_ROOM_M   # tcp x, y
+
+    # --- traces ----------------------------------------------------------------------------
+    def runs(self, offset: float, d_P: np.ndarray, c_P: np.ndarray) -> list[_Run]:
+        """The stretches of the raster line at cross offset ``offset`` that lie on the region."""
+        P = (self.region.points - self.o_P) @ self.R_WP
+        near = np.abs(P @ c_P - offset) <= self.width / 2.0
+        if not near.any():
+            return []
+        s = P[near] @ d_P
+        s_grid = np.arange(s.min() - 0.01, s.max() + 0.01 + TRACE_STEP_M, TRACE_STEP_M)
+        top = float(((self.scene.V - self.o_P) @ self.R_WP)[:, 2].max()) + 1.0
+        origins = (s_grid[:, None] * d_P + offset * c_P + top * np.array([0.0, 0.0, 1.0])) @ self.R_WP.T + self.o_P
+        hit = self.scene.cast(origins, -self.z_W)
+        t = hit["t_hit"].astype(float)
+        ok = (hit["geometry_ids"] == self.scene.wp_id) & np.isfinite(t)
+        nrm = hit["primitive_normals"].astype(float)
+        ok &= nrm @ self.z_W >= self.cos_max
+        pts = origins - np.where(np.isfinite(t), t, 0.0)[:, None] * self.z_W
+        ok &= cov.in_bounds(self.cell, pts, self.spec.bounds_m)
+        # a step: the height jumps between neighbouring samples by more than the region's slope allows
+        h = -t
+        step = np.abs(np.diff(h)) > TRACE_STEP_M * np.tan(np.radians(self.spec.max_normal_angle_deg)) * 1.5 + 2e-4
+        out = []
+        edges = np.flatnonzero(np.diff(np.r_[0, ok.astype(int), 0]))
+        for a, b in zip(edges[::2], edges[1::2]):
+            cuts = [a] + [k + 1 for k in range(a, b - 1) if step[k]] + [b]
+            for u, v in zip(cuts[:-1], cuts[1:]):
+                if (v - u) * TRACE_STEP_M >= MIN_PASS_M:
+                    out.append(self._surface_run(pts[u:v], nrm[u:v], offset))
+        return out
+
+    def _surface_run(self, pts: np.ndarray, local: np.ndarray, offset: float) -> _Run:
+        every = 5
+        sub = np.r_[np.arange(0, len(pts), every), len(pts) - 1]
+        foot_sub = np.empty((len(sub), 3))
+        for i, nb in enumerate(self.tree.query_ball_point(pts[sub], self.width / 4.0)):
+            v = self.region.normals[nb].sum(axis=0) if nb else local[sub[i]]
+            foot_sub[i] = v / np.linalg.norm(v)
+        foot = _interp(sub.astype(float), foot_sub, np.arange(len(pts), dtype=float))
+        # a smooth axis: the footprint normal averaged along the pass over half the line width,
+        # then tilted back towards the workpiece +z where it leans more than max_tilt_deg
+        axis = gaussian_filter1d(foot, self.width / 2.0 / TRACE_STEP_M, axis=0, mode="nearest")
+        axis /= np.linalg.norm(axis, axis=1, keepdims=True)
+        lim = np.radians(self.spec.max_tilt_deg)
+        ang = np.arccos(np.clip(axis @ self.z_W, -1.0, 1.0))
+        over = ang > lim
+        if over.any():
+            perp = axis[over] - np.outer(axis[over] @ self.z_W, self.z_W)
+            perp /= np.linalg.norm(perp, axis=1, keepdims=True)
+            axis[over] = np.cos(lim) * self.z_W + np.sin(lim) * perp
+        # the planned path follows the surface's shape, not its facets (facet kinks are not a motion)
+        surf = gaussian_filter1d(pts, 2.0, axis=0, mode="nearest") if len(pts) > 6 else pts
+        return _Run(surf, axis, surf + self.standoff * axis, offset)
+
+    def fixture_blocked(self, tcp: np.ndarray, d_W: np.ndarray) -> np.ndarray:
+        """(M,) tcp positions where the scanner body (with margin and room) would overlap a fixture
+        that rises above the tcp, seen in the pass frame (along, across)."""
+        c_W = np.cross(self.z_W, d_W)
+        out = np.zeros(len(tcp), bool)
+        m = self.cell.config.collision_margin_m + BODY_ROOM_M
+        for f in self.cell.config.fixtures:
+            corners = np.asarray(f.center) + (np.array(np.meshgrid([-1, 1], [-1, 1], [-1, 1])).T.reshape(-1, 3)
+                                              * np.asarray(f.size) / 2.0)
+            ad, ac = corners @ d_W, corners @ c_W
+            td, tc = tcp @ d_W, tcp @ c_W
+            out |= ((td >= ad.min() - self.half_body[1]) & (td <= ad.max() + self.half_body[1])
+                    & (tc >= ac.min() - self.half_body[0]) & (tc <= ac.max() + self.half_body[0])
+                    & ((corners @ self.z_W).max() > tcp @ self.z_W - m))
+        return out
+
+    # --- passes ----------------------------------------------------------------------------
+    def make_pass(self, run: _Run, d_W: np.ndarray) -> ScanPass | None:
+        """The pass over a whole run: curvature-spaced measured poses plus run-in and run-out."""
+        arc = run.arc
+        L = arc[-1]
+        if L < MIN_PASS_M:
+            return None
+        spec = self.spec
+        # curvature of the tcp path -> via spacing (quintic interpolation is far better than the chord)
+        if len(run.tcp) >= 5:
+            dd = np.gradient(np.gradient(run.tcp, arc, axis=0), arc, axis=0)
+            kappa = maximum_filter1d(np.linalg.norm(dd, axis=1), int(0.01 / TRACE_STEP_M) + 1)
+        else:
+            kappa = np.zeros(len(arc))
+        Lr, N = spec.run_in_m, RUN_SEGMENTS
+        # spacing from curvature (chord sagitta within the path tolerance; the quintic does far
+        # better), graded up from the run-in's station spacing so the knots never jump in length
+        grade = 2.0 * Lr / N + GRADING * np.minimum(arc, L - arc)
+        delta = np.clip(np.minimum(np.sqrt(4.0 * spec.path_tolerance_m / np.maximum(kappa, 1e-9)), grade), 0.003,
+                        spec.pose_spacing_m)
+        ds = np.diff(arc, prepend=0.0)
+        for i in range(1, len(delta)):                     # neighbouring spacings differ by at most GRADING
+            delta[i] = min(delta[i], delta[i - 1] + GRADING * ds[i])
+        for i in range(len(delta) - 2, -1, -1):
+            delta[i] = min(delta[i], delta[i + 1] + GRADING * ds[i + 1])
+        density = np.r_[0.0, np.cumsum(np.diff(arc) / ((delta[1:] + delta[:-1]) / 2.0))]
+        k = max(1, int(np.ceil(density[-1])))
+        at = np.interp(np.linspace(0.0, density[-1], k + 1), density, arc)
+        p_m, a_m = _interp(arc, run.tcp, at), _interp(arc, run.axis, at)
+        h = min(len(arc) - 1, 5)
+        t0 = run.tcp[h] - run.tcp[0]
+        t1 = run.tcp[-1] - run.tcp[-1 - h]
+        t0, t1 = t0 / max(np.linalg.norm(t0), 1e-12), t1 / max(np.linalg.norm(t1), 1e-12)
+        x = np.arange(N + 1) / N
+        s_in = 2.0 * Lr * _smoothstep_integral(x)                       # from the run-in start, 0 .. Lr
+        p_in = p_m[0] - (Lr - s_in[:-1])[:, None] * t0
+        s_out = Lr - 2.0 * Lr * _smoothstep_integral(1.0 - x)            # from the run-out start, 0 .. Lr
+        p_out = p_m[-1] + s_out[1:, None] * t1
+        P = np.vstack([p_in, p_m, p_out])
+        A = np.vstack([np.repeat(a_m[:1], N, 0), a_m, np.repeat(a_m[-1:], N, 0)])
+        coeff = np.r_[np.full(N, 2.0 * Lr / N), np.diff(at), np.full(N, 2.0 * Lr / N)]
+        ends = np.vstack([p_in, p_out])
+        if self.fixture_blocked(ends, d_W).any():
+            return None
+        return ScanPass(_poses(P, A, d_W), (N, N + k), coeff, run.tcp.copy(), run.axis.copy(), run.surface.copy(),
+                        run.offset)
+
+    def predict(self, p: ScanPass) -> dict:
+        """Noise-free laser returns of the pass's measured section at the prediction spacing."""
+        arc = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(p.path_W, axis=0), axis=1))]
+        at = np.linspace(0.0, arc[-1], max(2, int(np.ceil(arc[-1] / PREDICT_STEP_M)) + 1))
+        X = _poses(_interp(arc, p.path_W, at), _interp(arc, p.axis_W, at), self.d_W)
+        return cov.laser_returns(self.optics, self.scene, X)
+
+
+def _pieces(b: _Builder, run: _Run, d_W: np.ndarray, check: PoseCheck | None, dropped: list, depth: int = 0) -> list:
+    """Feasible passes over a run: fixture-blocked stretches are cut out, then every via pose is
+    checked (IK, clearance); failing poses split the run, failing run-ins trim it."""
+    blocked = b.fixture_blocked(run.tcp, d_W)
+    if blocked.any():
+        if blocked.all() or depth > 6:
+            dropped.append((run, cov.FIXTURE))
+            return []
+        out = []
+        edges = np.flatnonzero(np.diff(np.r_[0, (~blocked).astype(int), 0]))
+        for lo, hi in zip(edges[::2], edges[1::2]):
+            out += _pieces(b, run.cut(lo, hi), d_W, check, dropped, depth + 1)
+        for lo, hi in zip(np.r_[0, edges[1::2]], np.r_[edges[::2], len(blocked)]):
+            if hi > lo:
+                dropped.append((run.cut(lo, hi), cov.FIXTURE))
+        return out
+    trim = max(1, int(0.01 / TRACE_STEP_M))
+    code = cov.GAP
+    while len(run.tcp) * TRACE_STEP_M >= MIN_PASS_M:
+        p = b.make_pass(run, d_W)
+        if p is None:                                        # run-in or run-out in a fixture's way
+            if len(run.tcp) <= 2 * trim:
+                break
+            code = cov.FIXTURE
+            dropped.append((run.cut(0, trim), code))
+            dropped.append((run.cut(len(run.tcp) - trim, len(run.tcp)), code))
+            run = run.cut(trim, len(run.tcp) - trim)
+            continue
+        if check is None:
+            return [p]
+        codes = check(p.X_WT)
+        if not codes.any():
+            return [p]
+        a, c = p.measured
+        bad_meas = np.flatnonzero(codes[a:c + 1])
+        if len(bad_meas) and depth <= 6:
+            arc = run.arc
+            at = np.r_[0.0, np.cumsum(p.pace_coeff_m[a:c])]
+            out, lo = [], 0
+            for k in bad_meas:
+                s_bad = at[k]
+                i_bad = int(np.searchsorted(arc, s_bad))
+                w = int(np.ceil(max(b.spec.pose_spacing_m, 0.01) / TRACE_STEP_M))
+                i0, i1 = max(lo, i_bad - w), min(len(arc), i_bad + w)
+                if i0 > lo:
+                    out += _pieces(b, run.cut(lo, i0), d_W, check, dropped, depth + 1)
+                dropped.append((run.cut(i0, i1), int(codes[a + k])))
+                lo = max(lo, i1)
+            if lo < len(arc):
+                out += _pieces(b, run.cut(lo, len(arc)), d_W, check, dropped, depth + 1)
+            return out
+        # only the run-in or run-out fails: shorten the measured section at that end
+        head = codes[:a].any()
+        tail = codes[c + 1:].any()
+        code = int(codes[codes > 0][0])
+        n = len(run.tcp)
+        if head:
+            dropped.append((run.cut(0, trim), code))
+        if tail:
+            dropped.append((run.cut(n - trim, n), code))
+        run = run.cut(trim if head else 0, n - trim if tail else n)
+    if len(run.tcp):
+        dropped.append((run, code))
+    return []
+
+
+def _run_of(run: _Run, p: ScanPass) -> _Run:
+    """The stretch of ``run`` that pass ``p`` measures (passes keep their run's trace order until ordered)."""
+    i0 = int(np.argmin(np.linalg.norm(run.tcp - p.path_W[0], axis=1)))
+    i1 = int(np.argmin(np.linalg.norm(run.tcp - p.path_W[-1], axis=1)))
+    return run.cut(min(i0, i1), max(i0, i1) + 1)
+
+
+def _directions(cell, spec: ScanSpec, region: cov.Region) -> list[float]:
+    if spec.direction_deg is not None:
+        return [float(spec.direction_deg)]
+    P = (region.points[region.visible] - cell.X_WP[:3, 3]) @ cell.X_WP[:3, :3]
+    if len(P) < 3:
+        return [0.0]
+    w, v = np.linalg.eigh(np.cov(P[:, :2].T))
+    main = float(np.degrees(np.arctan2(v[1, -1], v[0, -1])))
+    main = (main + 90.0) % 180.0 - 90.0
+    return [round(main, 6), round(main + 90.0 if main < 0 else main - 90.0, 6)]
+
+
+def generate(cell, spec: ScanSpec, start_tcp: np.ndarray | None = None, check: PoseCheck | None = None,
+             rng: np.random.Generator | None = None) -> ScanPlan:
+    """Passes over the region that the laser is predicted to cover, ordered from ``start_tcp`` (3,).
+
+    ``check`` tells which via poses the arm can take (see :data:`PoseCheck`); without it every pose
+    counts as reachable. Raises UNREACHABLE when the region holds no visible surface or no pass fits.
+    """
     sc = cell.config.scanner
     standoff = sc.standoff_m if spec.standoff_m is None else spec.standoff_m
     near, far = sc.measuring_range_m
@@ -187,65 +445,129 @@ def generate(cell, spec: ScanSpec, start_tcp: np.ndarray | None = None) -> ScanP
         raise PlanError(ErrorCode.INVALID_REQUEST,
                         f"scan.standoff_m {standoff} lies outside the scanner's measuring range [{near}, {far}] m",
                         {"field": "waypoints.scan.standoff_m"})
+    if spec.faces != "top":
+        raise PlanError(ErrorCode.INVALID_REQUEST, f"scan.region.faces '{spec.faces}' is not supported; use 'top'",
+                        {"field": "waypoints.scan.region.faces"})
     width = spec.line_width_m or 2.0 * standoff * np.tan(np.radians(sc.fan_angle_deg) / 2.0)
-    scene = _Scene(cell)
-    cen, area, tri_n, _ = _region(cell, spec, scene)
-    if len(cen) == 0:
+    scene = CellScene(cell)
+    rng = np.random.default_rng(0) if rng is None else rng
+    region = cov.sample_region(cell, spec, scene, rng)
+    if region.n == 0 or not region.visible.any():
         raise PlanError(ErrorCode.UNREACHABLE, "the scan region holds no visible surface; check region.bounds_m "
                         "and max_normal_angle_deg", {"field": "waypoints.scan.region"})
-    R_WP, o_P = cell.X_WP[:3, :3], cell.X_WP[:3, 3]
-    th = np.radians(spec.direction_deg)
+    best = None
+    directions = _directions(cell, spec, region)
+    for direction in directions:      # choose the direction on geometry alone, then check the arm
+        plan = _plan_direction(cell, spec, scene, region, standoff, width, direction, None, start_tcp)
+        if best is None or plan.coverage > best.coverage + 0.01 or (
+                abs(plan.coverage - best.coverage) <= 0.01 and len(plan.passes) < len(best.passes)):
+            best = plan
+    if check is not None:
+        best = _plan_direction(cell, spec, scene, region, standoff, width, best.direction_deg, check, start_tcp)
+    if not best.passes:
+        fr = best.shortfall(cell)
+        cause = max(fr, key=lambda r: fr[r]["fraction"]) if fr else "gap"
+        raise PlanError(ErrorCode.UNREACHABLE, f"no scan pass fits the region: {_cause_text(cause)}",
+                        {"field": "waypoints.scan", "coverage": 0.0, "uncovered": fr})
+    return best
+
+
+def _cause_text(cause: str) -> str:
+    return {"occluded": "it is hidden from above by the part or a fixture",
+            "fixture": "the scanner would come too close to a fixture",
+            "reach": "the scan poses are out of the arm's reach; move the workpiece closer to the robot",
+            "collision": "every IK branch of the scan poses collides",
+            "incidence": "the laser meets it beyond the grazing angle",
+            "range": "it lies outside the measuring range",
+            "gap": "no pass goes over it (region narrower than the line spacing or too short)"}.get(cause, cause)
+
+
+def _plan_direction(cell, spec, scene, region, standoff, width, direction, check, start_tcp) -> ScanPlan:
+    th = np.radians(direction)
     d_P, c_P = np.array([np.cos(th), np.sin(th), 0.0]), np.array([-np.sin(th), np.cos(th), 0.0])
-    d_W, c_W, z_W = R_WP @ d_P, R_WP @ c_P, R_WP[:, 2]
-    P = (cen - o_P) @ R_WP
-    cs, ss = P @ c_P, P @ d_P
-    span = cs.max() - cs.min()
+    d_W = cell.X_WP[:3, :3] @ d_P
+    b = _Builder(cell, spec, scene, region, standoff, width, d_W)
+    P = (region.points[region.visible] - b.o_P) @ b.R_WP
+    cs = P @ c_P
+    lo, hi = cs.min(), cs.max()
     step = width * (1.0 - spec.overlap)
-    n_lines = 1 if span <= width else int(np.ceil((span - width) / step)) + 1
-    offsets = [0.5 * (cs.min() + cs.max())] if n_lines == 1 else np.linspace(cs.min() + width / 2, cs.max() - width / 2, n_lines)
-    ds = min(spec.pose_spacing_m / 4.0, 0.004)
-    s_grid = np.arange(ss.min() - ds, ss.max() + ds, ds)
-    top = P[:, 2].max() + 1.0
-    region_ids = set(np.flatnonzero(_region(cell, spec, scene)[3]).tolist())
-    raw = []
-    for off in offsets:
-        origins_P = s_grid[:, None] * d_P + off * c_P + top * np.array([0, 0, 1.0])
-        origins = origins_P @ R_WP.T + o_P
-        hit = scene.cast(origins, np.broadcast_to(-z_W, origins.shape))
-        ok = (hit["geometry_ids"] == scene.wp_id) & np.isfinite(hit["t_hit"])
-        ok &= np.array([int(p) in region_ids for p in hit["primitive_ids"]])
-        pts = origins - np.where(np.isfinite(hit["t_hit"]), hit["t_hit"], 0.0)[:, None] * z_W
-        nrm = hit["primitive_normals"].astype(float)
-        # contiguous runs
-        edges = np.flatnonzero(np.diff(np.r_[0, ok.astype(int), 0]))
-        for a, b in zip(edges[::2], edges[1::2]):
-            if (b - a) * ds < 2.0 * spec.pose_spacing_m:
+    n_lines = 1 if hi - lo <= width else int(np.ceil((hi - lo - width) / step)) + 1
+    base = [0.5 * (lo + hi)] if n_lines == 1 else list(np.linspace(lo + width / 2, hi - width / 2, n_lines))
+    gap = step if n_lines == 1 else (base[1] - base[0])
+    extra = [o + gap * f for o in base[:-1] for f in (0.25, 0.5, 0.75)] + [lo + width / 4, hi - width / 4]
+    pool_offsets = sorted(set(np.round(base + extra, 6)))
+    dropped: list = []
+    pool: list = []                      # [pass, run, checked, covers, returns]
+    for off in pool_offsets:
+        for run in b.runs(off, d_P, c_P):
+            pool += [[p, None, check is None, None, None] for p in _pieces(b, run, d_W, None, dropped)] \
+                if check is None else [[p, run, False, None, None] for p in _pieces(b, run, d_W, None, dropped)]
+    N = region.n
+    while True:
+        for e in pool:
+            if e[3] is None:
+                e[4] = b.predict(e[0])
+                e[3] = cov.covered_by(region, e[4]["valid"], COVERAGE_RADIUS_M) & region.visible
+        chosen: list[int] = []
+        got = np.zeros(N, bool)
+        while True:
+            gains = [int((e[3] & ~got).sum()) if i not in chosen else -1 for i, e in enumerate(pool)]
+            if not gains or max(gains) < max(1, 0.005 * N):
+                break
+            i = int(np.argmax(gains))
+            chosen.append(i)
+            got |= pool[i][3]
+        unchecked = [i for i in chosen if not pool[i][2]]
+        if not unchecked:
+            break
+        for i in sorted(unchecked, reverse=True):   # replace each by its feasible pieces
+            p, run = pool[i][0], pool[i][1]
+            codes = check(p.X_WT)
+            if not codes.any():
+                pool[i][2] = True
                 continue
-            raw.append((pts[a:b], nrm[a:b], s_grid[a:b]))
-    passes = []
-    tree = cKDTree(cen)
-    for pts, nrm, s in raw:
-        nrm = nrm / np.linalg.norm(nrm, axis=1, keepdims=True)
-        local = _along(nrm, s, spec.pose_spacing_m)
-        foot = _footprint_normals(pts, tree, tri_n, area, width / 2.0)
-        smooth = _clamp_towards(foot, local, np.radians(0.9 * spec.max_tilt_deg))
-        for _ in range(3):
-            smooth = _clamp_towards(smooth, local, np.radians(0.9 * spec.max_tilt_deg))
-        tilt = float(np.degrees(np.arccos(np.clip((smooth * local).sum(axis=1), -1, 1))).max())
-        arc = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=1))]
-        k = max(2, int(np.ceil(arc[-1] / spec.pose_spacing_m)) + 1)
-        at = np.linspace(0.0, arc[-1], k)
-        idx = np.clip(np.searchsorted(arc, at), 0, len(arc) - 1)
-        p_k, n_k = pts[idx], smooth[idx]
-        passes.append(ScanPass(_tcp_poses(p_k, n_k, standoff, d_W), p_k, n_k, pts, tilt))
-    if not passes:
-        raise PlanError(ErrorCode.UNREACHABLE, "no scan pass fits the region (too small for the pose spacing)",
-                        {"field": "waypoints.scan"})
-    start = (passes[0].X_WT[0, :3, 3] + 0.0) if start_tcp is None else np.asarray(start_tcp, float)
-    ordered = order_passes(passes, start)
-    plan = ScanPlan(tuple(ordered), spec, standoff, width, float(area.sum()), 0.0,
-                    sc.profile_rate_hz * spec.profile_spacing_m)
-    return _with_coverage(cell, plan, scene)
+            sub_run = _run_of(run, p)
+            pool.pop(i)
+            pool += [[q, None, True, None, None] for q in _pieces(b, sub_run, d_W, check, dropped)]
+    passes = [replace(pool[i][0], covers=pool[i][3]) for i in sorted(chosen, key=lambda i: (pool[i][0].offset_m, i))]
+    refused = [pool[i][4] for i in chosen]
+    state = _states(b, region, got, refused, dropped)
+    start = passes[0].X_WT[0, :3, 3] if (start_tcp is None and passes) else start_tcp
+    ordered = order_passes(passes, start) if passes else []
+    return ScanPlan(tuple(ordered), spec, standoff, width, region, state,
+                    cell.config.scanner.profile_rate_hz * spec.profile_spacing_m, float(direction))
+
+
+def _states(b: _Builder, region: cov.Region, covered: np.ndarray, returns: list, dropped: list) -> np.ndarray:
+    state = np.full(region.n, cov.GAP, np.int8)
+    for reason in ("range", "incidence"):
+        pts = np.vstack([r[reason] for r in returns]) if returns else np.zeros((0, 3))
+        state[cov.covered_by(region, pts, COVERAGE_RADIUS_M)] = getattr(cov, reason.upper())
+    for run, code in dropped:                     # what a dropped stretch would have covered
+        if len(run.tcp) < 2:
+            continue
+        X = _poses(run.tcp[::2], run.axis[::2], b.d_W)
+        hits = cov.laser_returns(b.optics, b.scene, X)["valid"]
+        m = cov.covered_by(region, hits, COVERAGE_RADIUS_M) & (state == cov.GAP)
+        state[m] = code
+    state[~region.visible] = cov.OCCLUDED
+    state[covered] = cov.COVERED
+    return state
+
+
+def restate(cell, plan: ScanPlan, keep: list[int], reasons: dict[int, int]) -> ScanPlan:
+    """The plan with only passes ``keep`` (indices into plan.passes); samples only the others covered
+    take the reason given for their pass."""
+    passes = [plan.passes[i] for i in keep]
+    got = np.zeros(plan.region.n, bool)
+    for p in passes:
+        got |= p.covers
+    state = plan.state.copy()
+    for i, p in enumerate(plan.passes):
+        if i not in keep:
+            state[p.covers & ~got] = reasons.get(i, cov.COLLISION)
+    state[got] = cov.COVERED
+    return replace(plan, passes=tuple(passes), state=state)
 
 
 def order_passes(passes: list, start: np.ndarray) -> list:
@@ -254,28 +576,9 @@ def order_passes(passes: list, start: np.ndarray) -> list:
     out = []
     here = np.asarray(start, float)
     while left:
-        best = min(((np.linalg.norm(p.X_WT[e, :3, 3] - here), i, e) for i, p in enumerate(left) for e in (0, -1)))
-        _, i, e = best
+        _, i, e = min(((np.linalg.norm(p.X_WT[e, :3, 3] - here), i, e) for i, p in enumerate(left) for e in (0, -1)))
         p = left.pop(i)
         p = p if e == 0 else p.reversed()
         out.append(p)
         here = p.X_WT[-1, :3, 3]
     return out
-
-
-def coverage(cell, plan: ScanPlan, passes=None, scene: _Scene | None = None) -> float:
-    """Area fraction of the region within half a line width of a pass trace (the laser footprint)."""
-    scene = scene or _Scene(cell)
-    cen, area, _, _ = _region(cell, plan.spec, scene)
-    passes = plan.passes if passes is None else passes
-    if not len(passes):
-        return 0.0
-    trace = np.vstack([p.trace for p in passes])
-    d, _ = cKDTree(trace).query(cen)
-    return float(area[d <= plan.line_width_m / 2.0].sum() / area.sum())
-
-
-def _with_coverage(cell, plan: ScanPlan, scene: _Scene) -> ScanPlan:
-    from dataclasses import replace
-
-    return replace(plan, coverage=coverage(cell, plan, scene=scene))

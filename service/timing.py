@@ -22,7 +22,7 @@ import numpy as np
 from numba import njit, prange
 
 from cell.dynamics import rnea_point
-from cell.kinematics import tcp_speed
+from cell.kinematics import tcp_speed, tcp_state
 from cell.limits import JointLimits
 from service import spline
 from service.energy import EnergyModel
@@ -32,7 +32,13 @@ KINDS = ("position", "velocity", "acceleration", "jerk", "torque")
 
 @dataclass(frozen=True)
 class TimingProblem:
-    """Via-points (n+1, 6), joint limits, duration bounds (n,) and evaluation settings."""
+    """Via-points (n+1, J), joint limits, bounds (m,) of the decision variables and evaluation settings.
+
+    The decision vector x (m,) gives the segment durations h (n,) through ``variables``: segment i
+    lasts ``coeff[i] * x[var[i]]``. By default every segment is its own variable (m = n, h = x); a
+    scan pass shares one variable, its pace (s/m), over all its segments (see :mod:`service.scan_path`).
+    ``constraints`` are the per-segment constraints beyond the joint limits (:class:`SegmentConstraint`).
+    """
 
     via_points: np.ndarray
     limits: JointLimits
@@ -45,40 +51,207 @@ class TimingProblem:
     kinematic_margin: float = 1e-3     # planned peaks stay below (1 - margin) x limit, so the verifier's
                                        # inter-sample bound at 1 ms never flips a tight constraint
     name: str = "timing"
-    # collision tube: per segment i and checked pair k the chord is certified pair_clearance_m[i, k]
-    # clear; the spline's deviation dq from the chord changes that pair's distance by at most
-    # pair_weights[i, k] @ |dq| + |dq| @ pair_quadratic[k] @ |dq| (see
-    # cell.collision.CollisionWorkspace.segment_weights), and the result must stay >= clearance_margin_m
-    pair_clearance_m: np.ndarray | None = None
-    pair_weights: np.ndarray | None = None       # (n, pairs, J)
-    pair_quadratic: np.ndarray | None = None     # (pairs, J, J)
-    clearance_margin_m: float = 0.0
-    # scan speed: on segments flagged in scan_segments the tcp speed stays below max_tcp_speed_m_s
-    scan_segments: np.ndarray | None = None
-    max_tcp_speed_m_s: float | None = None
-    speed_margin: float = 0.03
-    cell: object = None                # for the tcp kinematics of the scan-speed constraint
+    constraints: tuple = ()
+    variables: "VariableMap | None" = None
 
     @property
     def n_segments(self) -> int:
         return self.via_points.shape[0] - 1
 
     @property
+    def n_variables(self) -> int:
+        return self.n_segments if self.variables is None else self.variables.n
+
+    @property
     def extra_kinds(self) -> tuple[str, ...]:
-        kinds = ()
-        if self.pair_clearance_m is not None:
-            kinds += ("clearance",)
-        if self.scan_segments is not None and self.scan_segments.any():
-            kinds += ("scan_speed",)
-        return kinds
+        return tuple(c.kind for c in self.constraints)
 
     @property
     def n_constraints(self) -> int:
-        return len(KINDS) * self.via_points.shape[1] + len(self.extra_kinds)
+        return len(KINDS) * self.via_points.shape[1] + len(self.constraints)
 
-    def evaluate(self, durations: np.ndarray, samples_per_segment: int | None = None) -> "Evaluation":
-        return evaluate(self, np.atleast_2d(np.asarray(durations, dtype=float)),
+    @property
+    def time_weights(self) -> np.ndarray:
+        """(m,) w with total time w @ x."""
+        if self.variables is None:
+            return np.ones(self.n_segments)
+        return np.bincount(self.variables.var, self.variables.coeff, minlength=self.variables.n)
+
+    def durations(self, X: np.ndarray) -> np.ndarray:
+        """Segment durations (P, n) of decision vectors X (P, m)."""
+        X = np.atleast_2d(np.asarray(X, dtype=float))
+        return X if self.variables is None else self.variables.durations(X)
+
+    def variables_from(self, h: np.ndarray) -> np.ndarray:
+        """The decision vector (m,) whose segments last at least h (n,) each."""
+        return np.asarray(h, float) if self.variables is None else self.variables.covering(h)
+
+    def evaluate(self, x: np.ndarray, samples_per_segment: int | None = None) -> "Evaluation":
+        return evaluate(self, np.atleast_2d(np.asarray(x, dtype=float)),
                         samples_per_segment or self.samples_per_segment)
+
+
+@dataclass(frozen=True)
+class VariableMap:
+    """Segment i lasts ``coeff[i] * x[var[i]]``; ``n`` variables."""
+
+    var: np.ndarray       # (n_segments,) int
+    coeff: np.ndarray     # (n_segments,)
+    n: int
+
+    def durations(self, X: np.ndarray) -> np.ndarray:
+        return X[:, self.var] * self.coeff[None, :]
+
+    def covering(self, h: np.ndarray) -> np.ndarray:
+        x = np.zeros(self.n)
+        np.maximum.at(x, self.var, np.asarray(h, float) / self.coeff)
+        return x
+
+    def per_variable_max(self, A: np.ndarray) -> np.ndarray:
+        """(P, m) the largest of per-segment values A (P, n) over each variable's segments."""
+        out = np.full((A.shape[0], self.n), -np.inf)
+        for k in range(self.n):
+            m = self.var == k
+            if m.any():
+                out[:, k] = A[:, m].max(axis=1)
+        return out
+
+
+@dataclass(frozen=True)
+class Samples:
+    """What a constraint sees of a population: durations H (P, n), decision vectors X (P, m), the
+    sample fractions u (S+1,), sampled q, qd, qdd (P, n, S+1, J), the exact per-segment acceleration
+    peaks (P, n, J) and the position interpolation factor d2 (P, n, 1)."""
+
+    H: np.ndarray
+    X: np.ndarray
+    u: np.ndarray
+    q: np.ndarray
+    qd: np.ndarray
+    qdd: np.ndarray
+    acc_peak: np.ndarray
+    d2: np.ndarray
+
+
+class SegmentConstraint:
+    """A constraint per segment, g (P, n) <= 0 when it holds; ``order`` is how g + 1 scales with
+    1 / duration (0 when it does not scale monotonically), used to rebalance the anchor."""
+
+    kind: str = "constraint"
+    order: float = 0.0
+
+    def evaluate(self, problem: TimingProblem, s: Samples) -> tuple[np.ndarray, dict]:
+        raise NotImplementedError
+
+
+@dataclass(frozen=True)
+class ClearanceTube(SegmentConstraint):
+    """Per segment i and checked pair k the chord is certified ``pair_clearance_m[i, k]`` clear; the
+    spline's deviation dq from the chord changes that pair's distance by at most
+    ``pair_weights[i, k] @ |dq| + |dq| @ pair_quadratic[k] @ |dq|`` (see
+    cell.collision.CollisionWorkspace.segment_weights), and the result must stay >= ``margin_m``."""
+
+    pair_clearance_m: np.ndarray     # (n, pairs)
+    pair_weights: np.ndarray         # (n, pairs, J)
+    pair_quadratic: np.ndarray       # (pairs, J, J)
+    margin_m: float
+    kind: str = "clearance"
+
+    def evaluate(self, problem, s):
+        Q = problem.via_points
+        lerp = Q[None, :-1, None, :] + s.u[None, None, :, None] * np.diff(Q, axis=0)[None, :, None, :]
+        dev = np.abs(s.q - lerp).max(axis=2) + s.d2 * s.acc_peak                  # (P, n, J), all t
+        lin = np.einsum("pnj,nkj->pnk", dev, self.pair_weights, optimize=True)
+        quad = np.einsum("pnj,kji,pni->pnk", dev, self.pair_quadratic, dev, optimize=True)
+        bound = (self.pair_clearance_m[None] - lin - quad).min(axis=2)            # (P, n)
+        return (self.margin_m - bound) / 0.01, {"clearance_bound_m": bound}
+
+
+@dataclass(frozen=True)
+class TcpSpeedLimit(SegmentConstraint):
+    """On the flagged segments the sampled tcp speed times (1 + margin) stays below ``max_m_s``."""
+
+    segments: np.ndarray             # (n,) bool
+    max_m_s: float
+    cell: object
+    margin: float = 0.03
+    kind: str = "scan_speed"
+    order: float = 1.0
+
+    def evaluate(self, problem, s):
+        m = self.segments
+        v = tcp_speed(self.cell, s.q[:, m], s.qd[:, m]).max(axis=2)          # (P, n_scan)
+        g = np.full(s.H.shape, -1.0)
+        g[:, m] = v * (1.0 + self.margin) / self.max_m_s - 1.0
+        return g, {"tcp_speed_m_s": v.max(axis=1)}
+
+
+@dataclass(frozen=True)
+class PassSpeedCeiling(SegmentConstraint):
+    """A pass's speed 1 / pace, raised by the tracking tolerance, stays within profile rate x spacing."""
+
+    segments: np.ndarray             # (k,) measured segments
+    pace_var: np.ndarray             # (k,)
+    max_m_s: float
+    speed_tol: np.ndarray            # (k,)
+    kind: str = "pass_speed"
+    order: float = 1.0
+
+    def evaluate(self, problem, s):
+        g = np.full(s.H.shape, -1.0)
+        g[:, self.segments] = (1.0 + self.speed_tol[None]) / (s.X[:, self.pace_var] * self.max_m_s) - 1.0
+        return g, {}
+
+
+@njit(cache=True, nogil=True)
+def _polyline_distance(pos, lines, counts, out):  # pragma: no cover
+    """out (P, n, S) distance of tcp positions pos (P, n, S, 3) to each segment's planned polyline
+    lines (n, L, 3) of counts[i] points."""
+    P, n, S, _ = pos.shape
+    for p in range(P):
+        for i in range(n):
+            for k in range(S):
+                best = 1e300
+                for m in range(counts[i] - 1):
+                    ax, ay, az = lines[i, m, 0], lines[i, m, 1], lines[i, m, 2]
+                    bx, by, bz = lines[i, m + 1, 0] - ax, lines[i, m + 1, 1] - ay, lines[i, m + 1, 2] - az
+                    px, py, pz = pos[p, i, k, 0] - ax, pos[p, i, k, 1] - ay, pos[p, i, k, 2] - az
+                    bb = bx * bx + by * by + bz * bz
+                    t = (px * bx + py * by + pz * bz) / bb if bb > 0.0 else 0.0
+                    t = min(1.0, max(0.0, t))
+                    dx, dy, dz = px - t * bx, py - t * by, pz - t * bz
+                    d = dx * dx + dy * dy + dz * dz
+                    if d < best:
+                        best = d
+                out[p, i, k] = np.sqrt(best)
+
+
+@dataclass(frozen=True)
+class PassTracking(SegmentConstraint):
+    """Measured sections of scan passes: the tcp stays within ``path_tol_m`` of the planned path and
+    its speed within ``speed_tol`` of the pass speed 1 / x[pace_var] at every sample."""
+
+    segments: np.ndarray             # (k,) indices of measured segments
+    pace_var: np.ndarray             # (k,) the pass's pace variable of each
+    lines: np.ndarray                # (k, L, 3) planned tcp path between the segment's ends
+    counts: np.ndarray               # (k,) points of each line
+    path_tol_m: np.ndarray           # (k,)
+    speed_tol: np.ndarray            # (k,)
+    cell: object
+    kind: str = "pass_tracking"
+
+    def evaluate(self, problem, s):
+        idx = self.segments
+        pos, vel = tcp_state(self.cell, s.q[:, idx], s.qd[:, idx])       # (P, k, S+1, 3)
+        speed = np.linalg.norm(vel, axis=3)
+        pace = s.X[:, self.pace_var]                                      # (P, k)
+        speed_dev = np.abs(speed * pace[:, :, None] - 1.0).max(axis=2)    # (P, k)
+        dist = np.empty(speed.shape)
+        _polyline_distance(np.ascontiguousarray(pos), self.lines, self.counts, dist)
+        path_dev = dist.max(axis=2)
+        g = np.full(s.H.shape, -1.0)
+        g[:, idx] = np.maximum(speed_dev / self.speed_tol, path_dev / self.path_tol_m) - 1.0
+        return g, {"speed_deviation": speed_dev, "path_deviation_m": path_dev}
 
 
 @dataclass(frozen=True)
@@ -92,9 +265,11 @@ class Evaluation:
     min_position: np.ndarray | None = None
     max_position: np.ndarray | None = None
     G_segments: np.ndarray | None = None   # (P, n, 5, J): the same constraints per segment
-    G_extra_segments: np.ndarray | None = None  # (P, n, k): clearance tube, scan speed per segment
+    G_extra_segments: np.ndarray | None = None  # (P, n, k): the problem's SegmentConstraints per segment
     clearance_bound_m: np.ndarray | None = None  # (P, n) certified lower bound of the clearance per segment
     tcp_speed_m_s: np.ndarray | None = None  # (P,) peak sampled tcp speed on scan segments
+    H: np.ndarray | None = None  # (P, n) segment durations
+    info: dict = field(default_factory=dict)  # what the constraints report (e.g. pass tracking deviations)
 
     @property
     def feasible(self) -> np.ndarray:
@@ -253,8 +428,9 @@ def _sampled_kernel(R_parent, p_parent, mass, com, inertia_c, armature, gravity,
         energy[p] = e
 
 
-def evaluate(problem: TimingProblem, H: np.ndarray, S: int) -> Evaluation:
+def evaluate(problem: TimingProblem, X: np.ndarray, S: int) -> Evaluation:
     Q = problem.via_points
+    H = problem.durations(X)
     P, n = H.shape
     J = Q.shape[1]
     pp = spline.population(Q, H)
@@ -309,22 +485,12 @@ def evaluate(problem: TimingProblem, H: np.ndarray, S: int) -> Evaluation:
         tau_seg * (1.0 + problem.torque_margin) / lim.torque_nm - 1.0,
     ], axis=2)                                               # (P, n, 5, J)
     G = G_seg.max(axis=1).reshape(P, -1)
-    extra, dev_cart, v_peak = [], None, None
-    if problem.pair_clearance_m is not None:
-        lerp = Q[None, :-1, None, :] + u[None, None, :, None] * np.diff(Q, axis=0)[None, :, None, :]
-        dev = np.abs(q - lerp).max(axis=2) + d2 * acc_peak_seg           # (P, n, J), all t
-        lin = np.einsum("pnj,nkj->pnk", dev, problem.pair_weights, optimize=True)
-        quad = np.einsum("pnj,kji,pni->pnk", dev, problem.pair_quadratic, dev, optimize=True)
-        bound = problem.pair_clearance_m[None] - lin - quad                 # (P, n, pairs)
-        dev_cart = bound.min(axis=2)                                      # (P, n)
-        extra.append((problem.clearance_margin_m - dev_cart) / 0.01)
-    if "scan_speed" in problem.extra_kinds:
-        m = problem.scan_segments
-        v = tcp_speed(problem.cell, q[:, m], qd[:, m]).max(axis=2)      # (P, n_scan)
-        g = np.full((P, n), -1.0)
-        g[:, m] = v * (1.0 + problem.speed_margin) / problem.max_tcp_speed_m_s - 1.0
+    samples = Samples(H, X, u, q, qd, qdd, acc_peak_seg, d2)
+    extra, info = [], {}
+    for c in problem.constraints:
+        g, more = c.evaluate(problem, samples)
         extra.append(g)
-        v_peak = v.max(axis=1)
+        info.update(more)
     G_extra = np.stack(extra, axis=2) if extra else np.zeros((P, n, 0))
     G = np.concatenate([G, G_extra.max(axis=1)], axis=1)
     F = np.stack([T, jerk_obj, energy], axis=1)
@@ -334,4 +500,5 @@ def evaluate(problem: TimingProblem, H: np.ndarray, S: int) -> Evaluation:
         G = np.where(bad[:, None], np.inf, G)
         G_seg = np.where(bad[:, None, None, None], np.inf, G_seg)
         G_extra = np.where(bad[:, None, None], np.inf, G_extra)
-    return Evaluation(F, G, peaks, q_min, q_max, G_seg, G_extra, dev_cart, v_peak)
+    return Evaluation(F, G, peaks, q_min, q_max, G_seg, G_extra, info.get("clearance_bound_m"),
+                      info.get("tcp_speed_m_s"), H, info)

@@ -50,6 +50,7 @@ class VerificationReport:
     violations: list = field(default_factory=list)
     peaks: dict = field(default_factory=dict)
     min_clearance_m: float | None = None
+    passes: list = field(default_factory=list)     # per scan pass: its tracking figures
 
     def summary(self) -> str:
         if self.ok:
@@ -59,7 +60,7 @@ class VerificationReport:
     def to_dict(self) -> dict:
         return {"ok": self.ok, "period_s": self.period_s, "n_samples": self.n_samples,
                 "violations": [v.to_dict() for v in self.violations], "min_clearance_m": self.min_clearance_m,
-                "peaks": {k: np.asarray(v).tolist() for k, v in self.peaks.items()}}
+                "peaks": {k: np.asarray(v).tolist() for k, v in self.peaks.items()}, "passes": self.passes}
 
 
 def _first_exceed(values: np.ndarray, bound: np.ndarray, t: np.ndarray, kind: str, names, limits) -> list[Violation]:
@@ -72,7 +73,7 @@ def _first_exceed(values: np.ndarray, bound: np.ndarray, t: np.ndarray, kind: st
 
 
 def certify_clearance(traj: Trajectory, ws, required_m: float, period_s: float = 0.05,
-                      tol_m: float = 2e-3) -> tuple[bool, float, float]:
+                      tol_m: float = 1e-2) -> tuple[bool, float, float]:
     """Clearance of the trajectory for all t by conservative advancement per checked pair: between
     samples t_k, t_k+1 a pair's distance changes by at most L = W @ (max|qd| (t_k+1 - t_k)), so it is
     at least (d_k + d_k+1 - L) / 2 there; intervals whose bound is below ``required_m`` are bisected.
@@ -111,13 +112,14 @@ def verify(traj: Trajectory, limits: JointLimits, cell=None, period_s: float = 1
            check_collision: bool = False, clearance_margin_m: float | None = None,
            clearance_period_s: float = 0.01, rest_tol: float = 1e-6, start_tol: float = 1e-6,
            certify_collision: bool = False, scan_windows=None, max_tcp_speed_m_s: float | None = None,
-           end_q=None) -> VerificationReport:
+           end_q=None, passes=None) -> VerificationReport:
     """Check ``traj`` at ``period_s`` (<= 1 ms) against ``limits``; torque and collision need ``cell``.
 
     ``check_collision`` tests FCL contact at every sample and clearance every ``clearance_period_s``;
     ``certify_collision`` proves clearance >= the margin for all t (:func:`certify_clearance`).
     ``scan_windows`` [(t0, t1), ...] with ``max_tcp_speed_m_s``: the tcp speed (Pinocchio frame
     velocity) at every sample inside a window must stay within it.
+    ``passes`` (:class:`PassSpec`): path, speed and standoff of each measured section (:func:`verify_passes`).
     """
     if period_s > 1e-3:
         raise ValueError("the verifier samples at 1 ms or finer")
@@ -195,4 +197,135 @@ def verify(traj: Trajectory, limits: JointLimits, cell=None, period_s: float = 1
             if float(clear.min()) < margin:
                 i = int(np.argmin(clear))
                 viol.append(Violation("clearance", None, float(tc[i]), min_clear, margin))
-    return VerificationReport(not viol, period_s, len(t), viol, peaks, min_clear)
+    figures: list = []
+    if passes and cell is not None:
+        more, figures = verify_passes(traj, cell, passes, period_s)
+        viol += more
+    return VerificationReport(not viol, period_s, len(t), viol, peaks, min_clear, figures)
+
+
+@dataclass(frozen=True)
+class PassSpec:
+    """What a scan pass's measured section must do: from ``window_s[0]`` to ``window_s[1]`` the tcp
+    follows ``path_m`` (M, 3, world) within ``path_tolerance_m`` at ``speed_m_s`` within
+    ``speed_tolerance`` (a fraction), and the laser centre meets the workpiece at ``standoff_m``
+    within ``standoff_tolerance_m``."""
+
+    window_s: tuple[float, float]
+    path_m: np.ndarray
+    speed_m_s: float
+    standoff_m: float
+    path_tolerance_m: float
+    speed_tolerance: float
+    standoff_tolerance_m: float
+    max_normal_angle_deg: float = 89.0
+
+    def to_dict(self) -> dict:
+        return {"window_s": [float(v) for v in self.window_s], "path_m": np.round(self.path_m, 7).tolist(),
+                "speed_m_s": float(self.speed_m_s), "standoff_m": float(self.standoff_m),
+                "path_tolerance_m": float(self.path_tolerance_m), "speed_tolerance": float(self.speed_tolerance),
+                "standoff_tolerance_m": float(self.standoff_tolerance_m),
+                "max_normal_angle_deg": float(self.max_normal_angle_deg)}
+
+    @staticmethod
+    def from_dict(d: dict) -> "PassSpec":
+        return PassSpec(tuple(float(v) for v in d["window_s"]), np.asarray(d["path_m"], float), float(d["speed_m_s"]),
+                        float(d["standoff_m"]), float(d["path_tolerance_m"]), float(d["speed_tolerance"]),
+                        float(d["standoff_tolerance_m"]), float(d.get("max_normal_angle_deg", 89.0)))
+
+
+def simplify_path(path: np.ndarray, tol_m: float = 1e-5) -> np.ndarray:
+    """Ramer-Douglas-Peucker: the fewest points of ``path`` (M, 3) whose polyline stays within
+    ``tol_m`` of it (for the wire: straight passes keep two points)."""
+    keep = np.zeros(len(path), bool)
+    keep[[0, -1]] = True
+    stack = [(0, len(path) - 1)]
+    while stack:
+        a, b = stack.pop()
+        if b - a < 2:
+            continue
+        seg = path[b] - path[a]
+        r = path[a + 1:b] - path[a]
+        L2 = seg @ seg
+        t = np.clip(r @ seg / L2, 0.0, 1.0) if L2 > 0 else np.zeros(len(r))
+        d = np.linalg.norm(r - t[:, None] * seg, axis=1)
+        k = int(np.argmax(d))
+        if d[k] > tol_m:
+            keep[a + 1 + k] = True
+            stack += [(a, a + 1 + k), (a + 1 + k, b)]
+    return path[keep]
+
+
+def distance_to_polyline(points: np.ndarray, line: np.ndarray) -> np.ndarray:
+    """(N,) distance of points (N, 3) to the polyline ``line`` (M, 3)."""
+    a, b = line[:-1], line[1:]
+    ab = b - a
+    L2 = np.maximum((ab * ab).sum(axis=1), 1e-300)
+    out = np.full(len(points), np.inf)
+    for i in range(0, len(points), 2048):
+        P = points[i:i + 2048, None, :] - a[None]
+        t = np.clip((P * ab[None]).sum(axis=2) / L2[None], 0.0, 1.0)
+        d = np.linalg.norm(P - t[:, :, None] * ab[None], axis=2)
+        out[i:i + 2048] = d.min(axis=1)
+    return out
+
+
+def verify_passes(traj: Trajectory, cell, passes, period_s: float = 1e-3, scene=None) -> tuple[list, list[dict]]:
+    """Check every pass's measured section at ``period_s`` (<= 1 ms) with Pinocchio kinematics and
+    open3d ray casting: (violations, per-pass figures).
+
+    Stated bounds between samples: the path deviation is raised by max|v| dt / 2 (the tcp moves at
+    most that far from a sample), the speed deviation by max|d|v|| / 2 between neighbouring samples.
+    The standoff is the range along the tcp z axis to the workpiece where the laser centre meets a
+    surface of the region's slope, at every sample."""
+    from cell.raycast import CellScene
+
+    if period_s > 1e-3:
+        raise ValueError("the verifier samples at 1 ms or finer")
+    model = cell.pin_model
+    data = model.createData()
+    scene = scene or CellScene(cell)
+    viol: list[Violation] = []
+    figures = []
+    for k, ps in enumerate(passes):
+        t0, t1 = ps.window_s
+        t = np.arange(t0, t1 + 1e-12, period_s)
+        if len(t) < 2:
+            t = np.array([t0, t1])
+        q, qd = traj.evaluate(t, 0), traj.evaluate(t, 1)
+        p = np.empty((len(t), 3))
+        z = np.empty((len(t), 3))
+        v = np.empty((len(t), 3))
+        for i in range(len(t)):
+            pin.forwardKinematics(model, data, q[i], qd[i])
+            pin.updateFramePlacement(model, data, cell.tcp_frame)
+            M = cell.X_WB @ data.oMf[cell.tcp_frame].homogeneous
+            p[i], z[i] = M[:3, 3], M[:3, 2]
+            v[i] = cell.X_WB[:3, :3] @ pin.getFrameVelocity(model, data, cell.tcp_frame, pin.LOCAL_WORLD_ALIGNED).linear
+        speed = np.linalg.norm(v, axis=1)
+        dt = float(np.diff(t).max())
+        dev = distance_to_polyline(p, ps.path_m) + speed.max() * dt / 2.0
+        rel = np.abs(speed / ps.speed_m_s - 1.0) + np.abs(np.diff(speed)).max(initial=0.0) / 2.0 / ps.speed_m_s
+        hit = scene.cast(p, z)
+        r = hit["t_hit"].astype(float)
+        n = hit["primitive_normals"].astype(float)
+        on = (hit["geometry_ids"] == scene.wp_id) & np.isfinite(r) & \
+            (-(n * z).sum(axis=1) >= np.cos(np.radians(ps.max_normal_angle_deg)))
+        stand = np.abs(r - ps.standoff_m)
+        stand_max = float(stand[on].max()) if on.any() else float("nan")
+        fig = {"index": k, "window_s": [float(t0), float(t1)], "samples": int(len(t)),
+               "path_deviation_m": float(dev.max()), "speed_m_s": float(ps.speed_m_s),
+               "speed_mean_m_s": float(speed.mean()), "speed_variation": float(rel.max()),
+               "speed_cv": float(speed.std() / max(speed.mean(), 1e-12)), "standoff_error_m": stand_max,
+               "standoff_checked": float(on.mean())}
+        figures.append(fig)
+        if not np.all(np.isfinite(dev)) or dev.max() > ps.path_tolerance_m:
+            i = int(np.nanargmax(np.where(np.isfinite(dev), dev, np.inf)))
+            viol.append(Violation("path", None, float(t[i]), float(dev[i]), ps.path_tolerance_m))
+        if not np.all(np.isfinite(rel)) or rel.max() > ps.speed_tolerance:
+            i = int(np.nanargmax(np.where(np.isfinite(rel), rel, np.inf)))
+            viol.append(Violation("pass_speed", None, float(t[i]), float(speed[i]), ps.speed_m_s))
+        if on.any() and stand_max > ps.standoff_tolerance_m:
+            i = int(np.flatnonzero(on)[np.argmax(stand[on])])
+            viol.append(Violation("standoff", None, float(t[i]), float(r[i]), ps.standoff_m))
+    return viol, figures

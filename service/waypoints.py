@@ -87,14 +87,16 @@ def solve_chain(cell, ws, X_WT: np.ndarray, q_prev: np.ndarray, ranges: np.ndarr
     return best[1]
 
 
-def collision_free_runs(cell, ws, X_WT: np.ndarray, q_prev: np.ndarray, ranges: np.ndarray, margin_m: float,
-                        min_len: int = 2) -> list[tuple[int, int]]:
-    """Index ranges [a, b) of poses that have a collision-free IK solution on some branch; scan poses
-    near fixtures are dropped this way, splitting a pass."""
-    free = np.zeros(len(X_WT), dtype=bool)
+def pose_codes(cell, ws, X_WT: np.ndarray, q_near: np.ndarray, ranges: np.ndarray, margin_m: float) -> np.ndarray:
+    """(K,) per tcp pose (K, 4, 4): 0 when some IK branch within the joint ranges keeps ``margin_m``
+    clearance, ``coverage.REACH`` when no branch reaches it, ``coverage.COLLISION`` when every one collides."""
+    from service.coverage import COLLISION, REACH
+
+    out = np.zeros(len(X_WT), np.int8)
     for k, X in enumerate(X_WT):
-        r = ik(cell, X, "tcp", q_near=q_prev, position_rad=ranges)
-        if r.ok:
-            free[k] = bool((ws.collision.clearance_batch(r.solutions) >= margin_m).any())
-    edges = np.flatnonzero(np.diff(np.r_[0, free.astype(int), 0]))
-    return [(a, b) for a, b in zip(edges[::2], edges[1::2]) if b - a >= min_len]
+        r = ik(cell, X, "tcp", q_near=q_near, position_rad=ranges)
+        if not r.ok:
+            out[k] = REACH
+        elif not any(ws.collision.has_clearance(q, margin_m) for q in r.solutions):
+            out[k] = COLLISION
+    return out

@@ -23,7 +23,7 @@ import zenoh
 
 from service import decision, messages
 from service.errors import ErrorCode, PlanError
-from service.plan import chosen_trajectory, plan, resolve_limits
+from service.plan import chosen_trajectory, plan, resolve_limits, task_cell, trajectory_message
 from service.task import loads, parse, validate_message
 from service.verify import verify
 
@@ -298,18 +298,18 @@ class PlannerService:
                                 f"'{rec.task_id}' has candidates 0..{n - 1}", {"field": "candidate", "count": n})
             rec.state = "executed"  # reserve under the lock: one selection per task
         try:
-            traj, windows = chosen_trajectory(result, candidate)
-            limits = resolve_limits(rec.task, self.cell)
+            cell = task_cell(rec.task, self.cell)          # the cell the task was planned in
+            traj, windows, specs = chosen_trajectory(result, candidate)
+            limits = resolve_limits(rec.task, cell)
             scan = result.extra.get("scan", {})
-            report = verify(traj, limits, self.cell, start_q=result.via_points[0], end_q=result.via_points[-1],
+            report = verify(traj, limits, cell, start_q=result.via_points[0], end_q=result.via_points[-1],
                             certify_collision=True, scan_windows=windows,
-                            max_tcp_speed_m_s=scan.get("max_tcp_speed_m_s"))
+                            max_tcp_speed_m_s=scan.get("max_tcp_speed_m_s"), passes=specs)
             if not report.ok:
                 raise PlanError(ErrorCode.INTERNAL, f"candidate {candidate} failed independent verification: "
                                 f"{report.summary()}", {"violations": [v.to_dict() for v in report.violations[:5]]})
             trajectory_id = f"{rec.task_id}-{candidate}-{uuid.uuid4().hex[:8]}"
-            msg = traj.to_message(trajectory_id, rec.task_id, self.cell.joint_names)
-            msg["scan_windows_s"] = [[float(a), float(b)] for a, b in windows]
+            msg = trajectory_message(result, candidate, trajectory_id, cell)
             msg["stamp_ns"] = messages.now_ns()
             msg = messages.checked(msg, "joint_trajectory")
             self._pub_traj.put(messages.dumps(msg))

@@ -1,0 +1,35 @@
+"""The simulated cell's physical state: the part lies where the trajectory's task put it.
+
+A JointTrajectory of a scan task names the workpiece it was planned for (source, scale, X_WP); the
+simulators model that part, so a task that moves the workpiece is executed and scanned against the
+moved part. Cells are cached per workpiece.
+"""
+from __future__ import annotations
+
+import json
+import threading
+
+from cell import transforms as tf
+from cell.model import with_workpiece
+
+
+class SimCells:
+    """The base cell and its variants with other workpieces, built once each."""
+
+    def __init__(self, cell, capacity: int = 8) -> None:
+        self.cell, self.capacity = cell, capacity
+        self._cache: dict[str, object] = {}
+        self._lock = threading.Lock()
+
+    def for_message(self, msg: dict):
+        wp = (msg.get("scan") or {}).get("workpiece")
+        if not isinstance(wp, dict) or "X_WP" not in wp:
+            return self.cell
+        key = json.dumps(wp, sort_keys=True)
+        with self._lock:
+            if key not in self._cache:
+                if len(self._cache) >= self.capacity:
+                    self._cache.pop(next(iter(self._cache)))
+                tf.from_pose(wp["X_WP"])
+                self._cache[key] = with_workpiece(self.cell, wp.get("source"), wp["X_WP"], wp.get("scale"))
+            return self._cache[key]
