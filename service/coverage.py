@@ -11,7 +11,8 @@ same function, so planned and measured coverage are the same figure.
 Uncovered samples carry the cause: ``occluded`` (hidden from above by the part or a fixture),
 ``fixture`` (the scanner body would have to come too close to a fixture), ``reach`` (no IK branch
 reaches the pose), ``collision`` (every branch collides), ``incidence`` (seen only beyond the
-grazing angle), ``range`` (seen only outside the measuring range) and ``gap`` (no pass goes over it).
+grazing angle), ``range`` (seen only outside the measuring range), ``tracking`` (its pass cannot keep
+the path, speed and standoff tolerances, e.g. right next to a crease) and ``gap`` (no pass goes over it).
 """
 from __future__ import annotations
 
@@ -20,8 +21,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
-REASONS = ("covered", "occluded", "fixture", "reach", "collision", "incidence", "range", "gap")
-COVERED, OCCLUDED, FIXTURE, REACH, COLLISION, INCIDENCE, RANGE, GAP = range(len(REASONS))
+REASONS = ("covered", "occluded", "fixture", "reach", "collision", "incidence", "range", "tracking", "gap")
+COVERED, OCCLUDED, FIXTURE, REACH, COLLISION, INCIDENCE, RANGE, TRACKING, GAP = range(len(REASONS))
 
 
 @dataclass(frozen=True)

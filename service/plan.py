@@ -31,7 +31,7 @@ from service.verify import PassSpec, simplify_path, verify
 from service.waypoints import pose_codes, solve_chain
 
 Progress = Callable[[str, dict], None]
-PLANNED_SHARE = 0.6   # the optimiser keeps pass tracking within this share of the task's tolerances
+PLANNED_SHARE = 0.85  # the optimiser keeps pass tracking within this share of the task's tolerances
 
 
 @dataclass
@@ -223,17 +223,29 @@ def _scan_route(cell, ws, task: ScanTask, start: np.ndarray, ranges, settings, c
     _, X_WT0 = fk(cell, ws, start)
     pose_clearance = 2 * settings.clearance_m - margin
 
-    def check(X_WT):
-        """Codes of poses at least 8 mm apart; the poses between take their nearest checked neighbour's."""
-        p = X_WT[:, :3, 3]
-        pick, last = [0], p[0]
-        for i in range(1, len(p)):
-            if np.linalg.norm(p[i] - last) >= 0.008 or i == len(p) - 1:
+    def check(p):
+        """Codes of the pass's poses: IK and clearance at poses 8 mm apart (the poses between take
+        their nearest checked neighbour's), then the joint chain and whether it tracks the path."""
+        X_WT = p.X_WT
+        pos = X_WT[:, :3, 3]
+        pick, last = [0], pos[0]
+        for i in range(1, len(pos)):
+            if np.linalg.norm(pos[i] - last) >= 0.008 or i == len(pos) - 1:
                 pick.append(i)
-                last = p[i]
+                last = pos[i]
         codes = pose_codes(cell, ws, X_WT[pick], start, ranges, pose_clearance)
-        near = np.abs(np.arange(len(p))[:, None] - np.array(pick)[None, :]).argmin(axis=1)
-        return codes[near]
+        codes = codes[np.abs(np.arange(len(pos))[:, None] - np.array(pick)[None, :]).argmin(axis=1)]
+        if codes.any():
+            return codes
+        try:
+            chain = solve_chain(cell, ws, X_WT, start, ranges, settings.clearance_m, label="pose")
+        except PlanError as exc:
+            codes[int(exc.details.get("pose_index", 0))] = cov.REACH
+            return codes
+        a = p.measured[0]
+        for j in np.flatnonzero(_tracking_failures(cell, chain.Q, p, task.scan)):
+            codes[a + j] = codes[a + j + 1] = cov.TRACKING
+        return codes
 
     plan0 = generate(cell, task.scan, X_WT0[:3, 3], check)
     route = Route()
@@ -250,6 +262,9 @@ def _scan_route(cell, ws, task: ScanTask, start: np.ndarray, ranges, settings, c
         ok, lbs, _ = certify_path(ws, chain.Q, margin, tol_m=0.01)
         if not ok:
             reasons[k] = cov.COLLISION
+            continue
+        if _tracking_failures(cell, chain.Q, p, task.scan).any():
+            reasons[k] = cov.TRACKING
             continue
         keep.append(k)
         legs.append((chain.Q, lbs, p))
@@ -268,6 +283,25 @@ def _scan_route(cell, ws, task: ScanTask, start: np.ndarray, ranges, settings, c
         route.add(Q, True, lbs, f"pass {k}", pass_id=k, coeff=p.pace_coeff_m, measured=p.measured, group=("pass", k))
         q = Q[-1]
     return route, plan
+
+
+def _tracking_failures(cell, Q: np.ndarray, p, spec) -> np.ndarray:
+    """(measured segments,) which of the pass's measured segments the spline through its joint chain
+    cannot keep within the tracking tolerances at any pace (the error is geometric); evaluated on
+    the pass alone, from rest to rest."""
+    a, b = p.measured
+    idx = np.arange(a, b)
+    lines = p.measured_lines()
+    L = max(len(x) for x in lines)
+    arr = np.stack([np.vstack([x, np.repeat(x[-1:], L - len(x), 0)]) for x in lines])
+    var = VariableMap(np.zeros(len(Q) - 1, int), np.asarray(p.pace_coeff_m, float), 1)
+    tracking = PassTracking(idx, np.zeros(len(idx), int), arr, np.array([len(x) for x in lines]),
+                            np.full(len(idx), PLANNED_SHARE * spec.path_tolerance_m),
+                            np.full(len(idx), PLANNED_SHARE * spec.speed_tolerance), cell)
+    problem = TimingProblem(Q, cell.limits_vendor, np.ones(1), np.ones(1), cell.rnea, EnergyModel.rigid(),
+                            constraints=(tracking,), variables=var, samples_per_segment=2)
+    ev = problem.evaluate(np.array([[10.0]]))
+    return ev.G_extra_segments[0, idx, 0] > 0.0
 
 
 def _pass_constraints(cell, route: Route, plan: ScanPlan, variables: VariableMap, vmax: float) -> tuple:

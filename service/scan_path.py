@@ -39,6 +39,7 @@ COVERAGE_RADIUS_M = 0.002   # a sample is covered by a return within this distan
 BODY_ROOM_M = 0.02          # room kept between the scanner body and a fixture, beyond the margin
 MIN_PASS_M = 0.005          # shorter measured sections are not scanned
 GRADING = 0.25              # via spacing grows by at most this per metre of path
+TRACKING_TRIM_M = 0.008     # a measured section that cannot be tracked loses this much around the trouble
 
 
 @dataclass(frozen=True)
@@ -159,25 +160,43 @@ class ScanPlan:
         return out
 
 
-PoseCheck = Callable[[np.ndarray], np.ndarray]
-"""Feasibility of tcp poses (K, 4, 4) -> (K,) codes: 0 reachable and clear, coverage.REACH or coverage.COLLISION."""
+PassCheck = Callable[["ScanPass"], np.ndarray]
+"""Feasibility of a pass's via poses -> (K,) codes: 0 when the arm can take the pose and follow the
+pass there, else coverage.REACH, coverage.COLLISION or coverage.TRACKING."""
 
 
 @dataclass
 class _Run:
-    """A contiguous stretch of one raster line on the region (1 mm samples, trace order)."""
+    """A stretch of one raster line over the part (1 mm samples, trace order) whose samples
+    ``i0:i1`` lie on the region and are to be measured; the samples around them (on the part, no
+    step) carry the run-in and run-out along the surface."""
 
     surface: np.ndarray     # (M, 3)
     axis: np.ndarray        # (M, 3)
     tcp: np.ndarray         # (M, 3)
     offset: float
+    i0: int
+    i1: int
 
     @property
     def arc(self) -> np.ndarray:
         return np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(self.tcp, axis=0), axis=1))]
 
+    @property
+    def m_tcp(self) -> np.ndarray:
+        return self.tcp[self.i0:self.i1]
+
+    @property
+    def m_axis(self) -> np.ndarray:
+        return self.axis[self.i0:self.i1]
+
+    @property
+    def n(self) -> int:
+        return self.i1 - self.i0
+
     def cut(self, a: int, b: int) -> "_Run":
-        return _Run(self.surface[a:b], self.axis[a:b], self.tcp[a:b], self.offset)
+        """The same stretch measuring only its measured samples a:b (relative to i0)."""
+        return _Run(self.surface, self.axis, self.tcp, self.offset, self.i0 + a, self.i0 + b)
 
 
 def _smoothstep_integral(x: np.ndarray) -> np.ndarray:
@@ -185,10 +204,10 @@ def _smoothstep_integral(x: np.ndarray) -> np.ndarray:
     return x ** 6 - 3.0 * x ** 5 + 2.5 * x ** 4
 
 
-def _frames(axis: np.ndarray, d_W: np.ndarray) -> np.ndarray:
-    """Rotations (K, 3, 3): z = -axis (laser towards the part), y = raster direction made orthogonal."""
+def _frames(axis: np.ndarray, along: np.ndarray) -> np.ndarray:
+    """Rotations (K, 3, 3): z = -axis (laser towards the part), y = ``along`` (K, 3) made orthogonal."""
     z = -axis / np.linalg.norm(axis, axis=1, keepdims=True)
-    y = d_W[None, :] - (z @ d_W)[:, None] * z
+    y = along - (z * along).sum(axis=1, keepdims=True) * z
     y /= np.linalg.norm(y, axis=1, keepdims=True)
     R = np.empty((len(z), 3, 3))
     R[:, :, 0], R[:, :, 1], R[:, :, 2] = np.cross(y, z), y, z
@@ -196,10 +215,35 @@ def _frames(axis: np.ndarray, d_W: np.ndarray) -> np.ndarray:
 
 
 def _poses(p: np.ndarray, axis: np.ndarray, d_W: np.ndarray) -> np.ndarray:
+    """tcp poses (K, 4, 4) at positions p (K, 3) along a path: the laser line (x) square to the path's
+    tangent, y along the tangent in the sense of the raster direction d_W (so every pass, whichever
+    way it runs, keeps the same tool orientation)."""
+    if len(p) > 1:
+        t = np.gradient(p, axis=0)
+        n = np.linalg.norm(t, axis=1, keepdims=True)
+        t = np.where(n > 1e-12, t / np.maximum(n, 1e-300), d_W[None, :])
+        t *= np.where(t @ d_W < 0, -1.0, 1.0)[:, None]
+    else:
+        t = np.broadcast_to(d_W, p.shape)
     X = np.tile(np.eye(4), (len(p), 1, 1))
-    X[:, :3, :3] = _frames(axis, d_W)
+    X[:, :3, :3] = _frames(axis, t)
     X[:, :3, 3] = p
     return X
+
+
+def _along(arc: np.ndarray, tcp: np.ndarray, axis: np.ndarray, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """tcp positions and axes at arc positions s along the path (arc (M,), tcp, axis (M, 3)); beyond
+    its ends the path continues along its end tangent with the end axis."""
+    P, A = _interp(arc, tcp, s), _interp(arc, axis, s)
+    h = min(len(arc) - 1, 5)
+    for side, sel in ((0, s < arc[0]), (-1, s > arc[-1])):
+        if sel.any():
+            i, j = (0, h) if side == 0 else (-1, -1 - h)
+            t = (tcp[j] - tcp[i]) * (1.0 if side == 0 else -1.0)
+            t /= max(np.linalg.norm(t), 1e-12)
+            P[sel] = tcp[i] + (s[sel] - arc[i])[:, None] * t
+            A[sel] = axis[i]
+    return P, A / np.linalg.norm(A, axis=1, keepdims=True)
 
 
 def _interp(arc: np.ndarray, values: np.ndarray, at: np.ndarray) -> np.ndarray:
@@ -230,29 +274,37 @@ class _Builder:
         if not near.any():
             return []
         s = P[near] @ d_P
-        s_grid = np.arange(s.min() - 0.01, s.max() + 0.01 + TRACE_STEP_M, TRACE_STEP_M)
+        pad = self.spec.run_in_m + 0.02
+        s_grid = np.arange(s.min() - pad, s.max() + pad + TRACE_STEP_M, TRACE_STEP_M)
         top = float(((self.scene.V - self.o_P) @ self.R_WP)[:, 2].max()) + 1.0
         origins = (s_grid[:, None] * d_P + offset * c_P + top * np.array([0.0, 0.0, 1.0])) @ self.R_WP.T + self.o_P
         hit = self.scene.cast(origins, -self.z_W)
         t = hit["t_hit"].astype(float)
-        ok = (hit["geometry_ids"] == self.scene.wp_id) & np.isfinite(t)
+        part = (hit["geometry_ids"] == self.scene.wp_id) & np.isfinite(t)
         nrm = hit["primitive_normals"].astype(float)
-        ok &= nrm @ self.z_W >= self.cos_max
         pts = origins - np.where(np.isfinite(t), t, 0.0)[:, None] * self.z_W
-        ok &= cov.in_bounds(self.cell, pts, self.spec.bounds_m)
+        ok = part & (nrm @ self.z_W >= self.cos_max) & cov.in_bounds(self.cell, pts, self.spec.bounds_m)
         # a step: the height jumps between neighbouring samples by more than the region's slope allows
-        h = -t
-        step = np.abs(np.diff(h)) > TRACE_STEP_M * np.tan(np.radians(self.spec.max_normal_angle_deg)) * 1.5 + 2e-4
+        step = np.abs(np.diff(-t)) > TRACE_STEP_M * np.tan(np.radians(self.spec.max_normal_angle_deg)) * 1.5 + 2e-4
+        cut_after = ~part[:-1] | ~part[1:] | step          # no run-in across a step or off the part
+        pad_n = int(np.ceil(pad / TRACE_STEP_M))
         out = []
         edges = np.flatnonzero(np.diff(np.r_[0, ok.astype(int), 0]))
         for a, b in zip(edges[::2], edges[1::2]):
             cuts = [a] + [k + 1 for k in range(a, b - 1) if step[k]] + [b]
             for u, v in zip(cuts[:-1], cuts[1:]):
-                if (v - u) * TRACE_STEP_M >= MIN_PASS_M:
-                    out.append(self._surface_run(pts[u:v], nrm[u:v], offset))
+                if (v - u) * TRACE_STEP_M < MIN_PASS_M:
+                    continue
+                lo = u
+                while lo > max(0, u - pad_n) and not cut_after[lo - 1]:
+                    lo -= 1
+                hi = v
+                while hi < min(len(t), v + pad_n) and not cut_after[hi - 1]:
+                    hi += 1
+                out.append(self._surface_run(pts[lo:hi], nrm[lo:hi], offset, u - lo, v - lo))
         return out
 
-    def _surface_run(self, pts: np.ndarray, local: np.ndarray, offset: float) -> _Run:
+    def _surface_run(self, pts: np.ndarray, local: np.ndarray, offset: float, i0: int, i1: int) -> _Run:
         every = 5
         sub = np.r_[np.arange(0, len(pts), every), len(pts) - 1]
         foot_sub = np.empty((len(sub), 3))
@@ -260,20 +312,21 @@ class _Builder:
             v = self.region.normals[nb].sum(axis=0) if nb else local[sub[i]]
             foot_sub[i] = v / np.linalg.norm(v)
         foot = _interp(sub.astype(float), foot_sub, np.arange(len(pts), dtype=float))
-        # a smooth axis: the footprint normal averaged along the pass over half the line width,
-        # then tilted back towards the workpiece +z where it leans more than max_tilt_deg
+        # a smooth axis: the footprint normal averaged along the pass over half the line width, its
+        # tilt from the workpiece +z smoothly saturated at max_tilt_deg (tanh: no kink in the path)
         axis = gaussian_filter1d(foot, self.width / 2.0 / TRACE_STEP_M, axis=0, mode="nearest")
         axis /= np.linalg.norm(axis, axis=1, keepdims=True)
-        lim = np.radians(self.spec.max_tilt_deg)
+        lim = max(np.radians(self.spec.max_tilt_deg), 1e-6)
         ang = np.arccos(np.clip(axis @ self.z_W, -1.0, 1.0))
-        over = ang > lim
-        if over.any():
-            perp = axis[over] - np.outer(axis[over] @ self.z_W, self.z_W)
+        tilted = ang > 1e-9
+        if tilted.any():
+            perp = axis[tilted] - np.outer(axis[tilted] @ self.z_W, self.z_W)
             perp /= np.linalg.norm(perp, axis=1, keepdims=True)
-            axis[over] = np.cos(lim) * self.z_W + np.sin(lim) * perp
+            new = lim * np.tanh(ang[tilted] / lim)
+            axis[tilted] = np.cos(new)[:, None] * self.z_W + np.sin(new)[:, None] * perp
         # the planned path follows the surface's shape, not its facets (facet kinks are not a motion)
         surf = gaussian_filter1d(pts, 2.0, axis=0, mode="nearest") if len(pts) > 6 else pts
-        return _Run(surf, axis, surf + self.standoff * axis, offset)
+        return _Run(surf, axis, surf + self.standoff * axis, offset, i0, i1)
 
     def fixture_blocked(self, tcp: np.ndarray, d_W: np.ndarray) -> np.ndarray:
         """(M,) tcp positions where the scanner body (with margin and room) would overlap a fixture
@@ -293,50 +346,49 @@ class _Builder:
 
     # --- passes ----------------------------------------------------------------------------
     def make_pass(self, run: _Run, d_W: np.ndarray) -> ScanPass | None:
-        """The pass over a whole run: curvature-spaced measured poses plus run-in and run-out."""
-        arc = run.arc
-        L = arc[-1]
+        """The pass over a run's measured samples: curvature-spaced poses, and run-in and run-out
+        along the surface beyond them (continued along the path's end where the part ends or steps)."""
+        full = run.arc
+        A0, A1 = full[run.i0], full[run.i1 - 1]
+        L = A1 - A0
         if L < MIN_PASS_M:
             return None
         spec = self.spec
-        # curvature of the tcp path -> via spacing (quintic interpolation is far better than the chord)
         if len(run.tcp) >= 5:
-            dd = np.gradient(np.gradient(run.tcp, arc, axis=0), arc, axis=0)
-            kappa = maximum_filter1d(np.linalg.norm(dd, axis=1), int(0.01 / TRACE_STEP_M) + 1)
+            dd = np.gradient(np.gradient(run.tcp, full, axis=0), full, axis=0)
+            kappa_full = maximum_filter1d(np.linalg.norm(dd, axis=1), int(0.01 / TRACE_STEP_M) + 1)
         else:
-            kappa = np.zeros(len(arc))
+            kappa_full = np.zeros(len(full))
+        arc = full[run.i0:run.i1] - A0
+        kappa = kappa_full[run.i0:run.i1]
         Lr, N = spec.run_in_m, RUN_SEGMENTS
         # spacing from curvature (chord sagitta within the path tolerance; the quintic does far
-        # better), graded up from the run-in's station spacing so the knots never jump in length
+        # better), graded from the ends and between neighbours so knots never jump in length
         grade = 2.0 * Lr / N + GRADING * np.minimum(arc, L - arc)
         delta = np.clip(np.minimum(np.sqrt(4.0 * spec.path_tolerance_m / np.maximum(kappa, 1e-9)), grade), 0.003,
                         spec.pose_spacing_m)
         ds = np.diff(arc, prepend=0.0)
-        for i in range(1, len(delta)):                     # neighbouring spacings differ by at most GRADING
+        for i in range(1, len(delta)):
             delta[i] = min(delta[i], delta[i - 1] + GRADING * ds[i])
         for i in range(len(delta) - 2, -1, -1):
             delta[i] = min(delta[i], delta[i + 1] + GRADING * ds[i + 1])
         density = np.r_[0.0, np.cumsum(np.diff(arc) / ((delta[1:] + delta[:-1]) / 2.0))]
         k = max(1, int(np.ceil(density[-1])))
         at = np.interp(np.linspace(0.0, density[-1], k + 1), density, arc)
-        p_m, a_m = _interp(arc, run.tcp, at), _interp(arc, run.axis, at)
-        h = min(len(arc) - 1, 5)
-        t0 = run.tcp[h] - run.tcp[0]
-        t1 = run.tcp[-1] - run.tcp[-1 - h]
-        t0, t1 = t0 / max(np.linalg.norm(t0), 1e-12), t1 / max(np.linalg.norm(t1), 1e-12)
-        x = np.arange(N + 1) / N
-        s_in = 2.0 * Lr * _smoothstep_integral(x)                       # from the run-in start, 0 .. Lr
-        p_in = p_m[0] - (Lr - s_in[:-1])[:, None] * t0
-        s_out = Lr - 2.0 * Lr * _smoothstep_integral(1.0 - x)            # from the run-out start, 0 .. Lr
-        p_out = p_m[-1] + s_out[1:, None] * t1
-        P = np.vstack([p_in, p_m, p_out])
-        A = np.vstack([np.repeat(a_m[:1], N, 0), a_m, np.repeat(a_m[-1:], N, 0)])
-        coeff = np.r_[np.full(N, 2.0 * Lr / N), np.diff(at), np.full(N, 2.0 * Lr / N)]
-        ends = np.vstack([p_in, p_out])
+        # run stations uniform in time and as long in time as the neighbouring measured segment
+        n_in = int(min(4 * N, max(N, np.ceil(2.0 * Lr / max(at[1] - at[0], 1e-6) - 1e-9))))
+        n_out = int(min(4 * N, max(N, np.ceil(2.0 * Lr / max(at[-1] - at[-2], 1e-6) - 1e-9))))
+        s_in = 2.0 * Lr * _smoothstep_integral(np.arange(n_in + 1) / n_in) - Lr          # -Lr .. 0
+        s_out = L + Lr - 2.0 * Lr * _smoothstep_integral(1.0 - np.arange(n_out + 1) / n_out)  # L .. L + Lr
+        stations = np.r_[s_in[:-1], at, s_out[1:]] + A0
+        P, A = _along(full, run.tcp, run.axis, stations)
+        coeff = np.r_[np.full(n_in, 2.0 * Lr / n_in), np.diff(at), np.full(n_out, 2.0 * Lr / n_out)]
+        ends = np.vstack([P[:n_in], P[n_in + k + 1:]])
         if self.fixture_blocked(ends, d_W).any():
             return None
-        return ScanPass(_poses(P, A, d_W), (N, N + k), coeff, run.tcp.copy(), run.axis.copy(), run.surface.copy(),
-                        run.offset)
+        sl = slice(run.i0, run.i1)
+        return ScanPass(_poses(P, A, d_W), (n_in, n_in + k), coeff, run.tcp[sl].copy(), run.axis[sl].copy(),
+                        run.surface[sl].copy(), run.offset)
 
     def predict(self, p: ScanPass) -> dict:
         """Noise-free laser returns of the pass's measured section at the prediction spacing."""
@@ -346,10 +398,10 @@ class _Builder:
         return cov.laser_returns(self.optics, self.scene, X)
 
 
-def _pieces(b: _Builder, run: _Run, d_W: np.ndarray, check: PoseCheck | None, dropped: list, depth: int = 0) -> list:
+def _pieces(b: _Builder, run: _Run, d_W: np.ndarray, check: PassCheck | None, dropped: list, depth: int = 0) -> list:
     """Feasible passes over a run: fixture-blocked stretches are cut out, then every via pose is
     checked (IK, clearance); failing poses split the run, failing run-ins trim it."""
-    blocked = b.fixture_blocked(run.tcp, d_W)
+    blocked = b.fixture_blocked(run.m_tcp, d_W)
     if blocked.any():
         if blocked.all() or depth > 6:
             dropped.append((run, cov.FIXTURE))
@@ -364,31 +416,32 @@ def _pieces(b: _Builder, run: _Run, d_W: np.ndarray, check: PoseCheck | None, dr
         return out
     trim = max(1, int(0.01 / TRACE_STEP_M))
     code = cov.GAP
-    while len(run.tcp) * TRACE_STEP_M >= MIN_PASS_M:
+    while run.n * TRACE_STEP_M >= MIN_PASS_M:
         p = b.make_pass(run, d_W)
         if p is None:                                        # run-in or run-out in a fixture's way
-            if len(run.tcp) <= 2 * trim:
+            if run.n <= 2 * trim:
                 break
             code = cov.FIXTURE
             dropped.append((run.cut(0, trim), code))
-            dropped.append((run.cut(len(run.tcp) - trim, len(run.tcp)), code))
-            run = run.cut(trim, len(run.tcp) - trim)
+            dropped.append((run.cut(run.n - trim, run.n), code))
+            run = run.cut(trim, run.n - trim)
             continue
         if check is None:
             return [p]
-        codes = check(p.X_WT)
+        codes = check(p)
         if not codes.any():
             return [p]
         a, c = p.measured
         bad_meas = np.flatnonzero(codes[a:c + 1])
         if len(bad_meas) and depth <= 6:
-            arc = run.arc
+            arc = run.arc[run.i0:run.i1] - run.arc[run.i0]
             at = np.r_[0.0, np.cumsum(p.pace_coeff_m[a:c])]
             out, lo = [], 0
             for k in bad_meas:
                 s_bad = at[k]
                 i_bad = int(np.searchsorted(arc, s_bad))
-                w = int(np.ceil(max(b.spec.pose_spacing_m, 0.01) / TRACE_STEP_M))
+                w = int(np.ceil((TRACKING_TRIM_M if codes[a + k] == cov.TRACKING else
+                                 max(b.spec.pose_spacing_m, 0.01)) / TRACE_STEP_M))
                 i0, i1 = max(lo, i_bad - w), min(len(arc), i_bad + w)
                 if i0 > lo:
                     out += _pieces(b, run.cut(lo, i0), d_W, check, dropped, depth + 1)
@@ -401,21 +454,21 @@ def _pieces(b: _Builder, run: _Run, d_W: np.ndarray, check: PoseCheck | None, dr
         head = codes[:a].any()
         tail = codes[c + 1:].any()
         code = int(codes[codes > 0][0])
-        n = len(run.tcp)
+        n = run.n
         if head:
             dropped.append((run.cut(0, trim), code))
         if tail:
             dropped.append((run.cut(n - trim, n), code))
         run = run.cut(trim if head else 0, n - trim if tail else n)
-    if len(run.tcp):
+    if run.n:
         dropped.append((run, code))
     return []
 
 
 def _run_of(run: _Run, p: ScanPass) -> _Run:
     """The stretch of ``run`` that pass ``p`` measures (passes keep their run's trace order until ordered)."""
-    i0 = int(np.argmin(np.linalg.norm(run.tcp - p.path_W[0], axis=1)))
-    i1 = int(np.argmin(np.linalg.norm(run.tcp - p.path_W[-1], axis=1)))
+    i0 = int(np.argmin(np.linalg.norm(run.m_tcp - p.path_W[0], axis=1)))
+    i1 = int(np.argmin(np.linalg.norm(run.m_tcp - p.path_W[-1], axis=1)))
     return run.cut(min(i0, i1), max(i0, i1) + 1)
 
 
@@ -431,11 +484,11 @@ def _directions(cell, spec: ScanSpec, region: cov.Region) -> list[float]:
     return [round(main, 6), round(main + 90.0 if main < 0 else main - 90.0, 6)]
 
 
-def generate(cell, spec: ScanSpec, start_tcp: np.ndarray | None = None, check: PoseCheck | None = None,
+def generate(cell, spec: ScanSpec, start_tcp: np.ndarray | None = None, check: PassCheck | None = None,
              rng: np.random.Generator | None = None) -> ScanPlan:
     """Passes over the region that the laser is predicted to cover, ordered from ``start_tcp`` (3,).
 
-    ``check`` tells which via poses the arm can take (see :data:`PoseCheck`); without it every pose
+    ``check`` tells which via poses the arm can take (see :data:`PassCheck`); without it every pose
     counts as reachable. Raises UNREACHABLE when the region holds no visible surface or no pass fits.
     """
     sc = cell.config.scanner
@@ -479,6 +532,7 @@ def _cause_text(cause: str) -> str:
             "collision": "every IK branch of the scan poses collides",
             "incidence": "the laser meets it beyond the grazing angle",
             "range": "it lies outside the measuring range",
+            "tracking": "its passes cannot keep the path, speed and standoff tolerances (a crease or step next to them)",
             "gap": "no pass goes over it (region narrower than the line spacing or too short)"}.get(cause, cause)
 
 
@@ -522,7 +576,7 @@ def _plan_direction(cell, spec, scene, region, standoff, width, direction, check
             break
         for i in sorted(unchecked, reverse=True):   # replace each by its feasible pieces
             p, run = pool[i][0], pool[i][1]
-            codes = check(p.X_WT)
+            codes = check(p)
             if not codes.any():
                 pool[i][2] = True
                 continue
@@ -544,9 +598,9 @@ def _states(b: _Builder, region: cov.Region, covered: np.ndarray, returns: list,
         pts = np.vstack([r[reason] for r in returns]) if returns else np.zeros((0, 3))
         state[cov.covered_by(region, pts, COVERAGE_RADIUS_M)] = getattr(cov, reason.upper())
     for run, code in dropped:                     # what a dropped stretch would have covered
-        if len(run.tcp) < 2:
+        if run.n < 2:
             continue
-        X = _poses(run.tcp[::2], run.axis[::2], b.d_W)
+        X = _poses(run.m_tcp[::2], run.m_axis[::2], b.d_W)
         hits = cov.laser_returns(b.optics, b.scene, X)["valid"]
         m = cov.covered_by(region, hits, COVERAGE_RADIUS_M) & (state == cov.GAP)
         state[m] = code

@@ -125,6 +125,11 @@ class PiecewiseQuintic:
             out.append(np.ascontiguousarray(np.swapaxes(block, 2, 3)))
         return out
 
+    def segments(self, idx: np.ndarray) -> "PiecewiseQuintic":
+        """The same population restricted to segments ``idx`` (k,)."""
+        return PiecewiseQuintic(self.coeffs[:, idx], self.durations[:, idx], self.knot_velocity[:, idx],
+                                self.knot_acceleration[:, idx])
+
     def jerk_coeffs(self) -> np.ndarray:
         """Jerk per segment as a quadratic in s: (P, n, J, 3) with j(s) = e0 + e1 s + e2 s^2."""
         c = self.coeffs

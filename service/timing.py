@@ -131,6 +131,7 @@ class Samples:
     qdd: np.ndarray
     acc_peak: np.ndarray
     d2: np.ndarray
+    spline: object = None        # the population's spline (service.spline.PiecewiseQuintic), for finer sampling
 
 
 class SegmentConstraint:
@@ -238,11 +239,13 @@ class PassTracking(SegmentConstraint):
     path_tol_m: np.ndarray           # (k,)
     speed_tol: np.ndarray            # (k,)
     cell: object
+    samples: int = 8                 # per segment, whatever the problem's sampling
     kind: str = "pass_tracking"
 
     def evaluate(self, problem, s):
         idx = self.segments
-        pos, vel = tcp_state(self.cell, s.q[:, idx], s.qd[:, idx])       # (P, k, S+1, 3)
+        q, qd = s.spline.segments(idx).sample(np.linspace(0.0, 1.0, self.samples + 1), (0, 1))
+        pos, vel = tcp_state(self.cell, q, qd)                            # (P, k, S+1, 3)
         speed = np.linalg.norm(vel, axis=3)
         pace = s.X[:, self.pace_var]                                      # (P, k)
         speed_dev = np.abs(speed * pace[:, :, None] - 1.0).max(axis=2)    # (P, k)
@@ -485,7 +488,7 @@ def evaluate(problem: TimingProblem, X: np.ndarray, S: int) -> Evaluation:
         tau_seg * (1.0 + problem.torque_margin) / lim.torque_nm - 1.0,
     ], axis=2)                                               # (P, n, 5, J)
     G = G_seg.max(axis=1).reshape(P, -1)
-    samples = Samples(H, X, u, q, qd, qdd, acc_peak_seg, d2)
+    samples = Samples(H, X, u, q, qd, qdd, acc_peak_seg, d2, pp)
     extra, info = [], {}
     for c in problem.constraints:
         g, more = c.evaluate(problem, samples)

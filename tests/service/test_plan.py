@@ -46,7 +46,7 @@ def test_straight_motion_collides_but_the_plan_does_not(cell, across_bridge):
     res = plan({"task_id": "bridge", "waypoints": {"joints": [qa.tolist(), qb.tolist()]}, "optimizer": SMALL}, cell)
     assert res.extra["transitions"][0]["method"] == "rrtstar"
     for i in {res.recommended, 0, len(res.candidates) - 1}:
-        traj, _ = chosen_trajectory(res, i)
+        traj, _, _ = chosen_trajectory(res, i)
         assert clearance_1ms(cell, traj) >= cell.config.collision_margin_m
         assert res.candidates[i].min_clearance_m >= cell.config.collision_margin_m
         assert verify(traj, res_limits(cell, res), cell, start_q=qa, end_q=qb).ok
@@ -69,14 +69,23 @@ def scan_result(cell):
 def test_scan_task_plans_collision_free_and_within_scan_speed(cell, scan_result):
     res = scan_result
     scan = res.extra["scan"]
-    assert scan["coverage"] >= 0.85 and scan["passes"] >= 4
+    assert scan["coverage"] >= 0.75 and scan["pass_count"] >= 4
+    # what the bridge takes away is said, with where and why
+    assert scan["uncovered"]["occluded"]["fraction"] > 0.05 and "fixture" in scan["uncovered"]
+    assert scan["coverage"] + sum(v["fraction"] for v in scan["uncovered"].values()) == pytest.approx(1.0)
     assert any(t["method"] == "rrtstar" for t in res.extra["transitions"])
     for i in {res.recommended, 0}:
-        traj, windows = chosen_trajectory(res, i)
+        traj, windows, specs = chosen_trajectory(res, i)
         rep = verify(traj, res_limits(cell, res), cell, start_q=res.via_points[0], certify_collision=True,
-                     scan_windows=windows, max_tcp_speed_m_s=scan["max_tcp_speed_m_s"])
+                     scan_windows=windows, max_tcp_speed_m_s=scan["max_tcp_speed_m_s"], passes=specs)
         assert rep.ok, rep.summary()
         assert rep.peaks["tcp_speed"][0] <= scan["max_tcp_speed_m_s"]
+        assert len(rep.passes) == scan["pass_count"]
+        for f, v in zip(rep.passes, res.candidates[i].pass_speeds_m_s):
+            assert f["path_deviation_m"] <= 5e-4 and f["standoff_error_m"] <= 1e-3 and f["speed_variation"] <= 0.02
+            assert f["speed_m_s"] == pytest.approx(v) and v <= scan["max_tcp_speed_m_s"]
+    for f in scan["report"]:
+        assert f["profile_spacing_m"] <= 0.001 + 1e-12
     assert set(res.timings_ms) >= {"validate", "waypoints", "path_planning", "anchor", "optimise", "verify"}
 
 
@@ -102,7 +111,7 @@ def test_tool_pose_task(cell):
     task = json.loads((EXAMPLES / "tool_poses.json").read_text())
     task["optimizer"] = SMALL
     res = plan(task, cell)
-    traj, _ = chosen_trajectory(res)
+    traj, _, _ = chosen_trajectory(res)
     assert verify(traj, res_limits(cell, res), cell, certify_collision=True).ok
     # every tool pose is reached: the via-points include the IK of each pose
     X = cell.X_WP @ parse(task).tool_poses

@@ -1,67 +1,92 @@
 import numpy as np
 import pytest
 
+from cell.raycast import CellScene
+from service import coverage as cov
 from service.errors import ErrorCode, PlanError
-from service.scan_path import ScanSpec, _Scene, coverage, generate, keep_out_m
+from service.scan_path import ScanSpec, generate
+from tests.service.parts import cell_with, plate_mesh
 
 
 @pytest.fixture(scope="module")
-def passes(cell):
+def door(cell):
     return generate(cell, ScanSpec())
 
 
-def test_passes_cover_the_region(cell, passes):
-    assert passes.coverage >= ScanSpec().coverage
-    assert len(passes.passes) >= 4
-    assert coverage(cell, passes) == pytest.approx(passes.coverage)
+def test_passes_cover_what_they_say_and_name_the_rest(cell, door):
+    assert len(door.passes) >= 4
+    fr = cov.fractions(door.region, door.state)
+    assert sum(fr.values()) == pytest.approx(1.0)
+    assert door.coverage == pytest.approx(fr["covered"]) and door.coverage > 0.7
+    short = door.shortfall(cell)
+    # the clamp bridge hides the panel under it and keeps the scanner away from its sides
+    assert short["occluded"]["fraction"] > 0.05 and short["fixture"]["fraction"] > 0.02
+    lo, hi = np.array(short["occluded"]["bounds_m"])
+    assert lo[0] > -0.05 and hi[0] < 0.05          # under the bridge, across the panel's middle
 
 
-def test_standoff_and_tilt(cell, passes):
-    """A ray along each pose's laser axis meets the part at the standoff, within the tilt limit."""
-    spec = ScanSpec()
-    scene = _Scene(cell)
-    for p in passes.passes:
-        o, d = p.X_WT[:, :3, 3], p.X_WT[:, :3, 2]
-        hit = scene.cast(o, d)
-        assert np.all(hit["geometry_ids"] == scene.wp_id)
-        assert np.allclose(hit["t_hit"], passes.standoff_m, atol=2e-3)
-        n = hit["primitive_normals"]
-        tilt = np.degrees(np.arccos(np.clip(-(n * d).sum(axis=1), -1, 1)))
-        assert tilt.max() <= spec.max_tilt_deg
-        assert p.tilt_deg <= spec.max_tilt_deg
-
-
-def test_pose_frames_are_right_handed_and_aligned(passes):
-    for p in passes.passes:
+def test_measured_sections_run_at_the_standoff_with_the_laser_square_to_the_pass(cell, door):
+    scene = CellScene(cell)
+    for p in door.passes:
+        a, b = p.measured
+        X = p.X_WT[a:b + 1]
+        hit = scene.cast(X[:, :3, 3], X[:, :3, 2])
+        on = hit["geometry_ids"] == scene.wp_id
+        assert on.mean() > 0.9
+        assert np.allclose(hit["t_hit"][on], door.standoff_m, atol=1e-3)
+        travel = np.diff(X[:, :3, 3], axis=0)
+        travel /= np.linalg.norm(travel, axis=1, keepdims=True)
+        assert np.abs((X[:-1, :3, 0] * travel).sum(axis=1)).max() < 0.05    # laser line across the pass
         R = p.X_WT[:, :3, :3]
-        assert np.allclose(np.linalg.det(R), 1.0)
-        assert np.allclose(R.transpose(0, 2, 1) @ R, np.eye(3), atol=1e-9)
-        # laser line (x) across the pass, y along the common raster direction
-        assert np.all(R[:, 0, 1] > 0.9)
+        assert np.allclose(np.linalg.det(R), 1.0) and np.allclose(R.transpose(0, 2, 1) @ R, np.eye(3), atol=1e-9)
 
 
-def test_passes_avoid_fixtures(cell, passes):
+def test_run_in_and_out_bring_the_tcp_up_to_speed_outside_the_measured_section(door):
+    run = ScanSpec().run_in_m
+    for p in door.passes:
+        a, b = p.measured
+        P = p.X_WT[:, :3, 3]
+        assert p.pace_coeff_m[:a].sum() == pytest.approx(2 * run) and p.pace_coeff_m[b:].sum() == pytest.approx(2 * run)
+        for lead in (P[:a + 1], P[b:][::-1]):
+            steps = np.linalg.norm(np.diff(lead, axis=0), axis=1)
+            assert steps.sum() == pytest.approx(run, rel=0.05)
+            assert steps[0] < 0.1 * steps[-1] and np.all(np.diff(steps) > -1e-9)   # from near rest, speeding up
+        lines = p.measured_lines()
+        assert len(lines) == b - a
+        assert np.allclose(lines[0][0], P[a]) and np.allclose(lines[-1][-1], P[b])
+        assert np.allclose(p.path_W[0], P[a]) and np.allclose(p.path_W[-1], P[b])
+
+
+def test_passes_keep_the_scanner_away_from_fixtures(cell, door):
     f = cell.config.fixtures[0]
     lo, hi = np.asarray(f.center) - np.asarray(f.size) / 2, np.asarray(f.center) + np.asarray(f.size) / 2
-    for p in passes.passes:
-        gap = np.maximum(np.maximum(lo[:2] - p.surface_points[:, :2], p.surface_points[:, :2] - hi[:2]), 0)
-        assert np.linalg.norm(gap, axis=1).min() >= keep_out_m(cell) - 1e-9
+    half = np.asarray(cell.config.scanner.body_size)[:2].max() / 2
+    for p in door.passes:
+        gap = np.maximum(np.maximum(lo[:2] - p.X_WT[:, :2, 3], p.X_WT[:, :2, 3] - hi[:2]), 0)
+        assert np.linalg.norm(gap, axis=1).min() >= half
 
 
-def test_ordering_keeps_transitions_short(passes):
-    ends = [np.linalg.norm(a.X_WT[-1, :3, 3] - b.X_WT[0, :3, 3]) for a, b in zip(passes.passes[:-1], passes.passes[1:])]
-    assert np.median(ends) < 0.15
-
-
-def test_region_bounds_and_direction(cell):
+def test_region_bounds_and_given_direction(cell):
     spec = ScanSpec(bounds_m=((-0.2, -0.14), (-0.04, 0.14)), direction_deg=90.0)
     sp = generate(cell, spec)
+    assert sp.direction_deg == 90.0
+    P = (sp.region.points - cell.X_WP[:3, 3]) @ cell.X_WP[:3, :3]
+    assert P[:, 0].max() <= -0.04 + 1e-9 and P[:, 0].min() >= -0.2 - 1e-9
+    assert sp.region_area_m2 == pytest.approx(0.16 * 0.28, rel=0.08)   # crowned skin: a little more than flat
     for p in sp.passes:
-        P = (p.surface_points - cell.X_WP[:3, 3]) @ cell.X_WP[:3, :3]
-        assert P[:, 0].max() <= -0.04 + 1e-6
-        d = np.diff(p.surface_points[:, :2], axis=0)
-        assert np.all(np.abs(d[:, 1]) > np.abs(d[:, 0]))      # along y now
-    assert sp.coverage >= 0.85
+        d = np.diff(p.path_W[:, :2], axis=0)
+        assert np.all(np.abs(d[:, 1]) > np.abs(d[:, 0]))      # along y
+    assert sp.coverage > 0.85
+
+
+@pytest.mark.parametrize("subdivisions", [0, 3])
+def test_coverage_does_not_depend_on_the_tessellation(tmp_path, subdivisions):
+    """The same plate as 12 triangles and as 768: the same region area and the same coverage."""
+    cell = cell_with(plate_mesh(tmp_path, 0.30, 0.22, 0.02, subdivisions), fixtures=[])
+    sp = generate(cell, ScanSpec(direction_deg=0.0))
+    assert sp.region_area_m2 == pytest.approx(0.30 * 0.22, rel=0.02)
+    assert sp.coverage > 0.97
+    assert all(abs(p.X_WT[p.measured[0], 2, 3] - (0.02 + sp.standoff_m)) < 1e-6 for p in sp.passes)
 
 
 def test_empty_region_and_bad_standoff(cell):

@@ -1,0 +1,66 @@
+"""The scan-quality set: varied parts and poses, each planned and then scanned in simulation.
+
+For every part: the plan reaches the required coverage or is UNREACHABLE naming the shortfall and
+its causes; planned coverage equals the simulated scan's within 2 points; on every measured section
+of the published trajectory (read back from its wire form) the tcp stays within 0.5 mm of the path,
+the standoff within 1 mm and the speed within 2 %, checked at 1 ms by the verifier, not the optimiser.
+"""
+import numpy as np
+import pytest
+
+from scanner_sim.assembler import quality
+from scanner_sim.scanner import simulate_scan
+from service.errors import ErrorCode, PlanError
+from service.plan import plan, task_cell, trajectory_message
+from service.task import parse
+from service.trajectory import Trajectory
+from service.verify import PassSpec, verify_passes
+from tests.service.parts import case_cells
+
+NAMES = ["sloped_plate", "rotated_plate", "stepped_bracket", "pipe_along", "pipe_across", "concave_trough",
+         "convex_shell", "dome", "torus", "tall_box_far", "small_block", "block_pose_override", "flange_mm_clamps",
+         "door_sub_region"]
+
+
+@pytest.fixture(scope="module")
+def cases(tmp_path_factory):
+    return case_cells(tmp_path_factory.mktemp("parts"))
+
+
+def scan_task(name: str, region: dict, over: dict, coverage: float = 0.8) -> dict:
+    task = {"task_id": f"q-{name}", "waypoints": {"scan": {"region": {"faces": "top", **region}, "coverage": coverage}},
+            "end": "start", "optimizer": {"population": 16, "generations": 8, "seed": 3}}
+    task.update(over)
+    return task
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_part_is_planned_and_scanned_as_promised(cases, name):
+    cell, region, over = cases[name]
+    doc = scan_task(name, region, over)
+    try:
+        result = plan(doc, cell)
+    except PlanError as exc:
+        assert exc.code is ErrorCode.UNREACHABLE, exc.message
+        d = exc.details
+        assert d["coverage"] < 0.8 and d["uncovered"], d
+        assert "cover" in exc.message and "%" in exc.message
+        pytest.skip(f"{name}: UNREACHABLE as it should say: {exc.message}")
+    scan = result.extra["scan"]
+    assert scan["coverage"] >= 0.8
+    task = parse(doc)
+    tc = task_cell(task, cell)
+    msg = trajectory_message(result, result.recommended, "t", tc)
+    traj = Trajectory.from_message(msg)
+    specs = [PassSpec.from_dict(p) for p in msg["scan"]["passes"]]
+    violations, figures = verify_passes(traj, tc, specs, 1e-3)
+    assert not violations, [v.describe() for v in violations]
+    for f in figures:
+        assert f["path_deviation_m"] <= 5e-4 and f["speed_variation"] <= 0.02
+        assert not f["standoff_checked"] or f["standoff_error_m"] <= 1e-3
+    sim = simulate_scan(tc, traj, [s.window_s for s in specs], np.random.default_rng(7))
+    q = quality(tc, sim["points"], sim["pass_ids"], sim["profile_ids"], task.scan)
+    assert abs(q["coverage"] - scan["coverage"]) <= 0.02, (q["coverage"], scan["coverage"])
+    # no joint winds a full turn on the way: the whole trajectory stays within a turn per joint
+    Q = np.asarray(result.via_points)
+    assert np.ptp(Q, axis=0).max() < 1.5 * np.pi
