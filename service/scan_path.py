@@ -520,7 +520,8 @@ def generate(cell, spec: ScanSpec, start_tcp: np.ndarray | None = None, check: P
     if not best.passes:
         fr = best.shortfall(cell)
         cause = max(fr, key=lambda r: fr[r]["fraction"]) if fr else "gap"
-        raise PlanError(ErrorCode.UNREACHABLE, f"no scan pass fits the region: {_cause_text(cause)}",
+        raise PlanError(ErrorCode.UNREACHABLE, f"no scan pass fits the region, which leaves it 0.0% covered "
+                        f"({spec.coverage:.0%} required): {_cause_text(cause)}",
                         {"field": "waypoints.scan", "coverage": 0.0, "uncovered": fr})
     return best
 

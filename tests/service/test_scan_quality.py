@@ -20,6 +20,7 @@ from tests.service.parts import case_cells
 NAMES = ["sloped_plate", "rotated_plate", "stepped_bracket", "pipe_along", "pipe_across", "concave_trough",
          "convex_shell", "dome", "torus", "tall_box_far", "small_block", "block_pose_override", "flange_mm_clamps",
          "door_sub_region"]
+UNREACHABLE = {"tall_box_far": "reach"}     # beyond the arm: the answer must say so, with the cause
 
 
 @pytest.fixture(scope="module")
@@ -38,14 +39,15 @@ def scan_task(name: str, region: dict, over: dict, coverage: float = 0.8) -> dic
 def test_part_is_planned_and_scanned_as_promised(cases, name):
     cell, region, over = cases[name]
     doc = scan_task(name, region, over)
-    try:
-        result = plan(doc, cell)
-    except PlanError as exc:
-        assert exc.code is ErrorCode.UNREACHABLE, exc.message
-        d = exc.details
-        assert d["coverage"] < 0.8 and d["uncovered"], d
-        assert "cover" in exc.message and "%" in exc.message
-        pytest.skip(f"{name}: UNREACHABLE as it should say: {exc.message}")
+    if name in UNREACHABLE:
+        with pytest.raises(PlanError) as exc:
+            plan(doc, cell)
+        assert exc.value.code is ErrorCode.UNREACHABLE, exc.value.message
+        d = exc.value.details
+        assert d["coverage"] < 0.8 and UNREACHABLE[name] in d["uncovered"], d
+        assert "0.0% covered" in exc.value.message and "reach" in exc.value.message
+        return
+    result = plan(doc, cell)
     scan = result.extra["scan"]
     assert scan["coverage"] >= 0.8
     task = parse(doc)
