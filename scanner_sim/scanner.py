@@ -3,9 +3,11 @@
 Each exposure casts a fan of rays (points per profile, fan angle) in the tcp x-z plane with
 open3d's RaycastingScene against the workpiece, the table and the fixtures. A return is kept when
 it lies in the measuring range and the incidence angle is below the grazing limit; its range gets
-Gaussian noise growing linearly from ``sigma_at_near_m`` to ``sigma_at_far_m`` over the range. The
-pose comes from the latest joint state (FK), so lag or gaps in the joint states show in the data.
-Profiles are published only inside the scan passes of the executing trajectory.
+Gaussian noise growing linearly from ``sigma_at_near_m`` to ``sigma_at_far_m`` over the range.
+Exposures are triggered at the profile rate of trajectory time, as the robot's joint states report
+its progress along the trajectory, and posed by that trajectory (FK) at the exposure's time: like
+a profiler triggered by the controller, the scan density does not depend on how often joint states
+arrive. Profiles are published only inside the measured sections of the executing trajectory.
 """
 from __future__ import annotations
 
@@ -20,8 +22,12 @@ from cell import transforms as tf
 from cell.kinematics import fk_batch
 from cell.raycast import CellScene, LaserOptics
 from scanner_sim.cell_state import SimCells
+from service.trajectory import Trajectory
 from service import messages
 from service.zenoh_service import undeclare
+
+
+BATCH = 64   # exposures cast and published per round
 
 
 class LaserModel:
@@ -107,12 +113,13 @@ class ScannerSimulator:
         self.cells = SimCells(cell)
         self.models: dict[int, LaserModel] = {id(cell): self.model}
         self.model_of: dict[str, LaserModel] = {}
+        self.traj_of: dict[str, Trajectory] = {}
+        self.last_t: dict[str, tuple[float, int]] = {}    # per trajectory: time and pass of the last exposure
         self.rng = np.random.default_rng(seed)
         root = f"scancell/{cell.cell_id}"
         self.period_ns = int(round(1e9 / cell.config.scanner.profile_rate_hz))
         self.windows: dict[str, list] = {}
         self.task_of: dict[str, str] = {}
-        self.last_exposure_ns: int | None = None
         self.lock = threading.Lock()
         self.count = 0
         self.pending: list = []
@@ -131,14 +138,23 @@ class ScannerSimulator:
             d = json.loads(sample.payload.to_bytes())
             cell = self.cells.for_message(d)
             model = self.models.get(id(cell)) or self.models.setdefault(id(cell), LaserModel(cell))
+            traj = Trajectory.from_message(d)
             with self.lock:
                 self.windows[d["trajectory_id"]] = [tuple(w) for w in d.get("scan_windows_s", [])]
                 self.task_of[d["trajectory_id"]] = d.get("task_id")
                 self.model_of[d["trajectory_id"]] = model
+                self.traj_of[d["trajectory_id"]] = traj
+                for store in (self.windows, self.task_of, self.model_of, self.traj_of, self.last_t):
+                    while len(store) > 32:
+                        store.pop(next(iter(store)))
         except Exception:  # noqa: BLE001 - a malformed trajectory is the robot's to refuse
             return
 
     def _on_state(self, sample) -> None:
+        """Exposures at the profile rate of trajectory time up to this joint state's time, posed by the
+        trajectory the robot follows: the scanner is triggered at its own rate, whatever the rate at
+        which joint states arrive (a fast simulated clock or a congested link thins the states, not
+        the profiles)."""
         try:
             d = json.loads(sample.payload.to_bytes())
         except ValueError:
@@ -148,15 +164,27 @@ class ScannerSimulator:
             return
         with self.lock:
             windows = self.windows.get(tid, [])
-            k = next((i for i, (a, b) in enumerate(windows) if a <= t <= b), None)
-            if k is None:
+            traj = self.traj_of.get(tid)
+            last = self.last_t.get(tid)
+            if traj is None:
                 return
             stamp = int(d["stamp_ns"])
-            if self.last_exposure_ns is not None and stamp - self.last_exposure_ns < self.period_ns and \
-                    stamp >= self.last_exposure_ns:
+            period = self.period_ns / 1e9
+            times, passes = [], []
+            t_from = -np.inf if last is None else last[0] + period
+            for i, (a, b) in enumerate(windows):
+                lo, hi = max(a, t_from), min(b, t)
+                if hi < lo:
+                    continue
+                n0 = np.ceil((lo - a) / period - 1e-9)
+                ts = a + period * np.arange(n0, np.floor((hi - a) / period + 1e-9) + 1)
+                times += ts.tolist()
+                passes += [i] * len(ts)
+            if not times:
                 return
-            self.last_exposure_ns = stamp
-            self.pending.append((stamp, np.asarray(d["position"], float), tid, self.task_of.get(tid), int(k)))
+            self.last_t[tid] = (times[-1], passes[-1])
+            for ti, i in zip(times, passes):
+                self.pending.append((stamp - int(round((t - ti) * 1e9)), ti, tid, self.task_of.get(tid), int(i)))
         self.wake.set()
 
     def _work(self) -> None:
@@ -164,14 +192,18 @@ class ScannerSimulator:
         while not self.stopping.is_set():
             self.wake.wait(0.05)
             self.wake.clear()
-            with self.lock:
-                batch, self.pending = self.pending, []
+            with self.lock:             # small batches: profiles flow steadily, none waits on a long cast
+                batch, self.pending = self.pending[:BATCH], self.pending[BATCH:]
+                if self.pending:
+                    self.wake.set()
             if not batch:
                 continue
-            Q = np.array([b[1] for b in batch])
-            X_WT = fk_batch(self.cell, Q)[1]
             with self.lock:
                 model = self.model_of.get(batch[0][2], self.model)
+                traj = self.traj_of.get(batch[0][2])
+            if traj is None:
+                continue
+            X_WT = fk_batch(self.cell, traj.evaluate(np.array([b[1] for b in batch])))[1]
             pts, valid = model.profiles(X_WT, self.rng)
             for (stamp, _, tid, task, k), X, p, v in zip(batch, X_WT, pts, valid):
                 p64, v64 = encode_profile(p, v)

@@ -322,7 +322,7 @@ def cmd_plan(args) -> int:
         out = Path(args.out)
         out.mkdir(parents=True, exist_ok=True)
         (out / "plan.json").write_text(json.dumps(doc, indent=1, allow_nan=False))
-        files = planner.write_figures(result, cell, out)
+        files = planner.write_figures(result, cell, out, task)
         _info("wrote " + ", ".join(str(out / f) for f in ["plan.json", *files]))
     _emit(doc)
     return 0

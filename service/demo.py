@@ -79,6 +79,7 @@ def run(out: Path, operator: bool = False, population: int | None = None, genera
     from cell import model as cell_model
     from service import audit
     from service.plan import write_figures
+    from service.task import parse
 
     t0 = time.perf_counter()
     out = Path(out)
@@ -136,11 +137,11 @@ def run(out: Path, operator: bool = False, population: int | None = None, genera
     ply = out / "cloud.ply"
     shutil.copy(q["ply"], ply)
     res = _result_from_doc(result, selections, task)
-    figures = write_figures(res, cell, out)
+    figures = write_figures(res, cell, out, parse(task))
     text, chain = audit.report(mcaps[-1], task["task_id"])
     (out / "audit.txt").write_text(text + "\n")
     stages["total_s"] = time.perf_counter() - t0
-    _report(out, task, result, res, q, stages, chain, mcaps[-1], figures)
+    _report(out, task, result, res, q, stages, chain, mcaps[-1], figures, cell.config.scanner.profile_rate_hz)
     files = [str(out / f) for f in ("report.md", *figures, "cloud.ply", "audit.txt")] + [str(mcaps[-1])]
     log("wrote:\n  " + "\n  ".join(files))
     return {"task_id": task["task_id"], "candidate": res.recommended, "coverage": q["coverage"],
@@ -149,24 +150,21 @@ def run(out: Path, operator: bool = False, population: int | None = None, genera
 
 
 def _result_from_doc(doc: dict, selections: list, task: dict):
-    """A PlanResult view of the wire document, with the candidate that was actually executed as the
+    """The PlanResult of the wire document, with the candidate that was actually executed as the
     recommended one (the operator's choice in --operator mode)."""
-    import numpy as np
+    from dataclasses import replace
 
-    from service.results import Candidate, PlanResult
+    from service.results import PlanResult
 
-    cands = [Candidate(c["index"], np.asarray(c["durations_s"]), c["time_s"], c["jerk_deg_s3"], c["energy_j"],
-                       {k: np.asarray(v) for k, v in c["peaks"].items()}, c["min_clearance_m"])
-             for c in doc["candidates"]]
-    rec = doc["recommended"]
+    res = PlanResult.from_dict(doc)
+    rec = res.recommended
     for ack in selections:
         if ack.get("task_id") == task["task_id"]:
             rec = int(ack["candidate"])
-    extra = {k: v for k, v in doc.items() if k not in ("task_id", "candidates", "recommended", "via_points", "timings_ms")}
-    return PlanResult(doc["task_id"], cands, rec, np.asarray(doc["via_points"]), doc["timings_ms"], extra)
+    return replace(res, recommended=rec)
 
 
-def _report(out, task, doc, res, q, stages, chain, mcap_path, figures) -> None:
+def _report(out, task, doc, res, q, stages, chain, mcap_path, figures, rate_hz: float) -> None:
     c = res.candidates[res.recommended]
     L = [f"# scancell demo: {task['task_id']}", "",
          "The example scan task (`examples/scan_door_panel.json`) sent over Zenoh to the planner, the chosen "
@@ -177,10 +175,28 @@ def _report(out, task, doc, res, q, stages, chain, mcap_path, figures) -> None:
          f"| execution time | {c.time_s:.2f} s |", f"| jerk (eq. 12) | {c.jerk_deg_s3:.2f} deg/s³ |",
          f"| energy (eq. 13) | {c.energy_j:.1f} J |",
          f"| certified minimum clearance | {c.min_clearance_m * 1e3:.1f} mm |",
-         f"| scan passes | {doc.get('scan', {}).get('passes')} |",
-         f"| scan coverage (within {q['coverage_radius_m'] * 1e3:g} mm) | {q['coverage']:.1%} |",
+         f"| scan passes | {doc.get('scan', {}).get('pass_count')} |",
+         f"| coverage of the region: planned / scanned (within {q['coverage_radius_m'] * 1e3:g} mm) | "
+         f"{doc.get('scan', {}).get('coverage', 0.0):.1%} / {q['coverage']:.1%} |",
          f"| accuracy RMS / 95th percentile | {q['accuracy_rms_m'] * 1e6:.0f} µm / {q['accuracy_p95_m'] * 1e6:.0f} µm |",
-         f"| cloud points | {q['cloud_points']:,} |", "", "## Timings", "", "| stage | time |", "|---|---:|"]
+         f"| cloud points | {q['cloud_points']:,} |", ""]
+    scan = doc.get("scan")
+    if scan:
+        L += ["## What is not covered, and why", "", "| cause | share of the region | where (workpiece frame, m) |",
+              "|---|---:|---|"]
+        for cause, v in scan["uncovered"].items():
+            L.append(f"| {cause} | {v['fraction']:.1%} | {v.get('bounds_m')} |")
+        L += ["", "## Scan passes (the executed candidate, checked at 1 ms)", "",
+              "| pass | length | speed | speed variation | path deviation | standoff error | profile spacing |",
+              "|---:|---:|---:|---:|---:|---:|---:|"]
+        speeds = c.pass_speeds_m_s if c.pass_speeds_m_s is not None else []
+        for f, v in zip(scan.get("report", []), speeds):
+            L.append(f"| {f['index']} | {f['length_m'] * 1e3:.0f} mm | {v * 1e3:.1f} mm/s | ±{f['speed_variation']:.2%} "
+                     f"| {f['path_deviation_m'] * 1e3:.3f} mm | {f['standoff_error_m'] * 1e3:.3f} mm "
+                     f"| {v / rate_hz * 1e3:.2f} mm |")
+        L += ["", "The pass figures in the plan's report are for its recommended candidate; speeds above are "
+              "the executed candidate's.", ""]
+    L += ["## Timings", "", "| stage | time |", "|---|---:|"]
     for k, v in doc["timings_ms"].items():
         L.append(f"| planner: {k} | {v / 1e3:.2f} s |")
     for k, v in stages.items():

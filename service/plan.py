@@ -7,6 +7,7 @@ independent verification of the recommended candidate; decision.
 """
 from __future__ import annotations
 
+import base64
 import time
 from dataclasses import dataclass, field, replace
 from typing import Callable
@@ -15,6 +16,7 @@ import numpy as np
 
 from cell import transforms as tf
 from cell.kinematics import fk
+from cell.raycast import CellScene
 from cell.limits import JointLimits
 from service import decision
 from service.energy import EnergyModel
@@ -485,6 +487,8 @@ def _scan_document(cell, plan: ScanPlan, windows, vmax: float) -> dict:
                        "standoff_tolerance_m": spec.standoff_tolerance_m,
                        "max_normal_angle_deg": spec.max_normal_angle_deg})
     return {"pass_count": len(plan.passes), "passes": passes, "coverage": plan.coverage,
+            "state_b64": base64.b64encode(plan.state.astype(np.int8).tobytes()).decode(),
+            "state_reasons": list(cov.REASONS),
             "required_coverage": spec.coverage, "uncovered": plan.shortfall(cell), "region": spec.to_dict()["region"],
             "region_area_m2": plan.region_area_m2, "line_width_m": plan.line_width_m, "standoff_m": plan.standoff_m,
             "direction_deg": plan.direction_deg, "max_tcp_speed_m_s": vmax,
@@ -529,14 +533,15 @@ def trajectory_message(result: PlanResult, candidate: int, trajectory_id: str, c
     return msg
 
 
-def write_figures(result: PlanResult, cell, out) -> list[str]:
-    """Joint, TCP and 3-D path plots of the recommended candidate, and the Pareto front."""
+def write_figures(result: PlanResult, cell, out, task: ScanTask | None = None) -> list[str]:
+    """Joint, TCP and 3-D path plots of the recommended candidate, the Pareto front and, for scan
+    tasks (given the task), the coverage map of the region."""
     from pathlib import Path
 
     from service import plots
 
     out = Path(out)
-    traj, windows, _ = chosen_trajectory(result)
+    traj, windows, specs = chosen_trajectory(result)
     c = result.candidates[result.recommended]
     title = f"{result.task_id}: candidate {c.index}, T = {c.time_s:.2f} s, jerk {c.jerk_deg_s3:.2f} deg/s³, " \
             f"energy {c.energy_j:.1f} J"
@@ -544,8 +549,18 @@ def write_figures(result: PlanResult, cell, out) -> list[str]:
                          name=result.extra["limits"]["name"])
     plots.joint_profiles(out / "joints.png", traj, limits, title, traj.knots[5:-5])
     vmax = result.extra.get("scan", {}).get("max_tcp_speed_m_s")
-    plots.tcp_profile(out / "tcp.png", traj, cell, windows, vmax, title)
+    plots.tcp_profile(out / "tcp.png", traj, cell, windows, vmax, title, specs)
     plots.path_3d(out / "path3d.png", traj, cell, windows, title)
     F = np.array([[k.time_s, k.jerk_deg_s3, k.energy_j] for k in result.candidates])
     plots.pareto(out / "pareto.png", F, {"recommended": result.recommended}, None, f"{result.task_id}: Pareto front")
-    return ["joints.png", "tcp.png", "path3d.png", "pareto.png"]
+    names = ["joints.png", "tcp.png", "path3d.png", "pareto.png"]
+    scan = result.extra.get("scan")
+    if task is not None and task.kind == "scan" and scan and "state_b64" in scan:
+        tc = task_cell(task, cell)
+        region = cov.sample_region(tc, task.scan, CellScene(tc), np.random.default_rng(0))   # as planned
+        state = np.frombuffer(base64.b64decode(scan["state_b64"]), np.int8)
+        if len(state) == region.n:
+            plots.coverage_map(out / "coverage.png", tc, region, state,
+                               f"{result.task_id}: {scan['coverage']:.1%} of the region covered")
+            names.append("coverage.png")
+    return names

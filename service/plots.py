@@ -1,4 +1,5 @@
-"""Figures a person would rather look at: the Pareto front and joint profiles (PNG, matplotlib Agg)."""
+"""Figures a person would rather look at: the Pareto front, joint and tcp profiles, the tcp path over the
+part and the coverage map (PNG, matplotlib Agg)."""
 from __future__ import annotations
 
 from pathlib import Path
@@ -73,33 +74,67 @@ def joint_profiles(path: Path, traj: Trajectory, limits, title: str = "", knots:
 
 
 def tcp_profile(path: Path, traj: Trajectory, cell, windows_s=(), max_speed_m_s: float | None = None,
-                title: str = "") -> Path:
-    """TCP position and speed over time; scan passes shaded, the scan-speed limit dashed."""
+                title: str = "", passes=()) -> Path:
+    """TCP position and speed over time; scan passes shaded, the scan-speed limit dashed and, for each
+    pass (service.verify.PassSpec), its speed plateau with the tolerance band."""
     from cell.kinematics import fk_batch, tcp_speed
 
     t = traj.times(min(0.01, traj.duration_s / 1000))
     q, qd = traj.evaluate(t), traj.evaluate(t, 1)
     _, X_WT = fk_batch(cell, q)
     v = tcp_speed(cell, q, qd)
-    fig, axes = plt.subplots(2, 1, figsize=(10, 6.5), sharex=True)
+    fig, axes = plt.subplots(2, 1, figsize=(11, 6.5), sharex=True)
     for k, name in enumerate("xyz"):
         axes[0].plot(t, X_WT[:, k, 3], label=f"tcp {name}")
     axes[0].set_ylabel("position in world [m]")
     axes[0].legend(ncol=3, fontsize=8)
-    axes[1].plot(t, v, color="k", lw=1.2, label="tcp speed")
+    axes[1].plot(t, v, color="k", lw=1.0, label="tcp speed")
     if max_speed_m_s is not None:
         axes[1].axhline(max_speed_m_s, ls="--", color="red", lw=0.9, label="scan-speed limit")
     for a, b in windows_s:
         for ax in axes:
-            ax.axvspan(a, b, color="tab:green", alpha=0.12)
+            ax.axvspan(a, b, color="tab:green", alpha=0.10)
+    for k, ps in enumerate(passes):
+        a, b = ps.window_s
+        lo, hi = ps.speed_m_s * (1 - ps.speed_tolerance), ps.speed_m_s * (1 + ps.speed_tolerance)
+        axes[1].fill_between([a, b], lo, hi, color="tab:orange", alpha=0.35, lw=0,
+                             label="pass speed ± tolerance" if k == 0 else None)
+        axes[1].hlines(ps.speed_m_s, a, b, color="tab:orange", lw=1.2)
     axes[1].set_ylabel("speed [m/s]")
-    axes[1].set_xlabel("t [s] (scan passes shaded)")
+    axes[1].set_xlabel("t [s] (measured sections shaded)")
     axes[1].legend(fontsize=8)
     for ax in axes:
         ax.grid(alpha=0.3)
     fig.suptitle(title)
     fig.tight_layout()
     fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
+def coverage_map(path: Path, cell, region, state: np.ndarray, title: str = "") -> Path:
+    """The scan region seen from above in the workpiece frame, each area sample coloured by whether it
+    is covered and, if not, why (service.coverage.REASONS)."""
+    from service.coverage import REASONS
+
+    P = (region.points - cell.X_WP[:3, 3]) @ cell.X_WP[:3, :3]
+    colours = {"covered": "tab:green", "occluded": "dimgrey", "fixture": "tab:brown", "reach": "tab:red",
+               "collision": "tab:purple", "incidence": "tab:orange", "range": "gold", "tracking": "tab:pink",
+               "gap": "tab:blue"}
+    fig, ax = plt.subplots(figsize=(8, 7))
+    total = max(len(state), 1)
+    for k, name in enumerate(REASONS):
+        m = state == k
+        if m.any():
+            ax.scatter(P[m, 0], P[m, 1], s=1.5, color=colours[name], label=f"{name} {m.sum() / total:.1%}")
+    ax.set_aspect("equal")
+    ax.set_xlabel("x in workpiece [m]")
+    ax.set_ylabel("y in workpiece [m]")
+    ax.legend(markerscale=6, fontsize=8, loc="best")
+    ax.set_title(title or "coverage of the scan region")
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
 
@@ -137,6 +172,12 @@ def path_3d(path: Path, traj: Trajectory, cell, windows_s=(), title: str = "") -
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
     ax.set_zlabel("z [m]")
+    lo = np.minimum(np.nanmin(p, axis=0), V.min(axis=0))
+    hi = np.maximum(np.nanmax(p, axis=0), V.max(axis=0))
+    ax.set_box_aspect(hi - lo)                      # equal axes: a metre is a metre in every direction
+    ax.set_xlim(lo[0], hi[0])
+    ax.set_ylim(lo[1], hi[1])
+    ax.set_zlim(lo[2], hi[2])
     ax.legend(fontsize=8)
     ax.set_title(title)
     fig.tight_layout()

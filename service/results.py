@@ -32,6 +32,15 @@ class Candidate:
         return d
 
 
+def candidate_from_dict(d: dict) -> Candidate:
+    """The inverse of :meth:`Candidate.to_dict`."""
+    pw, ps = d.get("pseudo_weights"), d.get("pass_speeds_m_s")
+    return Candidate(int(d["index"]), np.asarray(d["durations_s"], float), float(d["time_s"]), float(d["jerk_deg_s3"]),
+                     float(d["energy_j"]), {k: np.asarray(v, float) for k, v in d["peaks"].items()},
+                     d.get("min_clearance_m"), None if pw is None else np.asarray(pw, float),
+                     None if ps is None else np.asarray(ps, float))
+
+
 def candidates_from(H: np.ndarray, ev: Evaluation, clearances=None, weights=None, speeds=None) -> list[Candidate]:
     """Candidates from segment durations H (K, n) and their evaluation."""
     out = []
@@ -59,3 +68,11 @@ class PlanResult:
              "timings_ms": {k: float(v) for k, v in self.timings_ms.items()}}
         d.update(self.extra)
         return d
+
+    @staticmethod
+    def from_dict(doc: dict) -> "PlanResult":
+        """The inverse of :meth:`to_dict` (a PlanResult read off the wire)."""
+        core = ("task_id", "candidates", "recommended", "via_points", "timings_ms")
+        return PlanResult(doc["task_id"], [candidate_from_dict(c) for c in doc["candidates"]], int(doc["recommended"]),
+                          np.asarray(doc["via_points"], float), dict(doc.get("timings_ms", {})),
+                          {k: v for k, v in doc.items() if k not in core})

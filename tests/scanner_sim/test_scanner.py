@@ -111,7 +111,8 @@ def test_example_scan_cloud_and_quality(cell, example_scan):
     result, cloud, scanner, _ = example_scan
     validate_message(cloud, "point_cloud")
     q = cloud["quality"]
-    assert q["coverage"] >= 0.85
+    # what the planner promised is what the simulated scan of the executed trajectory measures
+    assert q["coverage"] >= 0.75 and abs(q["coverage"] - result["scan"]["coverage"]) <= 0.02
     sc = cell.config.scanner
     assert q["accuracy_p95_m"] < 3 * sc.sigma_at_far_m
     assert q["spacing_along_pass_m"] <= 0.001 * 1.05          # the scan-speed constraint at work

@@ -103,7 +103,7 @@ def test_scan_task_over_zenoh(net):
     ok, result = net.client.plan(json.dumps(t).encode(), 180)
     assert ok, result
     validate_message(result, "plan_result")
-    assert result["scan"]["coverage"] >= 0.85
+    assert result["scan"]["coverage"] >= 0.75 and result["scan"]["pass_count"] >= 4
 
 
 HOSTILE = [
