@@ -19,3 +19,4 @@ bench: setup
 	.venv/bin/python benchmarks/bench_planning.py
 	.venv/bin/python benchmarks/bench_service.py
 	.venv/bin/python benchmarks/bench_sim.py
+	.venv/bin/python benchmarks/bench_scan_quality.py

@@ -181,3 +181,41 @@ def test_sim_all_components_run_as_a_process(tmp_path):
     finally:
         if proc.poll() is None:
             proc.kill()
+
+
+@pytest.fixture(scope="module")
+def scan_rig(cell):
+    r = Rig(cell)          # the arm at home, where scan tasks start
+    yield r
+    r.close()
+
+
+@pytest.fixture(scope="module")
+def scan_message(cell):
+    from service.plan import plan, trajectory_message
+
+    task = {"task_id": "robot-scan", "waypoints": {"scan": {"region": {"bounds_m": [[0.1, -0.1], [0.2, 0.1]]},
+                                                            "coverage": 0.5}},
+            "end": "start", "optimizer": {"population": 8, "generations": 3}}
+    res = plan(task, cell)
+    return trajectory_message(res, res.recommended, "robot-scan-0", cell)
+
+
+@pytest.mark.parametrize("kind, tamper", [
+    ("path", lambda p: p.update(path_m=(np.asarray(p["path_m"]) + [0.0, 0.0, 0.002]).tolist())),
+    ("pass_speed", lambda p: p.update(speed_m_s=p["speed_m_s"] * 1.1)),
+    ("standoff", lambda p: p.update(standoff_m=p["standoff_m"] + 0.003, path_tolerance_m=0.01)),
+])
+def test_a_scan_pass_that_would_not_be_kept_is_refused(cell, scan_rig, scan_message, kind, tamper):
+    """The controller re-checks every measured section: path, speed and standoff, at 1 ms."""
+    msg = json.loads(json.dumps(scan_message))
+    msg["trajectory_id"] = f"tampered-{kind}"
+    tamper(msg["scan"]["passes"][0])
+    scan_rig.pub.put(messages.dumps(msg))
+    s = scan_rig.wait_status(msg["trajectory_id"], ("fault", "executing"))
+    assert s["state"] == "fault" and s["reason"]["check"] == kind, s["reason"]
+
+
+def test_the_planned_scan_trajectory_is_executed(cell, scan_rig, scan_message):
+    scan_rig.pub.put(messages.dumps(scan_message))
+    assert scan_rig.wait_status("robot-scan-0", ("done", "fault"), 60)["state"] == "done"
