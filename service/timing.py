@@ -11,7 +11,12 @@ Constraints hold for all t, not only at samples:
   d^2/8 * max|q''| (the exact acceleration peak of that segment): an upper bound of the true range;
 - torque is sampled at the same points with a relative margin (the verifier checks it at 1 ms).
 
-Everything is evaluated for a whole population (P, n) at once.
+Beyond the joint limits the problem composes :class:`SegmentConstraint` objects: the collision tube
+around certified chords and, for scan tasks, the tracking of each measured section (path and speed)
+and its speed ceiling. The decision vector maps to the durations through a :class:`VariableMap`
+(a scan pass's segments share its pace, a transition's its duration).
+
+Everything is evaluated for a whole population (P, m) at once.
 """
 from __future__ import annotations
 
@@ -22,7 +27,7 @@ import numpy as np
 from numba import njit, prange
 
 from cell.dynamics import rnea_point
-from cell.kinematics import tcp_speed, tcp_state
+from cell.kinematics import tcp_state
 from cell.limits import JointLimits
 from service import spline
 from service.energy import EnergyModel
@@ -166,25 +171,6 @@ class ClearanceTube(SegmentConstraint):
         quad = np.einsum("pnj,kji,pni->pnk", dev, self.pair_quadratic, dev, optimize=True)
         bound = (self.pair_clearance_m[None] - lin - quad).min(axis=2)            # (P, n)
         return (self.margin_m - bound) / 0.01, {"clearance_bound_m": bound}
-
-
-@dataclass(frozen=True)
-class TcpSpeedLimit(SegmentConstraint):
-    """On the flagged segments the sampled tcp speed times (1 + margin) stays below ``max_m_s``."""
-
-    segments: np.ndarray             # (n,) bool
-    max_m_s: float
-    cell: object
-    margin: float = 0.03
-    kind: str = "scan_speed"
-    order: float = 1.0
-
-    def evaluate(self, problem, s):
-        m = self.segments
-        v = tcp_speed(self.cell, s.q[:, m], s.qd[:, m]).max(axis=2)          # (P, n_scan)
-        g = np.full(s.H.shape, -1.0)
-        g[:, m] = v * (1.0 + self.margin) / self.max_m_s - 1.0
-        return g, {"tcp_speed_m_s": v.max(axis=1)}
 
 
 @dataclass(frozen=True)
