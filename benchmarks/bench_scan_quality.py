@@ -30,7 +30,10 @@ from tests.service.test_scan_quality import scan_task  # noqa: E402
 
 
 def run(name: str, cell, doc: dict) -> str:
-    plan(doc, cell)                                         # warm: numba, open3d, caches
+    try:
+        plan(doc, cell)                                     # warm: numba, open3d, caches
+    except PlanError:
+        pass
     t = time.perf_counter()
     try:
         res = plan(doc, cell)

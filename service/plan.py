@@ -288,9 +288,10 @@ def _scan_route(cell, ws, task: ScanTask, start: np.ndarray, ranges, settings, c
 
 
 def _tracking_failures(cell, Q: np.ndarray, p, spec) -> np.ndarray:
-    """(measured segments,) which of the pass's measured segments the spline through its joint chain
-    cannot keep within the tracking tolerances at any pace (the error is geometric); evaluated on
-    the pass alone, from rest to rest."""
+    """(measured segments,) which of the pass's measured segments cannot be kept: the spline through
+    its joint chain leaves the path or speed tolerance at any pace (the error is geometric; evaluated
+    on the pass alone, from rest to rest), or the planned path itself misses the standoff tolerance
+    (a surface sharper than the path smoothing)."""
     a, b = p.measured
     idx = np.arange(a, b)
     lines = p.measured_lines()
@@ -303,7 +304,8 @@ def _tracking_failures(cell, Q: np.ndarray, p, spec) -> np.ndarray:
     problem = TimingProblem(Q, cell.limits_vendor, np.ones(1), np.ones(1), cell.rnea, EnergyModel.rigid(),
                             constraints=(tracking,), variables=var, samples_per_segment=2)
     ev = problem.evaluate(np.array([[10.0]]))
-    return ev.G_extra_segments[0, idx, 0] > 0.0
+    standoff = p.segment_standoff_errors() > PLANNED_SHARE * spec.standoff_tolerance_m
+    return (ev.G_extra_segments[0, idx, 0] > 0.0) | standoff
 
 
 def _pass_constraints(cell, route: Route, plan: ScanPlan, variables: VariableMap, vmax: float) -> tuple:

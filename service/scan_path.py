@@ -102,6 +102,7 @@ class ScanPass:
     surface_W: np.ndarray
     offset_m: float = 0.0
     covers: np.ndarray | None = field(default=None, repr=False)   # (N,) region samples it is predicted to cover
+    standoff_error_m: np.ndarray | None = field(default=None, repr=False)  # (M,) of the planned path itself
 
     @property
     def length_m(self) -> float:
@@ -128,7 +129,20 @@ class ScanPass:
         K = len(self.X_WT)
         a, b = self.measured
         return replace(self, X_WT=self.X_WT[::-1], measured=(K - 1 - b, K - 1 - a), pace_coeff_m=self.pace_coeff_m[::-1],
-                       path_W=self.path_W[::-1], axis_W=self.axis_W[::-1], surface_W=self.surface_W[::-1])
+                       path_W=self.path_W[::-1], axis_W=self.axis_W[::-1], surface_W=self.surface_W[::-1],
+                       standoff_error_m=None if self.standoff_error_m is None else self.standoff_error_m[::-1])
+
+    def segment_standoff_errors(self) -> np.ndarray:
+        """(measured segments,) the largest standoff error of the planned path within each segment."""
+        arc = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(self.path_W, axis=0), axis=1))]
+        a, b = self.measured
+        at = np.r_[0.0, np.cumsum(self.pace_coeff_m[a:b])]
+        at *= arc[-1] / at[-1] if at[-1] > 0 else 1.0
+        err = np.zeros(len(arc)) if self.standoff_error_m is None else self.standoff_error_m
+        seg = np.clip(np.searchsorted(at, arc, side="right") - 1, 0, b - a - 1)
+        out = np.zeros(b - a)
+        np.maximum.at(out, seg, err)
+        return out
 
 
 @dataclass(frozen=True)
@@ -387,8 +401,13 @@ class _Builder:
         if self.fixture_blocked(ends, d_W).any():
             return None
         sl = slice(run.i0, run.i1)
-        return ScanPass(_poses(P, A, d_W), (n_in, n_in + k), coeff, run.tcp[sl].copy(), run.axis[sl].copy(),
-                        run.surface[sl].copy(), run.offset)
+        path, axis = run.tcp[sl].copy(), run.axis[sl].copy()
+        hit = self.scene.cast(path, -axis)
+        r = hit["t_hit"].astype(float)
+        on = (hit["geometry_ids"] == self.scene.wp_id) & np.isfinite(r)
+        err = np.where(on, np.abs(np.where(on, r, 0.0) - self.standoff), 0.0)
+        return ScanPass(_poses(P, A, d_W), (n_in, n_in + k), coeff, path, axis, run.surface[sl].copy(), run.offset,
+                        standoff_error_m=err)
 
     def predict(self, p: ScanPass) -> dict:
         """Noise-free laser returns of the pass's measured section at the prediction spacing."""

@@ -178,3 +178,15 @@ def test_auto_selection_policy(cell, across_bridge):
     res = plan({"task_id": "fast", "waypoints": {"joints": [qa.tolist(), qb.tolist()]}, "optimizer": SMALL,
                 "selection": {"mode": "auto", "policy": "min_time"}}, cell)
     assert res.recommended == int(np.argmin([c.time_s for c in res.candidates]))
+
+
+@pytest.mark.parametrize("field, value", [("standoff_tolerance_m", 1e-6), ("speed_tolerance", 1e-5),
+                                          ("path_tolerance_m", 1e-7)])
+def test_tolerances_no_pass_can_keep_give_a_structured_shortfall(cell, field, value):
+    task = {"task_id": f"tight-{field}", "waypoints": {"scan": {"region": {"bounds_m": [[0.1, -0.1], [0.2, 0.1]]},
+                                                                 field: value, "coverage": 0.5}},
+            "optimizer": SMALL}
+    with pytest.raises(PlanError) as exc:
+        plan(task, cell)
+    assert exc.value.code is ErrorCode.UNREACHABLE
+    assert "tracking" in exc.value.details["uncovered"] and "tolerances" in exc.value.message
