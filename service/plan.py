@@ -249,7 +249,7 @@ def _scan_route(cell, ws, task: ScanTask, start: np.ndarray, ranges, settings, c
             codes[a + j] = codes[a + j + 1] = cov.TRACKING
         return codes
 
-    plan0 = generate(cell, task.scan, X_WT0[:3, 3], check)
+    plan0 = generate(cell, task.scan, X_WT0, check)
     route = Route()
     route.Q.append(np.asarray(start, float))
     route.labels.append("start")

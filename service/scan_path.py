@@ -505,7 +505,9 @@ def _directions(cell, spec: ScanSpec, region: cov.Region) -> list[float]:
 
 def generate(cell, spec: ScanSpec, start_tcp: np.ndarray | None = None, check: PassCheck | None = None,
              rng: np.random.Generator | None = None) -> ScanPlan:
-    """Passes over the region that the laser is predicted to cover, ordered from ``start_tcp`` (3,).
+    """Passes over the region that the laser is predicted to cover, ordered from ``start_tcp`` (a
+    position (3,) or the start's tcp pose (4, 4), whose y axis then decides which way the symmetric
+    laser line is turned).
 
     ``check`` tells which via poses the arm can take (see :data:`PassCheck`); without it every pose
     counts as reachable. Raises UNREACHABLE when the region holds no visible surface or no pass fits.
@@ -560,6 +562,8 @@ def _plan_direction(cell, spec, scene, region, standoff, width, direction, check
     th = np.radians(direction)
     d_P, c_P = np.array([np.cos(th), np.sin(th), 0.0]), np.array([-np.sin(th), np.cos(th), 0.0])
     d_W = cell.X_WP[:3, :3] @ d_P
+    if start_tcp is not None and np.shape(start_tcp) == (4, 4) and start_tcp[:3, 1] @ d_W < 0:
+        d_W = -d_W        # the laser line is symmetric: keep the tool's y on the start's side (no half-turn of the wrist)
     b = _Builder(cell, spec, scene, region, standoff, width, d_W)
     P = (region.points[region.visible] - b.o_P) @ b.R_WP
     cs = P @ c_P
@@ -606,7 +610,8 @@ def _plan_direction(cell, spec, scene, region, standoff, width, direction, check
     passes = [replace(pool[i][0], covers=pool[i][3]) for i in sorted(chosen, key=lambda i: (pool[i][0].offset_m, i))]
     refused = [pool[i][4] for i in chosen]
     state = _states(b, region, got, refused, dropped)
-    start = passes[0].X_WT[0, :3, 3] if (start_tcp is None and passes) else start_tcp
+    start = passes[0].X_WT[0, :3, 3] if (start_tcp is None and passes) else np.asarray(start_tcp)[..., :3, 3] \
+        if np.shape(start_tcp) == (4, 4) else start_tcp
     ordered = order_passes(passes, start) if passes else []
     return ScanPlan(tuple(ordered), spec, standoff, width, region, state,
                     cell.config.scanner.profile_rate_hz * spec.profile_spacing_m, float(direction))

@@ -63,6 +63,6 @@ def test_part_is_planned_and_scanned_as_promised(cases, name):
     sim = simulate_scan(tc, traj, [s.window_s for s in specs], np.random.default_rng(7))
     q = quality(tc, sim["points"], sim["pass_ids"], sim["profile_ids"], task.scan)
     assert abs(q["coverage"] - scan["coverage"]) <= 0.02, (q["coverage"], scan["coverage"])
-    # no joint winds a full turn on the way: the whole trajectory stays within a turn per joint
+    # no joint winds round on the way: over the whole task each joint stays within half a turn
     Q = np.asarray(result.via_points)
-    assert np.ptp(Q, axis=0).max() < 1.5 * np.pi
+    assert np.ptp(Q, axis=0).max() < np.pi
