@@ -224,6 +224,7 @@ def _scan_route(cell, ws, task: ScanTask, start: np.ndarray, ranges, settings, c
     margin = cell.config.collision_margin_m
     _, X_WT0 = fk(cell, ws, start)
     pose_clearance = 2 * settings.clearance_m - margin
+    chains: dict = {}               # the chains the check solved (branch and turns chosen from the start)
 
     def check(p):
         """Codes of the pass's poses: IK and clearance at poses 8 mm apart (the poses between take
@@ -244,6 +245,9 @@ def _scan_route(cell, ws, task: ScanTask, start: np.ndarray, ranges, settings, c
         except PlanError as exc:
             codes[int(exc.details.get("pose_index", 0))] = cov.REACH
             return codes
+        chains[X_WT.tobytes()] = chain
+        chains[np.ascontiguousarray(X_WT[::-1]).tobytes()] = replace(chain, Q=chain.Q[::-1].copy(),
+                                                                     clearance_m=chain.clearance_m[::-1].copy())
         a = p.measured[0]
         for j in np.flatnonzero(_tracking_failures(cell, chain.Q, p, task.scan)):
             codes[a + j] = codes[a + j + 1] = cov.TRACKING
@@ -257,7 +261,8 @@ def _scan_route(cell, ws, task: ScanTask, start: np.ndarray, ranges, settings, c
     keep, reasons, legs = [], {}, []
     for k, p in enumerate(plan0.passes):
         try:
-            chain = solve_chain(cell, ws, p.X_WT, q, ranges, settings.clearance_m, label=f"pass {k} pose")
+            chain = chains.get(np.ascontiguousarray(p.X_WT).tobytes()) or \
+                solve_chain(cell, ws, p.X_WT, q, ranges, settings.clearance_m, label=f"pass {k} pose")
         except PlanError as exc:
             reasons[k] = cov.COLLISION if exc.code is ErrorCode.IN_COLLISION else cov.REACH
             continue

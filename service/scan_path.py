@@ -532,11 +532,12 @@ def generate(cell, spec: ScanSpec, start_tcp: np.ndarray | None = None, check: P
     best = None
     directions = _directions(cell, spec, region)
     for direction in directions:      # choose the direction on geometry alone, then check the arm
-        plan = _plan_direction(cell, spec, scene, region, standoff, width, direction, None, start_tcp)
+        plan = _plan_direction(cell, spec, scene, region, standoff, width, direction, None, start_tcp,
+                               causes=check is None and len(directions) == 1)
         if best is None or plan.coverage > best.coverage + 0.01 or (
                 abs(plan.coverage - best.coverage) <= 0.01 and len(plan.passes) < len(best.passes)):
             best = plan
-    if check is not None:
+    if check is not None or len(directions) > 1:
         best = _plan_direction(cell, spec, scene, region, standoff, width, best.direction_deg, check, start_tcp)
     if not best.passes:
         fr = best.shortfall(cell)
@@ -558,7 +559,8 @@ def _cause_text(cause: str) -> str:
             "gap": "no pass goes over it (region narrower than the line spacing or too short)"}.get(cause, cause)
 
 
-def _plan_direction(cell, spec, scene, region, standoff, width, direction, check, start_tcp) -> ScanPlan:
+def _plan_direction(cell, spec, scene, region, standoff, width, direction, check, start_tcp,
+                    causes: bool = True) -> ScanPlan:
     th = np.radians(direction)
     d_P, c_P = np.array([np.cos(th), np.sin(th), 0.0]), np.array([-np.sin(th), np.cos(th), 0.0])
     d_W = cell.X_WP[:3, :3] @ d_P
@@ -609,7 +611,10 @@ def _plan_direction(cell, spec, scene, region, standoff, width, direction, check
             pool += [[q, None, True, None, None] for q in _pieces(b, sub_run, d_W, check, dropped)]
     passes = [replace(pool[i][0], covers=pool[i][3]) for i in sorted(chosen, key=lambda i: (pool[i][0].offset_m, i))]
     refused = [pool[i][4] for i in chosen]
-    state = _states(b, region, got, refused, dropped)
+    if causes:
+        state = _states(b, region, got, refused, dropped)
+    else:                              # choosing a direction: coverage is all that counts
+        state = np.where(got, cov.COVERED, cov.GAP).astype(np.int8)
     start = passes[0].X_WT[0, :3, 3] if (start_tcp is None and passes) else np.asarray(start_tcp)[..., :3, 3] \
         if np.shape(start_tcp) == (4, 4) else start_tcp
     ordered = order_passes(passes, start) if passes else []
