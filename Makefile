@@ -11,6 +11,7 @@ paper: setup
 	.venv/bin/scancell paper --out out/paper
 
 test: setup
+	.venv/bin/python -m ruff check cell service scanner_sim schemas tests benchmarks
 	.venv/bin/python -m pytest -q
 
 bench: setup

@@ -10,7 +10,7 @@ from enum import Enum
 
 import numpy as np
 import pinocchio as pin
-from numba import njit, prange
+from numba import njit
 
 from cell import transforms as tf
 from cell.config import DHTable
@@ -113,7 +113,7 @@ def ik_dh(table: DHTable, X_0F: np.ndarray, singular_tol: float = 1e-9,
     the reason when there are none. At the wrist singularity (q5 = 0 or pi) q6 takes ``q6_free``.
     """
     rows = table.rows
-    d1, a2, a3, d4, d5, d6 = rows[0, 2], rows[1, 1], rows[2, 1], rows[3, 2], rows[4, 2], rows[5, 2]
+    _d1, a2, a3, d4, _d5, d6 = rows[0, 2], rows[1, 1], rows[2, 1], rows[3, 2], rows[4, 2], rows[5, 2]
     R = X_0F[:3, :3]
     p = X_0F[:3, 3]
     x6, y6, z6 = R[:, 0], R[:, 1], R[:, 2]

@@ -12,7 +12,6 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 
-from cell import transforms as tf
 from cell.config import CellConfig, RobotDescription, load_cell, load_robot, parse_cell
 from cell.description import build_urdf
 from cell.errors import CellConfigError

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import time
-from dataclasses import replace
 from pathlib import Path
 from typing import Callable
 
@@ -171,7 +170,6 @@ def _f(x, nd=2):
 
 def _report(s: dict, result: PlanResult, ref: dict, prob: TimingProblem, settings: OptimizerSettings) -> str:
     c = {k: result.candidates[i] for k, i in s["policies"].items()}
-    lim = prob.limits
     L = []
     L.append("# Reproduction of the seed paper's experiment\n")
     L.append("Via-points: Table 2 (13 nodes). Limits: Table 1 (velocity 100 deg/s, acceleration 800 deg/s², "

@@ -14,7 +14,6 @@ from typing import Callable
 
 import numpy as np
 
-from cell import transforms as tf
 from cell.kinematics import fk
 from cell.raycast import CellScene
 from cell.limits import JointLimits

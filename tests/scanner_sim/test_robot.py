@@ -1,6 +1,5 @@
 """The simulated controller on real loopback Zenoh sessions."""
 import json
-import socket
 import time
 
 import numpy as np

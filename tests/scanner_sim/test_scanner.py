@@ -1,7 +1,6 @@
 """The laser model against known geometry, and the whole chain (planner -> robot -> scanner ->
 assembler) on loopback Zenoh."""
 import json
-import socket
 import time
 from pathlib import Path
 

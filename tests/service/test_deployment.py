@@ -1,8 +1,6 @@
 """Deployment: the compose topology checked statically, and the same topology run as separate OS
 processes connected only through a Zenoh router; MCAP crash tolerance and audit integrity."""
 import json
-import os
-import shutil
 import signal
 import subprocess
 import sys
@@ -10,7 +8,6 @@ import time
 from pathlib import Path
 
 import numpy as np
-import pytest
 import yaml
 import zenoh
 

@@ -1,6 +1,5 @@
 """The whole pipeline through plan(task, cell): real OMPL, FCL, pymoo and the verifier."""
 import json
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np

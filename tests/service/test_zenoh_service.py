@@ -1,9 +1,7 @@
 """The planning service on real Zenoh sessions over loopback (multicast scouting off, explicit
 tcp/127.0.0.1 endpoints, a fresh port per service)."""
 import json
-import os
 import signal
-import socket
 import subprocess
 import sys
 import threading
