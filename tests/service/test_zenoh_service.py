@@ -254,3 +254,36 @@ def test_serve_exits_cleanly_on_sigterm(tmp_path):
     finally:
         if proc.poll() is None:
             proc.kill()
+
+
+def test_a_moved_workpiece_is_verified_at_selection_where_the_task_put_it(cell, net):
+    """Selection verifies in the task's own cell (its workpiece pose), not the service's default cell;
+    the trajectory names that workpiece, and the controller-side checks hold there."""
+    from service.plan import task_cell
+    from service.task import parse
+    from service.trajectory import Trajectory
+    from service.verify import PassSpec, verify
+
+    pose = {"position": [0.45, -0.15, 0.0], "quaternion": [0.0, 0.0, 0.0, 1.0]}
+    task = {"task_id": "moved-part", "workpiece": {"name": "plate", "pose": pose},
+            "waypoints": {"scan": {"region": {"bounds_m": [[-0.1, -0.08], [0.1, 0.08]]}, "coverage": 0.7}},
+            "optimizer": SMALL}
+    trajs = []
+    sub = net.client_session.declare_subscriber("scancell/cell1/robot/trajectory",
+                                                lambda x: trajs.append(json.loads(x.payload.to_bytes())))
+    time.sleep(0.3)
+    ok, result = net.client.plan(json.dumps(task).encode(), 120)
+    assert ok, result
+    ok, ack = net.client.select("moved-part", policy="knee", operator="tester")
+    assert ok, ack
+    deadline = time.time() + 10
+    while time.time() < deadline and not any(t["task_id"] == "moved-part" for t in trajs):
+        time.sleep(0.05)
+    sub.undeclare()
+    msg = next(t for t in trajs if t["task_id"] == "moved-part")
+    assert msg["scan"]["workpiece"]["X_WP"] == pose and "plate" in msg["scan"]["workpiece"]["source"]
+    moved = task_cell(parse(task), cell)
+    traj = Trajectory.from_message(msg)
+    rep = verify(traj, moved.limits_vendor, moved, certify_collision=True,
+                 passes=[PassSpec.from_dict(p) for p in msg["scan"]["passes"]])
+    assert rep.ok, rep.summary()
