@@ -418,8 +418,10 @@ class _Builder:
 
 
 def _pieces(b: _Builder, run: _Run, d_W: np.ndarray, check: PassCheck | None, dropped: list, depth: int = 0) -> list:
-    """Feasible passes over a run: fixture-blocked stretches are cut out, then every via pose is
-    checked (IK, clearance); failing poses split the run, failing run-ins trim it."""
+    """Feasible passes over a run: fixture-blocked stretches are cut out, then the pass is checked
+    (IK and clearance of its poses, its joint chain, its tracking); failing measured poses split the
+    run around them, a failing run-in or run-out trims the run at that end. What is cut away is
+    recorded in ``dropped`` with its cause."""
     blocked = b.fixture_blocked(run.m_tcp, d_W)
     if blocked.any():
         if blocked.all() or depth > 6:
@@ -473,6 +475,8 @@ def _pieces(b: _Builder, run: _Run, d_W: np.ndarray, check: PassCheck | None, dr
         head = codes[:a].any()
         tail = codes[c + 1:].any()
         code = int(codes[codes > 0][0])
+        if not (head or tail):                  # failing inside, too deep to split further: give it up
+            break
         n = run.n
         if head:
             dropped.append((run.cut(0, trim), code))
