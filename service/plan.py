@@ -24,7 +24,7 @@ from service.optimize import OptimizerSettings, nsga2, rest_to_rest_estimate, ti
 from service.path_planning import PlannerSettings, certify_path, connect
 from service.results import PlanResult, candidates_from
 from service import coverage as cov
-from service.scan_path import ScanPlan, _cause_text, generate, restate
+from service.scan_path import ScanPlan, cause_text, generate, main_cause, restate
 from service.task import ScanTask, parse
 from service.timing import ClearanceTube, PassSpeedCeiling, PassTracking, TimingProblem, VariableMap
 from service.trajectory import Trajectory
@@ -278,10 +278,10 @@ def _scan_route(cell, ws, task: ScanTask, start: np.ndarray, ranges, settings, c
     plan = restate(cell, plan0, keep, reasons)
     if plan.coverage < task.scan.coverage or not plan.passes:
         short = plan.shortfall(cell)
-        cause = max(short, key=lambda r: short[r]["fraction"]) if short else "gap"
+        cause = main_cause(short)
         raise PlanError(ErrorCode.UNREACHABLE, f"the scan passes cover {plan.coverage:.1%} of the region, below the "
                         f"required {task.scan.coverage:.0%}; the largest uncovered part "
-                        f"({short.get(cause, {}).get('fraction', 0.0):.1%}) is {cause}: {_cause_text(cause)}",
+                        f"({short.get(cause, {}).get('fraction', 0.0):.1%}) is {cause}: {cause_text(cause)}",
                         {"field": "waypoints.scan.coverage", "coverage": plan.coverage, "uncovered": short})
     q = np.asarray(start, float)
     for k, (Q, lbs, p) in enumerate(legs):

@@ -545,14 +545,20 @@ def generate(cell, spec: ScanSpec, start_tcp: np.ndarray | None = None, check: P
         best = _plan_direction(cell, spec, scene, region, standoff, width, best.direction_deg, check, start_tcp)
     if not best.passes:
         fr = best.shortfall(cell)
-        cause = max(fr, key=lambda r: fr[r]["fraction"]) if fr else "gap"
+        cause = main_cause(fr)
         raise PlanError(ErrorCode.UNREACHABLE, f"no scan pass fits the region, which leaves it 0.0% covered "
-                        f"({spec.coverage:.0%} required): {_cause_text(cause)}",
+                        f"({spec.coverage:.0%} required): {cause_text(cause)}",
                         {"field": "waypoints.scan", "coverage": 0.0, "uncovered": fr})
     return best
 
 
-def _cause_text(cause: str) -> str:
+def main_cause(shortfall: dict) -> str:
+    """The cause of the largest uncovered part in a :meth:`ScanPlan.shortfall`."""
+    return max(shortfall, key=lambda r: shortfall[r]["fraction"]) if shortfall else "gap"
+
+
+def cause_text(cause: str) -> str:
+    """What an uncovered cause means, and how to fix it where that can be said."""
     return {"occluded": "it is hidden from above by the part or a fixture",
             "fixture": "the scanner would come too close to a fixture",
             "reach": "the scan poses are out of the arm's reach; move the workpiece closer to the robot",
