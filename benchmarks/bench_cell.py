@@ -10,9 +10,9 @@ import time
 import numpy as np
 import pinocchio as pin
 
-from cell import model as cell_model
-from cell.dynamics import inverse_dynamics
-from cell.kinematics import fk, fk_batch, ik
+from scancell.cell import model as cell_model
+from scancell.cell.dynamics import inverse_dynamics
+from scancell.cell.kinematics import fk, fk_batch, ik
 
 
 def best_of(fn, repeat: int = 5) -> float:

@@ -18,11 +18,12 @@ from pymoo.operators.crossover.sbx import SBX
 from pymoo.operators.mutation.pm import PM
 from pymoo.optimize import minimize
 
-from cell import model as cell_model
-from service import paper, spline
-from service.energy import EnergyModel
-from service.optimize import OptimizerSettings, nsga2, time_optimal
-from service.timing import TimingProblem
+from scancell.cell import model as cell_model
+from scancell.service.reports import paper
+from scancell.service.planning import spline
+from scancell.service.planning.energy import EnergyModel
+from scancell.service.planning.optimize import OptimizerSettings, nsga2, time_optimal
+from scancell.service.planning.timing import TimingProblem
 
 
 class NaiveProblem(ElementwiseProblem):

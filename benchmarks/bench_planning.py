@@ -13,10 +13,10 @@ from pathlib import Path
 
 import numpy as np
 
-from cell import model as cell_model
-from service.errors import PlanError
-from service.path_planning import PlannerSettings, connect
-from service.plan import plan
+from scancell.cell import model as cell_model
+from scancell.service.contract.errors import PlanError
+from scancell.service.planning.path_planning import PlannerSettings, connect
+from scancell.service.planning.plan import plan
 
 
 def rate(fn, items) -> float:

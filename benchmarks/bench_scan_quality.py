@@ -19,12 +19,12 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from cell import model as cell_model  # noqa: E402
-from scanner_sim.assembler import quality  # noqa: E402
-from scanner_sim.scanner import simulate_scan  # noqa: E402
-from service.errors import PlanError  # noqa: E402
-from service.plan import chosen_trajectory, plan, task_cell  # noqa: E402
-from service.task import parse  # noqa: E402
+from scancell.cell import model as cell_model  # noqa: E402
+from scancell.scanner_sim.assembler import quality  # noqa: E402
+from scancell.scanner_sim.scanner import simulate_scan  # noqa: E402
+from scancell.service.contract.errors import PlanError  # noqa: E402
+from scancell.service.planning.plan import chosen_trajectory, plan, task_cell  # noqa: E402
+from scancell.service.contract.task import parse  # noqa: E402
 from tests.service.parts import case_cells  # noqa: E402
 from tests.service.test_scan_quality import scan_task  # noqa: E402
 

@@ -13,8 +13,8 @@ from pathlib import Path
 
 import zenoh
 
-from cell import model as cell_model
-from service.zenoh_service import PlannerClient, PlannerService, free_port, zenoh_config
+from scancell.cell import model as cell_model
+from scancell.service.adapters.zenoh_service import PlannerClient, PlannerService, free_port, zenoh_config
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 

@@ -16,11 +16,11 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
-from cell import model as cell_model
-from scanner_sim.assembler import Assembler
-from scanner_sim.robot import RobotSimulator
-from scanner_sim.scanner import LaserModel, ScannerSimulator
-from service.zenoh_service import PlannerClient, PlannerService, free_port, wait_alive, zenoh_config
+from scancell.cell import model as cell_model
+from scancell.scanner_sim.assembler import Assembler
+from scancell.scanner_sim.robot import RobotSimulator
+from scancell.scanner_sim.scanner import LaserModel, ScannerSimulator
+from scancell.service.adapters.zenoh_service import PlannerClient, PlannerService, free_port, wait_alive, zenoh_config
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 

@@ -13,9 +13,9 @@ import jsonschema
 import numpy as np
 import yaml
 
-from cell import transforms as tf
-from cell.errors import CellConfigError
-from cell.units import parse_angle
+from scancell.cell import transforms as tf
+from scancell.cell.errors import CellConfigError
+from scancell.cell.units import parse_angle
 
 CELL_DIR = Path(__file__).resolve().parent
 DEFAULT_CELL = CELL_DIR / "cells" / "default.yaml"
@@ -24,7 +24,7 @@ ROBOT_DIR = CELL_DIR / "robots"
 
 def schema(name: str) -> dict:
     """A JSON Schema shipped in the ``schemas`` package."""
-    return json.loads(resources.files("schemas").joinpath(f"{name}.schema.json").read_text())
+    return json.loads(resources.files("scancell.schemas").joinpath(f"{name}.schema.json").read_text())
 
 
 def _field(path) -> str:

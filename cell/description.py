@@ -10,8 +10,8 @@ from xml.sax.saxutils import quoteattr
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from cell import transforms as tf
-from cell.config import Capsule, RobotDescription, ScannerSpec
+from scancell.cell import transforms as tf
+from scancell.cell.config import Capsule, RobotDescription, ScannerSpec
 
 
 def _f(v) -> str:

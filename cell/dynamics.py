@@ -14,7 +14,7 @@ import numpy as np
 import pinocchio as pin
 from numba import njit
 
-from cell import transforms as tf
+from scancell.cell import transforms as tf
 
 
 @dataclass(frozen=True)

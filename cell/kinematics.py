@@ -12,8 +12,8 @@ import numpy as np
 import pinocchio as pin
 from numba import njit
 
-from cell import transforms as tf
-from cell.config import DHTable
+from scancell.cell import transforms as tf
+from scancell.cell.config import DHTable
 
 _TWO_PI = 2.0 * np.pi
 
@@ -61,7 +61,7 @@ def fk_batch(model, Q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 def check_ik_table(model, n: int = 64, tol: float = 1e-9) -> None:
     """Raise if the IK's DH table does not reproduce the URDF flange (the IK would be wrong)."""
-    from cell.errors import CellConfigError
+    from scancell.cell.errors import CellConfigError
 
     data = model.pin_model.createData()
     rng = np.random.default_rng(0)

@@ -5,8 +5,8 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from cell import transforms as tf
-from cell.config import RobotDescription
+from scancell.cell import transforms as tf
+from scancell.cell.config import RobotDescription
 
 
 @dataclass(frozen=True)

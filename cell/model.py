@@ -12,12 +12,12 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 
-from cell.config import CellConfig, RobotDescription, load_cell, load_robot, parse_cell
-from cell.description import build_urdf
-from cell.errors import CellConfigError
-from cell.limits import JointLimits
-from cell.workpiece import Workpiece
-from cell import workpiece as workpieces
+from scancell.cell.config import CellConfig, RobotDescription, load_cell, load_robot, parse_cell
+from scancell.cell.description import build_urdf
+from scancell.cell.errors import CellConfigError
+from scancell.cell.limits import JointLimits
+from scancell.cell.workpiece import Workpiece
+from scancell.cell import workpiece as workpieces
 
 JOINT_NAMES = ("joint1", "joint2", "joint3", "joint4", "joint5", "joint6")
 
@@ -78,7 +78,7 @@ class Workspace:
     """Mutable per-use state for one thread: Pinocchio Data and FCL collision objects."""
 
     def __init__(self, model: CellModel) -> None:
-        from cell.collision import CollisionWorkspace
+        from scancell.cell.collision import CollisionWorkspace
 
         self.model = model
         self.data = model.pin_model.createData()
@@ -96,9 +96,9 @@ def _pin_model(urdf: str, X_WB: np.ndarray) -> pin.Model:
 
 def build(config: CellConfig) -> CellModel:
     """Build the immutable cell model from a validated cell config."""
-    from cell.collision import SceneSpec
-    from cell.dynamics import RneaParams
-    from cell.kinematics import check_ik_table
+    from scancell.cell.collision import SceneSpec
+    from scancell.cell.dynamics import RneaParams
+    from scancell.cell.kinematics import check_ik_table
 
     robot = load_robot(config.robot_description)
     urdf = build_urdf(robot, config.scanner)

@@ -9,7 +9,7 @@ _PI_EXPR = re.compile(r"^\s*(?P<sign>-)?\s*(?P<k>\d+(\.\d*)?\s*\*\s*)?pi\s*(/\s*
 
 def parse_angle(value: object, field: str = "") -> float:
     """A float from a number or a string like ``pi``, ``-pi/2``, ``2*pi``."""
-    from cell.errors import CellConfigError
+    from scancell.cell.errors import CellConfigError
 
     if isinstance(value, bool):
         raise CellConfigError(field, f"expected a number, got {value!r}")

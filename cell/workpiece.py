@@ -9,8 +9,8 @@ from pathlib import Path
 
 import numpy as np
 
-from cell import transforms as tf
-from cell.errors import CellConfigError
+from scancell.cell import transforms as tf
+from scancell.cell.errors import CellConfigError
 
 
 @dataclass(frozen=True)

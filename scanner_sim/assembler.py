@@ -17,14 +17,14 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial import cKDTree
 
-from cell import transforms as tf
-from cell.raycast import CellScene
-from scanner_sim.cell_state import SimCells
-from scanner_sim.scanner import decode_profile
-from service import coverage as cov
-from service.scan_path import COVERAGE_RADIUS_M, ScanSpec
-from service import messages
-from service.zenoh_service import undeclare
+from scancell.cell import transforms as tf
+from scancell.cell.raycast import CellScene
+from scancell.scanner_sim.cell_state import SimCells
+from scancell.scanner_sim.scanner import decode_profile
+from scancell.service.planning import coverage as cov
+from scancell.service.planning.scan_path import COVERAGE_RADIUS_M, ScanSpec
+from scancell.service.contract import messages
+from scancell.service.adapters.zenoh_service import undeclare
 
 
 ACCURACY_SAMPLES = 200_000   # points drawn (seeded) for the accuracy figures

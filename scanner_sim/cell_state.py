@@ -9,8 +9,8 @@ from __future__ import annotations
 import json
 import threading
 
-from cell import transforms as tf
-from cell.model import with_workpiece
+from scancell.cell import transforms as tf
+from scancell.cell.model import with_workpiece
 
 
 class SimCells:

@@ -17,16 +17,16 @@ import numpy as np
 import zenoh
 import pinocchio as pin
 
-from cell.dynamics import inverse_dynamics
+from scancell.cell.dynamics import inverse_dynamics
 
-from service import messages
-from service.zenoh_service import undeclare
-from service.errors import PlanError
-from service.task import loads, validate_message
-from service.trajectory import Trajectory
-from service.verify import PassSpec, verify
-from cell.errors import CellConfigError
-from scanner_sim.cell_state import SimCells
+from scancell.service.contract import messages
+from scancell.service.adapters.zenoh_service import undeclare
+from scancell.service.contract.errors import PlanError
+from scancell.service.contract.task import loads, validate_message
+from scancell.service.planning.trajectory import Trajectory
+from scancell.service.planning.verify import PassSpec, verify
+from scancell.cell.errors import CellConfigError
+from scancell.scanner_sim.cell_state import SimCells
 
 
 def stop_trajectory(q: np.ndarray, qd: np.ndarray, qdd: np.ndarray, limits, cell) -> Trajectory:

@@ -18,13 +18,13 @@ import threading
 import numpy as np
 import zenoh
 
-from cell import transforms as tf
-from cell.kinematics import fk_batch
-from cell.raycast import CellScene, LaserOptics
-from scanner_sim.cell_state import SimCells
-from service.trajectory import Trajectory
-from service import messages
-from service.zenoh_service import undeclare
+from scancell.cell import transforms as tf
+from scancell.cell.kinematics import fk_batch
+from scancell.cell.raycast import CellScene, LaserOptics
+from scancell.scanner_sim.cell_state import SimCells
+from scancell.service.planning.trajectory import Trajectory
+from scancell.service.contract import messages
+from scancell.service.adapters.zenoh_service import undeclare
 
 
 BATCH = 64   # exposures cast and published per round

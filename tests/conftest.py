@@ -1,10 +1,10 @@
 import numpy as np
 import pytest
 
-from cell import model as cell_model
-from service.zenoh_service import free_port  # noqa: F401  (shared by the loopback tests)
+from scancell.cell import model as cell_model
+from scancell.service.adapters.zenoh_service import free_port  # noqa: F401  (shared by the loopback tests)
 
-from cell.config import CELL_DIR, read_yaml
+from scancell.cell.config import CELL_DIR, read_yaml
 
 PAPER = read_yaml(CELL_DIR / "reference" / "paper.yaml")
 # The seed paper's Table 2: 13 joint-space via-points (rad, controller convention).
@@ -28,7 +28,7 @@ def rng():
 
 @pytest.fixture(scope="session")
 def paper_problem(cell):
-    from service import paper
+    from scancell.service.reports import paper
 
     return paper.problem(cell)
 

@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 import yaml
 
-from cell import model as cell_model
-from cell.config import DEFAULT_CELL, load_cell, parse_cell
-from cell.errors import CellConfigError
+from scancell.cell import model as cell_model
+from scancell.cell.config import DEFAULT_CELL, load_cell, parse_cell
+from scancell.cell.errors import CellConfigError
 
 
 def default_doc():
@@ -102,7 +102,7 @@ def test_pinocchio_geometry_matches_capsules(cell):
 def test_workpiece_is_closed():
     import open3d as o3d
 
-    from cell.workpiece import door_panel
+    from scancell.cell.workpiece import door_panel
 
     wp = door_panel()
     mesh = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(np.array(wp.vertices)),

@@ -2,7 +2,7 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from cell.dynamics import inverse_dynamics, rnea
+from scancell.cell.dynamics import inverse_dynamics, rnea
 
 
 @pytest.mark.parametrize("payload", [True, False])
@@ -39,8 +39,8 @@ def test_batch_shapes(cell, rng):
 
 def test_gravity_follows_base_pose(rng):
     """A base mounted upside down reverses the gravity torques."""
-    from cell import model as cell_model
-    from cell.config import load_cell
+    from scancell.cell import model as cell_model
+    from scancell.cell.config import load_cell
 
     doc = dict(load_cell().raw)
     doc["robot"] = dict(doc["robot"], X_WB={"position": [0, 0, 1.5], "quaternion": [1, 0, 0, 0]})

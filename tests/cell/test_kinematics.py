@@ -1,8 +1,8 @@
 import numpy as np
 import pytest
 
-from cell import transforms as tf
-from cell.kinematics import IKStatus, dh_fk, fk, fk_batch, ik
+from scancell.cell import transforms as tf
+from scancell.cell.kinematics import IKStatus, dh_fk, fk, fk_batch, ik
 
 
 def random_q(cell, rng, n):

@@ -8,11 +8,11 @@ import zenoh
 
 from tests.conftest import free_port
 
-from scanner_sim.robot import RobotSimulator
-from service import messages
-from service.task import validate_message
-from service.trajectory import Trajectory
-from service.zenoh_service import wait_alive, zenoh_config
+from scancell.scanner_sim.robot import RobotSimulator
+from scancell.service.contract import messages
+from scancell.service.contract.task import validate_message
+from scancell.service.planning.trajectory import Trajectory
+from scancell.service.adapters.zenoh_service import wait_alive, zenoh_config
 
 
 
@@ -98,8 +98,8 @@ def test_violations_are_refused_and_the_arm_stays(cell, rig, kind, make):
 
 
 def test_collision_is_refused(cell, rig):
-    from cell import transforms as tf
-    from cell.kinematics import ik
+    from scancell.cell import transforms as tf
+    from scancell.cell.kinematics import ik
 
     def q_at(x, y):
         X = tf.make(np.diag([1.0, -1.0, -1.0]), [x, y, 0.3])
@@ -191,7 +191,7 @@ def scan_rig(cell):
 
 @pytest.fixture(scope="module")
 def scan_message(cell):
-    from service.plan import plan, trajectory_message
+    from scancell.service.planning.plan import plan, trajectory_message
 
     task = {"task_id": "robot-scan", "waypoints": {"scan": {"region": {"bounds_m": [[0.1, -0.1], [0.2, 0.1]]},
                                                             "coverage": 0.5}},

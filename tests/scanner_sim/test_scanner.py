@@ -10,14 +10,14 @@ import zenoh
 
 from tests.conftest import free_port
 
-from cell import model as cell_model
-from cell import transforms as tf
-from cell.config import load_cell
-from scanner_sim.assembler import Assembler
-from scanner_sim.robot import RobotSimulator
-from scanner_sim.scanner import LaserModel, ScannerSimulator, decode_profile, encode_profile
-from service.task import validate_message
-from service.zenoh_service import PlannerClient, PlannerService, zenoh_config
+from scancell.cell import model as cell_model
+from scancell.cell import transforms as tf
+from scancell.cell.config import load_cell
+from scancell.scanner_sim.assembler import Assembler
+from scancell.scanner_sim.robot import RobotSimulator
+from scancell.scanner_sim.scanner import LaserModel, ScannerSimulator, decode_profile, encode_profile
+from scancell.service.contract.task import validate_message
+from scancell.service.adapters.zenoh_service import PlannerClient, PlannerService, zenoh_config
 
 EXAMPLES = Path(__file__).resolve().parents[2] / "examples"
 

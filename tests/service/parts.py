@@ -6,8 +6,8 @@ from pathlib import Path
 
 import numpy as np
 
-from cell import model as cell_model
-from cell.config import load_cell
+from scancell.cell import model as cell_model
+from scancell.cell.config import load_cell
 
 
 def _write(path: Path, V: np.ndarray, T: np.ndarray, scale: float = 1.0) -> Path:

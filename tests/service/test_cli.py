@@ -17,7 +17,7 @@ def run(*args, check_code=0):
 
 
 def test_help_on_every_subcommand():
-    from service.cli import build_parser
+    from scancell.service.adapters.cli import build_parser
 
     parser = build_parser()
     commands = set(next(a for a in parser._actions if a.dest == "command").choices)
@@ -113,7 +113,7 @@ def test_plan_errors_are_structured(tmp_path):
 def test_serve_plan_select_watch_through_the_entry_point(tmp_path):
     import signal
 
-    from service.zenoh_service import free_port
+    from scancell.service.adapters.zenoh_service import free_port
 
     ep = f"tcp/127.0.0.1:{free_port()}"
     server = subprocess.Popen([str(SCRIPT), "serve", "--listen", ep], stdout=subprocess.PIPE, stderr=subprocess.PIPE,

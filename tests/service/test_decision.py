@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from service import decision
+from scancell.service.planning import decision
 
 
 def front():

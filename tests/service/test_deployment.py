@@ -13,8 +13,8 @@ import zenoh
 
 from tests.conftest import free_port
 
-from service import audit
-from service.zenoh_service import PlannerClient, wait_alive, zenoh_config
+from scancell.service.adapters import audit
+from scancell.service.adapters.zenoh_service import PlannerClient, wait_alive, zenoh_config
 
 ROOT = Path(__file__).resolve().parents[2]
 EXE = str(Path(sys.executable).parent / "scancell")
@@ -22,11 +22,11 @@ EXE = str(Path(sys.executable).parent / "scancell")
 
 
 
-from service.demo import _wait_port as wait_port
+from scancell.service.adapters.demo import _wait_port as wait_port
 
 
 def subcommands():
-    from service.cli import build_parser
+    from scancell.service.adapters.cli import build_parser
 
     p = build_parser()
     return set(next(a for a in p._actions if a.dest == "command").choices)
@@ -50,7 +50,7 @@ def test_compose_names_real_subcommands_and_matching_ports():
         assert cmd[0] in known, (name, cmd)
         assert cmd[cmd.index("--connect") + 1] == "tcp/router:7447"
         # the command line parses with the real CLI
-        from service.cli import build_parser
+        from scancell.service.adapters.cli import build_parser
 
         build_parser().parse_args([c.replace("${CELL_FILE:-default.yaml}", "default.yaml") for c in cmd])
     assert (ROOT / "Dockerfile").read_text().count("scancell") >= 1
@@ -154,8 +154,8 @@ def test_recorder_survives_kill_9(tmp_path):
 
 
 def test_audit_flags_tampering_and_truncation(tmp_path):
-    from cell import model as cell_model
-    from service.recorder import McapLog
+    from scancell.cell import model as cell_model
+    from scancell.service.adapters.recorder import McapLog
 
     cell = cell_model.load()
     log = McapLog(tmp_path, cell, chunk_bytes=4096, chunk_s=0.0)

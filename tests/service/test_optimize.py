@@ -2,20 +2,20 @@ import numpy as np
 import pytest
 from dataclasses import replace
 
-from cell.limits import JointLimits
-from service.energy import EnergyModel
-from service.errors import ErrorCode, PlanError
-from service.optimize import OptimizerSettings, nsga2, time_optimal, weighted
-from service.timing import TimingProblem
-from service.trajectory import Trajectory
-from service.verify import verify
+from scancell.cell.limits import JointLimits
+from scancell.service.planning.energy import EnergyModel
+from scancell.service.contract.errors import ErrorCode, PlanError
+from scancell.service.planning.optimize import OptimizerSettings, nsga2, time_optimal, weighted
+from scancell.service.planning.timing import TimingProblem
+from scancell.service.planning.trajectory import Trajectory
+from scancell.service.planning.verify import verify
 
 SMALL = OptimizerSettings(population=24, generations=40, seed=7)
 
 
 @pytest.fixture(scope="module")
 def paper_run(cell):
-    from service import paper
+    from scancell.service.reports import paper
 
     prob = paper.problem(cell)
     return prob, nsga2(prob, SMALL)

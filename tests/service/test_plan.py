@@ -5,14 +5,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cell import model as cell_model
-from cell import transforms as tf
-from cell.config import load_cell
-from cell.kinematics import ik
-from service.errors import ErrorCode, PlanError
-from service.plan import chosen_trajectory, plan
-from service.task import parse
-from service.verify import verify
+from scancell.cell import model as cell_model
+from scancell.cell import transforms as tf
+from scancell.cell.config import load_cell
+from scancell.cell.kinematics import ik
+from scancell.service.contract.errors import ErrorCode, PlanError
+from scancell.service.planning.plan import chosen_trajectory, plan
+from scancell.service.contract.task import parse
+from scancell.service.planning.verify import verify
 
 EXAMPLES = Path(__file__).resolve().parents[2] / "examples"
 SMALL = {"population": 16, "generations": 12, "seed": 3}
@@ -52,7 +52,7 @@ def test_straight_motion_collides_but_the_plan_does_not(cell, across_bridge):
 
 
 def res_limits(cell, res):
-    from cell.limits import JointLimits
+    from scancell.cell.limits import JointLimits
 
     d = res.extra["limits"]
     return JointLimits(**{k: np.asarray(v) for k, v in d.items() if k != "name"}, name=d["name"])
@@ -89,7 +89,7 @@ def test_scan_task_plans_collision_free_and_within_scan_speed(cell, scan_result)
 
 
 def test_scan_passes_hold_one_ik_branch(cell, scan_result):
-    from cell.kinematics import fk_batch
+    from scancell.cell.kinematics import fk_batch
 
     res = scan_result
     Q = np.asarray(res.via_points)
@@ -114,7 +114,7 @@ def test_tool_pose_task(cell):
     assert verify(traj, res_limits(cell, res), cell, certify_collision=True).ok
     # every tool pose is reached: the via-points include the IK of each pose
     X = cell.X_WP @ parse(task).tool_poses
-    from cell.kinematics import fk_batch
+    from scancell.cell.kinematics import fk_batch
 
     _, X_WT = fk_batch(cell, np.asarray(res.via_points))
     for Xi in X:

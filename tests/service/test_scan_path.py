@@ -1,10 +1,10 @@
 import numpy as np
 import pytest
 
-from cell.raycast import CellScene
-from service import coverage as cov
-from service.errors import ErrorCode, PlanError
-from service.scan_path import ScanSpec, generate
+from scancell.cell.raycast import CellScene
+from scancell.service.planning import coverage as cov
+from scancell.service.contract.errors import ErrorCode, PlanError
+from scancell.service.planning.scan_path import ScanSpec, generate
 from tests.service.parts import cell_with, plate_mesh
 
 

@@ -8,13 +8,13 @@ the standoff within 1 mm and the speed within 2 %, checked at 1 ms by the verifi
 import numpy as np
 import pytest
 
-from scanner_sim.assembler import quality
-from scanner_sim.scanner import simulate_scan
-from service.errors import ErrorCode, PlanError
-from service.plan import plan, task_cell, trajectory_message
-from service.task import parse
-from service.trajectory import Trajectory
-from service.verify import PassSpec, verify_passes
+from scancell.scanner_sim.assembler import quality
+from scancell.scanner_sim.scanner import simulate_scan
+from scancell.service.contract.errors import ErrorCode, PlanError
+from scancell.service.planning.plan import plan, task_cell, trajectory_message
+from scancell.service.contract.task import parse
+from scancell.service.planning.trajectory import Trajectory
+from scancell.service.planning.verify import PassSpec, verify_passes
 from tests.service.parts import case_cells
 
 NAMES = ["sloped_plate", "rotated_plate", "stepped_bracket", "pipe_along", "pipe_across", "concave_trough",

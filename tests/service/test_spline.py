@@ -1,8 +1,8 @@
 import numpy as np
 import pytest
 
-from service import spline
-from service.trajectory import Trajectory
+from scancell.service.planning import spline
+from scancell.service.planning.trajectory import Trajectory
 from tests.conftest import PAPER, PAPER_VIA_POINTS
 
 A = np.array(PAPER["points"]["A"]["durations_s"])

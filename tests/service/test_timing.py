@@ -2,9 +2,9 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from service.energy import EnergyModel
-from service.timing import TimingProblem
-from service.trajectory import Trajectory
+from scancell.service.planning.energy import EnergyModel
+from scancell.service.planning.timing import TimingProblem
+from scancell.service.planning.trajectory import Trajectory
 from tests.conftest import PAPER, PAPER_VIA_POINTS
 
 ABC = np.array([PAPER["points"][k]["durations_s"] for k in "ABC"])

@@ -2,8 +2,8 @@ import numpy as np
 import pytest
 from dataclasses import replace
 
-from service.trajectory import Trajectory
-from service.verify import verify
+from scancell.service.planning.trajectory import Trajectory
+from scancell.service.planning.verify import verify
 from tests.conftest import PAPER, PAPER_VIA_POINTS
 
 B = np.array(PAPER["points"]["B"]["durations_s"])

@@ -14,10 +14,10 @@ import zenoh
 
 from tests.conftest import free_port
 
-from service.task import validate_message
-from service.trajectory import Trajectory
-from service.verify import verify
-from service.zenoh_service import PlannerClient, PlannerService, wait_alive, zenoh_config
+from scancell.service.contract.task import validate_message
+from scancell.service.planning.trajectory import Trajectory
+from scancell.service.planning.verify import verify
+from scancell.service.adapters.zenoh_service import PlannerClient, PlannerService, wait_alive, zenoh_config
 
 EXAMPLES = Path(__file__).resolve().parents[2] / "examples"
 SMALL = {"population": 14, "generations": 8, "seed": 5}
@@ -220,7 +220,7 @@ def test_more_clients_than_workers_are_all_answered_once(cell):
 def test_schemas_are_valid_2020_12():
     import jsonschema
 
-    from cell.config import schema
+    from scancell.cell.config import schema
 
     names = [p.stem.replace(".schema", "") for p in (Path(__file__).resolve().parents[2] / "schemas").glob("*.schema.json")]
     assert {"scan_task", "plan_result", "plan_progress", "pareto_front", "selection", "selection_ack",
@@ -259,10 +259,10 @@ def test_serve_exits_cleanly_on_sigterm(tmp_path):
 def test_a_moved_workpiece_is_verified_at_selection_where_the_task_put_it(cell, net):
     """Selection verifies in the task's own cell (its workpiece pose), not the service's default cell;
     the trajectory names that workpiece, and the controller-side checks hold there."""
-    from service.plan import task_cell
-    from service.task import parse
-    from service.trajectory import Trajectory
-    from service.verify import PassSpec, verify
+    from scancell.service.planning.plan import task_cell
+    from scancell.service.contract.task import parse
+    from scancell.service.planning.trajectory import Trajectory
+    from scancell.service.planning.verify import PassSpec, verify
 
     pose = {"position": [0.45, -0.15, 0.0], "quaternion": [0.0, 0.0, 0.0, 1.0]}
     task = {"task_id": "moved-part", "workpiece": {"name": "plate", "pose": pose},

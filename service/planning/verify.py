@@ -15,8 +15,8 @@ from dataclasses import dataclass, field
 import numpy as np
 import pinocchio as pin
 
-from cell.limits import JointLimits
-from service.trajectory import Trajectory
+from scancell.cell.limits import JointLimits
+from scancell.service.planning.trajectory import Trajectory
 
 
 @dataclass(frozen=True)
@@ -278,7 +278,7 @@ def verify_passes(traj: Trajectory, cell, passes, period_s: float = 1e-3, scene=
     most that far from a sample), the speed deviation by max|d|v|| / 2 between neighbouring samples.
     The standoff is the range along the tcp z axis to the workpiece where the laser centre meets a
     surface of the region's slope, at every sample."""
-    from cell.raycast import CellScene
+    from scancell.cell.raycast import CellScene
 
     if period_s > 1e-3:
         raise ValueError("the verifier samples at 1 ms or finer")

@@ -10,7 +10,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from service.trajectory import Trajectory  # noqa: E402
+from scancell.service.planning.trajectory import Trajectory  # noqa: E402
 
 
 def pareto(path: Path, F: np.ndarray, marks: dict, others: dict | None = None, title: str = "") -> Path:
@@ -77,7 +77,7 @@ def tcp_profile(path: Path, traj: Trajectory, cell, windows_s=(), max_speed_m_s:
                 title: str = "", passes=()) -> Path:
     """TCP position and speed over time; scan passes shaded, the scan-speed limit dashed and, for each
     pass (service.verify.PassSpec), its speed plateau with the tolerance band."""
-    from cell.kinematics import fk_batch, tcp_speed
+    from scancell.cell.kinematics import fk_batch, tcp_speed
 
     t = traj.times(min(0.01, traj.duration_s / 1000))
     q, qd = traj.evaluate(t), traj.evaluate(t, 1)
@@ -115,7 +115,7 @@ def tcp_profile(path: Path, traj: Trajectory, cell, windows_s=(), max_speed_m_s:
 def coverage_map(path: Path, cell, region, state: np.ndarray, title: str = "") -> Path:
     """The scan region seen from above in the workpiece frame, each area sample coloured by whether it
     is covered and, if not, why (service.coverage.REASONS)."""
-    from service.coverage import REASONS
+    from scancell.service.planning.coverage import REASONS
 
     P = (region.points - cell.X_WP[:3, 3]) @ cell.X_WP[:3, :3]
     colours = {"covered": "tab:green", "occluded": "dimgrey", "fixture": "tab:brown", "reach": "tab:red",
@@ -141,7 +141,7 @@ def coverage_map(path: Path, cell, region, state: np.ndarray, title: str = "") -
 
 def path_3d(path: Path, traj: Trajectory, cell, windows_s=(), title: str = "") -> Path:
     """The tcp path in 3-D over the workpiece and fixtures; scan passes in green, transitions grey."""
-    from cell.kinematics import fk_batch
+    from scancell.cell.kinematics import fk_batch
 
     t = traj.times(min(0.01, traj.duration_s / 2000))
     _, X_WT = fk_batch(cell, traj.evaluate(t))

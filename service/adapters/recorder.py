@@ -21,9 +21,9 @@ from pathlib import Path
 import numpy as np
 from mcap.writer import CompressionType, Writer
 
-from cell import transforms as tf
-from cell.config import schema as load_schema
-from cell.kinematics import fk_batch
+from scancell.cell import transforms as tf
+from scancell.cell.config import schema as load_schema
+from scancell.cell.kinematics import fk_batch
 
 SCHEMA_FOR = (  # (key suffix prefix, schema file, schema name in MCAP)
     ("planner/request/", "plan_request", "scancell.PlanRequest"),

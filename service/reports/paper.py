@@ -9,14 +9,15 @@ from typing import Callable
 
 import numpy as np
 
-from cell.config import CELL_DIR, read_yaml
-from service import decision, plots
-from service.energy import EnergyModel
-from service.optimize import OptimizerSettings, nsga2, weighted
-from service.results import PlanResult, candidates_from
-from service.timing import TimingProblem
-from service.trajectory import Trajectory
-from service.verify import verify
+from scancell.cell.config import CELL_DIR, read_yaml
+from scancell.service.planning import decision
+from scancell.service.reports import plots
+from scancell.service.planning.energy import EnergyModel
+from scancell.service.planning.optimize import OptimizerSettings, nsga2, weighted
+from scancell.service.contract.results import PlanResult, candidates_from
+from scancell.service.planning.timing import TimingProblem
+from scancell.service.planning.trajectory import Trajectory
+from scancell.service.planning.verify import verify
 
 REFERENCE = CELL_DIR / "reference" / "paper.yaml"
 
@@ -238,7 +239,7 @@ def _report(s: dict, result: PlanResult, ref: dict, prob: TimingProblem, setting
                  f"{_f(d['time_s'])} / {_f(d['jerk_deg_s3'])} / {_f(d['energy_j'], 1)} | {'yes' if d['feasible'] else 'no'} |")
     L.append("\nThe paper's fitness values are not comparable (its normalisation is not stated).\n")
     L.append("## Verification\n")
-    L.append("Every candidate was re-checked by `service/verify.py` (scipy B-spline, `pinocchio.rnea`) at 1 ms "
+    L.append("Every candidate was re-checked by `service/planning/verify.py` (scipy B-spline, `pinocchio.rnea`) at 1 ms "
              f"against Table 1 and the torque limits: {s['verified']} pass. Collision (FCL, every 1 ms) and "
              "clearance (every 10 ms) of the chosen candidates in the default cell:\n")
     for name, rep in s["collision"].items():

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from service.errors import ErrorCode, PlanError
+from scancell.service.contract.errors import ErrorCode, PlanError
 
 
 def _emit(obj: object) -> None:
@@ -34,8 +34,8 @@ def _finite(values, name: str, n: int) -> np.ndarray:
 
 
 def _load_cell(path: str | None):
-    from cell import model as cell_model
-    from cell.errors import CellConfigError
+    from scancell.cell import model as cell_model
+    from scancell.cell.errors import CellConfigError
 
     try:
         return cell_model.load(path)
@@ -44,8 +44,8 @@ def _load_cell(path: str | None):
 
 
 def cmd_fk(args) -> int:
-    from cell import transforms as tf
-    from cell.kinematics import fk
+    from scancell.cell import transforms as tf
+    from scancell.cell.kinematics import fk
 
     q = _finite(args.joints, "joints", 6)
     cell = _load_cell(args.cell)
@@ -57,8 +57,8 @@ def cmd_fk(args) -> int:
 
 
 def cmd_ik(args) -> int:
-    from cell import transforms as tf
-    from cell.kinematics import ik
+    from scancell.cell import transforms as tf
+    from scancell.cell.kinematics import ik
 
     p = _finite(args.position, "position", 3)
     quat = _finite(args.quaternion, "quaternion", 4)
@@ -84,7 +84,7 @@ def cmd_urdf(args) -> int:
 
 
 def cmd_cell(args) -> int:
-    from cell import transforms as tf
+    from scancell.cell import transforms as tf
 
     cell = _load_cell(args.cell)
     lo, hi = cell.workpiece.bounds
@@ -130,8 +130,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def cmd_paper(args) -> int:
-    from service import paper
-    from service.optimize import OptimizerSettings
+    from scancell.service.reports import paper
+    from scancell.service.planning.optimize import OptimizerSettings
 
     ref = paper.reference()
     pick = lambda v, default: default if v is None else v  # noqa: E731
@@ -164,7 +164,7 @@ def _zenoh_args(p: argparse.ArgumentParser) -> None:
 def _session(args, server: bool):
     import zenoh
 
-    from service.zenoh_service import DEFAULT_ENDPOINT, zenoh_config
+    from scancell.service.adapters.zenoh_service import DEFAULT_ENDPOINT, zenoh_config
 
     if args.zenoh:
         conf = zenoh_config(config_file=args.zenoh)
@@ -184,8 +184,8 @@ def _session(args, server: bool):
 def _cell_id(args) -> str:
     if getattr(args, "cell_id", None):
         return args.cell_id
-    from cell.config import load_cell
-    from cell.errors import CellConfigError
+    from scancell.cell.config import load_cell
+    from scancell.cell.errors import CellConfigError
 
     try:
         return load_cell(getattr(args, "cell", None)).cell_id
@@ -197,7 +197,7 @@ def cmd_serve(args) -> int:
     import signal
     import threading
 
-    from service.zenoh_service import PlannerService
+    from scancell.service.adapters.zenoh_service import PlannerService
 
     cell = _load_cell(args.cell)
     if args.cell_id and args.cell_id != cell.cell_id:
@@ -220,7 +220,7 @@ def cmd_serve(args) -> int:
 
 
 def cmd_select(args) -> int:
-    from service.zenoh_service import PlannerClient
+    from scancell.service.adapters.zenoh_service import PlannerClient
 
     session = _session(args, server=False)
     try:
@@ -289,8 +289,8 @@ def cmd_watch(args) -> int:
 
 
 def cmd_plan(args) -> int:
-    from service import plan as planner
-    from service.task import loads, parse
+    from scancell.service.planning import plan as planner
+    from scancell.service.contract.task import loads, parse
 
     try:
         payload = Path(args.task).read_bytes()
@@ -329,7 +329,7 @@ def cmd_plan(args) -> int:
 
 
 def _plan_remote(args, payload: bytes, task) -> int:
-    from service.zenoh_service import PlannerClient
+    from scancell.service.adapters.zenoh_service import PlannerClient
 
     session = _session(args, server=False)
 
@@ -375,15 +375,15 @@ def cmd_sim(args) -> int:
     parts = []
     which = ("robot", "scanner", "assembler") if args.component == "all" else (args.component,)
     if "robot" in which:
-        from scanner_sim.robot import RobotSimulator
+        from scancell.scanner_sim.robot import RobotSimulator
 
         parts.append(RobotSimulator(cell, session, rate_hz=args.rate_hz, speed=args.speed, log=_info))
     if "scanner" in which:
-        from scanner_sim.scanner import ScannerSimulator
+        from scancell.scanner_sim.scanner import ScannerSimulator
 
         parts.append(ScannerSimulator(cell, session, seed=args.seed, log=_info))
     if "assembler" in which:
-        from scanner_sim.assembler import Assembler
+        from scancell.scanner_sim.assembler import Assembler
 
         parts.append(Assembler(cell, session, Path(args.out), log=_info))
     stop = threading.Event()
@@ -412,7 +412,7 @@ def _wait_signal() -> None:
 def cmd_router(args) -> int:
     import zenoh
 
-    from service.zenoh_service import DEFAULT_ENDPOINT, zenoh_config
+    from scancell.service.adapters.zenoh_service import DEFAULT_ENDPOINT, zenoh_config
 
     conf = zenoh_config(listen=args.listen or [DEFAULT_ENDPOINT], mode="router")
     session = zenoh.open(conf)
@@ -423,7 +423,7 @@ def cmd_router(args) -> int:
 
 
 def cmd_record(args) -> int:
-    from service.recorder import Recorder
+    from scancell.service.adapters.recorder import Recorder
 
     cell = _load_cell(args.cell)
     session = _session(args, server=False if args.connect else True)
@@ -437,7 +437,7 @@ def cmd_record(args) -> int:
 
 
 def cmd_audit(args) -> int:
-    from service import audit
+    from scancell.service.adapters import audit
 
     if not Path(args.file).is_file():
         raise PlanError(ErrorCode.INVALID_REQUEST, f"no such recording: {args.file}", {"field": "file"})
@@ -450,7 +450,7 @@ def cmd_audit(args) -> int:
 
 
 def cmd_demo(args) -> int:
-    from service import demo
+    from scancell.service.adapters import demo
 
     summary = demo.run(Path(args.out), operator=args.operator, population=args.population,
                        generations=args.generations, speed=args.speed, log=_info)

@@ -28,9 +28,9 @@ import numpy as np
 from scipy.ndimage import gaussian_filter1d, maximum_filter1d
 from scipy.spatial import cKDTree
 
-from cell.raycast import CellScene, LaserOptics
-from service import coverage as cov
-from service.errors import ErrorCode, PlanError
+from scancell.cell.raycast import CellScene, LaserOptics
+from scancell.service.planning import coverage as cov
+from scancell.service.contract.errors import ErrorCode, PlanError
 
 TRACE_STEP_M = 0.001        # ray spacing of a pass trace
 RUN_SEGMENTS = 5            # segments of a run-in (and of a run-out)

@@ -21,11 +21,12 @@ from dataclasses import dataclass, field
 import numpy as np
 import zenoh
 
-from service import decision, messages
-from service.errors import ErrorCode, PlanError
-from service.plan import chosen_trajectory, plan, resolve_limits, task_cell, trajectory_message
-from service.task import loads, parse, validate_message
-from service.verify import verify
+from scancell.service.planning import decision
+from scancell.service.contract import messages
+from scancell.service.contract.errors import ErrorCode, PlanError
+from scancell.service.planning.plan import chosen_trajectory, plan, resolve_limits, task_cell, trajectory_message
+from scancell.service.contract.task import loads, parse, validate_message
+from scancell.service.planning.verify import verify
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 

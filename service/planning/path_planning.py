@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from service.errors import ErrorCode, PlanError
+from scancell.service.contract.errors import ErrorCode, PlanError
 
 
 @dataclass(frozen=True)

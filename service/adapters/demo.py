@@ -13,9 +13,9 @@ from pathlib import Path
 
 import zenoh
 
-from service.zenoh_service import PlannerClient, free_port, wait_alive, zenoh_config
+from scancell.service.adapters.zenoh_service import PlannerClient, free_port, wait_alive, zenoh_config
 
-EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "scan_door_panel.json"
+EXAMPLE = Path(__file__).resolve().parents[2] / "examples" / "scan_door_panel.json"
 COMPONENTS = ("planner", "robot", "scanner", "assembler", "recorder")
 
 
@@ -76,10 +76,10 @@ def stop_cell(procs) -> None:
 
 def run(out: Path, operator: bool = False, population: int | None = None, generations: int | None = None,
         speed: float = 20.0, log=print) -> dict:
-    from cell import model as cell_model
-    from service import audit
-    from service.plan import write_figures
-    from service.task import parse
+    from scancell.cell import model as cell_model
+    from scancell.service.adapters import audit
+    from scancell.service.planning.plan import write_figures
+    from scancell.service.contract.task import parse
 
     t0 = time.perf_counter()
     out = Path(out)
@@ -154,7 +154,7 @@ def _result_from_doc(doc: dict, selections: list, task: dict):
     recommended one (the operator's choice in --operator mode)."""
     from dataclasses import replace
 
-    from service.results import PlanResult
+    from scancell.service.contract.results import PlanResult
 
     res = PlanResult.from_dict(doc)
     rec = res.recommended

@@ -14,7 +14,7 @@ import numpy as np
 from mcap import records as R
 from mcap.stream_reader import StreamReader
 
-from service.trajectory import Trajectory
+from scancell.service.planning.trajectory import Trajectory
 
 
 @dataclass

@@ -6,7 +6,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.interpolate import BSpline
 
-from service import spline
+from scancell.service.planning import spline
 
 
 @dataclass(frozen=True)

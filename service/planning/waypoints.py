@@ -12,8 +12,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from cell.kinematics import ik
-from service.errors import ErrorCode, PlanError
+from scancell.cell.kinematics import ik
+from scancell.service.contract.errors import ErrorCode, PlanError
 
 _TWO_PI = 2 * np.pi
 
@@ -90,7 +90,7 @@ def solve_chain(cell, ws, X_WT: np.ndarray, q_prev: np.ndarray, ranges: np.ndarr
 def pose_codes(cell, ws, X_WT: np.ndarray, q_near: np.ndarray, ranges: np.ndarray, margin_m: float) -> np.ndarray:
     """(K,) per tcp pose (K, 4, 4): 0 when some IK branch within the joint ranges keeps ``margin_m``
     clearance, ``coverage.REACH`` when no branch reaches it, ``coverage.COLLISION`` when every one collides."""
-    from service.coverage import COLLISION, REACH
+    from scancell.service.planning.coverage import COLLISION, REACH
 
     out = np.zeros(len(X_WT), np.int8)
     for k, X in enumerate(X_WT):

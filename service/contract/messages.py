@@ -6,8 +6,8 @@ import time
 
 import numpy as np
 
-from service.errors import ErrorCode, PlanError
-from service.task import validate_message
+from scancell.service.contract.errors import ErrorCode, PlanError
+from scancell.service.contract.task import validate_message
 
 OBJECTIVES = ["time_s", "jerk_deg_s3", "energy_j"]
 

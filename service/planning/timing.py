@@ -26,11 +26,11 @@ import numpy as np
 
 from numba import njit, prange
 
-from cell.dynamics import rnea_point
-from cell.kinematics import tcp_state
-from cell.limits import JointLimits
-from service import spline
-from service.energy import EnergyModel
+from scancell.cell.dynamics import rnea_point
+from scancell.cell.kinematics import tcp_state
+from scancell.cell.limits import JointLimits
+from scancell.service.planning import spline
+from scancell.service.planning.energy import EnergyModel
 
 KINDS = ("position", "velocity", "acceleration", "jerk", "torque")
 

@@ -5,7 +5,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from service.timing import Evaluation
+from scancell.service.planning.timing import Evaluation
 
 
 @dataclass(frozen=True)

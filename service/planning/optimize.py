@@ -15,8 +15,8 @@ from pymoo.core.callback import Callback
 from pymoo.core.problem import Problem
 from scipy.optimize import minimize as scipy_minimize
 
-from service.errors import ErrorCode, PlanError
-from service.timing import Evaluation, TimingProblem
+from scancell.service.contract.errors import ErrorCode, PlanError
+from scancell.service.planning.timing import Evaluation, TimingProblem
 
 
 @dataclass(frozen=True)

@@ -12,10 +12,10 @@ from dataclasses import dataclass, field
 import jsonschema
 import numpy as np
 
-from cell import transforms as tf
-from cell.config import schema
-from service.errors import ErrorCode, PlanError
-from service.scan_path import ScanSpec
+from scancell.cell import transforms as tf
+from scancell.cell.config import schema
+from scancell.service.contract.errors import ErrorCode, PlanError
+from scancell.service.planning.scan_path import ScanSpec
 
 MAX_PAYLOAD_BYTES = 1 << 20
 

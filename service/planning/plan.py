@@ -14,22 +14,22 @@ from typing import Callable
 
 import numpy as np
 
-from cell.kinematics import fk
-from cell.raycast import CellScene
-from cell.limits import JointLimits
-from service import decision
-from service.energy import EnergyModel
-from service.errors import ErrorCode, PlanError
-from service.optimize import OptimizerSettings, nsga2, rest_to_rest_estimate, time_optimal, weighted
-from service.path_planning import PlannerSettings, certify_path, connect
-from service.results import PlanResult, candidates_from
-from service import coverage as cov
-from service.scan_path import ScanPlan, cause_text, generate, main_cause, restate
-from service.task import ScanTask, parse
-from service.timing import ClearanceTube, PassSpeedCeiling, PassTracking, TimingProblem, VariableMap
-from service.trajectory import Trajectory
-from service.verify import PassSpec, simplify_path, verify
-from service.waypoints import pose_codes, solve_chain
+from scancell.cell.kinematics import fk
+from scancell.cell.raycast import CellScene
+from scancell.cell.limits import JointLimits
+from scancell.service.planning import decision
+from scancell.service.planning.energy import EnergyModel
+from scancell.service.contract.errors import ErrorCode, PlanError
+from scancell.service.planning.optimize import OptimizerSettings, nsga2, rest_to_rest_estimate, time_optimal, weighted
+from scancell.service.planning.path_planning import PlannerSettings, certify_path, connect
+from scancell.service.contract.results import PlanResult, candidates_from
+from scancell.service.planning import coverage as cov
+from scancell.service.planning.scan_path import ScanPlan, cause_text, generate, main_cause, restate
+from scancell.service.contract.task import ScanTask, parse
+from scancell.service.planning.timing import ClearanceTube, PassSpeedCeiling, PassTracking, TimingProblem, VariableMap
+from scancell.service.planning.trajectory import Trajectory
+from scancell.service.planning.verify import PassSpec, simplify_path, verify
+from scancell.service.planning.waypoints import pose_codes, solve_chain
 
 Progress = Callable[[str, dict], None]
 PLANNED_SHARE = 0.85  # the optimiser keeps pass tracking within this share of the task's tolerances
@@ -141,8 +141,8 @@ def task_cell(task: ScanTask, cell):
     """The cell with the task's workpiece (source or name, units, scale, pose) when it differs."""
     if not task.workpiece:
         return cell
-    from cell.errors import CellConfigError
-    from cell.model import with_workpiece
+    from scancell.cell.errors import CellConfigError
+    from scancell.cell.model import with_workpiece
 
     wp = task.workpiece
     source = wp.get("source") or (f"builtin:{wp['name']}" if "name" in wp else None)
@@ -544,7 +544,7 @@ def write_figures(result: PlanResult, cell, out, task: ScanTask | None = None) -
     tasks (given the task), the coverage map of the region."""
     from pathlib import Path
 
-    from service import plots
+    from scancell.service.reports import plots
 
     out = Path(out)
     traj, windows, specs = chosen_trajectory(result)
