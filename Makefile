@@ -1,5 +1,5 @@
 # The README's two commands. Each does its own set-up (scripts/setup.sh) first.
-.PHONY: demo test bench setup paper
+.PHONY: demo test quick lint bench setup paper
 
 setup:
 	@bash scripts/setup.sh
@@ -10,9 +10,16 @@ demo: setup
 paper: setup
 	.venv/bin/scancell paper --out out/paper
 
-test: setup
-	.venv/bin/python -m ruff check cell service scanner_sim schemas tests benchmarks
+test: lint
 	.venv/bin/python -m pytest -q
+
+# the tests without the long end-to-end cases (marked slow)
+quick: lint
+	.venv/bin/python -m pytest -q -m "not slow"
+
+lint: setup
+	.venv/bin/python -m ruff check cell service scanner_sim schemas tests benchmarks examples
+	bash scripts/typecheck.sh
 
 bench: setup
 	.venv/bin/python benchmarks/bench_cell.py

@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import statistics
 import time
+from dataclasses import replace
 
 import numpy as np
 import pinocchio as pin
@@ -22,7 +23,7 @@ from scancell.cell import model as cell_model
 from scancell.service.reports import paper
 from scancell.service.planning import spline
 from scancell.service.planning.energy import EnergyModel
-from scancell.service.planning.optimize import OptimizerSettings, nsga2, time_optimal
+from scancell.service.planning.optimize import nsga2, time_optimal
 from scancell.service.planning.timing import TimingProblem
 
 
@@ -73,13 +74,13 @@ def main() -> None:
     args = ap.parse_args()
     cell = cell_model.load()
     prob = paper.problem(cell)
-    settings = OptimizerSettings()
-    nsga2(prob, OptimizerSettings(generations=3))  # compile and warm caches
+    settings = paper.paper_settings()
+    nsga2(prob, replace(settings, generations=3))  # compile and warm caches
 
     runs = [nsga2(prob, settings) for _ in range(args.repeat)]
     ours = [r.timings_ms["nsga2"] / 1e3 for r in runs]
     anchors = [r.timings_ms["anchors"] / 1e3 for r in runs]
-    base_settings = OptimizerSettings(generations=args.baseline_generations)
+    base_settings = replace(settings, generations=args.baseline_generations)
     t_base = run_naive(prob, cell, base_settings)
     scale = settings.generations / base_settings.generations
     ours_med = statistics.median(ours)

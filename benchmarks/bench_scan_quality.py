@@ -1,4 +1,4 @@
-"""Scan quality on the scan-quality set (tests/service/parts.py) and the door example: per part the
+"""Scan quality on the scan-quality set (tests/parts.py) and the door example: per part the
 warm plan time, passes, planned vs simulated coverage, worst path deviation, standoff error and
 speed variation (the verifier at 1 ms), the fastest candidate's execution time and what is not
 covered and why.
@@ -25,8 +25,8 @@ from scancell.scanner_sim.scanner import simulate_scan  # noqa: E402
 from scancell.service.contract.errors import PlanError  # noqa: E402
 from scancell.service.planning.plan import chosen_trajectory, plan, task_cell  # noqa: E402
 from scancell.service.contract.task import parse  # noqa: E402
-from tests.service.parts import case_cells  # noqa: E402
-from tests.service.test_scan_quality import scan_task  # noqa: E402
+from tests.parts import case_cells  # noqa: E402
+from tests.service.planning.test_scan_quality import scan_task  # noqa: E402
 
 
 def run(name: str, cell, doc: dict) -> str:
@@ -45,10 +45,10 @@ def run(name: str, cell, doc: dict) -> str:
     traj, windows, _ = chosen_trajectory(res)
     sim = simulate_scan(tc, traj, windows, np.random.default_rng(1))
     q = quality(tc, sim["points"], sim["pass_ids"], sim["profile_ids"], task.scan)
-    sc = res.extra["scan"]
-    rep = sc["report"]
-    short = ", ".join(f"{k} {v['fraction']:.1%}" for k, v in sc["uncovered"].items() if v["fraction"] >= 0.001)
-    return (f"| {name} | {dt:.2f} | {sc['pass_count']} | {sc['coverage']:.1%} / {q['coverage']:.1%} "
+    sc = res.scan
+    rep = sc.report
+    short = ", ".join(f"{k} {v['fraction']:.1%}" for k, v in sc.uncovered.items() if v["fraction"] >= 0.001)
+    return (f"| {name} | {dt:.2f} | {sc.pass_count} | {sc.coverage:.1%} / {q['coverage']:.1%} "
             f"| {max(f['path_deviation_m'] for f in rep) * 1e3:.3f} | {max(f['standoff_error_m'] for f in rep) * 1e3:.3f} "
             f"| ±{max(f['speed_variation'] for f in rep):.2%} | {min(c.time_s for c in res.candidates):.1f} "
             f"| {short or '–'} |")

@@ -14,7 +14,9 @@ from pathlib import Path
 import zenoh
 
 from scancell.cell import model as cell_model
-from scancell.service.adapters.zenoh_service import PlannerClient, PlannerService, free_port, zenoh_config
+from scancell.service.adapters.client import PlannerClient
+from scancell.service.adapters.zenoh_service import PlannerService
+from scancell.service.adapters.zenoh_session import free_port, zenoh_config
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 

@@ -7,6 +7,8 @@ from Pinocchio frame placements of the payload model.
 """
 from __future__ import annotations
 
+from typing import Any
+
 from dataclasses import dataclass
 
 import fcl
@@ -23,15 +25,15 @@ class RobotBody:
     link: str          # link (or "scanner") it belongs to
     frame_id: int      # Pinocchio frame of that link
     X_LG: np.ndarray   # (4, 4) geometry in the link frame
-    make: object       # () -> fcl geometry
+    make: Any          # () -> fcl geometry
 
 
 @dataclass(frozen=True)
 class EnvBody:
     name: str
     X_WG: np.ndarray
-    geometry: object   # shared fcl geometry (immutable after construction)
-    bound: object = None            # cheap fcl box enclosing a mesh: its distance bounds the mesh's from below
+    geometry: Any      # shared fcl geometry (immutable after construction)
+    bound: Any = None              # cheap fcl box enclosing a mesh: its distance bounds the mesh's from below
     X_WBound: np.ndarray | None = None
 
 
@@ -123,7 +125,7 @@ class SceneSpec:
     pairs_env: tuple[tuple[int, int], ...]    # (robot body index, env body index)
     pairs_self: tuple[tuple[int, int], ...]   # (robot body index, robot body index)
     X_WB: np.ndarray
-    pin_model: object
+    pin_model: Any
     axis_reach: np.ndarray = None   # (6,) R_j: no robot-body point is farther than R_j from joint j's axis
     pair_weights: np.ndarray = None  # (pairs, 6): a pair's distance changes by at most W @ |dq|
     pair_mover: np.ndarray = None    # (pairs,) body index whose motion changes the pair's distance

@@ -5,7 +5,8 @@ A bad file raises :class:`cell.errors.CellConfigError` naming the dotted field a
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
+from functools import lru_cache
 from importlib import resources
 from pathlib import Path
 
@@ -22,8 +23,9 @@ DEFAULT_CELL = CELL_DIR / "cells" / "default.yaml"
 ROBOT_DIR = CELL_DIR / "robots"
 
 
+@lru_cache(maxsize=None)
 def schema(name: str) -> dict:
-    """A JSON Schema shipped in the ``schemas`` package."""
+    """A JSON Schema shipped in the ``schemas`` package (read once; do not modify it)."""
     return json.loads(resources.files("scancell.schemas").joinpath(f"{name}.schema.json").read_text())
 
 
@@ -84,6 +86,48 @@ class Fixture:
 
 
 @dataclass(frozen=True)
+class OptimizerConfig:
+    """Default optimiser settings for a cell's tasks (a task's ``optimizer`` overrides them)."""
+
+    algorithm: str = "nsga2"                        # nsga2 | weighted
+    population: int = 40
+    generations: int = 50
+    seed: int = 1
+    weights: tuple[float, float, float] = (0.2, 0.3, 0.5)   # the weighted method's (time, jerk, energy)
+
+    def merged(self, overrides: dict | None) -> "OptimizerConfig":
+        """These settings with a task's ``optimizer`` section applied."""
+        if not overrides:
+            return self
+        d = {k: v for k, v in overrides.items() if k in self.__dataclass_fields__}
+        if "weights" in d:
+            d["weights"] = tuple(float(w) for w in d["weights"])
+        return replace(self, **d)
+
+
+@dataclass(frozen=True)
+class PlanningConfig:
+    """Path planning and optimisation settings of a cell: the one place their defaults live
+    (``planning`` in the cell YAML; ``schemas/cell.schema.json`` documents each)."""
+
+    rrt_time_budget_s: float = 0.5                   # per transition, split over the sampling boxes
+    rrt_box_pads_rad: tuple[float, ...] = (0.4, 0.9, 1.6)
+    rrt_range_rad: float = 0.3
+    motion_resolution_rad: float = 0.03              # OMPL motion validation step
+    planning_slack_m: float = 0.01                   # RRT* keeps margin + slack from obstacles
+    max_via_step_rad: float = 0.25                   # transitions are densified to this joint step
+    optimizer: OptimizerConfig = OptimizerConfig()
+
+    @staticmethod
+    def from_doc(doc: dict | None) -> "PlanningConfig":
+        d = dict(doc or {})
+        opt = OptimizerConfig().merged(d.pop("optimizer", None))
+        if "rrt_box_pads_rad" in d:
+            d["rrt_box_pads_rad"] = tuple(float(v) for v in d["rrt_box_pads_rad"])
+        return PlanningConfig(optimizer=opt, **d)
+
+
+@dataclass(frozen=True)
 class CellConfig:
     """The validated contents of a cell YAML file."""
 
@@ -102,6 +146,7 @@ class CellConfig:
     collision_margin_m: float
     source: str
     raw: dict
+    planning: PlanningConfig = PlanningConfig()
 
 
 def _pose(doc: dict, field: str, source: str) -> np.ndarray:
@@ -173,6 +218,7 @@ def parse_cell(doc: dict, source: str = "<memory>", base_dir: Path | None = None
         collision_margin_m=float(doc.get("collision", {}).get("margin_m", 0.01)),
         source=source,
         raw=doc,
+        planning=PlanningConfig.from_doc(doc.get("planning")),
     )
 
 

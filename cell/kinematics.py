@@ -216,13 +216,13 @@ def ik(model, X_W: np.ndarray, frame: str = "flange", q_near: np.ndarray | None 
     S = np.array(sols)
     order = np.argsort(np.linalg.norm(S - q_ref, axis=1), kind="stable")
     S = S[order]
-    branches = tuple(branches[i] for i in order)
+    ordered = tuple(branches[i] for i in order)
     X_check = model.X_WB @ dh_fk(model.robot.dh_ik, S)
     keep = [i for i in range(len(S)) if max(tf.pose_error(X_check[i], X_WF)) <= tol]
     if not keep:
         return IKResult(IKStatus.UNREACHABLE, np.zeros((0, 6)), (), "no branch reproduces the pose (numerical)")
     S = tf.frozen(S[keep])
-    return IKResult(IKStatus.OK, S, tuple(branches[i] for i in keep))
+    return IKResult(IKStatus.OK, S, tuple(ordered[i] for i in keep))
 
 
 @njit(cache=True, nogil=True)

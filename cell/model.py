@@ -6,6 +6,8 @@ the FCL objects that queries mutate; make one per thread or request with :meth:`
 """
 from __future__ import annotations
 
+from typing import Any
+
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -37,9 +39,9 @@ class CellModel:
     workpiece: Workpiece
     limits_vendor: JointLimits
     limits_paper: JointLimits
-    rnea: object = None           # cell.dynamics.RneaParams of pin_model
-    rnea_bare: object = None
-    _scene: object = field(default=None, repr=False)
+    rnea: Any = None             # cell.dynamics.RneaParams of pin_model
+    rnea_bare: Any = None
+    _scene: Any = field(default=None, repr=False)
 
     @property
     def cell_id(self) -> str:

@@ -8,10 +8,15 @@ from __future__ import annotations
 import numpy as np
 
 
-def _box(o3d, size, center) -> tuple[np.ndarray, np.ndarray]:
+def tensor(o3d, a, dtype):
+    """An open3d tensor of a numpy array (copied into the dtype, contiguous)."""
+    return o3d.core.Tensor.from_numpy(np.ascontiguousarray(a, dtype))
+
+
+def _box(o3d, size, center) -> tuple:
     b = o3d.geometry.TriangleMesh.create_box(*size)
     b.translate(np.asarray(center, float) - np.asarray(size, float) / 2.0)
-    return np.asarray(b.vertices, np.float32), np.asarray(b.triangles, np.uint32)
+    return tensor(o3d, b.vertices, np.float32), tensor(o3d, b.triangles, np.uint32)
 
 
 class CellScene:
@@ -25,7 +30,7 @@ class CellScene:
         wp = cell.workpiece
         self.V = wp.transformed(cell.X_WP)
         self.T = np.asarray(wp.triangles)
-        self.wp_id = int(self.scene.add_triangles(self.V.astype(np.float32), self.T.astype(np.uint32)))
+        self.wp_id = int(self.scene.add_triangles(tensor(o3d, self.V, np.float32), tensor(o3d, self.T, np.uint32)))
         if table:
             c = cell.config
             center = np.r_[c.table_center_xy, c.table_top_z - c.table_size[2] / 2.0]
@@ -38,7 +43,7 @@ class CellScene:
         ``primitive_ids``, ``primitive_normals`` as numpy arrays."""
         rays = np.hstack([np.asarray(origins, float).reshape(-1, 3),
                           np.broadcast_to(directions, np.shape(origins)).reshape(-1, 3)]).astype(np.float32)
-        out = self.scene.cast_rays(self.o3d.core.Tensor(rays))
+        out = self.scene.cast_rays(tensor(self.o3d, rays, np.float32))
         return {k: v.numpy() for k, v in out.items()}
 
 

@@ -5,6 +5,7 @@ A transform ``X_AB`` is a (4, 4) array: frame B expressed in frame A (Drake's mo
 from __future__ import annotations
 
 import numpy as np
+import numpy.typing as npt
 from scipy.spatial.transform import Rotation
 
 
@@ -50,7 +51,7 @@ def rpy_matrix(rpy: np.ndarray) -> np.ndarray:
     return Rotation.from_euler("xyz", rpy).as_matrix()
 
 
-def frozen(a: np.ndarray) -> np.ndarray:
+def frozen(a: npt.ArrayLike) -> np.ndarray:
     """A read-only copy, for arrays held by immutable models."""
     b = np.array(a, dtype=float)
     b.setflags(write=False)

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 
@@ -78,7 +79,7 @@ def plate(length: float = 0.36, width: float = 0.28, thickness: float = 0.02) ->
     return Workpiece("plate", tf.frozen(V), _frozen_int(T))
 
 
-BUILTIN = {"door_panel": door_panel, "plate": plate}
+BUILTIN: dict[str, Callable[[], Workpiece]] = {"door_panel": door_panel, "plate": plate}
 
 
 def load_mesh(path: str | Path, scale: float = 1.0) -> Workpiece:
@@ -86,7 +87,7 @@ def load_mesh(path: str | Path, scale: float = 1.0) -> Workpiece:
     import open3d as o3d
 
     path = Path(path)
-    mesh = o3d.io.read_triangle_mesh(str(path))
+    mesh = o3d.io.read_triangle_mesh(path)
     if len(mesh.triangles) == 0:
         raise CellConfigError("workpiece.source", f"'{path}' holds no triangles (is it a mesh file?)")
     mesh.remove_duplicated_vertices()

@@ -16,15 +16,19 @@ from pathlib import Path
 
 import numpy as np
 from scipy.spatial import cKDTree
+import zenoh
 
 from scancell.cell import transforms as tf
-from scancell.cell.raycast import CellScene
+from scancell.cell.raycast import CellScene, tensor
 from scancell.scanner_sim.cell_state import SimCells
 from scancell.scanner_sim.scanner import decode_profile
 from scancell.service.planning import coverage as cov
-from scancell.service.planning.scan_path import COVERAGE_RADIUS_M, ScanSpec
-from scancell.service.contract import messages
-from scancell.service.adapters.zenoh_service import undeclare
+from scancell.service.contract.task import ScanSpec
+from scancell.service.planning.scan_path import COVERAGE_RADIUS_M
+from scancell.service.adapters.zenoh_session import undeclare
+from scancell.service.contract.errors import PlanError
+from scancell.service.contract.keys import CellKeys, Component
+from scancell.service.contract.messages import JointTrajectory, LaserProfile, PointCloud, RobotState, RobotStatus
 
 
 ACCURACY_SAMPLES = 200_000   # points drawn (seeded) for the accuracy figures
@@ -56,13 +60,13 @@ def quality(cell, points: np.ndarray, pass_ids: np.ndarray, profile_ids: np.ndar
     if len(points) == 0 or region.n == 0:
         return {"points": int(len(points)), "coverage": 0.0, **base}
     rc = o3d.t.geometry.RaycastingScene()
-    rc.add_triangles(scene.V.astype(np.float32), scene.T.astype(np.uint32))
+    rc.add_triangles(tensor(o3d, scene.V, np.float32), tensor(o3d, scene.T, np.uint32))
     rng = np.random.default_rng(0)
     sub = np.sort(rng.choice(len(points), size=min(len(points), ACCURACY_SAMPLES), replace=False))
-    dist = rc.compute_distance(o3d.core.Tensor(points[sub].astype(np.float32))).numpy().astype(float)
+    dist = rc.compute_distance(tensor(o3d, points[sub], np.float32)).numpy().astype(float)
     # coverage from the cloud thinned to 0.5 mm voxels (the radius is 2 mm), kept on the part
     thin = np.asarray(o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points)).voxel_down_sample(5e-4).points)
-    d_thin = rc.compute_distance(o3d.core.Tensor(thin.astype(np.float32))).numpy()
+    d_thin = rc.compute_distance(tensor(o3d, thin, np.float32)).numpy()
     covered = cov.covered_by(region, thin[d_thin < 0.01], coverage_radius_m)
     d_reg, _ = cKDTree(region.points).query(points[sub], distance_upper_bound=max(2.0 * region.spacing_m,
                                                                                    coverage_radius_m))
@@ -77,9 +81,9 @@ def quality(cell, points: np.ndarray, pass_ids: np.ndarray, profile_ids: np.ndar
         centres.append(points[idx].mean(axis=0))
         if len(idx) > 1 and len(centres) % 20 == 1:
             across.append(np.median(np.linalg.norm(np.diff(points[idx], axis=0), axis=1)))
-    pass_of, centres = np.array(pass_of), np.array(centres)
-    for p in np.unique(pass_of):
-        c = centres[pass_of == p]
+    pass_arr, centre_arr = np.array(pass_of), np.array(centres)
+    for p in np.unique(pass_arr):
+        c = centre_arr[pass_arr == p]
         if len(c) > 1:
             along.append(np.median(np.linalg.norm(np.diff(c, axis=0), axis=1)))
     d = dist[near]
@@ -105,13 +109,13 @@ def build_cloud(points: np.ndarray, voxel_m: float = 0.0005):
     return pc
 
 
-def foxglove_cloud(points: np.ndarray, stamp_ns: int, task_id, trajectory_id, quality_doc: dict) -> dict:
-    return {"timestamp": {"sec": stamp_ns // 1_000_000_000, "nsec": stamp_ns % 1_000_000_000}, "frame_id": "world",
-            "pose": {"position": {"x": 0.0, "y": 0.0, "z": 0.0}, "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}},
-            "point_stride": 12,
-            "fields": [{"name": n, "offset": 4 * i, "type": 7} for i, n in enumerate("xyz")],
-            "data": base64.b64encode(np.ascontiguousarray(points, dtype="<f4").tobytes()).decode(),
-            "task_id": task_id, "trajectory_id": trajectory_id, "quality": quality_doc}
+def foxglove_cloud(points: np.ndarray, stamp_ns: int, task_id, trajectory_id, quality_doc: dict) -> PointCloud:
+    return PointCloud({"sec": stamp_ns // 1_000_000_000, "nsec": stamp_ns % 1_000_000_000}, "world",
+                      {"position": {"x": 0.0, "y": 0.0, "z": 0.0},
+                       "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}}, 12,
+                      [{"name": n, "offset": 4 * i, "type": 7} for i, n in enumerate("xyz")],
+                      base64.b64encode(np.ascontiguousarray(points, dtype="<f4").tobytes()).decode(),
+                      task_id, trajectory_id, quality_doc)
 
 
 class Assembler:
@@ -119,62 +123,76 @@ class Assembler:
         self.cell, self.session, self.log = cell, session, log
         self.out = Path(out_dir)
         self.out.mkdir(parents=True, exist_ok=True)
-        self.root = f"scancell/{cell.cell_id}"
+        self.k = k = CellKeys(cell.cell_id)
         self.acc: dict[str, Accumulator] = {}
         self.lock = threading.Lock()
         self.last_profile = time.monotonic()
         self.results: dict[str, dict] = {}
         self.done = threading.Condition(self.lock)
-        self.sub_p = session.declare_subscriber(f"{self.root}/scanner/profile", self._on_profile)
-        self.sub_s = session.declare_subscriber(f"{self.root}/robot/status", self._on_status)
+        self.sub_p = session.declare_subscriber(k.profile, self._on_profile)
+        self.sub_s = session.declare_subscriber(k.robot_status, self._on_status)
         self.cells = SimCells(cell)
         self.scan_of: dict[str, tuple] = {}          # trajectory id -> (cell, ScanSpec) of its task
-        self.sub_t = session.declare_subscriber(f"{self.root}/robot/trajectory", self._on_trajectory)
-        self.token = session.liveliness().declare_token(f"{self.root}/alive/assembler")
+        self.expected: dict[str, int] = {}           # trajectory id -> profiles its scan windows give
+        self.sub_t = session.declare_subscriber(k.trajectory, self._on_trajectory)
+        self.token = session.liveliness().declare_token(k.alive(Component.ASSEMBLER))
 
     def _on_profile(self, sample) -> None:
         try:
-            d = json.loads(sample.payload.to_bytes())
-            pts, valid = decode_profile(d)
-            X = tf.from_pose(d["X_WT"])
-        except (ValueError, KeyError, TypeError):
+            msg = LaserProfile.from_wire(sample.payload.to_bytes(), check=False)
+            pts, valid = decode_profile(msg)
+            X = tf.from_pose(msg.X_WT)
+        except (PlanError, ValueError, KeyError, TypeError):
             return
         W = pts[valid] @ X[:3, :3].T + X[:3, 3]
         with self.lock:
             self.last_profile = time.monotonic()
-            a = self.acc.setdefault(d["trajectory_id"], Accumulator(task_id=d.get("task_id")))
+            a = self.acc.setdefault(str(msg.trajectory_id), Accumulator(task_id=msg.task_id))
             a.points.append(W)
             a.profile_ids.append(np.full(len(W), a.n_profiles))
-            a.pass_ids.append(np.full(len(W), d.get("pass_index", 0)))
+            a.pass_ids.append(np.full(len(W), msg.pass_index or 0))
             a.n_profiles += 1
 
     def _on_trajectory(self, sample) -> None:
         try:
-            d = json.loads(sample.payload.to_bytes())
-            scan = d.get("scan") or {}
+            msg = JointTrajectory.from_wire(sample.payload.to_bytes())
+            scan = msg.scan or {}
             spec = ScanSpec.from_dict({"region": scan["region"]}) if isinstance(scan.get("region"), dict) else None
-            entry = (self.cells.for_message(d), spec)
+            entry = (self.cells.for_message(msg), spec)
+            period = 1.0 / self.cell.config.scanner.profile_rate_hz
+            expected = sum(int(np.floor((b - a) / period + 1e-9)) + 1 for a, b in msg.scan_windows_s or [])
         except Exception:  # noqa: BLE001 - the robot refuses malformed trajectories; quality falls back
             return
         with self.lock:
-            self.scan_of[str(d.get("trajectory_id"))] = entry
+            self.scan_of[msg.trajectory_id] = entry
+            self.expected[msg.trajectory_id] = expected
+            while len(self.expected) > 64:
+                self.expected.pop(next(iter(self.expected)))
             while len(self.scan_of) > 64:
                 self.scan_of.pop(next(iter(self.scan_of)))
 
     def _on_status(self, sample) -> None:
         try:
-            d = json.loads(sample.payload.to_bytes())
-        except ValueError:
+            st = RobotStatus.from_wire(sample.payload.to_bytes())
+        except PlanError:
             return
-        if d.get("state") == "done" and d.get("trajectory_id"):
-            threading.Thread(target=self.finish, args=(d["trajectory_id"],), daemon=True).start()
+        if st.state is RobotState.DONE and st.trajectory_id:
+            threading.Thread(target=self.finish, args=(st.trajectory_id,), daemon=True).start()
 
-    def finish(self, trajectory_id: str, quiet_s: float = 0.5, max_wait_s: float = 60.0) -> dict | None:
+    def finish(self, trajectory_id: str, quiet_s: float = 0.5, max_wait_s: float = 60.0,
+               stall_s: float = 5.0) -> dict | None:
+        """Assemble once the trajectory's profiles are in: as many as its scan windows give, or none
+        for ``stall_s`` (``quiet_s`` when the count is unknown), at most ``max_wait_s``."""
         t_end = time.monotonic() + max_wait_s
-        while time.monotonic() < t_end:          # profiles still in flight: wait until they stop coming
+        while time.monotonic() < t_end:          # profiles still in flight: wait until they are all in
             with self.lock:
                 idle = time.monotonic() - self.last_profile
-            if idle >= quiet_s:
+                expected = self.expected.get(trajectory_id)
+                a = self.acc.get(trajectory_id)
+                got = 0 if a is None else a.n_profiles
+            if expected is not None and got >= expected:
+                break
+            if idle >= (quiet_s if expected is None else stall_s):
                 break
             time.sleep(0.05)
         with self.lock:
@@ -192,13 +210,13 @@ class Assembler:
 
         name = a.task_id or trajectory_id
         ply = self.out / f"{name}.ply"
-        o3d.io.write_point_cloud(str(ply), pc)
+        o3d.io.write_point_cloud(ply, pc)
         q["cloud_points"] = int(len(pc.points))
         q["ply"] = str(ply)
         q["assembly_s"] = time.perf_counter() - t0
         (self.out / f"{name}.quality.json").write_text(json.dumps(q, indent=1))
         msg = foxglove_cloud(np.asarray(pc.points), time.time_ns(), a.task_id, trajectory_id, q)
-        self.session.put(f"{self.root}/scanner/cloud/{name}", messages.dumps(messages.checked(msg, "point_cloud")))
+        self.session.put(self.k.cloud(name), msg.to_wire(), congestion_control=zenoh.CongestionControl.BLOCK)
         self.log(f"cloud {name}: {q['cloud_points']} points, coverage {q['coverage']:.1%}, "
                  f"rms {q.get('accuracy_rms_m') or 0:.2e} m")
         with self.done:

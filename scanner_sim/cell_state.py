@@ -21,8 +21,9 @@ class SimCells:
         self._cache: dict[str, object] = {}
         self._lock = threading.Lock()
 
-    def for_message(self, msg: dict):
-        wp = (msg.get("scan") or {}).get("workpiece")
+    def for_message(self, msg):
+        """The cell a JointTrajectory was planned in (its scan section names the workpiece)."""
+        wp = (msg.scan or {}).get("workpiece")
         if not isinstance(wp, dict) or "X_WP" not in wp:
             return self.cell
         key = json.dumps(wp, sort_keys=True)

@@ -9,7 +9,6 @@ brings the arm to rest within the limits.
 """
 from __future__ import annotations
 
-import json
 import threading
 import time
 
@@ -19,10 +18,10 @@ import pinocchio as pin
 
 from scancell.cell.dynamics import inverse_dynamics
 
-from scancell.service.contract import messages
-from scancell.service.adapters.zenoh_service import undeclare
-from scancell.service.contract.errors import PlanError
-from scancell.service.contract.task import loads, validate_message
+from scancell.service.adapters.zenoh_session import undeclare
+from scancell.service.contract.errors import ErrorCode, PlanError
+from scancell.service.contract.keys import CellKeys, Component
+from scancell.service.contract.messages import JointState, JointTrajectory, RobotState, RobotStatus
 from scancell.service.planning.trajectory import Trajectory
 from scancell.service.planning.verify import PassSpec, verify
 from scancell.cell.errors import CellConfigError
@@ -47,7 +46,7 @@ def stop_trajectory(q: np.ndarray, qd: np.ndarray, qdd: np.ndarray, limits, cell
         rep = verify(traj, limits, cell, rest_tol=np.inf)
         if rep.ok:
             return traj
-    raise PlanError("INTERNAL", "no stopping trajectory within the limits")
+    raise PlanError(ErrorCode.INTERNAL, "no stopping trajectory within the limits")
 
 
 class RobotSimulator:
@@ -55,7 +54,7 @@ class RobotSimulator:
                  q0: np.ndarray | None = None, log=lambda m: None):
         self.cell, self.session, self.log = cell, session, log
         self.rate_hz, self.speed, self.idle_rate_hz = rate_hz, speed, idle_rate_hz
-        root = f"scancell/{cell.cell_id}"
+        k = CellKeys(cell.cell_id)
         self.limits = cell.limits_vendor
         self.q = np.array(cell.robot.home_q if q0 is None else q0, dtype=float)
         self.qd = np.zeros(6)
@@ -69,22 +68,19 @@ class RobotSimulator:
         self.t_sim = 0.0
         self.state = "idle"
         self.stop_flag = threading.Event()
-        self.pub_js = session.declare_publisher(f"{root}/robot/joint_states",
-                                                congestion_control=zenoh.CongestionControl.BLOCK)
-        self.pub_st = session.declare_publisher(f"{root}/robot/status",
-                                                congestion_control=zenoh.CongestionControl.BLOCK)
-        self.sub = session.declare_subscriber(f"{root}/robot/trajectory", self._on_trajectory)
-        self.sub_stop = session.declare_subscriber(f"{root}/robot/stop", self._on_stop)
-        self.token = session.liveliness().declare_token(f"{root}/alive/robot")
+        self.pub_js = session.declare_publisher(k.joint_states, congestion_control=zenoh.CongestionControl.BLOCK)
+        self.pub_st = session.declare_publisher(k.robot_status, congestion_control=zenoh.CongestionControl.BLOCK)
+        self.sub = session.declare_subscriber(k.trajectory, self._on_trajectory)
+        self.sub_stop = session.declare_subscriber(k.robot_stop, self._on_stop)
+        self.token = session.liveliness().declare_token(k.alive(Component.ROBOT))
         self.counts = {"accepted": 0, "refused": 0, "states": 0}
         self.thread = threading.Thread(target=self._loop, name="robot-sim", daemon=True)
         self.thread.start()
         self._status("idle", None, 0.0, None)
 
     def _status(self, state: str, traj_id, progress: float, reason) -> None:
-        doc = {"stamp_ns": time.time_ns(), "state": state, "trajectory_id": traj_id, "progress": float(progress),
-               "reason": reason}
-        self.pub_st.put(messages.dumps(messages.checked(doc, "robot_status")))
+        msg = RobotStatus(time.time_ns(), RobotState(state), traj_id, float(progress), reason)
+        self.pub_st.put(msg.to_wire())
 
     def _fault(self, traj_id, reason: dict) -> None:
         with self.lock:
@@ -95,11 +91,9 @@ class RobotSimulator:
     def _on_trajectory(self, sample) -> None:
         traj_id = None
         try:
-            doc = loads(sample.payload.to_bytes(), max_bytes=64 << 20)
-            if isinstance(doc, dict):
-                traj_id = doc.get("trajectory_id")
-            validate_message(doc, "joint_trajectory")
-            traj = Trajectory.from_message(doc)
+            msg = JointTrajectory.from_wire(sample.payload.to_bytes())
+            traj_id = msg.trajectory_id
+            traj = Trajectory.from_message(msg)
         except PlanError as exc:
             self._fault(traj_id, {"check": "message", "message": exc.message})
             return
@@ -110,8 +104,8 @@ class RobotSimulator:
             self._fault(traj_id, {"check": "busy", "message": f"executing {self.traj_id}; send a stop request first"})
             return
         try:
-            cell = self.cells.for_message(doc)
-            passes = [PassSpec.from_dict(p) for p in (doc.get("scan") or {}).get("passes", [])]
+            cell = self.cells.for_message(msg)
+            passes = [PassSpec.from_dict(p) for p in (msg.scan or {}).get("passes", [])]
         except (CellConfigError, ValueError, KeyError) as exc:
             self._fault(traj_id, {"check": "message", "message": f"scan section: {exc}"})
             return
@@ -153,10 +147,9 @@ class RobotSimulator:
     def _publish_state(self, stamp_ns: int, t_traj: float | None = None, tau=None) -> None:
         if tau is None:
             tau = pin.rnea(self.model, self.data, self.q, self.qd, self.qdd)
-        doc = {"stamp_ns": int(stamp_ns), "name": self.names, "position": self.q.tolist(),
-               "velocity": self.qd.tolist(), "effort": np.asarray(tau).tolist(), "trajectory_id": self.traj_id,
-               "trajectory_time_s": t_traj}
-        self.pub_js.put(json.dumps(doc).encode())
+        msg = JointState(int(stamp_ns), self.names, self.q.tolist(), self.qd.tolist(), np.asarray(tau).tolist(),
+                         self.traj_id, t_traj)
+        self.pub_js.put(msg.to_wire(check=False))
         self.counts["states"] += 1
 
     def _loop(self) -> None:

@@ -12,7 +12,6 @@ arrive. Profiles are published only inside the measured sections of the executin
 from __future__ import annotations
 
 import base64
-import json
 import threading
 
 import numpy as np
@@ -23,8 +22,10 @@ from scancell.cell.kinematics import fk_batch
 from scancell.cell.raycast import CellScene, LaserOptics
 from scancell.scanner_sim.cell_state import SimCells
 from scancell.service.planning.trajectory import Trajectory
-from scancell.service.contract import messages
-from scancell.service.adapters.zenoh_service import undeclare
+from scancell.service.adapters.zenoh_session import undeclare
+from scancell.service.contract.errors import PlanError
+from scancell.service.contract.keys import CellKeys, Component
+from scancell.service.contract.messages import JointState, JointTrajectory, LaserProfile
 
 
 BATCH = 64   # exposures cast and published per round
@@ -97,10 +98,11 @@ def encode_profile(pts: np.ndarray, valid: np.ndarray) -> tuple[str, str]:
             base64.b64encode(valid.astype(np.uint8).tobytes()).decode())
 
 
-def decode_profile(doc: dict) -> tuple[np.ndarray, np.ndarray]:
-    n = doc["n_points"]
-    pts = np.frombuffer(base64.b64decode(doc["points_f32_b64"]), dtype="<f4").reshape(n, 3).astype(float)
-    valid = np.frombuffer(base64.b64decode(doc["valid_u8_b64"]), dtype=np.uint8).astype(bool)
+def decode_profile(msg: LaserProfile) -> tuple[np.ndarray, np.ndarray]:
+    """Points (n, 3) in the tcp frame and their validity (n,) of a LaserProfile."""
+    n = msg.n_points
+    pts = np.frombuffer(base64.b64decode(msg.points_f32_b64), dtype="<f4").reshape(n, 3).astype(float)
+    valid = np.frombuffer(base64.b64decode(msg.valid_u8_b64), dtype=np.uint8).astype(bool)
     return pts, valid
 
 
@@ -116,7 +118,7 @@ class ScannerSimulator:
         self.traj_of: dict[str, Trajectory] = {}
         self.last_t: dict[str, tuple[float, int]] = {}    # per trajectory: time and pass of the last exposure
         self.rng = np.random.default_rng(seed)
-        root = f"scancell/{cell.cell_id}"
+        k = CellKeys(cell.cell_id)
         self.period_ns = int(round(1e9 / cell.config.scanner.profile_rate_hz))
         self.windows: dict[str, list] = {}
         self.task_of: dict[str, str] = {}
@@ -125,25 +127,25 @@ class ScannerSimulator:
         self.pending: list = []
         self.wake = threading.Event()
         self.stopping = threading.Event()
-        self.pub = session.declare_publisher(f"{root}/scanner/profile",
-                                             congestion_control=zenoh.CongestionControl.BLOCK)
+        self.pub = session.declare_publisher(k.profile, congestion_control=zenoh.CongestionControl.BLOCK)
         self.worker = threading.Thread(target=self._work, name="scanner-sim", daemon=True)
         self.worker.start()
-        self.sub_traj = session.declare_subscriber(f"{root}/robot/trajectory", self._on_trajectory)
-        self.sub_js = session.declare_subscriber(f"{root}/robot/joint_states", self._on_state)
-        self.token = session.liveliness().declare_token(f"{root}/alive/scanner")
+        self.sub_traj = session.declare_subscriber(k.trajectory, self._on_trajectory)
+        self.sub_js = session.declare_subscriber(k.joint_states, self._on_state)
+        self.token = session.liveliness().declare_token(k.alive(Component.SCANNER))
 
     def _on_trajectory(self, sample) -> None:
         try:
-            d = json.loads(sample.payload.to_bytes())
-            cell = self.cells.for_message(d)
+            msg = JointTrajectory.from_wire(sample.payload.to_bytes())
+            cell = self.cells.for_message(msg)
             model = self.models.get(id(cell)) or self.models.setdefault(id(cell), LaserModel(cell))
-            traj = Trajectory.from_message(d)
+            traj = Trajectory.from_message(msg)
+            tid = msg.trajectory_id
             with self.lock:
-                self.windows[d["trajectory_id"]] = [tuple(w) for w in d.get("scan_windows_s", [])]
-                self.task_of[d["trajectory_id"]] = d.get("task_id")
-                self.model_of[d["trajectory_id"]] = model
-                self.traj_of[d["trajectory_id"]] = traj
+                self.windows[tid] = [tuple(w) for w in msg.scan_windows_s or []]
+                self.task_of[tid] = msg.task_id
+                self.model_of[tid] = model
+                self.traj_of[tid] = traj
                 for store in (self.windows, self.task_of, self.model_of, self.traj_of, self.last_t):
                     while len(store) > 32:
                         store.pop(next(iter(store)))
@@ -156,10 +158,10 @@ class ScannerSimulator:
         which joint states arrive (a fast simulated clock or a congested link thins the states, not
         the profiles)."""
         try:
-            d = json.loads(sample.payload.to_bytes())
-        except ValueError:
+            js = JointState.from_wire(sample.payload.to_bytes(), check=False)
+        except (PlanError, TypeError):
             return
-        tid, t = d.get("trajectory_id"), d.get("trajectory_time_s")
+        tid, t = js.trajectory_id, js.trajectory_time_s
         if tid is None or t is None:
             return
         with self.lock:
@@ -168,7 +170,7 @@ class ScannerSimulator:
             last = self.last_t.get(tid)
             if traj is None:
                 return
-            stamp = int(d["stamp_ns"])
+            stamp = int(js.stamp_ns)
             period = self.period_ns / 1e9
             times, passes = [], []
             t_from = -np.inf if last is None else last[0] + period
@@ -207,10 +209,9 @@ class ScannerSimulator:
             pts, valid = model.profiles(X_WT, self.rng)
             for (stamp, _, tid, task, k), X, p, v in zip(batch, X_WT, pts, valid):
                 p64, v64 = encode_profile(p, v)
-                doc = {"stamp_ns": stamp, "trajectory_id": tid, "task_id": task, "n_points": len(v),
-                       "points_f32_b64": p64, "valid_u8_b64": v64, "X_WT": tf.to_pose(X), "pass_index": k}
+                msg = LaserProfile(stamp, tid, len(v), p64, v64, tf.to_pose(X), task, k)
                 try:
-                    self.pub.put(messages.dumps(doc))
+                    self.pub.put(msg.to_wire(check=False))
                 except Exception:  # noqa: BLE001 - closed while publishing
                     return
                 self.count += 1

@@ -2,7 +2,6 @@ import numpy as np
 import pytest
 
 from scancell.cell import model as cell_model
-from scancell.service.adapters.zenoh_service import free_port  # noqa: F401  (shared by the loopback tests)
 
 from scancell.cell.config import CELL_DIR, read_yaml
 

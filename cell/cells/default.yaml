@@ -49,7 +49,7 @@ scanner:
 collision:
   margin_m: 0.01                  # minimum clearance a published trajectory keeps
 
-# Path planning and default optimisation for tasks (service/path_planning.py, service/plan.py).
+# Path planning and default optimisation for tasks (cell/config.py PlanningConfig documents each default).
 planning:
   rrt_time_budget_s: 0.5        # per transition, split over the sampling boxes below
   rrt_box_pads_rad: [0.4, 0.9, 1.6]

@@ -6,15 +6,22 @@ reported as truncated, and a modified one is reported as corrupt.
 """
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, field
+from typing import TypeVar
 from pathlib import Path
 
 import numpy as np
 from mcap import records as R
-from mcap.stream_reader import StreamReader
+from mcap.stream_reader import CRCValidationError, StreamReader
+from zstandard import ZstdError
 
+from scancell.service.contract.errors import PlanError
+from scancell.service.contract.messages import (JointState, JointTrajectory, Message, ParetoFront, PlanRequest,
+                                                PointCloud, RobotStatus, SelectionAck, for_key)
+from scancell.service.contract.results import PlanResult
 from scancell.service.planning.trajectory import Trajectory
+
+M = TypeVar("M", bound=Message)
 
 
 @dataclass
@@ -24,16 +31,27 @@ class Recording:
     metadata: dict = field(default_factory=dict)
     complete: bool = False
     error: str | None = None
+    corrupt: bool = False                              # a CRC check failed
+    malformed: dict = field(default_factory=dict)      # topic -> count of messages that do not parse
 
-    def of(self, suffix: str) -> list[tuple[int, dict]]:
+    def of(self, cls: type[M]) -> list[tuple[int, M]]:
+        """(log time, message) of every recorded message of that type that parses and validates;
+        the others are counted in ``malformed``."""
         out = []
         for topic, t, data in self.messages:
-            if topic.endswith(suffix) or f"/{suffix}" in topic:
-                try:
-                    out.append((t, json.loads(data)))
-                except ValueError:
-                    continue
+            if for_key(_relative(topic)) is not cls:
+                continue
+            try:
+                out.append((t, cls.from_wire(data)))
+            except (PlanError, TypeError, KeyError, ValueError):
+                self.malformed[topic] = self.malformed.get(topic, 0) + 1
         return out
+
+
+def _relative(topic: str) -> str:
+    """A recorded topic relative to its cell's root (``scancell/{cell_id}/``)."""
+    parts = topic.split("/", 2)
+    return parts[2] if len(parts) == 3 else topic
 
 
 def read(path: str | Path) -> Recording:
@@ -52,13 +70,15 @@ def read(path: str | Path) -> Recording:
                     rec.metadata[r.name] = dict(r.metadata)
                 elif isinstance(r, R.Footer):
                     rec.complete = True
+    except (CRCValidationError, ZstdError) as exc:     # a record whose bytes changed: CRC or compression
+        rec.error, rec.corrupt = f"{type(exc).__name__}: {exc}", True
     except Exception as exc:  # noqa: BLE001 - every reader failure is a finding about the file
         rec.error = f"{type(exc).__name__}: {exc}"
     return rec
 
 
 def integrity(rec: Recording) -> str:
-    if rec.error and ("crc" in rec.error.lower() or "CRC" in rec.error):
+    if rec.corrupt:
         return f"CORRUPT: a CRC check failed ({rec.error}); {len(rec.messages)} messages read before it"
     if rec.error or not rec.complete:
         why = rec.error or "no footer"
@@ -68,52 +88,51 @@ def integrity(rec: Recording) -> str:
 
 def task_chain(rec: Recording, task_id: str | None = None) -> dict:
     """Request -> front -> selection -> trajectory -> execution -> cloud, for one task."""
-    requests = rec.of("planner/request/")
+    requests = [m for _, m in rec.of(PlanRequest)]
     if task_id is None and requests:
-        task_id = requests[-1][1]["task_id"]
-    pick = [d for _, d in requests if d.get("task_id") == task_id]
+        task_id = requests[-1].task_id
+    pick = [r for r in requests if r.task_id == task_id]
     out: dict = {"task_id": task_id, "request": None}
     if pick:
         r = pick[-1]
-        out["request"] = {"operator": r.get("operator"), "received_ns": r["received_ns"], "source": r.get("source"),
-                          "kind": next(iter(r["task"].get("waypoints", {"?": 0}))), "digest": r["digest"]}
-    results = [d for _, d in rec.of("planner/result/") if d.get("task_id") == task_id]
+        out["request"] = {"operator": r.operator, "received_ns": r.received_ns, "source": r.source,
+                          "kind": next(iter(r.task.get("waypoints", {"?": 0}))), "digest": r.digest}
+    results = [m for _, m in rec.of(PlanResult) if m.task_id == task_id]
     result = results[-1] if results else None
-    fronts = [d for _, d in rec.of("pareto/") if d.get("task_id") == task_id]
+    fronts = [m for _, m in rec.of(ParetoFront) if m.task_id == task_id]
     if fronts:
         f = fronts[-1]
-        c = f["candidates"][f["recommended"]]
-        out["front"] = {"candidates": len(f["candidates"]), "recommended": f["recommended"],
-                        "recommended_objectives": [c["time_s"], c["jerk_deg_s3"], c["energy_j"]]}
-    sels = [(t, d) for t, d in rec.of("planner/selection/") if d.get("task_id") == task_id]
+        c = f.candidates[f.recommended]
+        out["front"] = {"candidates": len(f.candidates), "recommended": f.recommended,
+                        "recommended_objectives": [c.time_s, c.jerk_deg_s3, c.energy_j]}
+    sels = [(t, m) for t, m in rec.of(SelectionAck) if m.task_id == task_id]
     if sels:
         t, s = sels[-1]
-        out["selection"] = {"operator": s.get("operator"), "candidate": s["candidate"],
-                            "trajectory_id": s["trajectory_id"], "stamp_ns": s.get("stamp_ns", t)}
-        tid = s["trajectory_id"]
-        trajs = [d for _, d in rec.of("robot/trajectory") if d.get("trajectory_id") == tid]
+        out["selection"] = {"operator": s.operator, "candidate": s.candidate, "trajectory_id": s.trajectory_id,
+                            "stamp_ns": s.stamp_ns or t}
+        tid = s.trajectory_id
+        trajs = [m for _, m in rec.of(JointTrajectory) if m.trajectory_id == tid]
         if trajs and result is not None:
             sent = Trajectory.from_message(trajs[-1])
-            cand = result["candidates"][s["candidate"]]
-            chosen = Trajectory.through(np.asarray(result["via_points"]), np.asarray(cand["durations_s"]))
+            cand = result.candidates[s.candidate]
+            chosen = Trajectory.through(result.via_points, cand.durations_s)
             same_shape = sent.control_points.shape == chosen.control_points.shape
             diff = float(np.abs(sent.control_points - chosen.control_points).max()) if same_shape else float("inf")
             out["trajectory"] = {"trajectory_id": tid, "duration_s": sent.duration_s,
                                  "equals_selected_candidate": bool(same_shape and diff < 1e-9), "max_difference": diff}
-            states = [d for _, d in rec.of("robot/joint_states")
-                      if d.get("trajectory_id") == tid and d.get("trajectory_time_s") is not None]
+            states = [m for _, m in rec.of(JointState) if m.trajectory_id == tid and m.trajectory_time_s is not None]
             if states:
-                t = np.array([d["trajectory_time_s"] for d in states])
-                q = np.array([d["position"] for d in states])
-                dev = float(np.abs(q - sent.evaluate(t)).max())
+                tt = np.array([m.trajectory_time_s for m in states])
+                q = np.array([m.position for m in states])
+                dev = float(np.abs(q - sent.evaluate(tt)).max())
                 out["execution"] = {"joint_states": len(states), "max_deviation_rad": dev,
                                     "executed_equals_selected": dev < 1e-6}
-        status = [d for _, d in rec.of("robot/status") if d.get("trajectory_id") == tid]
-        out["robot"] = {"final_state": status[-1]["state"] if status else None,
-                        "faults": [d["reason"] for d in status if d["state"] == "fault"]}
-    clouds = [d for _, d in rec.of("scanner/cloud/") if d.get("task_id") == task_id]
+        status = [m for _, m in rec.of(RobotStatus) if m.trajectory_id == tid]
+        out["robot"] = {"final_state": status[-1].state.value if status else None,
+                        "faults": [m.reason for m in status if m.state.value == "fault"]}
+    clouds = [m for _, m in rec.of(PointCloud) if m.task_id == task_id]
     if clouds:
-        out["scan_quality"] = clouds[-1].get("quality")
+        out["scan_quality"] = clouds[-1].quality
     return out
 
 
@@ -152,7 +171,10 @@ def report(path: str | Path, task_id: str | None = None) -> tuple[str, dict]:
         lines.append(f"  scan quality: coverage {q['coverage']:.1%} (within {q['coverage_radius_m'] * 1e3:g} mm), "
                      f"accuracy RMS {q['accuracy_rms_m'] * 1e6:.0f} µm / p95 {q['accuracy_p95_m'] * 1e6:.0f} µm, "
                      f"{q.get('cloud_points', 0)} cloud points")
+    if rec.malformed:
+        lines.append(f"  malformed messages (not parsed): {rec.malformed}")
     chain["integrity"] = integrity(rec)
+    chain["malformed"] = dict(rec.malformed)
     chain["messages"] = len(rec.messages)
     chain["topics"] = sorted({m[0] for m in rec.messages})
     return "\n".join(lines), chain

@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from scancell.service.contract.errors import ErrorCode, PlanError
+from scancell.service.contract.keys import CellKeys
 
 
 def _emit(obj: object) -> None:
@@ -131,14 +132,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 def cmd_paper(args) -> int:
     from scancell.service.reports import paper
-    from scancell.service.planning.optimize import OptimizerSettings
 
-    ref = paper.reference()
-    pick = lambda v, default: default if v is None else v  # noqa: E731
-    settings = OptimizerSettings(population=pick(args.population, ref["nsga2"]["population"]),
-                                 generations=pick(args.generations, ref["nsga2"]["generations"]), seed=args.seed,
-                                 crossover=ref["nsga2"]["crossover"], mutation=ref["nsga2"]["mutation"],
-                                 gwo_agents=ref["gwo"]["agents"], gwo_iterations=ref["gwo"]["iterations"])
+    settings = paper.paper_settings(None, args.population, args.generations, args.seed)
     if settings.population < 4 or settings.generations < 1:
         raise PlanError(ErrorCode.INVALID_REQUEST, "--population must be >= 4 and --generations >= 1")
     cell = _load_cell(args.cell)
@@ -164,7 +159,7 @@ def _zenoh_args(p: argparse.ArgumentParser) -> None:
 def _session(args, server: bool):
     import zenoh
 
-    from scancell.service.adapters.zenoh_service import DEFAULT_ENDPOINT, zenoh_config
+    from scancell.service.adapters.zenoh_session import DEFAULT_ENDPOINT, zenoh_config
 
     if args.zenoh:
         conf = zenoh_config(config_file=args.zenoh)
@@ -208,7 +203,7 @@ def cmd_serve(args) -> int:
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: stop.set())
     service = PlannerService(cell, session, workers=args.workers, queue=args.queue, log=_info)
-    _info(f"scancell planner for cell '{cell.cell_id}' ready on scancell/{cell.cell_id}/planner/** "
+    _info(f"scancell planner for cell '{cell.cell_id}' ready on {CellKeys(cell.cell_id).root}/planner/** "
           f"(workers {args.workers}, queue {args.queue})")
     while not stop.wait(0.2):
         pass
@@ -220,7 +215,7 @@ def cmd_serve(args) -> int:
 
 
 def cmd_select(args) -> int:
-    from scancell.service.adapters.zenoh_service import PlannerClient
+    from scancell.service.adapters.client import PlannerClient
 
     session = _session(args, server=False)
     try:
@@ -238,11 +233,11 @@ def cmd_watch(args) -> int:
     import time
 
     session = _session(args, server=False)
-    cell_id = _cell_id(args)
+    keys = CellKeys(_cell_id(args))
     print(f"{'time':>12}  {'topic':<34} what", flush=True)
 
     def row(sample):
-        key = str(sample.key_expr).split(f"scancell/{cell_id}/", 1)[-1]
+        key = keys.relative(sample.key_expr)
         try:
             d = json.loads(sample.payload.to_bytes())
         except ValueError:
@@ -275,7 +270,7 @@ def cmd_watch(args) -> int:
             what = f"{len(sample.payload.to_bytes())} bytes"
         print(f"{time.strftime('%H:%M:%S'):>12}  {key[:34]:<34} {what}", flush=True)
 
-    sub = session.declare_subscriber(f"scancell/{cell_id}/**", row)
+    sub = session.declare_subscriber(keys.all, row)
     t_end = None if args.duration is None else time.monotonic() + args.duration
     try:
         while t_end is None or time.monotonic() < t_end:
@@ -317,19 +312,21 @@ def cmd_plan(args) -> int:
     except PlanError as exc:
         exc.task_id = exc.task_id or task.task_id
         raise
-    doc = result.to_dict()
+    doc = result.to_doc()
     if args.out:
+        from scancell.service.reports.figures import write_figures
+
         out = Path(args.out)
         out.mkdir(parents=True, exist_ok=True)
         (out / "plan.json").write_text(json.dumps(doc, indent=1, allow_nan=False))
-        files = planner.write_figures(result, cell, out, task)
+        files = write_figures(result, cell, out, task)
         _info("wrote " + ", ".join(str(out / f) for f in ["plan.json", *files]))
     _emit(doc)
     return 0
 
 
 def _plan_remote(args, payload: bytes, task) -> int:
-    from scancell.service.adapters.zenoh_service import PlannerClient
+    from scancell.service.adapters.client import PlannerClient
 
     session = _session(args, server=False)
 
@@ -372,7 +369,7 @@ def cmd_sim(args) -> int:
 
     cell = _load_cell(args.cell)
     session = _session(args, server=False if args.connect else True)
-    parts = []
+    parts: list = []
     which = ("robot", "scanner", "assembler") if args.component == "all" else (args.component,)
     if "robot" in which:
         from scancell.scanner_sim.robot import RobotSimulator
@@ -412,7 +409,7 @@ def _wait_signal() -> None:
 def cmd_router(args) -> int:
     import zenoh
 
-    from scancell.service.adapters.zenoh_service import DEFAULT_ENDPOINT, zenoh_config
+    from scancell.service.adapters.zenoh_session import DEFAULT_ENDPOINT, zenoh_config
 
     conf = zenoh_config(listen=args.listen or [DEFAULT_ENDPOINT], mode="router")
     session = zenoh.open(conf)
@@ -428,7 +425,7 @@ def cmd_record(args) -> int:
     cell = _load_cell(args.cell)
     session = _session(args, server=False if args.connect else True)
     rec = Recorder(cell, session, Path(args.out), log=_info, chunk_s=args.chunk_s, cell_id=args.cell_id)
-    _info(f"recording scancell/{cell.cell_id}/** to {rec.mcap.path}")
+    _info(f"recording {CellKeys(cell.cell_id).all} to {rec.mcap.path}")
     _wait_signal()
     rec.close()
     session.close()

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 import shutil
+from importlib import resources
+import threading
 import signal
 import socket
 import subprocess
@@ -13,10 +15,14 @@ from pathlib import Path
 
 import zenoh
 
-from scancell.service.adapters.zenoh_service import PlannerClient, free_port, wait_alive, zenoh_config
+from scancell.service.adapters.client import PlannerClient
+from scancell.service.adapters.zenoh_session import free_port, wait_alive, zenoh_config
+from scancell.service.contract.keys import CellKeys, Component
+from scancell.service.contract.messages import PointCloud, SelectionAck
+from scancell.service.contract.results import PlanResult
 
-EXAMPLE = Path(__file__).resolve().parents[2] / "examples" / "scan_door_panel.json"
-COMPONENTS = ("planner", "robot", "scanner", "assembler", "recorder")
+EXAMPLE = "scan_door_panel.json"          # the embedded default task (package data of scancell.examples)
+COMPONENTS = (Component.PLANNER, Component.ROBOT, Component.SCANNER, Component.ASSEMBLER, Component.RECORDER)
 
 
 def _exe() -> str:
@@ -78,7 +84,7 @@ def run(out: Path, operator: bool = False, population: int | None = None, genera
         speed: float = 20.0, log=print) -> dict:
     from scancell.cell import model as cell_model
     from scancell.service.adapters import audit
-    from scancell.service.planning.plan import write_figures
+    from scancell.service.reports.figures import write_figures
     from scancell.service.contract.task import parse
 
     t0 = time.perf_counter()
@@ -92,14 +98,21 @@ def run(out: Path, operator: bool = False, population: int | None = None, genera
     stages = {}
     try:
         session = zenoh.open(zenoh_config(connect=[ep], mode="client"))
-        clouds, selections = [], []
-        session.declare_subscriber(f"scancell/{cell.cell_id}/scanner/cloud/**",
-                                   lambda s: clouds.append(json.loads(s.payload.to_bytes())))
-        session.declare_subscriber(f"scancell/{cell.cell_id}/planner/selection/**",
-                                   lambda s: selections.append(json.loads(s.payload.to_bytes())))
+        keys = CellKeys(cell.cell_id)
+        clouds: list[PointCloud] = []
+        selections: list[SelectionAck] = []
+        cloud_arrived = threading.Event()
+
+        def on_cloud(sample) -> None:
+            clouds.append(PointCloud.from_wire(sample.payload.to_bytes()))
+            cloud_arrived.set()
+
+        session.declare_subscriber(keys.cloud_all, on_cloud)
+        session.declare_subscriber(keys.selection_all,
+                                   lambda s: selections.append(SelectionAck.from_wire(s.payload.to_bytes())))
         wait_alive(session, cell.cell_id, COMPONENTS)
         stages["start_s"] = time.perf_counter() - t0
-        task = json.loads(EXAMPLE.read_text())
+        task = json.loads(resources.files("scancell.examples").joinpath(EXAMPLE).read_text())
         task["task_id"] = f"demo-{time.strftime('%Y%m%d-%H%M%S')}"
         task["operator"] = "cell-controller"
         if population or generations:
@@ -122,26 +135,22 @@ def run(out: Path, operator: bool = False, population: int | None = None, genera
         if operator:
             log(f"waiting for an operator: scancell select {task['task_id']} --candidate N --connect {ep}")
         t2 = time.perf_counter()
-        deadline = time.time() + (3600 if operator else 240)
-        while time.time() < deadline and not clouds:
-            time.sleep(0.2)
-        if not clouds:
+        if not cloud_arrived.wait(3600 if operator else 240):
             raise RuntimeError("no point cloud arrived (see the logs)")
         stages["execute_scan_assemble_s"] = time.perf_counter() - t2
         session.close()
     finally:
         stop_cell(procs)
-    cloud = clouds[-1]
-    q = cloud["quality"]
+    q = clouds[-1].quality or {}
     mcaps = sorted((out / "recording").glob("*.mcap"))
     ply = out / "cloud.ply"
     shutil.copy(q["ply"], ply)
-    res = _result_from_doc(result, selections, task)
+    res = _executed(PlanResult.from_doc(result), selections, task["task_id"])
     figures = write_figures(res, cell, out, parse(task))
     text, chain = audit.report(mcaps[-1], task["task_id"])
     (out / "audit.txt").write_text(text + "\n")
     stages["total_s"] = time.perf_counter() - t0
-    _report(out, task, result, res, q, stages, chain, mcaps[-1], figures, cell.config.scanner.profile_rate_hz)
+    _report(out, task, res, q, stages, chain, mcaps[-1], figures, cell.config.scanner.profile_rate_hz)
     files = [str(out / f) for f in ("report.md", *figures, "cloud.ply", "audit.txt")] + [str(mcaps[-1])]
     log("wrote:\n  " + "\n  ".join(files))
     return {"task_id": task["task_id"], "candidate": res.recommended, "coverage": q["coverage"],
@@ -149,22 +158,19 @@ def run(out: Path, operator: bool = False, population: int | None = None, genera
             "audit_integrity": chain["integrity"]}
 
 
-def _result_from_doc(doc: dict, selections: list, task: dict):
-    """The PlanResult of the wire document, with the candidate that was actually executed as the
-    recommended one (the operator's choice in --operator mode)."""
+def _executed(res: PlanResult, selections: list[SelectionAck], task_id: str) -> PlanResult:
+    """The result with the candidate that was actually executed as the recommended one (the
+    operator's choice in --operator mode)."""
     from dataclasses import replace
 
-    from scancell.service.contract.results import PlanResult
-
-    res = PlanResult.from_dict(doc)
     rec = res.recommended
     for ack in selections:
-        if ack.get("task_id") == task["task_id"]:
-            rec = int(ack["candidate"])
+        if ack.task_id == task_id:
+            rec = ack.candidate
     return replace(res, recommended=rec)
 
 
-def _report(out, task, doc, res, q, stages, chain, mcap_path, figures, rate_hz: float) -> None:
+def _report(out, task, res: PlanResult, q, stages, chain, mcap_path, figures, rate_hz: float) -> None:
     c = res.candidates[res.recommended]
     L = [f"# scancell demo: {task['task_id']}", "",
          "The example scan task (`examples/scan_door_panel.json`) sent over Zenoh to the planner, the chosen "
@@ -175,29 +181,29 @@ def _report(out, task, doc, res, q, stages, chain, mcap_path, figures, rate_hz: 
          f"| execution time | {c.time_s:.2f} s |", f"| jerk (eq. 12) | {c.jerk_deg_s3:.2f} deg/s³ |",
          f"| energy (eq. 13) | {c.energy_j:.1f} J |",
          f"| certified minimum clearance | {c.min_clearance_m * 1e3:.1f} mm |",
-         f"| scan passes | {doc.get('scan', {}).get('pass_count')} |",
+         f"| scan passes | {None if res.scan is None else res.scan.pass_count} |",
          f"| coverage of the region: planned / scanned (within {q['coverage_radius_m'] * 1e3:g} mm) | "
-         f"{doc.get('scan', {}).get('coverage', 0.0):.1%} / {q['coverage']:.1%} |",
+         f"{0.0 if res.scan is None else res.scan.coverage:.1%} / {q['coverage']:.1%} |",
          f"| accuracy RMS / 95th percentile | {q['accuracy_rms_m'] * 1e6:.0f} µm / {q['accuracy_p95_m'] * 1e6:.0f} µm |",
          f"| cloud points | {q['cloud_points']:,} |", ""]
-    scan = doc.get("scan")
-    if scan:
+    scan = res.scan
+    if scan is not None:
         L += ["## What is not covered, and why", "", "| cause | share of the region | where (workpiece frame, m) |",
               "|---|---:|---|"]
-        for cause, v in scan["uncovered"].items():
+        for cause, v in scan.uncovered.items():
             L.append(f"| {cause} | {v['fraction']:.1%} | {v.get('bounds_m')} |")
         L += ["", "## Scan passes (the executed candidate, checked at 1 ms)", "",
               "| pass | length | speed | speed variation | path deviation | standoff error | profile spacing |",
               "|---:|---:|---:|---:|---:|---:|---:|"]
         speeds = c.pass_speeds_m_s if c.pass_speeds_m_s is not None else []
-        for f, v in zip(scan.get("report", []), speeds):
+        for f, v in zip(scan.report, speeds):
             L.append(f"| {f['index']} | {f['length_m'] * 1e3:.0f} mm | {v * 1e3:.1f} mm/s | ±{f['speed_variation']:.2%} "
                      f"| {f['path_deviation_m'] * 1e3:.3f} mm | {f['standoff_error_m'] * 1e3:.3f} mm "
                      f"| {v / rate_hz * 1e3:.2f} mm |")
         L += ["", "The pass figures in the plan's report are for its recommended candidate; speeds above are "
               "the executed candidate's.", ""]
     L += ["## Timings", "", "| stage | time |", "|---|---:|"]
-    for k, v in doc["timings_ms"].items():
+    for k, v in res.timings_ms.items():
         L.append(f"| planner: {k} | {v / 1e3:.2f} s |")
     for k, v in stages.items():
         L.append(f"| demo: {k.removesuffix('_s').replace('_', ', ')} | {v:.2f} s |")

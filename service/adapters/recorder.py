@@ -24,20 +24,9 @@ from mcap.writer import CompressionType, Writer
 from scancell.cell import transforms as tf
 from scancell.cell.config import schema as load_schema
 from scancell.cell.kinematics import fk_batch
-
-SCHEMA_FOR = (  # (key suffix prefix, schema file, schema name in MCAP)
-    ("planner/request/", "plan_request", "scancell.PlanRequest"),
-    ("planner/result/", "plan_result", "scancell.PlanResult"),
-    ("planner/selection/", "selection_ack", "scancell.SelectionAck"),
-    ("planner/progress/", "plan_progress", "scancell.PlanProgress"),
-    ("pareto/", "pareto_front", "scancell.ParetoFront"),
-    ("robot/trajectory", "joint_trajectory", "scancell.JointTrajectory"),
-    ("robot/joint_states", "joint_state", "scancell.JointState"),
-    ("robot/status", "robot_status", "scancell.RobotStatus"),
-    ("scanner/profile", "laser_profile", "scancell.LaserProfile"),
-    ("scanner/cloud/", "point_cloud", "foxglove.PointCloud"),
-    ("tf", "frame_transform", "foxglove.FrameTransform"),
-)
+from scancell.service.contract.errors import PlanError
+from scancell.service.contract.keys import CellKeys, Component
+from scancell.service.contract.messages import FrameTransform, JointState, PlanRequest, for_key
 
 
 def software_version() -> str:
@@ -89,13 +78,12 @@ class McapLog:
         if topic in self.channels:
             return self.channels[topic]
         sid = 0
-        for prefix, file, name in SCHEMA_FOR:
-            if suffix.startswith(prefix):
-                if name not in self.schemas:
-                    self.schemas[name] = self.writer.register_schema(name, "jsonschema",
-                                                                     json.dumps(load_schema(file)).encode())
-                sid = self.schemas[name]
-                break
+        cls = for_key(suffix)
+        if cls is not None:
+            if cls.NAME not in self.schemas:
+                self.schemas[cls.NAME] = self.writer.register_schema(cls.NAME, "jsonschema",
+                                                                     json.dumps(load_schema(cls.SCHEMA)).encode())
+            sid = self.schemas[cls.NAME]
         self.channels[topic] = self.writer.register_channel(topic, "json", sid, {"key_expr": topic})
         return self.channels[topic]
 
@@ -145,12 +133,12 @@ class Recorder:
     def __init__(self, cell, session, out_dir: Path, tf_rate_hz: float = 50.0, log=lambda m: None,
                  cell_id: str | None = None, **mcap_opts):
         self.cell, self.session, self.log = cell, session, log
-        self.root = f"scancell/{cell_id or cell.cell_id}"
+        self.k = CellKeys(cell_id or cell.cell_id)
         self.mcap = McapLog(out_dir, cell, **mcap_opts)
         self.tf_period_ns = int(1e9 / tf_rate_hz)
         self.last_tf = 0
-        self.sub = session.declare_subscriber(f"{self.root}/**", self._on_sample)
-        self.token = session.liveliness().declare_token(f"{self.root}/alive/recorder")
+        self.sub = session.declare_subscriber(self.k.all, self._on_sample)
+        self.token = session.liveliness().declare_token(self.k.alive(Component.RECORDER))
         self.stop = threading.Event()
         self.timer = threading.Thread(target=self._flusher, daemon=True)
         self.timer.start()
@@ -161,31 +149,31 @@ class Recorder:
 
     def _on_sample(self, sample) -> None:
         topic = str(sample.key_expr)
-        suffix = topic[len(self.root) + 1:]
+        suffix = self.k.relative(topic)
         data = sample.payload.to_bytes()
         now = time.time_ns()
         try:
             self.mcap.write(topic, suffix, data, now)
-            if suffix.startswith("planner/request/"):
-                d = json.loads(data)
-                self.mcap.attach(f"task_{d['task_id']}.json", "application/json", json.dumps(d["task"]).encode())
-            elif suffix == "robot/joint_states":
-                d = json.loads(data)
-                if d["stamp_ns"] - self.last_tf >= self.tf_period_ns:
-                    self.last_tf = d["stamp_ns"]
-                    self._transforms(d)
+            cls = for_key(suffix)
+            if cls is PlanRequest:
+                req = PlanRequest.from_wire(data)
+                self.mcap.attach(f"task_{req.task_id}.json", "application/json", json.dumps(req.task).encode())
+            elif cls is JointState:
+                js = JointState.from_wire(data, check=False)
+                if js.stamp_ns - self.last_tf >= self.tf_period_ns:
+                    self.last_tf = js.stamp_ns
+                    self._transforms(js)
+        except PlanError as exc:
+            self.log(f"recorder: {topic}: recorded, but it does not parse: {exc.message}")
         except Exception as exc:  # noqa: BLE001 - a bad sample must not stop the recording
             self.log(f"recorder: {topic}: {exc!r}")
 
-    def _transforms(self, js: dict) -> None:
-        X_WF, X_WT = fk_batch(self.cell, np.asarray(js["position"], float)[None])
-        stamp = int(js["stamp_ns"])
+    def _transforms(self, js: JointState) -> None:
+        X_WF, X_WT = fk_batch(self.cell, np.asarray(js.position, float)[None])
         for child, X in (("flange", X_WF[0]), ("tcp", X_WT[0])):
             p = tf.to_pose(X)
-            doc = {"timestamp": {"sec": stamp // 1_000_000_000, "nsec": stamp % 1_000_000_000},
-                   "parent_frame_id": "world", "child_frame_id": child,
-                   "translation": dict(zip("xyz", p["position"])), "rotation": dict(zip("xyzw", p["quaternion"]))}
-            self.mcap.write(f"{self.root}/tf", "tf", json.dumps(doc).encode(), time.time_ns(), stamp)
+            msg = FrameTransform.of(js.stamp_ns, "world", child, p["position"], p["quaternion"])
+            self.mcap.write(self.k.tf, "tf", msg.to_wire(check=False), time.time_ns(), js.stamp_ns)
 
     def close(self) -> None:
         self.stop.set()

@@ -1,61 +1,375 @@
-"""Wire messages of DESIGN §5 built from core results, and their validation (pure: no transport)."""
+"""Typed wire messages of DESIGN §5: one frozen class per schema in ``schemas/`` (pure: no transport).
+
+Every class knows its schema; ``to_wire()`` validates what is sent (an emitter bug is INTERNAL)
+and ``from_wire()`` parses strictly and validates what arrives (INVALID_REQUEST naming the field).
+Optional fields that are None are left out of the wire form; a required field that is None is sent
+as null. ``for_key`` tells the recorder and the audit which message a key carries.
+"""
 from __future__ import annotations
 
-import json
-import time
+import dataclasses
+from dataclasses import dataclass
+from enum import Enum
+from functools import lru_cache
+from typing import Any, ClassVar, TypeVar
 
 import numpy as np
 
+from scancell.cell.config import schema
 from scancell.service.contract.errors import ErrorCode, PlanError
-from scancell.service.contract.task import validate_message
+from scancell.service.contract.wire import MAX_PAYLOAD_BYTES, checked, dumps, loads, now_ns, plain, validate_message
 
-OBJECTIVES = ["time_s", "jerk_deg_s3", "energy_j"]
-
-
-def now_ns() -> int:
-    return time.time_ns()
+OBJECTIVES = ("time_s", "jerk_deg_s3", "energy_j")
+M = TypeVar("M", bound="Message")
 
 
-def dumps(doc: dict) -> bytes:
-    return json.dumps(doc, allow_nan=False, default=_default).encode()
+class Stage(str, Enum):
+    """Planning stages as published on the progress key."""
+
+    QUEUED = "queued"
+    WAYPOINTS = "waypoints"
+    OPTIMISE = "optimise"
+    VERIFY = "verify"
+    DONE = "done"
+    FAILED = "failed"
 
 
-def _default(o):
-    if isinstance(o, np.integer):
-        return int(o)
-    if isinstance(o, np.floating):
-        return float(o)
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    raise TypeError(f"{type(o).__name__} is not JSON serialisable")
+class RobotState(str, Enum):
+    IDLE = "idle"
+    EXECUTING = "executing"
+    DONE = "done"
+    FAULT = "fault"
 
 
-def pareto_front(result_doc: dict, selection_mode: str) -> dict:
-    return {"task_id": result_doc["task_id"], "stamp_ns": now_ns(), "objectives": OBJECTIVES,
-            "recommended": result_doc["recommended"], "selection_mode": selection_mode,
-            "candidates": [{k: c[k] for k in ("index", "time_s", "jerk_deg_s3", "energy_j", "min_clearance_m",
-                                               "pseudo_weights") if k in c} for c in result_doc["candidates"]]}
+class SelectionMode(str, Enum):
+    OPERATOR = "operator"
+    AUTO = "auto"
 
 
-def progress(task_id: str, stage: str, elapsed_ms: float, **info) -> dict:
-    doc = {"task_id": task_id, "stamp_ns": now_ns(), "stage": stage, "elapsed_ms": float(elapsed_ms)}
-    for k in ("generation", "generations", "best", "via_points", "code", "message"):
-        if info.get(k) is not None:
-            doc[k] = info[k]
-    return doc
+_PLAIN = (str, int, float, bool, type(None))
 
 
-def error(exc: PlanError, task_id: str | None = None) -> dict:
-    d = exc.to_dict()
-    d["task_id"] = d["task_id"] or task_id
-    return json.loads(dumps(d))
+def _wire_value(v: Any) -> Any:
+    """Plain JSON types of a field value (enums, nested dataclasses, numpy)."""
+    if type(v) in _PLAIN:
+        return v
+    if isinstance(v, Enum):
+        return v.value
+    if isinstance(v, Message):
+        return v.to_doc()
+    if dataclasses.is_dataclass(v) and not isinstance(v, type):
+        return {f.name: _wire_value(getattr(v, f.name)) for f in dataclasses.fields(v)
+                if getattr(v, f.name) is not None}
+    if isinstance(v, (list, tuple)):
+        if all(type(x) in _PLAIN for x in v):
+            return list(v)
+        return [_wire_value(x) for x in v]
+    if isinstance(v, dict):
+        return {k: _wire_value(x) for k, x in v.items()}
+    if isinstance(v, np.ndarray):
+        return v.tolist()
+    if isinstance(v, np.generic):
+        return v.item()
+    return v
 
 
-def checked(doc: dict, schema_name: str) -> dict:
-    """The document, after validating what we emit against its schema (an emitter bug is INTERNAL)."""
-    try:
-        validate_message(json.loads(dumps(doc)), schema_name)
-    except PlanError as exc:
-        raise PlanError(ErrorCode.INTERNAL, f"emitted {schema_name} does not match its schema: {exc.message}",
-                        exc.details) from exc
-    return doc
+_FIELD_NAMES: dict[type, tuple[str, ...]] = {}
+
+
+def _field_names(cls: type) -> tuple[str, ...]:
+    names = _FIELD_NAMES.get(cls)
+    if names is None:
+        names = _FIELD_NAMES[cls] = tuple(f.name for f in dataclasses.fields(cls))
+    return names
+
+
+@lru_cache(maxsize=None)
+def _required(schema_name: str) -> frozenset[str]:
+    return frozenset(schema(schema_name).get("required", ()))
+
+
+@dataclass(frozen=True)
+class Message:
+    """Base of the typed messages; subclasses set ``SCHEMA`` (file stem) and ``NAME`` (for recordings)."""
+
+    SCHEMA: ClassVar[str] = ""
+    NAME: ClassVar[str] = ""
+    MAX_BYTES: ClassVar[int] = MAX_PAYLOAD_BYTES
+
+    @classmethod
+    def required(cls) -> frozenset[str]:
+        return _required(cls.SCHEMA)
+
+    def to_doc(self) -> dict:
+        req = self.required()
+        out = {}
+        for name in _field_names(type(self)):
+            v = getattr(self, name)
+            if v is not None or name in req:
+                out[name] = _wire_value(v)
+        return out
+
+    def to_wire(self, check: bool = True) -> bytes:
+        """The JSON payload; ``check`` validates it against the schema (hot streams built from typed
+        numbers may skip it: NaN and Infinity are refused by the encoder either way)."""
+        doc = self.to_doc()
+        return dumps(checked(doc, self.SCHEMA) if check else doc)
+
+    @classmethod
+    def from_doc(cls: type[M], doc: object, check: bool = True) -> M:
+        if check:
+            validate_message(doc, cls.SCHEMA)
+        assert isinstance(doc, dict)
+        return cls._build({f.name: doc.get(f.name) for f in dataclasses.fields(cls) if f.name in doc})
+
+    @classmethod
+    def _build(cls: type[M], values: dict) -> M:
+        return cls(**values)
+
+    @classmethod
+    def from_wire(cls: type[M], payload: bytes | str, check: bool = True) -> M:
+        """Strictly parsed and (with ``check``) validated; without it a missing required field is a
+        PlanError too, only types and ranges are not checked (for high-rate streams)."""
+        doc = loads(payload, cls.MAX_BYTES)
+        if not check:
+            missing = cls.required() - set(doc) if isinstance(doc, dict) else {"(root)"}
+            if missing:
+                raise PlanError(ErrorCode.INVALID_REQUEST, f"{cls.SCHEMA}: missing {sorted(missing)}",
+                                {"field": sorted(missing)[0]})
+        return cls.from_doc(doc, check)
+
+
+@dataclass(frozen=True)
+class ErrorReply(Message):
+    SCHEMA: ClassVar[str] = "error"
+    NAME: ClassVar[str] = "scancell.Error"
+    task_id: str | None
+    code: str
+    message: str
+    details: dict
+
+    @staticmethod
+    def of(exc: PlanError, task_id: str | None = None) -> "ErrorReply":
+        return ErrorReply(exc.task_id or task_id, exc.code.value, exc.message, plain(exc.details))
+
+    def error(self) -> PlanError:
+        return PlanError(ErrorCode(self.code), self.message, self.details, self.task_id)
+
+
+@dataclass(frozen=True)
+class PlanProgress(Message):
+    SCHEMA: ClassVar[str] = "plan_progress"
+    NAME: ClassVar[str] = "scancell.PlanProgress"
+    task_id: str
+    stamp_ns: int
+    stage: Stage
+    elapsed_ms: float
+    generation: int | None = None
+    generations: int | None = None
+    best: list | None = None
+    via_points: int | None = None
+    code: str | None = None
+    message: str | None = None
+
+    @classmethod
+    def _build(cls, values):
+        return cls(**{**values, "stage": Stage(values["stage"])})
+
+
+@dataclass(frozen=True)
+class FrontCandidate:
+    """A candidate as the front shows it (the full figures are in the PlanResult)."""
+
+    index: int
+    time_s: float
+    jerk_deg_s3: float
+    energy_j: float
+    min_clearance_m: float | None = None
+    pseudo_weights: list | None = None
+
+
+@dataclass(frozen=True)
+class ParetoFront(Message):
+    SCHEMA: ClassVar[str] = "pareto_front"
+    NAME: ClassVar[str] = "scancell.ParetoFront"
+    task_id: str
+    stamp_ns: int
+    objectives: tuple
+    recommended: int
+    candidates: tuple
+    selection_mode: SelectionMode | None = None
+
+    @staticmethod
+    def of(result, mode: SelectionMode | str, stamp_ns: int | None = None) -> "ParetoFront":
+        """The front of a PlanResult."""
+        cands = tuple(FrontCandidate(c.index, c.time_s, c.jerk_deg_s3, c.energy_j, c.min_clearance_m,
+                                     None if c.pseudo_weights is None else [float(x) for x in c.pseudo_weights])
+                      for c in result.candidates)
+        return ParetoFront(result.task_id, now_ns() if stamp_ns is None else stamp_ns, OBJECTIVES,
+                           int(result.recommended), cands, SelectionMode(mode))
+
+    @classmethod
+    def _build(cls, values):
+        cands = tuple(FrontCandidate(**c) for c in values["candidates"])
+        mode = values.get("selection_mode")
+        return cls(**{**values, "objectives": tuple(values["objectives"]), "candidates": cands,
+                      "selection_mode": None if mode is None else SelectionMode(mode)})
+
+
+@dataclass(frozen=True)
+class PlanRequest(Message):
+    """The audit trail's copy of an accepted task."""
+
+    SCHEMA: ClassVar[str] = "plan_request"
+    NAME: ClassVar[str] = "scancell.PlanRequest"
+    task_id: str
+    received_ns: int
+    digest: str
+    task: dict
+    operator: str | None = None
+    source: str | None = None
+
+
+@dataclass(frozen=True)
+class Selection(Message):
+    SCHEMA: ClassVar[str] = "selection"
+    NAME: ClassVar[str] = "scancell.Selection"
+    task_id: str
+    candidate: int | None = None
+    policy: str | None = None
+    operator: str | None = None
+
+
+@dataclass(frozen=True)
+class SelectionAck(Message):
+    SCHEMA: ClassVar[str] = "selection_ack"
+    NAME: ClassVar[str] = "scancell.SelectionAck"
+    task_id: str
+    candidate: int
+    trajectory_id: str
+    operator: str | None = None
+    stamp_ns: int | None = None
+    verification: dict | None = None
+
+
+@dataclass(frozen=True)
+class JointTrajectory(Message):
+    """The authoritative spline (clamped degree-5 B-spline) and its streaming samples."""
+
+    SCHEMA: ClassVar[str] = "joint_trajectory"
+    NAME: ClassVar[str] = "scancell.JointTrajectory"
+    MAX_BYTES: ClassVar[int] = 64 << 20          # streaming samples of a long trajectory
+    trajectory_id: str
+    task_id: str
+    joint_names: list
+    degree: int
+    knots: list
+    control_points: list
+    sample_period_s: float
+    samples: list
+    scan_windows_s: list | None = None
+    stamp_ns: int | None = None
+    scan: dict | None = None
+
+
+@dataclass(frozen=True)
+class JointState(Message):
+    SCHEMA: ClassVar[str] = "joint_state"
+    NAME: ClassVar[str] = "scancell.JointState"
+    stamp_ns: int
+    name: list
+    position: list
+    velocity: list
+    effort: list
+    trajectory_id: str | None = None
+    trajectory_time_s: float | None = None
+
+
+@dataclass(frozen=True)
+class RobotStatus(Message):
+    SCHEMA: ClassVar[str] = "robot_status"
+    NAME: ClassVar[str] = "scancell.RobotStatus"
+    stamp_ns: int
+    state: RobotState
+    trajectory_id: str | None
+    progress: float
+    reason: dict | None
+
+    @classmethod
+    def _build(cls, values):
+        return cls(**{**values, "state": RobotState(values["state"])})
+
+
+@dataclass(frozen=True)
+class LaserProfile(Message):
+    SCHEMA: ClassVar[str] = "laser_profile"
+    NAME: ClassVar[str] = "scancell.LaserProfile"
+    stamp_ns: int
+    trajectory_id: str | None
+    n_points: int
+    points_f32_b64: str
+    valid_u8_b64: str
+    X_WT: dict
+    task_id: str | None = None
+    pass_index: int | None = None
+
+
+@dataclass(frozen=True)
+class PointCloud(Message):
+    """``foxglove.PointCloud`` with the task, trajectory and scan-quality report beside it."""
+
+    SCHEMA: ClassVar[str] = "point_cloud"
+    NAME: ClassVar[str] = "foxglove.PointCloud"
+    MAX_BYTES: ClassVar[int] = 256 << 20         # the assembled cloud
+    timestamp: dict
+    frame_id: str
+    pose: dict
+    point_stride: int
+    fields: list
+    data: str
+    task_id: str | None = None
+    trajectory_id: str | None = None
+    quality: dict | None = None
+
+
+@dataclass(frozen=True)
+class FrameTransform(Message):
+    SCHEMA: ClassVar[str] = "frame_transform"
+    NAME: ClassVar[str] = "foxglove.FrameTransform"
+    timestamp: dict
+    parent_frame_id: str
+    child_frame_id: str
+    translation: dict
+    rotation: dict
+
+    @staticmethod
+    def of(stamp_ns: int, parent: str, child: str, position, quaternion) -> "FrameTransform":
+        return FrameTransform({"sec": int(stamp_ns) // 1_000_000_000, "nsec": int(stamp_ns) % 1_000_000_000},
+                              parent, child, dict(zip("xyz", map(float, position))),
+                              dict(zip("xyzw", map(float, quaternion))))
+
+
+def _channels() -> tuple:
+    from scancell.service.contract.results import PlanResult
+
+    return (  # (key relative to the cell root, or its prefix ending in '/', message class)
+        ("planner/request/", PlanRequest),
+        ("planner/result/", PlanResult),
+        ("planner/selection/", SelectionAck),
+        ("planner/progress/", PlanProgress),
+        ("pareto/", ParetoFront),
+        ("robot/trajectory", JointTrajectory),
+        ("robot/joint_states", JointState),
+        ("robot/status", RobotStatus),
+        ("scanner/profile", LaserProfile),
+        ("scanner/cloud/", PointCloud),
+        ("tf", FrameTransform),
+    )
+
+
+def for_key(relative_key: str) -> type[Message] | None:
+    """The message class a key carries (relative to ``scancell/{cell_id}/``), None if not in the contract."""
+    for prefix, cls in _channels():
+        if relative_key == prefix or (prefix.endswith("/") and relative_key.startswith(prefix)):
+            return cls
+    return None

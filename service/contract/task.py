@@ -5,78 +5,68 @@ as a dotted path in ``details["field"]`` and a message that says how to fix it.
 """
 from __future__ import annotations
 
-import json
-import math
 from dataclasses import dataclass, field
+from enum import Enum
 
-import jsonschema
 import numpy as np
 
 from scancell.cell import transforms as tf
-from scancell.cell.config import schema
 from scancell.service.contract.errors import ErrorCode, PlanError
-from scancell.service.planning.scan_path import ScanSpec
+from scancell.service.contract.wire import MAX_PAYLOAD_BYTES, loads, validate_message
 
-MAX_PAYLOAD_BYTES = 1 << 20
-
-
-def _path(p) -> str:
-    out = ""
-    for part in p:
-        out += f"[{part}]" if isinstance(part, int) else (f".{part}" if out else str(part))
-    return out or "(root)"
+__all__ = ["MAX_PAYLOAD_BYTES", "ScanSpec", "ScanTask", "TaskKind", "loads", "parse", "parse_payload", "validate_message"]
 
 
-def _reject_constant(name: str):
-    raise ValueError(f"{name} is not a number JSON allows")
+class TaskKind(str, Enum):
+    JOINTS = "joints"
+    TOOL_POSES = "tool_poses"
+    SCAN = "scan"
 
 
-def loads(payload: bytes | str, max_bytes: int = MAX_PAYLOAD_BYTES) -> object:
-    """Strict JSON: no NaN/Infinity, bounded size, UTF-8."""
-    raw = payload.encode() if isinstance(payload, str) else bytes(payload)
-    if len(raw) > max_bytes:
-        raise PlanError(ErrorCode.INVALID_REQUEST, f"payload is {len(raw)} bytes; the limit is {max_bytes} bytes",
-                        {"field": "(payload)", "size_bytes": len(raw), "limit_bytes": max_bytes})
-    try:
-        return json.loads(raw.decode("utf-8"), parse_constant=_reject_constant)
-    except RecursionError as exc:
-        raise PlanError(ErrorCode.INVALID_REQUEST, "payload is nested too deeply; send a flat ScanTask object",
-                        {"field": "(payload)"}) from exc
-    except UnicodeDecodeError as exc:
-        raise PlanError(ErrorCode.INVALID_REQUEST, "payload is not UTF-8 text; send a JSON object",
-                        {"field": "(payload)"}) from exc
-    except ValueError as exc:
-        raise PlanError(ErrorCode.INVALID_REQUEST, f"payload is not valid JSON ({exc}); send a JSON object",
-                        {"field": "(payload)"}) from exc
+@dataclass(frozen=True)
+class ScanSpec:
+    """The scan section of a task: the region, the scanner geometry and the tolerances of a pass."""
 
+    faces: str = "top"
+    max_normal_angle_deg: float = 40.0
+    bounds_m: tuple | None = None          # ((xmin, ymin), (xmax, ymax)) in the workpiece frame
+    standoff_m: float | None = None        # default: the scanner's nominal standoff
+    line_width_m: float | None = None      # default: the laser line's width at the standoff
+    overlap: float = 0.2
+    direction_deg: float | None = None     # default: the region's long axis or its normal, whichever covers more
+    max_tilt_deg: float = 20.0
+    profile_spacing_m: float = 0.001       # required spacing of profiles along a pass
+    pose_spacing_m: float = 0.03           # largest spacing of tcp via-poses along a measured section
+    coverage: float = 0.85                 # required covered fraction of the region
+    path_tolerance_m: float = 5e-4         # tcp within this of the planned path on measured sections
+    standoff_tolerance_m: float = 1e-3     # laser centre range within this of the standoff
+    speed_tolerance: float = 0.02          # tcp speed within this fraction of the pass speed
+    run_in_m: float = 0.03                 # run-in and run-out length outside the measured section
 
-def _check_finite(obj, path="") -> None:
-    if isinstance(obj, float) and not math.isfinite(obj):
-        raise PlanError(ErrorCode.INVALID_REQUEST, f"{path or '(root)'} is {obj}; numbers must be finite",
-                        {"field": path or "(root)"})
-    if isinstance(obj, dict):
-        for k, v in obj.items():
-            _check_finite(v, f"{path}.{k}" if path else str(k))
-    elif isinstance(obj, list):
-        for i, v in enumerate(obj):
-            _check_finite(v, f"{path}[{i}]")
+    @staticmethod
+    def from_dict(d: dict) -> "ScanSpec":
+        region = d.get("region", {})
+        b = region.get("bounds_m")
+        keys = ("standoff_m", "line_width_m", "overlap", "direction_deg", "max_tilt_deg", "profile_spacing_m",
+                "pose_spacing_m", "coverage", "path_tolerance_m", "standoff_tolerance_m", "speed_tolerance",
+                "run_in_m")
+        return ScanSpec(faces=region.get("faces", "top"),
+                        max_normal_angle_deg=float(region.get("max_normal_angle_deg", 40.0)),
+                        bounds_m=None if b is None else (tuple(b[0]), tuple(b[1])),
+                        **{k: d[k] for k in keys if k in d})
 
-
-def validate_message(doc: object, schema_name: str) -> None:
-    """Raise INVALID_REQUEST naming the field if doc does not satisfy the named schema."""
-    if not isinstance(doc, dict):
-        raise PlanError(ErrorCode.INVALID_REQUEST, f"expected a JSON object ({schema_name}), got "
-                        f"{type(doc).__name__}", {"field": "(root)", "schema": f"{schema_name}.schema.json"})
-    try:
-        _check_finite(doc)
-    except RecursionError as exc:
-        raise PlanError(ErrorCode.INVALID_REQUEST, "payload is nested too deeply", {"field": "(payload)"}) from exc
-    validator = jsonschema.Draft202012Validator(schema(schema_name))
-    err = jsonschema.exceptions.best_match(validator.iter_errors(doc))
-    if err is not None:
-        where = _path(err.absolute_path)
-        raise PlanError(ErrorCode.INVALID_REQUEST, f"{where}: {err.message}",
-                        {"field": where, "schema": f"{schema_name}.schema.json", "rule": err.validator})
+    def to_dict(self) -> dict:
+        region: dict = {"faces": self.faces, "max_normal_angle_deg": self.max_normal_angle_deg}
+        if self.bounds_m is not None:
+            region["bounds_m"] = [list(self.bounds_m[0]), list(self.bounds_m[1])]
+        d: dict = {"region": region}
+        for k in ("standoff_m", "line_width_m", "overlap", "direction_deg", "max_tilt_deg", "profile_spacing_m",
+                  "pose_spacing_m", "coverage", "path_tolerance_m", "standoff_tolerance_m", "speed_tolerance",
+                  "run_in_m"):
+            v = getattr(self, k)
+            if v is not None:
+                d[k] = float(v)
+        return d
 
 
 @dataclass(frozen=True)
@@ -102,6 +92,7 @@ class ScanTask:
 def parse(doc: object) -> ScanTask:
     """A validated ScanTask from a decoded JSON document."""
     validate_message(doc, "scan_task")
+    assert isinstance(doc, dict)
     wp = doc["waypoints"]
     kind = next(iter(k for k in ("joints", "tool_poses", "scan") if k in wp))
     start = np.asarray(doc["start_joints"], float) if "start_joints" in doc else None

@@ -6,10 +6,19 @@ objective first so that trade-offs between seconds, degrees and joules are compa
 from __future__ import annotations
 
 import warnings
+from enum import Enum
+from typing import Callable
 
 import numpy as np
 
-POLICIES = ("knee", "min_time", "min_jerk", "min_energy")
+
+class Policy(str, Enum):
+    """The decision policies a task's auto-selection or an operator's shortcut may name."""
+
+    KNEE = "knee"
+    MIN_TIME = "min_time"
+    MIN_JERK = "min_jerk"
+    MIN_ENERGY = "min_energy"
 
 
 def normalise(F: np.ndarray) -> np.ndarray:
@@ -40,18 +49,29 @@ def knee(F: np.ndarray) -> int:
     return int(idx[np.argmin(dist[idx])])
 
 
-def select(F: np.ndarray, policy: str) -> int:
-    """Index of the candidate a policy picks."""
-    F = np.asarray(F, dtype=float)
-    if policy == "knee":
-        return knee(F)
-    columns = {"min_time": 0, "min_jerk": 1, "min_energy": 2}
-    if policy not in columns:
-        raise ValueError(f"unknown policy {policy!r}; one of {POLICIES}")
-    c = columns[policy]
-    # ties on the chosen objective are broken by the normalised sum of the others
-    order = np.lexsort((normalise(F).sum(axis=1), np.round(F[:, c], 9)))
-    return int(order[0])
+def _extreme(column: int) -> Callable[[np.ndarray], int]:
+    def pick(F: np.ndarray) -> int:
+        # ties on the chosen objective are broken by the normalised sum of the others
+        order = np.lexsort((normalise(F).sum(axis=1), np.round(F[:, column], 9)))
+        return int(order[0])
+    return pick
+
+
+POLICIES: dict[Policy, Callable[[np.ndarray], int]] = {
+    Policy.KNEE: knee,
+    Policy.MIN_TIME: _extreme(0),
+    Policy.MIN_JERK: _extreme(1),
+    Policy.MIN_ENERGY: _extreme(2),
+}
+
+
+def select(F: np.ndarray, policy: Policy | str) -> int:
+    """Index of the candidate a policy picks from the front F (K, 3)."""
+    try:
+        rule = POLICIES[Policy(policy)]
+    except ValueError:
+        raise ValueError(f"unknown policy {policy!r}; one of {[p.value for p in Policy]}") from None
+    return rule(np.asarray(F, dtype=float))
 
 
 def pseudo_weights(F: np.ndarray) -> np.ndarray:

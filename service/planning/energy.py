@@ -1,4 +1,4 @@
-"""Energy models over sampled trajectories (trapezoidal rule on S+1 points per segment).
+"""Energy models over sampled trajectories: objects the timing problem composes, one formula each.
 
 ``rigid``: the paper's eq. 13, sum_j int |tau_j qd_j| dt: mechanical work with no regeneration,
 tau from rigid-body inverse dynamics.
@@ -8,52 +8,95 @@ constant k_t and winding resistance R, the copper loss (R / (k_t G)^2) tau_m^2 p
 mechanical power tau_m qd, where tau_m = tau + tau_f includes Coulomb and viscous friction
 tau_f = F_c sign(qd) + F_v qd. Regenerated power is not recovered. Its figures live in the robot YAML
 (``motor_model``) and are assumptions, not vendor data.
+
+A model gives the summed joint power of sampled torques and velocities; the energy of a segment is
+its power integrated with the trapezoidal rule over its S+1 uniform samples. New models register in
+:data:`ENERGY_MODELS` by name.
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
+from enum import Enum
+from typing import Callable, ClassVar
 
 import numpy as np
 
 
+class EnergyName(str, Enum):
+    RIGID = "rigid"
+    MOTOR = "motor"
+
+
 @dataclass(frozen=True)
 class EnergyModel:
-    name: str = "rigid"
-    copper_coeff: np.ndarray | None = None   # (J,) R / (k_t G)^2 in W / (N m)^2
-    coulomb_nm: np.ndarray | None = None     # (J,)
-    viscous_nms: np.ndarray | None = None    # (J,)
+    """Base: ``power`` (...) of torques and velocities (..., J); ``energy`` integrates it per individual."""
+
+    name: ClassVar[str] = ""
+
+    def power(self, tau: np.ndarray, qd: np.ndarray) -> np.ndarray:
+        raise NotImplementedError
+
+    def energy(self, tau: np.ndarray, qd: np.ndarray, H: np.ndarray) -> np.ndarray:
+        """(P,) energy of samples tau, qd (P, n, S+1, J) at uniform fractions of segments lasting H (P, n)."""
+        w = trapezoid_weights(tau.shape[2])
+        return ((self.power(tau, qd) * w).sum(axis=2) * H).sum(axis=1)
 
     @staticmethod
     def rigid() -> "EnergyModel":
-        return EnergyModel("rigid")
+        return RigidEnergy()
 
     @staticmethod
     def motor(robot) -> "EnergyModel":
+        return MotorEnergy.of(robot)
+
+
+@dataclass(frozen=True)
+class RigidEnergy(EnergyModel):
+    name: ClassVar[str] = EnergyName.RIGID.value
+
+    def power(self, tau, qd):
+        return np.abs(tau * qd).sum(axis=-1)
+
+
+@dataclass(frozen=True)
+class MotorEnergy(EnergyModel):
+    name: ClassVar[str] = EnergyName.MOTOR.value
+    copper_coeff: np.ndarray      # (J,) R / (k_t G)^2 in W / (N m)^2
+    coulomb_nm: np.ndarray        # (J,)
+    viscous_nms: np.ndarray       # (J,)
+
+    @staticmethod
+    def of(robot) -> "MotorEnergy":
         m = robot.motor_model
         if m is None:
             raise ValueError(f"robot '{robot.name}' has no motor_model in its YAML")
         G = np.asarray(m["gear_ratio"], float)
         kt = np.asarray(m["torque_constant_nm_a"], float)
         R = np.asarray(m["winding_resistance_ohm"], float)
-        return EnergyModel("motor", R / (kt * G) ** 2, np.asarray(m["coulomb_friction_nm"], float),
+        return MotorEnergy(R / (kt * G) ** 2, np.asarray(m["coulomb_friction_nm"], float),
                            np.asarray(m["viscous_friction_nms"], float))
 
-    def power(self, tau: np.ndarray, qd: np.ndarray) -> np.ndarray:
-        """Summed power over joints (...) from tau, qd (..., J)."""
-        if self.name == "rigid":
-            return np.abs(tau * qd).sum(axis=-1)
+    def power(self, tau, qd):
         tau_m = tau + self.coulomb_nm * np.sign(qd) + self.viscous_nms * qd
         return (np.maximum(tau_m * qd, 0.0) + self.copper_coeff * tau_m * tau_m).sum(axis=-1)
 
-    @staticmethod
-    def weights(u: np.ndarray) -> np.ndarray:
-        """Trapezoidal weights (S+1,) for uniform fractions u of a segment (multiply by its duration)."""
-        w = np.full(len(u), u[1] - u[0])
-        w[0] = w[-1] = 0.5 * (u[1] - u[0])
-        return w
 
-    def kernel_arrays(self, J: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        z = np.zeros(J)
-        if self.name == "rigid":
-            return z, z, z
-        return self.copper_coeff, self.coulomb_nm, self.viscous_nms
+def trapezoid_weights(count: int) -> np.ndarray:
+    """Trapezoidal weights (count,) of uniform samples over a unit interval (times the duration)."""
+    w = np.full(count, 1.0 / (count - 1))
+    w[0] = w[-1] = 0.5 / (count - 1)
+    return w
+
+
+ENERGY_MODELS: dict[str, Callable[..., EnergyModel]] = {
+    EnergyName.RIGID.value: lambda robot: RigidEnergy(),
+    EnergyName.MOTOR.value: MotorEnergy.of,
+}
+
+
+def energy_model(name: str, robot) -> EnergyModel:
+    """The registered model of that name for a robot."""
+    try:
+        return ENERGY_MODELS[EnergyName(name).value](robot)
+    except ValueError:
+        raise ValueError(f"unknown energy model {name!r}; one of {sorted(ENERGY_MODELS)}") from None

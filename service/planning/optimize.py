@@ -8,26 +8,36 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from enum import Enum
 from typing import Callable
 
 import numpy as np
 from pymoo.core.callback import Callback
 from pymoo.core.problem import Problem
+from pymoo.core.termination import Termination as PymooTermination
+from pymoo.termination.max_gen import MaximumGenerationTermination
 from scipy.optimize import minimize as scipy_minimize
 
 from scancell.service.contract.errors import ErrorCode, PlanError
+from scancell.service.planning.termination import NEVER, Termination
 from scancell.service.planning.timing import Evaluation, TimingProblem
+
+
+class Algorithm(str, Enum):
+    NSGA2 = "nsga2"
+    WEIGHTED = "weighted"
 
 
 @dataclass(frozen=True)
 class OptimizerSettings:
-    """The paper's NSGA-II settings are the defaults (population 50, 200 generations, crossover 0.8,
-    mutation 0.05 per variable); GWO uses its 10 agents and 10 iterations."""
+    """Population, generations and seed come from the cell's planning config (or the paper's
+    reference for its experiment); the operators are the paper's (crossover 0.8, mutation 0.05 per
+    variable; GWO with 10 agents and 10 iterations)."""
 
-    algorithm: str = "nsga2"            # nsga2 | weighted
-    population: int = 50
-    generations: int = 200
-    seed: int = 1
+    population: int
+    generations: int
+    seed: int
+    algorithm: Algorithm = Algorithm.NSGA2
     crossover: float = 0.8
     mutation: float = 0.05
     weights: tuple[float, float, float] = (0.2, 0.3, 0.5)
@@ -36,6 +46,12 @@ class OptimizerSettings:
     gwo_iterations: int = 10
     de_population: int = 50
     de_generations: int = 100
+
+    @staticmethod
+    def of(config) -> "OptimizerSettings":
+        """From a :class:`scancell.cell.config.OptimizerConfig`."""
+        return OptimizerSettings(int(config.population), int(config.generations), int(config.seed),
+                                 Algorithm(config.algorithm), weights=tuple(config.weights))
 
 
 @dataclass(frozen=True)
@@ -262,9 +278,22 @@ def seeded_population(fastest: np.ndarray, slowest: np.ndarray, size: int, rng: 
     return np.vstack([blends, rand])[:size]
 
 
+class _Generations(PymooTermination):
+    """pymoo termination: the settings' generations, or earlier once the plan's termination expires."""
+
+    def __init__(self, generations: int, termination: Termination):
+        super().__init__()
+        self.max_gen = MaximumGenerationTermination(generations)
+        self.termination = termination
+
+    def _update(self, algorithm):
+        return 1.0 if self.termination.expired else self.max_gen.update(algorithm)
+
+
 def nsga2(problem: TimingProblem, settings: OptimizerSettings, progress: ProgressFn | None = None,
-          fastest: Anchor | None = None) -> TimingResult:
-    """NSGA-II (pymoo's own, with its constraint handling) seeded with the time-optimal and slowest anchors."""
+          fastest: Anchor | None = None, termination: Termination = NEVER) -> TimingResult:
+    """NSGA-II (pymoo's own, with its constraint handling) seeded with the time-optimal and slowest
+    anchors; stops early (TIMEOUT, or BUSY when cancelled) if ``termination`` expires."""
     from pymoo.algorithms.moo.nsga2 import NSGA2
     from pymoo.core.duplicate import HashDuplicateElimination
     from pymoo.operators.crossover.sbx import SBX
@@ -286,9 +315,10 @@ def nsga2(problem: TimingProblem, settings: OptimizerSettings, progress: Progres
                       eliminate_duplicates=HashDuplicateElimination())
     history: list = []
     t1 = time.perf_counter()
-    res = minimize(pm_problem, algorithm, ("n_gen", settings.generations), seed=settings.seed,
+    res = minimize(pm_problem, algorithm, _Generations(settings.generations, termination), seed=settings.seed,
                    callback=_Progress(progress, settings.generations, history), verbose=False)
     timings["nsga2"] = (time.perf_counter() - t1) * 1e3
+    termination.check("optimise")
     if res.X is None:
         ev = fastest.evaluation
         kind, joint, ratio = ev.binding(0, _joint_names(problem), problem.extra_kinds)

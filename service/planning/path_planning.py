@@ -19,24 +19,22 @@ from scancell.service.contract.errors import ErrorCode, PlanError
 
 @dataclass(frozen=True)
 class PlannerSettings:
-    time_budget_s: float = 1.2
-    range_rad: float = 0.3
-    resolution_rad: float = 0.03
-    clearance_m: float = 0.02
-    max_step_rad: float = 0.3
-    box_pads_rad: tuple = (0.4, 0.9, 1.6)
+    """RRT* settings of one plan, from the cell's :class:`scancell.cell.config.PlanningConfig`."""
+
+    time_budget_s: float
+    range_rad: float
+    resolution_rad: float
+    clearance_m: float            # the cell's margin plus the planning slack
+    max_step_rad: float
+    box_pads_rad: tuple
     seed: int = 1
 
     @staticmethod
     def from_cell(cell) -> "PlannerSettings":
-        d = cell.config.raw.get("planning", {})
-        margin = cell.config.collision_margin_m
-        return PlannerSettings(
-            time_budget_s=float(d.get("rrt_time_budget_s", 1.0)), range_rad=float(d.get("rrt_range_rad", 0.5)),
-            resolution_rad=float(d.get("motion_resolution_rad", 0.02)),
-            clearance_m=margin + float(d.get("planning_slack_m", 0.01)),
-            max_step_rad=float(d.get("max_via_step_rad", 0.3)),
-            box_pads_rad=tuple(float(v) for v in d.get("rrt_box_pads_rad", (0.4, 0.9, 1.6))))
+        d = cell.config.planning
+        return PlannerSettings(d.rrt_time_budget_s, d.rrt_range_rad, d.motion_resolution_rad,
+                               cell.config.collision_margin_m + d.planning_slack_m, d.max_via_step_rad,
+                               d.rrt_box_pads_rad)
 
 
 @dataclass(frozen=True)

@@ -15,18 +15,22 @@ from typing import Callable
 import numpy as np
 
 from scancell.cell.kinematics import fk
-from scancell.cell.raycast import CellScene
 from scancell.cell.limits import JointLimits
 from scancell.service.planning import decision
-from scancell.service.planning.energy import EnergyModel
+from scancell.service.planning.energy import EnergyModel, energy_model
 from scancell.service.contract.errors import ErrorCode, PlanError
-from scancell.service.planning.optimize import OptimizerSettings, nsga2, rest_to_rest_estimate, time_optimal, weighted
+from scancell.service.contract.messages import JointTrajectory
+from scancell.service.contract.results import (Candidate, PassPlan, PlanResult, ScanSummary, Segments, Transition,
+                                               Verification)
+from scancell.service.planning.optimize import (Algorithm, OptimizerSettings, nsga2, rest_to_rest_estimate,
+                                                time_optimal, weighted)
 from scancell.service.planning.path_planning import PlannerSettings, certify_path, connect
-from scancell.service.contract.results import PlanResult, candidates_from
+from scancell.service.planning.termination import NEVER, Termination
 from scancell.service.planning import coverage as cov
 from scancell.service.planning.scan_path import ScanPlan, cause_text, generate, main_cause, restate
 from scancell.service.contract.task import ScanTask, parse
-from scancell.service.planning.timing import ClearanceTube, PassSpeedCeiling, PassTracking, TimingProblem, VariableMap
+from scancell.service.planning.timing import (ClearanceTube, Evaluation, PassSpeedCeiling, PassTracking, TimingProblem,
+                                             VariableMap)
 from scancell.service.planning.trajectory import Trajectory
 from scancell.service.planning.verify import PassSpec, simplify_path, verify
 from scancell.service.planning.waypoints import pose_codes, solve_chain
@@ -201,9 +205,8 @@ def _free_or_connect(cell, ws, route: Route, qa, qb, settings, ranges, label, co
     else:
         Q, lbs, coeff = rest_to_rest_stations(c.Q, c.pair_clearance_m)
         route.add(Q, False, lbs, label, coeff=coeff, group=leg)
-    counters["transitions"].append({"label": label, "method": c.method, "via_points": int(len(c.Q)),
-                                    "planning_ms": c.planning_ms, "states_checked": c.states_checked,
-                                    "min_clearance_m": float(c.clearance_m.min())})
+    counters["transitions"].append(Transition(label, c.method, int(len(c.Q)), float(c.planning_ms),
+                                              int(c.states_checked), float(c.clearance_m.min())))
 
 
 def _given_legs(cell, ws, route: Route, Q: np.ndarray, settings, ranges, counters, label: str) -> None:
@@ -324,21 +327,34 @@ def _pass_constraints(cell, route: Route, plan: ScanPlan, variables: VariableMap
         lines += p.measured_lines()
     if not seg:
         return ()
-    seg = np.array(seg, int)
+    segs = np.array(seg, int)
     L = max(len(x) for x in lines)
     arr = np.zeros((len(lines), L, 3))
     for i, x in enumerate(lines):
         arr[i, :len(x)] = x
         arr[i, len(x):] = x[-1]
-    pace = variables.var[seg]
-    tol_speed = np.full(len(seg), PLANNED_SHARE * spec.speed_tolerance)
-    return (PassTracking(seg, pace, arr, np.array([len(x) for x in lines]), np.full(len(seg), PLANNED_SHARE *
+    pace = variables.var[segs]
+    tol_speed = np.full(len(segs), PLANNED_SHARE * spec.speed_tolerance)
+    return (PassTracking(segs, pace, arr, np.array([len(x) for x in lines]), np.full(len(segs), PLANNED_SHARE *
                          spec.path_tolerance_m), tol_speed, cell),
-            PassSpeedCeiling(seg, pace, vmax, tol_speed))
+            PassSpeedCeiling(segs, pace, vmax, tol_speed))
 
 
-def plan(task: ScanTask | dict, cell, progress: Progress | None = None) -> PlanResult:
-    """Plan a scan task in the given cell; raises PlanError with the contract code on failure."""
+def candidates_from(H: np.ndarray, ev: Evaluation, clearances=None, weights=None, speeds=None) -> list[Candidate]:
+    """Candidates from segment durations H (K, n) and their evaluation."""
+    out = []
+    for i in range(len(H)):
+        peaks = {k: np.asarray(v[i]) for k, v in ev.peaks.items()}
+        out.append(Candidate(i, np.asarray(H[i]), float(ev.F[i, 0]), float(ev.F[i, 1]), float(ev.F[i, 2]), peaks,
+                             None if clearances is None else float(clearances[i]),
+                             None if weights is None else np.asarray(weights[i]),
+                             None if speeds is None else np.asarray(speeds[i])))
+    return out
+
+
+def plan(task: ScanTask | dict, cell, progress: Progress | None = None, termination: Termination = NEVER) -> PlanResult:
+    """Plan a scan task in the given cell; raises PlanError with the contract code on failure (TIMEOUT
+    or BUSY when ``termination`` expires: it is checked between stages and inside the optimiser)."""
     timer = _Timer()
     say = progress or (lambda stage, info: None)
     task = task if isinstance(task, ScanTask) else parse(task)
@@ -360,6 +376,7 @@ def plan(task: ScanTask | dict, cell, progress: Progress | None = None) -> PlanR
         raise PlanError(ErrorCode.IN_COLLISION, f"the start configuration is in collision: {contact.body_a} touches "
                         f"{contact.body_b}; move the arm clear first", {"bodies": [contact.body_a, contact.body_b]})
     timer.lap("validate")
+    termination.check("validate")
     say("waypoints", {})
 
     scan_plan = None
@@ -393,8 +410,9 @@ def plan(task: ScanTask | dict, cell, progress: Progress | None = None) -> PlanR
         raise PlanError(ErrorCode.INVALID_REQUEST, "the task has a single configuration: nothing to move",
                         {"field": "waypoints"})
     timer.lap("path_planning")
+    termination.check("path_planning")
 
-    energy = EnergyModel.motor(cell.robot) if task.energy_model == "motor" else EnergyModel.rigid()
+    energy = energy_model(task.energy_model, cell.robot)
     vmax = cell.config.scanner.profile_rate_hz * task.scan.profile_spacing_m if task.kind == "scan" else None
     weights_cache: dict = {}
     for attempt in range(8):
@@ -427,23 +445,21 @@ def plan(task: ScanTask | dict, cell, progress: Progress | None = None) -> PlanR
     fastest = time_optimal(problem)
     h = fastest.x
     problem = replace(problem, lower_s=0.5 * h, upper_s=np.maximum(3.0 * h, h + 0.5))
-    defaults = cell.config.raw.get("planning", {}).get("optimizer", {})
-    opt = {**defaults, **task.optimizer}
-    osettings = OptimizerSettings(population=int(opt.get("population", 40)), generations=int(opt.get("generations", 80)),
-                                  seed=int(opt.get("seed", 1)), weights=tuple(opt.get("weights", (0.2, 0.3, 0.5))))
+    osettings = OptimizerSettings.of(cell.config.planning.optimizer.merged(task.optimizer))
     timer.lap("anchor")
+    termination.check("anchor")
 
     def gen_progress(stage, gen, total, best):
         say("optimise", {"generation": gen, "generations": total,
                          "best": None if best is None else [float(v) for v in best]})
 
-    if opt.get("algorithm", "nsga2") == "weighted":
+    if osettings.algorithm is Algorithm.WEIGHTED:
         x, ev, _ = weighted(problem, osettings, osettings.weights, "de", fastest)
         if not ev.feasible[0]:
             raise PlanError(ErrorCode.INFEASIBLE, "the weighted method found no feasible timing", {})
         X, ev_all = x[None], ev
     else:
-        res = nsga2(problem, osettings, gen_progress, fastest=fastest)
+        res = nsga2(problem, osettings, gen_progress, fastest=fastest, termination=termination)
         X, ev_all = res.X, res.evaluation
     timer.lap("optimise")
 
@@ -451,13 +467,13 @@ def plan(task: ScanTask | dict, cell, progress: Progress | None = None) -> PlanR
     policy = task.selection.get("policy", "knee") if task.selection.get("mode") == "auto" else "knee"
     rec = decision.select(ev_all.F, policy) if len(X) > 1 else 0
     speeds = None
-    scan_doc = None
+    summary = None
     if scan_plan is not None:
         pace_vars = [int(variables.var[a]) for a, _ in windows]
         speeds = 1.0 / X[:, pace_vars]
-        scan_doc = _scan_document(cell, scan_plan, windows, vmax)
+        summary = _scan_summary(cell, scan_plan, windows, vmax)
     traj = Trajectory.through(Q, H[rec])
-    specs = pass_specs(scan_doc, traj.knots[5:-5], None if speeds is None else speeds[rec])
+    specs = pass_specs(summary, traj.knots[5:-5], None if speeds is None else speeds[rec])
     report = verify(traj, limits, cell, start_q=start, certify_collision=True,
                     scan_windows=[s.window_s for s in specs], max_tcp_speed_m_s=vmax, passes=specs)
     if not report.ok:
@@ -466,51 +482,45 @@ def plan(task: ScanTask | dict, cell, progress: Progress | None = None) -> PlanR
     timer.lap("verify")
     clearances = np.maximum(ev_all.clearance_bound_m, 0.0).min(axis=1)
     cands = candidates_from(H, ev_all, clearances, decision.pseudo_weights(ev_all.F), speeds)
-    extra = {"limits": limits.as_dict(), "energy_model": energy.name,
-             "segments": {"scan": scan.tolist(), "chord_clearance_m": clear.min(axis=1).tolist()},
-             "transitions": counters["transitions"], "verification": report.to_dict() | {"candidate": int(rec)},
-             "policy": policy, "time_optimal_s": float(fastest.durations_s.sum())}
-    if scan_doc is not None:
+    if summary is not None:
         rate = cell.config.scanner.profile_rate_hz
-        for fig, p in zip(report.passes, scan_doc["passes"]):
-            fig.update(length_m=p["length_m"], profile_spacing_m=fig["speed_m_s"] / rate)
-        scan_doc["report"] = report.passes
-        extra["scan"] = scan_doc
-    result = PlanResult(task.task_id, cands, rec, Q, timer.ms, extra)
+        for fig, p in zip(report.passes, summary.passes):
+            fig.update(length_m=p.length_m, profile_spacing_m=fig["speed_m_s"] / rate)
+        summary = replace(summary, report=tuple(report.passes))
+    result = PlanResult(task.task_id, cands, rec, Q, timer.ms, algorithm=osettings.algorithm.value,
+                        energy_model=energy.name, limits=limits,
+                        segments=Segments(scan.tolist(), clear.min(axis=1).tolist()),
+                        transitions=tuple(counters["transitions"]),
+                        verification=Verification(**report.to_dict(), candidate=int(rec)), policy=str(policy),
+                        time_optimal_s=float(fastest.durations_s.sum()), scan=summary)
     say("done", {"candidates": len(cands)})
     return result
 
 
-def _scan_document(cell, plan: ScanPlan, windows, vmax: float) -> dict:
+def _scan_summary(cell, plan: ScanPlan, windows, vmax: float) -> ScanSummary:
     """The scan part of a PlanResult: the passes (planned path, tolerances, via-point window), the
     region's coverage and, for what is not covered, how much, where and why."""
     spec = plan.spec
-    passes = []
-    for k, (p, (a, b)) in enumerate(zip(plan.passes, windows)):
-        passes.append({"index": k, "via_window": [int(a), int(b)], "length_m": p.length_m,
-                       "path_m": np.round(simplify_path(p.path_W), 7).tolist(), "standoff_m": plan.standoff_m,
-                       "path_tolerance_m": spec.path_tolerance_m, "speed_tolerance": spec.speed_tolerance,
-                       "standoff_tolerance_m": spec.standoff_tolerance_m,
-                       "max_normal_angle_deg": spec.max_normal_angle_deg})
-    return {"pass_count": len(plan.passes), "passes": passes, "coverage": plan.coverage,
-            "state_b64": base64.b64encode(plan.state.astype(np.int8).tobytes()).decode(),
-            "state_reasons": list(cov.REASONS),
-            "required_coverage": spec.coverage, "uncovered": plan.shortfall(cell), "region": spec.to_dict()["region"],
-            "region_area_m2": plan.region_area_m2, "line_width_m": plan.line_width_m, "standoff_m": plan.standoff_m,
-            "direction_deg": plan.direction_deg, "max_tcp_speed_m_s": vmax,
-            "pass_windows": [[int(a), int(b)] for a, b in windows]}
+    passes = tuple(PassPlan(k, (int(a), int(b)), float(p.length_m), np.round(simplify_path(p.path_W), 7),
+                            float(plan.standoff_m), spec.path_tolerance_m, spec.speed_tolerance,
+                            spec.standoff_tolerance_m, spec.max_normal_angle_deg)
+                   for k, (p, (a, b)) in enumerate(zip(plan.passes, windows)))
+    return ScanSummary(passes, float(plan.coverage), spec.coverage, plan.shortfall(cell), spec.to_dict()["region"],
+                       float(plan.region_area_m2), float(plan.line_width_m), float(plan.standoff_m),
+                       float(plan.direction_deg), float(vmax),
+                       base64.b64encode(plan.state.astype(np.int8).tobytes()).decode(), tuple(cov.REASONS))
 
 
-def pass_specs(scan_doc: dict | None, knots_s: np.ndarray, speeds_m_s) -> list[PassSpec]:
+def pass_specs(scan: ScanSummary | None, knots_s: np.ndarray, speeds_m_s) -> list[PassSpec]:
     """The passes of a scan result as verifier specs for one candidate (its knot times and pass speeds)."""
-    if not scan_doc:
+    if scan is None:
         return []
     out = []
-    for p, v in zip(scan_doc["passes"], speeds_m_s):
-        a, b = p["via_window"]
-        out.append(PassSpec((float(knots_s[a]), float(knots_s[b])), np.asarray(p["path_m"], float), float(v),
-                            p["standoff_m"], p["path_tolerance_m"], p["speed_tolerance"], p["standoff_tolerance_m"],
-                            p["max_normal_angle_deg"]))
+    for p, v in zip(scan.passes, speeds_m_s):
+        a, b = p.via_window
+        out.append(PassSpec((float(knots_s[a]), float(knots_s[b])), np.asarray(p.path_m, float), float(v),
+                            p.standoff_m, p.path_tolerance_m, p.speed_tolerance, p.standoff_tolerance_m,
+                            p.max_normal_angle_deg))
     return out
 
 
@@ -520,53 +530,21 @@ def chosen_trajectory(result: PlanResult, index: int | None = None) -> tuple[Tra
     i = result.recommended if index is None else index
     c = result.candidates[i]
     traj = Trajectory.through(result.via_points, c.durations_s)
-    specs = pass_specs(result.extra.get("scan"), traj.knots[5:-5], c.pass_speeds_m_s)
+    specs = pass_specs(result.scan, traj.knots[5:-5], c.pass_speeds_m_s)
     return traj, [s.window_s for s in specs], specs
 
 
-def trajectory_message(result: PlanResult, candidate: int, trajectory_id: str, cell) -> dict:
+def trajectory_message(result: PlanResult, candidate: int, trajectory_id: str, cell,
+                       stamp_ns: int | None = None) -> JointTrajectory:
     """The wire JointTrajectory of a candidate: the spline, streaming samples, the scan windows and,
     for scan tasks, what each measured section must do and the workpiece it was planned for."""
     traj, windows, specs = chosen_trajectory(result, candidate)
-    msg = traj.to_message(trajectory_id, result.task_id, cell.joint_names)
-    msg["scan_windows_s"] = [[float(a), float(b)] for a, b in windows]
-    scan = result.extra.get("scan")
-    if scan:
+    scan = None
+    if result.scan is not None:
         wp = cell.config.raw["workpiece"]
-        msg["scan"] = {"passes": [s.to_dict() for s in specs], "region": scan["region"], "coverage": scan["coverage"],
-                       "workpiece": {"source": cell.config.workpiece_source, "scale": cell.config.workpiece_scale,
-                                     "X_WP": wp["X_WP"]}}
-    return msg
-
-
-def write_figures(result: PlanResult, cell, out, task: ScanTask | None = None) -> list[str]:
-    """Joint, TCP and 3-D path plots of the recommended candidate, the Pareto front and, for scan
-    tasks (given the task), the coverage map of the region."""
-    from pathlib import Path
-
-    from scancell.service.reports import plots
-
-    out = Path(out)
-    traj, windows, specs = chosen_trajectory(result)
-    c = result.candidates[result.recommended]
-    title = f"{result.task_id}: candidate {c.index}, T = {c.time_s:.2f} s, jerk {c.jerk_deg_s3:.2f} deg/s³, " \
-            f"energy {c.energy_j:.1f} J"
-    limits = JointLimits(**{k: np.asarray(v) for k, v in result.extra["limits"].items() if k != "name"},
-                         name=result.extra["limits"]["name"])
-    plots.joint_profiles(out / "joints.png", traj, limits, title, traj.knots[5:-5])
-    vmax = result.extra.get("scan", {}).get("max_tcp_speed_m_s")
-    plots.tcp_profile(out / "tcp.png", traj, cell, windows, vmax, title, specs)
-    plots.path_3d(out / "path3d.png", traj, cell, windows, title)
-    F = np.array([[k.time_s, k.jerk_deg_s3, k.energy_j] for k in result.candidates])
-    plots.pareto(out / "pareto.png", F, {"recommended": result.recommended}, None, f"{result.task_id}: Pareto front")
-    names = ["joints.png", "tcp.png", "path3d.png", "pareto.png"]
-    scan = result.extra.get("scan")
-    if task is not None and task.kind == "scan" and scan and "state_b64" in scan:
-        tc = task_cell(task, cell)
-        region = cov.sample_region(tc, task.scan, CellScene(tc), np.random.default_rng(0))   # as planned
-        state = np.frombuffer(base64.b64decode(scan["state_b64"]), np.int8)
-        if len(state) == region.n:
-            plots.coverage_map(out / "coverage.png", tc, region, state,
-                               f"{result.task_id}: {scan['coverage']:.1%} of the region covered")
-            names.append("coverage.png")
-    return names
+        scan = {"passes": [s.to_dict() for s in specs], "region": result.scan.region,
+                "coverage": result.scan.coverage,
+                "workpiece": {"source": cell.config.workpiece_source, "scale": cell.config.workpiece_scale,
+                              "X_WP": wp["X_WP"]}}
+    return traj.to_message(trajectory_id, result.task_id, cell.joint_names, stamp_ns=stamp_ns,
+                           scan_windows_s=[[float(a), float(b)] for a, b in windows], scan=scan)

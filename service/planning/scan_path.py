@@ -31,6 +31,7 @@ from scipy.spatial import cKDTree
 from scancell.cell.raycast import CellScene, LaserOptics
 from scancell.service.planning import coverage as cov
 from scancell.service.contract.errors import ErrorCode, PlanError
+from scancell.service.contract.task import ScanSpec
 
 TRACE_STEP_M = 0.001        # ray spacing of a pass trace
 RUN_SEGMENTS = 5            # segments of a run-in (and of a run-out)
@@ -40,50 +41,6 @@ BODY_ROOM_M = 0.02          # room kept between the scanner body and a fixture, 
 MIN_PASS_M = 0.005          # shorter measured sections are not scanned
 GRADING = 0.25              # via spacing grows by at most this per metre of path
 TRACKING_TRIM_M = 0.008     # a measured section that cannot be tracked loses this much around the trouble
-
-
-@dataclass(frozen=True)
-class ScanSpec:
-    faces: str = "top"
-    max_normal_angle_deg: float = 40.0
-    bounds_m: tuple | None = None          # ((xmin, ymin), (xmax, ymax)) in the workpiece frame
-    standoff_m: float | None = None        # default: the scanner's nominal standoff
-    line_width_m: float | None = None      # default: the laser line's width at the standoff
-    overlap: float = 0.2
-    direction_deg: float | None = None     # default: the region's long axis or its normal, whichever covers more
-    max_tilt_deg: float = 20.0
-    profile_spacing_m: float = 0.001       # required spacing of profiles along a pass
-    pose_spacing_m: float = 0.03           # largest spacing of tcp via-poses along a measured section
-    coverage: float = 0.85                 # required covered fraction of the region
-    path_tolerance_m: float = 5e-4         # tcp within this of the planned path on measured sections
-    standoff_tolerance_m: float = 1e-3     # laser centre range within this of the standoff
-    speed_tolerance: float = 0.02          # tcp speed within this fraction of the pass speed
-    run_in_m: float = 0.03                 # run-in and run-out length outside the measured section
-
-    @staticmethod
-    def from_dict(d: dict) -> "ScanSpec":
-        region = d.get("region", {})
-        b = region.get("bounds_m")
-        keys = ("standoff_m", "line_width_m", "overlap", "direction_deg", "max_tilt_deg", "profile_spacing_m",
-                "pose_spacing_m", "coverage", "path_tolerance_m", "standoff_tolerance_m", "speed_tolerance",
-                "run_in_m")
-        return ScanSpec(faces=region.get("faces", "top"),
-                        max_normal_angle_deg=float(region.get("max_normal_angle_deg", 40.0)),
-                        bounds_m=None if b is None else (tuple(b[0]), tuple(b[1])),
-                        **{k: d[k] for k in keys if k in d})
-
-    def to_dict(self) -> dict:
-        region: dict = {"faces": self.faces, "max_normal_angle_deg": self.max_normal_angle_deg}
-        if self.bounds_m is not None:
-            region["bounds_m"] = [list(self.bounds_m[0]), list(self.bounds_m[1])]
-        d = {"region": region}
-        for k in ("standoff_m", "line_width_m", "overlap", "direction_deg", "max_tilt_deg", "profile_spacing_m",
-                  "pose_spacing_m", "coverage", "path_tolerance_m", "standoff_tolerance_m", "speed_tolerance",
-                  "run_in_m"):
-            v = getattr(self, k)
-            if v is not None:
-                d[k] = float(v)
-        return d
 
 
 @dataclass(frozen=True)

@@ -20,6 +20,8 @@ Everything is evaluated for a whole population (P, m) at once.
 """
 from __future__ import annotations
 
+from typing import Any
+
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -49,7 +51,7 @@ class TimingProblem:
     limits: JointLimits
     lower_s: np.ndarray
     upper_s: np.ndarray
-    rnea_params: object
+    rnea_params: Any
     energy: EnergyModel
     samples_per_segment: int = 8
     torque_margin: float = 0.05        # sampled torque times (1 + margin) must stay within the limit
@@ -136,7 +138,7 @@ class Samples:
     qdd: np.ndarray
     acc_peak: np.ndarray
     d2: np.ndarray
-    spline: object = None        # the population's spline (service.spline.PiecewiseQuintic), for finer sampling
+    spline: Any = None          # the population's spline (service.spline.PiecewiseQuintic), for finer sampling
 
 
 class SegmentConstraint:
@@ -224,7 +226,7 @@ class PassTracking(SegmentConstraint):
     counts: np.ndarray               # (k,) points of each line
     path_tol_m: np.ndarray           # (k,)
     speed_tol: np.ndarray            # (k,)
-    cell: object
+    cell: Any
     samples: int = 8                 # per segment, whatever the problem's sampling
     kind: str = "pass_tracking"
 
@@ -378,18 +380,15 @@ def _segment_kernel(coeffs, H, vel_peak, jerk_peak, acc_peak, jerk_sq):  # pragm
 
 @njit(cache=True, nogil=True, fastmath=True, parallel=True)
 def _sampled_kernel(R_parent, p_parent, mass, com, inertia_c, armature, gravity,
-                    q, cq, sq, qd, qdd, w, H, motor, copper, coulomb, viscous,
-                    qd_max, q_max, q_min, tau_max, energy):  # pragma: no cover
-    """Per-sample inverse dynamics and power, reduced in place: per segment max|qd|, max q, min q,
-    max|tau| (P, n, J); energy (P,) by the weights w (S,) of the integration rule."""
+                    q, cq, sq, qd, qdd, qd_max, q_max, q_min, tau_max, tau_all):  # pragma: no cover
+    """Per-sample inverse dynamics into tau_all (P, n, S, J), reduced in place: per segment max|qd|,
+    max q, min q, max|tau| (P, n, J)."""
     P, n, S, J = q.shape
     for p in prange(P):
         F = np.empty((J, 3))
         M = np.empty((J, 3))
         tau = np.empty(J)
-        e = 0.0
         for i in range(n):
-            seg = 0.0
             for j in range(J):
                 tau_max[p, i, j] = 0.0
                 qd_max[p, i, j] = 0.0
@@ -398,23 +397,14 @@ def _sampled_kernel(R_parent, p_parent, mass, com, inertia_c, armature, gravity,
             for k in range(S):
                 rnea_point(R_parent, p_parent, mass, com, inertia_c, armature, gravity,
                            cq[p, i, k], sq[p, i, k], qd[p, i, k], qdd[p, i, k], F, M, tau)
-                power = 0.0
                 for j in range(J):
                     v = qd[p, i, k, j]
                     t = tau[j]
-                    if motor:
-                        sgn = 1.0 if v > 0.0 else (-1.0 if v < 0.0 else 0.0)
-                        tm = t + coulomb[j] * sgn + viscous[j] * v
-                        power += max(tm * v, 0.0) + copper[j] * tm * tm
-                    else:
-                        power += abs(t * v)
+                    tau_all[p, i, k, j] = t
                     qd_max[p, i, j] = max(qd_max[p, i, j], abs(v))
                     q_max[p, i, j] = max(q_max[p, i, j], q[p, i, k, j])
                     q_min[p, i, j] = min(q_min[p, i, j], q[p, i, k, j])
                     tau_max[p, i, j] = max(tau_max[p, i, j], abs(t))
-                seg += w[k] * power
-            e += seg * H[p, i]
-        energy[p] = e
 
 
 def evaluate(problem: TimingProblem, X: np.ndarray, S: int) -> Evaluation:
@@ -443,11 +433,11 @@ def evaluate(problem: TimingProblem, X: np.ndarray, S: int) -> Evaluation:
     qmax_seg = np.empty((P, n, J))
     qmin_seg = np.empty((P, n, J))
     tau_seg = np.empty((P, n, J))
-    energy = np.empty(P)
-    rp, em = problem.rnea_params, problem.energy
+    tau = np.empty(q.shape)
+    rp = problem.rnea_params
     _sampled_kernel(rp.R_parent, rp.p_parent, rp.mass, rp.com, rp.inertia_c, rp.armature, rp.gravity,
-                    q, np.cos(q), np.sin(q), qd, qdd, em.weights(u), H, em.name == "motor",
-                    *em.kernel_arrays(J), qd_seg, qmax_seg, qmin_seg, tau_seg, energy)
+                    q, np.cos(q), np.sin(q), qd, qdd, qd_seg, qmax_seg, qmin_seg, tau_seg, tau)
+    energy = problem.energy.energy(tau, qd, H)
     d2 = (h / S) ** 2 / 8.0                                  # (P, n, 1)
     pos_slack = d2 * acc_peak_seg
     qmax_seg = qmax_seg + pos_slack

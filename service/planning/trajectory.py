@@ -4,8 +4,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import numpy.typing as npt
 from scipy.interpolate import BSpline
 
+from scancell.service.contract.messages import JointTrajectory
 from scancell.service.planning import spline
 
 
@@ -24,7 +26,9 @@ class Trajectory:
         return Trajectory(np.asarray(bs.t, dtype=float), np.asarray(bs.c, dtype=float), int(bs.k))
 
     @staticmethod
-    def from_message(msg: dict) -> "Trajectory":
+    def from_message(msg: "JointTrajectory | dict") -> "Trajectory":
+        if isinstance(msg, JointTrajectory):
+            return Trajectory(np.asarray(msg.knots, float), np.asarray(msg.control_points, float), int(msg.degree))
         return Trajectory(np.asarray(msg["knots"], dtype=float), np.asarray(msg["control_points"], dtype=float),
                           int(msg["degree"]))
 
@@ -44,7 +48,7 @@ class Trajectory:
             t = np.append(t, self.duration_s)
         return t
 
-    def evaluate(self, t: np.ndarray, order: int = 0) -> np.ndarray:
+    def evaluate(self, t: npt.ArrayLike, order: int = 0) -> np.ndarray:
         """(len(t), J) derivative ``order`` at times t (clipped into the trajectory)."""
         t = np.clip(np.asarray(t, dtype=float), self.knots[0], self.knots[-1])
         return BSpline(self.knots, self.control_points, self.degree)(t, nu=order)
@@ -56,9 +60,10 @@ class Trajectory:
         return [{"t": float(ti), "q": qi.tolist(), "qd": vi.tolist(), "qdd": ai.tolist()}
                 for ti, qi, vi, ai in zip(t, q, qd, qdd)]
 
-    def to_message(self, trajectory_id: str, task_id: str, joint_names, sample_period_s: float = 0.004) -> dict:
+    def to_message(self, trajectory_id: str, task_id: str, joint_names, sample_period_s: float = 0.004,
+                   stamp_ns: int | None = None, scan_windows_s: list | None = None,
+                   scan: dict | None = None) -> JointTrajectory:
         """The wire ``JointTrajectory``."""
-        return {"trajectory_id": trajectory_id, "task_id": task_id, "joint_names": list(joint_names),
-                "degree": self.degree, "knots": self.knots.tolist(),
-                "control_points": self.control_points.tolist(), "sample_period_s": sample_period_s,
-                "samples": self.samples(sample_period_s)}
+        return JointTrajectory(trajectory_id, task_id, list(joint_names), self.degree, self.knots.tolist(),
+                               self.control_points.tolist(), sample_period_s, self.samples(sample_period_s),
+                               scan_windows_s, stamp_ns, scan)

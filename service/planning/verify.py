@@ -177,8 +177,8 @@ def verify(traj: Trajectory, limits: JointLimits, cell=None, period_s: float = 1
                                                                 pin.LOCAL_WORLD_ALIGNED).linear)
             peaks["tcp_speed"] = np.array([speeds.max()])
             if speeds.max() > max_tcp_speed_m_s * (1 + 1e-9):
-                i = int(np.argmax(speeds > max_tcp_speed_m_s * (1 + 1e-9)))
-                viol.append(Violation("scan_speed", None, float(t[i]), float(speeds[i]), max_tcp_speed_m_s))
+                w = int(np.argmax(speeds > max_tcp_speed_m_s * (1 + 1e-9)))
+                viol.append(Violation("scan_speed", None, float(t[w]), float(speeds[w]), max_tcp_speed_m_s))
         if certify_collision:
             ok, lower, t_low = certify_clearance(traj, cell.workspace(), margin)
             min_clear = lower
@@ -195,8 +195,8 @@ def verify(traj: Trajectory, limits: JointLimits, cell=None, period_s: float = 1
             clear = ws.collision.clearance_batch(traj.evaluate(tc))
             min_clear = float(clear.min()) if min_clear is None else min(min_clear, float(clear.min()))
             if float(clear.min()) < margin:
-                i = int(np.argmin(clear))
-                viol.append(Violation("clearance", None, float(tc[i]), min_clear, margin))
+                w = int(np.argmin(clear))
+                viol.append(Violation("clearance", None, float(tc[w]), min_clear, margin))
     figures: list = []
     if passes and cell is not None:
         more, figures = verify_passes(traj, cell, passes, period_s)
@@ -229,7 +229,8 @@ class PassSpec:
 
     @staticmethod
     def from_dict(d: dict) -> "PassSpec":
-        return PassSpec(tuple(float(v) for v in d["window_s"]), np.asarray(d["path_m"], float), float(d["speed_m_s"]),
+        a, b = d["window_s"]
+        return PassSpec((float(a), float(b)), np.asarray(d["path_m"], float), float(d["speed_m_s"]),
                         float(d["standoff_m"]), float(d["path_tolerance_m"]), float(d["speed_tolerance"]),
                         float(d["standoff_tolerance_m"]), float(d.get("max_normal_angle_deg", 89.0)))
 

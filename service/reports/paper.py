@@ -12,9 +12,10 @@ import numpy as np
 from scancell.cell.config import CELL_DIR, read_yaml
 from scancell.service.planning import decision
 from scancell.service.reports import plots
-from scancell.service.planning.energy import EnergyModel
+from scancell.service.planning.energy import energy_model
 from scancell.service.planning.optimize import OptimizerSettings, nsga2, weighted
-from scancell.service.contract.results import PlanResult, candidates_from
+from scancell.service.contract.results import PlanResult
+from scancell.service.planning.plan import candidates_from
 from scancell.service.planning.timing import TimingProblem
 from scancell.service.planning.trajectory import Trajectory
 from scancell.service.planning.verify import verify
@@ -31,7 +32,7 @@ def problem(cell, energy: str = "rigid", ref: dict | None = None) -> TimingProbl
     Q = np.array(ref["via_points_rad"], dtype=float)
     n = len(Q) - 1
     lo, hi = ref["bounds_s"]
-    model = EnergyModel.motor(cell.robot) if energy == "motor" else EnergyModel.rigid()
+    model = energy_model(energy, cell.robot)
     return TimingProblem(Q, cell.limits_paper, np.full(n, float(lo)), np.full(n, float(hi)), cell.rnea, model,
                          name="paper-table2")
 
@@ -45,16 +46,25 @@ def _hypervolume(F: np.ndarray, ideal: np.ndarray, nadir: np.ndarray) -> float:
     return float(HV(ref_point=np.full(F.shape[1], 1.1))(N))
 
 
+def paper_settings(ref: dict | None = None, population: int | None = None, generations: int | None = None,
+                   seed: int = 1) -> OptimizerSettings:
+    """The paper's NSGA-II and GWO settings (``cell/reference/paper.yaml``), population and
+    generations optionally changed."""
+    ref = ref or reference()
+    n = ref["nsga2"]
+    return OptimizerSettings(population=n["population"] if population is None else population,
+                             generations=n["generations"] if generations is None else generations, seed=seed,
+                             crossover=n["crossover"], mutation=n["mutation"], gwo_agents=ref["gwo"]["agents"],
+                             gwo_iterations=ref["gwo"]["iterations"])
+
+
 def run(cell, out_dir: Path, settings: OptimizerSettings | None = None, energy: str = "rigid",
         progress: Callable[[str], None] = lambda s: None) -> dict:
     """Run the experiment and write pareto.json, report.md, pareto.png and joint plots into out_dir."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     ref = reference()
-    settings = settings or OptimizerSettings(
-        population=ref["nsga2"]["population"], generations=ref["nsga2"]["generations"],
-        crossover=ref["nsga2"]["crossover"], mutation=ref["nsga2"]["mutation"],
-        gwo_agents=ref["gwo"]["agents"], gwo_iterations=ref["gwo"]["iterations"])
+    settings = settings or paper_settings(ref)
     prob = problem(cell, energy, ref)
     timings = {}
     names = cell.joint_names
@@ -132,14 +142,12 @@ def run(cell, out_dir: Path, settings: OptimizerSettings | None = None, energy: 
         v["dominated_by"] = int(dom.sum())
     result = PlanResult(
         task_id="paper-table2", candidates=cands, recommended=chosen["knee"], via_points=prob.via_points,
-        timings_ms=timings,
-        extra={"algorithm": "nsga2", "energy_model": prob.energy.name, "limits": prob.limits.as_dict(),
-               "bounds_s": [prob.lower_s.tolist(), prob.upper_s.tolist()],
-               "settings": {"population": settings.population, "generations": settings.generations,
-                            "seed": settings.seed, "crossover": settings.crossover, "mutation": settings.mutation},
-               "clearance_period_s": 0.1,
-               "policies": chosen, "hypervolume": hv,
-               "time_optimal_s": float(res.fastest.durations_s.sum())})
+        timings_ms=timings, algorithm="nsga2", energy_model=prob.energy.name, limits=prob.limits,
+        bounds_s=[prob.lower_s.tolist(), prob.upper_s.tolist()],
+        settings={"population": settings.population, "generations": settings.generations,
+                  "seed": settings.seed, "crossover": settings.crossover, "mutation": settings.mutation},
+        clearance_period_s=0.1, policies=chosen, hypervolume=hv,
+        time_optimal_s=float(res.fastest.durations_s.sum()))
     (out_dir / "pareto.json").write_text(json.dumps(result.to_dict(), indent=1, allow_nan=False))
 
     marks = {"min time": chosen["min_time"], "knee": chosen["knee"], "min jerk": chosen["min_jerk"]}

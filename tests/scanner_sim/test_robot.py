@@ -1,18 +1,18 @@
 """The simulated controller on real loopback Zenoh sessions."""
 import json
-import time
 
 import numpy as np
 import pytest
 import zenoh
 
-from tests.conftest import free_port
+from tests.helpers import free_port
 
 from scancell.scanner_sim.robot import RobotSimulator
-from scancell.service.contract import messages
+from scancell.service.contract.wire import dumps
 from scancell.service.contract.task import validate_message
 from scancell.service.planning.trajectory import Trajectory
-from scancell.service.adapters.zenoh_service import wait_alive, zenoh_config
+from scancell.service.adapters.zenoh_session import wait_alive, wait_subscribed, zenoh_config
+from tests.helpers import eventually
 
 
 
@@ -29,20 +29,23 @@ class Rig:
         self.s2 = self.b.declare_subscriber("scancell/cell1/robot/status",
                                             lambda s: self.status.append(json.loads(s.payload.to_bytes())))
         self.pub = self.b.declare_publisher("scancell/cell1/robot/trajectory")
-        time.sleep(0.5)
+        wait_alive(self.b, "cell1", {"robot"}, 10)
+        eventually(lambda: self.pub.matching_status.matching, 10, "the robot's trajectory subscription")
+        wait_subscribed(self.a, "scancell/cell1/robot/joint_states")
+        wait_subscribed(self.a, "scancell/cell1/robot/status")
 
     def send(self, traj: Trajectory, tid: str):
         msg = traj.to_message(tid, "t", [f"joint{i}" for i in range(1, 7)], 0.05)
-        self.pub.put(messages.dumps(msg))
+        self.pub.put(msg.to_wire())
 
     def wait_status(self, tid, states, timeout=30):
-        t = time.time() + timeout
-        while time.time() < t:
-            hit = [s for s in self.status if s["trajectory_id"] == tid and s["state"] in states]
-            if hit:
-                return hit[-1]
-            time.sleep(0.05)
-        raise AssertionError(f"no {states} for {tid}: {self.status[-3:]}")
+        hit = eventually(lambda: [s for s in self.status if s["trajectory_id"] == tid and s["state"] in states],
+                         timeout, f"{states} for {tid} (last: {self.status[-3:]})")
+        return hit[-1]
+
+    def wait_states(self, n0: int, more: int = 3) -> None:
+        """Until ``more`` joint states after index n0 have arrived (the arm's state, observed, not slept on)."""
+        eventually(lambda: len(self.states) >= n0 + more, 10, f"{more} more joint states")
 
     def close(self):
         self.robot.close()
@@ -92,7 +95,7 @@ def test_violations_are_refused_and_the_arm_stays(cell, rig, kind, make):
     kinds = {v["kind"] for v in st["reason"]["violations"]}
     assert kind in kinds, st["reason"]
     assert st["reason"]["message"]
-    time.sleep(0.3)
+    rig.wait_states(len(rig.states))
     for s in rig.states[n0:]:
         assert np.allclose(s["position"], home(cell), atol=1e-12)
 
@@ -113,7 +116,7 @@ def test_collision_is_refused(cell, rig):
     rig.send(Trajectory.through(np.stack([qa, qb]), np.array([6.0])), "through-bridge")
     st = rig.wait_status("through-bridge", ("fault", "executing"))
     assert st["state"] == "fault" and st["reason"]["check"] in ("collision", "clearance")
-    time.sleep(0.3)
+    rig.wait_states(len(rig.states))
     for s in rig.states[n0:]:
         assert np.allclose(s["position"], qa, atol=1e-9)
     back = Trajectory.through(np.stack([qa, home(cell)]), np.array([8.0]))
@@ -128,8 +131,9 @@ def test_accepted_trajectory_is_executed_on_the_spline(cell, rig):
     n0 = len(rig.states)
     rig.send(traj, "good")
     assert rig.wait_status("good", ("done", "fault"))["state"] == "done"
-    time.sleep(0.2)
-    run = [s for s in rig.states[n0:] if s["trajectory_id"] == "good" and s["trajectory_time_s"] is not None]
+    eventually(lambda: any(s.get("trajectory_id") == "good" and s.get("trajectory_time_s") == traj.duration_s
+                           for s in rig.states[n0:]), 10, "the last state of the trajectory")
+    run = [s for s in rig.states[n0:] if s.get("trajectory_id") == "good" and s.get("trajectory_time_s") is not None]
     assert len(run) >= 0.9 * 4.0 * 250
     for s in run:
         validate_message(s, "joint_state")
@@ -207,14 +211,14 @@ def scan_message(cell):
 ])
 def test_a_scan_pass_that_would_not_be_kept_is_refused(cell, scan_rig, scan_message, kind, tamper):
     """The controller re-checks every measured section: path, speed and standoff, at 1 ms."""
-    msg = json.loads(json.dumps(scan_message))
+    msg = json.loads(scan_message.to_wire())
     msg["trajectory_id"] = f"tampered-{kind}"
     tamper(msg["scan"]["passes"][0])
-    scan_rig.pub.put(messages.dumps(msg))
+    scan_rig.pub.put(dumps(msg))
     s = scan_rig.wait_status(msg["trajectory_id"], ("fault", "executing"))
     assert s["state"] == "fault" and s["reason"]["check"] == kind, s["reason"]
 
 
 def test_the_planned_scan_trajectory_is_executed(cell, scan_rig, scan_message):
-    scan_rig.pub.put(messages.dumps(scan_message))
+    scan_rig.pub.put(scan_message.to_wire())
     assert scan_rig.wait_status("robot-scan-0", ("done", "fault"), 60)["state"] == "done"

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import zenoh
 
-from tests.conftest import free_port
+from tests.helpers import free_port
 
 from scancell.cell import model as cell_model
 from scancell.cell import transforms as tf
@@ -17,7 +17,11 @@ from scancell.scanner_sim.assembler import Assembler
 from scancell.scanner_sim.robot import RobotSimulator
 from scancell.scanner_sim.scanner import LaserModel, ScannerSimulator, decode_profile, encode_profile
 from scancell.service.contract.task import validate_message
-from scancell.service.adapters.zenoh_service import PlannerClient, PlannerService, zenoh_config
+from scancell.service.contract.messages import LaserProfile
+from scancell.service.adapters.client import PlannerClient
+from scancell.service.adapters.zenoh_service import PlannerService
+from scancell.service.adapters.zenoh_session import wait_alive, wait_subscribed, zenoh_config
+from tests.helpers import eventually
 
 EXAMPLES = Path(__file__).resolve().parents[2] / "examples"
 
@@ -65,7 +69,7 @@ def test_profile_encoding_round_trip():
     pts = np.random.default_rng(0).normal(size=(640, 3))
     valid = np.random.default_rng(1).random(640) > 0.2
     p, v = encode_profile(pts, valid)
-    back, bv = decode_profile({"n_points": 640, "points_f32_b64": p, "valid_u8_b64": v})
+    back, bv = decode_profile(LaserProfile(0, None, 640, p, v, {}))
     assert np.allclose(back, pts, atol=1e-6) and np.array_equal(bv, valid)
 
 
@@ -81,15 +85,13 @@ def run_chain(cell, task, out_dir):
     profiles, clouds = [], []
     sessions[4].declare_subscriber("scancell/cell1/scanner/profile", lambda s: profiles.append(len(s.payload.to_bytes())))
     sessions[4].declare_subscriber("scancell/cell1/scanner/cloud/**", lambda s: clouds.append(json.loads(s.payload.to_bytes())))
-    time.sleep(0.5)
+    wait_alive(sessions[4], "cell1", {"planner", "robot", "scanner", "assembler"}, 30)
+    wait_subscribed(sessions[3], "scancell/cell1/scanner/cloud/any")
     try:
         t0 = time.time()
         ok, result = PlannerClient(sessions[4]).plan(json.dumps(task).encode(), 180)
         assert ok, result
-        deadline = time.time() + 120
-        while time.time() < deadline and not clouds:
-            time.sleep(0.2)
-        assert clouds, "no cloud published"
+        eventually(lambda: clouds, 120, "the point cloud")
         return result, clouds[0], scanner, time.time() - t0
     finally:
         for x in (asm, scanner, robot):
@@ -106,6 +108,7 @@ def example_scan(cell, tmp_path_factory):
     return run_chain(cell, task, tmp_path_factory.mktemp("clouds"))
 
 
+@pytest.mark.slow
 def test_example_scan_cloud_and_quality(cell, example_scan):
     result, cloud, scanner, _ = example_scan
     validate_message(cloud, "point_cloud")
@@ -132,6 +135,7 @@ def test_example_scan_cloud_and_quality(cell, example_scan):
     assert abs(np.median(d[near])) < sc.sigma_at_far_m
 
 
+@pytest.mark.slow
 def test_sparse_scan_reports_lower_coverage(cell, example_scan, tmp_path):
     task = json.loads((EXAMPLES / "scan_door_panel.json").read_text())
     task["task_id"] = "sparse"

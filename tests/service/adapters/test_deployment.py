@@ -1,3 +1,4 @@
+import pytest
 """Deployment: the compose topology checked statically, and the same topology run as separate OS
 processes connected only through a Zenoh router; MCAP crash tolerance and audit integrity."""
 import json
@@ -11,18 +12,20 @@ import numpy as np
 import yaml
 import zenoh
 
-from tests.conftest import free_port
+from tests.helpers import free_port
 
 from scancell.service.adapters import audit
-from scancell.service.adapters.zenoh_service import PlannerClient, wait_alive, zenoh_config
+from scancell.service.adapters.client import PlannerClient
+from scancell.service.adapters.zenoh_session import wait_alive, wait_subscribed, zenoh_config
+from tests.helpers import eventually
 
-ROOT = Path(__file__).resolve().parents[2]
+ROOT = Path(__file__).resolve().parents[3]
 EXE = str(Path(sys.executable).parent / "scancell")
 
 
 
 
-from scancell.service.adapters.demo import _wait_port as wait_port
+from tests.helpers import wait_port
 
 
 def subcommands():
@@ -71,6 +74,7 @@ def stop(procs):
             p.kill()
 
 
+@pytest.mark.slow
 def test_every_component_as_a_process_through_the_router(tmp_path, cell):
     port = free_port()
     ep = f"tcp/127.0.0.1:{port}"
@@ -90,9 +94,7 @@ def test_every_component_as_a_process_through_the_router(tmp_path, cell):
         task.update(task_id="through-router", optimizer={"population": 14, "generations": 8})
         ok, result = PlannerClient(s).plan(json.dumps(task).encode(), 180)
         assert ok, result
-        deadline = time.time() + 120
-        while time.time() < deadline and not clouds:
-            time.sleep(0.2)
+        eventually(lambda: clouds, 120, "the point cloud")
         assert clouds and abs(clouds[0]["quality"]["coverage"] - result["scan"]["coverage"]) <= 0.02
     finally:
         s.close()
@@ -125,7 +127,7 @@ def test_recorder_survives_kill_9(tmp_path):
     s = zenoh.open(zenoh_config(connect=[ep], mode="client"))
     try:
         wait_alive(s, "cell1", {"recorder"}, 60)
-        time.sleep(0.5)
+        wait_subscribed(s, "scancell/cell1/robot/status")
         pub = s.declare_publisher("scancell/cell1/robot/status")
         sent_at = []
         for i in range(300):
@@ -178,6 +180,7 @@ def test_audit_flags_tampering_and_truncation(tmp_path):
     assert msg.startswith("TRUNCATED") and "recovered" in msg
 
 
+@pytest.mark.slow
 def test_demo_runs_and_writes_non_trivial_outputs(tmp_path, cell):
     out = tmp_path / "demo"
     proc = subprocess.run([EXE, "demo", "--out", str(out), "--population", "14", "--generations", "8"],

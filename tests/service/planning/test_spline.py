@@ -2,6 +2,7 @@ import numpy as np
 import pytest
 
 from scancell.service.planning import spline
+from scancell.service.contract.messages import JointTrajectory
 from scancell.service.planning.trajectory import Trajectory
 from tests.conftest import PAPER, PAPER_VIA_POINTS
 
@@ -63,13 +64,13 @@ def test_sample_orders_agree_with_evaluate(rng):
 
 def test_wire_form_round_trip():
     tr = Trajectory.through(PAPER_VIA_POINTS, A)
-    msg = tr.to_message("t1", "task", [f"joint{i}" for i in range(1, 7)], 0.05)
+    msg = JointTrajectory.from_wire(tr.to_message("t1", "task", [f"joint{i}" for i in range(1, 7)], 0.05).to_wire())
     back = Trajectory.from_message(msg)
-    assert msg["degree"] == 5 and msg["knots"][0] == 0.0
-    assert len(msg["control_points"]) == len(msg["knots"]) - 6
+    assert msg.degree == 5 and msg.knots[0] == 0.0
+    assert len(msg.control_points) == len(msg.knots) - 6
     t = np.linspace(0, tr.duration_s, 50)
     assert np.allclose(back.evaluate(t), tr.evaluate(t))
-    assert msg["samples"][-1]["t"] == pytest.approx(tr.duration_s)
+    assert msg.samples[-1]["t"] == pytest.approx(tr.duration_s)
 
 
 def test_mismatched_lengths_are_refused():

@@ -15,7 +15,7 @@ from scancell.service.planning.plan import plan, task_cell, trajectory_message
 from scancell.service.contract.task import parse
 from scancell.service.planning.trajectory import Trajectory
 from scancell.service.planning.verify import PassSpec, verify_passes
-from tests.service.parts import case_cells
+from tests.parts import case_cells
 
 NAMES = ["sloped_plate", "rotated_plate", "stepped_bracket", "pipe_along", "pipe_across", "concave_trough",
          "convex_shell", "dome", "torus", "tall_box_far", "small_block", "block_pose_override", "flange_mm_clamps",
@@ -35,6 +35,7 @@ def scan_task(name: str, region: dict, over: dict, coverage: float = 0.8) -> dic
     return task
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", NAMES)
 def test_part_is_planned_and_scanned_as_promised(cases, name):
     cell, region, over = cases[name]
@@ -48,13 +49,13 @@ def test_part_is_planned_and_scanned_as_promised(cases, name):
         assert "0.0% covered" in exc.value.message and "reach" in exc.value.message
         return
     result = plan(doc, cell)
-    scan = result.extra["scan"]
-    assert scan["coverage"] >= 0.8
+    scan = result.scan
+    assert scan.coverage >= 0.8
     task = parse(doc)
     tc = task_cell(task, cell)
     msg = trajectory_message(result, result.recommended, "t", tc)
     traj = Trajectory.from_message(msg)
-    specs = [PassSpec.from_dict(p) for p in msg["scan"]["passes"]]
+    specs = [PassSpec.from_dict(p) for p in msg.scan["passes"]]
     violations, figures = verify_passes(traj, tc, specs, 1e-3)
     assert not violations, [v.describe() for v in violations]
     for f in figures:
@@ -62,7 +63,7 @@ def test_part_is_planned_and_scanned_as_promised(cases, name):
         assert not f["standoff_checked"] or f["standoff_error_m"] <= 1e-3
     sim = simulate_scan(tc, traj, [s.window_s for s in specs], np.random.default_rng(7))
     q = quality(tc, sim["points"], sim["pass_ids"], sim["profile_ids"], task.scan)
-    assert abs(q["coverage"] - scan["coverage"]) <= 0.02, (q["coverage"], scan["coverage"])
+    assert abs(q["coverage"] - scan.coverage) <= 0.02, (q["coverage"], scan.coverage)
     # no joint winds round on the way: over the whole task each joint stays within half a turn
     Q = np.asarray(result.via_points)
     assert np.ptp(Q, axis=0).max() < np.pi

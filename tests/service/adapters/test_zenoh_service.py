@@ -5,21 +5,23 @@ import signal
 import subprocess
 import sys
 import threading
-import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 import zenoh
 
-from tests.conftest import free_port
+from tests.helpers import free_port
 
 from scancell.service.contract.task import validate_message
 from scancell.service.planning.trajectory import Trajectory
 from scancell.service.planning.verify import verify
-from scancell.service.adapters.zenoh_service import PlannerClient, PlannerService, wait_alive, zenoh_config
+from scancell.service.adapters.client import PlannerClient
+from scancell.service.adapters.zenoh_service import PlannerService
+from scancell.service.adapters.zenoh_session import wait_alive, wait_subscribed, zenoh_config
+from tests.helpers import eventually
 
-EXAMPLES = Path(__file__).resolve().parents[2] / "examples"
+EXAMPLES = Path(__file__).resolve().parents[3] / "examples"
 SMALL = {"population": 14, "generations": 8, "seed": 5}
 
 
@@ -40,7 +42,7 @@ class Net:
         self.service = PlannerService(cell, self.server, workers=workers, queue=queue)
         self.client_session = zenoh.open(zenoh_config(connect=[self.endpoint]))
         self.client = PlannerClient(self.client_session)
-        time.sleep(0.4)
+        wait_alive(self.client_session, cell.cell_id, {"planner"}, 10)
 
     def close(self):
         self.service.close(5.0)
@@ -60,7 +62,8 @@ def test_paper_task_result_front_late_joiner_and_selection(cell, net):
     s = net.client_session
     sub_f = s.declare_subscriber("scancell/cell1/pareto/**", lambda x: fronts.append(json.loads(x.payload.to_bytes())))
     sub_t = s.declare_subscriber("scancell/cell1/robot/trajectory", lambda x: trajs.append(json.loads(x.payload.to_bytes())))
-    time.sleep(0.3)
+    wait_subscribed(net.server, "scancell/cell1/pareto/paper-1")
+    wait_subscribed(net.server, "scancell/cell1/robot/trajectory")
     ok, result = net.client.plan(json.dumps(paper_task("paper-1")).encode(), 120, progress.append)
     assert ok, result
     validate_message(result, "plan_result")
@@ -68,13 +71,13 @@ def test_paper_task_result_front_late_joiner_and_selection(cell, net):
     for p in progress:
         validate_message(p, "plan_progress")
     assert progress and progress[-1]["stage"] == "done"
-    time.sleep(0.3)
+    eventually(lambda: fronts, 10, "the front")
     assert [f["task_id"] for f in fronts] == ["paper-1"]
     validate_message(fronts[0], "pareto_front")
     # an operator screen that starts now still gets the front
     late = zenoh.open(zenoh_config(connect=[net.endpoint]))
     try:
-        time.sleep(0.3)
+        wait_alive(late, "cell1", {"planner"}, 10)
         got = PlannerClient(late).pareto("paper-1")
         assert len(got) == 1 and got[0]["candidates"] == fronts[0]["candidates"]
     finally:
@@ -82,7 +85,7 @@ def test_paper_task_result_front_late_joiner_and_selection(cell, net):
     ok, ack = net.client.select("paper-1", candidate=0, operator="alice")
     assert ok, ack
     validate_message(ack, "selection_ack")
-    time.sleep(0.5)
+    eventually(lambda: trajs, 10, "the trajectory")
     assert len(trajs) == 1 and trajs[0]["trajectory_id"] == ack["trajectory_id"]
     validate_message(trajs[0], "joint_trajectory")
     traj = Trajectory.from_message(trajs[0])
@@ -222,7 +225,7 @@ def test_schemas_are_valid_2020_12():
 
     from scancell.cell.config import schema
 
-    names = [p.stem.replace(".schema", "") for p in (Path(__file__).resolve().parents[2] / "schemas").glob("*.schema.json")]
+    names = [p.stem.replace(".schema", "") for p in (Path(__file__).resolve().parents[3] / "schemas").glob("*.schema.json")]
     assert {"scan_task", "plan_result", "plan_progress", "pareto_front", "selection", "selection_ack",
             "joint_trajectory", "error", "joint_state", "robot_status"} <= set(names)
     for name in names:
@@ -240,10 +243,11 @@ def test_serve_exits_cleanly_on_sigterm(tmp_path):
         try:
             wait_alive(s, "cell1", {"planner"}, 60)
             result = {}
+            planning = threading.Event()
             th = threading.Thread(target=lambda: result.update(zip(("ok", "doc"), PlannerClient(s).plan(
-                json.dumps(paper_task("sigterm")).encode(), 120))))
+                json.dumps(paper_task("sigterm")).encode(), 120, on_progress=lambda d: planning.set()))))
             th.start()
-            time.sleep(1.0)
+            assert planning.wait(60), "the task never started planning"
             proc.send_signal(signal.SIGTERM)
             th.join(120)
         finally:
@@ -271,14 +275,12 @@ def test_a_moved_workpiece_is_verified_at_selection_where_the_task_put_it(cell, 
     trajs = []
     sub = net.client_session.declare_subscriber("scancell/cell1/robot/trajectory",
                                                 lambda x: trajs.append(json.loads(x.payload.to_bytes())))
-    time.sleep(0.3)
+    wait_subscribed(net.server, "scancell/cell1/robot/trajectory")
     ok, result = net.client.plan(json.dumps(task).encode(), 120)
     assert ok, result
     ok, ack = net.client.select("moved-part", policy="knee", operator="tester")
     assert ok, ack
-    deadline = time.time() + 10
-    while time.time() < deadline and not any(t["task_id"] == "moved-part" for t in trajs):
-        time.sleep(0.05)
+    eventually(lambda: any(t["task_id"] == "moved-part" for t in trajs), 10, "the moved part's trajectory")
     sub.undeclare()
     msg = next(t for t in trajs if t["task_id"] == "moved-part")
     assert msg["scan"]["workpiece"]["X_WP"] == pose and "plate" in msg["scan"]["workpiece"]["source"]

@@ -4,8 +4,9 @@ import pytest
 from scancell.cell.raycast import CellScene
 from scancell.service.planning import coverage as cov
 from scancell.service.contract.errors import ErrorCode, PlanError
-from scancell.service.planning.scan_path import ScanSpec, generate
-from tests.service.parts import cell_with, plate_mesh
+from scancell.service.contract.task import ScanSpec
+from scancell.service.planning.scan_path import generate
+from tests.parts import cell_with, plate_mesh
 
 
 @pytest.fixture(scope="module")

@@ -14,7 +14,7 @@ from scancell.service.planning.plan import chosen_trajectory, plan
 from scancell.service.contract.task import parse
 from scancell.service.planning.verify import verify
 
-EXAMPLES = Path(__file__).resolve().parents[2] / "examples"
+EXAMPLES = Path(__file__).resolve().parents[3] / "examples"
 SMALL = {"population": 16, "generations": 12, "seed": 3}
 
 
@@ -43,7 +43,7 @@ def test_straight_motion_collides_but_the_plan_does_not(cell, across_bridge):
     s = np.linspace(0, 1, 200)
     assert ws.collision.in_collision_batch(qa + (qb - qa) * s[:, None]).any()
     res = plan({"task_id": "bridge", "waypoints": {"joints": [qa.tolist(), qb.tolist()]}, "optimizer": SMALL}, cell)
-    assert res.extra["transitions"][0]["method"] == "rrtstar"
+    assert res.transitions[0].method == "rrtstar"
     for i in {res.recommended, 0, len(res.candidates) - 1}:
         traj, _, _ = chosen_trajectory(res, i)
         assert clearance_1ms(cell, traj) >= cell.config.collision_margin_m
@@ -52,10 +52,7 @@ def test_straight_motion_collides_but_the_plan_does_not(cell, across_bridge):
 
 
 def res_limits(cell, res):
-    from scancell.cell.limits import JointLimits
-
-    d = res.extra["limits"]
-    return JointLimits(**{k: np.asarray(v) for k, v in d.items() if k != "name"}, name=d["name"])
+    return res.limits
 
 
 @pytest.fixture(scope="module")
@@ -67,23 +64,23 @@ def scan_result(cell):
 
 def test_scan_task_plans_collision_free_and_within_scan_speed(cell, scan_result):
     res = scan_result
-    scan = res.extra["scan"]
-    assert scan["coverage"] >= 0.75 and scan["pass_count"] >= 4
+    scan = res.scan
+    assert scan.coverage >= 0.75 and scan.pass_count >= 4
     # what the bridge takes away is said, with where and why
-    assert scan["uncovered"]["occluded"]["fraction"] > 0.05 and "fixture" in scan["uncovered"]
-    assert scan["coverage"] + sum(v["fraction"] for v in scan["uncovered"].values()) == pytest.approx(1.0)
-    assert any(t["method"] == "rrtstar" for t in res.extra["transitions"])
+    assert scan.uncovered["occluded"]["fraction"] > 0.05 and "fixture" in scan.uncovered
+    assert scan.coverage + sum(v["fraction"] for v in scan.uncovered.values()) == pytest.approx(1.0)
+    assert any(t.method == "rrtstar" for t in res.transitions)
     for i in {res.recommended, 0}:
         traj, windows, specs = chosen_trajectory(res, i)
         rep = verify(traj, res_limits(cell, res), cell, start_q=res.via_points[0], certify_collision=True,
-                     scan_windows=windows, max_tcp_speed_m_s=scan["max_tcp_speed_m_s"], passes=specs)
+                     scan_windows=windows, max_tcp_speed_m_s=scan.max_tcp_speed_m_s, passes=specs)
         assert rep.ok, rep.summary()
-        assert rep.peaks["tcp_speed"][0] <= scan["max_tcp_speed_m_s"]
-        assert len(rep.passes) == scan["pass_count"]
+        assert rep.peaks["tcp_speed"][0] <= scan.max_tcp_speed_m_s
+        assert len(rep.passes) == scan.pass_count
         for f, v in zip(rep.passes, res.candidates[i].pass_speeds_m_s):
             assert f["path_deviation_m"] <= 5e-4 and f["standoff_error_m"] <= 1e-3 and f["speed_variation"] <= 0.02
-            assert f["speed_m_s"] == pytest.approx(v) and v <= scan["max_tcp_speed_m_s"]
-    for f in scan["report"]:
+            assert f["speed_m_s"] == pytest.approx(v) and v <= scan.max_tcp_speed_m_s
+    for f in scan.report:
         assert f["profile_spacing_m"] <= 0.001 + 1e-12
     assert set(res.timings_ms) >= {"validate", "waypoints", "path_planning", "anchor", "optimise", "verify"}
 
@@ -93,7 +90,7 @@ def test_scan_passes_hold_one_ik_branch(cell, scan_result):
 
     res = scan_result
     Q = np.asarray(res.via_points)
-    for a, b in res.extra["scan"]["pass_windows"]:
+    for a, b in res.scan.pass_windows:
         steps = np.abs(np.diff(Q[a:b + 1], axis=0)).max(axis=1)
         assert steps.max() < 0.6
         branches = set()

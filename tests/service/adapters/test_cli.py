@@ -2,7 +2,6 @@
 import json
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -86,7 +85,7 @@ def test_paper_reproduction_writes_its_files(tmp_path):
 
 
 def test_plan_local_example_with_figures(tmp_path):
-    examples = Path(__file__).resolve().parents[2] / "examples"
+    examples = Path(__file__).resolve().parents[3] / "examples"
     task = json.loads((examples / "tool_poses.json").read_text())
     task["optimizer"] = {"population": 12, "generations": 6}
     f = tmp_path / "task.json"
@@ -113,17 +112,24 @@ def test_plan_errors_are_structured(tmp_path):
 def test_serve_plan_select_watch_through_the_entry_point(tmp_path):
     import signal
 
-    from scancell.service.adapters.zenoh_service import free_port
+    import zenoh
+
+    from scancell.service.adapters.zenoh_session import wait_alive, wait_subscribed, zenoh_config
+    from tests.helpers import eventually, free_port, wait_port
 
     ep = f"tcp/127.0.0.1:{free_port()}"
     server = subprocess.Popen([str(SCRIPT), "serve", "--listen", ep], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                               text=True)
+    wait_port(int(ep.rsplit(":", 1)[1]), 60)
+    me = zenoh.open(zenoh_config(connect=[ep]))
     try:
-        time.sleep(4)
+        wait_alive(me, "cell1", {"planner"}, 60)
+        seen = []
+        me.declare_subscriber("scancell/cell1/robot/trajectory", lambda x: seen.append(1))
         watch = subprocess.Popen([str(SCRIPT), "watch", "--connect", ep, "--duration", "25"], stdout=subprocess.PIPE,
                                  stderr=subprocess.PIPE, text=True)
-        time.sleep(1)
-        examples = Path(__file__).resolve().parents[2] / "examples"
+        wait_subscribed(me, "scancell/cell1/planner/progress/cli-remote", 30)   # matched by the watcher (and nothing else)
+        examples = Path(__file__).resolve().parents[3] / "examples"
         task = json.loads((examples / "paper_joints.json").read_text())
         task.update(task_id="cli-remote", optimizer={"population": 12, "generations": 6},
                     selection={"mode": "operator"})
@@ -137,10 +143,11 @@ def test_serve_plan_select_watch_through_the_entry_point(tmp_path):
         assert ack["candidate"] == 0 and ack["operator"] == "carol"
         err = json.loads(run("select", "nobody", "--policy", "knee", "--connect", ep, check_code=3).stdout)
         assert err["code"] == "UNKNOWN_TASK"
-        time.sleep(1)
+        eventually(lambda: seen, 10, "the trajectory on the wire")
         watch.send_signal(signal.SIGINT)
         out = watch.communicate(timeout=30)[0]
         assert "planner/progress/cli-remote" in out and "pareto/cli-remote" in out and "robot/trajectory" in out
     finally:
+        me.close()
         server.send_signal(signal.SIGTERM)
         assert server.wait(30) == 0

@@ -1,0 +1,208 @@
+"""The planner's tasks: one record per task id with an explicit state machine (pure: no transport).
+
+    received -> planning -> front_ready -> selected -> executing -> done
+         \\            \\                      \\            \\
+          +-> failed   +-> failed             +-> front_ready (the trajectory could not be sent)
+                                                             +-> failed (the robot refused or faulted)
+
+A record keeps the task, the cell and the limits it was planned with, its result or error, and
+who selected which candidate, so selection verifies against the task's own cell. Task ids are
+unique per cell: the same task sent again gets its stored answer, a different one under a used id
+is refused, and a task is selected once.
+"""
+from __future__ import annotations
+
+import threading
+import time
+from collections import OrderedDict
+from dataclasses import dataclass, field
+from enum import Enum
+
+from scancell.cell.limits import JointLimits
+from scancell.service.contract.errors import ErrorCode, PlanError
+from scancell.service.contract.messages import ErrorReply, SelectionAck
+from scancell.service.contract.results import PlanResult
+from scancell.service.contract.task import ScanTask
+
+
+class TaskState(str, Enum):
+    RECEIVED = "received"
+    PLANNING = "planning"
+    FRONT_READY = "front_ready"
+    SELECTED = "selected"
+    EXECUTING = "executing"
+    DONE = "done"
+    FAILED = "failed"
+
+
+NEXT: dict[TaskState, frozenset[TaskState]] = {
+    TaskState.RECEIVED: frozenset({TaskState.PLANNING, TaskState.FAILED}),
+    TaskState.PLANNING: frozenset({TaskState.FRONT_READY, TaskState.FAILED}),
+    TaskState.FRONT_READY: frozenset({TaskState.SELECTED}),
+    TaskState.SELECTED: frozenset({TaskState.EXECUTING, TaskState.FRONT_READY, TaskState.DONE, TaskState.FAILED}),
+    TaskState.EXECUTING: frozenset({TaskState.DONE, TaskState.FAILED}),
+    TaskState.DONE: frozenset(),
+    TaskState.FAILED: frozenset(),
+}
+ACTIVE = frozenset({TaskState.RECEIVED, TaskState.PLANNING})
+SELECTED_OR_LATER = frozenset({TaskState.SELECTED, TaskState.EXECUTING, TaskState.DONE})
+
+
+@dataclass
+class TaskRecord:
+    """A task's life in the planner. Mutated only through :class:`TaskRegistry` (under its lock)."""
+
+    task: ScanTask
+    digest: str
+    cell: object = None                       # the cell the task is planned in (its workpiece)
+    limits: JointLimits | None = None
+    state: TaskState = TaskState.RECEIVED
+    result: PlanResult | None = None
+    error: ErrorReply | None = None
+    selection: SelectionAck | None = None
+    robot_reason: dict | None = None          # why the robot refused or faulted
+    history: list = field(default_factory=list)   # (state, stamp_ns)
+    created_ns: int = field(default_factory=time.time_ns)
+
+    @property
+    def task_id(self) -> str:
+        return self.task.task_id
+
+    @property
+    def trajectory_id(self) -> str | None:
+        return None if self.selection is None else self.selection.trajectory_id
+
+
+class TaskRegistry:
+    """The records of one cell's tasks, bounded (finished tasks are evicted oldest first)."""
+
+    def __init__(self, max_tasks: int = 256):
+        self.max_tasks = max_tasks
+        self.lock = threading.RLock()
+        self._records: OrderedDict[str, TaskRecord] = OrderedDict()
+
+    def __len__(self) -> int:
+        return len(self._records)
+
+    def records(self) -> list[TaskRecord]:
+        with self.lock:
+            return list(self._records.values())
+
+    def find(self, task_id: str) -> TaskRecord | None:
+        with self.lock:
+            return self._records.get(task_id)
+
+    def get(self, task_id: str) -> TaskRecord:
+        rec = self.find(task_id)
+        if rec is None:
+            raise PlanError(ErrorCode.UNKNOWN_TASK, f"no task '{task_id}' is known to this planner; plan it first "
+                            "(task ids are per cell)", {"field": "task_id"})
+        return rec
+
+    def by_trajectory(self, trajectory_id: str) -> TaskRecord | None:
+        with self.lock:
+            return next((r for r in self._records.values() if r.trajectory_id == trajectory_id), None)
+
+    def busy(self) -> bool:
+        with self.lock:
+            return any(r.state in ACTIVE for r in self._records.values())
+
+    def admit(self, task: ScanTask, digest: str) -> tuple[TaskRecord, bool]:
+        """The task's record and whether it is new. A known id with the same task returns its record
+        (a finished one answers with its stored result); a different task under a used id, or one
+        still being planned, is INVALID_REQUEST."""
+        with self.lock:
+            rec = self._records.get(task.task_id)
+            if rec is None:
+                rec = TaskRecord(task, digest)
+                rec.history.append((rec.state, rec.created_ns))
+                self._records[task.task_id] = rec
+                self._evict()
+                return rec, True
+        if rec.digest != digest:
+            raise PlanError(ErrorCode.INVALID_REQUEST, f"task_id '{rec.task_id}' was already used for a different "
+                            "task; task ids are unique per cell, send it under a new task_id",
+                            {"field": "task_id", "state": rec.state.value})
+        if rec.state in ACTIVE:
+            raise PlanError(ErrorCode.INVALID_REQUEST, f"task '{rec.task_id}' is already being planned; wait for "
+                            "its result (or watch its progress topic)", {"field": "task_id", "state": rec.state.value})
+        return rec, False
+
+    def forget(self, rec: TaskRecord) -> None:
+        """Drop a record that was admitted but never started (e.g. the pool was full)."""
+        with self.lock:
+            if self._records.get(rec.task_id) is rec and rec.state is TaskState.RECEIVED:
+                del self._records[rec.task_id]
+
+    def move(self, rec: TaskRecord, state: TaskState) -> None:
+        """Advance the record; a transition the machine does not allow is INTERNAL."""
+        with self.lock:
+            if state not in NEXT[rec.state]:
+                raise PlanError(ErrorCode.INTERNAL, f"task '{rec.task_id}' cannot go from {rec.state.value} to "
+                                f"{state.value}", {"state": rec.state.value})
+            rec.state = state
+            rec.history.append((state, time.time_ns()))
+
+    def planned(self, rec: TaskRecord, result: PlanResult) -> None:
+        with self.lock:
+            rec.result = result
+            self.move(rec, TaskState.FRONT_READY)
+
+    def failed(self, rec: TaskRecord, error: ErrorReply) -> None:
+        with self.lock:
+            rec.error = error
+            self.move(rec, TaskState.FAILED)
+
+    def reserve(self, rec: TaskRecord) -> PlanResult:
+        """Reserve the task for one selection (front_ready -> selected); the reason it cannot be selected
+        otherwise is INVALID_REQUEST naming the state."""
+        with self.lock:
+            s = rec.state
+            if s in ACTIVE:
+                raise PlanError(ErrorCode.INVALID_REQUEST, f"task '{rec.task_id}' is still being planned; select "
+                                "after its PlanResult arrives", {"field": "task_id", "state": s.value})
+            if s is TaskState.FAILED and rec.result is None:
+                code = rec.error.code if rec.error is not None else "?"
+                raise PlanError(ErrorCode.INVALID_REQUEST, f"task '{rec.task_id}' failed to plan ({code}); nothing "
+                                "to select", {"field": "task_id", "state": s.value})
+            if s is not TaskState.FRONT_READY:
+                sel = rec.selection
+                who = "being selected" if sel is None else \
+                    f"selected (candidate {sel.candidate} by {sel.operator}, trajectory {sel.trajectory_id})"
+                raise PlanError(ErrorCode.INVALID_REQUEST, f"task '{rec.task_id}' was already {who}; plan it again "
+                                "under a new task_id to run it again",
+                                {"field": "task_id", "state": s.value, "trajectory_id": rec.trajectory_id})
+            self.move(rec, TaskState.SELECTED)
+            assert rec.result is not None
+            return rec.result
+
+    def release(self, rec: TaskRecord) -> None:
+        """Undo a reservation whose trajectory was never sent."""
+        with self.lock:
+            if rec.state is TaskState.SELECTED and rec.selection is None:
+                self.move(rec, TaskState.FRONT_READY)
+
+    def selected(self, rec: TaskRecord, ack: SelectionAck) -> None:
+        with self.lock:
+            rec.selection = ack
+
+    def robot(self, trajectory_id: str, state: str, reason: dict | None) -> TaskRecord | None:
+        """Follow the robot's status for a trajectory this planner sent: executing, done or fault."""
+        with self.lock:
+            rec = self.by_trajectory(trajectory_id)
+            if rec is None:
+                return None
+            target = {"executing": TaskState.EXECUTING, "done": TaskState.DONE, "fault": TaskState.FAILED}.get(state)
+            if target is None or target is rec.state or target not in NEXT[rec.state]:
+                return rec
+            if target is TaskState.FAILED:
+                rec.robot_reason = reason
+            self.move(rec, target)
+            return rec
+
+    def _evict(self) -> None:
+        while len(self._records) > self.max_tasks:
+            oldest = next((k for k, r in self._records.items() if r.state not in ACTIVE), None)
+            if oldest is None:
+                break
+            self._records.pop(oldest)

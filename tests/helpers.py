@@ -1,0 +1,84 @@
+"""The tests' own helpers: example tasks, small results computed once, loopback Zenoh networks."""
+from __future__ import annotations
+
+import json
+import socket
+from pathlib import Path
+
+import zenoh
+
+from scancell.service.adapters.zenoh_session import zenoh_config
+
+ROOT = Path(__file__).resolve().parents[1]
+EXAMPLES = ROOT / "examples"
+SMALL = {"population": 14, "generations": 8, "seed": 5}
+
+
+def free_port() -> int:
+    """A free TCP port on loopback for an explicit endpoint (each test network gets its own)."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def example(name: str, **update) -> dict:
+    """An example task from ``examples/``, with fields replaced."""
+    task = json.loads((EXAMPLES / name).read_text())
+    task.update(update)
+    return task
+
+
+def paper_task(task_id: str, **extra) -> dict:
+    """The paper's Table 2 via-points as a joints task, small optimiser settings, operator selection."""
+    return example("paper_joints.json", task_id=task_id, optimizer=SMALL, selection={"mode": "operator"}, **extra)
+
+
+_RESULTS: dict = {}
+
+
+def small_joint_result(cell):
+    """A PlanResult of the paper task (planned once per cell and session)."""
+    from scancell.service.planning.plan import plan
+
+    if id(cell) not in _RESULTS:
+        _RESULTS[id(cell)] = (cell, plan(paper_task("small-joints"), cell))
+    return _RESULTS[id(cell)][1]
+
+
+class LoopbackPair:
+    """Two real Zenoh sessions on loopback: one listening on a fresh port, one connected to it."""
+
+    def __init__(self):
+        self.endpoint = f"tcp/127.0.0.1:{free_port()}"
+        self.server = zenoh.open(zenoh_config(listen=[self.endpoint]))
+        self.client = zenoh.open(zenoh_config(connect=[self.endpoint]))
+
+    def close(self) -> None:
+        self.client.close()
+        self.server.close()
+
+
+def eventually(predicate, timeout: float = 30.0, what: str = "the condition", poll_s: float = 0.02):
+    """Wait until ``predicate()`` is truthy (returns it); fails naming ``what`` after ``timeout``."""
+    import time
+
+    deadline = time.monotonic() + timeout
+    while True:
+        got = predicate()
+        if got:
+            return got
+        if time.monotonic() > deadline:
+            raise AssertionError(f"{what} did not happen within {timeout:g} s")
+        time.sleep(poll_s)
+
+
+def wait_port(port: int, timeout: float = 30.0) -> None:
+    """Until something listens on the loopback port (a component process has opened its endpoint)."""
+    def listening():
+        try:
+            with socket.create_connection(("127.0.0.1", port), timeout=0.5):
+                return True
+        except OSError:
+            return False
+
+    eventually(listening, timeout, f"a listener on port {port}", poll_s=0.1)

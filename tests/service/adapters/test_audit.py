@@ -1,0 +1,60 @@
+"""The audit against a committed recording (tests/data/golden.mcap, written by make_golden_mcap.py):
+the chain of its task with its figures, and what a damaged copy of it is reported as."""
+from pathlib import Path
+
+import pytest
+
+from scancell.service.adapters import audit
+from scancell.service.contract.messages import JointState, PlanRequest, SelectionAck
+from scancell.service.contract.results import PlanResult
+
+GOLDEN = Path(__file__).resolve().parents[2] / "data" / "golden.mcap"
+
+
+def test_the_golden_recording_reads_back_as_its_task_s_chain():
+    text, chain = audit.report(GOLDEN, "golden")
+    assert chain["integrity"].startswith("OK") and chain["messages"] == 49 and not chain["malformed"]
+    assert chain["request"]["operator"] == "ann" and chain["request"]["kind"] == "joints"
+    assert chain["front"]["candidates"] == 6 and chain["front"]["recommended"] == 1
+    assert chain["front"]["recommended_objectives"] == pytest.approx([20.4424, 38.5, 41.4], abs=0.05)
+    assert chain["selection"] == {"operator": "ann", "candidate": 1, "trajectory_id": "golden-traj",
+                                  "stamp_ns": chain["selection"]["stamp_ns"]}
+    assert chain["trajectory"]["equals_selected_candidate"] and chain["trajectory"]["duration_s"] == pytest.approx(
+        20.4424, abs=1e-3)
+    assert chain["execution"]["joint_states"] == 40 and chain["execution"]["executed_equals_selected"]
+    assert chain["robot"] == {"final_state": "done", "faults": []}
+    assert "equals the selected candidate: yes" in text
+
+
+def test_the_recorded_messages_are_the_typed_contract():
+    rec = audit.read(GOLDEN)
+    (_, result), = rec.of(PlanResult)
+    assert result.task_id == "golden" and len(result.candidates) == 6 and result.limits.name == "paper"
+    assert result.verification.ok and result.verification.candidate == 1
+    (_, ack), = rec.of(SelectionAck)
+    assert ack.candidate == 1
+    (_, req), = rec.of(PlanRequest)
+    assert req.task["task_id"] == "golden"
+    assert len(rec.of(JointState)) == 40
+    assert {a[0] for a in rec.attachments} == {"cell.yaml", "robot.urdf", "workpiece_plate.ply"}
+
+
+def test_a_truncated_copy_is_reported_truncated_with_what_it_recovered(tmp_path):
+    data = GOLDEN.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: len(data) // 2])
+    rec = audit.read(cut)
+    assert audit.integrity(rec).startswith("TRUNCATED") and 0 < len(rec.messages) < 49
+
+
+def test_a_modified_copy_is_reported_corrupt(tmp_path):
+    data = bytearray(GOLDEN.read_bytes())
+    rec = audit.read(GOLDEN)
+    # flip a byte inside the last chunk's compressed records (the summary and footer stay intact)
+    i = len(data) // 2
+    data[i] ^= 0xFF
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(bytes(data))
+    got = audit.read(bad)
+    assert audit.integrity(got).startswith("CORRUPT"), audit.integrity(got)
+    assert len(got.messages) < len(rec.messages)

@@ -1,0 +1,43 @@
+"""Deadlines and cancellation as one termination object, honoured inside the optimiser."""
+import threading
+import time
+
+import pytest
+
+from scancell.service.contract.errors import ErrorCode, PlanError
+from scancell.service.planning.optimize import nsga2, time_optimal
+from scancell.service.planning.termination import Termination
+from tests.conftest import PAPER
+from scancell.service.reports.paper import paper_settings
+
+
+def test_check_names_the_cause_and_the_stage():
+    Termination(10.0).check("waypoints")
+    with pytest.raises(PlanError) as exc:
+        Termination(0.0).check("waypoints")
+    assert exc.value.code is ErrorCode.TIMEOUT and exc.value.details["stage"] == "waypoints"
+    ev = threading.Event()
+    ev.set()
+    with pytest.raises(PlanError) as exc:
+        Termination(None, ev).check("optimise")
+    assert exc.value.code is ErrorCode.BUSY
+
+
+def test_nsga2_stops_at_the_deadline_not_after_its_generations(paper_problem):
+    fastest = time_optimal(paper_problem)
+    settings = paper_settings(PAPER, population=20, generations=5000)
+    t0 = time.perf_counter()
+    with pytest.raises(PlanError) as exc:
+        nsga2(paper_problem, settings, fastest=fastest, termination=Termination(0.5))
+    assert exc.value.code is ErrorCode.TIMEOUT
+    assert time.perf_counter() - t0 < 5.0
+
+
+def test_cancellation_stops_a_running_optimisation(paper_problem):
+    fastest = time_optimal(paper_problem)
+    cancel = threading.Event()
+    threading.Timer(0.3, cancel.set).start()
+    with pytest.raises(PlanError) as exc:
+        nsga2(paper_problem, paper_settings(PAPER, population=20, generations=5000), fastest=fastest,
+              termination=Termination(None, cancel))
+    assert exc.value.code is ErrorCode.BUSY
