@@ -20,7 +20,7 @@ from scipy.optimize import minimize as scipy_minimize
 
 from scancell.service.contract.errors import ErrorCode, PlanError
 from scancell.service.planning.termination import NEVER, Termination
-from scancell.service.planning.timing import Evaluation, TimingProblem
+from scancell.service.planning.timing import JOINT_LIMITS, Evaluation, TimingProblem
 
 
 class Algorithm(str, Enum):
@@ -111,14 +111,11 @@ def rest_to_rest_estimate(problem: TimingProblem) -> np.ndarray:
     return np.maximum(t.max(axis=1), 1e-2)
 
 
-_ORDERS = (0.0, 1.0, 2.0, 3.0, 2.0)   # how position, velocity, acceleration, jerk, torque scale with 1/h
-
-
 def _segment_ratios(ev: Evaluation, extra_orders) -> np.ndarray:  # (P, n)
     """(P, n) per segment the factor its duration should grow by to meet its tightest limit."""
     G = ev.G_segments                                          # (P, n, 5, J)
     ratio = np.zeros(G.shape[:2])
-    for k, order in enumerate(_ORDERS):
+    for k, order in enumerate(c.order for c in JOINT_LIMITS):
         if order:
             r = np.maximum(G[:, :, k, :].max(axis=2) + 1.0, 1e-9) ** (1.0 / order)
             ratio = np.maximum(ratio, r)

@@ -10,7 +10,7 @@ from __future__ import annotations
 import base64
 import time
 from dataclasses import dataclass, field, replace
-from typing import Callable
+from typing import Any, Callable
 
 import numpy as np
 
@@ -352,72 +352,110 @@ def candidates_from(H: np.ndarray, ev: Evaluation, clearances=None, weights=None
     return out
 
 
+@dataclass
+class _Request:
+    """The per-request workspace of one plan: the task, its cell and limits, the collision workspace,
+    the timer and where progress and termination go."""
+
+    task: ScanTask
+    cell: Any
+    limits: JointLimits
+    ws: Any
+    settings: PlannerSettings
+    timer: _Timer
+    say: Progress
+    termination: Termination
+    counters: dict = field(default_factory=lambda: {"transitions": []})
+
+    @property
+    def ranges(self) -> np.ndarray:
+        return np.asarray(self.limits.position_rad)
+
+    @property
+    def margin(self) -> float:
+        return self.cell.config.collision_margin_m
+
+    def lap(self, stage: str) -> None:
+        self.timer.lap(stage)
+        self.termination.check(stage)
+
+
 def plan(task: ScanTask | dict, cell, progress: Progress | None = None, termination: Termination = NEVER) -> PlanResult:
     """Plan a scan task in the given cell; raises PlanError with the contract code on failure (TIMEOUT
     or BUSY when ``termination`` expires: it is checked between stages and inside the optimiser)."""
     timer = _Timer()
-    say = progress or (lambda stage, info: None)
     task = task if isinstance(task, ScanTask) else parse(task)
     cell = task_cell(task, cell)
-    limits = resolve_limits(task, cell)
-    ranges = np.asarray(limits.position_rad)
-    ws = cell.workspace()
-    settings = PlannerSettings.from_cell(cell)
-    margin = cell.config.collision_margin_m
-    counters: dict = {"transitions": []}
-    home = np.asarray(cell.robot.home_q, float)
+    req = _Request(task, cell, resolve_limits(task, cell), cell.workspace(), PlannerSettings.from_cell(cell), timer,
+                   progress or (lambda stage, info: None), termination)
+    start = _start(req)
+    req.lap("validate")
+    req.say("waypoints", {})
+    route, scan_plan = _route(req, start)
+    req.lap("path_planning")
+    problem, vmax = _timing_problem(req, route, scan_plan)
+    req.say("optimise", {"via_points": len(route.Q)})
+    X, ev, fastest, algorithm = _optimise(req, problem)
+    return _result(req, route, scan_plan, problem, X, ev, fastest, algorithm, start, vmax)
+
+
+def _start(req: _Request) -> np.ndarray:
+    """The start configuration (the task's, the first via-point of a joints task, or home), checked."""
+    task, ranges = req.task, req.ranges
     if task.kind == "joints":
         _check_joints(task.joints, ranges, "waypoints.joints")
-    start = task.start_joints if task.start_joints is not None else (
-        task.joints[0] if task.kind == "joints" else home)
+    home = np.asarray(req.cell.robot.home_q, float)
+    start = task.start_joints if task.start_joints is not None else (task.joints[0] if task.kind == "joints" else home)
     _check_joints(start[None], ranges, "start_joints")
-    contact = ws.collision.first_contact(start)
+    contact = req.ws.collision.first_contact(start)
     if contact is not None:
         raise PlanError(ErrorCode.IN_COLLISION, f"the start configuration is in collision: {contact.body_a} touches "
                         f"{contact.body_b}; move the arm clear first", {"bodies": [contact.body_a, contact.body_b]})
-    timer.lap("validate")
-    termination.check("validate")
-    say("waypoints", {})
+    return np.asarray(start, float)
 
+
+def _route(req: _Request, start: np.ndarray) -> tuple[Route, ScanPlan | None]:
+    """Waypoints (given joints, tool poses through the IK, or scan passes) joined by certified
+    connections, from the start to the task's end."""
+    task, cell, ws, settings, ranges, counters = req.task, req.cell, req.ws, req.settings, req.ranges, req.counters
     scan_plan = None
-    if task.kind == "joints":
-        route = Route()
-        route.Q.append(np.asarray(start, float))
-        route.labels.append("start")
-        Q = task.joints
-        if np.abs(Q[0] - start).max() > 1e-9:
-            _free_or_connect(cell, ws, route, start, Q[0], settings, ranges, "start -> via-point 0", counters)
-        timer.lap("waypoints")
-        _given_legs(cell, ws, route, Q, settings, ranges, counters, "via-point")
-    elif task.kind == "tool_poses":
-        X = task.tool_poses if task.pose_frame == "world" else cell.X_WP @ task.tool_poses
-        chain = solve_chain(cell, ws, X, start, ranges, margin, max_step_rad=np.pi, label="tool pose")
-        timer.lap("waypoints")
-        route = Route()
-        route.Q.append(np.asarray(start, float))
-        route.labels.append("start")
-        if np.abs(chain.Q[0] - start).max() > 1e-9:
-            _free_or_connect(cell, ws, route, start, chain.Q[0], settings, ranges, "start -> tool pose 0", counters)
-        _given_legs(cell, ws, route, chain.Q, settings, ranges, counters, "tool pose")
-    else:
+    if task.kind == "scan":
         route, scan_plan = _scan_route(cell, ws, task, start, ranges, settings, counters)
-        timer.lap("waypoints")
-    end_q = {"start": start, "home": home}.get(task.end)
+        req.timer.lap("waypoints")
+    else:
+        if task.kind == "joints":
+            Q, label = task.joints, "via-point"
+        else:
+            X = task.tool_poses if task.pose_frame == "world" else cell.X_WP @ task.tool_poses
+            Q = solve_chain(cell, ws, X, start, ranges, req.margin, max_step_rad=np.pi, label="tool pose").Q
+            label = "tool pose"
+        req.timer.lap("waypoints")
+        route = Route()
+        route.Q.append(start)
+        route.labels.append("start")
+        if np.abs(Q[0] - start).max() > 1e-9:
+            _free_or_connect(cell, ws, route, start, Q[0], settings, ranges, f"start -> {label} 0", counters)
+        _given_legs(cell, ws, route, Q, settings, ranges, counters, label)
+    end_q = {"start": start, "home": np.asarray(cell.robot.home_q, float)}.get(task.end)
     if end_q is not None and np.abs(np.asarray(route.Q[-1]) - end_q).max() > 1e-9:
         _free_or_connect(cell, ws, route, route.Q[-1], end_q, settings, ranges, f"to {task.end}", counters,
                          leg=("leg", "end") if task.kind == "scan" else None)
     if len(route.Q) < 2:
         raise PlanError(ErrorCode.INVALID_REQUEST, "the task has a single configuration: nothing to move",
                         {"field": "waypoints"})
-    timer.lap("path_planning")
-    termination.check("path_planning")
+    return route, scan_plan
 
+
+def _timing_problem(req: _Request, route: Route, scan_plan: ScanPlan | None) -> tuple[TimingProblem, float | None]:
+    """The timing problem of the route with its collision tube and, for scan tasks, the pass
+    constraints; transition segments whose rest-to-rest shape strays too far from their certified
+    chords are split first (the spline's shape, not its speed, decides how far it strays)."""
+    task, cell, ws, margin = req.task, req.cell, req.ws, req.margin
     energy = energy_model(task.energy_model, cell.robot)
     vmax = cell.config.scanner.profile_rate_hz * task.scan.profile_spacing_m if task.kind == "scan" else None
     weights_cache: dict = {}
-    for attempt in range(8):
-        Q, scan, clear = route.arrays()
-        n = len(Q) - 1
+    for _ in range(8):
+        Q, _scan, clear = route.arrays()
         W = []
         for a, b in zip(Q[:-1], Q[1:]):
             key = a.tobytes() + b.tobytes()
@@ -429,29 +467,30 @@ def plan(task: ScanTask | dict, cell, progress: Progress | None = None, terminat
         constraints: list = [ClearanceTube(clear, np.array(W), U, margin)]
         if scan_plan is not None:
             constraints += _pass_constraints(cell, route, scan_plan, variables, vmax)
-        m = n if variables is None else variables.n
-        problem = TimingProblem(Q, limits, np.full(m, 1e-3), np.full(m, np.inf), cell.rnea, energy, name=task.task_id,
-                                constraints=tuple(constraints), variables=variables,
+        m = len(Q) - 1 if variables is None else variables.n
+        problem = TimingProblem(Q, req.limits, np.full(m, 1e-3), np.full(m, np.inf), cell.rnea, energy,
+                                name=task.task_id, constraints=tuple(constraints), variables=variables,
                                 samples_per_segment=8 if variables is None else 4)
-        # the spline's shape (not its speed) decides how far it strays from the chords: check the
-        # rest-to-rest shape and split the transition segments that stray too far
         ev = problem.evaluate(problem.variables_from(rest_to_rest_estimate(problem))[None] * 4.0)
         bad = [i for i in np.flatnonzero(ev.clearance_bound_m[0] < margin) if route.pass_id[i] < 0]
         if not bad:
             break
         route.split(bad)
-    windows = route.windows()
-    say("optimise", {"via_points": len(Q)})
+    return problem, vmax
+
+
+def _optimise(req: _Request, problem: TimingProblem):
+    """The time-optimal anchor, then the task's algorithm (NSGA-II or the weighted sum) between half and
+    three times its durations: decision vectors X (K, m), their evaluation, the anchor, the algorithm."""
     fastest = time_optimal(problem)
     h = fastest.x
     problem = replace(problem, lower_s=0.5 * h, upper_s=np.maximum(3.0 * h, h + 0.5))
-    osettings = OptimizerSettings.of(cell.config.planning.optimizer.merged(task.optimizer))
-    timer.lap("anchor")
-    termination.check("anchor")
+    osettings = OptimizerSettings.of(req.cell.config.planning.optimizer.merged(req.task.optimizer))
+    req.lap("anchor")
 
     def gen_progress(stage, gen, total, best):
-        say("optimise", {"generation": gen, "generations": total,
-                         "best": None if best is None else [float(v) for v in best]})
+        req.say("optimise", {"generation": gen, "generations": total,
+                             "best": None if best is None else [float(v) for v in best]})
 
     if osettings.algorithm is Algorithm.WEIGHTED:
         x, ev, _ = weighted(problem, osettings, osettings.weights, "de", fastest)
@@ -459,17 +498,26 @@ def plan(task: ScanTask | dict, cell, progress: Progress | None = None, terminat
             raise PlanError(ErrorCode.INFEASIBLE, "the weighted method found no feasible timing", {})
         X, ev_all = x[None], ev
     else:
-        res = nsga2(problem, osettings, gen_progress, fastest=fastest, termination=termination)
+        res = nsga2(problem, osettings, gen_progress, fastest=fastest, termination=req.termination)
         X, ev_all = res.X, res.evaluation
-    timer.lap("optimise")
+    req.timer.lap("optimise")
+    return X, ev_all, fastest, osettings.algorithm
 
+
+def _result(req: _Request, route: Route, scan_plan: ScanPlan | None, problem: TimingProblem, X, ev_all, fastest,
+            algorithm: Algorithm, start: np.ndarray, vmax: float | None) -> PlanResult:
+    """The candidates, the recommended one (the task's auto policy, else the knee) verified
+    independently, and the result with its route, coverage and timings."""
+    task, cell, limits = req.task, req.cell, req.limits
+    Q, scan, clear = route.arrays()
+    windows = route.windows()
     H = ev_all.H
     policy = task.selection.get("policy", "knee") if task.selection.get("mode") == "auto" else "knee"
     rec = decision.select(ev_all.F, policy) if len(X) > 1 else 0
     speeds = None
     summary = None
     if scan_plan is not None:
-        pace_vars = [int(variables.var[a]) for a, _ in windows]
+        pace_vars = [int(problem.variables.var[a]) for a, _ in windows]
         speeds = 1.0 / X[:, pace_vars]
         summary = _scan_summary(cell, scan_plan, windows, vmax)
     traj = Trajectory.through(Q, H[rec])
@@ -479,7 +527,7 @@ def plan(task: ScanTask | dict, cell, progress: Progress | None = None, terminat
     if not report.ok:
         raise PlanError(ErrorCode.INTERNAL, f"the recommended trajectory failed independent verification: "
                         f"{report.summary()}", {"violations": [v.to_dict() for v in report.violations[:5]]})
-    timer.lap("verify")
+    req.timer.lap("verify")
     clearances = np.maximum(ev_all.clearance_bound_m, 0.0).min(axis=1)
     cands = candidates_from(H, ev_all, clearances, decision.pseudo_weights(ev_all.F), speeds)
     if summary is not None:
@@ -487,13 +535,13 @@ def plan(task: ScanTask | dict, cell, progress: Progress | None = None, terminat
         for fig, p in zip(report.passes, summary.passes):
             fig.update(length_m=p.length_m, profile_spacing_m=fig["speed_m_s"] / rate)
         summary = replace(summary, report=tuple(report.passes))
-    result = PlanResult(task.task_id, cands, rec, Q, timer.ms, algorithm=osettings.algorithm.value,
-                        energy_model=energy.name, limits=limits,
+    result = PlanResult(task.task_id, cands, rec, Q, req.timer.ms, algorithm=algorithm.value,
+                        energy_model=problem.energy.name, limits=limits,
                         segments=Segments(scan.tolist(), clear.min(axis=1).tolist()),
-                        transitions=tuple(counters["transitions"]),
+                        transitions=tuple(req.counters["transitions"]),
                         verification=Verification(**report.to_dict(), candidate=int(rec)), policy=str(policy),
                         time_optimal_s=float(fastest.durations_s.sum()), scan=summary)
-    say("done", {"candidates": len(cands)})
+    req.say("done", {"candidates": len(cands)})
     return result
 
 

@@ -34,7 +34,6 @@ from scancell.cell.limits import JointLimits
 from scancell.service.planning import spline
 from scancell.service.planning.energy import EnergyModel
 
-KINDS = ("position", "velocity", "acceleration", "jerk", "torque")
 
 
 @dataclass(frozen=True)
@@ -122,6 +121,74 @@ class VariableMap:
             if m.any():
                 out[:, k] = A[:, m].max(axis=1)
         return out
+
+
+@dataclass(frozen=True)
+class SegmentPeaks:
+    """What the kernels find per individual, segment and joint (P, n, J): exact |qd|, |qdd| and
+    |qddd| peaks, upper and lower position bounds (samples plus the interpolation bound), sampled |tau|."""
+
+    velocity: np.ndarray
+    acceleration: np.ndarray
+    jerk: np.ndarray
+    q_max: np.ndarray
+    q_min: np.ndarray
+    torque: np.ndarray
+
+
+class JointConstraint:
+    """A per-joint limit, g (P, n, J) <= 0 when it holds for all t on the segment; ``order`` is how
+    g + 1 scales with 1 / duration (the anchor's rebalancing uses it). The verifier checks the same
+    limit independently at 1 ms (:func:`scancell.service.planning.verify.verify`, ``kind``)."""
+
+    kind: str = "joint"
+    order: float = 0.0
+
+    def evaluate(self, problem: "TimingProblem", peaks: SegmentPeaks) -> np.ndarray:
+        raise NotImplementedError
+
+
+class PositionRange(JointConstraint):
+    kind, order = "position", 0.0
+
+    def evaluate(self, problem, peaks):
+        lo, hi = problem.limits.position_rad[:, 0], problem.limits.position_rad[:, 1]
+        return np.maximum(peaks.q_max - hi, lo - peaks.q_min) / ((hi - lo) / 2.0) + problem.kinematic_margin
+
+
+class VelocityLimit(JointConstraint):
+    kind, order = "velocity", 1.0
+
+    def evaluate(self, problem, peaks):
+        return peaks.velocity / ((1.0 - problem.kinematic_margin) * problem.limits.velocity_rad_s) - 1.0
+
+
+class AccelerationLimit(JointConstraint):
+    kind, order = "acceleration", 2.0
+
+    def evaluate(self, problem, peaks):
+        return peaks.acceleration / ((1.0 - problem.kinematic_margin) * problem.limits.acceleration_rad_s2) - 1.0
+
+
+class JerkLimit(JointConstraint):
+    kind, order = "jerk", 3.0
+
+    def evaluate(self, problem, peaks):
+        return peaks.jerk / ((1.0 - problem.kinematic_margin) * problem.limits.jerk_rad_s3) - 1.0
+
+
+class TorqueLimit(JointConstraint):
+    """Sampled torque with a relative margin (the peak between samples is not bounded exactly)."""
+
+    kind, order = "torque", 2.0
+
+    def evaluate(self, problem, peaks):
+        return peaks.torque * (1.0 + problem.torque_margin) / problem.limits.torque_nm - 1.0
+
+
+JOINT_LIMITS: tuple[JointConstraint, ...] = (PositionRange(), VelocityLimit(), AccelerationLimit(), JerkLimit(),
+                                             TorqueLimit())
+KINDS = tuple(c.kind for c in JOINT_LIMITS)
 
 
 @dataclass(frozen=True)
@@ -413,7 +480,6 @@ def evaluate(problem: TimingProblem, X: np.ndarray, S: int) -> Evaluation:
     P, n = H.shape
     J = Q.shape[1]
     pp = spline.population(Q, H)
-    lim = problem.limits
     T = H.sum(axis=1)
 
     # jerk and acceleration: exact peaks per segment, exact integral of jerk^2
@@ -453,16 +519,8 @@ def evaluate(problem: TimingProblem, X: np.ndarray, S: int) -> Evaluation:
         "jerk_rad_s3": jerk_peak_seg.max(axis=1),
         "torque_nm": tau_peak,
     }
-    lo, hi = lim.position_rad[:, 0], lim.position_rad[:, 1]
-    half = (hi - lo) / 2.0
-    km = 1.0 - problem.kinematic_margin
-    G_seg = np.stack([
-        np.maximum(qmax_seg - hi, lo - qmin_seg) / half + problem.kinematic_margin,
-        vel_seg / (km * lim.velocity_rad_s) - 1.0,
-        acc_peak_seg / (km * lim.acceleration_rad_s2) - 1.0,
-        jerk_peak_seg / (km * lim.jerk_rad_s3) - 1.0,
-        tau_seg * (1.0 + problem.torque_margin) / lim.torque_nm - 1.0,
-    ], axis=2)                                               # (P, n, 5, J)
+    seg_peaks = SegmentPeaks(vel_seg, acc_peak_seg, jerk_peak_seg, qmax_seg, qmin_seg, tau_seg)
+    G_seg = np.stack([c.evaluate(problem, seg_peaks) for c in JOINT_LIMITS], axis=2)     # (P, n, 5, J)
     G = G_seg.max(axis=1).reshape(P, -1)
     samples = Samples(H, X, u, q, qd, qdd, acc_peak_seg, d2, pp)
     extra, info = [], {}
