@@ -72,7 +72,7 @@ class ScanSpec:
 @dataclass(frozen=True)
 class ScanTask:
     task_id: str
-    kind: str                              # joints | tool_poses | scan
+    kind: TaskKind
     joints: np.ndarray | None = None       # (n, 6)
     tool_poses: np.ndarray | None = None   # (K, 4, 4) tcp poses in world (converted from the task's frame)
     pose_frame: str = "world"
@@ -94,7 +94,7 @@ def parse(doc: object) -> ScanTask:
     validate_message(doc, "scan_task")
     assert isinstance(doc, dict)
     wp = doc["waypoints"]
-    kind = next(iter(k for k in ("joints", "tool_poses", "scan") if k in wp))
+    kind = next(iter(k for k in TaskKind if k.value in wp))
     start = np.asarray(doc["start_joints"], float) if "start_joints" in doc else None
     common = dict(task_id=doc["task_id"], kind=kind, start_joints=start, workpiece=doc.get("workpiece"),
                   limits=dict(doc.get("limits", {})), energy_model=doc.get("objectives", {}).get("energy_model", "rigid"),

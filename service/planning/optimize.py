@@ -415,3 +415,29 @@ def weighted(problem: TimingProblem, settings: OptimizerSettings, weights=None, 
     else:
         raise ValueError(f"unknown weighted solver {solver!r}")
     return x, problem.evaluate(x[None]), n
+
+
+def _run_nsga2(problem: TimingProblem, settings: OptimizerSettings, fastest: Anchor, progress: ProgressFn | None,
+               termination: Termination) -> tuple[np.ndarray, Evaluation]:
+    res = nsga2(problem, settings, progress, fastest=fastest, termination=termination)
+    return res.X, res.evaluation
+
+
+def _run_weighted(problem: TimingProblem, settings: OptimizerSettings, fastest: Anchor, progress: ProgressFn | None,
+                  termination: Termination) -> tuple[np.ndarray, Evaluation]:
+    x, ev, _ = weighted(problem, settings, settings.weights, "de", fastest)
+    termination.check("optimise")
+    if not ev.feasible[0]:
+        raise PlanError(ErrorCode.INFEASIBLE, "the weighted method found no feasible timing", {})
+    return x[None], ev
+
+
+AlgorithmFn = Callable[[TimingProblem, OptimizerSettings, Anchor, "ProgressFn | None", Termination],
+                       tuple[np.ndarray, Evaluation]]
+ALGORITHMS: dict[Algorithm, AlgorithmFn] = {Algorithm.NSGA2: _run_nsga2, Algorithm.WEIGHTED: _run_weighted}
+
+
+def optimise(problem: TimingProblem, settings: OptimizerSettings, fastest: Anchor, progress: ProgressFn | None = None,
+             termination: Termination = NEVER) -> tuple[np.ndarray, Evaluation]:
+    """The settings' algorithm from the registry: feasible decision vectors X (K, m) and their evaluation."""
+    return ALGORITHMS[settings.algorithm](problem, settings, fastest, progress, termination)

@@ -22,8 +22,8 @@ from scancell.service.contract.errors import ErrorCode, PlanError
 from scancell.service.contract.messages import JointTrajectory
 from scancell.service.contract.results import (Candidate, PassPlan, PlanResult, ScanSummary, Segments, Transition,
                                                Verification)
-from scancell.service.planning.optimize import (Algorithm, OptimizerSettings, nsga2, rest_to_rest_estimate,
-                                                time_optimal, weighted)
+from scancell.service.planning.optimize import (Algorithm, OptimizerSettings, optimise, rest_to_rest_estimate,
+                                                time_optimal)
 from scancell.service.planning.path_planning import PlannerSettings, certify_path, connect
 from scancell.service.planning.termination import NEVER, Termination
 from scancell.service.planning import coverage as cov
@@ -492,14 +492,7 @@ def _optimise(req: _Request, problem: TimingProblem):
         req.say("optimise", {"generation": gen, "generations": total,
                              "best": None if best is None else [float(v) for v in best]})
 
-    if osettings.algorithm is Algorithm.WEIGHTED:
-        x, ev, _ = weighted(problem, osettings, osettings.weights, "de", fastest)
-        if not ev.feasible[0]:
-            raise PlanError(ErrorCode.INFEASIBLE, "the weighted method found no feasible timing", {})
-        X, ev_all = x[None], ev
-    else:
-        res = nsga2(problem, osettings, gen_progress, fastest=fastest, termination=req.termination)
-        X, ev_all = res.X, res.evaluation
+    X, ev_all = optimise(problem, osettings, fastest, gen_progress, req.termination)
     req.timer.lap("optimise")
     return X, ev_all, fastest, osettings.algorithm
 
