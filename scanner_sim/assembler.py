@@ -8,6 +8,8 @@ foxglove.PointCloud layout with a scan-quality report computed against the workp
 from __future__ import annotations
 
 import base64
+import hashlib
+import re
 import json
 import threading
 import time
@@ -118,6 +120,17 @@ def foxglove_cloud(points: np.ndarray, stamp_ns: int, task_id, trajectory_id, qu
                       task_id, trajectory_id, quality_doc)
 
 
+def safe_stem(identifier: str) -> str:
+    """A file name and key chunk for an id from the wire: letters, digits, '-' and '_' kept, anything
+    else '_', at most 64 characters, and 8 hex digits of its hash appended when anything was changed
+    (so no id reaches the file system as a path, and two ids never share a file)."""
+    ident = str(identifier)
+    stem = re.sub(r"[^A-Za-z0-9_-]", "_", ident)[:64] or "_"
+    if stem != ident:
+        stem += "-" + hashlib.sha256(ident.encode()).hexdigest()[:8]
+    return stem
+
+
 class Assembler:
     def __init__(self, cell, session, out_dir: Path, log=lambda m: None):
         self.cell, self.session, self.log = cell, session, log
@@ -208,7 +221,7 @@ class Assembler:
         pc = build_cloud(P)
         import open3d as o3d
 
-        name = a.task_id or trajectory_id
+        name = safe_stem(a.task_id or trajectory_id)
         ply = self.out / f"{name}.ply"
         o3d.io.write_point_cloud(ply, pc)
         q["cloud_points"] = int(len(pc.points))

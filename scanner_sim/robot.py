@@ -22,10 +22,36 @@ from scancell.service.adapters.zenoh_session import undeclare
 from scancell.service.contract.errors import ErrorCode, PlanError
 from scancell.service.contract.keys import CellKeys, Component
 from scancell.service.contract.messages import JointState, JointTrajectory, RobotState, RobotStatus
+from scancell.service.contract.wire import loads
 from scancell.service.planning.trajectory import Trajectory
 from scancell.service.planning.verify import PassSpec, verify
 from scancell.cell.errors import CellConfigError
 from scancell.scanner_sim.cell_state import SimCells
+
+
+def _plain(obj):
+    """The reason as JSON can carry it: non-finite numbers as text, numpy as Python, tuples as lists."""
+    if isinstance(obj, dict):
+        return {str(k): _plain(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_plain(v) for v in obj]
+    if isinstance(obj, (np.floating, float)):
+        return float(obj) if np.isfinite(obj) else str(float(obj))
+    if isinstance(obj, np.integer):
+        return int(obj)
+    if isinstance(obj, np.ndarray):
+        return _plain(obj.tolist())
+    return obj
+
+
+def _claimed_id(payload: bytes) -> str | None:
+    """The trajectory id a refused message claims, if it is readable (so its sender sees the fault)."""
+    try:
+        doc = loads(payload, JointTrajectory.MAX_BYTES)
+    except PlanError:
+        return None
+    tid = doc.get("trajectory_id") if isinstance(doc, dict) else None
+    return tid[:128] if isinstance(tid, str) else None
 
 
 def stop_trajectory(q: np.ndarray, qd: np.ndarray, qdd: np.ndarray, limits, cell) -> Trajectory:
@@ -54,7 +80,7 @@ class RobotSimulator:
                  q0: np.ndarray | None = None, log=lambda m: None):
         self.cell, self.session, self.log = cell, session, log
         self.rate_hz, self.speed, self.idle_rate_hz = rate_hz, speed, idle_rate_hz
-        k = CellKeys(cell.cell_id)
+        self.keys = k = CellKeys(cell.cell_id)
         self.limits = cell.limits_vendor
         self.q = np.array(cell.robot.home_q if q0 is None else q0, dtype=float)
         self.qd = np.zeros(6)
@@ -79,23 +105,42 @@ class RobotSimulator:
         self._status("idle", None, 0.0, None)
 
     def _status(self, state: str, traj_id, progress: float, reason) -> None:
-        msg = RobotStatus(time.time_ns(), RobotState(state), traj_id, float(progress), reason)
-        self.pub_st.put(msg.to_wire())
+        """Publish a RobotStatus; a reason that cannot be sent as it is (non-finite figures, odd types)
+        is sent as text, so a fault is always published."""
+        try:
+            payload = RobotStatus(time.time_ns(), RobotState(state), traj_id, float(progress), _plain(reason)).to_wire()
+        except PlanError:
+            payload = RobotStatus(time.time_ns(), RobotState(state), None if traj_id is None else str(traj_id)[:128],
+                                  float(progress), None if reason is None else {"message": repr(reason)[:2000]}
+                                  ).to_wire()
+        self.pub_st.put(payload)
 
     def _fault(self, traj_id, reason: dict) -> None:
         with self.lock:
             self.counts["refused"] += 1
-        self.log(f"refused {traj_id}: {reason}")
+        self.log(f"refused {traj_id!r}: {reason!r}")
         self._status("fault", traj_id, 0.0, reason)
 
     def _on_trajectory(self, sample) -> None:
+        try:
+            self._consider(sample.payload.to_bytes())
+        except Exception as exc:  # noqa: BLE001 - whatever arrives, the answer is a fault and no motion
+            self._fault(None, {"check": "internal", "message": f"could not check the trajectory: {exc!r}"})
+
+    def _consider(self, payload: bytes) -> None:
+        """Refuse a trajectory on the first check it fails (message, joints, spline shape, the limits for
+        all t, torque, start, collision, scan passes); execute it otherwise."""
         traj_id = None
         try:
-            msg = JointTrajectory.from_wire(sample.payload.to_bytes())
+            msg = JointTrajectory.from_wire(payload)
             traj_id = msg.trajectory_id
             traj = Trajectory.from_message(msg)
-        except PlanError as exc:
-            self._fault(traj_id, {"check": "message", "message": exc.message})
+        except (PlanError, ValueError, TypeError) as exc:
+            self._fault(_claimed_id(payload), {"check": "message", "message": getattr(exc, "message", str(exc))})
+            return
+        if list(msg.joint_names) != self.names:
+            self._fault(traj_id, {"check": "joints", "message": f"joint names {msg.joint_names} differ from the "
+                                  f"arm's {self.names} (same names, same order)"})
             return
         with self.lock:
             busy = self.state == "executing"
@@ -121,22 +166,35 @@ class RobotSimulator:
         with self.lock:
             self._set(traj, traj_id)
             self.counts["accepted"] += 1
-        self.log(f"executing {traj_id} ({traj.duration_s:.2f} s)")
+        self.log(f"executing {traj_id!r} ({traj.duration_s:.2f} s)")
         self._status("executing", traj_id, 0.0, None)
 
     def _on_stop(self, sample) -> None:
-        with self.lock:
-            if self.state != "executing":
-                return
-            stop = stop_trajectory(self.q, self.qd, self.qdd, self.limits, self.cell)
-            self._set(stop, f"{self.traj_id}:stop")
-        self.log("protective stop")
+        try:
+            with self.lock:
+                if self.state != "executing":
+                    return
+                stop = stop_trajectory(self.q, self.qd, self.qdd, self.limits, self.cell)
+                self._set(stop, f"{self.traj_id}:stop")
+            self.log("protective stop")
+        except Exception as exc:  # noqa: BLE001 - a stop that cannot be planned holds the arm where it is
+            with self.lock:
+                traj_id = self.traj_id
+                self._hold()
+            self._fault(traj_id, {"check": "stop", "message": f"no stopping trajectory within the limits ({exc!r}); "
+                                  "the arm is held"})
+
+    def _hold(self) -> None:
+        """Stop following any trajectory and hold the current position (the lock is held)."""
+        self.traj, self.state = None, "idle"
+        self.qd = np.zeros(6)
+        self.qdd = np.zeros(6)
 
     def _set(self, traj: Trajectory, traj_id: str) -> None:
         """Sample the whole trajectory at the controller period once (positions, velocities,
         accelerations and the efforts of the payload model): the control loop then only streams."""
         period = 1.0 / self.rate_hz
-        n = int(np.ceil(traj.duration_s / period - 1e-9))
+        n = max(1, int(np.ceil(traj.duration_s / period - 1e-9)))
         t = np.minimum(np.arange(1, n + 1) * period, traj.duration_s)
         q, qd, qdd = (traj.evaluate(t, r) for r in range(3))
         tau = inverse_dynamics(self.cell, q, qd, qdd)
@@ -160,40 +218,64 @@ class RobotSimulator:
         idle_every = max(1, int(self.rate_hz / self.idle_rate_hz))
         k = 0
         while not self.stop_flag.is_set():
-            with self.lock:
-                executing = self.state == "executing"
-                if executing:
-                    i = self.tick
-                    self.tick += 1
-                    t = float(self.plan_t[i])
-                    self.t_sim = t
-                    q, qd, qdd, tau = self.plan
-                    self.q, self.qd, self.qdd = q[i], qd[i], qdd[i]
-                    done = i == len(self.plan_t) - 1
-                    traj_id, progress = self.traj_id, t / self.traj.duration_s
-                    stamp = epoch_ns + int(round(k * period * 1e9))
-                    self._publish_state(stamp, t, tau[i])
-                    if done:
-                        self.q = np.asarray(self.traj.evaluate([self.traj.duration_s])[0])
-                        self.qd = np.zeros(6)
-                        self.qdd = np.zeros(6)
-                        self.state = "done"
-                elif k % idle_every == 0:
-                    self._publish_state(epoch_ns + int(round(k * period * 1e9)))
+            try:
+                k, next_wall, last_status = self._step(k, period, next_wall, last_status, epoch_ns, idle_every)
+            except Exception as exc:  # noqa: BLE001 - a crash of the loop is a fault, never a frozen robot
+                self._crashed(exc)
+                next_wall = time.monotonic()
+                k += 1
+
+    def _crashed(self, exc: Exception) -> None:
+        """The control loop failed: hold the arm, publish the fault, and re-declare liveliness (observers
+        see the controller drop and come back)."""
+        with self.lock:
+            traj_id = self.traj_id
+            self._hold()
+        self.log(f"control loop fault: {exc!r}")
+        self._fault(traj_id, {"check": "controller", "message": f"control loop fault: {exc!r}; the arm is held"})
+        try:
+            self.token.undeclare()
+        finally:
+            self.token = self.session.liveliness().declare_token(self.keys.alive(Component.ROBOT))
+
+    def _step(self, k: int, period: float, next_wall: float, last_status: float, epoch_ns: int,
+              idle_every: int) -> tuple[int, float, float]:
+        """One control period: the next state of the trajectory (or the idle state), its status."""
+        with self.lock:
+            executing = self.state == "executing"
             if executing:
+                i = self.tick
+                self.tick += 1
+                t = float(self.plan_t[i])
+                self.t_sim = t
+                q, qd, qdd, tau = self.plan
+                self.q, self.qd, self.qdd = q[i], qd[i], qdd[i]
+                done = i == len(self.plan_t) - 1
+                traj_id, progress = self.traj_id, t / self.traj.duration_s
+                stamp = epoch_ns + int(round(k * period * 1e9))
+                self._publish_state(stamp, t, tau[i])
                 if done:
-                    self._status("done", traj_id, 1.0, None)
-                    self.log(f"done {traj_id}")
-                elif time.monotonic() - last_status > 0.1:
-                    self._status("executing", traj_id, progress, None)
-                    last_status = time.monotonic()
-            k += 1
-            next_wall += period / self.speed
-            delay = next_wall - time.monotonic()
-            if delay > 0:
-                time.sleep(delay)
-            elif delay < -0.05:
-                next_wall = time.monotonic()  # far behind: run slower than commanded rather than burst
+                    self.q = np.asarray(self.traj.evaluate([self.traj.duration_s])[0])
+                    self.qd = np.zeros(6)
+                    self.qdd = np.zeros(6)
+                    self.state = "done"
+            elif k % idle_every == 0:
+                self._publish_state(epoch_ns + int(round(k * period * 1e9)))
+        if executing:
+            if done:
+                self._status("done", traj_id, 1.0, None)
+                self.log(f"done {traj_id!r}")
+            elif time.monotonic() - last_status > 0.1:
+                self._status("executing", traj_id, progress, None)
+                last_status = time.monotonic()
+        k += 1
+        next_wall += period / self.speed
+        delay = next_wall - time.monotonic()
+        if delay > 0:
+            time.sleep(delay)
+        elif delay < -0.05:
+            next_wall = time.monotonic()  # far behind: run slower than commanded rather than burst
+        return k, next_wall, last_status
 
     def close(self) -> None:
         self.stop_flag.set()

@@ -63,6 +63,7 @@ class TaskRecord:
     robot_reason: dict | None = None          # why the robot refused or faulted
     history: list = field(default_factory=list)   # (state, stamp_ns)
     created_ns: int = field(default_factory=time.time_ns)
+    received_s: float = field(default_factory=time.perf_counter)   # the task's deadline counts from here
 
     @property
     def task_id(self) -> str:

@@ -143,18 +143,18 @@ def report(path: str | Path, task_id: str | None = None) -> tuple[str, dict]:
     meta = rec.metadata.get("scancell", {})
     lines.append(f"  recorded by scancell {meta.get('version', '?')} for cell {meta.get('cell_id', '?')}; "
                  f"attachments: {', '.join(a[0] for a in rec.attachments) or 'none'}")
-    lines.append(f"task {chain['task_id']}")
+    lines.append(f"task {_p(chain['task_id'])}")
     r = chain.get("request")
-    lines.append(f"  request: {r['kind']} task from {r['operator'] or 'unnamed sender'} at {_t(r['received_ns'])} "
-                 f"(digest {r['digest'][:12]})" if r else "  request: not in the recording")
+    lines.append(f"  request: {_p(r['kind'])} task from {_p(r['operator'] or 'unnamed sender')} at "
+                 f"{_t(r['received_ns'])} (digest {_p(r['digest'][:12])})" if r else "  request: not in the recording")
     f = chain.get("front")
     if f:
         o = f["recommended_objectives"]
         lines.append(f"  Pareto front: {f['candidates']} candidates; recommended {f['recommended']} "
                      f"(T {o[0]:.2f} s, jerk {o[1]:.1f} deg/s³, energy {o[2]:.1f} J)")
     s = chain.get("selection")
-    lines.append(f"  selection: candidate {s['candidate']} by {s['operator']} at {_t(s['stamp_ns'])} -> trajectory "
-                 f"{s['trajectory_id']}" if s else "  selection: none recorded")
+    lines.append(f"  selection: candidate {s['candidate']} by {_p(s['operator'])} at {_t(s['stamp_ns'])} -> "
+                 f"trajectory {_p(s['trajectory_id'])}" if s else "  selection: none recorded")
     tr = chain.get("trajectory")
     if tr:
         lines.append(f"  trajectory sent: {tr['duration_s']:.2f} s; equals the selected candidate: "
@@ -165,19 +165,26 @@ def report(path: str | Path, task_id: str | None = None) -> tuple[str, dict]:
                      f"{'yes' if ex['executed_equals_selected'] else 'NO'} (max deviation {ex['max_deviation_rad']:.2e} rad)")
     rb = chain.get("robot")
     if rb:
-        lines.append(f"  robot: final state {rb['final_state']}; faults: {rb['faults'] or 'none'}")
+        lines.append(f"  robot: final state {rb['final_state']}; faults: {_p(rb['faults']) if rb['faults'] else 'none'}")
     q = chain.get("scan_quality")
     if q:
         lines.append(f"  scan quality: coverage {q['coverage']:.1%} (within {q['coverage_radius_m'] * 1e3:g} mm), "
                      f"accuracy RMS {q['accuracy_rms_m'] * 1e6:.0f} µm / p95 {q['accuracy_p95_m'] * 1e6:.0f} µm, "
                      f"{q.get('cloud_points', 0)} cloud points")
     if rec.malformed:
-        lines.append(f"  malformed messages (not parsed): {rec.malformed}")
+        lines.append(f"  malformed messages (not parsed): {_p(rec.malformed)}")
     chain["integrity"] = integrity(rec)
     chain["malformed"] = dict(rec.malformed)
     chain["messages"] = len(rec.messages)
     chain["topics"] = sorted({m[0] for m in rec.messages})
     return "\n".join(lines), chain
+
+
+def _p(value) -> str:
+    """Recorded text as one printable line: control characters escaped, so no recorded string can
+    forge a line of the report."""
+    text = value if isinstance(value, str) else repr(value)
+    return "".join(ch if ch.isprintable() else ch.encode("unicode_escape").decode() for ch in text)
 
 
 def _t(ns: int) -> str:

@@ -164,7 +164,7 @@ class Recorder:
                     self.last_tf = js.stamp_ns
                     self._transforms(js)
         except PlanError as exc:
-            self.log(f"recorder: {topic}: recorded, but it does not parse: {exc.message}")
+            self.log(f"recorder: {topic}: recorded, but it does not parse: {exc.message!r}")
         except Exception as exc:  # noqa: BLE001 - a bad sample must not stop the recording
             self.log(f"recorder: {topic}: {exc!r}")
 

@@ -121,7 +121,7 @@ class PlannerService:
     def _run(self, query, rec: TaskRecord) -> None:
         t0 = time.perf_counter()
         task = rec.task
-        termination = Termination(task.deadline_s, self.cancel, t0)
+        termination = Termination(task.deadline_s, self.cancel, rec.received_s)   # queued time counts
         last = [0.0]
 
         def progress(stage, info):
@@ -195,7 +195,7 @@ class PlannerService:
             raise
         self.tasks.selected(rec, chosen.ack)
         self._count("selected")
-        self.log(f"selected {rec.task_id} candidate {chosen.candidate} ({operator}): trajectory "
+        self.log(f"selected {rec.task_id} candidate {chosen.candidate} ({operator!r}): trajectory "
                  f"{chosen.ack.trajectory_id}")
         ack = chosen.ack.to_wire()
         self._put_record(self.k.selection(rec.task_id), ack)

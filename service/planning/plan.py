@@ -197,8 +197,10 @@ def rest_to_rest_stations(Q: np.ndarray, clearance: np.ndarray, stations: int = 
     return Q2, clearance[seg_of], np.diff(tau)
 
 
-def _free_or_connect(cell, ws, route: Route, qa, qb, settings, ranges, label, counters, leg=None) -> None:
+def _free_or_connect(cell, ws, route: Route, qa, qb, settings, ranges, label, counters, leg=None,
+                     termination: Termination = NEVER) -> None:
     """Connect to qb; with ``leg`` (a group key) the connection is one rest-to-rest motion."""
+    termination.check("path_planning")
     c = connect(cell, ws, qa, qb, settings, ranges, label)
     if leg is None:
         route.add(c.Q, False, c.pair_clearance_m, label)
@@ -209,7 +211,8 @@ def _free_or_connect(cell, ws, route: Route, qa, qb, settings, ranges, label, co
                                               int(c.states_checked), float(c.clearance_m.min())))
 
 
-def _given_legs(cell, ws, route: Route, Q: np.ndarray, settings, ranges, counters, label: str) -> None:
+def _given_legs(cell, ws, route: Route, Q: np.ndarray, settings, ranges, counters, label: str,
+                termination: Termination = NEVER) -> None:
     """Given via-points, kept; a segment that is not certified free gets an RRT* detour."""
     margin = cell.config.collision_margin_m
     for i in range(len(Q) - 1):
@@ -217,10 +220,12 @@ def _given_legs(cell, ws, route: Route, Q: np.ndarray, settings, ranges, counter
         if ok:
             route.add(Q[i:i + 2], False, lb, f"{label} {i}")
         else:
-            _free_or_connect(cell, ws, route, Q[i], Q[i + 1], settings, ranges, f"{label} {i} -> {i + 1}", counters)
+            _free_or_connect(cell, ws, route, Q[i], Q[i + 1], settings, ranges, f"{label} {i} -> {i + 1}", counters,
+                             termination=termination)
 
 
-def _scan_route(cell, ws, task: ScanTask, start: np.ndarray, ranges, settings, counters) -> tuple[Route, ScanPlan]:
+def _scan_route(cell, ws, task: ScanTask, start: np.ndarray, ranges, settings, counters,
+                termination: Termination = NEVER) -> tuple[Route, ScanPlan]:
     """Scan passes chosen for the region, each an IK chain on one branch, joined by certified
     connections; a pass whose chain or certificate fails is dropped and its area reported."""
     margin = cell.config.collision_margin_m
@@ -229,6 +234,7 @@ def _scan_route(cell, ws, task: ScanTask, start: np.ndarray, ranges, settings, c
     chains: dict = {}               # the chains the check solved (branch and turns chosen from the start)
 
     def check(p):
+        termination.check("waypoints")
         """Codes of the pass's poses: IK and clearance at poses 8 mm apart (the poses between take
         their nearest checked neighbour's), then the joint chain and whether it tracks the path."""
         X_WT = p.X_WT
@@ -255,7 +261,7 @@ def _scan_route(cell, ws, task: ScanTask, start: np.ndarray, ranges, settings, c
             codes[a + j] = codes[a + j + 1] = cov.TRACKING
         return codes
 
-    plan0 = generate(cell, task.scan, X_WT0, check)
+    plan0 = generate(cell, task.scan, X_WT0, check, termination=termination)
     route = Route()
     route.Q.append(np.asarray(start, float))
     route.labels.append("start")
@@ -288,7 +294,8 @@ def _scan_route(cell, ws, task: ScanTask, start: np.ndarray, ranges, settings, c
                         {"field": "waypoints.scan.coverage", "coverage": plan.coverage, "uncovered": short})
     q = np.asarray(start, float)
     for k, (Q, lbs, p) in enumerate(legs):
-        _free_or_connect(cell, ws, route, q, Q[0], settings, ranges, f"to pass {k}", counters, leg=("leg", k))
+        _free_or_connect(cell, ws, route, q, Q[0], settings, ranges, f"to pass {k}", counters, leg=("leg", k),
+                         termination=termination)
         route.add(Q, True, lbs, f"pass {k}", pass_id=k, coeff=p.pace_coeff_m, measured=p.measured, group=("pass", k))
         q = Q[-1]
     return route, plan
@@ -420,7 +427,7 @@ def _route(req: _Request, start: np.ndarray) -> tuple[Route, ScanPlan | None]:
     task, cell, ws, settings, ranges, counters = req.task, req.cell, req.ws, req.settings, req.ranges, req.counters
     scan_plan = None
     if task.kind == "scan":
-        route, scan_plan = _scan_route(cell, ws, task, start, ranges, settings, counters)
+        route, scan_plan = _scan_route(cell, ws, task, start, ranges, settings, counters, req.termination)
         req.timer.lap("waypoints")
     else:
         if task.kind == "joints":
@@ -434,12 +441,13 @@ def _route(req: _Request, start: np.ndarray) -> tuple[Route, ScanPlan | None]:
         route.Q.append(start)
         route.labels.append("start")
         if np.abs(Q[0] - start).max() > 1e-9:
-            _free_or_connect(cell, ws, route, start, Q[0], settings, ranges, f"start -> {label} 0", counters)
-        _given_legs(cell, ws, route, Q, settings, ranges, counters, label)
+            _free_or_connect(cell, ws, route, start, Q[0], settings, ranges, f"start -> {label} 0", counters,
+                             termination=req.termination)
+        _given_legs(cell, ws, route, Q, settings, ranges, counters, label, req.termination)
     end_q = {"start": start, "home": np.asarray(cell.robot.home_q, float)}.get(task.end)
     if end_q is not None and np.abs(np.asarray(route.Q[-1]) - end_q).max() > 1e-9:
         _free_or_connect(cell, ws, route, route.Q[-1], end_q, settings, ranges, f"to {task.end}", counters,
-                         leg=("leg", "end") if task.kind == "scan" else None)
+                         leg=("leg", "end") if task.kind == "scan" else None, termination=req.termination)
     if len(route.Q) < 2:
         raise PlanError(ErrorCode.INVALID_REQUEST, "the task has a single configuration: nothing to move",
                         {"field": "waypoints"})

@@ -32,12 +32,14 @@ from scancell.cell.raycast import CellScene, LaserOptics
 from scancell.service.planning import coverage as cov
 from scancell.service.contract.errors import ErrorCode, PlanError
 from scancell.service.contract.task import ScanSpec
+from scancell.service.planning.termination import NEVER, Termination
 
 TRACE_STEP_M = 0.001        # ray spacing of a pass trace
 RUN_SEGMENTS = 5            # segments of a run-in (and of a run-out)
 PREDICT_STEP_M = 0.002      # exposure spacing of the coverage prediction
 COVERAGE_RADIUS_M = 0.002   # a sample is covered by a return within this distance
 BODY_ROOM_M = 0.02          # room kept between the scanner body and a fixture, beyond the margin
+MAX_PASS_LINES = 200        # raster lines of one region: beyond it the task is refused up front
 MIN_PASS_M = 0.005          # shorter measured sections are not scanned
 GRADING = 0.25              # via spacing grows by at most this per metre of path
 TRACKING_TRIM_M = 0.008     # a measured section that cannot be tracked loses this much around the trouble
@@ -465,13 +467,15 @@ def _directions(cell, spec: ScanSpec, region: cov.Region) -> list[float]:
 
 
 def generate(cell, spec: ScanSpec, start_tcp: np.ndarray | None = None, check: PassCheck | None = None,
-             rng: np.random.Generator | None = None) -> ScanPlan:
+             rng: np.random.Generator | None = None, termination: Termination = NEVER) -> ScanPlan:
     """Passes over the region that the laser is predicted to cover, ordered from ``start_tcp`` (a
     position (3,) or the start's tcp pose (4, 4), whose y axis then decides which way the symmetric
     laser line is turned).
 
     ``check`` tells which via poses the arm can take (see :data:`PassCheck`); without it every pose
-    counts as reachable. Raises UNREACHABLE when the region holds no visible surface or no pass fits.
+    counts as reachable. Raises UNREACHABLE when the region holds no visible surface or no pass fits,
+    INVALID_REQUEST when the region would need more than ``MAX_PASS_LINES`` raster lines, and TIMEOUT
+    or BUSY as soon as ``termination`` expires.
     """
     sc = cell.config.scanner
     standoff = sc.standoff_m if spec.standoff_m is None else spec.standoff_m
@@ -494,12 +498,13 @@ def generate(cell, spec: ScanSpec, start_tcp: np.ndarray | None = None, check: P
     directions = _directions(cell, spec, region)
     for direction in directions:      # choose the direction on geometry alone, then check the arm
         plan = _plan_direction(cell, spec, scene, region, standoff, width, direction, None, start_tcp,
-                               causes=check is None and len(directions) == 1)
+                               causes=check is None and len(directions) == 1, termination=termination)
         if best is None or plan.coverage > best.coverage + 0.01 or (
                 abs(plan.coverage - best.coverage) <= 0.01 and len(plan.passes) < len(best.passes)):
             best = plan
     if check is not None or len(directions) > 1:
-        best = _plan_direction(cell, spec, scene, region, standoff, width, best.direction_deg, check, start_tcp)
+        best = _plan_direction(cell, spec, scene, region, standoff, width, best.direction_deg, check, start_tcp,
+                               termination=termination)
     if not best.passes:
         fr = best.shortfall(cell)
         cause = main_cause(fr)
@@ -527,7 +532,7 @@ def cause_text(cause: str) -> str:
 
 
 def _plan_direction(cell, spec, scene, region, standoff, width, direction, check, start_tcp,
-                    causes: bool = True) -> ScanPlan:
+                    causes: bool = True, termination: Termination = NEVER) -> ScanPlan:
     th = np.radians(direction)
     d_P, c_P = np.array([np.cos(th), np.sin(th), 0.0]), np.array([-np.sin(th), np.cos(th), 0.0])
     d_W = cell.X_WP[:3, :3] @ d_P
@@ -539,6 +544,11 @@ def _plan_direction(cell, spec, scene, region, standoff, width, direction, check
     lo, hi = cs.min(), cs.max()
     step = width * (1.0 - spec.overlap)
     n_lines = 1 if hi - lo <= width else int(np.ceil((hi - lo - width) / step)) + 1
+    if n_lines > MAX_PASS_LINES:
+        raise PlanError(ErrorCode.INVALID_REQUEST, f"the region is {hi - lo:.3f} m across: at a line width of "
+                        f"{width * 1e3:.2f} mm and overlap {spec.overlap:g} it needs {n_lines} raster lines, more than "
+                        f"{MAX_PASS_LINES}; widen scan.line_width_m, lower scan.overlap or narrow the region",
+                        {"field": "waypoints.scan.line_width_m", "lines": n_lines, "limit": MAX_PASS_LINES})
     base = [0.5 * (lo + hi)] if n_lines == 1 else list(np.linspace(lo + width / 2, hi - width / 2, n_lines))
     gap = step if n_lines == 1 else (base[1] - base[0])
     extra = [o + gap * f for o in base[:-1] for f in (0.25, 0.5, 0.75)] + [lo + width / 4, hi - width / 4]
@@ -546,6 +556,7 @@ def _plan_direction(cell, spec, scene, region, standoff, width, direction, check
     dropped: list = []
     pool: list = []                      # [pass, run, checked, covers, returns]
     for off in pool_offsets:
+        termination.check("waypoints")
         for run in b.runs(off, d_P, c_P):
             pool += [[p, None, check is None, None, None] for p in _pieces(b, run, d_W, None, dropped)] \
                 if check is None else [[p, run, False, None, None] for p in _pieces(b, run, d_W, None, dropped)]
@@ -553,6 +564,7 @@ def _plan_direction(cell, spec, scene, region, standoff, width, direction, check
     while True:
         for e in pool:
             if e[3] is None:
+                termination.check("waypoints")
                 e[4] = b.predict(e[0])
                 e[3] = cov.covered_by(region, e[4]["valid"], COVERAGE_RADIUS_M) & region.visible
         chosen: list[int] = []

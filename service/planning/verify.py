@@ -19,27 +19,68 @@ from scancell.cell.limits import JointLimits
 from scancell.service.planning.trajectory import Trajectory
 
 
+MIN_KNOT_INTERVAL_S = 1e-3     # interior knots at least this far apart: no degenerate (NaN-derivative) spans
+MAX_DURATION_S = 3600.0         # a trajectory longer than this is refused before it is sampled
+
+
 @dataclass(frozen=True)
 class Violation:
     kind: str          # position | velocity | acceleration | jerk | torque | rest | start | end | collision
-                       # | clearance | scan_speed | shape
+                       # | clearance | scan_speed | shape | non_finite
     joint: str | None
     t_s: float
     value: float
     limit: float
     bodies: tuple[str, str] | None = None   # for collision: the touching pair
+    detail: str = ""                         # for shape: what is wrong with the spline
 
     def describe(self) -> str:
-        if self.kind == "collision":
+        if self.kind == "collision" and self.bodies:
             return f"collision of {self.bodies[0]} with {self.bodies[1]} at t = {self.t_s:.4f} s"
+        if self.detail:
+            return f"{self.kind}: {self.detail}"
         where = f" of {self.joint}" if self.joint else ""
         return f"{self.kind}{where} at t = {self.t_s:.4f} s: {self.value:.6g} beyond {self.limit:.6g}"
 
     def to_dict(self) -> dict:
-        d = {"kind": self.kind, "joint": self.joint, "t_s": self.t_s, "value": self.value, "limit": self.limit}
+        """Plain JSON (a non-finite figure becomes its text, so a refusal can always be sent)."""
+        d = {"kind": self.kind, "joint": self.joint, "t_s": _json_number(self.t_s), "value": _json_number(self.value),
+             "limit": _json_number(self.limit)}
         if self.bodies:
             d["bodies"] = list(self.bodies)
+        if self.detail:
+            d["detail"] = self.detail
         return d
+
+
+def _json_number(x: float):
+    return float(x) if np.isfinite(x) else str(x)
+
+
+def shape_problem(traj: Trajectory, n_joints: int, max_duration_s: float = MAX_DURATION_S) -> str | None:
+    """What makes the spline unsafe to sample, or None: degree 5, (m - 6, J) finite control points,
+    m finite knots clamped at 0 and T, interior knots strictly increasing by at least
+    ``MIN_KNOT_INTERVAL_S``, 0 < T <= ``max_duration_s``. Checked before any number is compared."""
+    c = np.asarray(traj.control_points)
+    k = np.asarray(traj.knots)
+    if traj.degree != 5:
+        return f"degree {traj.degree}, expected 5"
+    if k.ndim != 1 or c.ndim != 2 or c.shape[1] != n_joints:
+        return f"control points of shape {c.shape}, expected (m - 6, {n_joints})"
+    if len(k) != len(c) + 6 or len(c) < 6:
+        return f"{len(k)} knots for {len(c)} control points; expected control points + 6, at least 12"
+    if not np.all(np.isfinite(k)) or not np.all(np.isfinite(c)):
+        return "knots and control points must be finite"
+    T = float(k[-1])
+    if abs(k[0]) > 0.0 or np.any(k[:6] != k[0]) or np.any(k[-6:] != T):
+        return "knots must be clamped: six at 0 s and six at the end"
+    inner = k[5:-5]
+    if np.any(np.diff(inner) < MIN_KNOT_INTERVAL_S):
+        i = int(np.argmax(np.diff(inner) < MIN_KNOT_INTERVAL_S))
+        return f"knot interval {i} is {inner[i + 1] - inner[i]:.3g} s; intervals must be at least {MIN_KNOT_INTERVAL_S:g} s"
+    if not 0.0 < T <= max_duration_s:
+        return f"duration {T:.6g} s outside (0, {max_duration_s:g}] s"
+    return None
 
 
 @dataclass
@@ -125,14 +166,16 @@ def verify(traj: Trajectory, limits: JointLimits, cell=None, period_s: float = 1
         raise ValueError("the verifier samples at 1 ms or finer")
     names = tuple(cell.joint_names) if cell is not None else tuple(f"joint{i + 1}" for i in range(6))
     viol: list[Violation] = []
-    c = np.asarray(traj.control_points)
-    k = np.asarray(traj.knots)
-    J = c.shape[1] if c.ndim == 2 else 0
-    if (traj.degree != 5 or c.ndim != 2 or J != len(names) or len(k) != len(c) + 6 or not np.all(np.isfinite(c))
-            or not np.all(np.isfinite(k)) or np.any(np.diff(k) < 0) or abs(k[0]) > 1e-12 or traj.duration_s <= 0):
-        return VerificationReport(False, period_s, 0, [Violation("shape", None, 0.0, float("nan"), float("nan"))])
+    problem = shape_problem(traj, len(names))
+    if problem is not None:
+        return VerificationReport(False, period_s, 0, [Violation("shape", None, 0.0, 0.0, 0.0, detail=problem)])
     t = traj.times(period_s)
     d = [traj.evaluate(t, r) for r in range(6)]  # position .. 5th derivative
+    bad = [r for r in range(6) if not np.all(np.isfinite(d[r]))]
+    if bad:
+        at = int(np.argmax(~np.all(np.isfinite(d[bad[0]]), axis=1)))
+        return VerificationReport(False, period_s, len(t), [Violation(
+            "non_finite", None, float(t[at]), 0.0, 0.0, detail=f"derivative {bad[0]} is not finite at t = {t[at]:.4f} s")])
     dt2 = period_s ** 2 / 8.0
     lo, hi = limits.position_rad[:, 0], limits.position_rad[:, 1]
     slack_q = dt2 * np.abs(d[2]).max(axis=0)

@@ -5,6 +5,7 @@ import signal
 import subprocess
 import sys
 import threading
+import time
 from pathlib import Path
 
 import numpy as np
@@ -189,6 +190,35 @@ def test_deadline_gives_timeout(net):
     t = paper_task("slow", deadline_s=0.3, optimizer={"population": 60, "generations": 2000})
     ok, doc = net.client.plan(json.dumps(t).encode(), 60)
     assert not ok and doc["code"] == "TIMEOUT" and doc["details"]["deadline_s"] == 0.3
+
+
+def test_hostile_scan_tasks_time_out_on_schedule_and_the_service_plans_right_after(cell):
+    """Four scan tasks that would take minutes (a 2 mm line width over the whole panel), deadline 5 s,
+    two workers and two queued: every one is answered TIMEOUT within 6 s of being sent (the queued
+    ones too: the deadline counts from receipt), the workers are free again, a valid task plans."""
+    n = Net(cell, workers=2, queue=2)
+    try:
+        answers, threads = {}, []
+        for i in range(4):
+            doc = {"task_id": f"hostile-{i}", "deadline_s": 5, "waypoints": {"scan": {"line_width_m": 0.002,
+                                                                                      "coverage": 0.5}}}
+
+            def send(doc=doc):
+                t0 = time.monotonic()
+                answers[doc["task_id"]] = (*n.client.plan(json.dumps(doc).encode(), 60), time.monotonic() - t0)
+
+            threads.append(threading.Thread(target=send))
+        for th in threads:
+            th.start()
+        for th in threads:
+            th.join(30)
+        assert len(answers) == 4
+        for tid, (ok, doc, dt) in answers.items():
+            assert not ok and doc["code"] == "TIMEOUT" and dt < 6.0, (tid, doc.get("code"), dt)
+        ok, doc = n.client.plan(json.dumps(paper_task("after-hostile")).encode(), 120)
+        assert ok, doc
+    finally:
+        n.close()
 
 
 def test_liveliness_token(net):
