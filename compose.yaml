@@ -20,7 +20,10 @@ services:
   planner:
     <<: *scancell
     command: ["serve", "--cell", "/cells/${CELL_FILE:-default.yaml}", "--connect", "tcp/router:7447",
-              "--workers", "2", "--queue", "2"]
+              "--workers", "2", "--queue", "2", "--state", "/data/state/${CELL_FILE:-default.yaml}.sqlite3"]
+    volumes:
+      - ./cell/cells:/cells:ro
+      - state:/data/state
 
   robot:
     <<: *scancell
@@ -49,3 +52,4 @@ services:
 volumes:
   clouds:
   recordings:
+  state:

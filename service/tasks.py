@@ -8,21 +8,26 @@
 A record keeps the task, the cell and the limits it was planned with, its result or error, and
 who selected which candidate, so selection verifies against the task's own cell. Task ids are
 unique per cell: the same task sent again gets its stored answer, a different one under a used id
-is refused, and a task is selected once.
+is refused, and a task is selected once. With a store (:class:`TaskStorage`) every transition is
+written before its effect, so this holds across eviction from memory and restarts; a task that was
+being planned when the planner stopped is forgotten and may be sent again.
 """
 from __future__ import annotations
 
+import json
 import threading
 import time
 from collections import OrderedDict
 from dataclasses import dataclass, field
 from enum import Enum
+from typing import Protocol
 
 from scancell.cell.limits import JointLimits
 from scancell.service.contract.errors import ErrorCode, PlanError
 from scancell.service.contract.messages import ErrorReply, SelectionAck
 from scancell.service.contract.results import PlanResult
-from scancell.service.contract.task import ScanTask
+from scancell.service.contract.task import ScanTask, parse
+from scancell.service.contract.wire import dumps, loads
 
 
 class TaskState(str, Enum):
@@ -46,6 +51,19 @@ NEXT: dict[TaskState, frozenset[TaskState]] = {
 }
 ACTIVE = frozenset({TaskState.RECEIVED, TaskState.PLANNING})
 SELECTED_OR_LATER = frozenset({TaskState.SELECTED, TaskState.EXECUTING, TaskState.DONE})
+
+
+class TaskStorage(Protocol):
+    """Where records persist (:class:`scancell.service.adapters.task_store.TaskStore`)."""
+
+    def get(self, task_id: str): ...
+    def put(self, task_id: str, digest: str, task: bytes, state: str) -> None: ...
+    def update(self, task_id: str, state: str, **payloads) -> None: ...
+    def delete(self, task_id: str) -> None: ...
+    def interrupted(self, states: tuple[str, ...]) -> list[str]: ...
+
+
+SELECT_WAIT_S = 60.0      # a selection racing one in flight waits this long for it to finish
 
 
 @dataclass
@@ -77,10 +95,16 @@ class TaskRecord:
 class TaskRegistry:
     """The records of one cell's tasks, bounded (finished tasks are evicted oldest first)."""
 
-    def __init__(self, max_tasks: int = 256):
+    def __init__(self, max_tasks: int = 256, store: TaskStorage | None = None, select_wait_s: float = SELECT_WAIT_S):
         self.max_tasks = max_tasks
+        self.select_wait_s = select_wait_s
+        self.store = store
         self.lock = threading.RLock()
+        self.changed = threading.Condition(self.lock)
         self._records: OrderedDict[str, TaskRecord] = OrderedDict()
+        if store is not None:
+            for task_id in store.interrupted(tuple(s.value for s in ACTIVE)):
+                store.delete(task_id)
 
     def __len__(self) -> int:
         return len(self._records)
@@ -90,8 +114,34 @@ class TaskRegistry:
             return list(self._records.values())
 
     def find(self, task_id: str) -> TaskRecord | None:
+        """The record in memory, or restored from the store."""
         with self.lock:
-            return self._records.get(task_id)
+            rec = self._records.get(task_id)
+            if rec is None and self.store is not None:
+                rec = self._restore(task_id)
+            return rec
+
+    def _restore(self, task_id: str) -> TaskRecord | None:
+        from scancell.service.contract.results import PlanResult
+
+        row = self.store.get(task_id)
+        if row is None:
+            return None
+        rec = TaskRecord(parse(loads(row.task)), row.digest, state=TaskState(row.state))
+        rec.result = None if row.result is None else PlanResult.from_wire(row.result)
+        rec.error = None if row.error is None else ErrorReply.from_wire(row.error)
+        rec.selection = None if row.selection is None else SelectionAck.from_wire(row.selection)
+        rec.robot_reason = None if row.robot is None else json.loads(row.robot)
+        if rec.state is TaskState.SELECTED and rec.selection is None:
+            rec.state = TaskState.FRONT_READY        # reserved but never sent: the crash came before the trajectory
+        rec.history.append((rec.state, time.time_ns()))
+        self._records[task_id] = rec
+        self._evict()
+        return rec
+
+    def _save(self, rec: TaskRecord, **payloads) -> None:
+        if self.store is not None:
+            self.store.update(rec.task_id, rec.state.value, **payloads)
 
     def get(self, task_id: str) -> TaskRecord:
         rec = self.find(task_id)
@@ -113,10 +163,12 @@ class TaskRegistry:
         (a finished one answers with its stored result); a different task under a used id, or one
         still being planned, is INVALID_REQUEST."""
         with self.lock:
-            rec = self._records.get(task.task_id)
+            rec = self.find(task.task_id)
             if rec is None:
                 rec = TaskRecord(task, digest)
                 rec.history.append((rec.state, rec.created_ns))
+                if self.store is not None:
+                    self.store.put(task.task_id, digest, dumps(task.raw), rec.state.value)
                 self._records[task.task_id] = rec
                 self._evict()
                 return rec, True
@@ -134,6 +186,8 @@ class TaskRegistry:
         with self.lock:
             if self._records.get(rec.task_id) is rec and rec.state is TaskState.RECEIVED:
                 del self._records[rec.task_id]
+                if self.store is not None:
+                    self.store.delete(rec.task_id)
 
     def move(self, rec: TaskRecord, state: TaskState) -> None:
         """Advance the record; a transition the machine does not allow is INTERNAL."""
@@ -143,21 +197,29 @@ class TaskRegistry:
                                 f"{state.value}", {"state": rec.state.value})
             rec.state = state
             rec.history.append((state, time.time_ns()))
+            self._save(rec)
+            self.changed.notify_all()
 
     def planned(self, rec: TaskRecord, result: PlanResult) -> None:
         with self.lock:
             rec.result = result
             self.move(rec, TaskState.FRONT_READY)
+            if self.store is not None:
+                self._save(rec, result=result.to_wire(check=False))
 
     def failed(self, rec: TaskRecord, error: ErrorReply) -> None:
         with self.lock:
             rec.error = error
             self.move(rec, TaskState.FAILED)
+            self._save(rec, error=error.to_wire())
 
     def reserve(self, rec: TaskRecord) -> PlanResult:
         """Reserve the task for one selection (front_ready -> selected); the reason it cannot be selected
         otherwise is INVALID_REQUEST naming the state."""
         with self.lock:
+            # a selection in flight (reserved, not yet acknowledged): wait for it, then answer with it
+            self.changed.wait_for(lambda: not (rec.state is TaskState.SELECTED and rec.selection is None),
+                                  self.select_wait_s)
             s = rec.state
             if s in ACTIVE:
                 raise PlanError(ErrorCode.INVALID_REQUEST, f"task '{rec.task_id}' is still being planned; select "
@@ -183,9 +245,20 @@ class TaskRegistry:
             if rec.state is TaskState.SELECTED and rec.selection is None:
                 self.move(rec, TaskState.FRONT_READY)
 
+    def withdraw(self, rec: TaskRecord) -> None:
+        """Undo a recorded selection whose trajectory could not be sent (the publish failed locally)."""
+        with self.lock:
+            if rec.state is TaskState.SELECTED:
+                rec.selection = None
+                self.move(rec, TaskState.FRONT_READY)
+                self._save(rec, selection=None)
+
     def selected(self, rec: TaskRecord, ack: SelectionAck) -> None:
+        """Record the acknowledged selection (called before its trajectory is published)."""
         with self.lock:
             rec.selection = ack
+            self._save(rec, selection=ack.to_wire())
+            self.changed.notify_all()
 
     def robot(self, trajectory_id: str, state: str, reason: dict | None) -> TaskRecord | None:
         """Follow the robot's status for a trajectory this planner sent: executing, done or fault."""
@@ -199,6 +272,8 @@ class TaskRegistry:
             if target is TaskState.FAILED:
                 rec.robot_reason = reason
             self.move(rec, target)
+            if reason is not None:
+                self._save(rec, robot=dumps(reason))
             return rec
 
     def _evict(self) -> None:

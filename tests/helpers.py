@@ -30,7 +30,8 @@ def example(name: str, **update) -> dict:
 
 def paper_task(task_id: str, **extra) -> dict:
     """The paper's Table 2 via-points as a joints task, small optimiser settings, operator selection."""
-    return example("paper_joints.json", task_id=task_id, optimizer=SMALL, selection={"mode": "operator"}, **extra)
+    return example("paper_joints.json", **{"task_id": task_id, "optimizer": SMALL, "selection": {"mode": "operator"},
+                                           **extra})
 
 
 _RESULTS: dict = {}

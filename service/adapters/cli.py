@@ -202,7 +202,13 @@ def cmd_serve(args) -> int:
     stop = threading.Event()
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: stop.set())
-    service = PlannerService(cell, session, workers=args.workers, queue=args.queue, log=_info)
+    from scancell.service.adapters.task_store import TaskStore
+
+    state = Path(args.state) if args.state else Path(os.environ.get("XDG_STATE_HOME", Path.home() / ".local" / "state")) \
+        / "scancell" / f"{cell.cell_id}.sqlite3"
+    store = TaskStore(state)
+    service = PlannerService(cell, session, workers=args.workers, queue=args.queue, log=_info, store=store)
+    _info(f"task state in {state} ({store.count()} tasks)")
     _info(f"scancell planner for cell '{cell.cell_id}' ready on {CellKeys(cell.cell_id).root}/planner/** "
           f"(workers {args.workers}, queue {args.queue})")
     while not stop.wait(0.2):
@@ -210,6 +216,7 @@ def cmd_serve(args) -> int:
     _info(f"shutting down: draining for up to {args.drain_s:g} s")
     service.close(args.drain_s)
     session.close()
+    store.close()
     _info(f"stopped: {service.counts}")
     return 0
 
@@ -462,6 +469,8 @@ def _add_service(add):
     p.add_argument("--workers", type=int, default=2, help="planning threads")
     p.add_argument("--queue", type=int, default=2, help="tasks waiting beyond the workers before BUSY")
     p.add_argument("--drain-s", type=float, default=30.0, help="on SIGTERM, how long running tasks may finish")
+    p.add_argument("--state", metavar="FILE.sqlite3", help="durable task state (default: "
+                   "$XDG_STATE_HOME/scancell/<cell_id>.sqlite3); a task is answered and executed once across restarts")
     _zenoh_args(p)
     p = add("select", "Choose a candidate of a planned task; the verified trajectory goes to the robot.", cmd_select)
     p.add_argument("task_id")

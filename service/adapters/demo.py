@@ -37,7 +37,7 @@ def start_cell(out: Path, speed: float, log) -> tuple[str, list]:
     logs = out / "logs"
     logs.mkdir(parents=True, exist_ok=True)
     cmds = [("router", [exe, "router", "--listen", ep]),
-            ("planner", [exe, "serve", "--connect", ep]),
+            ("planner", [exe, "serve", "--connect", ep, "--state", str(out / "state.sqlite3")]),
             ("sim", [exe, "sim", "all", "--connect", ep, "--speed", str(speed), "--out", str(out / "clouds")]),
             ("recorder", [exe, "record", "--connect", ep, "--out", str(out / "recording"), "--chunk-s", "0.5"])]
     procs = []

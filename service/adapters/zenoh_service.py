@@ -37,13 +37,13 @@ class PlannerService:
     """One cell's planner on a Zenoh session. Thread-safe; ``close()`` drains or cancels work."""
 
     def __init__(self, cell, session: zenoh.Session, workers: int = 2, queue: int = 2, max_tasks: int = 256,
-                 log=lambda msg: None):
+                 log=lambda msg: None, store=None):
         self.cell, self.session, self.log = cell, session, log
         self.k = CellKeys(cell.cell_id)
         self.pool = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="planner")
         self.slots = threading.BoundedSemaphore(workers + queue)
         self.capacity = workers + queue
-        self.tasks = TaskRegistry(max_tasks)
+        self.tasks = TaskRegistry(max_tasks, store)   # store: durable state (adapters.task_store.TaskStore)
         self.lock = threading.RLock()
         self.closing = threading.Event()
         self.cancel = threading.Event()
@@ -188,12 +188,19 @@ class PlannerService:
         JointTrajectory; returns the SelectionAck's payload."""
         result = self.tasks.reserve(rec)
         try:
+            if rec.cell is None:                      # restored from the store: rebuild the task's cell
+                rec.cell = task_cell(rec.task, self.cell)
+                rec.limits = resolve_limits(rec.task, rec.cell)
             chosen = selection.select(result, rec.cell, rec.limits, candidate, policy, operator)
-            self._pub_traj.put(chosen.trajectory.to_wire())
         except Exception:
             self.tasks.release(rec)
             raise
-        self.tasks.selected(rec, chosen.ack)
+        self.tasks.selected(rec, chosen.ack)          # stored before the trajectory leaves: never twice
+        try:
+            self._pub_traj.put(chosen.trajectory.to_wire())
+        except Exception:
+            self.tasks.withdraw(rec)
+            raise
         self._count("selected")
         self.log(f"selected {rec.task_id} candidate {chosen.candidate} ({operator!r}): trajectory "
                  f"{chosen.ack.trajectory_id}")

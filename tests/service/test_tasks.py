@@ -51,7 +51,7 @@ def test_only_the_machine_s_transitions_are_allowed(state):
 
 
 def test_a_task_is_selected_once_and_a_failed_send_frees_it():
-    reg = TaskRegistry()
+    reg = TaskRegistry(select_wait_s=0.05)
     rec, _ = reg.admit(task(), "d")
     reg.move(rec, TaskState.PLANNING)
     with pytest.raises(PlanError, match="still being planned"):
@@ -64,7 +64,7 @@ def test_a_task_is_selected_once_and_a_failed_send_frees_it():
     assert rec.state is TaskState.FRONT_READY
     reg.reserve(rec)
     reg.selected(rec, SelectionAck("t1", 1, "t1-1-y", "bob"))
-    reg.release(rec)                                      # sent: a release no longer undoes it
+    reg.release(rec)                                      # acknowledged: a release no longer undoes it
     with pytest.raises(PlanError) as exc:
         reg.reserve(rec)
     assert "candidate 1 by bob" in exc.value.message and exc.value.details["trajectory_id"] == "t1-1-y"
@@ -111,3 +111,65 @@ def test_finished_tasks_are_evicted_oldest_first_and_active_ones_never():
     reg.admit(task("t3"), "d")
     assert reg.find("t0") is None and reg.find("t1") is not None
     assert len(reg) == 3 and np.all([reg.find(f"t{i}") is not None for i in (1, 2, 3)])
+
+
+def test_a_selection_racing_one_in_flight_gets_the_real_one():
+    """An operator's selection arriving while the auto-selection is being verified waits for it and is
+    told who selected what, never "selected by None"."""
+    import threading
+
+    reg = TaskRegistry(select_wait_s=10.0)
+    rec, _ = reg.admit(task(), "d")
+    reg.move(rec, TaskState.PLANNING)
+    reg.planned(rec, FakeResult())
+    reg.reserve(rec)                                      # the auto-selection, in flight
+    got = {}
+
+    def racer():
+        try:
+            reg.reserve(rec)
+        except PlanError as exc:
+            got["exc"] = exc
+
+    th = threading.Thread(target=racer)
+    th.start()
+    th.join(0.2)
+    assert th.is_alive()                                  # it waits for the selection in flight
+    reg.selected(rec, SelectionAck("t1", 3, "t1-3-z", "auto:knee"))
+    th.join(5)
+    assert "candidate 3 by auto:knee" in got["exc"].message and got["exc"].details["trajectory_id"] == "t1-3-z"
+
+
+def test_state_survives_a_restart_through_the_store(tmp_path):
+    from scancell.service.adapters.task_store import TaskStore
+    from tests.helpers import small_joint_result
+    from scancell.cell import model
+
+    cell = model.load()
+    result = small_joint_result(cell)
+    store = TaskStore(tmp_path / "state.sqlite3")
+    reg = TaskRegistry(store=store)
+    a, _ = reg.admit(task("done-1"), "da")
+    reg.move(a, TaskState.PLANNING)
+    reg.planned(a, result)
+    reg.reserve(a)
+    reg.selected(a, SelectionAck("done-1", 2, "done-1-2-q", "ann"))
+    b, _ = reg.admit(task("busy-1"), "db")
+    reg.move(b, TaskState.PLANNING)                       # the planner dies while planning this one
+    c, _ = reg.admit(task("failed-1"), "dc")
+    reg.move(c, TaskState.PLANNING)
+    reg.failed(c, ErrorReply("failed-1", "NO_PATH", "no path", {"transition": "x"}))
+    store.close()
+
+    reg2 = TaskRegistry(store=TaskStore(tmp_path / "state.sqlite3"))
+    back, new = reg2.admit(task("done-1"), "da")
+    assert not new and back.state is TaskState.SELECTED and back.selection.trajectory_id == "done-1-2-q"
+    assert back.result.to_wire() == result.to_wire()
+    with pytest.raises(PlanError, match="candidate 2 by ann"):
+        reg2.reserve(back)
+    again, new = reg2.admit(task("busy-1"), "db")         # interrupted while planning: it may be sent again
+    assert new and again.state is TaskState.RECEIVED
+    failed, new = reg2.admit(task("failed-1"), "dc")
+    assert not new and failed.error.code == "NO_PATH"
+    with pytest.raises(PlanError, match="different task"):
+        reg2.admit(task("done-1"), "other digest")

@@ -118,7 +118,7 @@ def test_serve_plan_select_watch_through_the_entry_point(tmp_path):
     from tests.helpers import eventually, free_port, wait_port
 
     ep = f"tcp/127.0.0.1:{free_port()}"
-    server = subprocess.Popen([str(SCRIPT), "serve", "--listen", ep], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+    server = subprocess.Popen([str(SCRIPT), "serve", "--listen", ep, "--state", str(tmp_path / "state.sqlite3")], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                               text=True)
     wait_port(int(ep.rsplit(":", 1)[1]), 60)
     me = zenoh.open(zenoh_config(connect=[ep]))

@@ -81,7 +81,7 @@ def test_every_component_as_a_process_through_the_router(tmp_path, cell):
     log = open(tmp_path / "log.txt", "w")
     router = start(["router", "--listen", ep], log)
     wait_port(port)
-    procs = [start(a, log) for a in (["serve", "--connect", ep], ["sim", "robot", "--connect", ep, "--speed", "25"],
+    procs = [start(a, log) for a in (["serve", "--connect", ep, "--state", str(tmp_path / "state.sqlite3")], ["sim", "robot", "--connect", ep, "--speed", "25"],
                                      ["sim", "scanner", "--connect", ep],
                                      ["sim", "assembler", "--connect", ep, "--out", str(tmp_path / "clouds")],
                                      ["record", "--connect", ep, "--out", str(tmp_path / "rec"), "--chunk-s", "0.5"])]

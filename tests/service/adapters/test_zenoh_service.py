@@ -266,7 +266,8 @@ def test_schemas_are_valid_2020_12():
 
 def test_serve_exits_cleanly_on_sigterm(tmp_path):
     port = free_port()
-    proc = subprocess.Popen([str(Path(sys.executable).parent / "scancell"), "serve", "--listen", f"tcp/127.0.0.1:{port}"],
+    proc = subprocess.Popen([str(Path(sys.executable).parent / "scancell"), "serve", "--listen", f"tcp/127.0.0.1:{port}",
+                             "--state", str(tmp_path / "state.sqlite3")],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         s = zenoh.open(zenoh_config(connect=[f"tcp/127.0.0.1:{port}"]))

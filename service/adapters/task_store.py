@@ -1,0 +1,92 @@
+"""Durable task state: every task's digest, state, result, error and selection in SQLite (WAL) beside
+the planner, so "the same task gets its stored answer" and "a task executes once" hold across
+eviction from memory, ``kill -9`` and restarts.
+
+Writes happen before the effect they record (a selection is stored before its trajectory is sent),
+so a crash can lose an execution but never repeat one. Payloads are the messages' wire forms.
+"""
+from __future__ import annotations
+
+import sqlite3
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+SCHEMA = """
+CREATE TABLE IF NOT EXISTS tasks (
+    task_id     TEXT PRIMARY KEY,
+    digest      TEXT NOT NULL,
+    task        BLOB NOT NULL,           -- the ScanTask as received (JSON)
+    state       TEXT NOT NULL,
+    result      BLOB,                    -- PlanResult wire form
+    error       BLOB,                    -- ErrorReply wire form
+    selection   BLOB,                    -- SelectionAck wire form
+    robot       BLOB,                    -- the robot's reason when it refused or faulted (JSON)
+    created_ns  INTEGER NOT NULL,
+    updated_ns  INTEGER NOT NULL
+);
+"""
+
+
+@dataclass(frozen=True)
+class StoredTask:
+    task_id: str
+    digest: str
+    task: bytes
+    state: str
+    result: bytes | None
+    error: bytes | None
+    selection: bytes | None
+    robot: bytes | None
+
+
+class TaskStore:
+    """One cell's task table. Thread-safe (one connection, serialised)."""
+
+    def __init__(self, path: str | Path):
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._lock = threading.Lock()
+        self._db = sqlite3.connect(str(self.path), check_same_thread=False, isolation_level=None)
+        self._db.execute("PRAGMA journal_mode=WAL")
+        self._db.execute("PRAGMA synchronous=FULL")         # a stored selection survives power loss
+        self._db.executescript(SCHEMA)
+
+    def get(self, task_id: str) -> StoredTask | None:
+        with self._lock:
+            row = self._db.execute("SELECT task_id, digest, task, state, result, error, selection, robot FROM tasks "
+                                   "WHERE task_id = ?", (task_id,)).fetchone()
+        return None if row is None else StoredTask(*row)
+
+    def put(self, task_id: str, digest: str, task: bytes, state: str) -> None:
+        now = time.time_ns()
+        with self._lock:
+            self._db.execute("INSERT OR REPLACE INTO tasks (task_id, digest, task, state, created_ns, updated_ns) "
+                             "VALUES (?, ?, ?, ?, ?, ?)", (task_id, digest, task, state, now, now))
+
+    def update(self, task_id: str, state: str, **payloads: bytes | None) -> None:
+        """Set the state and any of ``result``, ``error``, ``selection``, ``robot``."""
+        cols = [k for k in ("result", "error", "selection", "robot") if k in payloads]
+        sets = ", ".join(["state = ?", "updated_ns = ?"] + [f"{c} = ?" for c in cols])
+        with self._lock:
+            self._db.execute(f"UPDATE tasks SET {sets} WHERE task_id = ?",
+                             (state, time.time_ns(), *[payloads[c] for c in cols], task_id))
+
+    def delete(self, task_id: str) -> None:
+        with self._lock:
+            self._db.execute("DELETE FROM tasks WHERE task_id = ?", (task_id,))
+
+    def interrupted(self, states: tuple[str, ...]) -> list[str]:
+        """Task ids left in one of ``states`` (a planner that died while planning them)."""
+        marks = ", ".join("?" * len(states))
+        with self._lock:
+            return [r[0] for r in self._db.execute(f"SELECT task_id FROM tasks WHERE state IN ({marks})", states)]
+
+    def count(self) -> int:
+        with self._lock:
+            return int(self._db.execute("SELECT COUNT(*) FROM tasks").fetchone()[0])
+
+    def close(self) -> None:
+        with self._lock:
+            self._db.close()
