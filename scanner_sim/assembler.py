@@ -36,6 +36,10 @@ from scancell.service.contract.messages import JointTrajectory, LaserProfile, Po
 ACCURACY_SAMPLES = 200_000   # points drawn (seeded) for the accuracy figures
 
 
+MAX_SCANS = 8                 # trajectories accumulated at once (the oldest is dropped beyond)
+MAX_POINTS = 20_000_000       # points kept per trajectory (about 0.5 GB); further profiles are counted, not kept
+
+
 @dataclass
 class Accumulator:
     points: list = field(default_factory=list)     # (k, 3) world
@@ -43,6 +47,8 @@ class Accumulator:
     pass_ids: list = field(default_factory=list)
     task_id: str | None = None
     n_profiles: int = 0
+    n_points: int = 0
+    dropped_profiles: int = 0                      # beyond MAX_POINTS
 
 
 def quality(cell, points: np.ndarray, pass_ids: np.ndarray, profile_ids: np.ndarray, spec=None,
@@ -160,11 +166,22 @@ class Assembler:
         W = pts[valid] @ X[:3, :3].T + X[:3, 3]
         with self.lock:
             self.last_profile = time.monotonic()
-            a = self.acc.setdefault(str(msg.trajectory_id), Accumulator(task_id=msg.task_id))
+            key = str(msg.trajectory_id)
+            a = self.acc.get(key)
+            if a is None:
+                while len(self.acc) >= MAX_SCANS:
+                    old = next(iter(self.acc))
+                    self.log(f"assembler: dropping the unfinished scan {old!r} (more than {MAX_SCANS} at once)")
+                    self.acc.pop(old)
+                a = self.acc[key] = Accumulator(task_id=msg.task_id)
+            if a.n_points + len(W) > MAX_POINTS:
+                a.dropped_profiles += 1
+                return
             a.points.append(W)
             a.profile_ids.append(np.full(len(W), a.n_profiles))
             a.pass_ids.append(np.full(len(W), msg.pass_index or 0))
             a.n_profiles += 1
+            a.n_points += len(W)
 
     def _on_trajectory(self, sample) -> None:
         try:
@@ -218,6 +235,7 @@ class Assembler:
             cell, spec = self.scan_of.get(trajectory_id, (self.cell, None))
         q = quality(cell, P, np.concatenate(a.pass_ids), np.concatenate(a.profile_ids), spec)
         q["profiles"] = a.n_profiles
+        q["profiles_dropped"] = a.dropped_profiles
         pc = build_cloud(P)
         import open3d as o3d
 

@@ -106,6 +106,8 @@ def task_chain(rec: Recording, task_id: str | None = None) -> dict:
         out["front"] = {"candidates": len(f.candidates), "recommended": f.recommended,
                         "recommended_objectives": [c.time_s, c.jerk_deg_s3, c.energy_j]}
     sels = [(t, m) for t, m in rec.of(SelectionAck) if m.task_id == task_id]
+    out["selections"] = [{"operator": m.operator, "candidate": m.candidate, "trajectory_id": m.trajectory_id,
+                          "stamp_ns": m.stamp_ns or t} for t, m in sels]
     if sels:
         t, s = sels[-1]
         out["selection"] = {"operator": s.operator, "candidate": s.candidate, "trajectory_id": s.trajectory_id,
@@ -128,7 +130,8 @@ def task_chain(rec: Recording, task_id: str | None = None) -> dict:
                 out["execution"] = {"joint_states": len(states), "max_deviation_rad": dev,
                                     "executed_equals_selected": dev < 1e-6}
         status = [m for _, m in rec.of(RobotStatus) if m.trajectory_id == tid]
-        out["robot"] = {"final_state": status[-1].state.value if status else None,
+        final = status[-1].state.value if status else None
+        out["robot"] = {"final_state": final, "complete": final == "done",
                         "faults": [m.reason for m in status if m.state.value == "fault"]}
     clouds = [m for _, m in rec.of(PointCloud) if m.task_id == task_id]
     if clouds:
@@ -155,6 +158,9 @@ def report(path: str | Path, task_id: str | None = None) -> tuple[str, dict]:
     s = chain.get("selection")
     lines.append(f"  selection: candidate {s['candidate']} by {_p(s['operator'])} at {_t(s['stamp_ns'])} -> "
                  f"trajectory {_p(s['trajectory_id'])}" if s else "  selection: none recorded")
+    if len(chain.get("selections", [])) > 1:
+        lines.append(f"  WARNING: {len(chain['selections'])} selections recorded for this task: " + "; ".join(
+            f"candidate {x['candidate']} by {_p(x['operator'])} -> {_p(x['trajectory_id'])}" for x in chain["selections"]))
     tr = chain.get("trajectory")
     if tr:
         lines.append(f"  trajectory sent: {tr['duration_s']:.2f} s; equals the selected candidate: "
@@ -165,7 +171,8 @@ def report(path: str | Path, task_id: str | None = None) -> tuple[str, dict]:
                      f"{'yes' if ex['executed_equals_selected'] else 'NO'} (max deviation {ex['max_deviation_rad']:.2e} rad)")
     rb = chain.get("robot")
     if rb:
-        lines.append(f"  robot: final state {rb['final_state']}; faults: {_p(rb['faults']) if rb['faults'] else 'none'}")
+        lines.append(f"  robot: final state {rb['final_state']}; faults: {_p(rb['faults']) if rb['faults'] else 'none'}"
+                     + ("" if rb["complete"] else "; INCOMPLETE: the run ended without 'done'"))
     q = chain.get("scan_quality")
     if q:
         lines.append(f"  scan quality: coverage {q['coverage']:.1%} (within {q['coverage_radius_m'] * 1e3:g} mm), "

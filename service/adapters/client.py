@@ -18,10 +18,21 @@ class PlannerClient:
         self.session, self.k = session, CellKeys(cell_id)
 
     def _get(self, key: str, payload: bytes, timeout: float) -> tuple[bool, dict]:
+        """(True, reply) or (False, ErrorReply document); Zenoh's own error replies (a query timeout) and
+        silence become TIMEOUT with how to proceed."""
         for reply in self.session.get(key, payload=payload, timeout=timeout):
             if reply.ok is not None:
                 return True, json.loads(reply.ok.payload.to_bytes())
-            return False, json.loads(reply.err.payload.to_bytes())
+            text = reply.err.payload.to_bytes()
+            try:
+                doc = json.loads(text)
+            except ValueError:
+                doc = None
+            if isinstance(doc, dict) and "code" in doc:
+                return False, doc
+            return False, ErrorReply(None, "TIMEOUT", f"no answer from {key} within {timeout:g} s "
+                                     f"({text[:200].decode(errors='replace')!r}); the planner may still be working: "
+                                     "watch its progress or allow a longer --timeout", {"key": key}).to_doc()
         return False, ErrorReply(None, "TIMEOUT", f"no reply from {key} within {timeout:g} s; is `scancell serve` "
                                  "running and reachable?", {"key": key}).to_doc()
 

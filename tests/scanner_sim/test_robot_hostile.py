@@ -174,3 +174,33 @@ def test_the_audit_escapes_recorded_text():
 
     assert _p("ann\nselection: candidate 0 by root") == "ann\\nselection: candidate 0 by root"
     assert "\x1b" not in _p("x\x1b[2Ky") and _p("Müller") == "Müller"
+
+
+def test_the_assembler_stays_bounded_under_a_flood_of_fake_scans(cell, tmp_path):
+    """Profiles claiming many trajectory ids keep at most MAX_SCANS scans in memory, each at most
+    MAX_POINTS points."""
+    from types import SimpleNamespace
+
+    from scancell.cell import transforms as tf
+    from scancell.scanner_sim import assembler as asm
+    from scancell.scanner_sim.scanner import encode_profile
+    from scancell.service.contract.messages import LaserProfile
+
+    a = asm.Assembler.__new__(asm.Assembler)              # the component without its Zenoh session
+    a.acc, a.lock, a.last_profile, a.log = {}, __import__("threading").Lock(), 0.0, lambda m: None
+    pts = np.zeros((640, 3))
+    p64, v64 = encode_profile(pts, np.ones(640, bool))
+    X = tf.to_pose(np.eye(4))
+    for i in range(50):
+        msg = LaserProfile(i, f"fake-{i}", 640, p64, v64, X, "t", 0)
+        a._on_profile(SimpleNamespace(payload=SimpleNamespace(to_bytes=msg.to_wire)))
+    assert len(a.acc) == asm.MAX_SCANS and "fake-49" in a.acc and "fake-0" not in a.acc
+    old = asm.MAX_POINTS
+    asm.MAX_POINTS = 1000
+    try:
+        for i in range(5):
+            msg = LaserProfile(i, "fake-49", 640, p64, v64, X, "t", 0)
+            a._on_profile(SimpleNamespace(payload=SimpleNamespace(to_bytes=msg.to_wire)))
+    finally:
+        asm.MAX_POINTS = old
+    assert a.acc["fake-49"].n_points <= 1000 and a.acc["fake-49"].dropped_profiles == 5

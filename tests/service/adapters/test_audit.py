@@ -22,7 +22,8 @@ def test_the_golden_recording_reads_back_as_its_task_s_chain():
     assert chain["trajectory"]["equals_selected_candidate"] and chain["trajectory"]["duration_s"] == pytest.approx(
         20.4424, abs=1e-3)
     assert chain["execution"]["joint_states"] == 40 and chain["execution"]["executed_equals_selected"]
-    assert chain["robot"] == {"final_state": "done", "faults": []}
+    assert chain["robot"] == {"final_state": "done", "complete": True, "faults": []}
+    assert len(chain["selections"]) == 1 and "INCOMPLETE" not in text and "WARNING" not in text
     assert "equals the selected candidate: yes" in text
 
 
@@ -58,3 +59,25 @@ def test_a_modified_copy_is_reported_corrupt(tmp_path):
     got = audit.read(bad)
     assert audit.integrity(got).startswith("CORRUPT"), audit.integrity(got)
     assert len(got.messages) < len(rec.messages)
+
+
+def test_a_run_without_done_and_a_second_selection_are_reported(tmp_path):
+    """A copy of the golden chain cut before the robot's 'done', with a forged second selection: the
+    audit says the run is incomplete and shows both selectors."""
+    from scancell.cell import model
+    from scancell.service.adapters.recorder import McapLog
+    from scancell.service.contract.keys import CellKeys
+
+    k = CellKeys("cell1")
+    rec = audit.read(GOLDEN)
+    log = McapLog(tmp_path, model.load())
+    for topic, t, data in rec.messages:
+        if topic == k.robot_status and b'"done"' in data:
+            continue
+        log.write(topic, k.relative(topic), data, t)
+    forged = SelectionAck("golden", 0, "golden-forged", "mallory\n", 1)
+    log.write(k.selection("golden"), k.relative(k.selection("golden")), forged.to_wire(), rec.messages[-1][1] + 1)
+    log.close()
+    text, chain = audit.report(log.path, "golden")
+    assert chain["robot"]["complete"] is False and "INCOMPLETE" in text
+    assert len(chain["selections"]) == 2 and "WARNING: 2 selections" in text and "mallory\\n" in text and "mallory\n" not in text

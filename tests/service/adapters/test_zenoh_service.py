@@ -221,6 +221,22 @@ def test_hostile_scan_tasks_time_out_on_schedule_and_the_service_plans_right_aft
         n.close()
 
 
+def test_a_client_that_stops_waiting_gets_timeout_not_a_crash(cell):
+    """Zenoh's own query timeout (a plain-text error reply) becomes the contract's TIMEOUT, which the
+    CLI turns into exit status 3; the planner keeps planning and is cancelled on close."""
+    n = Net(cell, workers=1, queue=1)
+    try:
+        slow = paper_task("slow-client", optimizer={"population": 60, "generations": 2000})
+        t0 = time.monotonic()
+        ok, doc = n.client.plan(json.dumps(slow).encode(), 1.0)
+        assert not ok and doc["code"] == "TIMEOUT" and "longer --timeout" in doc["message"]
+        assert time.monotonic() - t0 < 5.0
+    finally:
+        t1 = time.monotonic()
+        n.close()
+        assert time.monotonic() - t1 < 15.0          # cancellation stops the optimiser at its next generation
+
+
 def test_liveliness_token(net):
     keys = [str(r.ok.key_expr) for r in net.client_session.liveliness().get("scancell/cell1/alive/**", timeout=3)
             if r.ok is not None]

@@ -13,6 +13,7 @@ from scancell.service.contract.messages import (ErrorReply, FrameTransform, Join
                                                 RobotState, RobotStatus, Selection, SelectionAck, Stage, for_key)
 from scancell.service.contract.results import PlanResult
 
+DERANDOMIZE = True        # CI is reproducible; set False locally to search new examples
 finite = st.floats(min_value=-1e6, max_value=1e6, allow_nan=False, allow_infinity=False)
 ident = st.text(alphabet="abcdefghijklmnopqrstuvwxyz0123456789-_", min_size=1, max_size=40)
 stamp = st.integers(min_value=0, max_value=2**62)
@@ -30,7 +31,7 @@ def progresses(draw):
     stage = draw(st.sampled_from(list(Stage)))
     gen = draw(st.none() | st.integers(0, 10_000))
     return PlanProgress(draw(ident), draw(stamp), stage, draw(st.floats(0, 1e9)), gen,
-                        None if gen is None else draw(st.integers(gen, 20_000)),
+                        None if gen is None else draw(st.integers(max(gen, 1), 20_000)),
                         draw(st.none() | st.lists(finite, min_size=3, max_size=3)), draw(st.none() | st.integers(2, 10_000)))
 
 
@@ -63,7 +64,7 @@ def transforms(draw):
                              draw(st.lists(finite, min_size=3, max_size=3)), q)
 
 
-@settings(max_examples=150, deadline=None)
+@settings(max_examples=150, deadline=None, derandomize=DERANDOMIZE)
 @given(st.one_of(joint_states(), progresses(), statuses(), selections(), acks(), transforms()))
 def test_a_message_survives_the_wire_exactly(msg):
     back = type(msg).from_wire(msg.to_wire())
@@ -71,7 +72,7 @@ def test_a_message_survives_the_wire_exactly(msg):
     assert json.loads(back.to_wire()) == json.loads(msg.to_wire())
 
 
-@settings(max_examples=60, deadline=None)
+@settings(max_examples=60, deadline=None, derandomize=DERANDOMIZE)
 @given(joint_states(), st.sampled_from(["stamp_ns", "name", "position", "velocity", "effort"]))
 def test_a_message_missing_a_required_field_is_refused_naming_it(msg, missing):
     doc = msg.to_doc()
