@@ -28,3 +28,4 @@ bench: setup
 	.venv/bin/python benchmarks/bench_service.py
 	.venv/bin/python benchmarks/bench_sim.py
 	.venv/bin/python benchmarks/bench_scan_quality.py
+	.venv/bin/python benchmarks/bench_threads.py
