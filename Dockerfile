@@ -9,5 +9,7 @@ COPY scanner_sim ./scanner_sim
 COPY schemas ./schemas
 COPY examples ./examples
 RUN pip install --no-cache-dir .
+# compile numba's kernels into their on-disk cache now, so no container pays it on its first task
+RUN scancell warmup
 ENTRYPOINT ["scancell"]
 CMD ["--help"]

@@ -527,9 +527,25 @@ def _add_paper(add):
     p.add_argument("--cell", help="cell YAML (default: the built-in default cell)")
 
 
+def cmd_warmup(args) -> int:
+    from scancell.service.planning.warmup import warm
+
+    cell = _load_cell(args.cell)
+    seconds = warm(cell)
+    _info(f"warm: a tiny scan task planned in {seconds:.1f} s; numba's kernels are in its cache")
+    _emit({"warmup_s": seconds})
+    return 0
+
+
+def _add_warmup(add):
+    p = add("warmup", "Plan a tiny scan task once so numba's kernels are compiled and cached (run at image "
+            "build: the first real task then starts warm).", cmd_warmup)
+    p.add_argument("--cell", help="cell YAML (default: the built-in default cell)")
+
+
 def _extra_commands():
     """Subcommands of later pipeline stages register here."""
-    return [_add_paper, _add_plan, _add_service]
+    return [_add_paper, _add_plan, _add_service, _add_warmup]
 
 
 def main(argv: list[str] | None = None) -> int:

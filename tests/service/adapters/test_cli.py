@@ -21,7 +21,7 @@ def test_help_on_every_subcommand():
     parser = build_parser()
     commands = set(next(a for a in parser._actions if a.dest == "command").choices)
     assert {"fk", "ik", "urdf", "cell", "paper", "plan", "serve", "select", "watch", "sim", "router", "record",
-            "audit", "demo"} == commands
+            "audit", "demo", "warmup"} == commands
     top = run("--help").stdout
     for c in commands:
         assert c in top
@@ -151,3 +151,16 @@ def test_serve_plan_select_watch_through_the_entry_point(tmp_path):
         me.close()
         server.send_signal(signal.SIGTERM)
         assert server.wait(30) == 0
+
+
+def test_warmup_fills_numba_s_cache(tmp_path):
+    """`scancell warmup` (the Dockerfile runs it) compiles the timing, kinematics and spline kernels
+    into numba's on-disk cache, so a later process starts warm."""
+    import os
+
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path)}
+    proc = subprocess.run([str(SCRIPT), "warmup"], capture_output=True, text=True, timeout=300, env=env)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert json.loads(proc.stdout)["warmup_s"] > 0
+    cached = {p.name.split(".")[0] for p in tmp_path.rglob("*.nbi")}
+    assert {"timing", "kinematics", "spline"} <= cached, cached
