@@ -61,6 +61,20 @@ def _wait_port(port: int, timeout: float = 30.0) -> None:
     raise RuntimeError(f"the router did not open port {port} within {timeout:g} s")
 
 
+def wait_recorded(folder: Path, cls, timeout: float = 30.0) -> bool:
+    """Until the recording in ``folder`` holds a message of type ``cls`` in a complete chunk (the
+    recorder flushes every --chunk-s), so stopping the cell does not cut off what just arrived."""
+    from scancell.service.adapters import audit
+
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        for f in sorted(folder.glob("*.mcap")):
+            if audit.read(f).of(cls):
+                return True
+        time.sleep(0.2)
+    return False
+
+
 def stop_cell(procs) -> None:
     for name, p in reversed(procs):
         if name != "router" and p.poll() is None:
@@ -138,6 +152,7 @@ def run(out: Path, operator: bool = False, population: int | None = None, genera
         if not cloud_arrived.wait(3600 if operator else 240):
             raise RuntimeError("no point cloud arrived (see the logs)")
         stages["execute_scan_assemble_s"] = time.perf_counter() - t2
+        wait_recorded(out / "recording", PointCloud)
         session.close()
     finally:
         stop_cell(procs)

@@ -95,6 +95,10 @@ def test_every_component_as_a_process_through_the_router(tmp_path, cell):
         ok, result = PlannerClient(s).plan(json.dumps(task).encode(), 180)
         assert ok, result
         eventually(lambda: clouds, 120, "the point cloud")
+        from scancell.service.adapters.demo import wait_recorded
+        from scancell.service.contract.messages import PointCloud
+
+        assert wait_recorded(tmp_path / "rec", PointCloud), "the recorder never wrote the cloud"
         assert clouds and abs(clouds[0]["quality"]["coverage"] - result["scan"]["coverage"]) <= 0.02
     finally:
         s.close()
