@@ -2,23 +2,17 @@
 from __future__ import annotations
 
 import json
-import socket
 from pathlib import Path
 
 import zenoh
 
-from scancell.service.adapters.zenoh_session import zenoh_config
+from scancell.service.adapters.zenoh_session import free_port, wait_port, zenoh_config
+
+__all__ = ["free_port", "wait_port", "eventually", "example", "paper_task", "small_joint_result", "LoopbackPair"]
 
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLES = ROOT / "examples"
 SMALL = {"population": 14, "generations": 8, "seed": 5}
-
-
-def free_port() -> int:
-    """A free TCP port on loopback for an explicit endpoint (each test network gets its own)."""
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def example(name: str, **update) -> dict:
@@ -71,15 +65,3 @@ def eventually(predicate, timeout: float = 30.0, what: str = "the condition", po
         if time.monotonic() > deadline:
             raise AssertionError(f"{what} did not happen within {timeout:g} s")
         time.sleep(poll_s)
-
-
-def wait_port(port: int, timeout: float = 30.0) -> None:
-    """Until something listens on the loopback port (a component process has opened its endpoint)."""
-    def listening():
-        try:
-            with socket.create_connection(("127.0.0.1", port), timeout=0.5):
-                return True
-        except OSError:
-            return False
-
-    eventually(listening, timeout, f"a listener on port {port}", poll_s=0.1)

@@ -34,12 +34,22 @@ class Recording:
     corrupt: bool = False                              # a CRC check failed
     malformed: dict = field(default_factory=dict)      # topic -> count of messages that do not parse
 
+    def _kind(self, topic: str):
+        cache = self.__dict__.setdefault("_kinds", {})
+        if topic not in cache:
+            cache[topic] = for_key(_relative(topic))
+        return cache[topic]
+
+    def has(self, cls: type[Message]) -> bool:
+        """Whether any message of that type was recorded (not parsed)."""
+        return any(self._kind(topic) is cls for topic, _, _ in self.messages)
+
     def of(self, cls: type[M]) -> list[tuple[int, M]]:
         """(log time, message) of every recorded message of that type that parses and validates;
         the others are counted in ``malformed``."""
         out = []
         for topic, t, data in self.messages:
-            if for_key(_relative(topic)) is not cls:
+            if self._kind(topic) is not cls:
                 continue
             try:
                 out.append((t, cls.from_wire(data)))

@@ -7,7 +7,6 @@ import shutil
 from importlib import resources
 import threading
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -16,7 +15,7 @@ from pathlib import Path
 import zenoh
 
 from scancell.service.adapters.client import PlannerClient
-from scancell.service.adapters.zenoh_session import free_port, wait_alive, zenoh_config
+from scancell.service.adapters.zenoh_session import free_port, wait_alive, wait_port, zenoh_config
 from scancell.service.contract.keys import CellKeys, Component
 from scancell.service.contract.messages import PointCloud, SelectionAck
 from scancell.service.contract.results import PlanResult
@@ -45,20 +44,9 @@ def start_cell(out: Path, speed: float, log) -> tuple[str, list]:
         f = open(logs / f"{name}.log", "w")
         procs.append((name, subprocess.Popen(cmd, stdout=f, stderr=subprocess.STDOUT)))
         if name == "router":
-            _wait_port(int(ep.rsplit(":", 1)[1]))
+            wait_port(int(ep.rsplit(":", 1)[1]))
     log(f"started router on {ep}, planner, simulators and recorder (logs in {logs})")
     return ep, procs
-
-
-def _wait_port(port: int, timeout: float = 30.0) -> None:
-    deadline = time.time() + timeout
-    while time.time() < deadline:
-        try:
-            with socket.create_connection(("127.0.0.1", port), timeout=0.5):
-                return
-        except OSError:
-            time.sleep(0.1)
-    raise RuntimeError(f"the router did not open port {port} within {timeout:g} s")
 
 
 def wait_recorded(folder: Path, cls, timeout: float = 30.0) -> bool:
@@ -69,7 +57,7 @@ def wait_recorded(folder: Path, cls, timeout: float = 30.0) -> bool:
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         for f in sorted(folder.glob("*.mcap")):
-            if audit.read(f).of(cls):
+            if audit.read(f).has(cls):
                 return True
         time.sleep(0.2)
     return False

@@ -35,6 +35,18 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
+def wait_port(port: int, timeout: float = 30.0) -> None:
+    """Until something listens on the loopback port (a component process has opened its endpoint)."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        try:
+            with socket.create_connection(("127.0.0.1", port), timeout=0.5):
+                return
+        except OSError:
+            time.sleep(0.1)
+    raise TimeoutError(f"nothing listens on port {port} after {timeout:g} s")
+
+
 def alive(session: zenoh.Session, cell_id: str, timeout: float = 1.0) -> set[str]:
     """Components of the cell whose liveliness tokens are declared now."""
     return {str(r.ok.key_expr).rsplit("/", 1)[-1]

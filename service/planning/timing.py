@@ -156,25 +156,17 @@ class PositionRange(JointConstraint):
         return np.maximum(peaks.q_max - hi, lo - peaks.q_min) / ((hi - lo) / 2.0) + problem.kinematic_margin
 
 
-class VelocityLimit(JointConstraint):
-    kind, order = "velocity", 1.0
+@dataclass(frozen=True)
+class KinematicLimit(JointConstraint):
+    """The exact per-segment peak of a derivative (``SegmentPeaks.<kind>``) stays below
+    (1 - kinematic margin) x its limit (``JointLimits.<limit>``); g + 1 scales as 1 / h^order."""
+
+    limit: str
+    kind: str = "kinematic"
+    order: float = 1.0
 
     def evaluate(self, problem, peaks):
-        return peaks.velocity / ((1.0 - problem.kinematic_margin) * problem.limits.velocity_rad_s) - 1.0
-
-
-class AccelerationLimit(JointConstraint):
-    kind, order = "acceleration", 2.0
-
-    def evaluate(self, problem, peaks):
-        return peaks.acceleration / ((1.0 - problem.kinematic_margin) * problem.limits.acceleration_rad_s2) - 1.0
-
-
-class JerkLimit(JointConstraint):
-    kind, order = "jerk", 3.0
-
-    def evaluate(self, problem, peaks):
-        return peaks.jerk / ((1.0 - problem.kinematic_margin) * problem.limits.jerk_rad_s3) - 1.0
+        return getattr(peaks, self.kind) / ((1.0 - problem.kinematic_margin) * getattr(problem.limits, self.limit)) - 1.0
 
 
 class TorqueLimit(JointConstraint):
@@ -186,8 +178,10 @@ class TorqueLimit(JointConstraint):
         return peaks.torque * (1.0 + problem.torque_margin) / problem.limits.torque_nm - 1.0
 
 
-JOINT_LIMITS: tuple[JointConstraint, ...] = (PositionRange(), VelocityLimit(), AccelerationLimit(), JerkLimit(),
-                                             TorqueLimit())
+JOINT_LIMITS: tuple[JointConstraint, ...] = (
+    PositionRange(), KinematicLimit("velocity_rad_s", kind="velocity", order=1.0),
+    KinematicLimit("acceleration_rad_s2", kind="acceleration", order=2.0),
+    KinematicLimit("jerk_rad_s3", kind="jerk", order=3.0), TorqueLimit())
 KINDS = tuple(c.kind for c in JOINT_LIMITS)
 
 

@@ -333,6 +333,11 @@ def verify_passes(traj: Trajectory, cell, passes, period_s: float = 1e-3, scene=
     figures = []
     for k, ps in enumerate(passes):
         t0, t1 = ps.window_s
+        if not 0.0 <= t0 < t1 <= traj.duration_s + 1e-9:
+            viol.append(Violation("shape", None, float(t0), 0.0, 0.0, detail=f"pass {k}'s window [{t0:.6g}, "
+                                  f"{t1:.6g}] s is not an interval inside the trajectory's {traj.duration_s:.6g} s"))
+            figures.append({"index": k, "window_s": [float(t0), float(t1)], "samples": 0})
+            continue
         t = np.arange(t0, t1 + 1e-12, period_s)
         if len(t) < 2:
             t = np.array([t0, t1])

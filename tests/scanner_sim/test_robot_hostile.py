@@ -8,7 +8,6 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from scancell.service.contract.messages import JointTrajectory
 from scancell.service.planning.trajectory import Trajectory
 from scancell.service.planning.verify import verify
 from tests.scanner_sim.conftest import home
@@ -105,7 +104,6 @@ def test_a_valid_trajectory_is_accepted_after_the_hostile_ones(cell, rig):
     back = Trajectory.through(np.stack([traj.evaluate([traj.duration_s])[0], home(cell)]), np.array([3.0]))
     rig.send(back, "after-hostile-home")
     assert rig.wait_status("after-hostile-home", ("done", "fault"))["state"] == "done"
-    assert JointTrajectory  # the typed message is what the controller parses
 
 
 def test_a_crash_of_the_control_loop_is_a_fault_and_the_controller_recovers(cell, rig):
@@ -204,3 +202,19 @@ def test_the_assembler_stays_bounded_under_a_flood_of_fake_scans(cell, tmp_path)
     finally:
         asm.MAX_POINTS = old
     assert a.acc["fake-49"].n_points <= 1000 and a.acc["fake-49"].dropped_profiles == 5
+
+
+@pytest.mark.parametrize("window", [(0.0, 1e300), (2.0, 1.0), (0.0, 0.0), (1.0, 4.0)])
+def test_a_pass_window_outside_the_trajectory_is_refused_without_sampling_it(cell, window):
+    """A forged scan window (endless, reversed, empty, past the end) is a shape violation, found
+    before the verifier samples anything (an endless window must not be sampled at 1 ms)."""
+    import time
+
+    from scancell.service.planning.verify import PassSpec
+
+    traj = valid(cell)                                     # 3 s long
+    spec = PassSpec(window, np.array([[0.4, 0.0, 0.3], [0.5, 0.0, 0.3]]), 0.05, 0.1, 5e-4, 0.02, 1e-3)
+    t0 = time.perf_counter()
+    rep = verify(traj, cell.limits_vendor, cell, start_q=home(cell), passes=[spec])
+    assert time.perf_counter() - t0 < 30.0
+    assert not rep.ok and any(v.kind == "shape" and "window" in v.detail for v in rep.violations)
