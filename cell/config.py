@@ -147,6 +147,7 @@ class CellConfig:
     source: str
     raw: dict
     planning: PlanningConfig = PlanningConfig()
+    trust: dict | None = None        # public keys ({planner, operators}); None: an open cell
 
 
 def _pose(doc: dict, field: str, source: str) -> np.ndarray:
@@ -219,6 +220,7 @@ def parse_cell(doc: dict, source: str = "<memory>", base_dir: Path | None = None
         source=source,
         raw=doc,
         planning=PlanningConfig.from_doc(doc.get("planning")),
+        trust=doc.get("trust"),
     )
 
 

@@ -30,6 +30,7 @@ from scancell.service.planning.scan_path import COVERAGE_RADIUS_M
 from scancell.service.adapters.zenoh_session import undeclare
 from scancell.service.contract.errors import PlanError
 from scancell.service.contract.keys import CellKeys, Component
+from scancell.service.contract.signing import Role, TrustStore
 from scancell.service.contract.messages import JointTrajectory, LaserProfile, PointCloud, RobotState, RobotStatus
 
 
@@ -151,6 +152,7 @@ class Assembler:
         self.sub_p = session.declare_subscriber(k.profile, self._on_profile)
         self.sub_s = session.declare_subscriber(k.robot_status, self._on_status)
         self.cells = SimCells(cell)
+        self.trust = TrustStore.of(cell.config.trust)
         self.scan_of: dict[str, tuple] = {}          # trajectory id -> (cell, ScanSpec) of its task
         self.expected: dict[str, int] = {}           # trajectory id -> profiles its scan windows give
         self.sub_t = session.declare_subscriber(k.trajectory, self._on_trajectory)
@@ -185,7 +187,9 @@ class Assembler:
 
     def _on_trajectory(self, sample) -> None:
         try:
-            msg = JointTrajectory.from_wire(sample.payload.to_bytes())
+            msg, check = JointTrajectory.from_wire_signed(sample.payload.to_bytes(), self.trust, Role.PLANNER)
+            if self.trust.enabled and not check.ok:
+                return                        # not the planner's: the robot refuses it too
             scan = msg.scan or {}
             spec = ScanSpec.from_dict({"region": scan["region"]}) if isinstance(scan.get("region"), dict) else None
             entry = (self.cells.for_message(msg), spec)

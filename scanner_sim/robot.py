@@ -22,6 +22,7 @@ from scancell.service.adapters.zenoh_session import undeclare
 from scancell.service.contract.errors import ErrorCode, PlanError
 from scancell.service.contract.keys import CellKeys, Component
 from scancell.service.contract.messages import JointState, JointTrajectory, RobotState, RobotStatus
+from scancell.service.contract.signing import Role, TrustStore
 from scancell.service.contract.wire import loads
 from scancell.service.planning.trajectory import Trajectory
 from scancell.service.planning.verify import PassSpec, verify
@@ -75,10 +76,34 @@ def stop_trajectory(q: np.ndarray, qd: np.ndarray, qdd: np.ndarray, limits, cell
     raise PlanError(ErrorCode.INTERNAL, "no stopping trajectory within the limits")
 
 
+MAX_REMEMBERED = 4096       # trajectory ids remembered against replays
+
+
+def provenance(msg: JointTrajectory, trust: TrustStore) -> dict | None:
+    """Why a planner-signed trajectory may still not run: the selection it refers to must be the
+    planner's own auto-selection, or a selection signed by an operator of the cell, for this task.
+    None when it may run."""
+    sel = msg.selection
+    if sel is None:
+        return {"check": "selection", "message": "the trajectory refers to no selection"}
+    if sel.get("task_id") != msg.task_id:
+        return {"check": "selection", "message": f"the trajectory is for task {msg.task_id!r} but refers to a "
+                f"selection of {sel.get('task_id')!r}"}
+    if "signature" not in sel and str(sel.get("operator", "")).startswith("auto:"):
+        return None
+    check = trust.verify(sel, Role.OPERATOR)
+    if not check.ok:
+        return {"check": "selection", "verdict": check.verdict.value, "key_id": check.key_id,
+                "message": f"the selection it refers to is not an operator's: {check.detail}"}
+    return None
+
+
 class RobotSimulator:
     def __init__(self, cell, session, rate_hz: float = 250.0, speed: float = 1.0, idle_rate_hz: float = 10.0,
                  q0: np.ndarray | None = None, log=lambda m: None):
         self.cell, self.session, self.log = cell, session, log
+        self.trust = TrustStore.of(cell.config.trust)
+        self.executed: dict[str, None] = {}          # accepted trajectory ids, oldest first
         self.rate_hz, self.speed, self.idle_rate_hz = rate_hz, speed, idle_rate_hz
         self.keys = k = CellKeys(cell.cell_id)
         self.limits = cell.limits_vendor
@@ -121,6 +146,11 @@ class RobotSimulator:
         self.log(f"refused {traj_id!r}: {reason!r}")
         self._status("fault", traj_id, 0.0, reason)
 
+    def _refuse_claim(self, claimed_id, reason: dict) -> None:
+        """A refusal of a message that is not (or no longer) the planner's to send: the fault names
+        the id it claims in its reason only, so a forgery cannot fail the real task of that id."""
+        self._fault(None, {**reason, "claimed_trajectory_id": claimed_id})
+
     def _on_trajectory(self, sample) -> None:
         try:
             self._consider(sample.payload.to_bytes())
@@ -128,15 +158,35 @@ class RobotSimulator:
             self._fault(None, {"check": "internal", "message": f"could not check the trajectory: {exc!r}"})
 
     def _consider(self, payload: bytes) -> None:
-        """Refuse a trajectory on the first check it fails (message, joints, spline shape, the limits for
-        all t, torque, start, collision, scan passes); execute it otherwise."""
+        """Refuse a trajectory on the first check it fails (message, signature and selection, replay,
+        joints, spline shape, the limits for all t, torque, start, collision, scan passes); execute it
+        otherwise."""
         traj_id = None
         try:
-            msg = JointTrajectory.from_wire(payload)
+            msg, check = JointTrajectory.from_wire_signed(payload, self.trust, Role.PLANNER)
             traj_id = msg.trajectory_id
-            traj = Trajectory.from_message(msg)
         except (PlanError, ValueError, TypeError) as exc:
             self._fault(_claimed_id(payload), {"check": "message", "message": getattr(exc, "message", str(exc))})
+            return
+        if self.trust.enabled:
+            if not check.ok:
+                self._refuse_claim(traj_id, {"check": "signature", "verdict": check.verdict.value, "key_id": check.key_id,
+                                      "message": f"not signed by the cell's planner: {check.detail}"})
+                return
+            why = provenance(msg, self.trust)
+            if why is not None:
+                self._refuse_claim(traj_id, why)
+                return
+        with self.lock:
+            replay = traj_id in self.executed
+        if replay:
+            self._refuse_claim(traj_id, {"check": "replay", "message": f"trajectory {traj_id!r} was accepted before; "
+                                  "a trajectory runs once (select again for a new one)"})
+            return
+        try:
+            traj = Trajectory.from_message(msg)
+        except (PlanError, ValueError, TypeError) as exc:
+            self._fault(traj_id, {"check": "message", "message": getattr(exc, "message", str(exc))})
             return
         if list(msg.joint_names) != self.names:
             self._fault(traj_id, {"check": "joints", "message": f"joint names {msg.joint_names} differ from the "
@@ -164,6 +214,12 @@ class RobotSimulator:
             self._fault(traj_id, reason)
             return
         with self.lock:
+            if traj_id in self.executed:
+                self._refuse_claim(traj_id, {"check": "replay", "message": f"trajectory {traj_id!r} was accepted before"})
+                return
+            self.executed[traj_id] = None
+            while len(self.executed) > MAX_REMEMBERED:
+                self.executed.pop(next(iter(self.executed)))
             self._set(traj, traj_id)
             self.counts["accepted"] += 1
         self.log(f"executing {traj_id!r} ({traj.duration_s:.2f} s)")

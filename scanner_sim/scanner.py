@@ -25,6 +25,7 @@ from scancell.service.planning.trajectory import Trajectory
 from scancell.service.adapters.zenoh_session import undeclare
 from scancell.service.contract.errors import PlanError
 from scancell.service.contract.keys import CellKeys, Component
+from scancell.service.contract.signing import Role, TrustStore
 from scancell.service.contract.messages import JointState, JointTrajectory, LaserProfile
 
 
@@ -113,6 +114,7 @@ class ScannerSimulator:
         self.cell, self.session, self.log = cell, session, log
         self.model = LaserModel(cell)
         self.cells = SimCells(cell)
+        self.trust = TrustStore.of(cell.config.trust)
         self.models: dict[int, LaserModel] = {id(cell): self.model}
         self.model_of: dict[str, LaserModel] = {}
         self.traj_of: dict[str, Trajectory] = {}
@@ -136,7 +138,9 @@ class ScannerSimulator:
 
     def _on_trajectory(self, sample) -> None:
         try:
-            msg = JointTrajectory.from_wire(sample.payload.to_bytes())
+            msg, check = JointTrajectory.from_wire_signed(sample.payload.to_bytes(), self.trust, Role.PLANNER)
+            if self.trust.enabled and not check.ok:
+                return                        # not the planner's: the robot refuses it too
             cell = self.cells.for_message(msg)
             model = self.models.get(id(cell)) or self.models.setdefault(id(cell), LaserModel(cell))
             traj = Trajectory.from_message(msg)

@@ -16,12 +16,14 @@ from mcap.stream_reader import CRCValidationError, StreamReader
 from zstandard import ZstdError
 
 from scancell.service.contract.errors import PlanError
+from scancell.service.contract.signing import Check, Role, TrustStore
 from scancell.service.contract.messages import (JointState, JointTrajectory, Message, ParetoFront, PlanRequest,
                                                 PointCloud, RobotStatus, SelectionAck, for_key)
 from scancell.service.contract.results import PlanResult
 from scancell.service.planning.trajectory import Trajectory
 
 M = TypeVar("M", bound=Message)
+SIGNED = (PlanResult, ParetoFront, SelectionAck, JointTrajectory)   # the planner signs these
 
 
 @dataclass
@@ -33,6 +35,10 @@ class Recording:
     error: str | None = None
     corrupt: bool = False                              # a CRC check failed
     malformed: dict = field(default_factory=dict)      # topic -> count of messages that do not parse
+    cell_yaml: bytes | None = None                     # the recorded cell description (its trust section)
+    trust: TrustStore = field(default_factory=TrustStore)
+    flagged: list = field(default_factory=list)        # records whose signature is not the planner's
+    verdicts: dict = field(default_factory=dict)       # verdict -> count over the signed kinds
 
     def _kind(self, topic: str):
         cache = self.__dict__.setdefault("_kinds", {})
@@ -45,16 +51,33 @@ class Recording:
         return any(self._kind(topic) is cls for topic, _, _ in self.messages)
 
     def of(self, cls: type[M]) -> list[tuple[int, M]]:
-        """(log time, message) of every recorded message of that type that parses and validates;
-        the others are counted in ``malformed``."""
+        """(log time, message) of every recorded message of that type that parses and validates, and,
+        for the kinds the planner signs, whose signature is valid when the cell has keys; the others
+        are counted in ``malformed`` or listed in ``flagged``."""
+        signed = cls in SIGNED
+        cache = self.__dict__.setdefault("_of", {})
+        if cls in cache:
+            return cache[cls]
         out = []
         for topic, t, data in self.messages:
             if self._kind(topic) is not cls:
                 continue
             try:
-                out.append((t, cls.from_wire(data)))
+                if signed:
+                    msg, check = cls.from_wire_signed(data, self.trust, Role.PLANNER)
+                else:
+                    msg, check = cls.from_wire(data), None
             except (PlanError, TypeError, KeyError, ValueError):
                 self.malformed[topic] = self.malformed.get(topic, 0) + 1
+                continue
+            if check is not None:
+                self.verdicts[check.verdict.value] = self.verdicts.get(check.verdict.value, 0) + 1
+                if self.trust.enabled and not check.ok:
+                    self.flagged.append({"topic": topic, "log_ns": t, "task_id": getattr(msg, "task_id", None),
+                                         **check.to_dict()})
+                    continue
+            out.append((t, msg))
+        cache[cls] = out
         return out
 
 
@@ -76,6 +99,8 @@ def read(path: str | Path) -> Recording:
                     rec.messages.append((channels.get(r.channel_id, "?"), r.log_time, r.data))
                 elif isinstance(r, R.Attachment):
                     rec.attachments.append((r.name, r.media_type, len(r.data)))
+                    if r.name == "cell.yaml":
+                        rec.cell_yaml = bytes(r.data)
                 elif isinstance(r, R.Metadata):
                     rec.metadata[r.name] = dict(r.metadata)
                 elif isinstance(r, R.Footer):
@@ -94,6 +119,31 @@ def integrity(rec: Recording) -> str:
         why = rec.error or "no footer"
         return (f"TRUNCATED ({why}): recovered {len(rec.messages)} messages up to the last complete chunk")
     return f"OK: complete, CRCs valid, {len(rec.messages)} messages"
+
+
+def recorded_trust(rec: Recording) -> TrustStore:
+    """The trust section of the cell description in the recording (open if there is none)."""
+    import yaml
+
+    try:
+        doc = yaml.safe_load(rec.cell_yaml) if rec.cell_yaml else None
+        return TrustStore.of(doc.get("trust") if isinstance(doc, dict) else None)
+    except (yaml.YAMLError, ValueError, TypeError):
+        return TrustStore()
+
+
+def _selector(traj: JointTrajectory, trust: TrustStore) -> dict:
+    """Who the trajectory says selected it, and whether that is proven (the operator's signature)."""
+    sel = traj.selection or {}
+    who = sel.get("operator")
+    if not trust.enabled:
+        return {"operator": who, "proof": "open cell: not verified"}
+    if "signature" not in sel:
+        auto = isinstance(who, str) and who.startswith("auto:")
+        return {"operator": who, "proof": "the planner's auto-selection" if auto else "UNSIGNED selection"}
+    check: Check = trust.verify(sel, Role.OPERATOR)
+    return {"operator": check.signer if check.ok else who,
+            "proof": "operator signature valid" if check.ok else f"{check.verdict.value.upper()}: {check.detail}"}
 
 
 def task_chain(rec: Recording, task_id: str | None = None) -> dict:
@@ -117,13 +167,15 @@ def task_chain(rec: Recording, task_id: str | None = None) -> dict:
                         "recommended_objectives": [c.time_s, c.jerk_deg_s3, c.energy_j]}
     sels = [(t, m) for t, m in rec.of(SelectionAck) if m.task_id == task_id]
     out["selections"] = [{"operator": m.operator, "candidate": m.candidate, "trajectory_id": m.trajectory_id,
-                          "stamp_ns": m.stamp_ns or t} for t, m in sels]
+                          "stamp_ns": m.stamp_ns or t, "robot_alive": m.robot_alive} for t, m in sels]
     if sels:
         t, s = sels[-1]
         out["selection"] = {"operator": s.operator, "candidate": s.candidate, "trajectory_id": s.trajectory_id,
-                            "stamp_ns": s.stamp_ns or t}
+                            "stamp_ns": s.stamp_ns or t, "robot_alive": s.robot_alive}
         tid = s.trajectory_id
         trajs = [m for _, m in rec.of(JointTrajectory) if m.trajectory_id == tid]
+        if trajs:
+            out["selection"]["selected_by"] = _selector(trajs[-1], rec.trust)
         if trajs and result is not None:
             sent = Trajectory.from_message(trajs[-1])
             cand = result.candidates[s.candidate]
@@ -149,9 +201,21 @@ def task_chain(rec: Recording, task_id: str | None = None) -> dict:
     return out
 
 
-def report(path: str | Path, task_id: str | None = None) -> tuple[str, dict]:
+def authenticity(rec: Recording) -> dict:
+    """Signature verdicts over every signed record (results, fronts, acks, trajectories)."""
+    for cls in SIGNED:
+        rec.of(cls)
+    return {"trust": "cell keys" if rec.trust.enabled else "open cell (no keys): nothing verified",
+            "ok": not rec.flagged, "verdicts": dict(rec.verdicts), "flagged": list(rec.flagged)}
+
+
+def report(path: str | Path, task_id: str | None = None, trust: TrustStore | None = None) -> tuple[str, dict]:
+    """The person's report and the machine-readable chain; ``trust`` (default: the recorded cell's
+    keys) verifies the signatures."""
     rec = read(path)
+    rec.trust = trust if trust is not None else recorded_trust(rec)
     chain = task_chain(rec, task_id)
+    chain["authenticity"] = auth = authenticity(rec)
     lines = [f"MCAP {path}", f"  integrity: {integrity(rec)}"]
     meta = rec.metadata.get("scancell", {})
     lines.append(f"  recorded by scancell {meta.get('version', '?')} for cell {meta.get('cell_id', '?')}; "
@@ -165,9 +229,21 @@ def report(path: str | Path, task_id: str | None = None) -> tuple[str, dict]:
         o = f["recommended_objectives"]
         lines.append(f"  Pareto front: {f['candidates']} candidates; recommended {f['recommended']} "
                      f"(T {o[0]:.2f} s, jerk {o[1]:.1f} deg/s³, energy {o[2]:.1f} J)")
+    by = auth["verdicts"]
+    lines.append(f"  signatures ({auth['trust']}): " + (", ".join(f"{n} {v}" for v, n in sorted(by.items())) or "none"))
+    for f_ in auth["flagged"][:20]:
+        lines.append(f"  {f_['verdict'].upper()}: {_p(f_['topic'])} at {_t(f_['log_ns'])}: {_p(f_['detail'])} "
+                     "(left out of the chain)")
     s = chain.get("selection")
-    lines.append(f"  selection: candidate {s['candidate']} by {_p(s['operator'])} at {_t(s['stamp_ns'])} -> "
-                 f"trajectory {_p(s['trajectory_id'])}" if s else "  selection: none recorded")
+    if s:
+        by_ = s.get("selected_by") or {}
+        lines.append(f"  selection: candidate {s['candidate']} by {_p(by_.get('operator', s['operator']))} "
+                     f"({_p(by_.get('proof', 'no trajectory recorded'))}) at {_t(s['stamp_ns'])} -> "
+                     f"trajectory {_p(s['trajectory_id'])}")
+        if s.get("robot_alive") is False:
+            lines.append("  WARNING: the selection was acknowledged while no robot was alive")
+    else:
+        lines.append("  selection: none recorded")
     if len(chain.get("selections", [])) > 1:
         lines.append(f"  WARNING: {len(chain['selections'])} selections recorded for this task: " + "; ".join(
             f"candidate {x['candidate']} by {_p(x['operator'])} -> {_p(x['trajectory_id'])}" for x in chain["selections"]))

@@ -188,6 +188,30 @@ def _cell_id(args) -> str:
         raise PlanError(ErrorCode.INVALID_REQUEST, str(exc), {"field": exc.field}) from exc
 
 
+def _trust(args):
+    """The public keys of the cell file given with --cell (an open cell has none)."""
+    from scancell.cell.config import load_cell
+    from scancell.cell.errors import CellConfigError
+    from scancell.service.contract.signing import TrustStore
+
+    try:
+        return TrustStore.of(load_cell(getattr(args, "cell", None)).trust)
+    except CellConfigError as exc:
+        raise PlanError(ErrorCode.INVALID_REQUEST, str(exc), {"field": exc.field}) from exc
+
+
+def _signing_key(args):
+    from scancell.service.contract.signing import SigningKey
+
+    if not getattr(args, "signing_key", None):
+        return None
+    try:
+        return SigningKey.load(args.signing_key)
+    except (OSError, ValueError) as exc:
+        raise PlanError(ErrorCode.INVALID_REQUEST, f"cannot load the signing key {args.signing_key}: {exc}",
+                        {"field": "--signing-key"}) from exc
+
+
 def cmd_serve(args) -> int:
     import signal
     import threading
@@ -207,7 +231,14 @@ def cmd_serve(args) -> int:
     state = Path(args.state) if args.state else Path(os.environ.get("XDG_STATE_HOME", Path.home() / ".local" / "state")) \
         / "scancell" / f"{cell.cell_id}.sqlite3"
     store = TaskStore(state)
-    service = PlannerService(cell, session, workers=args.workers, queue=args.queue, log=_info, store=store)
+    try:
+        service = PlannerService(cell, session, workers=args.workers, queue=args.queue, log=_info, store=store,
+                                 signer=_signing_key(args))
+    except PlanError:
+        session.close()
+        raise
+    _info("trust: " + (f"signing as the planner; operators {service.trust.operators}" if service.trust.enabled
+                       else "open cell (no trust section): nothing is signed or verified"))
     _info(f"task state in {state} ({store.count()} tasks)")
     _info(f"scancell planner for cell '{cell.cell_id}' ready on {CellKeys(cell.cell_id).root}/planner/** "
           f"(workers {args.workers}, queue {args.queue})")
@@ -226,8 +257,8 @@ def cmd_select(args) -> int:
 
     session = _session(args, server=False)
     try:
-        ok, doc = PlannerClient(session, _cell_id(args)).select(args.task_id, args.candidate, args.policy,
-                                                                 args.operator, args.timeout)
+        client = PlannerClient(session, _cell_id(args), signer=_signing_key(args), trust=_trust(args))
+        ok, doc = client.select(args.task_id, args.candidate, args.policy, args.operator, args.timeout)
     finally:
         session.close()
     if not ok:
@@ -346,7 +377,7 @@ def _plan_remote(args, payload: bytes, task) -> int:
             _info(f"{d['stage']} ({d['elapsed_ms'] / 1e3:.1f} s)")
 
     try:
-        ok, doc = PlannerClient(session, _cell_id(args)).plan(payload, args.timeout, progress)
+        ok, doc = PlannerClient(session, _cell_id(args), trust=_trust(args)).plan(payload, args.timeout, progress)
     finally:
         session.close()
     if not ok:
@@ -418,9 +449,17 @@ def cmd_router(args) -> int:
 
     from scancell.service.adapters.zenoh_session import DEFAULT_ENDPOINT, zenoh_config
 
-    conf = zenoh_config(listen=args.listen or [DEFAULT_ENDPOINT], mode="router")
-    session = zenoh.open(conf)
-    _info(f"zenoh router listening on {', '.join(args.listen or [DEFAULT_ENDPOINT])}")
+    if args.zenoh:
+        conf = zenoh_config(config_file=args.zenoh)
+        where = f"the endpoints of {args.zenoh}"
+    else:
+        conf = zenoh_config(listen=args.listen or [DEFAULT_ENDPOINT], mode="router")
+        where = ", ".join(args.listen or [DEFAULT_ENDPOINT]) + " (open: no authentication, no access control)"
+    try:
+        session = zenoh.open(conf)
+    except Exception as exc:  # noqa: BLE001 - zenoh raises its own error type
+        raise PlanError(ErrorCode.INVALID_REQUEST, f"cannot start the router: {exc}", {"field": "--zenoh"}) from exc
+    _info(f"zenoh router listening on {where}")
     _wait_signal()
     session.close()
     return 0
@@ -445,19 +484,20 @@ def cmd_audit(args) -> int:
 
     if not Path(args.file).is_file():
         raise PlanError(ErrorCode.INVALID_REQUEST, f"no such recording: {args.file}", {"field": "file"})
-    text, chain = audit.report(args.file, args.task)
+    trust = _trust(args) if args.cell else None
+    text, chain = audit.report(args.file, args.task, trust)
     if args.json:
         _emit(chain)
     else:
         print(text, flush=True)
-    return 0 if chain["integrity"].startswith("OK") else 5
+    return 0 if chain["integrity"].startswith("OK") and chain["authenticity"]["ok"] else 5
 
 
 def cmd_demo(args) -> int:
     from scancell.service.adapters import demo
 
     summary = demo.run(Path(args.out), operator=args.operator, population=args.population,
-                       generations=args.generations, speed=args.speed, log=_info)
+                       generations=args.generations, speed=args.speed, log=_info, secure=not args.insecure)
     _emit(summary)
     return 0
 
@@ -471,6 +511,8 @@ def _add_service(add):
     p.add_argument("--drain-s", type=float, default=30.0, help="on SIGTERM, how long running tasks may finish")
     p.add_argument("--state", metavar="FILE.sqlite3", help="durable task state (default: "
                    "$XDG_STATE_HOME/scancell/<cell_id>.sqlite3); a task is answered and executed once across restarts")
+    p.add_argument("--signing-key", metavar="FILE", help="the planner's Ed25519 key (required when the cell file has "
+                   "a trust section; from `scancell secure init`)")
     _zenoh_args(p)
     p = add("select", "Choose a candidate of a planned task; the verified trajectory goes to the robot.", cmd_select)
     p.add_argument("task_id")
@@ -479,7 +521,9 @@ def _add_service(add):
     g.add_argument("--policy", choices=("knee", "min_time", "min_jerk", "min_energy"))
     p.add_argument("--operator", default=None, help="who chooses (recorded in the audit trail)")
     p.add_argument("--timeout", type=float, default=60.0)
-    p.add_argument("--cell", help="cell YAML, for its cell_id")
+    p.add_argument("--cell", help="cell YAML, for its cell_id and its trust section")
+    p.add_argument("--signing-key", metavar="FILE", help="the operator's Ed25519 key: signs the selection (required "
+                   "when the cell has a trust section; the operator is the key's owner)")
     _zenoh_args(p)
     p = add("sim", "Run the simulated hardware: the EC66 controller, the laser scanner, the point-cloud "
             "assembler, or all three.", cmd_sim)
@@ -491,7 +535,10 @@ def _add_service(add):
     p.add_argument("--cell", help="cell YAML (default: the built-in default cell)")
     _zenoh_args(p)
     p = add("router", "Run a Zenoh router (the Python binding in router mode) for a multi-process cell.", cmd_router)
-    p.add_argument("--listen", metavar="ENDPOINT", action="append", help="default tcp/127.0.0.1:7447")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--listen", metavar="ENDPOINT", action="append", help="default tcp/127.0.0.1:7447")
+    g.add_argument("--zenoh", metavar="CONFIG.json5", help="the router configuration (`scancell secure init` writes "
+                   "one with accounts, TLS and the access-control allow-list)")
     p = add("record", "Record every message of a cell to MCAP (JSON schemas, Foxglove point clouds and frames).",
             cmd_record)
     p.add_argument("--out", default="out/recordings", help="directory of the MCAP files")
@@ -503,6 +550,8 @@ def _add_service(add):
     p.add_argument("file")
     p.add_argument("--task", help="task id (default: the last task recorded)")
     p.add_argument("--json", action="store_true", help="machine-readable output")
+    p.add_argument("--cell", help="cell YAML whose trust section verifies the signatures (default: the "
+                   "cell description in the recording)")
     p = add("demo", "The whole cell in one command: planner, simulators, assembler and recorder on a loopback "
             "Zenoh network; plans, executes and scans the example task and writes a report.", cmd_demo)
     p.add_argument("--out", default="out/demo")
@@ -510,6 +559,8 @@ def _add_service(add):
     p.add_argument("--population", type=int, help="NSGA-II population (default: the cell's)")
     p.add_argument("--generations", type=int, help="NSGA-II generations (default: the cell's)")
     p.add_argument("--speed", type=float, default=20.0, help="simulation speed factor")
+    p.add_argument("--insecure", action="store_true", help="run the cell open (no accounts, access control or "
+                   "signatures) instead of with generated credentials")
     p = add("watch", "Live view of planning progress, Pareto fronts, trajectories and robot status.", cmd_watch)
     p.add_argument("--duration", type=float, help="stop after this many seconds (default: until Ctrl-C)")
     p.add_argument("--cell", help="cell YAML, for its cell_id")
@@ -543,9 +594,52 @@ def _add_warmup(add):
     p.add_argument("--cell", help="cell YAML (default: the built-in default cell)")
 
 
+def cmd_secure_init(args) -> int:
+    from scancell.cell.config import DEFAULT_CELL, read_yaml
+    from scancell.service.adapters import security
+
+    files = [Path(c) for c in (args.cell or [str(DEFAULT_CELL)])]
+    cells = []
+    for f in files:
+        _load_cell(str(f))                     # a cell file that does not load is refused before anything is written
+        cells.append((read_yaml(f), f.parent))
+    ids = [d["cell_id"] for d, _ in cells]
+    if len(set(ids)) != len(ids):
+        raise PlanError(ErrorCode.INVALID_REQUEST, f"two cell files share a cell_id: {ids}", {"field": "--cell"})
+    listen = args.listen or ["tcp/127.0.0.1:7447"]
+    b = security.init(Path(args.out), cells, listen, args.connect or listen, args.operator or ["operator"],
+                      tls=args.tls, hosts=args.host or [], days=args.days)
+    _info(f"wrote the secure configuration of {', '.join(ids)} to {b.root} (keep it private)")
+    _emit({"root": str(b.root), "router": str(b.router), "tls": b.tls, "listen": list(b.listen),
+           "connect": list(b.connect),
+           "cells": {c: {"cell_file": str(b.cell_file(c)), "planner_key": str(b.planner_key(c)),
+                         "roles": {r: str(b.config(c, r)) for r in security.ROLES},
+                         "operator_keys": {n: str(b.operator_key(c, n)) for n in (args.operator or ["operator"])}}
+                     for c in ids}})
+    return 0
+
+
+def _add_secure(add):
+    p = add("secure", "Generate the cell's secure Zenoh set-up: accounts per role, the router's default-deny "
+            "allow-list, optional TLS with client certificates, and the Ed25519 signing keys.", cmd_secure_init)
+    p.add_argument("action", choices=("init",))
+    p.add_argument("--out", required=True, help="directory to write (private: passwords and keys)")
+    p.add_argument("--cell", action="append", help="cell YAML (repeatable for cells sharing the router; "
+                   "default: the built-in default cell)")
+    p.add_argument("--listen", action="append", metavar="ENDPOINT", help="the router's endpoints "
+                   "(default tcp/127.0.0.1:7447)")
+    p.add_argument("--connect", action="append", metavar="ENDPOINT", help="where components reach the router "
+                   "(default: the listen endpoints)")
+    p.add_argument("--operator", action="append", metavar="NAME", help="an operator's signing key to make "
+                   "(repeatable; default one named 'operator')")
+    p.add_argument("--tls", action="store_true", help="TLS links with client certificates (for links between hosts)")
+    p.add_argument("--host", action="append", help="extra host names or addresses in the router's certificate")
+    p.add_argument("--days", type=int, default=365, help="certificate validity")
+
+
 def _extra_commands():
     """Subcommands of later pipeline stages register here."""
-    return [_add_paper, _add_plan, _add_service, _add_warmup]
+    return [_add_paper, _add_plan, _add_service, _add_warmup, _add_secure]
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -7,22 +7,44 @@ import zenoh
 
 from scancell.service.contract.keys import CellKeys
 from scancell.service.contract.messages import ErrorReply, ParetoFront, Selection
+from scancell.service.contract.signing import Role, SigningKey, TrustStore
 from scancell.service.contract.wire import plain
 
 
 class PlannerClient:
     """Requests to one cell's planner. Replies come back as plain documents (``(ok, doc)``) so a
-    caller can print them; the typed messages parse them (``PlanResult.from_doc``)."""
+    caller can print them; the typed messages parse them (``PlanResult.from_doc``).
 
-    def __init__(self, session: zenoh.Session, cell_id: str = "cell1"):
+    With ``trust`` (the cell's public keys) every answer must carry the planner's signature: one
+    that does not is refused as UNAUTHORIZED (results, acks) or left out and counted (fronts);
+    ``signer`` (an operator's key) signs selections."""
+
+    def __init__(self, session: zenoh.Session, cell_id: str = "cell1", signer: SigningKey | None = None,
+                 trust: TrustStore | None = None):
         self.session, self.k = session, CellKeys(cell_id)
+        self.signer, self.trust = signer, trust or TrustStore()
+        self.refused: list[dict] = []          # answers dropped for their signature: {key, verdict, detail}
+
+    def _authentic(self, key: str, doc: dict) -> dict | None:
+        """None if the answer is the planner's (or the cell is open), else the UNAUTHORIZED error."""
+        if not self.trust.enabled:
+            return None
+        check = self.trust.verify(doc, Role.PLANNER)
+        if check.ok:
+            return None
+        self.refused.append({"key": key, **check.to_dict()})
+        return ErrorReply(doc.get("task_id") if isinstance(doc.get("task_id"), str) else None, "UNAUTHORIZED",
+                          f"the answer on {key} is not the planner's: {check.detail}",
+                          {"field": "signature", "verdict": check.verdict.value}).to_doc()
 
     def _get(self, key: str, payload: bytes, timeout: float) -> tuple[bool, dict]:
         """(True, reply) or (False, ErrorReply document); Zenoh's own error replies (a query timeout) and
         silence become TIMEOUT with how to proceed."""
         for reply in self.session.get(key, payload=payload, timeout=timeout):
             if reply.ok is not None:
-                return True, json.loads(reply.ok.payload.to_bytes())
+                doc = json.loads(reply.ok.payload.to_bytes())
+                err = self._authentic(key, doc) if isinstance(doc, dict) else None
+                return (True, doc) if err is None else (False, err)
             text = reply.err.payload.to_bytes()
             try:
                 doc = json.loads(text)
@@ -54,13 +76,19 @@ class PlannerClient:
 
     def select(self, task_id: str, candidate: int | None = None, policy: str | None = None,
                operator: str | None = None, timeout: float = 60.0) -> tuple[bool, dict]:
+        if self.signer is not None and operator is None and self.signer.key_id.startswith("operator:"):
+            operator = self.signer.key_id.split(":", 1)[1]
         msg = Selection(task_id, candidate, policy, operator or None)
-        return self._get(self.k.select, msg.to_wire(), timeout)
+        return self._get(self.k.select, msg.to_wire(signer=self.signer), timeout)
 
     def pareto(self, task_id: str = "*", timeout: float = 5.0) -> list[dict]:
-        """The fronts the planner holds (its late-joiner queryable)."""
+        """The fronts the planner holds (its late-joiner queryable); with ``trust`` only the signed ones."""
         out = []
         for reply in self.session.get(self.k.pareto(task_id), timeout=timeout):
             if reply.ok is not None:
-                out.append(plain(ParetoFront.from_wire(reply.ok.payload.to_bytes()).to_doc()))
+                front, check = ParetoFront.from_wire_signed(reply.ok.payload.to_bytes(), self.trust, Role.PLANNER)
+                if self.trust.enabled and not check.ok:
+                    self.refused.append({"key": str(reply.ok.key_expr), **check.to_dict()})
+                    continue
+                out.append(plain(front.to_doc()))
         return out

@@ -29,24 +29,55 @@ def _exe() -> str:
     return str(here) if here.exists() else "scancell"
 
 
-def start_cell(out: Path, speed: float, log) -> tuple[str, list]:
-    """Router plus planner, simulators and recorder as processes; returns (endpoint, processes)."""
+def secure_bundle(out: Path, ep: str, cell_file: Path | None = None):
+    """Fresh credentials, access control and keys for this run (never reused, never committed)."""
+    from scancell.cell.config import DEFAULT_CELL, read_yaml
+    from scancell.service.adapters import security
+
+    cell_file = Path(cell_file or DEFAULT_CELL)
+    shutil.rmtree(out / "secure", ignore_errors=True)
+    return security.init(out / "secure", [(read_yaml(cell_file), cell_file.parent)], [ep], [ep], ["operator"])
+
+
+def start_cell(out: Path, speed: float, log, secure: bool = True) -> tuple[str, list, object]:
+    """Router plus planner, simulators and recorder as processes; returns (endpoint, processes, the
+    secure bundle or None). Secure: every process has its role's account and the router enforces
+    the allow-list; the planner signs with its key."""
     ep = f"tcp/127.0.0.1:{free_port()}"
     exe = _exe()
     logs = out / "logs"
     logs.mkdir(parents=True, exist_ok=True)
-    cmds = [("router", [exe, "router", "--listen", ep]),
-            ("planner", [exe, "serve", "--connect", ep, "--state", str(out / "state.sqlite3")]),
-            ("sim", [exe, "sim", "all", "--connect", ep, "--speed", str(speed), "--out", str(out / "clouds")]),
-            ("recorder", [exe, "record", "--connect", ep, "--out", str(out / "recording"), "--chunk-s", "0.5"])]
+    state = ["--state", str(out / "state.sqlite3")]
+    sims = ["--speed", str(speed), "--out", str(out / "clouds")]
+    rec = ["--out", str(out / "recording"), "--chunk-s", "0.5"]
+    bundle = secure_bundle(out, ep) if secure else None
+    if bundle is not None:
+        cid = bundle.cell_ids[0]
+        cell = ["--cell", str(bundle.cell_file(cid))]
+
+        def z(role: str) -> list[str]:
+            return ["--zenoh", str(bundle.config(cid, role)), *cell]
+
+        cmds = [("router", [exe, "router", "--zenoh", str(bundle.router)]),
+                ("planner", [exe, "serve", *z("planner"), *state, "--signing-key", str(bundle.planner_key(cid))]),
+                ("robot", [exe, "sim", "robot", *z("robot"), *sims]),
+                ("scanner", [exe, "sim", "scanner", *z("scanner"), *sims]),
+                ("assembler", [exe, "sim", "assembler", *z("assembler"), *sims]),
+                ("recorder", [exe, "record", *z("recorder"), *rec])]
+    else:
+        cmds = [("router", [exe, "router", "--listen", ep]),
+                ("planner", [exe, "serve", "--connect", ep, *state]),
+                ("sim", [exe, "sim", "all", "--connect", ep, *sims]),
+                ("recorder", [exe, "record", "--connect", ep, *rec])]
     procs = []
     for name, cmd in cmds:
         f = open(logs / f"{name}.log", "w")
         procs.append((name, subprocess.Popen(cmd, stdout=f, stderr=subprocess.STDOUT)))
         if name == "router":
             wait_port(int(ep.rsplit(":", 1)[1]))
-    log(f"started router on {ep}, planner, simulators and recorder (logs in {logs})")
-    return ep, procs
+    log(f"started router on {ep} ({'accounts, access control and signatures from ' + str(bundle.root) if bundle else 'open'}), "
+        f"planner, simulators and recorder (logs in {logs})")
+    return ep, procs, bundle
 
 
 def wait_recorded(folder: Path, cls, timeout: float = 30.0) -> bool:
@@ -83,7 +114,7 @@ def stop_cell(procs) -> None:
 
 
 def run(out: Path, operator: bool = False, population: int | None = None, generations: int | None = None,
-        speed: float = 20.0, log=print) -> dict:
+        speed: float = 20.0, log=print, secure: bool = True) -> dict:
     from scancell.cell import model as cell_model
     from scancell.service.adapters import audit
     from scancell.service.reports.figures import write_figures
@@ -95,11 +126,15 @@ def run(out: Path, operator: bool = False, population: int | None = None, genera
         for sub in ("recording", "clouds"):
             shutil.rmtree(out / sub, ignore_errors=True)
     out.mkdir(parents=True, exist_ok=True)
-    cell = cell_model.load()
-    ep, procs = start_cell(out, speed, log)
+    from scancell.service.contract.signing import TrustStore
+
+    ep, procs, bundle = start_cell(out, speed, log, secure)
+    cell = cell_model.load(None if bundle is None else bundle.cell_file(bundle.cell_ids[0]))
+    trust = TrustStore.of(cell.config.trust)
     stages = {}
     try:
-        session = zenoh.open(zenoh_config(connect=[ep], mode="client"))
+        session = zenoh.open(zenoh_config(connect=[ep], mode="client") if bundle is None else
+                             zenoh_config(config_file=str(bundle.config(cell.cell_id, "controller"))))
         keys = CellKeys(cell.cell_id)
         clouds: list[PointCloud] = []
         selections: list[SelectionAck] = []
@@ -130,12 +165,15 @@ def run(out: Path, operator: bool = False, population: int | None = None, genera
                 log(f"  planning: {d['stage']} ({d['elapsed_ms'] / 1e3:.1f} s)")
 
         t1 = time.perf_counter()
-        ok, result = PlannerClient(session, cell.cell_id).plan(json.dumps(task).encode(), 300, progress)
+        ok, result = PlannerClient(session, cell.cell_id, trust=trust).plan(json.dumps(task).encode(), 300, progress)
         if not ok:
             raise RuntimeError(f"planning failed: {result['code']}: {result['message']}")
         stages["plan_s"] = time.perf_counter() - t1
         if operator:
-            log(f"waiting for an operator: scancell select {task['task_id']} --candidate N --connect {ep}")
+            how = f"--connect {ep}" if bundle is None else (
+                f"--zenoh {bundle.config(cell.cell_id, 'operator')} --cell {bundle.cell_file(cell.cell_id)} "
+                f"--signing-key {bundle.operator_key(cell.cell_id, 'operator')}")
+            log(f"waiting for an operator: scancell select {task['task_id']} --candidate N {how}")
         t2 = time.perf_counter()
         if not cloud_arrived.wait(3600 if operator else 240):
             raise RuntimeError("no point cloud arrived (see the logs)")
@@ -158,7 +196,8 @@ def run(out: Path, operator: bool = False, population: int | None = None, genera
     log("wrote:\n  " + "\n  ".join(files))
     return {"task_id": task["task_id"], "candidate": res.recommended, "coverage": q["coverage"],
             "accuracy_rms_m": q["accuracy_rms_m"], "total_s": stages["total_s"], "files": files,
-            "audit_integrity": chain["integrity"]}
+            "audit_integrity": chain["integrity"], "audit_authentic": chain["authenticity"]["ok"],
+            "secure": bundle is not None}
 
 
 def _executed(res: PlanResult, selections: list[SelectionAck], task_id: str) -> PlanResult:

@@ -11,6 +11,7 @@ task to executing, done or failed.
 """
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import threading
 import time
@@ -23,6 +24,7 @@ from scancell.service.contract.errors import ErrorCode, PlanError
 from scancell.service.contract.keys import CellKeys, Component
 from scancell.service.contract.messages import (ErrorReply, ParetoFront, PlanProgress, PlanRequest, RobotStatus,
                                                 Selection, SelectionMode, Stage)
+from scancell.service.contract.signing import PLANNER_KEY_ID, Role, SigningKey, TrustStore
 from scancell.service.contract.wire import dumps, loads, now_ns
 from scancell.service.contract.task import parse
 from scancell.service.planning import selection
@@ -31,14 +33,34 @@ from scancell.service.planning.termination import Termination
 from scancell.service.tasks import TaskRecord, TaskRegistry, TaskState
 
 PROGRESS_PERIOD_S = 0.2      # generations are reported at most this often (the first and last always)
+MAX_FRONT_REPLIES = 64       # a late joiner's query is answered with at most this many fronts (the newest)
+
+
+def planner_key(cell, signer: SigningKey | None) -> SigningKey | None:
+    """The planner's signing key, checked against the cell's trust section: a cell that lists a
+    planner key gets its messages signed by exactly that key, or the planner does not start."""
+    trust = TrustStore.of(cell.config.trust)
+    if not trust.enabled:
+        return signer
+    want = (cell.config.trust or {}).get("planner")
+    if signer is None:
+        raise PlanError(ErrorCode.INVALID_REQUEST, f"cell '{cell.cell_id}' lists a planner key in its trust "
+                        "section: start the planner with that key (--signing-key FILE, from `scancell secure init`)",
+                        {"field": "--signing-key"})
+    if signer.key_id != PLANNER_KEY_ID or signer.public_b64 != want:
+        raise PlanError(ErrorCode.INVALID_REQUEST, f"the signing key ({signer.key_id}, {signer.public_b64[:12]}...) "
+                        f"is not the planner key of cell '{cell.cell_id}' ({want[:12]}...)", {"field": "--signing-key"})
+    return signer
 
 
 class PlannerService:
     """One cell's planner on a Zenoh session. Thread-safe; ``close()`` drains or cancels work."""
 
     def __init__(self, cell, session: zenoh.Session, workers: int = 2, queue: int = 2, max_tasks: int = 256,
-                 log=lambda msg: None, store=None):
+                 log=lambda msg: None, store=None, signer: SigningKey | None = None):
         self.cell, self.session, self.log = cell, session, log
+        self.signer = planner_key(cell, signer)
+        self.trust = TrustStore.of(cell.config.trust)
         self.k = CellKeys(cell.cell_id)
         self.pool = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="planner")
         self.slots = threading.BoundedSemaphore(workers + queue)
@@ -53,7 +75,13 @@ class PlannerService:
         self._q_pareto = session.declare_queryable(self.k.pareto_all, self._on_pareto_query)
         self._pub_traj = session.declare_publisher(self.k.trajectory, congestion_control=zenoh.CongestionControl.BLOCK)
         self._sub_status = session.declare_subscriber(self.k.robot_status, self._on_robot_status)
+        self._robot_alive = False
+        self._sub_robot = session.liveliness().declare_subscriber(self.k.alive(Component.ROBOT), self._on_robot_token,
+                                                                  history=True)
         self._token = session.liveliness().declare_token(self.k.alive(Component.PLANNER))
+
+    def _on_robot_token(self, sample) -> None:
+        self._robot_alive = sample.kind == zenoh.SampleKind.PUT
 
     def _put_record(self, key: str, payload: bytes) -> None:
         """A message of the audit trail (request, front, result, selection): blocks rather than drops."""
@@ -106,7 +134,7 @@ class PlannerService:
         """The stored answer of a task sent again."""
         try:
             if rec.result is not None:
-                query.reply(self.k.plan, rec.result.to_wire(check=False))
+                query.reply(self.k.plan, rec.result.to_wire(check=False, signer=self.signer))
             elif rec.error is not None:
                 query.reply_err(rec.error.to_wire())
         finally:
@@ -138,11 +166,11 @@ class PlannerService:
             rec.cell = task_cell(task, self.cell)
             rec.limits = resolve_limits(task, rec.cell)
             result = plan(task, rec.cell, progress, termination)
-            wire = result.to_wire()
+            wire = result.to_wire(signer=self.signer)
             self.tasks.planned(rec, result)
             self._count("planned")
             mode = SelectionMode(task.selection.get("mode", "operator"))
-            self._put_record(self.k.pareto(task.task_id), ParetoFront.of(result, mode).to_wire())
+            self._put_record(self.k.pareto(task.task_id), ParetoFront.of(result, mode).to_wire(signer=self.signer))
             self._put_record(self.k.result(task.task_id), wire)
             query.reply(self.k.plan, wire)
             query.drop()
@@ -174,7 +202,8 @@ class PlannerService:
             if isinstance(doc, dict) and isinstance(doc.get("task_id"), str):
                 task_id = doc["task_id"][:64]
             req = Selection.from_doc(doc)
-            ack = self.select_and_publish(self.tasks.get(req.task_id), req.candidate, req.policy, req.operator)
+            operator = self._operator(req, doc)
+            ack = self.select_and_publish(self.tasks.get(req.task_id), req.candidate, req.policy, operator, doc)
             query.reply(self.k.select, ack)
             query.drop()
         except PlanError as exc:
@@ -182,29 +211,47 @@ class PlannerService:
         except Exception as exc:  # noqa: BLE001
             self._reply_err(query, PlanError(ErrorCode.INTERNAL, f"unexpected error: {exc!r}"), task_id)
 
+    def _operator(self, req: Selection, doc: dict) -> str | None:
+        """Who selects: in a cell with a trust section the operator whose key signed the selection
+        (UNAUTHORIZED otherwise); in an open cell the name the selection gives."""
+        if not self.trust.enabled:
+            return req.operator
+        check = self.trust.verify(doc, Role.OPERATOR)
+        if not check.ok:
+            raise PlanError(ErrorCode.UNAUTHORIZED, f"selection refused: {check.detail}; sign it with an operator key "
+                            f"listed in cell '{self.cell.cell_id}' (scancell select --signing-key FILE)",
+                            {"field": "signature", "verdict": check.verdict.value, "key_id": check.key_id,
+                             "operators": self.trust.operators})
+        if req.operator is not None and req.operator != check.signer:
+            raise PlanError(ErrorCode.UNAUTHORIZED, f"selection names operator '{req.operator}' but is signed by "
+                            f"'{check.signer}'", {"field": "operator", "signer": check.signer})
+        return check.signer
+
     def select_and_publish(self, rec: TaskRecord, candidate: int | None, policy: str | None,
-                           operator: str | None) -> bytes:
+                           operator: str | None, origin: dict | None = None) -> bytes:
         """Reserve the task, run the selection stage in the task's own cell and limits, publish the
-        JointTrajectory; returns the SelectionAck's payload."""
+        JointTrajectory (carrying ``origin``, the selection it was made for); returns the signed
+        SelectionAck's payload."""
         result = self.tasks.reserve(rec)
         try:
             if rec.cell is None:                      # restored from the store: rebuild the task's cell
                 rec.cell = task_cell(rec.task, self.cell)
                 rec.limits = resolve_limits(rec.task, rec.cell)
-            chosen = selection.select(result, rec.cell, rec.limits, candidate, policy, operator)
+            chosen = selection.select(result, rec.cell, rec.limits, candidate, policy, operator, origin=origin)
         except Exception:
             self.tasks.release(rec)
             raise
+        chosen = dataclasses.replace(chosen, ack=dataclasses.replace(chosen.ack, robot_alive=self._robot_alive))
         self.tasks.selected(rec, chosen.ack)          # stored before the trajectory leaves: never twice
         try:
-            self._pub_traj.put(chosen.trajectory.to_wire())
+            self._pub_traj.put(chosen.trajectory.to_wire(signer=self.signer))
         except Exception:
             self.tasks.withdraw(rec)
             raise
         self._count("selected")
         self.log(f"selected {rec.task_id} candidate {chosen.candidate} ({operator!r}): trajectory "
                  f"{chosen.ack.trajectory_id}")
-        ack = chosen.ack.to_wire()
+        ack = chosen.ack.to_wire(signer=self.signer)
         self._put_record(self.k.selection(rec.task_id), ack)
         return ack
 
@@ -221,11 +268,11 @@ class PlannerService:
     def _on_pareto_query(self, query) -> None:
         try:
             sel = zenoh.KeyExpr(str(query.key_expr))
-            for r in self.tasks.records():
-                key = self.k.pareto(r.task_id)
-                if r.result is not None and zenoh.KeyExpr(key).intersects(sel):
-                    mode = SelectionMode(r.task.selection.get("mode", "operator"))
-                    query.reply(key, ParetoFront.of(r.result, mode).to_wire())
+            hits = [r for r in self.tasks.records()
+                    if r.result is not None and zenoh.KeyExpr(self.k.pareto(r.task_id)).intersects(sel)]
+            for r in hits[-MAX_FRONT_REPLIES:]:
+                mode = SelectionMode(r.task.selection.get("mode", "operator"))
+                query.reply(self.k.pareto(r.task_id), ParetoFront.of(r.result, mode).to_wire(signer=self.signer))
         finally:
             query.drop()
 
@@ -238,4 +285,5 @@ class PlannerService:
             time.sleep(0.05)
         self.cancel.set()
         self.pool.shutdown(wait=True, cancel_futures=False)
-        undeclare(self._q_plan, self._q_select, self._q_pareto, self._pub_traj, self._sub_status, self._token)
+        undeclare(self._q_plan, self._q_select, self._q_pareto, self._pub_traj, self._sub_status, self._sub_robot,
+                  self._token)

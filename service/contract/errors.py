@@ -18,6 +18,7 @@ class ErrorCode(str, Enum):
     BUSY = "BUSY"
     TIMEOUT = "TIMEOUT"
     INTERNAL = "INTERNAL"
+    UNAUTHORIZED = "UNAUTHORIZED"      # a selection not signed by an operator key of the cell
 
 
 class PlanError(Exception):

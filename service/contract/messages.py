@@ -109,10 +109,13 @@ class Message:
                 out[name] = _wire_value(v)
         return out
 
-    def to_wire(self, check: bool = True) -> bytes:
+    def to_wire(self, check: bool = True, signer=None) -> bytes:
         """The JSON payload; ``check`` validates it against the schema (hot streams built from typed
-        numbers may skip it: NaN and Infinity are refused by the encoder either way)."""
+        numbers may skip it: NaN and Infinity are refused by the encoder either way); ``signer``
+        (a :class:`~scancell.service.contract.signing.SigningKey`) signs it."""
         doc = self.to_doc()
+        if signer is not None:
+            doc = signer.sign(plain(doc))
         return dumps(checked(doc, self.SCHEMA) if check else doc)
 
     @classmethod
@@ -137,6 +140,14 @@ class Message:
                 raise PlanError(ErrorCode.INVALID_REQUEST, f"{cls.SCHEMA}: missing {sorted(missing)}",
                                 {"field": sorted(missing)[0]})
         return cls.from_doc(doc, check)
+
+    @classmethod
+    def from_wire_signed(cls: type[M], payload: bytes | str, trust, role) -> tuple[M, Any]:
+        """Parsed and validated, with the verification of its signature against ``trust`` (a
+        :class:`~scancell.service.contract.signing.TrustStore`) for ``role``: (message, Check)."""
+        doc = loads(payload, cls.MAX_BYTES)
+        msg = cls.from_doc(doc)
+        return msg, trust.verify(doc, role)
 
 
 @dataclass(frozen=True)
@@ -198,6 +209,7 @@ class ParetoFront(Message):
     recommended: int
     candidates: tuple
     selection_mode: SelectionMode | None = None
+    signature: dict | None = None
 
     @staticmethod
     def of(result, mode: SelectionMode | str, stamp_ns: int | None = None) -> "ParetoFront":
@@ -238,6 +250,7 @@ class Selection(Message):
     candidate: int | None = None
     policy: str | None = None
     operator: str | None = None
+    signature: dict | None = None
 
 
 @dataclass(frozen=True)
@@ -250,6 +263,8 @@ class SelectionAck(Message):
     operator: str | None = None
     stamp_ns: int | None = None
     verification: dict | None = None
+    robot_alive: bool | None = None
+    signature: dict | None = None
 
 
 @dataclass(frozen=True)
@@ -270,6 +285,8 @@ class JointTrajectory(Message):
     scan_windows_s: list | None = None
     stamp_ns: int | None = None
     scan: dict | None = None
+    selection: dict | None = None
+    signature: dict | None = None
 
 
 @dataclass(frozen=True)

@@ -198,6 +198,7 @@ class PlanResult(Message):
     transitions: tuple | None = None
     verification: Verification | None = None
     scan: ScanSummary | None = None
+    signature: dict | None = None
 
     @property
     def F(self) -> np.ndarray:

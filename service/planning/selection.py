@@ -6,6 +6,7 @@ planned with, then built as the wire message. Nothing here publishes: the adapte
 """
 from __future__ import annotations
 
+import dataclasses
 import uuid
 from dataclasses import dataclass
 
@@ -40,9 +41,12 @@ def choose(result: PlanResult, candidate: int | None, policy: str | None) -> int
 
 
 def select(result: PlanResult, cell, limits: JointLimits, candidate: int | None = None, policy: str | None = None,
-           operator: str | None = None, trajectory_id: str | None = None) -> Selection:
+           operator: str | None = None, trajectory_id: str | None = None, origin: dict | None = None) -> Selection:
     """Choose, verify and build the trajectory of a candidate of ``result`` (planned in ``cell`` under
-    ``limits``); a candidate that fails verification is INTERNAL, with the first violations."""
+    ``limits``); a candidate that fails verification is INTERNAL, with the first violations.
+
+    ``origin`` is the selection the trajectory is made for, carried in it verbatim (the operator's
+    signed Selection document); without it the trajectory refers to this call's own choice."""
     k = choose(result, candidate, policy)
     traj, windows, specs = chosen_trajectory(result, k)
     vmax = None if result.scan is None else result.scan.max_tcp_speed_m_s
@@ -53,7 +57,10 @@ def select(result: PlanResult, cell, limits: JointLimits, candidate: int | None 
                         {"violations": [v.to_dict() for v in report.violations[:5]]})
     trajectory_id = trajectory_id or f"{result.task_id}-{k}-{uuid.uuid4().hex[:8]}"
     stamp = now_ns()
-    msg = trajectory_message(result, k, trajectory_id, cell, stamp_ns=stamp)
+    if origin is None:
+        origin = {"task_id": result.task_id, **({"policy": policy or "knee"} if candidate is None else {"candidate": k}),
+                  **({"operator": operator} if operator else {})}
+    msg = dataclasses.replace(trajectory_message(result, k, trajectory_id, cell, stamp_ns=stamp), selection=origin)
     ack = SelectionAck(result.task_id, k, trajectory_id, operator, stamp,
                        {"ok": True, "min_clearance_m": report.min_clearance_m, "samples": report.n_samples})
     return Selection(k, msg, report, ack)

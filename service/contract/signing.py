@@ -1,0 +1,168 @@
+"""End-to-end authenticity of the contract's messages (DESIGN §7), independent of the network.
+
+The planner signs what it publishes (results, fronts, selection acks, trajectories) and an operator
+signs a selection, with Ed25519 keys; the public keys are the cell file's ``trust`` section. A
+signature covers the message's canonical JSON without its ``signature`` field (keys sorted, no
+spaces, UTF-8, finite numbers), so it survives any re-encoding that keeps the values. Pure: no
+transport; the consumers (robot, planner, client, audit) decide what a verdict means for them.
+"""
+from __future__ import annotations
+
+import base64
+import json
+import os
+from dataclasses import dataclass
+from enum import Enum
+from pathlib import Path
+
+from cryptography.exceptions import InvalidSignature
+from cryptography.hazmat.primitives import serialization
+from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey, Ed25519PublicKey
+
+ALG = "ed25519"
+PLANNER_KEY_ID = "planner"
+OPERATOR_PREFIX = "operator:"
+
+
+class Role(str, Enum):
+    PLANNER = "planner"
+    OPERATOR = "operator"
+
+
+class Verdict(str, Enum):
+    VALID = "valid"
+    UNSIGNED = "unsigned"
+    UNKNOWN_KEY = "unknown_key"      # signed with a key the cell does not list
+    WRONG_ROLE = "wrong_role"        # a listed key, but not one of the role that must sign this message
+    FORGED = "forged"                # the signature does not match the content for the key it names
+
+
+def canonical(doc: dict) -> bytes:
+    """The bytes a signature covers: the document without ``signature``, canonical JSON."""
+    body = {k: v for k, v in doc.items() if k != "signature"}
+    return json.dumps(body, sort_keys=True, separators=(",", ":"), ensure_ascii=False, allow_nan=False).encode()
+
+
+def _b64(raw: bytes) -> str:
+    return base64.b64encode(raw).decode("ascii")
+
+
+def public_key(text: str) -> Ed25519PublicKey:
+    """A raw 32-byte Ed25519 public key from its base64 text (the cell file's form)."""
+    raw = base64.b64decode(text, validate=True)
+    if len(raw) != 32:
+        raise ValueError(f"an Ed25519 public key is 32 bytes, this one is {len(raw)}")
+    return Ed25519PublicKey.from_public_bytes(raw)
+
+
+@dataclass(frozen=True)
+class SigningKey:
+    """A private key and the id the trust section knows it by (``planner`` or ``operator:<name>``)."""
+
+    key_id: str
+    private: Ed25519PrivateKey
+
+    @staticmethod
+    def generate(key_id: str) -> "SigningKey":
+        return SigningKey(key_id, Ed25519PrivateKey.generate())
+
+    @staticmethod
+    def load(path: str | Path) -> "SigningKey":
+        """A PEM private key; its key id is in the file's first line (``# key_id: ...``)."""
+        text = Path(path).read_bytes()
+        first = text.split(b"\n", 1)[0].decode("utf-8", "replace")
+        if not first.startswith("# key_id: "):
+            raise ValueError(f"{path}: the first line must be '# key_id: <id>' (written by `scancell secure init`)")
+        key = serialization.load_pem_private_key(text.split(b"\n", 1)[1], password=None)
+        if not isinstance(key, Ed25519PrivateKey):
+            raise ValueError(f"{path}: not an Ed25519 private key")
+        return SigningKey(first[len("# key_id: "):].strip(), key)
+
+    def save(self, path: str | Path) -> None:
+        """Owner-only PEM file with the key id on its first line."""
+        pem = self.private.private_bytes(serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8,
+                                         serialization.NoEncryption())
+        path = Path(path)
+        fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+        with os.fdopen(fd, "wb") as f:
+            f.write(f"# key_id: {self.key_id}\n".encode() + pem)
+
+    @property
+    def public_b64(self) -> str:
+        return _b64(self.private.public_key().public_bytes(serialization.Encoding.Raw, serialization.PublicFormat.Raw))
+
+    def sign(self, doc: dict) -> dict:
+        """The document with its ``signature`` (any previous one replaced)."""
+        value = self.private.sign(canonical(doc))
+        return {**{k: v for k, v in doc.items() if k != "signature"},
+                "signature": {"alg": ALG, "key_id": self.key_id, "value": _b64(value)}}
+
+
+@dataclass(frozen=True)
+class Check:
+    """What a verification found: the verdict, and for a valid one who signed (the operator's name)."""
+
+    verdict: Verdict
+    key_id: str | None = None
+    signer: str | None = None
+    detail: str = ""
+
+    @property
+    def ok(self) -> bool:
+        return self.verdict is Verdict.VALID
+
+    def to_dict(self) -> dict:
+        return {"verdict": self.verdict.value, "key_id": self.key_id, "signer": self.signer, "detail": self.detail}
+
+
+class TrustStore:
+    """The public keys of a cell (its ``trust`` section): the planner's and each operator's.
+
+    ``enabled`` is False for a cell without a trust section (an open development cell): consumers
+    then act on unsigned messages and the audit reports them as unsigned.
+    """
+
+    def __init__(self, planner: str | None = None, operators: dict[str, str] | None = None):
+        self._keys: dict[str, tuple[Role, str, Ed25519PublicKey]] = {}
+        if planner:
+            self._keys[PLANNER_KEY_ID] = (Role.PLANNER, PLANNER_KEY_ID, public_key(planner))
+        for name, text in (operators or {}).items():
+            self._keys[OPERATOR_PREFIX + name] = (Role.OPERATOR, name, public_key(text))
+
+    @staticmethod
+    def of(trust: dict | None) -> "TrustStore":
+        """From a cell file's ``trust`` section (``{planner: b64, operators: {name: b64}}``) or None."""
+        trust = trust or {}
+        return TrustStore(trust.get("planner"), dict(trust.get("operators") or {}))
+
+    @property
+    def enabled(self) -> bool:
+        return bool(self._keys)
+
+    @property
+    def operators(self) -> list[str]:
+        return sorted(name for role, name, _ in self._keys.values() if role is Role.OPERATOR)
+
+    def verify(self, doc: object, role: Role) -> Check:
+        """Whether ``doc`` carries a valid signature by a key of ``role``."""
+        sig = doc.get("signature") if isinstance(doc, dict) else None
+        if not isinstance(sig, dict):
+            return Check(Verdict.UNSIGNED, detail="no signature")
+        key_id, value = sig.get("key_id"), sig.get("value")
+        if not isinstance(key_id, str) or not isinstance(value, str) or sig.get("alg") != ALG:
+            return Check(Verdict.FORGED, key_id if isinstance(key_id, str) else None,
+                         detail="malformed signature (alg, key_id, value)")
+        entry = self._keys.get(key_id)
+        if entry is None:
+            return Check(Verdict.UNKNOWN_KEY, key_id, detail=f"key '{key_id}' is not in the cell's trust section")
+        key_role, name, key = entry
+        if key_role is not role:
+            return Check(Verdict.WRONG_ROLE, key_id, name, f"key '{key_id}' is a {key_role.value} key; "
+                                                           f"this message must be signed by the {role.value}")
+        try:
+            key.verify(base64.b64decode(value, validate=True), canonical(doc))
+        except (InvalidSignature, ValueError):
+            return Check(Verdict.FORGED, key_id, detail=f"the signature does not match the content for key '{key_id}'")
+        except TypeError:
+            return Check(Verdict.FORGED, key_id, detail="the content cannot be put in canonical form")
+        return Check(Verdict.VALID, key_id, name)
