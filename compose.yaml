@@ -1,55 +1,76 @@
 # The cell as separate containers on one Zenoh network: a router and every component as its client.
-# Each component reads the mounted cell file (CELL_FILE, default default.yaml) and connects to the
-# router; clouds and recordings go to volumes.
-# A second cell: run the same stack with CELL_FILE pointing at a cell YAML whose cell_id differs
-# (every key is scancell/{cell_id}/...), connected to the same router.
+# Secure by default: the `secure` step generates (once, into the private `secure` volume) an account
+# per role, the router's default-deny allow-list, TLS certificates for every link and the Ed25519
+# signing keys; nothing secret is in the repository. Each component connects with its own role's
+# configuration and the cell file that lists the public keys (/secure/<cell_id>/cell.yaml).
+# A second cell: run `scancell secure init` with both cell files (--cell a.yaml --cell b.yaml) so the
+# router's allow-list holds both, and start the second stack with CELL_ID set to its cell_id.
 x-scancell: &scancell
   build: .
   image: scancell:0.1.0
   restart: unless-stopped
   volumes:
     - ./cell/cells:/cells:ro
-  depends_on: [router]
+    - secure:/secure:ro
+  depends_on:
+    router:
+      condition: service_started
 
 services:
+  secure:
+    build: .
+    image: scancell:0.1.0
+    command: ["secure", "init", "--out", "/secure", "--cell", "/cells/${CELL_FILE:-default.yaml}", "--listen",
+              "tcp/0.0.0.0:7447", "--connect", "tcp/router:7447", "--tls", "--operator", "operator", "--if-missing"]
+    volumes:
+      - ./cell/cells:/cells:ro
+      - secure:/secure
+
   router:
     image: eclipse/zenoh:1.10.2        # same release as the eclipse-zenoh Python binding in pyproject.toml
-    command: ["--listen", "tcp/0.0.0.0:7447", "--no-multicast-scouting"]
-    ports: ["7447:7447"]
+    command: ["-c", "/secure/router.json5"]
+    ports: ["127.0.0.1:7447:7447"]     # TLS, client certificates and passwords; publish wider only on purpose
+    volumes:
+      - secure:/secure:ro
+    depends_on:
+      secure:
+        condition: service_completed_successfully
 
   planner:
     <<: *scancell
-    command: ["serve", "--cell", "/cells/${CELL_FILE:-default.yaml}", "--connect", "tcp/router:7447",
-              "--workers", "2", "--queue", "2", "--state", "/data/state/${CELL_FILE:-default.yaml}.sqlite3"]
+    command: ["serve", "--cell", "/secure/${CELL_ID:-cell1}/cell.yaml", "--zenoh", "/secure/${CELL_ID:-cell1}/planner.json5",
+              "--signing-key", "/secure/${CELL_ID:-cell1}/planner.key", "--workers", "2", "--queue", "2",
+              "--state", "/data/state/${CELL_ID:-cell1}.sqlite3"]
     volumes:
-      - ./cell/cells:/cells:ro
+      - secure:/secure:ro
       - state:/data/state
 
   robot:
     <<: *scancell
-    command: ["sim", "robot", "--cell", "/cells/${CELL_FILE:-default.yaml}", "--connect", "tcp/router:7447"]
+    command: ["sim", "robot", "--cell", "/secure/${CELL_ID:-cell1}/cell.yaml", "--zenoh", "/secure/${CELL_ID:-cell1}/robot.json5"]
 
   scanner:
     <<: *scancell
-    command: ["sim", "scanner", "--cell", "/cells/${CELL_FILE:-default.yaml}", "--connect", "tcp/router:7447"]
+    command: ["sim", "scanner", "--cell", "/secure/${CELL_ID:-cell1}/cell.yaml", "--zenoh", "/secure/${CELL_ID:-cell1}/scanner.json5"]
 
   assembler:
     <<: *scancell
-    command: ["sim", "assembler", "--cell", "/cells/${CELL_FILE:-default.yaml}", "--connect", "tcp/router:7447",
+    command: ["sim", "assembler", "--cell", "/secure/${CELL_ID:-cell1}/cell.yaml", "--zenoh", "/secure/${CELL_ID:-cell1}/assembler.json5",
               "--out", "/data/clouds"]
     volumes:
-      - ./cell/cells:/cells:ro
+      - secure:/secure:ro
       - clouds:/data/clouds
 
   recorder:
     <<: *scancell
-    command: ["record", "--cell", "/cells/${CELL_FILE:-default.yaml}", "--connect", "tcp/router:7447",
+    command: ["record", "--cell", "/secure/${CELL_ID:-cell1}/cell.yaml", "--zenoh", "/secure/${CELL_ID:-cell1}/recorder.json5",
               "--out", "/data/recordings"]
     volumes:
-      - ./cell/cells:/cells:ro
+      - secure:/secure:ro
       - recordings:/data/recordings
 
 volumes:
+  secure:
   clouds:
   recordings:
   state:

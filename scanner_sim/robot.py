@@ -124,7 +124,7 @@ class RobotSimulator:
         self.sub = session.declare_subscriber(k.trajectory, self._on_trajectory)
         self.sub_stop = session.declare_subscriber(k.robot_stop, self._on_stop)
         self.token = session.liveliness().declare_token(k.alive(Component.ROBOT))
-        self.counts = {"accepted": 0, "refused": 0, "states": 0}
+        self.counts = {"accepted": 0, "refused": 0, "states": 0, "stops": 0}
         self.thread = threading.Thread(target=self._loop, name="robot-sim", daemon=True)
         self.thread.start()
         self._status("idle", None, 0.0, None)
@@ -228,6 +228,7 @@ class RobotSimulator:
     def _on_stop(self, sample) -> None:
         try:
             with self.lock:
+                self.counts["stops"] += 1
                 if self.state != "executing":
                     return
                 stop = stop_trajectory(self.q, self.qd, self.qdd, self.limits, self.cell)

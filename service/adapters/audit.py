@@ -132,10 +132,11 @@ def recorded_trust(rec: Recording) -> TrustStore:
         return TrustStore()
 
 
-def _selector(traj: JointTrajectory, trust: TrustStore) -> dict:
-    """Who the trajectory says selected it, and whether that is proven (the operator's signature)."""
+def _selector(traj: JointTrajectory, trust: TrustStore, acked: str | None) -> dict:
+    """Who the trajectory says selected it (else who the ack names), and whether that is proven
+    (the operator's signature)."""
     sel = traj.selection or {}
-    who = sel.get("operator")
+    who = sel.get("operator", acked)
     if not trust.enabled:
         return {"operator": who, "proof": "open cell: not verified"}
     if "signature" not in sel:
@@ -175,7 +176,7 @@ def task_chain(rec: Recording, task_id: str | None = None) -> dict:
         tid = s.trajectory_id
         trajs = [m for _, m in rec.of(JointTrajectory) if m.trajectory_id == tid]
         if trajs:
-            out["selection"]["selected_by"] = _selector(trajs[-1], rec.trust)
+            out["selection"]["selected_by"] = _selector(trajs[-1], rec.trust, s.operator)
         if trajs and result is not None:
             sent = Trajectory.from_message(trajs[-1])
             cand = result.candidates[s.candidate]

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 import os
 import sys
 from pathlib import Path
@@ -606,6 +607,15 @@ def cmd_secure_init(args) -> int:
     ids = [d["cell_id"] for d, _ in cells]
     if len(set(ids)) != len(ids):
         raise PlanError(ErrorCode.INVALID_REQUEST, f"two cell files share a cell_id: {ids}", {"field": "--cell"})
+    if args.if_missing and (Path(args.out) / "router.json5").is_file():
+        _info(f"{args.out} already holds a secure configuration; left as it is")
+        _emit({"root": str(Path(args.out).resolve()), "router": str(Path(args.out).resolve() / "router.json5"),
+               "kept": True})
+        return 0
+    bad = [n for n in (args.operator or []) if not re.fullmatch(r"[A-Za-z0-9_.@-]{1,64}", n)]
+    if bad:
+        raise PlanError(ErrorCode.INVALID_REQUEST, f"operator names must be 1-64 of A-Z a-z 0-9 _ . @ -: {bad}",
+                        {"field": "--operator"})
     listen = args.listen or ["tcp/127.0.0.1:7447"]
     b = security.init(Path(args.out), cells, listen, args.connect or listen, args.operator or ["operator"],
                       tls=args.tls, hosts=args.host or [], days=args.days)
@@ -635,6 +645,8 @@ def _add_secure(add):
     p.add_argument("--tls", action="store_true", help="TLS links with client certificates (for links between hosts)")
     p.add_argument("--host", action="append", help="extra host names or addresses in the router's certificate")
     p.add_argument("--days", type=int, default=365, help="certificate validity")
+    p.add_argument("--if-missing", action="store_true", help="leave an existing configuration in --out as it is "
+                   "(for a deployment's init step that runs on every start)")
 
 
 def _extra_commands():

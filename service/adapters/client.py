@@ -40,11 +40,17 @@ class PlannerClient:
     def _get(self, key: str, payload: bytes, timeout: float) -> tuple[bool, dict]:
         """(True, reply) or (False, ErrorReply document); Zenoh's own error replies (a query timeout) and
         silence become TIMEOUT with how to proceed."""
-        for reply in self.session.get(key, payload=payload, timeout=timeout):
+        refused = None
+        # every reply, not Zenoh's consolidated one: a forged reply must not shadow the planner's
+        for reply in self.session.get(key, payload=payload, timeout=timeout,
+                                      consolidation=zenoh.ConsolidationMode.NONE):
             if reply.ok is not None:
                 doc = json.loads(reply.ok.payload.to_bytes())
                 err = self._authentic(key, doc) if isinstance(doc, dict) else None
-                return (True, doc) if err is None else (False, err)
+                if err is None:
+                    return True, doc
+                refused = err
+                continue
             text = reply.err.payload.to_bytes()
             try:
                 doc = json.loads(text)
@@ -52,9 +58,13 @@ class PlannerClient:
                 doc = None
             if isinstance(doc, dict) and "code" in doc:
                 return False, doc
+            if refused is not None:
+                continue
             return False, ErrorReply(None, "TIMEOUT", f"no answer from {key} within {timeout:g} s "
                                      f"({text[:200].decode(errors='replace')!r}); the planner may still be working: "
                                      "watch its progress or allow a longer --timeout", {"key": key}).to_doc()
+        if refused is not None:
+            return False, refused
         return False, ErrorReply(None, "TIMEOUT", f"no reply from {key} within {timeout:g} s; is `scancell serve` "
                                  "running and reachable?", {"key": key}).to_doc()
 
@@ -84,7 +94,8 @@ class PlannerClient:
     def pareto(self, task_id: str = "*", timeout: float = 5.0) -> list[dict]:
         """The fronts the planner holds (its late-joiner queryable); with ``trust`` only the signed ones."""
         out = []
-        for reply in self.session.get(self.k.pareto(task_id), timeout=timeout):
+        for reply in self.session.get(self.k.pareto(task_id), timeout=timeout,
+                                      consolidation=zenoh.ConsolidationMode.NONE):
             if reply.ok is not None:
                 front, check = ParetoFront.from_wire_signed(reply.ok.payload.to_bytes(), self.trust, Role.PLANNER)
                 if self.trust.enabled and not check.ok:

@@ -15,6 +15,7 @@ from pathlib import Path
 import zenoh
 
 from scancell.service.adapters.client import PlannerClient
+from scancell.service.adapters.security import Bundle
 from scancell.service.adapters.zenoh_session import free_port, wait_alive, wait_port, zenoh_config
 from scancell.service.contract.keys import CellKeys, Component
 from scancell.service.contract.messages import PointCloud, SelectionAck
@@ -39,7 +40,7 @@ def secure_bundle(out: Path, ep: str, cell_file: Path | None = None):
     return security.init(out / "secure", [(read_yaml(cell_file), cell_file.parent)], [ep], [ep], ["operator"])
 
 
-def start_cell(out: Path, speed: float, log, secure: bool = True) -> tuple[str, list, object]:
+def start_cell(out: Path, speed: float, log, secure: bool = True) -> tuple[str, list, "Bundle | None"]:
     """Router plus planner, simulators and recorder as processes; returns (endpoint, processes, the
     secure bundle or None). Secure: every process has its role's account and the router enforces
     the allow-list; the planner signs with its key."""

@@ -127,7 +127,7 @@ class _CA:
         self.path = folder / "ca.pem"
         self.path.write_bytes(self.cert.public_bytes(serialization.Encoding.PEM))
 
-    def issue(self, name: str, hosts: list[str] = ()) -> tuple[Path, Path]:
+    def issue(self, name: str, hosts: tuple[str, ...] | list[str] = ()) -> tuple[Path, Path]:
         """(certificate, key) files for ``name`` (its common name), valid for ``hosts`` if a server."""
         x509 = self.x509
         key = self.ec.generate_private_key(self.ec.SECP256R1())
@@ -194,7 +194,7 @@ def _as_tls(endpoints) -> list[str]:
 
 
 def init(out: Path | str, cells: list[tuple[dict, Path | None]], listen: list[str], connect: list[str],
-         operators: list[str], tls: bool = False, hosts: list[str] = (), days: int = 365) -> Bundle:
+         operators: list[str], tls: bool = False, hosts: tuple[str, ...] | list[str] = (), days: int = 365) -> Bundle:
     """Generate the bundle for ``cells`` (each a cell document and the directory its relative paths
     are in). ``listen``: the router's endpoints; ``connect``: where the components reach it."""
     out = Path(out).resolve()

@@ -202,6 +202,7 @@ class PlannerService:
             if isinstance(doc, dict) and isinstance(doc.get("task_id"), str):
                 task_id = doc["task_id"][:64]
             req = Selection.from_doc(doc)
+            assert isinstance(doc, dict)
             operator = self._operator(req, doc)
             ack = self.select_and_publish(self.tasks.get(req.task_id), req.candidate, req.policy, operator, doc)
             query.reply(self.k.select, ack)

@@ -146,7 +146,7 @@ class TrustStore:
     def verify(self, doc: object, role: Role) -> Check:
         """Whether ``doc`` carries a valid signature by a key of ``role``."""
         sig = doc.get("signature") if isinstance(doc, dict) else None
-        if not isinstance(sig, dict):
+        if not isinstance(doc, dict) or not isinstance(sig, dict):
             return Check(Verdict.UNSIGNED, detail="no signature")
         key_id, value = sig.get("key_id"), sig.get("value")
         if not isinstance(key_id, str) or not isinstance(value, str) or sig.get("alg") != ALG:

@@ -18,7 +18,10 @@ def test_the_golden_recording_reads_back_as_its_task_s_chain():
     assert chain["front"]["candidates"] == 6 and chain["front"]["recommended"] == 1
     assert chain["front"]["recommended_objectives"] == pytest.approx([20.4424, 38.5, 41.4], abs=0.05)
     assert chain["selection"] == {"operator": "ann", "candidate": 1, "trajectory_id": "golden-traj",
-                                  "stamp_ns": chain["selection"]["stamp_ns"]}
+                                  "stamp_ns": chain["selection"]["stamp_ns"], "robot_alive": None,
+                                  "selected_by": {"operator": "ann", "proof": "open cell: not verified"}}
+    assert chain["authenticity"] == {"trust": "open cell (no keys): nothing verified", "ok": True,
+                                     "verdicts": {"unsigned": 4}, "flagged": []}
     assert chain["trajectory"]["equals_selected_candidate"] and chain["trajectory"]["duration_s"] == pytest.approx(
         20.4424, abs=1e-3)
     assert chain["execution"]["joint_states"] == 40 and chain["execution"]["executed_equals_selected"]

@@ -35,27 +35,39 @@ def subcommands():
     return set(next(a for a in p._actions if a.dest == "command").choices)
 
 
-def test_compose_names_real_subcommands_and_matching_ports():
+def test_compose_names_real_subcommands_and_runs_every_component_with_its_role():
+    from scancell.service.adapters.cli import build_parser
+    from scancell.service.adapters.security import ROLES
+
     doc = yaml.safe_load((ROOT / "compose.yaml").read_text())
     services = doc["services"]
-    assert set(services) == {"router", "planner", "robot", "scanner", "assembler", "recorder"}
+    assert set(services) == {"secure", "router", "planner", "robot", "scanner", "assembler", "recorder"}
     router = services["router"]
     assert router["image"].startswith("eclipse/zenoh:")
     from importlib.metadata import version
 
     assert router["image"].split(":")[1] == version("eclipse-zenoh")
-    assert "tcp/0.0.0.0:7447" in router["command"] and "7447:7447" in router["ports"]
-    known = subcommands()
-    for name, svc in services.items():
-        if name == "router":
-            continue
-        cmd = svc["command"]
-        assert cmd[0] in known, (name, cmd)
-        assert cmd[cmd.index("--connect") + 1] == "tcp/router:7447"
-        # the command line parses with the real CLI
-        from scancell.service.adapters.cli import build_parser
+    assert router["command"] == ["-c", "/secure/router.json5"] and router["ports"] == ["127.0.0.1:7447:7447"]
+    init = services["secure"]["command"]
+    assert init[:2] == ["secure", "init"] and "--tls" in init and "--if-missing" in init
+    assert init[init.index("--connect") + 1] == "tcp/router:7447"
 
-        build_parser().parse_args([c.replace("${CELL_FILE:-default.yaml}", "default.yaml") for c in cmd])
+    def expand(cmd):
+        return [c.replace("${CELL_FILE:-default.yaml}", "default.yaml").replace("${CELL_ID:-cell1}", "cell1")
+                for c in cmd]
+
+    args = build_parser().parse_args(expand(init))
+    assert args.func.__name__ == "cmd_secure_init"
+    for name, svc in services.items():
+        if name in ("router", "secure"):
+            continue
+        cmd = expand(svc["command"])
+        assert cmd[0] in subcommands(), (name, cmd)
+        role = "planner" if name == "planner" else name
+        assert role in ROLES and cmd[cmd.index("--zenoh") + 1] == f"/secure/cell1/{role}.json5", (name, cmd)
+        assert cmd[cmd.index("--cell") + 1] == "/secure/cell1/cell.yaml"
+        build_parser().parse_args(cmd)                # the command line parses with the real CLI
+    assert "--signing-key" in services["planner"]["command"]
     assert (ROOT / "Dockerfile").read_text().count("scancell") >= 1
 
 
@@ -76,23 +88,41 @@ def stop(procs):
 
 @pytest.mark.slow
 def test_every_component_as_a_process_through_the_router(tmp_path, cell):
+    """The shipped secure configuration (accounts, allow-list, TLS with client certificates, signing
+    keys from `scancell secure init`), every component its own process, one router between them."""
     port = free_port()
     ep = f"tcp/127.0.0.1:{port}"
+    sec = tmp_path / "secure"
+    out = subprocess.run([EXE, "secure", "init", "--out", str(sec), "--listen", ep, "--tls"], capture_output=True,
+                         text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    bundle = json.loads(out.stdout)["cells"]["cell1"]
+    assert bundle["roles"]["planner"].endswith("planner.json5") and json.loads(out.stdout)["tls"]
+
+    def role(r):
+        return ["--zenoh", bundle["roles"][r], "--cell", bundle["cell_file"]]
+
     log = open(tmp_path / "log.txt", "w")
-    router = start(["router", "--listen", ep], log)
+    router = start(["router", "--zenoh", str(sec / "router.json5")], log)
     wait_port(port)
-    procs = [start(a, log) for a in (["serve", "--connect", ep, "--state", str(tmp_path / "state.sqlite3")], ["sim", "robot", "--connect", ep, "--speed", "25"],
-                                     ["sim", "scanner", "--connect", ep],
-                                     ["sim", "assembler", "--connect", ep, "--out", str(tmp_path / "clouds")],
-                                     ["record", "--connect", ep, "--out", str(tmp_path / "rec"), "--chunk-s", "0.5"])]
-    s = zenoh.open(zenoh_config(connect=[ep], mode="client"))
+    procs = [start(a, log) for a in (["serve", *role("planner"), "--state", str(tmp_path / "state.sqlite3"),
+                                      "--signing-key", bundle["planner_key"]],
+                                     ["sim", "robot", *role("robot"), "--speed", "25"],
+                                     ["sim", "scanner", *role("scanner")],
+                                     ["sim", "assembler", *role("assembler"), "--out", str(tmp_path / "clouds")],
+                                     ["record", *role("recorder"), "--out", str(tmp_path / "rec"), "--chunk-s", "0.5"])]
+    s = zenoh.open(zenoh.Config.from_file(bundle["roles"]["controller"]))
     try:
         clouds = []
         s.declare_subscriber("scancell/cell1/scanner/cloud/**", lambda x: clouds.append(json.loads(x.payload.to_bytes())))
         wait_alive(s, "cell1", {"planner", "robot", "scanner", "assembler", "recorder"})
         task = json.loads((ROOT / "examples" / "scan_door_panel.json").read_text())
         task.update(task_id="through-router", optimizer={"population": 14, "generations": 8})
-        ok, result = PlannerClient(s).plan(json.dumps(task).encode(), 180)
+        from scancell.cell.config import load_cell
+        from scancell.service.contract.signing import TrustStore
+
+        ok, result = PlannerClient(s, trust=TrustStore.of(load_cell(bundle["cell_file"]).trust)).plan(
+            json.dumps(task).encode(), 180)
         assert ok, result
         eventually(lambda: clouds, 120, "the point cloud")
         from scancell.service.adapters.demo import wait_recorded
@@ -111,6 +141,7 @@ def test_every_component_as_a_process_through_the_router(tmp_path, cell):
     assert chain["request"]["kind"] == "scan"
     assert chain["front"]["candidates"] == len(result["candidates"])
     assert chain["selection"]["operator"] == "auto:knee"
+    assert chain["authenticity"]["ok"] and chain["authenticity"]["verdicts"].get("valid", 0) >= 4
     assert chain["trajectory"]["equals_selected_candidate"]
     assert chain["execution"]["executed_equals_selected"]
     assert chain["robot"]["final_state"] == "done" and not chain["robot"]["faults"]
