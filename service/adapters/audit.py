@@ -223,7 +223,8 @@ def report(path: str | Path, task_id: str | None = None, trust: TrustStore | Non
                  f"attachments: {', '.join(a[0] for a in rec.attachments) or 'none'}")
     lines.append(f"task {_p(chain['task_id'])}")
     r = chain.get("request")
-    lines.append(f"  request: {_p(r['kind'])} task from {_p(r['operator'] or 'unnamed sender')} at "
+    lines.append(f"  request: {_p(r['kind'])} task from {_p(r['operator'] or 'unnamed sender')} (as the task names "
+                 f"its sender: tasks are not signed) at "
                  f"{_t(r['received_ns'])} (digest {_p(r['digest'][:12])})" if r else "  request: not in the recording")
     f = chain.get("front")
     if f:

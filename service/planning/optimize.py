@@ -154,7 +154,8 @@ def _rebalance(problem: TimingProblem, h: np.ndarray, iterations: int = 30) -> n
     return best
 
 
-def time_optimal(problem: TimingProblem, max_iter: int = 60, max_slsqp_segments: int = 40) -> Anchor:
+def time_optimal(problem: TimingProblem, max_iter: int = 60, max_slsqp_segments: int = 40,
+                 termination: Termination = NEVER) -> Anchor:
     """The fastest feasible duration vector under the problem's limits.
 
     A rest-to-rest estimate scaled to feasibility, rebalanced segment by segment, then refined by
@@ -162,7 +163,8 @@ def time_optimal(problem: TimingProblem, max_iter: int = 60, max_slsqp_segments:
     from one batched evaluation) when there are at most ``max_slsqp_segments`` segments (its cost
     grows with n^3; beyond that the rebalanced vector is within a few per cent), and scaled back
     inside the feasible set. Raises INFEASIBLE naming
-    the binding limit when nothing is feasible.
+    the binding limit when nothing is feasible; TIMEOUT (BUSY) between SLSQP iterations once
+    ``termination`` expires.
     """
     h0 = problem.variables_from(rest_to_rest_estimate(problem))
     s = _feasible_scale(problem, h0)
@@ -202,7 +204,7 @@ def time_optimal(problem: TimingProblem, max_iter: int = 60, max_slsqp_segments:
         lambda x: float(x @ w), x0, jac=lambda x: w, method="SLSQP",
         bounds=[(1e-3, None)] * n,
         constraints=[{"type": "ineq", "fun": lambda x: -batch(x)[0], "jac": lambda x: -batch(x)[1].T}],
-        options={"maxiter": max_iter, "ftol": 1e-7},
+        options={"maxiter": max_iter, "ftol": 1e-7}, callback=lambda xk: termination.check("anchor"),
     )
     x = np.maximum(res.x, 1e-3)
     best = x0
@@ -299,7 +301,7 @@ def nsga2(problem: TimingProblem, settings: OptimizerSettings, progress: Progres
 
     timings = {}
     t0 = time.perf_counter()
-    fastest = fastest or time_optimal(problem)
+    fastest = fastest or time_optimal(problem, termination=termination)
     xl, xu = bounds(problem, fastest)
     slowest = Anchor(xu.copy(), problem.evaluate(xu[None]))
     timings["anchors"] = (time.perf_counter() - t0) * 1e3

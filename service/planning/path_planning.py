@@ -14,6 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from scancell.service.planning.termination import NEVER, Termination
 from scancell.service.contract.errors import ErrorCode, PlanError
 
 
@@ -92,12 +93,13 @@ def _seed_ompl(seed: int) -> None:
 
 
 def rrt_star(cell, ws, qa: np.ndarray, qb: np.ndarray, settings: PlannerSettings, ranges: np.ndarray,
-             label: str, planner_name: str = "RRTstar") -> tuple[np.ndarray, int]:
+             label: str, planner_name: str = "RRTstar", termination: Termination = NEVER) -> tuple[np.ndarray, int]:
     """OMPL RRT* in joint space; returns the simplified path (k, 6) and the number of validity checks.
 
     The sampling box grows over attempts (``settings.box_pads_rad`` around the two configurations),
     each with an equal share of the time budget: a tight box finds the usual detour quickly, a wide
-    one the rare long way round.
+    one the rare long way round. Each solve also ends as soon as the plan's termination expires
+    (deadline or cancellation), so a solve never outlives its task.
     """
     from ompl import base as ob
     from ompl import geometric as og
@@ -118,6 +120,7 @@ def rrt_star(cell, ws, qa: np.ndarray, qb: np.ndarray, settings: PlannerSettings
 
     share = settings.time_budget_s / len(settings.box_pads_rad)
     for pad in settings.box_pads_rad:
+        termination.check("path_planning")
         lo = np.maximum(np.minimum(qa, qb) - pad, ranges[:, 0])
         hi = np.minimum(np.maximum(qa, qb) + pad, ranges[:, 1])
         space = ob.RealVectorStateSpace(n)
@@ -142,23 +145,24 @@ def rrt_star(cell, ws, qa: np.ndarray, qb: np.ndarray, settings: PlannerSettings
             planner.setGoalBias(0.3)
         planner.setProblemDefinition(pdef)
         planner.setup()
-        if planner_name == "RRTstar":
-            planner.solve(share)
-        else:  # a feasibility planner: stop at its first solution
-            planner.solve(ob.plannerOrTerminationCondition(ob.timedPlannerTerminationCondition(share),
-                                                           ob.exactSolnPlannerTerminationCondition(pdef)))
+        until = ob.plannerOrTerminationCondition(ob.timedPlannerTerminationCondition(share),
+                                                 ob.PlannerTerminationCondition(lambda: termination.expired))
+        if planner_name != "RRTstar":   # a feasibility planner: stop at its first solution
+            until = ob.plannerOrTerminationCondition(until, ob.exactSolnPlannerTerminationCondition(pdef))
+        planner.solve(until)
         if pdef.hasExactSolution():
             path = pdef.getSolutionPath()
             og.PathSimplifier(si).simplifyMax(path)
             out = np.array([[path.getState(i)[j] for j in range(n)] for i in range(path.getStateCount())])
             return out, counter[0]
+    termination.check("path_planning")
     raise PlanError(ErrorCode.NO_PATH, f"{planner_name} found no collision-free path for {label} within "
                     f"{settings.time_budget_s:g} s (clearance {required:.3f} m)",
                     {"transition": label, "budget_s": settings.time_budget_s, "states_checked": counter[0]})
 
 
 def connect(cell, ws, qa: np.ndarray, qb: np.ndarray, settings: PlannerSettings, ranges: np.ndarray,
-            label: str) -> Connection:
+            label: str, termination: Termination = NEVER) -> Connection:
     """Connect two configurations collision-free; straight joint motion when it is certified free."""
     t0 = time.perf_counter()
     qa, qb = np.asarray(qa, float), np.asarray(qb, float)
@@ -174,13 +178,13 @@ def connect(cell, ws, qa: np.ndarray, qb: np.ndarray, settings: PlannerSettings,
         ok2, lbs, n2 = certify_path(ws, Q, margin)
         return Connection(Q, lbs, "straight", (time.perf_counter() - t0) * 1e3, checks + n2)
     try:
-        path, n_rrt = rrt_star(cell, ws, qa, qb, settings, ranges, label)
+        path, n_rrt = rrt_star(cell, ws, qa, qb, settings, ranges, label, termination=termination)
         method = "rrtstar"
     except PlanError as first:
         # RRT* grows one tree and may miss a narrow approach to the goal within the budget; OMPL's
         # bidirectional RRT-Connect then finds a path with the same validity, simplified the same way
         try:
-            path, n_rrt = rrt_star(cell, ws, qa, qb, settings, ranges, label, "RRTConnect")
+            path, n_rrt = rrt_star(cell, ws, qa, qb, settings, ranges, label, "RRTConnect", termination)
         except PlanError:
             raise PlanError(ErrorCode.NO_PATH, f"no collision-free path for {label}: RRT* and RRT-Connect found "
                             f"none within {settings.time_budget_s:g} s each (clearance {settings.clearance_m:.3f} m)",

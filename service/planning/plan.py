@@ -201,7 +201,7 @@ def _free_or_connect(cell, ws, route: Route, qa, qb, settings, ranges, label, co
                      termination: Termination = NEVER) -> None:
     """Connect to qb; with ``leg`` (a group key) the connection is one rest-to-rest motion."""
     termination.check("path_planning")
-    c = connect(cell, ws, qa, qb, settings, ranges, label)
+    c = connect(cell, ws, qa, qb, settings, ranges, label, termination)
     if leg is None:
         route.add(c.Q, False, c.pair_clearance_m, label)
     else:
@@ -490,7 +490,7 @@ def _timing_problem(req: _Request, route: Route, scan_plan: ScanPlan | None) -> 
 def _optimise(req: _Request, problem: TimingProblem):
     """The time-optimal anchor, then the task's algorithm (NSGA-II or the weighted sum) between half and
     three times its durations: decision vectors X (K, m), their evaluation, the anchor, the algorithm."""
-    fastest = time_optimal(problem)
+    fastest = time_optimal(problem, termination=req.termination)
     h = fastest.x
     problem = replace(problem, lower_s=0.5 * h, upper_s=np.maximum(3.0 * h, h + 0.5))
     osettings = OptimizerSettings.of(req.cell.config.planning.optimizer.merged(req.task.optimizer))

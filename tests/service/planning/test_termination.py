@@ -41,3 +41,44 @@ def test_cancellation_stops_a_running_optimisation(paper_problem):
         nsga2(paper_problem, paper_settings(PAPER, population=20, generations=5000), fastest=fastest,
               termination=Termination(None, cancel))
     assert exc.value.code is ErrorCode.BUSY
+
+
+def _long_rrt(cell, ws, termination):
+    """RRT* (an optimising planner: it uses its whole budget) with 40 s of budget."""
+    import dataclasses
+
+    import numpy as np
+
+    from scancell.service.planning.path_planning import PlannerSettings, rrt_star
+
+    settings = dataclasses.replace(PlannerSettings.from_cell(cell), time_budget_s=40.0, box_pads_rad=(0.5,))
+    qa = np.array(cell.robot.home_q, float)
+    qb = qa + np.array([0.3, -0.2, 0.2, 0.1, 0.2, 0.1])
+    ranges = np.asarray(cell.limits_vendor.position_rad, float)
+    t0 = time.perf_counter()
+    try:
+        rrt_star(cell, ws, qa, qb, settings, ranges, "long", termination=termination)
+        code = None
+    except PlanError as exc:
+        code = exc.code
+    return time.perf_counter() - t0, code
+
+
+def test_a_single_rrt_star_solve_ends_at_the_deadline(cell, ws):
+    seconds, code = _long_rrt(cell, ws, Termination(0.5))
+    assert seconds < 2.0 and code in (None, ErrorCode.TIMEOUT)
+
+
+def test_a_single_rrt_star_solve_ends_when_cancelled(cell, ws):
+    cancel = threading.Event()
+    threading.Timer(0.3, cancel.set).start()
+    seconds, code = _long_rrt(cell, ws, Termination(None, cancel))
+    assert seconds < 2.0 and code in (None, ErrorCode.BUSY)
+
+
+def test_the_time_optimal_anchor_stops_between_iterations(paper_problem):
+    cancel = threading.Event()
+    cancel.set()
+    with pytest.raises(PlanError) as exc:
+        time_optimal(paper_problem, termination=Termination(None, cancel))
+    assert exc.value.code is ErrorCode.BUSY
