@@ -28,7 +28,7 @@ def main() -> None:
     ep = f"tcp/127.0.0.1:{free_port()}"
     cell = cell_model.load()
     server = zenoh.open(zenoh_config(listen=[ep]))
-    service = PlannerService(cell, server, workers=1, queue=4)
+    service = PlannerService(cell, server, workers=1, queue=4, start_from="task")
     client_session = zenoh.open(zenoh_config(connect=[ep]))
     client = PlannerClient(client_session)
     time.sleep(0.5)

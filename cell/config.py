@@ -116,6 +116,8 @@ class PlanningConfig:
     motion_resolution_rad: float = 0.03              # OMPL motion validation step
     planning_slack_m: float = 0.01                   # RRT* keeps margin + slack from obstacles
     max_via_step_rad: float = 0.25                   # transitions are densified to this joint step
+    arm_state_max_age_s: float = 2.0                 # a joint state older than this is not where the arm is
+    start_tolerance_rad: float = 1e-3                # a plan starts where the arm is within this, per joint
     optimizer: OptimizerConfig = OptimizerConfig()
 
     @staticmethod

@@ -31,7 +31,8 @@ from scancell.service.adapters.zenoh_session import undeclare
 from scancell.service.contract.errors import PlanError
 from scancell.service.contract.keys import CellKeys, Component
 from scancell.service.contract.signing import Role, TrustStore
-from scancell.service.contract.messages import JointTrajectory, LaserProfile, PointCloud, RobotState, RobotStatus
+from scancell.service.contract.messages import (JointTrajectory, LaserProfile, PointCloud, RobotState, RobotStatus,
+                                                ScanQuality)
 
 
 ACCURACY_SAMPLES = 200_000   # points drawn (seeded) for the accuracy figures
@@ -252,6 +253,8 @@ class Assembler:
         (self.out / f"{name}.quality.json").write_text(json.dumps(q, indent=1))
         msg = foxglove_cloud(np.asarray(pc.points), time.time_ns(), a.task_id, trajectory_id, q)
         self.session.put(self.k.cloud(name), msg.to_wire(), congestion_control=zenoh.CongestionControl.BLOCK)
+        report = ScanQuality(time.time_ns(), trajectory_id, q, a.task_id, self.k.cloud(name))
+        self.session.put(self.k.quality(name), report.to_wire(), congestion_control=zenoh.CongestionControl.BLOCK)
         self.log(f"cloud {name}: {q['cloud_points']} points, coverage {q['coverage']:.1%}, "
                  f"rms {q.get('accuracy_rms_m') or 0:.2e} m")
         with self.done:

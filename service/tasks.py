@@ -82,6 +82,7 @@ class TaskRecord:
     history: list = field(default_factory=list)   # (state, stamp_ns)
     created_ns: int = field(default_factory=time.time_ns)
     received_s: float = field(default_factory=time.perf_counter)   # the task's deadline counts from here
+    progress: bytes | None = None            # the latest PlanProgress of its life (for late joiners)
 
     @property
     def task_id(self) -> str:
@@ -149,6 +150,13 @@ class TaskRegistry:
             raise PlanError(ErrorCode.UNKNOWN_TASK, f"no task '{task_id}' is known to this planner; plan it first "
                             "(task ids are per cell)", {"field": "task_id"})
         return rec
+
+    def note_progress(self, task_id: str, wire: bytes) -> None:
+        """Keep the latest step of a task's life (a task no longer held is not kept)."""
+        with self.lock:
+            rec = self._records.get(task_id)
+            if rec is not None:
+                rec.progress = wire
 
     def by_trajectory(self, trajectory_id: str) -> TaskRecord | None:
         with self.lock:

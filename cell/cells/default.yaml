@@ -57,4 +57,6 @@ planning:
   motion_resolution_rad: 0.03   # OMPL motion validation step; segments are then certified for all s
   planning_slack_m: 0.01        # RRT* keeps margin + slack from obstacles
   max_via_step_rad: 0.25        # transitions are densified to this joint step
+  arm_state_max_age_s: 2.0      # the service plans from the arm's joint state when it is at most this old
+  start_tolerance_rad: 0.001    # a selection is refused when the arm is farther than this from the plan's start
   optimizer: { population: 40, generations: 50, seed: 1 }

@@ -234,7 +234,7 @@ def cmd_serve(args) -> int:
     store = TaskStore(state)
     try:
         service = PlannerService(cell, session, workers=args.workers, queue=args.queue, log=_info, store=store,
-                                 signer=_signing_key(args))
+                                 signer=_signing_key(args), start_from=args.start_from)
     except PlanError:
         session.close()
         raise
@@ -364,21 +364,49 @@ def cmd_plan(args) -> int:
     return 0
 
 
+OUTCOME_EXIT = {"scanned": 0, "executed": 0, "failed": 3, "refused": 4, "fault": 5}
+
+
 def _plan_remote(args, payload: bytes, task) -> int:
+    """Plan through the service and, unless --no-follow, follow the task's life to its end: the exit
+    code says how it ended (0 done, 3 a contract error or TIMEOUT, 4 refused by the robot, 5 robot fault)."""
     from scancell.service.adapters.client import PlannerClient
 
     session = _session(args, server=False)
+    life = ("selected", "refused", "executed", "fault", "scanned")
+    last_pct = [-1]
 
     def progress(d):
+        stage = d.get("stage")
         if d.get("best"):
             b = d["best"]
-            _info(f"  {d['stage']}: generation {d.get('generation')}/{d.get('generations')}: fastest {b[0]:.2f} s, "
+            _info(f"  {stage}: generation {d.get('generation')}/{d.get('generations')}: fastest {b[0]:.2f} s, "
                   f"smoothest {b[1]:.2f} deg/s³, least energy {b[2]:.1f} J")
+        elif stage == "executing":
+            pct = int(100 * (d.get("progress") or 0.0))
+            if pct // 10 != last_pct[0] // 10:
+                last_pct[0] = pct
+                _info(f"  executing {d.get('trajectory_id')}: {pct}%")
+        elif stage in life:
+            what = {"selected": f"candidate {d.get('candidate')} by {d.get('operator')}"
+                                + (" (auto)" if d.get("auto") else "") + f" -> {d.get('trajectory_id')}",
+                    "refused": f"by the robot: {d.get('message') or d.get('reason')}",
+                    "fault": f"while executing: {d.get('message') or d.get('reason')}",
+                    "executed": f"{d.get('trajectory_id')}",
+                    "scanned": f"coverage {(d.get('quality') or {}).get('coverage', 0):.1%}"}[stage]
+            _info(f"{stage}: {what}")
+        elif stage == "failed" and d.get("code"):
+            _info(f"failed: {d['code']}: {d.get('message', '')}")
         elif d.get("generation") is None:
-            _info(f"{d['stage']} ({d['elapsed_ms'] / 1e3:.1f} s)")
+            _info(f"{stage} ({d['elapsed_ms'] / 1e3:.1f} s)")
 
+    client = PlannerClient(session, _cell_id(args), trust=_trust(args))
     try:
-        ok, doc = PlannerClient(session, _cell_id(args), trust=_trust(args)).plan(payload, args.timeout, progress)
+        if args.no_follow:
+            ok, doc = client.plan(payload, args.timeout, progress)
+            final = None
+        else:
+            ok, doc, final = client.plan_and_follow(payload, args.timeout, progress)
     finally:
         session.close()
     if not ok:
@@ -387,8 +415,19 @@ def _plan_remote(args, payload: bytes, task) -> int:
         out = Path(args.out)
         out.mkdir(parents=True, exist_ok=True)
         (out / "plan.json").write_text(json.dumps(doc, indent=1))
+        if final is not None:
+            (out / "outcome.json").write_text(json.dumps(final, indent=1))
     _emit(doc)
-    return 0
+    if args.no_follow:
+        return 0
+    if final is None:
+        _info(f"scancell plan: TIMEOUT: task {task.task_id} did not end within {args.timeout:g} s (planned; its "
+              "selection or execution is still outstanding): follow it with `scancell watch`")
+        return 3
+    stage = final["stage"]
+    if stage == "failed":
+        _info(f"scancell plan: {final.get('code')}: {final.get('message')}")
+    return OUTCOME_EXIT[stage]
 
 
 def _add_plan(add):
@@ -398,7 +437,10 @@ def _add_plan(add):
     p.add_argument("--local", action="store_true", help="run the pipeline in this process (no Zenoh)")
     p.add_argument("--out", help="also write plan.json (and with --local the joint, TCP and 3-D path plots) here")
     p.add_argument("--cell", help="cell YAML (default: the built-in default cell)")
-    p.add_argument("--timeout", type=float, default=600.0, help="seconds to wait for the PlanResult")
+    p.add_argument("--timeout", type=float, default=600.0, help="seconds to wait for the task to end (or for the "
+                   "PlanResult with --no-follow)")
+    p.add_argument("--no-follow", action="store_true", help="stop at the PlanResult instead of following the task's "
+                   "selection, execution and scan (exit 0 done, 3 error/TIMEOUT, 4 refused by the robot, 5 fault)")
     _zenoh_args(p)
 
 
@@ -514,6 +556,10 @@ def _add_service(add):
                    "$XDG_STATE_HOME/scancell/<cell_id>.sqlite3); a task is answered and executed once across restarts")
     p.add_argument("--signing-key", metavar="FILE", help="the planner's Ed25519 key (required when the cell file has "
                    "a trust section; from `scancell secure init`)")
+    p.add_argument("--start-from", choices=("arm", "task"), default="arm",
+                   help="arm (default): a task without start_joints is planned from the robot's latest joint state "
+                   "and a selection is refused unless the arm is where its plan starts; task: plan from the task "
+                   "alone (its first via-point, or home), for a planning station without an arm")
     _zenoh_args(p)
     p = add("select", "Choose a candidate of a planned task; the verified trajectory goes to the robot.", cmd_select)
     p.add_argument("task_id")

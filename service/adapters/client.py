@@ -2,11 +2,14 @@
 from __future__ import annotations
 
 import json
+import queue
+import time
 
 import zenoh
 
 from scancell.service.contract.keys import CellKeys
-from scancell.service.contract.messages import ErrorReply, ParetoFront, Selection
+from scancell.service.contract.errors import PlanError
+from scancell.service.contract.messages import ErrorReply, ParetoFront, PlanProgress, Selection, Stage
 from scancell.service.contract.signing import Role, SigningKey, TrustStore
 from scancell.service.contract.wire import plain
 
@@ -67,6 +70,47 @@ class PlannerClient:
             return False, refused
         return False, ErrorReply(None, "TIMEOUT", f"no reply from {key} within {timeout:g} s; is `scancell serve` "
                                  "running and reachable?", {"key": key}).to_doc()
+
+    def plan_and_follow(self, payload: bytes, timeout: float = 600.0, on_step=None) -> tuple[bool, dict, dict | None]:
+        """Send a ScanTask and follow its life on its progress key to the end: (ok, PlanResult or error,
+        the final step). The end is a failure (``failed``), the robot's refusal (``refused``) or fault
+        (``fault``), or success: ``scanned`` for a scan task, ``executed`` for the others. The final
+        step is None when ``timeout`` (for the whole life) passed first."""
+        try:
+            doc = json.loads(payload)
+            task_id = doc.get("task_id", "*")
+            scan = "scan" in (doc.get("waypoints") or {})
+        except (ValueError, AttributeError):
+            task_id, scan = "*", False
+        final = {Stage.FAILED, Stage.REFUSED, Stage.FAULT, Stage.SCANNED} | (set() if scan else {Stage.EXECUTED})
+        steps: queue.Queue = queue.Queue()
+        sub = self.session.declare_subscriber(self.k.progress(task_id), lambda smp: steps.put(smp.payload.to_bytes()))
+        t_end = time.monotonic() + timeout
+        try:
+            ok, result = self._get(self.k.plan, payload, timeout)
+            if not ok:
+                return ok, result, None
+            for reply in self.session.get(self.k.progress(task_id), timeout=5.0):   # a task answered from storage
+                if reply.ok is not None:
+                    steps.put(reply.ok.payload.to_bytes())
+            while True:
+                left = t_end - time.monotonic()
+                if left <= 0:
+                    return ok, result, None
+                try:
+                    raw = steps.get(timeout=min(left, 0.5))
+                except queue.Empty:
+                    continue
+                try:
+                    step = PlanProgress.from_wire(raw)
+                except PlanError:
+                    continue
+                if on_step is not None:
+                    on_step(plain(step.to_doc()))
+                if step.stage in final:
+                    return ok, result, plain(step.to_doc())
+        finally:
+            sub.undeclare()
 
     def plan(self, payload: bytes, timeout: float = 300.0, on_progress=None) -> tuple[bool, dict]:
         """Send a ScanTask; ``on_progress`` gets each PlanProgress of that task as a plain document."""

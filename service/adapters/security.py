@@ -43,24 +43,25 @@ WATCH = {"ingress": ["declare_liveliness_subscriber", "liveliness_query"], "egre
 
 # What each role may do, as (operation, keys relative to scancell/{cell}/). Everything else is denied.
 GRANTS: dict[str, list[tuple[dict, list[str]]]] = {
-    "controller": [(ASK, ["planner/plan", "pareto/**"]),
+    "controller": [(ASK, ["planner/plan", "pareto/**", "planner/progress/**"]),
                    (SUB, ["planner/progress/*", "pareto/*", "planner/result/*", "planner/selection/*", "robot/status",
-                          "scanner/cloud/**"]),
+                          "scanner/cloud/**", "scanner/quality/*"]),
                    (PUB, ["robot/stop"]), (WATCH, ["alive/**"])],
-    "operator": [(ASK, ["planner/select", "pareto/**"]),
+    "operator": [(ASK, ["planner/select", "pareto/**", "planner/progress/**"]),
                  (SUB, ["planner/progress/*", "pareto/*", "planner/result/*", "planner/selection/*", "robot/status",
-                        "robot/joint_states", "scanner/cloud/**"]),
+                        "robot/joint_states", "scanner/cloud/**", "scanner/quality/*"]),
                  (PUB, ["robot/stop"]), (WATCH, ["alive/**"])],
-    "planner": [(SERVE, ["planner/plan", "planner/select", "pareto/**"]),
+    "planner": [(SERVE, ["planner/plan", "planner/select", "pareto/**", "planner/progress/**"]),
                 (PUB, ["planner/progress/*", "pareto/*", "planner/request/*", "planner/result/*",
                        "planner/selection/*", "robot/trajectory"]),
-                (SUB, ["robot/status"]), (TOKEN, ["alive/planner"]), (WATCH, ["alive/**"])],
+                (SUB, ["robot/status", "robot/joint_states", "scanner/quality/*"]), (TOKEN, ["alive/planner"]),
+                (WATCH, ["alive/**"])],
     "robot": [(SUB, ["robot/trajectory", "robot/stop"]), (PUB, ["robot/joint_states", "robot/status"]),
               (TOKEN, ["alive/robot"])],
     "scanner": [(SUB, ["robot/trajectory", "robot/joint_states"]), (PUB, ["scanner/profile"]),
                 (TOKEN, ["alive/scanner"])],
-    "assembler": [(SUB, ["scanner/profile", "robot/status", "robot/trajectory"]), (PUB, ["scanner/cloud/*"]),
-                  (TOKEN, ["alive/assembler"])],
+    "assembler": [(SUB, ["scanner/profile", "robot/status", "robot/trajectory"]),
+                  (PUB, ["scanner/cloud/*", "scanner/quality/*"]), (TOKEN, ["alive/assembler"])],
     "recorder": [(SUB, ["**"]), (TOKEN, ["alive/recorder"]), (WATCH, ["alive/**"])],
 }
 

@@ -17,13 +17,14 @@ import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
 
+import numpy as np
 import zenoh
 
 from scancell.service.adapters.zenoh_session import undeclare
 from scancell.service.contract.errors import ErrorCode, PlanError
 from scancell.service.contract.keys import CellKeys, Component
-from scancell.service.contract.messages import (ErrorReply, ParetoFront, PlanProgress, PlanRequest, RobotStatus,
-                                                Selection, SelectionMode, Stage)
+from scancell.service.contract.messages import (ErrorReply, JointState, ParetoFront, PlanProgress, PlanRequest,
+                                                RobotStatus, ScanQuality, Selection, SelectionMode, Stage)
 from scancell.service.contract.signing import PLANNER_KEY_ID, Role, SigningKey, TrustStore
 from scancell.service.contract.wire import dumps, loads, now_ns
 from scancell.service.contract.task import parse
@@ -57,8 +58,16 @@ class PlannerService:
     """One cell's planner on a Zenoh session. Thread-safe; ``close()`` drains or cancels work."""
 
     def __init__(self, cell, session: zenoh.Session, workers: int = 2, queue: int = 2, max_tasks: int = 256,
-                 log=lambda msg: None, store=None, signer: SigningKey | None = None):
+                 log=lambda msg: None, store=None, signer: SigningKey | None = None, start_from: str = "arm"):
+        """``start_from``: ``arm`` plans a task without ``start_joints`` from the robot's latest joint
+        state and refuses a selection whose plan does not start where the arm is; ``task`` plans from
+        the task alone (its first via-point, or home: a planning station with no arm)."""
+        if start_from not in ("arm", "task"):
+            raise ValueError(f"start_from is 'arm' or 'task', not {start_from!r}")
         self.cell, self.session, self.log = cell, session, log
+        self.start_from = start_from
+        self._arm: tuple[np.ndarray, float] | None = None      # (q, monotonic receipt time)
+        self._life_sent: dict[str, float] = {}                # task id -> when executing progress was last published
         self.signer = planner_key(cell, signer)
         self.trust = TrustStore.of(cell.config.trust)
         self.k = CellKeys(cell.cell_id)
@@ -75,6 +84,9 @@ class PlannerService:
         self._q_pareto = session.declare_queryable(self.k.pareto_all, self._on_pareto_query)
         self._pub_traj = session.declare_publisher(self.k.trajectory, congestion_control=zenoh.CongestionControl.BLOCK)
         self._sub_status = session.declare_subscriber(self.k.robot_status, self._on_robot_status)
+        self._sub_joints = session.declare_subscriber(self.k.joint_states, self._on_joint_state)
+        self._sub_quality = session.declare_subscriber(self.k.quality(), self._on_quality)
+        self._q_progress = session.declare_queryable(self.k.progress(), self._on_progress_query)
         self._robot_alive = False
         self._sub_robot = session.liveliness().declare_subscriber(self.k.alive(Component.ROBOT), self._on_robot_token,
                                                                   history=True)
@@ -109,6 +121,8 @@ class PlannerService:
             task = parse(doc)
             task_id = task.task_id
             digest = hashlib.sha256(dumps(task.raw)).hexdigest()
+            if self.start_from == "arm" and task.start_joints is None:
+                task = dataclasses.replace(task, start_joints=self.arm_q())
             if self.closing.is_set():
                 raise PlanError(ErrorCode.BUSY, "the planner is shutting down; send the task to another planner",
                                 {"reason": "shutting down"})
@@ -142,9 +156,61 @@ class PlannerService:
 
     def _progress(self, task_id: str, stage: Stage, elapsed_ms: float, **info) -> None:
         msg = PlanProgress(task_id, now_ns(), stage, float(elapsed_ms),
-                           **{k: info[k] for k in ("generation", "generations", "best", "via_points", "code", "message")
+                           **{k: info[k] for k in ("generation", "generations", "best", "via_points", "code", "message",
+                                                   "candidate", "operator", "auto", "trajectory_id", "progress",
+                                                   "reason", "quality")
                               if info.get(k) is not None})
-        self.session.put(self.k.progress(task_id), msg.to_wire())
+        wire = msg.to_wire()
+        self.tasks.note_progress(task_id, wire)
+        self.session.put(self.k.progress(task_id), wire, congestion_control=zenoh.CongestionControl.BLOCK)
+
+    def _life(self, rec: TaskRecord, stage: Stage, **info) -> None:
+        """A step of the task's life after planning, on its progress key (kept for late joiners)."""
+        elapsed = (time.perf_counter() - rec.received_s) * 1e3
+        self._progress(rec.task_id, stage, max(elapsed, 0.0), **info)
+
+    # --- where the arm is -------------------------------------------------------------------
+    def _on_joint_state(self, sample) -> None:
+        try:
+            js = JointState.from_wire(sample.payload.to_bytes(), check=False)
+            q = np.asarray(js.position, float)
+        except (PlanError, TypeError, ValueError):
+            return
+        if list(js.name) == list(self.cell.joint_names) and q.shape == (len(js.name),) and np.isfinite(q).all():
+            self._arm = (q, time.monotonic())
+
+    def arm_q(self) -> np.ndarray:
+        """The arm's configuration from its latest joint state; NO_ARM_STATE when there is none as
+        recent as the cell's ``planning.arm_state_max_age_s``."""
+        max_age = self.cell.config.planning.arm_state_max_age_s
+        arm = self._arm
+        if arm is None:
+            raise PlanError(ErrorCode.NO_ARM_STATE, f"no joint state from the arm of cell '{self.cell.cell_id}' on "
+                            f"{self.k.joint_states}: start the robot, or give the task's start_joints",
+                            {"field": "start_joints", "key": self.k.joint_states})
+        q, t = arm
+        age = time.monotonic() - t
+        if age > max_age:
+            raise PlanError(ErrorCode.NO_ARM_STATE, f"the arm's latest joint state is {age:.1f} s old (more than "
+                            f"{max_age:g} s): where the arm is is unknown; check the robot, or give start_joints",
+                            {"field": "start_joints", "age_s": age, "max_age_s": max_age})
+        return q.copy()
+
+    def _check_start(self, rec: TaskRecord, result) -> None:
+        """Refuse (START_MISMATCH) a plan that does not start where the arm is now."""
+        if self.start_from != "arm":
+            return
+        q = self.arm_q()
+        q0 = np.asarray(result.via_points[0], float)
+        diff = np.abs(q - q0)
+        tol = self.cell.config.planning.start_tolerance_rad
+        if diff.max() > tol:
+            j = int(diff.argmax())
+            raise PlanError(ErrorCode.START_MISMATCH, f"task '{rec.task_id}' was planned from a configuration the arm "
+                            f"is not in ({self.cell.joint_names[j]} differs by {diff[j]:.4f} rad, tolerance "
+                            f"{tol:g} rad): plan it again from where the arm is",
+                            {"arm_q": q.tolist(), "plan_start_q": q0.tolist(), "joint": self.cell.joint_names[j],
+                             "max_difference_rad": float(diff[j]), "tolerance_rad": tol})
 
     def _run(self, query, rec: TaskRecord) -> None:
         t0 = time.perf_counter()
@@ -170,6 +236,9 @@ class PlannerService:
             self.tasks.planned(rec, result)
             self._count("planned")
             mode = SelectionMode(task.selection.get("mode", "operator"))
+            if mode is SelectionMode.AUTO:
+                # reserved before anyone hears of the result: a selection racing it gets the auto one
+                self.tasks.reserve(rec)
             self._put_record(self.k.pareto(task.task_id), ParetoFront.of(result, mode).to_wire(signer=self.signer))
             self._put_record(self.k.result(task.task_id), wire)
             query.reply(self.k.plan, wire)
@@ -177,7 +246,7 @@ class PlannerService:
             self.log(f"planned {task.task_id}: {len(result.candidates)} candidates in {(time.perf_counter() - t0):.2f} s")
             if mode is SelectionMode.AUTO:
                 policy = task.selection.get("policy", "knee")
-                self.select_and_publish(rec, None, policy, f"auto:{policy}")
+                self.select_and_publish(rec, None, policy, f"auto:{policy}", reserved=True)
         except Exception as exc:  # noqa: BLE001 - every failure is answered with its code
             err = exc if isinstance(exc, PlanError) else \
                 PlanError(ErrorCode.INTERNAL, f"unexpected error while planning: {exc!r}")
@@ -191,6 +260,7 @@ class PlannerService:
                 query.drop()
             else:
                 self.log(f"auto-selection of {task.task_id} failed: {reply.code}: {reply.message}")
+                self._life(rec, Stage.FAILED, code=reply.code, message=f"auto-selection: {reply.message}")
         finally:
             self.slots.release()
 
@@ -229,12 +299,13 @@ class PlannerService:
         return check.signer
 
     def select_and_publish(self, rec: TaskRecord, candidate: int | None, policy: str | None,
-                           operator: str | None, origin: dict | None = None) -> bytes:
+                           operator: str | None, origin: dict | None = None, reserved: bool = False) -> bytes:
         """Reserve the task, run the selection stage in the task's own cell and limits, publish the
         JointTrajectory (carrying ``origin``, the selection it was made for); returns the signed
         SelectionAck's payload."""
-        result = self.tasks.reserve(rec)
+        result = rec.result if reserved else self.tasks.reserve(rec)
         try:
+            self._check_start(rec, result)
             if rec.cell is None:                      # restored from the store: rebuild the task's cell
                 rec.cell = task_cell(rec.task, self.cell)
                 rec.limits = resolve_limits(rec.task, rec.cell)
@@ -254,6 +325,8 @@ class PlannerService:
                  f"{chosen.ack.trajectory_id}")
         ack = chosen.ack.to_wire(signer=self.signer)
         self._put_record(self.k.selection(rec.task_id), ack)
+        self._life(rec, Stage.SELECTED, candidate=chosen.candidate, operator=operator, auto=reserved,
+                   trajectory_id=chosen.ack.trajectory_id)
         return ack
 
     # --- the robot ------------------------------------------------------------------------
@@ -262,10 +335,49 @@ class PlannerService:
             st = RobotStatus.from_wire(sample.payload.to_bytes())
         except PlanError:
             return
-        if st.trajectory_id is not None:
-            self.tasks.robot(st.trajectory_id, st.state.value, st.reason)
+        if st.trajectory_id is None:
+            return
+        before = self.tasks.by_trajectory(st.trajectory_id)
+        was = None if before is None else before.state
+        rec = self.tasks.robot(st.trajectory_id, st.state.value, st.reason)
+        if rec is None:
+            return
+        tid = st.trajectory_id
+        if st.state.value == "executing":
+            now = time.monotonic()
+            if now - self._life_sent.get(rec.task_id, 0.0) >= 1.0 or was is not TaskState.EXECUTING:
+                self._life_sent[rec.task_id] = now
+                self._life(rec, Stage.EXECUTING, trajectory_id=tid, progress=min(max(st.progress, 0.0), 1.0))
+        elif st.state.value == "done" and was is not TaskState.DONE:
+            self._life_sent.pop(rec.task_id, None)
+            self._life(rec, Stage.EXECUTED, trajectory_id=tid, progress=1.0)
+        elif st.state.value == "fault" and was in (TaskState.SELECTED, TaskState.EXECUTING):
+            self._life_sent.pop(rec.task_id, None)
+            self._life(rec, Stage.REFUSED if was is TaskState.SELECTED else Stage.FAULT, trajectory_id=tid,
+                       reason=st.reason or {}, message=str((st.reason or {}).get("message", ""))[:500])
+
+    def _on_quality(self, sample) -> None:
+        try:
+            q = ScanQuality.from_wire(sample.payload.to_bytes())
+        except PlanError:
+            return
+        rec = self.tasks.by_trajectory(q.trajectory_id)
+        if rec is not None:
+            self._life(rec, Stage.SCANNED, trajectory_id=q.trajectory_id,
+                       quality={k: v for k, v in q.quality.items() if isinstance(v, (int, float, str, bool))})
 
     # --- late joiners ---------------------------------------------------------------------
+    def _on_progress_query(self, query) -> None:
+        """The latest step of each task's life the query's key matches (at most MAX_FRONT_REPLIES)."""
+        try:
+            sel = zenoh.KeyExpr(str(query.key_expr))
+            hits = [(r.task_id, r.progress) for r in self.tasks.records()
+                    if r.progress is not None and zenoh.KeyExpr(self.k.progress(r.task_id)).intersects(sel)]
+            for task_id, wire in hits[-MAX_FRONT_REPLIES:]:
+                query.reply(self.k.progress(task_id), wire)
+        finally:
+            query.drop()
+
     def _on_pareto_query(self, query) -> None:
         try:
             sel = zenoh.KeyExpr(str(query.key_expr))
@@ -286,5 +398,5 @@ class PlannerService:
             time.sleep(0.05)
         self.cancel.set()
         self.pool.shutdown(wait=True, cancel_futures=False)
-        undeclare(self._q_plan, self._q_select, self._q_pareto, self._pub_traj, self._sub_status, self._sub_robot,
-                  self._token)
+        undeclare(self._q_plan, self._q_select, self._q_pareto, self._q_progress, self._pub_traj, self._sub_status,
+                  self._sub_joints, self._sub_quality, self._sub_robot, self._token)

@@ -19,6 +19,8 @@ class ErrorCode(str, Enum):
     TIMEOUT = "TIMEOUT"
     INTERNAL = "INTERNAL"
     UNAUTHORIZED = "UNAUTHORIZED"      # a selection not signed by an operator key of the cell
+    NO_ARM_STATE = "NO_ARM_STATE"      # the arm's joint state is missing or stale: where it is is unknown
+    START_MISMATCH = "START_MISMATCH"  # the plan does not start where the arm is
 
 
 class PlanError(Exception):

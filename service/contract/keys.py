@@ -99,6 +99,9 @@ class CellKeys:
     def cloud(self, name: str = "*") -> str:
         return f"{self.root}/scanner/cloud/{name}"
 
+    def quality(self, name: str = "*") -> str:
+        return f"{self.root}/scanner/quality/{name}"
+
     @property
     def cloud_all(self) -> str:
         return f"{self.root}/scanner/cloud/**"

@@ -24,14 +24,24 @@ M = TypeVar("M", bound="Message")
 
 
 class Stage(str, Enum):
-    """Planning stages as published on the progress key."""
+    """A task's life as published on its progress key: planning (queued .. done, or failed), then
+    what happened to it (selected, refused by the robot, executing, executed, fault, scanned)."""
 
     QUEUED = "queued"
     WAYPOINTS = "waypoints"
     OPTIMISE = "optimise"
     VERIFY = "verify"
-    DONE = "done"
-    FAILED = "failed"
+    DONE = "done"                  # planned: the PlanResult is out
+    FAILED = "failed"              # planning (or an auto-selection) failed: code and message
+    SELECTED = "selected"          # candidate, operator (or auto:<policy>), trajectory id; sent to the robot
+    REFUSED = "refused"            # the robot refused the trajectory before moving: reason
+    EXECUTING = "executing"        # progress 0..1
+    EXECUTED = "executed"          # the robot finished the trajectory
+    FAULT = "fault"                # the robot faulted while executing: reason
+    SCANNED = "scanned"            # the cloud is assembled: scan quality
+
+
+FINAL_STAGES = frozenset({Stage.FAILED, Stage.REFUSED, Stage.FAULT, Stage.SCANNED})
 
 
 class RobotState(str, Enum):
@@ -181,6 +191,13 @@ class PlanProgress(Message):
     via_points: int | None = None
     code: str | None = None
     message: str | None = None
+    candidate: int | None = None
+    operator: str | None = None
+    auto: bool | None = None
+    trajectory_id: str | None = None
+    progress: float | None = None
+    reason: dict | None = None
+    quality: dict | None = None
 
     @classmethod
     def _build(cls, values):
@@ -350,6 +367,20 @@ class PointCloud(Message):
 
 
 @dataclass(frozen=True)
+class ScanQuality(Message):
+    """The assembler's report on a scanned trajectory (the figures beside the cloud, small enough to
+    follow a task by)."""
+
+    SCHEMA: ClassVar[str] = "scan_quality"
+    NAME: ClassVar[str] = "scancell.ScanQuality"
+    stamp_ns: int
+    trajectory_id: str
+    quality: dict
+    task_id: str | None = None
+    cloud_key: str | None = None
+
+
+@dataclass(frozen=True)
 class FrameTransform(Message):
     SCHEMA: ClassVar[str] = "frame_transform"
     NAME: ClassVar[str] = "foxglove.FrameTransform"
@@ -380,6 +411,7 @@ def _channels() -> tuple:
         ("robot/status", RobotStatus),
         ("scanner/profile", LaserProfile),
         ("scanner/cloud/", PointCloud),
+        ("scanner/quality/", ScanQuality),
         ("tf", FrameTransform),
     )
 

@@ -118,7 +118,8 @@ def test_serve_plan_select_watch_through_the_entry_point(tmp_path):
     from tests.helpers import eventually, free_port, wait_port
 
     ep = f"tcp/127.0.0.1:{free_port()}"
-    server = subprocess.Popen([str(SCRIPT), "serve", "--listen", ep, "--state", str(tmp_path / "state.sqlite3")], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+    server = subprocess.Popen([str(SCRIPT), "serve", "--listen", ep, "--state", str(tmp_path / "state.sqlite3"),
+                               "--start-from", "task"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                               text=True)
     wait_port(int(ep.rsplit(":", 1)[1]), 60)
     me = zenoh.open(zenoh_config(connect=[ep]))
@@ -135,7 +136,7 @@ def test_serve_plan_select_watch_through_the_entry_point(tmp_path):
                     selection={"mode": "operator"})
         f = tmp_path / "t.json"
         f.write_text(json.dumps(task))
-        proc = run("plan", str(f), "--connect", ep)
+        proc = run("plan", str(f), "--connect", ep, "--no-follow")
         result = json.loads(proc.stdout)
         assert result["task_id"] == "cli-remote" and result["candidates"]
         assert "done" in proc.stderr

@@ -16,7 +16,7 @@ EXE = str(Path(sys.executable).parent / "scancell")
 
 
 def _serve(ep: str, state: Path) -> subprocess.Popen:
-    return subprocess.Popen([EXE, "serve", "--listen", ep, "--state", str(state)], stdout=subprocess.DEVNULL,
+    return subprocess.Popen([EXE, "serve", "--listen", ep, "--state", str(state), "--start-from", "task"], stdout=subprocess.DEVNULL,
                             stderr=subprocess.DEVNULL)
 
 

@@ -40,7 +40,7 @@ class Net:
         port = free_port()
         self.endpoint = f"tcp/127.0.0.1:{port}"
         self.server = zenoh.open(zenoh_config(listen=[self.endpoint]))
-        self.service = PlannerService(cell, self.server, workers=workers, queue=queue)
+        self.service = PlannerService(cell, self.server, workers=workers, queue=queue, start_from="task")  # no arm here
         self.client_session = zenoh.open(zenoh_config(connect=[self.endpoint]))
         self.client = PlannerClient(self.client_session)
         wait_alive(self.client_session, cell.cell_id, {"planner"}, 10)
@@ -283,7 +283,7 @@ def test_schemas_are_valid_2020_12():
 def test_serve_exits_cleanly_on_sigterm(tmp_path):
     port = free_port()
     proc = subprocess.Popen([str(Path(sys.executable).parent / "scancell"), "serve", "--listen", f"tcp/127.0.0.1:{port}",
-                             "--state", str(tmp_path / "state.sqlite3")],
+                             "--state", str(tmp_path / "state.sqlite3"), "--start-from", "task"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         s = zenoh.open(zenoh_config(connect=[f"tcp/127.0.0.1:{port}"]))

@@ -1,0 +1,60 @@
+# A second inspection cell (cell2) beside the default one on the same Zenoh router: the same arm and
+# scanner, the built-in plate on its own pose and no fixture. World frame = robot base frame
+# (DESIGN §3). Units: m, rad, kg, s.
+cell_id: cell2
+robot:
+  description: ec66            # cell/robots/<description>.yaml
+  X_WB:                         # robot base in world
+    position: [0.0, 0.0, 0.0]
+    quaternion: [0.0, 0.0, 0.0, 1.0]
+  limits: vendor                # vendor | paper: default limits for planning when a task has none
+
+table:
+  # Box, top face at top_z; the robot base stands on it (base_link vs table never checked).
+  center_xy: [0.35, 0.2]
+  size: [1.4, 1.2, 0.05]
+  top_z: 0.0
+
+workpiece:
+  source: builtin:plate         # builtin:<name> or a path to an STL/PLY mesh (m)
+  X_WP:                          # workpiece frame in world (its bottom face rests at z = 0)
+    position: [0.45, 0.2, 0.0]
+    quaternion: [0.0, 0.0, 0.1305262, 0.9914449]    # 15 deg about z
+
+fixtures: []
+
+scanner:
+  mass_kg: 1.0
+  # Scanner body in the flange frame (box), and tcp (measuring origin, +z along the laser) in the flange frame.
+  X_FS:
+    position: [0.0, 0.0, 0.0]
+    quaternion: [0.0, 0.0, 0.0, 1.0]
+  body_size: [0.09, 0.06, 0.13]
+  body_center: [0.0, 0.0, 0.07]
+  X_FT:
+    position: [0.0, 0.0, 0.135]
+    quaternion: [0.0, 0.0, 0.0, 1.0]
+  profile_rate_hz: 200.0
+  points_per_profile: 640
+  fan_angle_deg: 30.0
+  measuring_range_m: [0.10, 0.30]    # along tcp z
+  standoff_m: 0.20                   # nominal scanning distance along tcp z
+  noise:
+    sigma_at_near_m: 0.00002
+    sigma_at_far_m: 0.00008
+    grazing_limit_deg: 70.0
+
+collision:
+  margin_m: 0.01                  # minimum clearance a published trajectory keeps
+
+# Path planning and default optimisation for tasks (cell/config.py PlanningConfig documents each default).
+planning:
+  rrt_time_budget_s: 0.5        # per transition, split over the sampling boxes below
+  rrt_box_pads_rad: [0.4, 0.9, 1.6]
+  rrt_range_rad: 0.3
+  motion_resolution_rad: 0.03   # OMPL motion validation step; segments are then certified for all s
+  planning_slack_m: 0.01        # RRT* keeps margin + slack from obstacles
+  max_via_step_rad: 0.25        # transitions are densified to this joint step
+  arm_state_max_age_s: 2.0      # the service plans from the arm's joint state when it is at most this old
+  start_tolerance_rad: 0.001    # a selection is refused when the arm is farther than this from the plan's start
+  optimizer: { population: 40, generations: 50, seed: 1 }

@@ -1,0 +1,215 @@
+"""The cell as one system: plans start where the arm is, the requester hears how its task ended, a
+selection racing an auto-selection is told the real one, and two cells share one router."""
+import json
+import signal
+import subprocess
+import sys
+import threading
+from pathlib import Path
+
+import numpy as np
+import pytest
+import zenoh
+
+from scancell.scanner_sim.robot import RobotSimulator
+from scancell.service.adapters.client import PlannerClient
+from scancell.service.adapters.zenoh_service import PlannerService
+from scancell.service.adapters.zenoh_session import wait_alive, wait_port, zenoh_config
+from scancell.service.planning.trajectory import Trajectory
+from tests.conftest import PAPER_VIA_POINTS
+from tests.helpers import ROOT, SMALL, eventually, example, free_port
+
+EXE = str(Path(sys.executable).parent / "scancell")
+
+
+class Cell:
+    """A planner (starting from the arm) and a robot on a real loopback pair, and a client."""
+
+    def __init__(self, cell, robot: bool = True, start_from: str = "arm", q0=None):
+        self.ep = f"tcp/127.0.0.1:{free_port()}"
+        self.a = zenoh.open(zenoh_config(listen=[self.ep]))
+        self.b = zenoh.open(zenoh_config(connect=[self.ep]))
+        self.planner = PlannerService(cell, self.a, start_from=start_from)
+        self.robot = RobotSimulator(cell, self.b, speed=40.0, q0=q0) if robot else None
+        self.client = PlannerClient(zenoh.open(zenoh_config(connect=[self.ep])), "cell1")
+        wait_alive(self.client.session, "cell1", {"planner", "robot"} if robot else {"planner"}, 30)
+        if robot:
+            eventually(lambda: self.planner._arm is not None, 10, "the arm's joint state at the planner")
+
+    def close(self):
+        self.planner.close(1.0)
+        if self.robot is not None:
+            self.robot.close()
+        for s in (self.client.session, self.b, self.a):
+            s.close()
+
+
+def _task(task_id, **kw):
+    return json.dumps(example("paper_joints.json", task_id=task_id, optimizer=SMALL, **kw)).encode()
+
+
+def test_the_paper_task_is_planned_from_where_the_arm_is_and_ends_with_the_robot_done(cell):
+    c = Cell(cell)
+    try:
+        steps = []
+        ok, result, final = c.client.plan_and_follow(_task("from-arm", selection={"mode": "auto", "policy": "knee"}),
+                                                     120, steps.append)
+        assert ok, result
+        assert np.allclose(result["via_points"][0], cell.robot.home_q)   # the arm's home, not the task's via-point 0
+        assert final is not None and final["stage"] == "executed", steps[-3:]
+        stages = [s["stage"] for s in steps]
+        assert stages.index("done") < stages.index("selected") < stages.index("executed")
+        selected = next(s for s in steps if s["stage"] == "selected")
+        assert selected["auto"] is True and selected["operator"] == "auto:knee"
+        assert c.robot.counts["accepted"] == 1
+        # a late joiner hears the end of the task from the planner's progress queryable
+        late = [json.loads(r.ok.payload.to_bytes()) for r in c.client.session.get("scancell/cell1/planner/progress/from-arm",
+                                                                                  timeout=5) if r.ok is not None]
+        assert [x["stage"] for x in late] == ["executed"]
+    finally:
+        c.close()
+
+
+def test_a_selection_racing_the_auto_selection_is_told_the_real_one(cell):
+    c = Cell(cell)
+    try:
+        answers = {}
+
+        def on_step(step):
+            if step["stage"] == "done" and "race" not in answers:      # the moment the result is out
+                answers["race"] = threading.Thread(target=lambda: answers.setdefault(
+                    "sel", c.client.select("raced", 0, None, "eve", 30)))
+                answers["race"].start()
+
+        ok, result, final = c.client.plan_and_follow(_task("raced", selection={"mode": "auto", "policy": "knee"}),
+                                                     120, on_step)
+        answers["race"].join(30)
+        ok_sel, err = answers["sel"]
+        assert not ok_sel and err["code"] == "INVALID_REQUEST"
+        real = c.planner.tasks.get("raced").selection
+        assert real is not None and real.operator == "auto:knee"
+        assert f"by auto:knee, trajectory {real.trajectory_id}" in err["message"], err
+        assert c.robot.counts["accepted"] == 1
+    finally:
+        c.close()
+
+
+def test_a_plan_that_does_not_start_where_the_arm_is_is_refused_at_selection(cell):
+    c = Cell(cell)
+    try:
+        ok, result = c.client.plan(_task("elsewhere", start_joints=PAPER_VIA_POINTS[0].tolist(),
+                                         selection={"mode": "operator"}), 120)
+        assert ok, result
+        ok, err = c.client.select("elsewhere", 0, None, "ann", 30)
+        assert not ok and err["code"] == "START_MISMATCH"
+        assert np.allclose(err["details"]["arm_q"], cell.robot.home_q)
+        assert np.allclose(err["details"]["plan_start_q"], PAPER_VIA_POINTS[0])
+        assert c.robot.counts["accepted"] == 0 and c.robot.counts["refused"] == 0     # nothing was sent
+    finally:
+        c.close()
+
+
+def test_without_the_arm_s_state_the_task_is_refused_not_guessed(cell):
+    c = Cell(cell, robot=False)
+    try:
+        ok, err = c.client.plan(_task("no-arm"), 30)
+        assert not ok and err["code"] == "NO_ARM_STATE" and err["details"]["field"] == "start_joints"
+        ok, result = c.client.plan(_task("no-arm-given", start_joints=PAPER_VIA_POINTS[0].tolist()), 120)
+        assert ok, result
+    finally:
+        c.close()
+
+
+def test_the_sender_hears_the_robot_s_refusal(cell):
+    """The robot is busy with another motion when the task's trajectory arrives: it refuses, and
+    the requester's follow ends with that refusal and its reason."""
+    c = Cell(cell, start_from="task")
+    try:
+        home = np.array(cell.robot.home_q)
+        busy = Trajectory.through(np.stack([home, home + 0.3, home]), [200.0, 200.0])   # 10 s at x40
+        pub = c.client.session.declare_publisher("scancell/cell1/robot/trajectory")
+        eventually(lambda: pub.matching_status.matching, 10, "the robot's subscription")
+        pub.put(busy.to_message("busy-motion", "other", cell.joint_names, 0.05).to_wire())
+        eventually(lambda: c.robot.counts["accepted"] == 1, 10, "the other motion")
+        ok, result, final = c.client.plan_and_follow(
+            _task("refused", start_joints=home.tolist(), selection={"mode": "auto", "policy": "min_time"}), 120)
+        assert ok, result
+        assert final is not None and final["stage"] == "refused", final
+        assert final["reason"]["check"] == "busy"
+    finally:
+        c.close()
+
+
+def test_scancell_plan_follows_the_task_to_its_end_with_an_exit_code_per_outcome(cell, tmp_path):
+    c = Cell(cell)
+    try:
+        f = tmp_path / "t.json"
+        f.write_text(_task("cli-follow", selection={"mode": "auto", "policy": "knee"}).decode())
+        proc = subprocess.run([EXE, "plan", str(f), "--connect", c.ep, "--timeout", "120"], capture_output=True,
+                              text=True, timeout=180)
+        assert proc.returncode == 0, proc.stderr[-2000:]
+        assert json.loads(proc.stdout)["task_id"] == "cli-follow"
+        assert "selected: candidate" in proc.stderr and "executed:" in proc.stderr
+        f.write_text(_task("cli-mismatch", start_joints=PAPER_VIA_POINTS[0].tolist(),
+                           selection={"mode": "auto", "policy": "knee"}).decode())
+        proc = subprocess.run([EXE, "plan", str(f), "--connect", c.ep, "--timeout", "120"], capture_output=True,
+                              text=True, timeout=180)
+        assert proc.returncode == 3 and "START_MISMATCH" in proc.stderr, proc.stderr[-2000:]
+    finally:
+        c.close()
+
+
+@pytest.mark.slow
+def test_two_cells_share_one_router_and_nothing_crosses(tmp_path):
+    """Two cell files (cell1: the door panel with its clamp; cell2: the plate on its own pose), one
+    router, every component a process: both plan, execute, scan and record at once."""
+    port = free_port()
+    ep = f"tcp/127.0.0.1:{port}"
+    log = open(tmp_path / "log.txt", "w")
+    procs = [subprocess.Popen([EXE, "router", "--listen", ep], stdout=log, stderr=subprocess.STDOUT)]
+    wait_port(port)
+    files = {"cell1": ROOT / "cell" / "cells" / "default.yaml", "cell2": ROOT / "cell" / "cells" / "cell2.yaml"}
+    for cid, f in files.items():
+        for args in (["serve", "--state", str(tmp_path / f"{cid}.sqlite3")], ["sim", "all", "--speed", "25",
+                                                                               "--out", str(tmp_path / cid / "clouds")],
+                     ["record", "--out", str(tmp_path / cid / "rec"), "--chunk-s", "0.5"]):
+            procs.append(subprocess.Popen([EXE, *args, "--cell", str(f), "--connect", ep], stdout=log,
+                                          stderr=subprocess.STDOUT))
+    s = zenoh.open(zenoh_config(connect=[ep], mode="client"))
+    try:
+        for cid in files:
+            wait_alive(s, cid, {"planner", "robot", "scanner", "assembler", "recorder"}, 120)
+        outcomes = {}
+
+        def run(cid):
+            task = example("scan_door_panel.json", task_id=f"{cid}-scan", optimizer=SMALL)
+            outcomes[cid] = PlannerClient(s, cid).plan_and_follow(json.dumps(task).encode(), 240)
+
+        threads = [threading.Thread(target=run, args=(cid,)) for cid in files]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join(300)
+        for cid, (ok, result, final) in outcomes.items():
+            assert ok, result
+            assert final is not None and final["stage"] == "scanned", (cid, final)
+            assert abs(final["quality"]["coverage"] - result["scan"]["coverage"]) <= 0.02
+    finally:
+        s.close()
+        for p in procs[1:]:
+            p.send_signal(signal.SIGTERM)
+        for p in procs[1:]:
+            p.wait(60)
+        procs[0].send_signal(signal.SIGTERM)
+        procs[0].wait(30)
+    from scancell.service.adapters import audit
+
+    for cid in files:
+        (mcap,) = sorted((tmp_path / cid / "rec").glob("*.mcap"))
+        text, chain = audit.report(mcap, f"{cid}-scan")
+        assert chain["integrity"].startswith("OK"), text
+        assert chain["robot"]["final_state"] == "done" and chain["execution"]["executed_equals_selected"]
+        assert all(t.startswith(f"scancell/{cid}/") for t in chain["topics"]), chain["topics"]
+        other = "cell2" if cid == "cell1" else "cell1"
+        assert not any(other in t for t in chain["topics"])
+        assert not list((tmp_path / cid / "clouds").glob(f"{other}-*"))
