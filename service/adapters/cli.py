@@ -540,7 +540,8 @@ def cmd_demo(args) -> int:
     from scancell.service.adapters import demo
 
     summary = demo.run(Path(args.out), operator=args.operator, population=args.population,
-                       generations=args.generations, speed=args.speed, log=_info, secure=not args.insecure)
+                       generations=args.generations, speed=args.speed, log=_info, secure=not args.insecure,
+                       cells=args.cells)
     _emit(summary)
     return 0
 
@@ -606,6 +607,9 @@ def _add_service(add):
     p.add_argument("--population", type=int, help="NSGA-II population (default: the cell's)")
     p.add_argument("--generations", type=int, help="NSGA-II generations (default: the cell's)")
     p.add_argument("--speed", type=float, default=20.0, help="simulation speed factor")
+    p.add_argument("--cells", type=int, choices=(1, 2), default=1, help="2: a second cell (cell/cells/cell2.yaml, "
+                   "the plate on its own pose) on the same router, planned, executed and scanned at the same time; "
+                   "each cell's files in OUT/<cell_id>")
     p.add_argument("--insecure", action="store_true", help="run the cell open (no accounts, access control or "
                    "signatures) instead of with generated credentials")
     p = add("watch", "Live view of planning progress, Pareto fronts, trajectories and robot status.", cmd_watch)

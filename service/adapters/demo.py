@@ -30,54 +30,65 @@ def _exe() -> str:
     return str(here) if here.exists() else "scancell"
 
 
-def secure_bundle(out: Path, ep: str, cell_file: Path | None = None):
+def secure_bundle(out: Path, ep: str, cell_files: list[Path]):
     """Fresh credentials, access control and keys for this run (never reused, never committed)."""
-    from scancell.cell.config import DEFAULT_CELL, read_yaml
+    from scancell.cell.config import read_yaml
     from scancell.service.adapters import security
 
-    cell_file = Path(cell_file or DEFAULT_CELL)
     shutil.rmtree(out / "secure", ignore_errors=True)
-    return security.init(out / "secure", [(read_yaml(cell_file), cell_file.parent)], [ep], [ep], ["operator"])
+    return security.init(out / "secure", [(read_yaml(f), f.parent) for f in cell_files], [ep], [ep], ["operator"])
 
 
-def start_cell(out: Path, speed: float, log, secure: bool = True) -> tuple[str, list, "Bundle | None"]:
-    """Router plus planner, simulators and recorder as processes; returns (endpoint, processes, the
-    secure bundle or None). Secure: every process has its role's account and the router enforces
-    the allow-list; the planner signs with its key."""
+def cell_dir(out: Path, cell_id: str, multi: bool) -> Path:
+    """Where a cell's state, clouds, recording and report go (``out`` itself for a single cell)."""
+    return out / cell_id if multi else out
+
+
+def start_cell(out: Path, speed: float, log, secure: bool = True,
+               cell_files: list[Path] | None = None) -> tuple[str, list, "Bundle | None"]:
+    """One router plus, for each cell file, its planner, simulators and recorder as processes;
+    returns (endpoint, processes, the secure bundle or None). Secure: every process has its role's
+    account and the router enforces the allow-list of every cell; each planner signs with its key."""
+    from scancell.cell.config import DEFAULT_CELL, load_cell
+
+    files = [Path(f) for f in (cell_files or [DEFAULT_CELL])]
     ep = f"tcp/127.0.0.1:{free_port()}"
     exe = _exe()
     logs = out / "logs"
     logs.mkdir(parents=True, exist_ok=True)
-    state = ["--state", str(out / "state.sqlite3")]
-    sims = ["--speed", str(speed), "--out", str(out / "clouds")]
-    rec = ["--out", str(out / "recording"), "--chunk-s", "0.5"]
-    bundle = secure_bundle(out, ep) if secure else None
-    if bundle is not None:
-        cid = bundle.cell_ids[0]
-        cell = ["--cell", str(bundle.cell_file(cid))]
+    bundle = secure_bundle(out, ep, files) if secure else None
+    cmds: list = [("router", [exe, "router", "--zenoh", str(bundle.router)] if bundle else
+                   [exe, "router", "--listen", ep])]
+    for f in files:
+        cid = load_cell(f).cell_id
+        d = cell_dir(out, cid, len(files) > 1)
+        state = ["--state", str(d / "state.sqlite3")]
+        sims = ["--speed", str(speed), "--out", str(d / "clouds")]
+        rec = ["--out", str(d / "recording"), "--chunk-s", "0.5"]
+        tag = "" if len(files) == 1 else f"{cid}-"
+        if bundle is not None:
+            def z(role: str, cid=cid) -> list[str]:
+                return ["--zenoh", str(bundle.config(cid, role)), "--cell", str(bundle.cell_file(cid))]
 
-        def z(role: str) -> list[str]:
-            return ["--zenoh", str(bundle.config(cid, role)), *cell]
-
-        cmds = [("router", [exe, "router", "--zenoh", str(bundle.router)]),
-                ("planner", [exe, "serve", *z("planner"), *state, "--signing-key", str(bundle.planner_key(cid))]),
-                ("robot", [exe, "sim", "robot", *z("robot"), *sims]),
-                ("scanner", [exe, "sim", "scanner", *z("scanner"), *sims]),
-                ("assembler", [exe, "sim", "assembler", *z("assembler"), *sims]),
-                ("recorder", [exe, "record", *z("recorder"), *rec])]
-    else:
-        cmds = [("router", [exe, "router", "--listen", ep]),
-                ("planner", [exe, "serve", "--connect", ep, *state]),
-                ("sim", [exe, "sim", "all", "--connect", ep, *sims]),
-                ("recorder", [exe, "record", "--connect", ep, *rec])]
+            cmds += [(f"{tag}planner", [exe, "serve", *z("planner"), *state, "--signing-key",
+                                        str(bundle.planner_key(cid))]),
+                     (f"{tag}robot", [exe, "sim", "robot", *z("robot"), *sims]),
+                     (f"{tag}scanner", [exe, "sim", "scanner", *z("scanner"), *sims]),
+                     (f"{tag}assembler", [exe, "sim", "assembler", *z("assembler"), *sims]),
+                     (f"{tag}recorder", [exe, "record", *z("recorder"), *rec])]
+        else:
+            cell = ["--cell", str(f), "--connect", ep]
+            cmds += [(f"{tag}planner", [exe, "serve", *cell, *state]),
+                     (f"{tag}sim", [exe, "sim", "all", *cell, *sims]),
+                     (f"{tag}recorder", [exe, "record", *cell, *rec])]
     procs = []
     for name, cmd in cmds:
-        f = open(logs / f"{name}.log", "w")
-        procs.append((name, subprocess.Popen(cmd, stdout=f, stderr=subprocess.STDOUT)))
+        logf = open(logs / f"{name}.log", "w")
+        procs.append((name, subprocess.Popen(cmd, stdout=logf, stderr=subprocess.STDOUT)))
         if name == "router":
             wait_port(int(ep.rsplit(":", 1)[1]))
     log(f"started router on {ep} ({'accounts, access control and signatures from ' + str(bundle.root) if bundle else 'open'}), "
-        f"planner, simulators and recorder (logs in {logs})")
+        f"and for {len(files)} cell(s) the planner, simulators and recorder (logs in {logs})")
     return ep, procs, bundle
 
 
@@ -114,28 +125,67 @@ def stop_cell(procs) -> None:
                 p.kill()
 
 
-def run(out: Path, operator: bool = False, population: int | None = None, generations: int | None = None,
-        speed: float = 20.0, log=print, secure: bool = True) -> dict:
-    from scancell.cell import model as cell_model
-    from scancell.service.adapters import audit
-    from scancell.service.reports.figures import write_figures
-    from scancell.service.contract.task import parse
+CELL_FILES = ("default.yaml", "cell2.yaml")      # the demo's cells, in cell/cells/
 
+
+def run(out: Path, operator: bool = False, population: int | None = None, generations: int | None = None,
+        speed: float = 20.0, log=print, secure: bool = True, cells: int = 1) -> dict:
+    """The demo on ``cells`` cells (1 or 2) sharing one router; with two, each cell's files go to
+    ``out/<cell_id>`` and the summary has one entry per cell."""
+    from scancell.cell import model as cell_model
+    from scancell.cell.config import CELL_DIR
+
+    if not 1 <= cells <= len(CELL_FILES):
+        raise ValueError(f"the demo runs 1 to {len(CELL_FILES)} cells, not {cells}")
     t0 = time.perf_counter()
     out = Path(out)
-    if out.exists():
+    files = [CELL_DIR / "cells" / name for name in CELL_FILES[:cells]]
+    multi = cells > 1
+    models = [cell_model.load(f) for f in files]
+    for m in models:
+        d = cell_dir(out, m.cell_id, multi)
         for sub in ("recording", "clouds"):
-            shutil.rmtree(out / sub, ignore_errors=True)
-    out.mkdir(parents=True, exist_ok=True)
+            shutil.rmtree(d / sub, ignore_errors=True)
+        d.mkdir(parents=True, exist_ok=True)
+    ep, procs, bundle = start_cell(out, speed, log, secure, files)
+    if bundle is not None:
+        models = [cell_model.load(bundle.cell_file(m.cell_id)) for m in models]
+    drives: dict = {}
+    errors: list = []
+    try:
+        def one(cell):
+            try:
+                drives[cell.cell_id] = _drive(cell, ep, bundle, operator, population, generations,
+                                              cell_dir(out, cell.cell_id, multi), t0, log)
+            except Exception as exc:  # noqa: BLE001 - reported after the cell is stopped
+                errors.append(exc)
+
+        threads = [threading.Thread(target=one, args=(m,)) for m in models]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join()
+    finally:
+        stop_cell(procs)
+    if errors:
+        raise errors[0]
+    summaries = {m.cell_id: _finish(cell_dir(out, m.cell_id, multi), m, drives[m.cell_id], t0, log) for m in models}
+    for s_ in summaries.values():
+        s_["secure"] = bundle is not None
+    if not multi:
+        return next(iter(summaries.values()))
+    return {"cells": summaries, "total_s": time.perf_counter() - t0, "secure": bundle is not None}
+
+
+def _drive(cell, ep: str, bundle, operator: bool, population, generations, out: Path, t0: float, log) -> dict:
+    """One cell's task while the cell runs: sent as its controller would, followed to the cloud."""
     from scancell.service.contract.signing import TrustStore
 
-    ep, procs, bundle = start_cell(out, speed, log, secure)
-    cell = cell_model.load(None if bundle is None else bundle.cell_file(bundle.cell_ids[0]))
     trust = TrustStore.of(cell.config.trust)
-    stages = {}
+    stages: dict = {}
+    session = zenoh.open(zenoh_config(connect=[ep], mode="client") if bundle is None else
+                         zenoh_config(config_file=str(bundle.config(cell.cell_id, "controller"))))
     try:
-        session = zenoh.open(zenoh_config(connect=[ep], mode="client") if bundle is None else
-                             zenoh_config(config_file=str(bundle.config(cell.cell_id, "controller"))))
         keys = CellKeys(cell.cell_id)
         clouds: list[PointCloud] = []
         selections: list[SelectionAck] = []
@@ -151,25 +201,32 @@ def run(out: Path, operator: bool = False, population: int | None = None, genera
         wait_alive(session, cell.cell_id, COMPONENTS)
         stages["start_s"] = time.perf_counter() - t0
         task = json.loads(resources.files("scancell.examples").joinpath(EXAMPLE).read_text())
-        task["task_id"] = f"demo-{time.strftime('%Y%m%d-%H%M%S')}"
+        task["task_id"] = f"demo-{cell.cell_id}-{time.strftime('%Y%m%d-%H%M%S')}"
         task["operator"] = "cell-controller"
         if population or generations:
             task["optimizer"] = {k: v for k, v in (("population", population), ("generations", generations)) if v}
         task["selection"] = {"mode": "operator"} if operator else {"mode": "auto", "policy": "knee"}
-        log(f"sending {task['task_id']} (scan of the demo panel) to the planner")
+        log(f"[{cell.cell_id}] sending {task['task_id']} (scan of {cell.workpiece.name}) to the planner")
 
         def progress(d):
             if d.get("best"):
                 b = d["best"]
-                log(f"  planning: generation {d.get('generation')}/{d.get('generations')}: fastest {b[0]:.2f} s")
-            elif d.get("generation") is None:
-                log(f"  planning: {d['stage']} ({d['elapsed_ms'] / 1e3:.1f} s)")
+                log(f"[{cell.cell_id}]   planning: generation {d.get('generation')}/{d.get('generations')}: "
+                    f"fastest {b[0]:.2f} s")
+            elif d["stage"] == "selected":
+                log(f"[{cell.cell_id}]   selected: candidate {d.get('candidate')} by {d.get('operator')}")
+            elif d["stage"] in ("refused", "fault", "executed", "scanned"):
+                log(f"[{cell.cell_id}]   {d['stage']}" + (f": {d.get('message')}" if d.get("message") else ""))
+            elif d.get("generation") is None and d["stage"] != "executing":
+                log(f"[{cell.cell_id}]   planning: {d['stage']} ({d['elapsed_ms'] / 1e3:.1f} s)")
 
         t1 = time.perf_counter()
         ok, result = PlannerClient(session, cell.cell_id, trust=trust).plan(json.dumps(task).encode(), 300, progress)
         if not ok:
-            raise RuntimeError(f"planning failed: {result['code']}: {result['message']}")
+            raise RuntimeError(f"[{cell.cell_id}] planning failed: {result['code']}: {result['message']}")
         stages["plan_s"] = time.perf_counter() - t1
+        sub = session.declare_subscriber(keys.progress(task["task_id"]),
+                                         lambda s: progress(json.loads(s.payload.to_bytes())))
         if operator:
             how = f"--connect {ep}" if bundle is None else (
                 f"--zenoh {bundle.config(cell.cell_id, 'operator')} --cell {bundle.cell_file(cell.cell_id)} "
@@ -177,28 +234,37 @@ def run(out: Path, operator: bool = False, population: int | None = None, genera
             log(f"waiting for an operator: scancell select {task['task_id']} --candidate N {how}")
         t2 = time.perf_counter()
         if not cloud_arrived.wait(3600 if operator else 240):
-            raise RuntimeError("no point cloud arrived (see the logs)")
+            raise RuntimeError(f"[{cell.cell_id}] no point cloud arrived (see the logs)")
+        sub.undeclare()
         stages["execute_scan_assemble_s"] = time.perf_counter() - t2
         wait_recorded(out / "recording", PointCloud)
-        session.close()
     finally:
-        stop_cell(procs)
-    q = clouds[-1].quality or {}
+        session.close()
+    return {"task": task, "result": result, "clouds": clouds, "selections": selections, "stages": stages}
+
+
+def _finish(out: Path, cell, drive: dict, t0: float, log) -> dict:
+    """The cell's report after it stopped: figures, cloud, audit, report.md."""
+    from scancell.service.adapters import audit
+    from scancell.service.contract.task import parse
+    from scancell.service.reports.figures import write_figures
+
+    task, stages = drive["task"], drive["stages"]
+    q = drive["clouds"][-1].quality or {}
     mcaps = sorted((out / "recording").glob("*.mcap"))
     ply = out / "cloud.ply"
     shutil.copy(q["ply"], ply)
-    res = _executed(PlanResult.from_doc(result), selections, task["task_id"])
+    res = _executed(PlanResult.from_doc(drive["result"]), drive["selections"], task["task_id"])
     figures = write_figures(res, cell, out, parse(task))
     text, chain = audit.report(mcaps[-1], task["task_id"])
     (out / "audit.txt").write_text(text + "\n")
     stages["total_s"] = time.perf_counter() - t0
     _report(out, task, res, q, stages, chain, mcaps[-1], figures, cell.config.scanner.profile_rate_hz)
     files = [str(out / f) for f in ("report.md", *figures, "cloud.ply", "audit.txt")] + [str(mcaps[-1])]
-    log("wrote:\n  " + "\n  ".join(files))
+    log(f"[{cell.cell_id}] wrote:\n  " + "\n  ".join(files))
     return {"task_id": task["task_id"], "candidate": res.recommended, "coverage": q["coverage"],
             "accuracy_rms_m": q["accuracy_rms_m"], "total_s": stages["total_s"], "files": files,
-            "audit_integrity": chain["integrity"], "audit_authentic": chain["authenticity"]["ok"],
-            "secure": bundle is not None}
+            "audit_integrity": chain["integrity"], "audit_authentic": chain["authenticity"]["ok"]}
 
 
 def _executed(res: PlanResult, selections: list[SelectionAck], task_id: str) -> PlanResult:
