@@ -213,3 +213,30 @@ def test_two_cells_share_one_router_and_nothing_crosses(tmp_path):
         other = "cell2" if cid == "cell1" else "cell1"
         assert not any(other in t for t in chain["topics"])
         assert not list((tmp_path / cid / "clouds").glob(f"{other}-*"))
+
+
+@pytest.mark.slow
+def test_paper_joints_through_the_demo_cell_ends_with_the_robot_done(tmp_path):
+    """The example as a cell controller sends it (auto-selected, no start_joints), through the demo's
+    secure cell of processes: planned from where the arm is, executed, and the sender hears it."""
+    from scancell.service.adapters import demo
+
+    ep, procs, bundle = demo.start_cell(tmp_path, 40.0, lambda m: None)
+    try:
+        task = example("paper_joints.json", task_id="paper-through-demo", optimizer=SMALL)
+        assert "start_joints" not in task and task["selection"]["mode"] == "auto"
+        f = tmp_path / "paper.json"
+        f.write_text(json.dumps(task))
+        s = zenoh.open(zenoh.Config.from_file(str(bundle.config("cell1", "controller"))))
+        try:
+            wait_alive(s, "cell1", demo.COMPONENTS, 120)
+        finally:
+            s.close()
+        proc = subprocess.run([EXE, "plan", str(f), "--zenoh", str(bundle.config("cell1", "controller")),
+                               "--cell", str(bundle.cell_file("cell1")), "--timeout", "180", "--out", str(tmp_path)],
+                              capture_output=True, text=True, timeout=240)
+        assert proc.returncode == 0, proc.stderr[-3000:]
+        outcome = json.loads((tmp_path / "outcome.json").read_text())
+        assert outcome["stage"] == "executed" and "executed:" in proc.stderr
+    finally:
+        demo.stop_cell(procs)
