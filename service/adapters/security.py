@@ -5,7 +5,7 @@ TLS with client certificates, and the signing keys, generated into one directory
 
 - ``router.json5``: the router's listen endpoints, the user/password dictionary, and
   ``access_control`` with ``default_permission: deny`` and one allow rule set per role of each cell
-  (allow-lists only: a deny-list is bypassed by wildcard keys);
+  from ``cell/zenoh/roles.yaml`` (allow-lists only: a deny-list is bypassed by wildcard keys);
 - ``users.txt``: the dictionary (``user:password``, owner-only);
 - ``<cell>/<role>.json5`` for controller, operator, planner, robot, scanner, assembler, recorder: a
   client configuration with that role's account (owner-only; pass it as ``--zenoh``);
@@ -29,41 +29,36 @@ from pathlib import Path
 
 import yaml
 
+from scancell.cell.config import CELL_DIR, read_yaml
 from scancell.service.contract.keys import CellKeys
 from scancell.service.contract.signing import OPERATOR_PREFIX, PLANNER_KEY_ID, SigningKey
 
 ROLES = ("controller", "operator", "planner", "robot", "scanner", "assembler", "recorder")
+ROLES_FILE = CELL_DIR / "zenoh" / "roles.yaml"
 
-PUB = {"ingress": ["put", "delete"], "egress": ["declare_subscriber"]}
-SUB = {"ingress": ["declare_subscriber"], "egress": ["put", "delete"]}
-SERVE = {"ingress": ["declare_queryable", "reply"], "egress": ["query"]}
-ASK = {"ingress": ["query"], "egress": ["reply", "declare_queryable"]}
-TOKEN = {"ingress": ["liveliness_token"], "egress": []}
-WATCH = {"ingress": ["declare_liveliness_subscriber", "liveliness_query"], "egress": ["liveliness_token", "reply"]}
-
-# What each role may do, as (operation, keys relative to scancell/{cell}/). Everything else is denied.
-GRANTS: dict[str, list[tuple[dict, list[str]]]] = {
-    "controller": [(ASK, ["planner/plan", "pareto/**", "planner/progress/**"]),
-                   (SUB, ["planner/progress/*", "pareto/*", "planner/result/*", "planner/selection/*", "robot/status",
-                          "scanner/cloud/**", "scanner/quality/*"]),
-                   (PUB, ["robot/stop"]), (WATCH, ["alive/**"])],
-    "operator": [(ASK, ["planner/select", "pareto/**", "planner/progress/**"]),
-                 (SUB, ["planner/progress/*", "pareto/*", "planner/result/*", "planner/selection/*", "robot/status",
-                        "robot/joint_states", "scanner/cloud/**", "scanner/quality/*"]),
-                 (PUB, ["robot/stop"]), (WATCH, ["alive/**"])],
-    "planner": [(SERVE, ["planner/plan", "planner/select", "pareto/**", "planner/progress/**"]),
-                (PUB, ["planner/progress/*", "pareto/*", "planner/request/*", "planner/result/*",
-                       "planner/selection/*", "robot/trajectory"]),
-                (SUB, ["robot/status", "robot/joint_states", "scanner/quality/*"]), (TOKEN, ["alive/planner"]),
-                (WATCH, ["alive/**"])],
-    "robot": [(SUB, ["robot/trajectory", "robot/stop"]), (PUB, ["robot/joint_states", "robot/status"]),
-              (TOKEN, ["alive/robot"])],
-    "scanner": [(SUB, ["robot/trajectory", "robot/joint_states"]), (PUB, ["scanner/profile"]),
-                (TOKEN, ["alive/scanner"])],
-    "assembler": [(SUB, ["scanner/profile", "robot/status", "robot/trajectory"]),
-                  (PUB, ["scanner/cloud/*", "scanner/quality/*"]), (TOKEN, ["alive/assembler"])],
-    "recorder": [(SUB, ["**"]), (TOKEN, ["alive/recorder"]), (WATCH, ["alive/**"])],
+# the Zenoh access-control messages of each operation, by flow (ingress: from the session to the
+# router; egress: from the router to the session)
+OPERATIONS = {
+    "publish": {"ingress": ["put", "delete"], "egress": ["declare_subscriber"]},
+    "subscribe": {"ingress": ["declare_subscriber"], "egress": ["put", "delete"]},
+    "serve": {"ingress": ["declare_queryable", "reply"], "egress": ["query"]},
+    "query": {"ingress": ["query"], "egress": ["reply", "declare_queryable"]},
+    "token": {"ingress": ["liveliness_token"], "egress": []},
+    "watch": {"ingress": ["declare_liveliness_subscriber", "liveliness_query"], "egress": ["liveliness_token", "reply"]},
 }
+
+
+def grants(path: Path = ROLES_FILE) -> dict[str, dict[str, list[str]]]:
+    """The roles file: role -> operation -> keys relative to the cell root; every role present,
+    every operation known."""
+    doc = read_yaml(path)
+    if set(doc) != set(ROLES):
+        raise ValueError(f"{path}: roles must be exactly {sorted(ROLES)}, got {sorted(doc)}")
+    for role, ops in doc.items():
+        unknown = set(ops) - set(OPERATIONS)
+        if unknown:
+            raise ValueError(f"{path}: {role}: unknown operations {sorted(unknown)}; known: {sorted(OPERATIONS)}")
+    return doc
 
 
 def account(cell_id: str, role: str) -> str:
@@ -73,16 +68,17 @@ def account(cell_id: str, role: str) -> str:
 def acl(cell_ids: list[str], tls: bool = False) -> dict:
     """The router's ``access_control``: default deny, one subject and policy per (cell, role)."""
     rules, subjects, policies = [], [], []
+    table = grants()
     for cell_id in cell_ids:
         k = CellKeys(cell_id)
         for role in ROLES:
             name = account(cell_id, role)
             ids = []
-            for n, (op, rel) in enumerate(GRANTS[role]):
-                for flow, messages in op.items():
+            for op_name, rel in table[role].items():
+                for flow, messages in OPERATIONS[op_name].items():
                     if not messages:
                         continue
-                    rid = f"{name}/{n}/{flow}"
+                    rid = f"{name}/{op_name}/{flow}"
                     rules.append({"id": rid, "permission": "allow", "flows": [flow], "messages": list(messages),
                                   "key_exprs": [f"{k.root}/{r}" for r in rel]})
                     ids.append(rid)

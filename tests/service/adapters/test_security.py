@@ -6,6 +6,7 @@ import time
 from concurrent.futures import ThreadPoolExecutor
 
 import pytest
+import yaml
 import zenoh
 
 from scancell.cell import model as cell_model
@@ -208,3 +209,18 @@ def _recorded(secure):
 
 def _last_mcap(secure):
     return sorted(secure.recorder.mcap.files)[-1]
+
+
+def test_the_roles_file_is_the_allow_list_and_is_checked(tmp_path):
+    table = security.grants()
+    acl = security.acl(["cellx"])
+    rule = next(r for r in acl["rules"] if r["id"] == "cellx.robot/publish/ingress")
+    assert rule["key_exprs"] == [f"scancell/cellx/{k}" for k in table["robot"]["publish"]]
+    assert rule["messages"] == ["put", "delete"] and rule["permission"] == "allow"
+    bad = tmp_path / "roles.yaml"
+    bad.write_text(yaml.safe_dump({**table, "robot": {"teleport": ["**"]}}))
+    with pytest.raises(ValueError, match="unknown operations"):
+        security.grants(bad)
+    bad.write_text(yaml.safe_dump({k: v for k, v in table.items() if k != "recorder"}))
+    with pytest.raises(ValueError, match="roles must be exactly"):
+        security.grants(bad)

@@ -1,0 +1,44 @@
+# What each role of a cell may do on the Zenoh network: the router's allow-list, generated per cell by
+# `scancell secure init` (service/adapters/security.py). Keys are relative to scancell/{cell_id}/;
+# the router denies everything not listed (default_permission: deny; allow rules only, since a
+# deny-list is bypassed by wildcard keys). Operations:
+#   publish    put on the keys (and learn which subscribers match)
+#   subscribe  declare a subscriber and receive what is put
+#   serve      declare a queryable, receive queries, reply
+#   query      send queries, receive replies (and learn which queryables match)
+#   token      declare a liveliness token
+#   watch      liveliness subscriber and liveliness queries
+controller:
+  query: [planner/plan, pareto/**, planner/progress/**]
+  subscribe: [planner/progress/*, pareto/*, planner/result/*, planner/selection/*, robot/status, scanner/cloud/**,
+              scanner/quality/*]
+  publish: [robot/stop]
+  watch: [alive/**]
+operator:
+  query: [planner/select, pareto/**, planner/progress/**]
+  subscribe: [planner/progress/*, pareto/*, planner/result/*, planner/selection/*, robot/status, robot/joint_states,
+              scanner/cloud/**, scanner/quality/*]
+  publish: [robot/stop]
+  watch: [alive/**]
+planner:
+  serve: [planner/plan, planner/select, pareto/**, planner/progress/**]
+  publish: [planner/progress/*, pareto/*, planner/request/*, planner/result/*, planner/selection/*, robot/trajectory]
+  subscribe: [robot/status, robot/joint_states, scanner/quality/*]
+  token: [alive/planner]
+  watch: [alive/**]
+robot:
+  subscribe: [robot/trajectory, robot/stop]
+  publish: [robot/joint_states, robot/status]
+  token: [alive/robot]
+scanner:
+  subscribe: [robot/trajectory, robot/joint_states]
+  publish: [scanner/profile]
+  token: [alive/scanner]
+assembler:
+  subscribe: [scanner/profile, robot/status, robot/trajectory]
+  publish: [scanner/cloud/*, scanner/quality/*]
+  token: [alive/assembler]
+recorder:
+  subscribe: ["**"]
+  token: [alive/recorder]
+  watch: [alive/**]
