@@ -22,7 +22,8 @@ operator:
   watch: [alive/**]
 planner:
   serve: [planner/plan, planner/select, pareto/**, planner/progress/**]
-  publish: [planner/progress/*, pareto/*, planner/request/*, planner/result/*, planner/selection/*, robot/trajectory]
+  publish: [planner/progress/*, pareto/*, planner/request/*, planner/result/*, planner/selection/*, planner/refused/*,
+            robot/trajectory]
   subscribe: [robot/status, robot/joint_states, scanner/quality/*]
   token: [alive/planner]
   watch: [alive/**]

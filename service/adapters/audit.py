@@ -18,12 +18,12 @@ from zstandard import ZstdError
 from scancell.service.contract.errors import PlanError
 from scancell.service.contract.signing import Check, Role, TrustStore
 from scancell.service.contract.messages import (JointState, JointTrajectory, Message, ParetoFront, PlanRequest,
-                                                PointCloud, RobotStatus, SelectionAck, for_key)
+                                                PointCloud, RobotStatus, SelectionAck, SelectionRefusal, for_key)
 from scancell.service.contract.results import PlanResult
 from scancell.service.planning.trajectory import Trajectory
 
 M = TypeVar("M", bound=Message)
-SIGNED = (PlanResult, ParetoFront, SelectionAck, JointTrajectory)   # the planner signs these
+SIGNED = (PlanResult, ParetoFront, SelectionAck, JointTrajectory, SelectionRefusal)   # the planner signs these
 
 
 @dataclass
@@ -166,6 +166,10 @@ def task_chain(rec: Recording, task_id: str | None = None) -> dict:
         c = f.candidates[f.recommended]
         out["front"] = {"candidates": len(f.candidates), "recommended": f.recommended,
                         "recommended_objectives": [c.time_s, c.jerk_deg_s3, c.energy_j]}
+    out["refused_selections"] = [
+        {"code": m.code, "message": m.message, "stamp_ns": m.stamp_ns, "claimed_operator": m.request.get("operator"),
+         "key_id": (m.request.get("signature") or {}).get("key_id") if isinstance(m.request.get("signature"), dict)
+         else None} for _, m in rec.of(SelectionRefusal) if m.task_id == task_id]
     sels = [(t, m) for t, m in rec.of(SelectionAck) if m.task_id == task_id]
     out["selections"] = [{"operator": m.operator, "candidate": m.candidate, "trajectory_id": m.trajectory_id,
                           "stamp_ns": m.stamp_ns or t, "robot_alive": m.robot_alive} for t, m in sels]
@@ -246,6 +250,10 @@ def report(path: str | Path, task_id: str | None = None, trust: TrustStore | Non
             lines.append("  WARNING: the selection was acknowledged while no robot was alive")
     else:
         lines.append("  selection: none recorded")
+    for x in chain.get("refused_selections", [])[:20]:
+        who = x["claimed_operator"] or "an unnamed sender"
+        lines.append(f"  REFUSED selection by {_p(who)} (key {_p(x['key_id'] or 'none')}) at {_t(x['stamp_ns'])}: "
+                     f"{_p(x['code'])}: {_p(x['message'][:200])}")
     if len(chain.get("selections", [])) > 1:
         lines.append(f"  WARNING: {len(chain['selections'])} selections recorded for this task: " + "; ".join(
             f"candidate {x['candidate']} by {_p(x['operator'])} -> {_p(x['trajectory_id'])}" for x in chain["selections"]))

@@ -24,7 +24,8 @@ from scancell.service.adapters.zenoh_session import undeclare
 from scancell.service.contract.errors import ErrorCode, PlanError
 from scancell.service.contract.keys import CellKeys, Component
 from scancell.service.contract.messages import (ErrorReply, JointState, ParetoFront, PlanProgress, PlanRequest,
-                                                RobotStatus, ScanQuality, Selection, SelectionMode, Stage)
+                                                RobotStatus, ScanQuality, Selection, SelectionMode, SelectionRefusal,
+                                                Stage)
 from scancell.service.contract.signing import PLANNER_KEY_ID, Role, SigningKey, TrustStore
 from scancell.service.contract.wire import dumps, loads, now_ns
 from scancell.service.contract.task import parse
@@ -273,14 +274,26 @@ class PlannerService:
                 task_id = doc["task_id"][:64]
             req = Selection.from_doc(doc)
             assert isinstance(doc, dict)
-            operator = self._operator(req, doc)
-            ack = self.select_and_publish(self.tasks.get(req.task_id), req.candidate, req.policy, operator, doc)
+            try:
+                operator = self._operator(req, doc)
+                ack = self.select_and_publish(self.tasks.get(req.task_id), req.candidate, req.policy, operator, doc)
+            except PlanError as exc:
+                self._record_refusal(req.task_id, exc, doc)
+                raise
             query.reply(self.k.select, ack)
             query.drop()
         except PlanError as exc:
             self._reply_err(query, exc, task_id)
         except Exception as exc:  # noqa: BLE001
             self._reply_err(query, PlanError(ErrorCode.INTERNAL, f"unexpected error: {exc!r}"), task_id)
+
+    def _record_refusal(self, task_id: str, exc: PlanError, doc: dict) -> None:
+        """A refused selection goes on the audit trail (signed, so the audit can tell it is the planner's)."""
+        try:
+            msg = SelectionRefusal(task_id, now_ns(), exc.code.value, exc.message[:4000], doc)
+            self._put_record(self.k.refused(task_id), msg.to_wire(signer=self.signer))
+        except PlanError as err:
+            self.log(f"could not record the refused selection of {task_id}: {err.message}")
 
     def _operator(self, req: Selection, doc: dict) -> str | None:
         """Who selects: in a cell with a trust section the operator whose key signed the selection

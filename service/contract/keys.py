@@ -67,6 +67,9 @@ class CellKeys:
     def result(self, task_id: str = "*") -> str:
         return f"{self.root}/planner/result/{task_id}"
 
+    def refused(self, task_id: str = "*") -> str:
+        return f"{self.root}/planner/refused/{task_id}"
+
     def selection(self, task_id: str = "*") -> str:
         return f"{self.root}/planner/selection/{task_id}"
 

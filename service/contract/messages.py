@@ -285,6 +285,20 @@ class SelectionAck(Message):
 
 
 @dataclass(frozen=True)
+class SelectionRefusal(Message):
+    """A selection the planner refused, for the audit trail (who tried what, and why not)."""
+
+    SCHEMA: ClassVar[str] = "selection_refusal"
+    NAME: ClassVar[str] = "scancell.SelectionRefusal"
+    task_id: str
+    stamp_ns: int
+    code: str
+    message: str
+    request: dict
+    signature: dict | None = None
+
+
+@dataclass(frozen=True)
 class JointTrajectory(Message):
     """The authoritative spline (clamped degree-5 B-spline) and its streaming samples."""
 
@@ -404,6 +418,7 @@ def _channels() -> tuple:
         ("planner/request/", PlanRequest),
         ("planner/result/", PlanResult),
         ("planner/selection/", SelectionAck),
+        ("planner/refused/", SelectionRefusal),
         ("planner/progress/", PlanProgress),
         ("pareto/", ParetoFront),
         ("robot/trajectory", JointTrajectory),

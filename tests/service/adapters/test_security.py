@@ -200,6 +200,10 @@ def test_the_legitimate_flow_works_and_forgeries_are_refused_and_flagged(secure,
                 f["verdict"]) for f in chain["authenticity"]["flagged"]}
     assert ("pareto", "forged") in flagged and ("trajectory", "forged") in flagged
     assert not chain["authenticity"]["ok"] and "FORGED" in text
+    refused = chain["refused_selections"]
+    assert [r["code"] for r in refused] == ["UNAUTHORIZED"] * 3
+    assert {r["claimed_operator"] for r in refused} == {"alice", "mallory", "bob"}
+    assert "REFUSED selection by mallory (key operator:mallory)" in text
 
 
 def _recorded(secure):
