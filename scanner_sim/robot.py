@@ -271,12 +271,11 @@ class RobotSimulator:
         period = 1.0 / self.rate_hz
         next_wall = time.monotonic()
         last_status = 0.0
-        epoch_ns = time.time_ns()
         idle_every = max(1, int(self.rate_hz / self.idle_rate_hz))
         k = 0
         while not self.stop_flag.is_set():
             try:
-                k, next_wall, last_status = self._step(k, period, next_wall, last_status, epoch_ns, idle_every)
+                k, next_wall, last_status = self._step(k, period, next_wall, last_status, idle_every)
             except Exception as exc:  # noqa: BLE001 - a crash of the loop is a fault, never a frozen robot
                 self._crashed(exc)
                 next_wall = time.monotonic()
@@ -295,7 +294,7 @@ class RobotSimulator:
         finally:
             self.token = self.session.liveliness().declare_token(self.keys.alive(Component.ROBOT))
 
-    def _step(self, k: int, period: float, next_wall: float, last_status: float, epoch_ns: int,
+    def _step(self, k: int, period: float, next_wall: float, last_status: float,
               idle_every: int) -> tuple[int, float, float]:
         """One control period: the next state of the trajectory (or the idle state), its status."""
         with self.lock:
@@ -309,15 +308,14 @@ class RobotSimulator:
                 self.q, self.qd, self.qdd = q[i], qd[i], qdd[i]
                 done = i == len(self.plan_t) - 1
                 traj_id, progress = self.traj_id, t / self.traj.duration_s
-                stamp = epoch_ns + int(round(k * period * 1e9))
-                self._publish_state(stamp, t, tau[i])
+                self._publish_state(time.time_ns(), t, tau[i])      # the wall clock: one time base for all
                 if done:
                     self.q = np.asarray(self.traj.evaluate([self.traj.duration_s])[0])
                     self.qd = np.zeros(6)
                     self.qdd = np.zeros(6)
                     self.state = "done"
             elif k % idle_every == 0:
-                self._publish_state(epoch_ns + int(round(k * period * 1e9)))
+                self._publish_state(time.time_ns())
         if executing:
             if done:
                 self._status("done", traj_id, 1.0, None)

@@ -119,6 +119,7 @@ class ScannerSimulator:
         self.model_of: dict[str, LaserModel] = {}
         self.traj_of: dict[str, Trajectory] = {}
         self.last_t: dict[str, tuple[float, int]] = {}    # per trajectory: time and pass of the last exposure
+        self.clock_of: dict[str, tuple[int, float]] = {}   # per trajectory: (stamp_ns, trajectory time) last seen
         self.rng = np.random.default_rng(seed)
         k = CellKeys(cell.cell_id)
         self.period_ns = int(round(1e9 / cell.config.scanner.profile_rate_hz))
@@ -150,7 +151,7 @@ class ScannerSimulator:
                 self.task_of[tid] = msg.task_id
                 self.model_of[tid] = model
                 self.traj_of[tid] = traj
-                for store in (self.windows, self.task_of, self.model_of, self.traj_of, self.last_t):
+                for store in (self.windows, self.task_of, self.model_of, self.traj_of, self.last_t, self.clock_of):
                     while len(store) > 32:
                         store.pop(next(iter(store)))
         except Exception:  # noqa: BLE001 - a malformed trajectory is the robot's to refuse
@@ -175,6 +176,10 @@ class ScannerSimulator:
             if traj is None:
                 return
             stamp = int(js.stamp_ns)
+            prev = self.clock_of.get(tid)
+            self.clock_of[tid] = (stamp, t)
+            # wall-clock ns per second of trajectory time (the simulation may run faster than real time)
+            rate = (stamp - prev[0]) / (t - prev[1]) if prev is not None and t > prev[1] and stamp > prev[0] else 1e9
             period = self.period_ns / 1e9
             times, passes = [], []
             t_from = -np.inf if last is None else last[0] + period
@@ -190,7 +195,7 @@ class ScannerSimulator:
                 return
             self.last_t[tid] = (times[-1], passes[-1])
             for ti, i in zip(times, passes):
-                self.pending.append((stamp - int(round((t - ti) * 1e9)), ti, tid, self.task_of.get(tid), int(i)))
+                self.pending.append((stamp - int(round((t - ti) * rate)), ti, tid, self.task_of.get(tid), int(i)))
         self.wake.set()
 
     def _work(self) -> None:

@@ -14,6 +14,7 @@ Crash tolerance: chunks are closed and flushed at most every ``chunk_s`` seconds
 from __future__ import annotations
 
 import json
+import re
 import threading
 import time
 from pathlib import Path
@@ -127,6 +128,26 @@ def _ply_bytes(wp) -> bytes:
     return (head + v + "\n" + f + "\n").encode()
 
 
+_STAMP = re.compile(rb'"stamp_ns":\s*(\d{1,20})')
+_TIMESTAMP = re.compile(rb'"timestamp":\s*\{\s*"sec":\s*(\d{1,12}),\s*"nsec":\s*(\d{1,10})\s*\}')
+MAX_STAMP_SKEW_NS = 600 * 10**9
+
+
+def log_stamp(data: bytes, received_ns: int) -> int:
+    """The log time of a message: its own stamp (every stamp is on the wall clock, DESIGN §7), or
+    when it arrived if it has none or one more than ten minutes away from that (a clock gone wrong
+    must not scatter the recording)."""
+    m = _STAMP.search(data)
+    if m is not None:
+        stamp = int(m.group(1))
+    else:
+        m = _TIMESTAMP.search(data)
+        if m is None:
+            return received_ns
+        stamp = int(m.group(1)) * 10**9 + int(m.group(2))
+    return stamp if abs(stamp - received_ns) <= MAX_STAMP_SKEW_NS else received_ns
+
+
 class Recorder:
     """Zenoh component: subscribes to the cell's keys and writes them through an McapLog."""
 
@@ -153,7 +174,8 @@ class Recorder:
         data = sample.payload.to_bytes()
         now = time.time_ns()
         try:
-            self.mcap.write(topic, suffix, data, now)
+            stamp = log_stamp(data, now)
+            self.mcap.write(topic, suffix, data, stamp, stamp)
             cls = for_key(suffix)
             if cls is PlanRequest:
                 req = PlanRequest.from_wire(data)
@@ -173,7 +195,7 @@ class Recorder:
         for child, X in (("flange", X_WF[0]), ("tcp", X_WT[0])):
             p = tf.to_pose(X)
             msg = FrameTransform.of(js.stamp_ns, "world", child, p["position"], p["quaternion"])
-            self.mcap.write(self.k.tf, "tf", msg.to_wire(check=False), time.time_ns(), js.stamp_ns)
+            self.mcap.write(self.k.tf, "tf", msg.to_wire(check=False), log_stamp(b"", js.stamp_ns), js.stamp_ns)
 
     def close(self) -> None:
         self.stop.set()

@@ -83,6 +83,17 @@ def _wire_value(v: Any) -> Any:
     return v
 
 
+def _without_nulls(doc: object) -> object:
+    """The document with every null member of an object left out (a new document; ``doc`` is kept
+    as it is for signature checks). Recordings and peers from before the schemas dropped null
+    types still read."""
+    if isinstance(doc, dict):
+        return {k: _without_nulls(v) for k, v in doc.items() if v is not None}
+    if isinstance(doc, list):
+        return [_without_nulls(v) for v in doc]
+    return doc
+
+
 _FIELD_NAMES: dict[type, tuple[str, ...]] = {}
 
 
@@ -130,10 +141,14 @@ class Message:
 
     @classmethod
     def from_doc(cls: type[M], doc: object, check: bool = True) -> M:
+        doc = _without_nulls(doc)             # null was "absent" before the schemas dropped null types
         if check:
             validate_message(doc, cls.SCHEMA)
         assert isinstance(doc, dict)
-        return cls._build({f.name: doc.get(f.name) for f in dataclasses.fields(cls) if f.name in doc})
+        # an optional field left out of the wire form is None, whether or not the class gives a default
+        return cls._build({f.name: doc.get(f.name) for f in dataclasses.fields(cls)
+                           if f.name in doc or (f.default is dataclasses.MISSING
+                                                and f.default_factory is dataclasses.MISSING)})
 
     @classmethod
     def _build(cls: type[M], values: dict) -> M:

@@ -43,8 +43,9 @@ class Candidate:
     def to_dict(self) -> dict:
         d = {"index": self.index, "durations_s": [float(v) for v in self.durations_s], "time_s": self.time_s,
              "jerk_deg_s3": self.jerk_deg_s3, "energy_j": self.energy_j,
-             "peaks": {k: [float(x) for x in v] for k, v in self.peaks.items()},
-             "min_clearance_m": self.min_clearance_m}
+             "peaks": {k: [float(x) for x in v] for k, v in self.peaks.items()}}
+        if self.min_clearance_m is not None:
+            d["min_clearance_m"] = self.min_clearance_m
         if self.pseudo_weights is not None:
             d["pseudo_weights"] = [float(x) for x in self.pseudo_weights]
         if self.pass_speeds_m_s is not None:

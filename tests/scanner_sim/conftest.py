@@ -33,7 +33,7 @@ class Rig:
         self.pub.put(msg.to_wire())
 
     def wait_status(self, tid, states, timeout=30):
-        hit = eventually(lambda: [s for s in self.status if s["trajectory_id"] == tid and s["state"] in states],
+        hit = eventually(lambda: [s for s in self.status if s.get("trajectory_id") == tid and s["state"] in states],
                          timeout, f"{states} for {tid} (last: {self.status[-3:]})")
         return hit[-1]
 

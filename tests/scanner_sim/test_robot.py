@@ -1,6 +1,8 @@
 """The simulated controller on real loopback Zenoh sessions."""
 import json
 
+import time
+
 import numpy as np
 import pytest
 import zenoh
@@ -90,8 +92,12 @@ def test_accepted_trajectory_is_executed_on_the_spline(cell, rig):
         validate_message(s, "joint_state")
         assert np.allclose(s["position"], traj.evaluate([s["trajectory_time_s"]])[0], atol=1e-6)
     stamps = np.array([s["stamp_ns"] for s in run])
+    t_traj = np.array([s["trajectory_time_s"] for s in run])
     assert np.all(np.diff(stamps) > 0)
-    assert np.allclose(np.diff(stamps), 4e6, atol=1e3)              # 250 Hz on the controller clock
+    assert np.allclose(np.diff(t_traj)[:-1], 4e-3, atol=1e-9)     # 250 Hz on the trajectory's clock
+    # the stamps are the wall clock (one time base for the cell): the run took its duration / speed
+    assert abs(time.time_ns() - stamps[-1]) < 10e9
+    assert 0.5 * traj.duration_s / rig.robot.speed < (stamps[-1] - stamps[0]) / 1e9 < 5 * traj.duration_s / rig.robot.speed
     assert np.allclose(run[-1]["position"], Q[-1], atol=1e-9)
     back = Trajectory.through(np.stack([Q[-1], q0]), np.array([4.0]))
     rig.send(back, "good-back")

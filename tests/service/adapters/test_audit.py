@@ -84,3 +84,13 @@ def test_a_run_without_done_and_a_second_selection_are_reported(tmp_path):
     text, chain = audit.report(log.path, "golden")
     assert chain["robot"]["complete"] is False and "INCOMPLETE" in text
     assert len(chain["selections"]) == 2 and "WARNING: 2 selections" in text and "mallory\\n" in text and "mallory\n" not in text
+
+
+def test_the_log_time_is_the_message_s_own_stamp_unless_its_clock_is_far_off():
+    from scancell.service.adapters.recorder import log_stamp
+
+    now = 1_800_000_000_000_000_000
+    assert log_stamp(b'{"stamp_ns": 1800000000500000000, "x": 1}', now) == now + 500_000_000
+    assert log_stamp(b'{"timestamp": {"sec": 1800000001, "nsec": 5}, "frame_id": "world"}', now) == now + 10**9 + 5
+    assert log_stamp(b'{"stamp_ns": 5}', now) == now                   # an epoch-zero clock
+    assert log_stamp(b'{"task_id": "t"}', now) == now                  # no stamp: when it arrived

@@ -158,7 +158,7 @@ def test_the_legitimate_flow_works_and_forgeries_are_refused_and_flagged(secure,
     ok, ack = secure.operator.select("sec-1", 1, None, None, 30)
     assert ok and ack["operator"] == "alice" and ack["robot_alive"] is True and ack["signature"]["key_id"] == "planner"
     tid = ack["trajectory_id"]
-    eventually(lambda: [s for s in secure.status if s["trajectory_id"] == tid and s["state"] == "done"], 60,
+    eventually(lambda: [s for s in secure.status if s.get("trajectory_id") == tid and s["state"] == "done"], 60,
                "the selected trajectory done")
 
     # a session holding the planner's credentials but not its key
@@ -168,15 +168,15 @@ def test_the_legitimate_flow_works_and_forgeries_are_refused_and_flagged(secure,
         "forged-traj", "sec-1", secure.cell.joint_names, 0.05)
     thief.put(K.trajectory, forged.to_wire(signer=SigningKey.generate("planner")))
     eventually(lambda: secure.robot.counts["refused"] == counts0["refused"] + 1, 10, "the forged trajectory refused")
-    fault = eventually(lambda: [s for s in secure.status if s["state"] == "fault" and s["reason"] and
+    fault = eventually(lambda: [s for s in secure.status if s["state"] == "fault" and s.get("reason") and
                                 s["reason"].get("claimed_trajectory_id") == "forged-traj"], 10, "its fault")[-1]
     assert fault["reason"]["check"] == "signature" and fault["reason"]["verdict"] == "forged"
-    assert fault["trajectory_id"] is None and secure.robot.counts["accepted"] == counts0["accepted"]
+    assert "trajectory_id" not in fault and secure.robot.counts["accepted"] == counts0["accepted"]
     # the genuine trajectory sent again (a replay, taken from the recording) does not run twice
     genuine = eventually(lambda: [d for t, _, d in _recorded(secure) if t == K.trajectory and tid.encode() in d], 10,
                          "the genuine trajectory in the recording")[-1]
     thief.put(K.trajectory, genuine)
-    eventually(lambda: [s for s in secure.status if s["reason"] and s["reason"].get("check") == "replay" and
+    eventually(lambda: [s for s in secure.status if s.get("reason") and s["reason"].get("check") == "replay" and
                         s["reason"].get("claimed_trajectory_id") == tid], 10, "the replay refused")
     assert secure.robot.counts["accepted"] == counts0["accepted"]
     front = ParetoFront("sec-1", time.time_ns(), ("time_s", "jerk_deg_s3", "energy_j"), 0,
@@ -204,6 +204,10 @@ def test_the_legitimate_flow_works_and_forgeries_are_refused_and_flagged(secure,
     assert [r["code"] for r in refused] == ["UNAUTHORIZED"] * 3
     assert {r["claimed_operator"] for r in refused} == {"alice", "mallory", "bob"}
     assert "REFUSED selection by mallory (key operator:mallory)" in text
+    # one clock: every joint state is stamped on the wall clock and logged at its stamp
+    states = [(t, json.loads(d)) for topic, t, d in _recorded(secure) if topic == K.joint_states]
+    assert states and all(t == js["stamp_ns"] for t, js in states)
+    assert abs(states[-1][0] - time.time_ns()) < 30e9
 
 
 def _recorded(secure):
