@@ -53,6 +53,21 @@ def fk(model, ws, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return model.X_WB @ X_BF, model.X_WB @ X_BT
 
 
+def link_transforms(model, q: np.ndarray) -> list[tuple[str, str, np.ndarray]]:
+    """(parent, child, X_parent_child (4, 4)) of every URDF joint at ``q``, from ``world`` to ``tcp``:
+    the frame tree a viewer needs to move the URDF, each frame with one parent."""
+    robot, sc = model.robot, model.config.scanner
+    out = [("world", robot.base_link, np.asarray(model.X_WB, float))]
+    for j, qj in zip(robot.joints, np.asarray(q, float)):
+        c, s_ = np.cos(qj), np.sin(qj)
+        Rz = np.array([[c, -s_, 0.0], [s_, c, 0.0], [0.0, 0.0, 1.0]])
+        out.append((j.parent, j.child, tf.make(tf.rpy_matrix(j.rpy) @ Rz, j.xyz)))
+    out.append((robot.flange_link, "flange", np.eye(4)))
+    out.append(("flange", "scanner", np.asarray(sc.X_FS, float)))
+    out.append(("scanner", "tcp", tf.inverse(sc.X_FS) @ sc.X_FT))
+    return out
+
+
 def fk_batch(model, Q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(X_WF, X_WT) for a batch of configurations Q (N, 6): two (N, 4, 4) arrays."""
     X_WF = model.X_WB @ dh_fk(model.robot.dh_ik, Q)

@@ -24,7 +24,7 @@ from mcap.writer import CompressionType, Writer
 
 from scancell.cell import transforms as tf
 from scancell.cell.config import schema as load_schema
-from scancell.cell.kinematics import fk_batch
+from scancell.cell.kinematics import link_transforms
 from scancell.service.contract.errors import PlanError
 from scancell.service.contract.keys import CellKeys, Component
 from scancell.service.contract.messages import FrameTransform, JointState, PlanRequest, for_key
@@ -191,10 +191,11 @@ class Recorder:
             self.log(f"recorder: {topic}: {exc!r}")
 
     def _transforms(self, js: JointState) -> None:
-        X_WF, X_WT = fk_batch(self.cell, np.asarray(js.position, float)[None])
-        for child, X in (("flange", X_WF[0]), ("tcp", X_WT[0])):
+        """Every link frame from the joint state (world -> base_link -> ... -> tcp, one parent each),
+        so the recorded URDF moves in a viewer."""
+        for parent, child, X in link_transforms(self.cell, np.asarray(js.position, float)):
             p = tf.to_pose(X)
-            msg = FrameTransform.of(js.stamp_ns, "world", child, p["position"], p["quaternion"])
+            msg = FrameTransform.of(js.stamp_ns, parent, child, p["position"], p["quaternion"])
             self.mcap.write(self.k.tf, "tf", msg.to_wire(check=False), log_stamp(b"", js.stamp_ns), js.stamp_ns)
 
     def close(self) -> None:

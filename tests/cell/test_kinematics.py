@@ -106,3 +106,17 @@ def test_ik_wrist_singularity(cell, ws):
     assert res.ok
     for s in res.solutions:
         assert max(tf.pose_error(fk(cell, ws, s)[0], X_WF)) < 1e-9
+
+
+def test_the_link_frames_compose_to_the_tcp_and_each_has_one_parent(cell, ws, rng):
+    from scancell.cell.kinematics import link_transforms
+
+    for q in rng.uniform(-np.pi, np.pi, (20, 6)):
+        chain = link_transforms(cell, q)
+        children = [c for _, c, _ in chain]
+        assert len(set(children)) == len(children) and chain[0][0] == "world"
+        frames = {"world": np.eye(4)}
+        for parent, child, X_pc in chain:
+            frames[child] = frames[parent] @ X_pc
+        X_WF, X_WT = fk(cell, ws, q)
+        assert np.allclose(frames["flange"], X_WF, atol=1e-12) and np.allclose(frames["tcp"], X_WT, atol=1e-12)
