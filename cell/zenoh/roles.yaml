@@ -17,7 +17,7 @@ controller:
 operator:
   query: [planner/select, pareto/**, planner/progress/**]
   subscribe: [planner/progress/*, pareto/*, planner/result/*, planner/selection/*, robot/status, robot/joint_states,
-              scanner/cloud/**, scanner/quality/*]
+              robot/trajectory, scanner/cloud/**, scanner/quality/*]
   publish: [robot/stop]
   watch: [alive/**]
 planner:

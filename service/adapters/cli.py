@@ -699,9 +699,37 @@ def _add_secure(add):
                    "(for a deployment's init step that runs on every start)")
 
 
+def cmd_foxglove(args) -> int:
+    from scancell.service.adapters.foxglove_live import LiveView
+
+    cell = _load_cell(args.cell)
+    host, _, port = args.ws.rpartition(":")
+    if not host or not port.isdigit():
+        raise PlanError(ErrorCode.INVALID_REQUEST, f"--ws {args.ws!r} is not HOST:PORT", {"field": "--ws"})
+    session = _session(args, server=False)
+    view = LiveView(cell, session, host, int(port), signer=_signing_key(args), trust=_trust(args), log=_info)
+    _info(f"Foxglove live view of cell '{cell.cell_id}' on ws://{host}:{view.port} (open it in Foxglove: "
+          "Open connection, Foxglove WebSocket); the select service signs as "
+          + (view.client.signer.key_id if view.client.signer else "nobody (an open cell)"))
+    _wait_signal()
+    view.close()
+    session.close()
+    return 0
+
+
+def _add_foxglove(add):
+    p = add("foxglove", "Live view: Foxglove's WebSocket server bridging the cell (contract messages, the moving "
+            "URDF frames, the scene, paths, clouds) with a select service for operators.", cmd_foxglove)
+    p.add_argument("--ws", default="127.0.0.1:8765", metavar="HOST:PORT", help="where Foxglove connects "
+                   "(port 0: any free port)")
+    p.add_argument("--cell", help="cell YAML, for its cell_id, its scene and its trust section")
+    p.add_argument("--signing-key", metavar="FILE", help="the operator's Ed25519 key the select service signs with")
+    _zenoh_args(p)
+
+
 def _extra_commands():
     """Subcommands of later pipeline stages register here."""
-    return [_add_paper, _add_plan, _add_service, _add_warmup, _add_secure]
+    return [_add_paper, _add_plan, _add_service, _add_warmup, _add_secure, _add_foxglove]
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -1,8 +1,10 @@
 """MCAP audit recorder: every publication on ``scancell/{cell}/**`` into MCAP with its JSON Schema.
 
-One channel per key expression, JSON encoding, the schema from ``schemas/`` (the cloud as
-``foxglove.PointCloud``); flange and tcp poses from the joint states as ``foxglove.FrameTransform``
-on ``scancell/{cell}/tf`` (at most ``tf_rate_hz``), so a recording opens in Foxglove. The cell YAML,
+One channel per key expression, JSON encoding, the schema from ``schemas/``. Beside them, derived
+channels in Foxglove's own well-known messages (``foxglove-sdk``: protobuf with the SDK's schemas)
+under ``scancell/{cell}/foxglove/``: ``tf`` (every link frame from the joint states, at most
+``tf_rate_hz``), ``scene`` (workpiece, table, fixtures), ``path`` (each trajectory's tcp path and
+scan passes) and ``cloud``, so a recording opens in Foxglove with the arm moving. The cell YAML,
 the URDF and the workpiece mesh are attachments at the start, each task as it arrives; software
 version and cell id are metadata.
 
@@ -22,12 +24,11 @@ from pathlib import Path
 import numpy as np
 from mcap.writer import CompressionType, Writer
 
-from scancell.cell import transforms as tf
 from scancell.cell.config import schema as load_schema
-from scancell.cell.kinematics import link_transforms
+from scancell.service.adapters import foxglove_scene as fox
 from scancell.service.contract.errors import PlanError
 from scancell.service.contract.keys import CellKeys, Component
-from scancell.service.contract.messages import FrameTransform, JointState, PlanRequest, for_key
+from scancell.service.contract.messages import JointState, JointTrajectory, PlanRequest, PointCloud, for_key
 
 
 def software_version() -> str:
@@ -47,6 +48,7 @@ class McapLog:
         self.out_dir = Path(out_dir)
         self.out_dir.mkdir(parents=True, exist_ok=True)
         self.cell, self.chunk_bytes, self.chunk_s, self.max_bytes = cell, chunk_bytes, chunk_s, max_bytes
+        self.keys = CellKeys(cell.cell_id)
         self.lock = threading.Lock()
         self.files: list[Path] = []
         self.count = 0
@@ -73,7 +75,24 @@ class McapLog:
         self.writer.add_attachment(now, now, "robot.urdf", "application/xml", self.cell.urdf.encode())
         self.writer.add_attachment(now, now, f"workpiece_{self.cell.workpiece.name}.ply", "application/ply",
                                    _ply_bytes(self.cell.workpiece))
+        self._write_foxglove(self.keys.root + "/" + fox.SCENE, fox.cell_scene(self.cell, now), now)
         self.writer.flush()
+
+    def _write_foxglove(self, topic: str, msg, log_ns: int) -> None:
+        """A Foxglove well-known message, protobuf-encoded with the SDK's own schema (the lock is held)."""
+        if topic not in self.channels:
+            schema = msg.get_schema()
+            if schema.name not in self.schemas:
+                self.schemas[schema.name] = self.writer.register_schema(schema.name, schema.encoding,
+                                                                        bytes(schema.data))
+            self.channels[topic] = self.writer.register_channel(topic, "protobuf", self.schemas[schema.name],
+                                                                {"derived_from": "scancell contract messages"})
+        self.writer.add_message(self.channels[topic], log_ns, msg.encode(), log_ns, self.count)
+        self.count += 1
+
+    def write_foxglove(self, topic: str, msg, log_ns: int) -> None:
+        with self.lock:
+            self._write_foxglove(topic, msg, log_ns)
 
     def _channel(self, topic: str, suffix: str) -> int:
         if topic in self.channels:
@@ -184,19 +203,19 @@ class Recorder:
                 js = JointState.from_wire(data, check=False)
                 if js.stamp_ns - self.last_tf >= self.tf_period_ns:
                     self.last_tf = js.stamp_ns
-                    self._transforms(js)
+                    self.mcap.write_foxglove(self.k.root + "/" + fox.TF,
+                                             fox.frame_transforms(self.cell, np.asarray(js.position, float),
+                                                                  js.stamp_ns), stamp)
+            elif cls is JointTrajectory:
+                self.mcap.write_foxglove(self.k.root + "/" + fox.PATH,
+                                         fox.path_scene(self.cell, JointTrajectory.from_wire(data), stamp), stamp)
+            elif cls is PointCloud:
+                self.mcap.write_foxglove(self.k.root + "/" + fox.CLOUD, fox.point_cloud(PointCloud.from_wire(data)),
+                                         stamp)
         except PlanError as exc:
             self.log(f"recorder: {topic}: recorded, but it does not parse: {exc.message!r}")
         except Exception as exc:  # noqa: BLE001 - a bad sample must not stop the recording
             self.log(f"recorder: {topic}: {exc!r}")
-
-    def _transforms(self, js: JointState) -> None:
-        """Every link frame from the joint state (world -> base_link -> ... -> tcp, one parent each),
-        so the recorded URDF moves in a viewer."""
-        for parent, child, X in link_transforms(self.cell, np.asarray(js.position, float)):
-            p = tf.to_pose(X)
-            msg = FrameTransform.of(js.stamp_ns, parent, child, p["position"], p["quaternion"])
-            self.mcap.write(self.k.tf, "tf", msg.to_wire(check=False), log_stamp(b"", js.stamp_ns), js.stamp_ns)
 
     def close(self) -> None:
         self.stop.set()

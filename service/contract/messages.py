@@ -382,7 +382,7 @@ class PointCloud(Message):
     """``foxglove.PointCloud`` with the task, trajectory and scan-quality report beside it."""
 
     SCHEMA: ClassVar[str] = "point_cloud"
-    NAME: ClassVar[str] = "foxglove.PointCloud"
+    NAME: ClassVar[str] = "scancell.PointCloud"   # the JSON layout of foxglove.PointCloud, with the task beside it
     MAX_BYTES: ClassVar[int] = 256 << 20         # the assembled cloud
     timestamp: dict
     frame_id: str
@@ -412,7 +412,7 @@ class ScanQuality(Message):
 @dataclass(frozen=True)
 class FrameTransform(Message):
     SCHEMA: ClassVar[str] = "frame_transform"
-    NAME: ClassVar[str] = "foxglove.FrameTransform"
+    NAME: ClassVar[str] = "scancell.FrameTransform"
     timestamp: dict
     parent_frame_id: str
     child_frame_id: str

@@ -149,7 +149,8 @@ def test_every_component_as_a_process_through_the_router(tmp_path, cell):
     topics = {t.split("scancell/cell1/", 1)[1].split("/")[0] + "/" + t.split("scancell/cell1/", 1)[1].split("/")[1]
               if t.count("/") > 2 else t.split("scancell/cell1/", 1)[1] for t in chain["topics"]}
     assert {"planner/request", "planner/result", "planner/selection", "planner/progress", "robot/trajectory",
-            "robot/joint_states", "robot/status", "scanner/profile", "scanner/cloud", "tf"} <= topics
+            "robot/joint_states", "robot/status", "scanner/profile", "scanner/cloud", "foxglove/tf", "foxglove/scene",
+            "foxglove/path", "foxglove/cloud"} <= topics
 
 
 def test_recorder_survives_kill_9(tmp_path):

@@ -1,0 +1,139 @@
+"""Live view: Foxglove's WebSocket server (``foxglove-sdk``) bridging one cell's Zenoh traffic.
+
+An engineer connects Foxglove to ``ws://HOST:PORT`` and sees, on the cell's own key names, every
+contract message as JSON with its schema from ``schemas/``, and beside them Foxglove's well-known
+messages built from them (``foxglove_scene``): every link frame (the URDF moves), the cell's
+scene, each trajectory's tcp path and scan passes, and the cloud as it is assembled. Operators who
+work from Foxglove call the ``select`` service (a Selection without ``operator``: the bridge signs
+it with its operator key, so the operator is the key's owner) and get the SelectionAck or the
+planner's refusal back.
+"""
+from __future__ import annotations
+
+import json
+import threading
+import time
+
+import foxglove
+import numpy as np
+from foxglove.channels import FrameTransformsChannel, PointCloudChannel, SceneUpdateChannel
+
+from scancell.cell.config import schema as load_schema
+from scancell.service.adapters import foxglove_scene as fox
+from scancell.service.adapters.client import PlannerClient
+from scancell.service.adapters.recorder import log_stamp
+from scancell.service.contract.errors import PlanError
+from scancell.service.contract.keys import CellKeys
+from scancell.service.contract.messages import JointState, JointTrajectory, PointCloud, Selection, for_key
+
+TF_RATE_HZ = 30.0
+SCENE_PERIOD_S = 2.0         # the static scene is sent again this often, for viewers that join late
+
+
+class Refused(Exception):
+    """A selection the planner (or the contract) refused; Foxglove shows "Refused: CODE: message"."""
+
+
+def _json_schema(name: str, schema_file: str) -> foxglove.Schema:
+    return foxglove.Schema(name=name, encoding="jsonschema", data=json.dumps(load_schema(schema_file)).encode())
+
+
+class LiveView:
+    """The bridge: a Zenoh subscriber on ``scancell/{cell}/**`` feeding a Foxglove WebSocket server."""
+
+    def __init__(self, cell, session, host: str = "127.0.0.1", port: int = 8765, signer=None, trust=None,
+                 log=lambda m: None):
+        self.cell, self.session, self.log = cell, session, log
+        self.k = CellKeys(cell.cell_id)
+        self.ctx = foxglove.Context()
+        self.lock = threading.Lock()
+        self.channels: dict[str, foxglove.Channel] = {}
+        self.tf = FrameTransformsChannel(self.k.root + "/" + fox.TF, context=self.ctx)
+        self.scene = SceneUpdateChannel(self.k.root + "/" + fox.SCENE, context=self.ctx)
+        self.path = SceneUpdateChannel(self.k.root + "/" + fox.PATH, context=self.ctx)
+        self.cloud = PointCloudChannel(self.k.root + "/" + fox.CLOUD, context=self.ctx)
+        self.client = PlannerClient(session, cell.cell_id, signer=signer, trust=trust)
+        request = {k: v for k, v in load_schema("selection").items() if k != "$id"}
+        request["properties"] = {k: v for k, v in request["properties"].items() if k not in ("operator", "signature")}
+        select = foxglove.Service(
+            name="select",
+            schema=foxglove.ServiceSchema(
+                name="scancell.Select",
+                request=foxglove.MessageSchema(encoding="json", schema=foxglove.Schema(
+                    name="scancell.Selection", encoding="jsonschema", data=json.dumps(request).encode())),
+                response=foxglove.MessageSchema(encoding="json",
+                                                schema=_json_schema("scancell.SelectionAck", "selection_ack"))),
+            handler=self._on_select)
+        self.server = foxglove.start_server(name=f"scancell {cell.cell_id}", host=host, port=port, context=self.ctx,
+                                            services=[select], capabilities=[foxglove.Capability.Services],
+                                            supported_encodings=["json"])
+        self.port = self.server.port
+        self.last_tf = 0
+        self.counts = {"messages": 0, "selections": 0}
+        self.stop = threading.Event()
+        self.sub = session.declare_subscriber(self.k.all, self._on_sample)
+        self.timer = threading.Thread(target=self._scene_loop, name="foxglove-scene", daemon=True)
+        self.timer.start()
+
+    def _scene_loop(self) -> None:
+        while True:
+            self.scene.log(fox.cell_scene(self.cell, time.time_ns()), log_time=time.time_ns())
+            if self.stop.wait(SCENE_PERIOD_S):
+                return
+
+    def _channel(self, topic: str) -> foxglove.Channel | None:
+        with self.lock:
+            ch = self.channels.get(topic)
+            if ch is None:
+                cls = for_key(self.k.relative(topic))
+                if cls is None:
+                    return None
+                ch = self.channels[topic] = foxglove.Channel(topic, schema=_json_schema(cls.NAME, cls.SCHEMA),
+                                                             message_encoding="json", context=self.ctx)
+            return ch
+
+    def _on_sample(self, sample) -> None:
+        topic = str(sample.key_expr)
+        data = sample.payload.to_bytes()
+        stamp = log_stamp(data, time.time_ns())
+        try:
+            ch = self._channel(topic)
+            if ch is None:
+                return
+            ch.log(data, log_time=stamp)
+            self.counts["messages"] += 1
+            cls = for_key(self.k.relative(topic))
+            if cls is JointState:
+                js = JointState.from_wire(data, check=False)
+                if js.stamp_ns - self.last_tf >= 1e9 / TF_RATE_HZ:
+                    self.last_tf = js.stamp_ns
+                    self.tf.log(fox.frame_transforms(self.cell, np.asarray(js.position, float), js.stamp_ns),
+                                log_time=stamp)
+            elif cls is JointTrajectory:
+                self.path.log(fox.path_scene(self.cell, JointTrajectory.from_wire(data), stamp), log_time=stamp)
+            elif cls is PointCloud:
+                self.cloud.log(fox.point_cloud(PointCloud.from_wire(data)), log_time=stamp)
+        except (PlanError, ValueError, KeyError, TypeError) as exc:
+            self.log(f"foxglove: {topic}: not shown ({exc})")
+
+    def _on_select(self, request) -> bytes:
+        """The ``select`` service: a Selection (task_id and candidate or policy) -> the SelectionAck;
+        a refusal comes back as the service's error with the contract's code and message."""
+        try:
+            doc = json.loads(bytes(request.payload))
+            sel = Selection.from_doc({k: v for k, v in doc.items() if k not in ("operator", "signature")}
+                                     if isinstance(doc, dict) else doc)
+        except (ValueError, PlanError) as exc:
+            raise Refused(f"INVALID_REQUEST: {getattr(exc, 'message', exc)}") from None
+        ok, reply = self.client.select(sel.task_id, sel.candidate, sel.policy, None, 60.0)
+        if not ok:
+            raise Refused(f"{reply.get('code')}: {reply.get('message')}")
+        self.counts["selections"] += 1
+        return json.dumps(reply).encode()
+
+    def close(self) -> None:
+        self.stop.set()
+        try:
+            self.sub.undeclare()
+        finally:
+            self.server.stop()
