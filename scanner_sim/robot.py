@@ -271,7 +271,7 @@ class RobotSimulator:
         period = 1.0 / self.rate_hz
         next_wall = time.monotonic()
         last_status = 0.0
-        idle_every = max(1, int(self.rate_hz / self.idle_rate_hz))
+        idle_every = max(1, int(self.rate_hz * self.speed / self.idle_rate_hz))   # idle states at idle_rate_hz of wall time
         k = 0
         while not self.stop_flag.is_set():
             try:

@@ -28,6 +28,7 @@ from scancell.service.contract.messages import JointState, JointTrajectory, Poin
 
 TF_RATE_HZ = 30.0
 SCENE_PERIOD_S = 2.0         # the static scene is sent again this often, for viewers that join late
+MAX_LATCHED = 256            # latest messages kept for viewers that join late (oldest dropped)
 
 
 class Refused(Exception):
@@ -36,6 +37,24 @@ class Refused(Exception):
 
 def _json_schema(name: str, schema_file: str) -> foxglove.Schema:
     return foxglove.Schema(name=name, encoding="jsonschema", data=json.dumps(load_schema(schema_file)).encode())
+
+
+LATCHED = ("pareto/", "planner/result/", "planner/progress/", "planner/selection/", "robot/status", "scanner/cloud/",
+           "scanner/quality/", "robot/trajectory", fox.SCENE, fox.PATH, fox.CLOUD)
+
+
+class _Latch(foxglove.ServerListener):
+    """Sends a viewer that subscribes the latest message of a latched channel (fronts, results,
+    status, the scene, paths, clouds), so one that joins late sees the cell as it is."""
+
+    def __init__(self, view: "LiveView"):
+        self.view = view
+
+    def on_subscribe(self, client, channel) -> None:
+        latest = self.view.latest.get(channel.topic)
+        if latest is not None:
+            ch, msg, log_time = latest
+            ch.log(msg, log_time=log_time, sink_id=client.id)
 
 
 class LiveView:
@@ -48,6 +67,7 @@ class LiveView:
         self.ctx = foxglove.Context()
         self.lock = threading.Lock()
         self.channels: dict[str, foxglove.Channel] = {}
+        self.latest: dict[str, tuple] = {}              # topic -> (channel, message, log time) of latched channels
         self.tf = FrameTransformsChannel(self.k.root + "/" + fox.TF, context=self.ctx)
         self.scene = SceneUpdateChannel(self.k.root + "/" + fox.SCENE, context=self.ctx)
         self.path = SceneUpdateChannel(self.k.root + "/" + fox.PATH, context=self.ctx)
@@ -66,7 +86,7 @@ class LiveView:
             handler=self._on_select)
         self.server = foxglove.start_server(name=f"scancell {cell.cell_id}", host=host, port=port, context=self.ctx,
                                             services=[select], capabilities=[foxglove.Capability.Services],
-                                            supported_encodings=["json"])
+                                            supported_encodings=["json"], server_listener=_Latch(self))
         self.port = self.server.port
         self.last_tf = 0
         self.counts = {"messages": 0, "selections": 0}
@@ -75,9 +95,19 @@ class LiveView:
         self.timer = threading.Thread(target=self._scene_loop, name="foxglove-scene", daemon=True)
         self.timer.start()
 
+    def _log(self, ch, msg, log_time: int) -> None:
+        """Log on a channel, and keep it as the channel's latest if the channel is latched."""
+        topic = ch.topic()
+        if self.k.relative(topic).startswith(LATCHED):
+            self.latest.pop(topic, None)
+            self.latest[topic] = (ch, msg, log_time)
+            while len(self.latest) > MAX_LATCHED:
+                self.latest.pop(next(iter(self.latest)))
+        ch.log(msg, log_time=log_time)
+
     def _scene_loop(self) -> None:
         while True:
-            self.scene.log(fox.cell_scene(self.cell, time.time_ns()), log_time=time.time_ns())
+            self._log(self.scene, fox.cell_scene(self.cell, time.time_ns()), time.time_ns())
             if self.stop.wait(SCENE_PERIOD_S):
                 return
 
@@ -100,7 +130,7 @@ class LiveView:
             ch = self._channel(topic)
             if ch is None:
                 return
-            ch.log(data, log_time=stamp)
+            self._log(ch, data, stamp)
             self.counts["messages"] += 1
             cls = for_key(self.k.relative(topic))
             if cls is JointState:
@@ -110,9 +140,9 @@ class LiveView:
                     self.tf.log(fox.frame_transforms(self.cell, np.asarray(js.position, float), js.stamp_ns),
                                 log_time=stamp)
             elif cls is JointTrajectory:
-                self.path.log(fox.path_scene(self.cell, JointTrajectory.from_wire(data), stamp), log_time=stamp)
+                self._log(self.path, fox.path_scene(self.cell, JointTrajectory.from_wire(data), stamp), stamp)
             elif cls is PointCloud:
-                self.cloud.log(fox.point_cloud(PointCloud.from_wire(data)), log_time=stamp)
+                self._log(self.cloud, fox.point_cloud(PointCloud.from_wire(data)), stamp)
         except (PlanError, ValueError, KeyError, TypeError) as exc:
             self.log(f"foxglove: {topic}: not shown ({exc})")
 

@@ -5,16 +5,18 @@ import asyncio
 import json
 import struct
 
+import pytest
 import websockets
 import zenoh
 
+from scancell.scanner_sim.assembler import Assembler
 from scancell.scanner_sim.robot import RobotSimulator
+from scancell.scanner_sim.scanner import ScannerSimulator
 from scancell.service.adapters.client import PlannerClient
 from scancell.service.adapters.foxglove_live import LiveView
 from scancell.service.adapters.zenoh_service import PlannerService
 from scancell.service.adapters.zenoh_session import wait_alive, zenoh_config
-from tests.conftest import PAPER_VIA_POINTS
-from tests.helpers import eventually, free_port, paper_task
+from tests.helpers import SMALL, eventually, example, free_port
 
 
 class Viewer:
@@ -29,7 +31,11 @@ class Viewer:
         loop = asyncio.get_running_loop()
         end = loop.time() + timeout
         while not until():
-            m = await asyncio.wait_for(self.ws.recv(), max(0.1, end - loop.time()))
+            try:
+                m = await asyncio.wait_for(self.ws.recv(), max(0.1, end - loop.time()))
+            except asyncio.TimeoutError:
+                raise AssertionError(f"the viewer waited {timeout:g} s; it has messages on "
+                                     f"{ {t: len(v) for t, v in self.messages.items()} }") from None
             if isinstance(m, str):
                 d = json.loads(m)
                 if d["op"] == "advertise":
@@ -59,17 +65,24 @@ class Viewer:
                            + json.dumps(doc).encode())
 
 
-def test_an_operator_watches_and_selects_from_foxglove(cell):
+@pytest.mark.slow
+def test_an_operator_watches_and_selects_from_foxglove(cell, tmp_path):
+    """A scan task planned before the viewer connects: the viewer still gets its front (latched),
+    selects through the service, and watches the arm move and the cloud arrive."""
     ep = f"tcp/127.0.0.1:{free_port()}"
     a = zenoh.open(zenoh_config(listen=[ep]))
-    b, c = (zenoh.open(zenoh_config(connect=[ep])) for _ in range(2))
-    planner = PlannerService(cell, a, start_from="task")
-    robot = RobotSimulator(cell, b, speed=40.0, q0=PAPER_VIA_POINTS[0])
+    b, c, d, e = (zenoh.open(zenoh_config(connect=[ep])) for _ in range(4))
+    planner = PlannerService(cell, a)
+    robot = RobotSimulator(cell, b, speed=40.0)
+    scanner = ScannerSimulator(cell, d, seed=1)
+    assembler = Assembler(cell, e, tmp_path)
     view = LiveView(cell, c, port=0)
     client = PlannerClient(c, "cell1")
     try:
-        wait_alive(c, "cell1", {"planner", "robot"}, 30)
-        ok, result = client.plan(json.dumps(paper_task("fox-1")).encode(), 120)
+        wait_alive(c, "cell1", {"planner", "robot", "scanner", "assembler"}, 30)
+        eventually(lambda: planner._arm is not None, 10, "the arm's state at the planner")
+        task = example("scan_door_panel.json", task_id="fox-1", optimizer=SMALL, selection={"mode": "operator"})
+        ok, result = client.plan(json.dumps(task).encode(), 120)
         assert ok, result
         eventually(lambda: view.counts["messages"] > 0, 10, "the bridge's first message")
 
@@ -78,24 +91,31 @@ def test_an_operator_watches_and_selects_from_foxglove(cell):
                                           max_size=None) as ws:
                 v = Viewer(ws)
                 k = "scancell/cell1/"
-                await v.pump(lambda: {k + "robot/joint_states", k + "foxglove/tf", k + "foxglove/scene"}
-                             <= set(v.channels) and "select" in v.services)
+                await v.pump(lambda: {k + "robot/joint_states", k + "foxglove/tf", k + "foxglove/scene",
+                                      k + "pareto/fox-1"} <= set(v.channels) and "select" in v.services)
                 js = v.channels[k + "robot/joint_states"]
                 assert js["encoding"] == "json" and js["schemaName"] == "scancell.JointState"
                 assert json.loads(js["schema"])["title"] == "JointState"
                 assert v.channels[k + "foxglove/tf"]["schemaName"] == "foxglove.FrameTransforms"
-                await v.subscribe([k + "robot/joint_states", k + "foxglove/tf", k + "foxglove/scene"])
-                await v.pump(lambda: v.messages.get(k + "foxglove/scene") and v.messages.get(k + "foxglove/tf"))
+                await v.subscribe([k + "robot/joint_states", k + "foxglove/tf", k + "foxglove/scene", k + "pareto/fox-1"])
+                await v.pump(lambda: v.messages.get(k + "foxglove/scene") and v.messages.get(k + "foxglove/tf")
+                             and v.messages.get(k + "pareto/fox-1"))
+                front = json.loads(v.messages[k + "pareto/fox-1"][-1])       # latched: planned before we came
+                assert front["task_id"] == "fox-1" and len(front["candidates"]) == len(result["candidates"])
                 await v.call("select", 1, {"task_id": "nobody", "candidate": 0})
                 await v.call("select", 2, {"task_id": "fox-1", "candidate": 1})
                 await v.pump(lambda: 1 in v.failures and 2 in v.calls)
                 assert v.failures[1].startswith("Refused: UNKNOWN_TASK: no task 'nobody'")
                 ack = json.loads(v.calls[2])
                 assert ack["task_id"] == "fox-1" and ack["candidate"] == 1
-                await v.pump(lambda: k + "foxglove/path" in v.channels)
                 n0 = len(v.messages[k + "robot/joint_states"])
                 await v.pump(lambda: any(json.loads(m).get("trajectory_id") == ack["trajectory_id"]
                                          for m in v.messages[k + "robot/joint_states"][n0:]))
+                await v.pump(lambda: k + "foxglove/cloud" in v.channels, 120)
+                assert v.channels[k + "foxglove/cloud"]["schemaName"] == "foxglove.PointCloud"
+                await v.subscribe([k + "foxglove/cloud", k + "foxglove/path"])
+                await v.pump(lambda: v.messages.get(k + "foxglove/cloud") and v.messages.get(k + "foxglove/path"))
+                assert len(v.messages[k + "foxglove/cloud"][-1]) > 12 * 1000      # protobuf with the points
                 return ack
 
         ack = asyncio.run(session())
@@ -105,6 +125,7 @@ def test_an_operator_watches_and_selects_from_foxglove(cell):
     finally:
         view.close()
         planner.close(1.0)
-        robot.close()
-        for s in (c, b, a):
+        for x in (assembler, scanner, robot):
+            x.close()
+        for s in (e, d, c, b, a):
             s.close()
