@@ -27,7 +27,7 @@ from scancell.scanner_sim.scanner import decode_profile
 from scancell.service.planning import coverage as cov
 from scancell.service.contract.task import ScanSpec
 from scancell.service.planning.scan_path import COVERAGE_RADIUS_M
-from scancell.service.adapters.zenoh_session import undeclare
+from scancell.service.adapters.zenoh_session import encoding_for, undeclare
 from scancell.service.contract.errors import PlanError
 from scancell.service.contract.keys import CellKeys, Component
 from scancell.service.contract.signing import Role, TrustStore
@@ -252,9 +252,11 @@ class Assembler:
         q["assembly_s"] = time.perf_counter() - t0
         (self.out / f"{name}.quality.json").write_text(json.dumps(q, indent=1))
         msg = foxglove_cloud(np.asarray(pc.points), time.time_ns(), a.task_id, trajectory_id, q)
-        self.session.put(self.k.cloud(name), msg.to_wire(), congestion_control=zenoh.CongestionControl.BLOCK)
+        self.session.put(self.k.cloud(name), msg.to_wire(), congestion_control=zenoh.CongestionControl.BLOCK,
+                         encoding=encoding_for(self.k.cloud(name)))
         report = ScanQuality(time.time_ns(), trajectory_id, q, a.task_id, self.k.cloud(name))
-        self.session.put(self.k.quality(name), report.to_wire(), congestion_control=zenoh.CongestionControl.BLOCK)
+        self.session.put(self.k.quality(name), report.to_wire(), congestion_control=zenoh.CongestionControl.BLOCK,
+                         encoding=encoding_for(self.k.quality(name)))
         self.log(f"cloud {name}: {q['cloud_points']} points, coverage {q['coverage']:.1%}, "
                  f"rms {q.get('accuracy_rms_m') or 0:.2e} m")
         with self.done:

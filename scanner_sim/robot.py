@@ -18,7 +18,7 @@ import pinocchio as pin
 
 from scancell.cell.dynamics import inverse_dynamics
 
-from scancell.service.adapters.zenoh_session import undeclare
+from scancell.service.adapters.zenoh_session import encoding_for, undeclare
 from scancell.service.contract.errors import ErrorCode, PlanError
 from scancell.service.contract.keys import CellKeys, Component
 from scancell.service.contract.messages import JointState, JointTrajectory, RobotState, RobotStatus
@@ -119,8 +119,10 @@ class RobotSimulator:
         self.t_sim = 0.0
         self.state = "idle"
         self.stop_flag = threading.Event()
-        self.pub_js = session.declare_publisher(k.joint_states, congestion_control=zenoh.CongestionControl.BLOCK)
-        self.pub_st = session.declare_publisher(k.robot_status, congestion_control=zenoh.CongestionControl.BLOCK)
+        self.pub_js = session.declare_publisher(k.joint_states, congestion_control=zenoh.CongestionControl.BLOCK,
+                                                encoding=encoding_for(k.joint_states))
+        self.pub_st = session.declare_publisher(k.robot_status, congestion_control=zenoh.CongestionControl.BLOCK,
+                                                encoding=encoding_for(k.robot_status))
         self.sub = session.declare_subscriber(k.trajectory, self._on_trajectory)
         self.sub_stop = session.declare_subscriber(k.robot_stop, self._on_stop)
         self.token = session.liveliness().declare_token(k.alive(Component.ROBOT))

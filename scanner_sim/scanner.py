@@ -22,7 +22,7 @@ from scancell.cell.kinematics import fk_batch
 from scancell.cell.raycast import CellScene, LaserOptics
 from scancell.scanner_sim.cell_state import SimCells
 from scancell.service.planning.trajectory import Trajectory
-from scancell.service.adapters.zenoh_session import undeclare
+from scancell.service.adapters.zenoh_session import encoding_for, undeclare
 from scancell.service.contract.errors import PlanError
 from scancell.service.contract.keys import CellKeys, Component
 from scancell.service.contract.signing import Role, TrustStore
@@ -130,7 +130,8 @@ class ScannerSimulator:
         self.pending: list = []
         self.wake = threading.Event()
         self.stopping = threading.Event()
-        self.pub = session.declare_publisher(k.profile, congestion_control=zenoh.CongestionControl.BLOCK)
+        self.pub = session.declare_publisher(k.profile, congestion_control=zenoh.CongestionControl.BLOCK,
+                                             encoding=encoding_for(k.profile))
         self.worker = threading.Thread(target=self._work, name="scanner-sim", daemon=True)
         self.worker.start()
         self.sub_traj = session.declare_subscriber(k.trajectory, self._on_trajectory)

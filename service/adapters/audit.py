@@ -274,8 +274,15 @@ def report(path: str | Path, task_id: str | None = None, trust: TrustStore | Non
         lines.append(f"  scan quality: coverage {q['coverage']:.1%} (within {q['coverage_radius_m'] * 1e3:g} mm), "
                      f"accuracy RMS {q['accuracy_rms_m'] * 1e6:.0f} µm / p95 {q['accuracy_p95_m'] * 1e6:.0f} µm, "
                      f"{q.get('cloud_points', 0)} cloud points")
+    invalid: dict = {}
+    for topic, _, _ in rec.messages:
+        if "/_invalid/" in topic:
+            invalid[topic] = invalid.get(topic, 0) + 1
+    if invalid:
+        lines.append(f"  invalid messages the recorder kept apart (not part of the chain): {_p(invalid)}")
     if rec.malformed:
         lines.append(f"  malformed messages (not parsed): {_p(rec.malformed)}")
+    chain["invalid"] = invalid
     chain["integrity"] = integrity(rec)
     chain["malformed"] = dict(rec.malformed)
     chain["messages"] = len(rec.messages)

@@ -40,13 +40,14 @@ class PlannerClient:
                           f"the answer on {key} is not the planner's: {check.detail}",
                           {"field": "signature", "verdict": check.verdict.value}).to_doc()
 
-    def _get(self, key: str, payload: bytes, timeout: float) -> tuple[bool, dict]:
+    def _get(self, key: str, payload: bytes, timeout: float, encoding: str = "scancell.ScanTask") -> tuple[bool, dict]:
         """(True, reply) or (False, ErrorReply document); Zenoh's own error replies (a query timeout) and
         silence become TIMEOUT with how to proceed."""
         refused = None
         # every reply, not Zenoh's consolidated one: a forged reply must not shadow the planner's
         for reply in self.session.get(key, payload=payload, timeout=timeout,
-                                      consolidation=zenoh.ConsolidationMode.NONE):
+                                      consolidation=zenoh.ConsolidationMode.NONE,
+                                      encoding=zenoh.Encoding.APPLICATION_JSON.with_schema(encoding)):
             if reply.ok is not None:
                 doc = json.loads(reply.ok.payload.to_bytes())
                 err = self._authentic(key, doc) if isinstance(doc, dict) else None
@@ -133,7 +134,7 @@ class PlannerClient:
         if self.signer is not None and operator is None and self.signer.key_id.startswith("operator:"):
             operator = self.signer.key_id.split(":", 1)[1]
         msg = Selection(task_id, candidate, policy, operator or None)
-        return self._get(self.k.select, msg.to_wire(signer=self.signer), timeout)
+        return self._get(self.k.select, msg.to_wire(signer=self.signer), timeout, Selection.NAME)
 
     def pareto(self, task_id: str = "*", timeout: float = 5.0) -> list[dict]:
         """The fronts the planner holds (its late-joiner queryable); with ``trust`` only the signed ones."""

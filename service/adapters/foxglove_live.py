@@ -1,6 +1,7 @@
 """Live view: Foxglove's WebSocket server (``foxglove-sdk``) bridging one cell's Zenoh traffic.
 
-An engineer connects Foxglove to ``ws://HOST:PORT`` and sees, on the cell's own key names, every
+An engineer connects Foxglove to ``ws://HOST:PORT`` (the URDF layer loads
+``package://scancell/robot.urdf`` from it) and sees, on the cell's own key names, every
 contract message as JSON with its schema from ``schemas/``, and beside them Foxglove's well-known
 messages built from them (``foxglove_scene``): every link frame (the URDF moves), the cell's
 scene, each trajectory's tcp path and scan passes, and the cloud as it is assembled. Operators who
@@ -86,7 +87,8 @@ class LiveView:
             handler=self._on_select)
         self.server = foxglove.start_server(name=f"scancell {cell.cell_id}", host=host, port=port, context=self.ctx,
                                             services=[select], capabilities=[foxglove.Capability.Services],
-                                            supported_encodings=["json"], server_listener=_Latch(self))
+                                            supported_encodings=["json"], server_listener=_Latch(self),
+                                            asset_handler=self._asset)
         self.port = self.server.port
         self.last_tf = 0
         self.counts = {"messages": 0, "selections": 0}
@@ -94,6 +96,10 @@ class LiveView:
         self.sub = session.declare_subscriber(self.k.all, self._on_sample)
         self.timer = threading.Thread(target=self._scene_loop, name="foxglove-scene", daemon=True)
         self.timer.start()
+
+    def _asset(self, uri: str) -> bytes | None:
+        """The URDF for Foxglove's URDF layer (URL ``package://scancell/robot.urdf``); nothing else."""
+        return self.cell.urdf.encode() if uri.rstrip("/").endswith("/robot.urdf") else None
 
     def _log(self, ch, msg, log_time: int) -> None:
         """Log on a channel, and keep it as the channel's latest if the channel is latched."""

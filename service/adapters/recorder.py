@@ -73,6 +73,9 @@ class McapLog:
         if src.is_file():
             self.writer.add_attachment(now, now, "cell.yaml", "application/yaml", src.read_bytes())
         self.writer.add_attachment(now, now, "robot.urdf", "application/xml", self.cell.urdf.encode())
+        urdf = self.out_dir / "robot.urdf"           # beside the recording, where Foxglove's URDF layer can load it
+        if not urdf.is_file() or urdf.read_text() != self.cell.urdf:
+            urdf.write_text(self.cell.urdf)
         self.writer.add_attachment(now, now, f"workpiece_{self.cell.workpiece.name}.ply", "application/ply",
                                    _ply_bytes(self.cell.workpiece))
         self._write_foxglove(self.keys.root + "/" + fox.SCENE, fox.cell_scene(self.cell, now), now)
@@ -89,6 +92,17 @@ class McapLog:
                                                                 {"derived_from": "scancell contract messages"})
         self.writer.add_message(self.channels[topic], log_ns, msg.encode(), log_ns, self.count)
         self.count += 1
+
+    def write_invalid(self, topic: str, data: bytes, log_ns: int, schema_name: str) -> None:
+        """A message that fails its schema: kept (it is evidence) but on ``<cell>/_invalid/...`` with no
+        schema, never on the channel of the genuine messages."""
+        invalid = self.keys.root + "/_invalid/" + self.keys.relative(topic)
+        with self.lock:
+            if invalid not in self.channels:
+                self.channels[invalid] = self.writer.register_channel(invalid, "", 0, {"invalid_for": topic,
+                                                                                      "schema": schema_name})
+            self.writer.add_message(self.channels[invalid], log_ns, data, log_ns, self.count)
+            self.count += 1
 
     def write_foxglove(self, topic: str, msg, log_ns: int) -> None:
         with self.lock:
@@ -176,6 +190,7 @@ class Recorder:
         self.k = CellKeys(cell_id or cell.cell_id)
         self.mcap = McapLog(out_dir, cell, **mcap_opts)
         self.tf_period_ns = int(1e9 / tf_rate_hz)
+        self.invalid = 0
         self.last_tf = 0
         self.sub = session.declare_subscriber(self.k.all, self._on_sample)
         self.token = session.liveliness().declare_token(self.k.alive(Component.RECORDER))
@@ -192,26 +207,32 @@ class Recorder:
         suffix = self.k.relative(topic)
         data = sample.payload.to_bytes()
         now = time.time_ns()
+        stamp = log_stamp(data, now)
+        cls = for_key(suffix)
+        msg = None
+        if cls is not None:
+            try:
+                msg = cls.from_wire(data)                   # validated against its schema before it is recorded
+            except (PlanError, TypeError, ValueError, KeyError) as exc:
+                self.invalid += 1
+                self.mcap.write_invalid(topic, data, stamp, cls.SCHEMA)
+                self.log(f"recorder: {topic}: invalid, kept apart: {getattr(exc, 'message', exc)!r}"[:300])
+                return
         try:
-            stamp = log_stamp(data, now)
             self.mcap.write(topic, suffix, data, stamp, stamp)
-            cls = for_key(suffix)
-            if cls is PlanRequest:
-                req = PlanRequest.from_wire(data)
-                self.mcap.attach(f"task_{req.task_id}.json", "application/json", json.dumps(req.task).encode())
-            elif cls is JointState:
-                js = JointState.from_wire(data, check=False)
+            if isinstance(msg, PlanRequest):
+                self.mcap.attach(f"task_{msg.task_id}.json", "application/json", json.dumps(msg.task).encode())
+            elif isinstance(msg, JointState):
+                js = msg
                 if js.stamp_ns - self.last_tf >= self.tf_period_ns:
                     self.last_tf = js.stamp_ns
                     self.mcap.write_foxglove(self.k.root + "/" + fox.TF,
                                              fox.frame_transforms(self.cell, np.asarray(js.position, float),
                                                                   js.stamp_ns), stamp)
-            elif cls is JointTrajectory:
-                self.mcap.write_foxglove(self.k.root + "/" + fox.PATH,
-                                         fox.path_scene(self.cell, JointTrajectory.from_wire(data), stamp), stamp)
-            elif cls is PointCloud:
-                self.mcap.write_foxglove(self.k.root + "/" + fox.CLOUD, fox.point_cloud(PointCloud.from_wire(data)),
-                                         stamp)
+            elif isinstance(msg, JointTrajectory):
+                self.mcap.write_foxglove(self.k.root + "/" + fox.PATH, fox.path_scene(self.cell, msg, stamp), stamp)
+            elif isinstance(msg, PointCloud):
+                self.mcap.write_foxglove(self.k.root + "/" + fox.CLOUD, fox.point_cloud(msg), stamp)
         except PlanError as exc:
             self.log(f"recorder: {topic}: recorded, but it does not parse: {exc.message!r}")
         except Exception as exc:  # noqa: BLE001 - a bad sample must not stop the recording

@@ -20,12 +20,13 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 import zenoh
 
-from scancell.service.adapters.zenoh_session import undeclare
+from scancell.service.adapters.zenoh_session import encoding_for, json_encoding, undeclare
 from scancell.service.contract.errors import ErrorCode, PlanError
 from scancell.service.contract.keys import CellKeys, Component
 from scancell.service.contract.messages import (ErrorReply, JointState, ParetoFront, PlanProgress, PlanRequest,
-                                                RobotStatus, ScanQuality, Selection, SelectionMode, SelectionRefusal,
+                                                RobotStatus, ScanQuality, Selection, SelectionAck, SelectionMode, SelectionRefusal,
                                                 Stage)
+from scancell.service.contract.results import PlanResult
 from scancell.service.contract.signing import PLANNER_KEY_ID, Role, SigningKey, TrustStore
 from scancell.service.contract.wire import dumps, loads, now_ns
 from scancell.service.contract.task import parse
@@ -35,6 +36,9 @@ from scancell.service.planning.termination import Termination
 from scancell.service.tasks import TaskRecord, TaskRegistry, TaskState
 
 PROGRESS_PERIOD_S = 0.2      # generations are reported at most this often (the first and last always)
+RESULT = json_encoding(PlanResult.NAME)
+ACK = json_encoding(SelectionAck.NAME)
+ERROR = json_encoding(ErrorReply.NAME)
 MAX_FRONT_REPLIES = 64       # a late joiner's query is answered with at most this many fronts (the newest)
 
 
@@ -83,7 +87,8 @@ class PlannerService:
         self._q_plan = session.declare_queryable(self.k.plan, self._on_plan)
         self._q_select = session.declare_queryable(self.k.select, self._on_select)
         self._q_pareto = session.declare_queryable(self.k.pareto_all, self._on_pareto_query)
-        self._pub_traj = session.declare_publisher(self.k.trajectory, congestion_control=zenoh.CongestionControl.BLOCK)
+        self._pub_traj = session.declare_publisher(self.k.trajectory, congestion_control=zenoh.CongestionControl.BLOCK,
+                                                   encoding=encoding_for(self.k.trajectory))
         self._sub_status = session.declare_subscriber(self.k.robot_status, self._on_robot_status)
         self._sub_joints = session.declare_subscriber(self.k.joint_states, self._on_joint_state)
         self._sub_quality = session.declare_subscriber(self.k.quality(), self._on_quality)
@@ -98,7 +103,7 @@ class PlannerService:
 
     def _put_record(self, key: str, payload: bytes) -> None:
         """A message of the audit trail (request, front, result, selection): blocks rather than drops."""
-        self.session.put(key, payload, congestion_control=zenoh.CongestionControl.BLOCK)
+        self.session.put(key, payload, congestion_control=zenoh.CongestionControl.BLOCK, encoding=encoding_for(key))
 
     def _count(self, what: str) -> None:
         with self.lock:
@@ -107,7 +112,7 @@ class PlannerService:
     def _reply_err(self, query, exc: PlanError, task_id=None) -> None:
         self._count("errors")
         try:
-            query.reply_err(ErrorReply.of(exc, task_id).to_wire())
+            query.reply_err(ErrorReply.of(exc, task_id).to_wire(), encoding=ERROR)
         finally:
             query.drop()
 
@@ -149,9 +154,9 @@ class PlannerService:
         """The stored answer of a task sent again."""
         try:
             if rec.result is not None:
-                query.reply(self.k.plan, rec.result.to_wire(check=False, signer=self.signer))
+                query.reply(self.k.plan, rec.result.to_wire(check=False, signer=self.signer), encoding=RESULT)
             elif rec.error is not None:
-                query.reply_err(rec.error.to_wire())
+                query.reply_err(rec.error.to_wire(), encoding=ERROR)
         finally:
             query.drop()
 
@@ -163,7 +168,8 @@ class PlannerService:
                               if info.get(k) is not None})
         wire = msg.to_wire()
         self.tasks.note_progress(task_id, wire)
-        self.session.put(self.k.progress(task_id), wire, congestion_control=zenoh.CongestionControl.BLOCK)
+        self.session.put(self.k.progress(task_id), wire, congestion_control=zenoh.CongestionControl.BLOCK,
+                         encoding=encoding_for(self.k.progress(task_id)))
 
     def _life(self, rec: TaskRecord, stage: Stage, **info) -> None:
         """A step of the task's life after planning, on its progress key (kept for late joiners)."""
@@ -242,7 +248,7 @@ class PlannerService:
                 self.tasks.reserve(rec)
             self._put_record(self.k.pareto(task.task_id), ParetoFront.of(result, mode).to_wire(signer=self.signer))
             self._put_record(self.k.result(task.task_id), wire)
-            query.reply(self.k.plan, wire)
+            query.reply(self.k.plan, wire, encoding=RESULT)
             query.drop()
             self.log(f"planned {task.task_id}: {len(result.candidates)} candidates in {(time.perf_counter() - t0):.2f} s")
             if mode is SelectionMode.AUTO:
@@ -257,7 +263,7 @@ class PlannerService:
                 self._count("errors")
                 self._progress(task.task_id, Stage.FAILED, (time.perf_counter() - t0) * 1e3, code=reply.code,
                                message=reply.message)
-                query.reply_err(reply.to_wire())
+                query.reply_err(reply.to_wire(), encoding=ERROR)
                 query.drop()
             else:
                 self.log(f"auto-selection of {task.task_id} failed: {reply.code}: {reply.message}")
@@ -280,7 +286,7 @@ class PlannerService:
             except PlanError as exc:
                 self._record_refusal(req.task_id, exc, doc)
                 raise
-            query.reply(self.k.select, ack)
+            query.reply(self.k.select, ack, encoding=ACK)
             query.drop()
         except PlanError as exc:
             self._reply_err(query, exc, task_id)
@@ -387,7 +393,7 @@ class PlannerService:
             hits = [(r.task_id, r.progress) for r in self.tasks.records()
                     if r.progress is not None and zenoh.KeyExpr(self.k.progress(r.task_id)).intersects(sel)]
             for task_id, wire in hits[-MAX_FRONT_REPLIES:]:
-                query.reply(self.k.progress(task_id), wire)
+                query.reply(self.k.progress(task_id), wire, encoding=encoding_for(self.k.progress(task_id)))
         finally:
             query.drop()
 
@@ -398,7 +404,8 @@ class PlannerService:
                     if r.result is not None and zenoh.KeyExpr(self.k.pareto(r.task_id)).intersects(sel)]
             for r in hits[-MAX_FRONT_REPLIES:]:
                 mode = SelectionMode(r.task.selection.get("mode", "operator"))
-                query.reply(self.k.pareto(r.task_id), ParetoFront.of(r.result, mode).to_wire(signer=self.signer))
+                query.reply(self.k.pareto(r.task_id), ParetoFront.of(r.result, mode).to_wire(signer=self.signer),
+                            encoding=encoding_for(self.k.pareto(r.task_id)))
         finally:
             query.drop()
 

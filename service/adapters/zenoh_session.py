@@ -3,6 +3,7 @@ waiting for a peer's entities instead of sleeping."""
 from __future__ import annotations
 
 import json
+from functools import lru_cache
 import socket
 import threading
 import time
@@ -26,6 +27,20 @@ def zenoh_config(listen: list[str] | None = None, connect: list[str] | None = No
     if connect:
         conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
     return conf
+
+
+@lru_cache(maxsize=None)
+def json_encoding(message_name: str) -> zenoh.Encoding:
+    """The content type of a contract message on the wire: ``application/json;<schema name>``."""
+    return zenoh.Encoding.APPLICATION_JSON.with_schema(message_name)
+
+
+def encoding_for(key: str) -> zenoh.Encoding:
+    """The content type of the message a key carries (``application/json`` if it is not in the contract)."""
+    from scancell.service.contract.messages import for_key
+
+    cls = for_key(str(key).split("/", 2)[-1])
+    return json_encoding(cls.NAME) if cls is not None else zenoh.Encoding.APPLICATION_JSON
 
 
 def free_port() -> int:

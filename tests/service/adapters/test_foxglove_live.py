@@ -129,3 +129,30 @@ def test_an_operator_watches_and_selects_from_foxglove(cell, tmp_path):
             x.close()
         for s in (e, d, c, b, a):
             s.close()
+
+
+def test_the_live_view_serves_the_urdf_to_foxglove_s_urdf_layer(cell):
+    from tests.helpers import LoopbackPair
+
+    net = LoopbackPair()
+    view = LiveView(cell, net.client, port=0)
+    try:
+        async def fetch(uri, request_id):
+            async with websockets.connect(f"ws://127.0.0.1:{view.port}", subprotocols=["foxglove.sdk.v1"]) as ws:
+                info = json.loads(await asyncio.wait_for(ws.recv(), 10))
+                assert info["op"] == "serverInfo" and "assets" in info["capabilities"]
+                await ws.send(json.dumps({"op": "fetchAsset", "uri": uri, "requestId": request_id}))
+                while True:
+                    m = await asyncio.wait_for(ws.recv(), 10)
+                    if isinstance(m, bytes) and m[0] == 4:
+                        rid, status = struct.unpack("<IB", m[1:6])
+                        (n,) = struct.unpack("<I", m[6:10])
+                        return rid, status, m[10:10 + n], m[10 + n:]
+
+        rid, status, error, data = asyncio.run(fetch("package://scancell/robot.urdf", 5))
+        assert (rid, status) == (5, 0) and data.decode() == cell.urdf
+        rid, status, error, data = asyncio.run(fetch("package://scancell/secrets.txt", 6))
+        assert (rid, status) == (6, 1) and not data
+    finally:
+        view.close()
+        net.close()

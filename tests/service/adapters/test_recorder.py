@@ -1,0 +1,38 @@
+"""The recorder through a real Zenoh pair: genuine messages on their schema'd channels with their
+content type, invalid ones kept apart and reported, and a file a viewer can open beside each
+recording (the URDF)."""
+import json
+import time
+
+import zenoh
+from mcap.reader import make_reader
+
+from scancell.service.adapters import audit
+from scancell.service.adapters.recorder import Recorder
+from scancell.service.adapters.zenoh_session import encoding_for, wait_subscribed
+from scancell.service.contract.messages import JointState
+from tests.helpers import LoopbackPair, eventually
+
+
+def test_invalid_messages_are_kept_apart_and_reported(cell, tmp_path):
+    net = LoopbackPair()
+    rec = Recorder(cell, net.server, tmp_path, chunk_s=0.1)
+    try:
+        key = "scancell/cell1/robot/joint_states"
+        wait_subscribed(net.client, key)
+        good = JointState(time.time_ns(), list(cell.joint_names), [0.0] * 6, [0.0] * 6, [0.0] * 6).to_wire()
+        net.client.put(key, good, encoding=encoding_for(key))
+        net.client.put(key, json.dumps({"stamp_ns": "yesterday", "name": []}).encode())
+        net.client.put(key, b"\xff not json")
+        eventually(lambda: rec.invalid == 2 and rec.mcap.count >= 3, 10, "the three messages recorded")
+    finally:
+        rec.close()
+        net.close()
+    path = rec.mcap.files[0]
+    with open(path, "rb") as f:
+        got = [(ch.topic, sc.name if sc else None) for sc, ch, _ in make_reader(f).iter_messages()]
+    assert (key, "scancell.JointState") in got
+    assert got.count(("scancell/cell1/_invalid/robot/joint_states", None)) == 2
+    text, chain = audit.report(path)
+    assert chain["invalid"] == {"scancell/cell1/_invalid/robot/joint_states": 2} and "kept apart" in text
+    assert (path.parent / "robot.urdf").read_text() == cell.urdf
