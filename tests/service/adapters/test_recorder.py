@@ -4,7 +4,6 @@ recording (the URDF)."""
 import json
 import time
 
-import zenoh
 from mcap.reader import make_reader
 
 from scancell.service.adapters import audit
