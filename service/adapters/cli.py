@@ -727,9 +727,32 @@ def _add_foxglove(add):
     _zenoh_args(p)
 
 
+def cmd_ros2(args) -> int:
+    from scancell.service.adapters.ros2 import KEYS, Mirror
+
+    cell_id = _cell_id(args)
+    session = _session(args, server=False)
+    mirror = Mirror(cell_id, session, log=_info)
+    _info(f"mirroring cell '{cell_id}' for ROS 2: " + ", ".join(f"{t} on {k.format(cell=cell_id)}"
+                                                              for t, k in KEYS.items())
+          + " (run zenoh-bridge-ros2dds on the same Zenoh network to see them as ROS 2 topics)")
+    _wait_signal()
+    mirror.close()
+    session.close()
+    _info(f"mirrored {mirror.counts}")
+    return 0
+
+
+def _add_ros2(add):
+    p = add("ros2", "Republish the cell's joint states and trajectories as ROS 2 sensor_msgs/JointState and "
+            "trajectory_msgs/JointTrajectory (CDR) for a zenoh-bridge-ros2dds next to it.", cmd_ros2)
+    p.add_argument("--cell", help="cell YAML, for its cell_id")
+    _zenoh_args(p)
+
+
 def _extra_commands():
     """Subcommands of later pipeline stages register here."""
-    return [_add_paper, _add_plan, _add_service, _add_warmup, _add_secure, _add_foxglove]
+    return [_add_paper, _add_plan, _add_service, _add_warmup, _add_secure, _add_foxglove, _add_ros2]
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -14,6 +14,7 @@ from pathlib import Path
 
 import zenoh
 
+from scancell.cell.config import CELL_DIR
 from scancell.service.adapters.client import PlannerClient
 from scancell.service.adapters.security import Bundle
 from scancell.service.adapters.zenoh_session import free_port, wait_alive, wait_port, zenoh_config
@@ -22,6 +23,7 @@ from scancell.service.contract.messages import PointCloud, SelectionAck
 from scancell.service.contract.results import PlanResult
 
 EXAMPLE = "scan_door_panel.json"          # the embedded default task (package data of scancell.examples)
+LAYOUT = CELL_DIR / "foxglove" / "layout.json"         # the committed Foxglove layout for cell1
 COMPONENTS = (Component.PLANNER, Component.ROBOT, Component.SCANNER, Component.ASSEMBLER, Component.RECORDER)
 
 
@@ -318,5 +320,9 @@ def _report(out, task, res: PlanResult, q, stages, chain, mcap_path, figures, ra
         L.append(f"| demo: {k.removesuffix('_s').replace('_', ', ')} | {v:.2f} s |")
     L += ["", "## Audit of the recording", "", "```", (out / "audit.txt").read_text().rstrip(), "```", "",
           "## Files", ""]
-    L += [f"- `{f}`" for f in figures] + ["- `cloud.ply`: the assembled point cloud", f"- `{mcap_path}`: the MCAP recording (opens in Foxglove)", "- `audit.txt`"]
+    L += [f"- `{f}`" for f in figures] + ["- `cloud.ply`: the assembled point cloud",
+                                          f"- `{mcap_path}`: the MCAP recording: open it in Foxglove with the layout "
+                                          f"`{LAYOUT}` (3D: arm, part, path, cloud; joint plots; the front; robot "
+                                          "status; the URDF is `robot.urdf` beside the recording)",
+                                          "- `audit.txt`"]
     (out / "report.md").write_text("\n".join(L) + "\n")

@@ -77,3 +77,24 @@ def test_the_recording_s_foxglove_channels_decode_as_foxglove_types(cell, ws, tm
     assert name == "foxglove.PointCloud" and cloud.point_stride == 12 and len(cloud.data) == 100 * 12
     assert np.array_equal(np.frombuffer(cloud.data, "<f4").reshape(-1, 3), pts)
     assert base64.b64encode(cloud.data).decode() == foxglove_cloud(pts, now, "t", "t", {}).data
+
+
+def test_the_committed_layout_shows_channels_the_recorder_writes():
+    import json
+    import re
+
+    from scancell.cell.config import CELL_DIR
+    from scancell.service.contract.messages import for_key
+
+    layout = json.loads((CELL_DIR / "foxglove" / "layout.json").read_text())
+    panels = layout["configById"]
+    assert {p.split("!")[0] for p in panels} >= {"3D", "Plot", "RawMessages"}
+    topics = set(panels["3D!cell"]["topics"])
+    for cfg in panels.values():
+        for path in [p["value"] for p in cfg.get("paths", [])] + [cfg.get("topicPath", "")]:
+            topics |= set(re.findall(r'"([^"]+)"', path))
+    assert topics
+    for t in topics:
+        rel = t.split("scancell/cell1/", 1)[1]
+        assert rel in fox.CHANNELS or for_key(rel.replace("*", "x")) is not None, t
+    assert panels["3D!cell"]["layers"]["robot"]["url"] == "package://scancell/robot.urdf"
