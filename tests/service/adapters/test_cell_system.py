@@ -25,12 +25,12 @@ EXE = str(Path(sys.executable).parent / "scancell")
 class Cell:
     """A planner (starting from the arm) and a robot on a real loopback pair, and a client."""
 
-    def __init__(self, cell, robot: bool = True, start_from: str = "arm", q0=None):
+    def __init__(self, cell, robot: bool = True, start_from: str = "arm", q0=None, speed: float = 40.0):
         self.ep = f"tcp/127.0.0.1:{free_port()}"
         self.a = zenoh.open(zenoh_config(listen=[self.ep]))
         self.b = zenoh.open(zenoh_config(connect=[self.ep]))
         self.planner = PlannerService(cell, self.a, start_from=start_from)
-        self.robot = RobotSimulator(cell, self.b, speed=40.0, q0=q0) if robot else None
+        self.robot = RobotSimulator(cell, self.b, speed=speed, q0=q0) if robot else None
         self.client = PlannerClient(zenoh.open(zenoh_config(connect=[self.ep])), "cell1")
         wait_alive(self.client.session, "cell1", {"planner", "robot"} if robot else {"planner"}, 30)
         if robot:
@@ -123,10 +123,10 @@ def test_without_the_arm_s_state_the_task_is_refused_not_guessed(cell):
 def test_the_sender_hears_the_robot_s_refusal(cell):
     """The robot is busy with another motion when the task's trajectory arrives: it refuses, and
     the requester's follow ends with that refusal and its reason."""
-    c = Cell(cell, start_from="task")
+    c = Cell(cell, start_from="task", speed=2.0)
     try:
         home = np.array(cell.robot.home_q)
-        busy = Trajectory.through(np.stack([home, home + 0.3, home]), [200.0, 200.0])   # 10 s at x40
+        busy = Trajectory.through(np.stack([home, home + 0.3, home]), [10.0, 10.0])   # 10 s at x2
         pub = c.client.session.declare_publisher("scancell/cell1/robot/trajectory")
         eventually(lambda: pub.matching_status.matching, 10, "the robot's subscription")
         pub.put(busy.to_message("busy-motion", "other", cell.joint_names, 0.05).to_wire())

@@ -241,6 +241,41 @@ def test_demo_runs_and_writes_non_trivial_outputs(tmp_path, cell):
     _, chain = audit.report(mcap)
     names = " ".join(chain["topics"])
     for key in ("planner/request", "planner/result", "planner/selection", "planner/progress", "pareto/",
-                "robot/trajectory", "robot/joint_states", "robot/status", "scanner/profile", "scanner/cloud", "/tf"):
+                "robot/trajectory", "robot/joint_states", "robot/status", "scanner/profile", "scanner/cloud",
+                "foxglove/tf", "foxglove/scene", "foxglove/path", "foxglove/cloud"):
         assert key in names, key
-    assert "wrote:" in proc.stderr
+    assert "wrote:" in proc.stderr and "layout.json" in report
+    _every_channel_opens_in_foxglove(mcap)
+
+
+def _every_channel_opens_in_foxglove(mcap_path):
+    """Every JSON channel's schema keeps to Foxglove's JSON-Schema loader rules, every protobuf
+    channel is a foxglove.* message that decodes with its embedded (SDK) schema, and the stamps of
+    joint states and transforms are within 50 ms of their log time."""
+    from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
+    from mcap.reader import make_reader
+
+    from tests.schemas.test_foxglove_loader import problems
+
+    checked, decoders = set(), {}
+    with open(mcap_path, "rb") as f:
+        for schema, channel, message in make_reader(f).iter_messages():
+            if channel.message_encoding == "json" and schema is not None:
+                if schema.id not in checked:
+                    assert problems(json.loads(schema.data)) == [], (channel.topic, schema.name)
+                    checked.add(schema.id)
+                if channel.topic.endswith("robot/joint_states"):
+                    assert abs(message.log_time - json.loads(message.data)["stamp_ns"]) <= 50_000_000
+            elif channel.message_encoding == "protobuf":
+                assert schema.name.startswith("foxglove.")
+                if schema.id not in decoders:
+                    pool = descriptor_pool.DescriptorPool()
+                    for fd in descriptor_pb2.FileDescriptorSet.FromString(schema.data).file:
+                        pool.Add(fd)
+                    decoders[schema.id] = message_factory.GetMessageClass(pool.FindMessageTypeByName(schema.name))
+                decoded = decoders[schema.id].FromString(message.data)
+                if schema.name == "foxglove.FrameTransforms":
+                    stamp = decoded.transforms[0].timestamp
+                    assert abs(message.log_time - (stamp.seconds * 10**9 + stamp.nanos)) <= 50_000_000
+    assert checked and {"foxglove.FrameTransforms", "foxglove.SceneUpdate", "foxglove.PointCloud"} <= {
+        cls.DESCRIPTOR.full_name for cls in decoders.values()}
