@@ -19,7 +19,13 @@ from scancell.service.contract.messages import JointTrajectory, PointCloud
 
 # derived channels (relative to scancell/{cell}/), each with its Foxglove message type
 TF, SCENE, PATH, CLOUD = "foxglove/tf", "foxglove/scene", "foxglove/path", "foxglove/cloud"
-CHANNELS = {TF: fm.FrameTransforms, SCENE: fm.SceneUpdate, PATH: fm.SceneUpdate, CLOUD: fm.PointCloud}
+COVERAGE = "foxglove/coverage"
+CHANNELS = {TF: fm.FrameTransforms, SCENE: fm.SceneUpdate, PATH: fm.SceneUpdate, CLOUD: fm.PointCloud,
+            COVERAGE: fm.PointCloud}
+# the coverage map's colours (RGBA, 0-255) per state of an area sample, as in the report's coverage.png
+STATE_RGBA = {"covered": (44, 160, 44), "occluded": (105, 105, 105), "fixture": (140, 86, 75), "reach": (214, 39, 40),
+              "collision": (148, 103, 189), "incidence": (255, 127, 14), "range": (255, 215, 0),
+              "tracking": (227, 119, 194), "gap": (31, 119, 180)}
 PATH_STEP_S = 0.02           # the planned tcp path is drawn from the spline at this period
 
 
@@ -108,3 +114,35 @@ def point_cloud(msg: PointCloud) -> fm.PointCloud:
                          pose=fm.Pose(position=fm.Vector3(x=p["x"], y=p["y"], z=p["z"]),
                                       orientation=fm.Quaternion(x=o["x"], y=o["y"], z=o["z"], w=o["w"])),
                          point_stride=int(msg.point_stride), fields=fields, data=base64.b64decode(msg.data))
+
+
+def coverage_cloud(cell, task_doc: dict, result, stamp_ns: int) -> fm.PointCloud | None:
+    """The planned coverage map of a scan task: the region's area samples (as the planner sampled
+    them) in ``world``, each coloured by its state (covered, or why not); None for other tasks."""
+    from scancell.cell.raycast import CellScene
+    from scancell.service.contract.task import parse
+    from scancell.service.planning import coverage as cov
+    from scancell.service.planning.plan import task_cell
+
+    scan = result.scan
+    task = parse(task_doc)
+    if scan is None or task.kind != "scan":
+        return None
+    tc = task_cell(task, cell)
+    region = cov.sample_region(tc, task.scan, CellScene(tc), np.random.default_rng(0))   # as planned
+    state = scan.state
+    if len(state) != region.n:
+        return None
+    names = list(scan.state_reasons)
+    rgba = np.array([STATE_RGBA.get(names[k] if 0 <= k < len(names) else "", (0, 0, 0)) + (255,) for k in state],
+                    np.uint8)
+    pts = np.ascontiguousarray(region.points, "<f4")
+    data = np.empty(len(pts), dtype=[("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("rgba", "u1", 4)])
+    data["x"], data["y"], data["z"], data["rgba"] = pts[:, 0], pts[:, 1], pts[:, 2], rgba
+    u8 = fm.PackedElementFieldNumericType.Uint8
+    fields = [fm.PackedElementField(name=n, offset=4 * i, type=fm.PackedElementFieldNumericType.Float32)
+              for i, n in enumerate("xyz")]
+    fields += [fm.PackedElementField(name=n, offset=12 + i, type=u8) for i, n in enumerate(("red", "green", "blue",
+                                                                                          "alpha"))]
+    return fm.PointCloud(timestamp=timestamp(stamp_ns), frame_id="world", pose=_pose(np.eye(4)), point_stride=16,
+                         fields=fields, data=data.tobytes())

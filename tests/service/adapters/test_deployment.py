@@ -242,7 +242,7 @@ def test_demo_runs_and_writes_non_trivial_outputs(tmp_path, cell):
     names = " ".join(chain["topics"])
     for key in ("planner/request", "planner/result", "planner/selection", "planner/progress", "pareto/",
                 "robot/trajectory", "robot/joint_states", "robot/status", "scanner/profile", "scanner/cloud",
-                "foxglove/tf", "foxglove/scene", "foxglove/path", "foxglove/cloud"):
+                "foxglove/tf", "foxglove/scene", "foxglove/path", "foxglove/cloud", "foxglove/coverage"):
         assert key in names, key
     assert "wrote:" in proc.stderr and "layout.json" in report
     _every_channel_opens_in_foxglove(mcap)

@@ -33,6 +33,15 @@ def _decoders(path):
     return out
 
 
+def _decode(msg):
+    """An SDK message through its own schema, with protobuf (the SDK's objects are write-only)."""
+    schema = msg.get_schema()
+    pool = descriptor_pool.DescriptorPool()
+    for fd in descriptor_pb2.FileDescriptorSet.FromString(bytes(schema.data)).file:
+        pool.Add(fd)
+    return message_factory.GetMessageClass(pool.FindMessageTypeByName(schema.name)).FromString(msg.encode())
+
+
 def test_the_recording_s_foxglove_channels_decode_as_foxglove_types(cell, ws, tmp_path):
     log = McapLog(tmp_path, cell)
     now = time.time_ns()
@@ -98,3 +107,19 @@ def test_the_committed_layout_shows_channels_the_recorder_writes():
         rel = t.split("scancell/cell1/", 1)[1]
         assert rel in fox.CHANNELS or for_key(rel.replace("*", "x")) is not None, t
     assert panels["3D!cell"]["layers"]["robot"]["url"] == "package://scancell/robot.urdf"
+
+
+def test_the_coverage_map_colours_each_area_sample_by_its_state(cell):
+    from scancell.service.planning.plan import plan
+    from tests.helpers import SMALL, example
+
+    task = example("scan_door_panel.json", task_id="cov-map", optimizer=SMALL)
+    result = plan(task, cell)
+    cloud = _decode(fox.coverage_cloud(cell, task, result, 1))
+    state = result.scan.state
+    assert cloud.point_stride == 16 and len(cloud.data) == 16 * len(state)
+    rgba = np.frombuffer(cloud.data, np.uint8).reshape(-1, 16)[:, 12:16]
+    covered = result.scan.state_reasons.index("covered")
+    assert (np.all(rgba[state == covered, :3] == fox.STATE_RGBA["covered"], axis=1)).all()
+    assert abs(np.mean(state == covered) - result.scan.coverage) < 1e-9
+    assert fox.coverage_cloud(cell, example("paper_joints.json"), result, 1) is None
