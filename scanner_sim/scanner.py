@@ -101,10 +101,7 @@ def encode_profile(pts: np.ndarray, valid: np.ndarray) -> tuple[str, str]:
 
 def decode_profile(msg: LaserProfile) -> tuple[np.ndarray, np.ndarray]:
     """Points (n, 3) in the tcp frame and their validity (n,) of a LaserProfile."""
-    n = msg.n_points
-    pts = np.frombuffer(base64.b64decode(msg.points_f32_b64), dtype="<f4").reshape(n, 3).astype(float)
-    valid = np.frombuffer(base64.b64decode(msg.valid_u8_b64), dtype=np.uint8).astype(bool)
-    return pts, valid
+    return msg.decoded()
 
 
 class ScannerSimulator:

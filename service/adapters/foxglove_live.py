@@ -4,7 +4,8 @@ An engineer connects Foxglove to ``ws://HOST:PORT`` (the URDF layer loads
 ``package://scancell/robot.urdf`` from it) and sees, on the cell's own key names, every
 contract message as JSON with its schema from ``schemas/``, and beside them Foxglove's well-known
 messages built from them (``foxglove_scene``): every link frame (the URDF moves), the cell's
-scene, each trajectory's tcp path and scan passes, and the cloud as it is assembled. Operators who
+scene, each trajectory's tcp path and scan passes, every laser profile in ``world`` (with a decay
+time the cloud grows as it is scanned) and the assembled cloud. Operators who
 work from Foxglove call the ``select`` service (a Selection without ``operator``: the bridge signs
 it with its operator key, so the operator is the key's owner) and get the SelectionAck or the
 planner's refusal back.
@@ -25,7 +26,8 @@ from scancell.service.adapters.client import PlannerClient
 from scancell.service.adapters.recorder import log_stamp
 from scancell.service.contract.errors import PlanError
 from scancell.service.contract.keys import CellKeys
-from scancell.service.contract.messages import JointState, JointTrajectory, PointCloud, Selection, for_key
+from scancell.service.contract.messages import (JointState, JointTrajectory, LaserProfile, PointCloud, Selection,
+                                                for_key)
 
 TF_RATE_HZ = 30.0
 SCENE_PERIOD_S = 2.0         # the static scene is sent again this often, for viewers that join late
@@ -73,6 +75,7 @@ class LiveView:
         self.scene = SceneUpdateChannel(self.k.root + "/" + fox.SCENE, context=self.ctx)
         self.path = SceneUpdateChannel(self.k.root + "/" + fox.PATH, context=self.ctx)
         self.cloud = PointCloudChannel(self.k.root + "/" + fox.CLOUD, context=self.ctx)
+        self.profiles = PointCloudChannel(self.k.root + "/" + fox.PROFILES, context=self.ctx)
         self.client = PlannerClient(session, cell.cell_id, signer=signer, trust=trust)
         request = {k: v for k, v in load_schema("selection").items() if k != "$id"}
         request["properties"] = {k: v for k, v in request["properties"].items() if k not in ("operator", "signature")}
@@ -149,6 +152,8 @@ class LiveView:
                 self._log(self.path, fox.path_scene(self.cell, JointTrajectory.from_wire(data), stamp), stamp)
             elif cls is PointCloud:
                 self._log(self.cloud, fox.point_cloud(PointCloud.from_wire(data)), stamp)
+            elif cls is LaserProfile and self.profiles.has_sinks():
+                self.profiles.log(fox.profile_points(LaserProfile.from_wire(data, check=False)), log_time=stamp)
         except (PlanError, ValueError, KeyError, TypeError) as exc:
             self.log(f"foxglove: {topic}: not shown ({exc})")
 

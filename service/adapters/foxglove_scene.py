@@ -15,13 +15,13 @@ import foxglove.messages as fm
 
 from scancell.cell import transforms as tf
 from scancell.cell.kinematics import fk_batch, link_transforms
-from scancell.service.contract.messages import JointTrajectory, PointCloud
+from scancell.service.contract.messages import JointTrajectory, LaserProfile, PointCloud
 
 # derived channels (relative to scancell/{cell}/), each with its Foxglove message type
 TF, SCENE, PATH, CLOUD = "foxglove/tf", "foxglove/scene", "foxglove/path", "foxglove/cloud"
-COVERAGE = "foxglove/coverage"
+COVERAGE, PROFILES = "foxglove/coverage", "foxglove/profiles"
 CHANNELS = {TF: fm.FrameTransforms, SCENE: fm.SceneUpdate, PATH: fm.SceneUpdate, CLOUD: fm.PointCloud,
-            COVERAGE: fm.PointCloud}
+            COVERAGE: fm.PointCloud, PROFILES: fm.PointCloud}
 # the coverage map's colours (RGBA, 0-255) per state of an area sample, as in the report's coverage.png
 STATE_RGBA = {"covered": (44, 160, 44), "occluded": (105, 105, 105), "fixture": (140, 86, 75), "reach": (214, 39, 40),
               "collision": (148, 103, 189), "incidence": (255, 127, 14), "range": (255, 215, 0),
@@ -146,3 +146,14 @@ def coverage_cloud(cell, task_doc: dict, result, stamp_ns: int) -> fm.PointCloud
                                                                                           "alpha"))]
     return fm.PointCloud(timestamp=timestamp(stamp_ns), frame_id="world", pose=_pose(np.eye(4)), point_stride=16,
                          fields=fields, data=data.tobytes())
+
+
+def profile_points(msg: LaserProfile) -> fm.PointCloud:
+    """One laser profile's valid points in ``world`` (a viewer with a decay time sees the cloud grow)."""
+    pts, valid = msg.decoded()
+    X = tf.from_pose(msg.X_WT)
+    W = np.ascontiguousarray(pts[valid] @ X[:3, :3].T + X[:3, 3], "<f4")
+    fields = [fm.PackedElementField(name=n, offset=4 * i, type=fm.PackedElementFieldNumericType.Float32)
+              for i, n in enumerate("xyz")]
+    return fm.PointCloud(timestamp=timestamp(msg.stamp_ns), frame_id="world", pose=_pose(np.eye(4)), point_stride=12,
+                         fields=fields, data=W.tobytes())

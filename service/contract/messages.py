@@ -376,6 +376,14 @@ class LaserProfile(Message):
     task_id: str | None = None
     pass_index: int | None = None
 
+    def decoded(self) -> tuple[np.ndarray, np.ndarray]:
+        """Points (n, 3) in the tcp frame (m) and their validity (n,)."""
+        import base64
+
+        pts = np.frombuffer(base64.b64decode(self.points_f32_b64), dtype="<f4").reshape(self.n_points, 3)
+        valid = np.frombuffer(base64.b64decode(self.valid_u8_b64), dtype=np.uint8).astype(bool)
+        return pts.astype(float), valid
+
 
 @dataclass(frozen=True)
 class PointCloud(Message):

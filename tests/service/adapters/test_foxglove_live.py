@@ -97,7 +97,8 @@ def test_an_operator_watches_and_selects_from_foxglove(cell, tmp_path):
                 assert js["encoding"] == "json" and js["schemaName"] == "scancell.JointState"
                 assert json.loads(js["schema"])["title"] == "JointState"
                 assert v.channels[k + "foxglove/tf"]["schemaName"] == "foxglove.FrameTransforms"
-                await v.subscribe([k + "robot/joint_states", k + "foxglove/tf", k + "foxglove/scene", k + "pareto/fox-1"])
+                await v.subscribe([k + "robot/joint_states", k + "foxglove/tf", k + "foxglove/scene", k + "pareto/fox-1",
+                                   k + "foxglove/profiles"])
                 await v.pump(lambda: v.messages.get(k + "foxglove/scene") and v.messages.get(k + "foxglove/tf")
                              and v.messages.get(k + "pareto/fox-1"))
                 front = json.loads(v.messages[k + "pareto/fox-1"][-1])       # latched: planned before we came
@@ -114,7 +115,9 @@ def test_an_operator_watches_and_selects_from_foxglove(cell, tmp_path):
                 await v.pump(lambda: k + "foxglove/cloud" in v.channels, 120)
                 assert v.channels[k + "foxglove/cloud"]["schemaName"] == "foxglove.PointCloud"
                 await v.subscribe([k + "foxglove/cloud", k + "foxglove/path"])
+                assert v.channels[k + "foxglove/profiles"]["schemaName"] == "foxglove.PointCloud"
                 await v.pump(lambda: v.messages.get(k + "foxglove/cloud") and v.messages.get(k + "foxglove/path"))
+                assert len(v.messages.get(k + "foxglove/profiles", [])) > 10      # the cloud grew profile by profile
                 assert len(v.messages[k + "foxglove/cloud"][-1]) > 12 * 1000      # protobuf with the points
                 return ack
 
