@@ -1,7 +1,7 @@
-"""The cell as one system: plans start where the arm is, the requester hears how its task ended, a
-selection racing an auto-selection is told the real one, and two cells share one router."""
+"""The cell as one system: plans start where the arm is, the requester hears how its task ended, and
+a selection racing an auto-selection is told the real one (two cells sharing one router:
+tests/service/adapters/test_deployment.py)."""
 import json
-import signal
 import subprocess
 import sys
 import threading
@@ -14,10 +14,10 @@ import zenoh
 from scancell.scanner_sim.robot import RobotSimulator
 from scancell.service.adapters.client import PlannerClient
 from scancell.service.adapters.zenoh_service import PlannerService
-from scancell.service.adapters.zenoh_session import wait_alive, wait_port, zenoh_config
+from scancell.service.adapters.zenoh_session import wait_alive, zenoh_config
 from scancell.service.planning.trajectory import Trajectory
 from tests.conftest import PAPER_VIA_POINTS
-from tests.helpers import ROOT, SMALL, eventually, example, free_port
+from tests.helpers import SMALL, eventually, example, free_port
 
 EXE = str(Path(sys.executable).parent / "scancell")
 
@@ -157,62 +157,6 @@ def test_scancell_plan_follows_the_task_to_its_end_with_an_exit_code_per_outcome
         assert proc.returncode == 3 and "START_MISMATCH" in proc.stderr, proc.stderr[-2000:]
     finally:
         c.close()
-
-
-@pytest.mark.slow
-def test_two_cells_share_one_router_and_nothing_crosses(tmp_path):
-    """Two cell files (cell1: the door panel with its clamp; cell2: the plate on its own pose), one
-    router, every component a process: both plan, execute, scan and record at once."""
-    port = free_port()
-    ep = f"tcp/127.0.0.1:{port}"
-    log = open(tmp_path / "log.txt", "w")
-    procs = [subprocess.Popen([EXE, "router", "--listen", ep], stdout=log, stderr=subprocess.STDOUT)]
-    wait_port(port)
-    files = {"cell1": ROOT / "cell" / "cells" / "default.yaml", "cell2": ROOT / "cell" / "cells" / "cell2.yaml"}
-    for cid, f in files.items():
-        for args in (["serve", "--state", str(tmp_path / f"{cid}.sqlite3")], ["sim", "all", "--speed", "25",
-                                                                               "--out", str(tmp_path / cid / "clouds")],
-                     ["record", "--out", str(tmp_path / cid / "rec"), "--chunk-s", "0.5"]):
-            procs.append(subprocess.Popen([EXE, *args, "--cell", str(f), "--connect", ep], stdout=log,
-                                          stderr=subprocess.STDOUT))
-    s = zenoh.open(zenoh_config(connect=[ep], mode="client"))
-    try:
-        for cid in files:
-            wait_alive(s, cid, {"planner", "robot", "scanner", "assembler", "recorder"}, 120)
-        outcomes = {}
-
-        def run(cid):
-            task = example("scan_door_panel.json", task_id=f"{cid}-scan", optimizer=SMALL)
-            outcomes[cid] = PlannerClient(s, cid).plan_and_follow(json.dumps(task).encode(), 240)
-
-        threads = [threading.Thread(target=run, args=(cid,)) for cid in files]
-        for t in threads:
-            t.start()
-        for t in threads:
-            t.join(300)
-        for cid, (ok, result, final) in outcomes.items():
-            assert ok, result
-            assert final is not None and final["stage"] == "scanned", (cid, final)
-            assert abs(final["quality"]["coverage"] - result["scan"]["coverage"]) <= 0.02
-    finally:
-        s.close()
-        for p in procs[1:]:
-            p.send_signal(signal.SIGTERM)
-        for p in procs[1:]:
-            p.wait(60)
-        procs[0].send_signal(signal.SIGTERM)
-        procs[0].wait(30)
-    from scancell.service.adapters import audit
-
-    for cid in files:
-        (mcap,) = sorted((tmp_path / cid / "rec").glob("*.mcap"))
-        text, chain = audit.report(mcap, f"{cid}-scan")
-        assert chain["integrity"].startswith("OK"), text
-        assert chain["robot"]["final_state"] == "done" and chain["execution"]["executed_equals_selected"]
-        assert all(t.startswith(f"scancell/{cid}/") for t in chain["topics"]), chain["topics"]
-        other = "cell2" if cid == "cell1" else "cell1"
-        assert not any(other in t for t in chain["topics"])
-        assert not list((tmp_path / cid / "clouds").glob(f"{other}-*"))
 
 
 @pytest.mark.slow

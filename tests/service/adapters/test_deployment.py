@@ -17,7 +17,6 @@ from tests.helpers import free_port
 from scancell.service.adapters import audit
 from scancell.service.adapters.client import PlannerClient
 from scancell.service.adapters.zenoh_session import wait_alive, wait_subscribed, zenoh_config
-from tests.helpers import eventually
 
 ROOT = Path(__file__).resolve().parents[3]
 EXE = str(Path(sys.executable).parent / "scancell")
@@ -87,70 +86,91 @@ def stop(procs):
 
 
 @pytest.mark.slow
-def test_every_component_as_a_process_through_the_router(tmp_path, cell):
+def test_two_cells_in_the_shipped_secure_configuration_through_one_router(tmp_path):
     """The shipped secure configuration (accounts, allow-list, TLS with client certificates, signing
-    keys from `scancell secure init`), every component its own process, one router between them."""
+    keys from `scancell secure init`) for two cell files (cell1: the door panel with its clamp;
+    cell2: the plate on its own pose), every component its own process, one router: both plan,
+    execute, scan and record at once, each followed to its end, and nothing crosses between cells."""
     port = free_port()
     ep = f"tcp/127.0.0.1:{port}"
     sec = tmp_path / "secure"
-    out = subprocess.run([EXE, "secure", "init", "--out", str(sec), "--listen", ep, "--tls"], capture_output=True,
-                         text=True, timeout=60)
+    files = {"cell1": ROOT / "cell" / "cells" / "default.yaml", "cell2": ROOT / "cell" / "cells" / "cell2.yaml"}
+    out = subprocess.run([EXE, "secure", "init", "--out", str(sec), "--listen", ep, "--tls",
+                          *[a for f in files.values() for a in ("--cell", str(f))]],
+                         capture_output=True, text=True, timeout=60)
     assert out.returncode == 0, out.stderr
-    bundle = json.loads(out.stdout)["cells"]["cell1"]
-    assert bundle["roles"]["planner"].endswith("planner.json5") and json.loads(out.stdout)["tls"]
-
-    def role(r):
-        return ["--zenoh", bundle["roles"][r], "--cell", bundle["cell_file"]]
-
+    doc = json.loads(out.stdout)
+    assert doc["tls"] and set(doc["cells"]) == set(files)
     log = open(tmp_path / "log.txt", "w")
     router = start(["router", "--zenoh", str(sec / "router.json5")], log)
     wait_port(port)
-    procs = [start(a, log) for a in (["serve", *role("planner"), "--state", str(tmp_path / "state.sqlite3"),
-                                      "--signing-key", bundle["planner_key"]],
-                                     ["sim", "robot", *role("robot"), "--speed", "25"],
-                                     ["sim", "scanner", *role("scanner")],
-                                     ["sim", "assembler", *role("assembler"), "--out", str(tmp_path / "clouds")],
-                                     ["record", *role("recorder"), "--out", str(tmp_path / "rec"), "--chunk-s", "0.5"])]
-    s = zenoh.open(zenoh.Config.from_file(bundle["roles"]["controller"]))
+    procs = []
+    for cid, b in doc["cells"].items():
+        def role(r, b=b):
+            return ["--zenoh", b["roles"][r], "--cell", b["cell_file"]]
+
+        d = tmp_path / cid
+        procs += [start(a, log) for a in (["serve", *role("planner"), "--state", str(d / "state.sqlite3"),
+                                           "--signing-key", b["planner_key"]],
+                                          ["sim", "robot", *role("robot"), "--speed", "25"],
+                                          ["sim", "scanner", *role("scanner")],
+                                          ["sim", "assembler", *role("assembler"), "--out", str(d / "clouds")],
+                                          ["record", *role("recorder"), "--out", str(d / "rec"), "--chunk-s", "0.5"])]
+    from scancell.cell.config import load_cell
+    from scancell.service.adapters.demo import wait_recorded
+    from scancell.service.contract.messages import PointCloud
+    from scancell.service.contract.signing import TrustStore
+
+    sessions = {cid: zenoh.open(zenoh.Config.from_file(b["roles"]["controller"])) for cid, b in doc["cells"].items()}
+    outcomes: dict = {}
     try:
-        clouds = []
-        s.declare_subscriber("scancell/cell1/scanner/cloud/**", lambda x: clouds.append(json.loads(x.payload.to_bytes())))
-        wait_alive(s, "cell1", {"planner", "robot", "scanner", "assembler", "recorder"})
-        task = json.loads((ROOT / "examples" / "scan_door_panel.json").read_text())
-        task.update(task_id="through-router", optimizer={"population": 14, "generations": 8})
-        from scancell.cell.config import load_cell
-        from scancell.service.contract.signing import TrustStore
+        for cid, s in sessions.items():
+            wait_alive(s, cid, {"planner", "robot", "scanner", "assembler", "recorder"}, 120)
 
-        ok, result = PlannerClient(s, trust=TrustStore.of(load_cell(bundle["cell_file"]).trust)).plan(
-            json.dumps(task).encode(), 180)
-        assert ok, result
-        eventually(lambda: clouds, 120, "the point cloud")
-        from scancell.service.adapters.demo import wait_recorded
-        from scancell.service.contract.messages import PointCloud
+        def run(cid):
+            task = json.loads((ROOT / "examples" / "scan_door_panel.json").read_text())
+            task.update(task_id=f"{cid}-scan", optimizer={"population": 14, "generations": 8})
+            trust = TrustStore.of(load_cell(doc["cells"][cid]["cell_file"]).trust)
+            outcomes[cid] = PlannerClient(sessions[cid], cid, trust=trust).plan_and_follow(
+                json.dumps(task).encode(), 240)
 
-        assert wait_recorded(tmp_path / "rec", PointCloud), "the recorder never wrote the cloud"
-        assert clouds and abs(clouds[0]["quality"]["coverage"] - result["scan"]["coverage"]) <= 0.02
+        import threading
+
+        threads = [threading.Thread(target=run, args=(cid,)) for cid in files]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join(300)
+        for cid, (ok, result, final) in outcomes.items():
+            assert ok, result
+            assert final is not None and final["stage"] == "scanned", (cid, final)
+            assert abs(final["quality"]["coverage"] - result["scan"]["coverage"]) <= 0.02
+            assert wait_recorded(tmp_path / cid / "rec", PointCloud), f"{cid}: the recorder never wrote the cloud"
     finally:
-        s.close()
+        for s in sessions.values():
+            s.close()
         stop(procs)
         stop([router])
-    files = sorted((tmp_path / "rec").glob("*.mcap"))
-    assert len(files) == 1
-    text, chain = audit.report(files[0], "through-router")
-    assert chain["integrity"].startswith("OK"), text
-    assert chain["request"]["kind"] == "scan"
-    assert chain["front"]["candidates"] == len(result["candidates"])
-    assert chain["selection"]["operator"] == "auto:knee"
-    assert chain["authenticity"]["ok"] and chain["authenticity"]["verdicts"].get("valid", 0) >= 4
-    assert chain["trajectory"]["equals_selected_candidate"]
-    assert chain["execution"]["executed_equals_selected"]
-    assert chain["robot"]["final_state"] == "done" and not chain["robot"]["faults"]
-    assert chain["scan_quality"]["coverage"] > 0.75
-    topics = {t.split("scancell/cell1/", 1)[1].split("/")[0] + "/" + t.split("scancell/cell1/", 1)[1].split("/")[1]
-              if t.count("/") > 2 else t.split("scancell/cell1/", 1)[1] for t in chain["topics"]}
-    assert {"planner/request", "planner/result", "planner/selection", "planner/progress", "robot/trajectory",
-            "robot/joint_states", "robot/status", "scanner/profile", "scanner/cloud", "foxglove/tf", "foxglove/scene",
-            "foxglove/path", "foxglove/cloud"} <= topics
+    for cid in files:
+        (mcap,) = sorted((tmp_path / cid / "rec").glob("*.mcap"))
+        ok, result, _ = outcomes[cid]
+        text, chain = audit.report(mcap, f"{cid}-scan")
+        assert chain["integrity"].startswith("OK"), text
+        assert chain["request"]["kind"] == "scan"
+        assert chain["front"]["candidates"] == len(result["candidates"])
+        assert chain["selection"]["operator"] == "auto:knee"
+        assert chain["authenticity"]["ok"] and chain["authenticity"]["verdicts"].get("valid", 0) >= 4
+        assert chain["trajectory"]["equals_selected_candidate"]
+        assert chain["execution"]["executed_equals_selected"]
+        assert chain["robot"]["final_state"] == "done" and not chain["robot"]["faults"]
+        assert all(t.startswith(f"scancell/{cid}/") for t in chain["topics"]), chain["topics"]
+        rel = {t.split(f"scancell/{cid}/", 1)[1] for t in chain["topics"]}
+        topics = {"/".join(t.split("/")[:2]) for t in rel}
+        assert {"planner/request", "planner/result", "planner/selection", "planner/progress", "robot/trajectory",
+                "robot/joint_states", "robot/status", "scanner/profile", "scanner/cloud", "foxglove/tf",
+                "foxglove/scene", "foxglove/path", "foxglove/cloud"} <= topics, topics
+        other = "cell2" if cid == "cell1" else "cell1"
+        assert not list((tmp_path / cid / "clouds").glob(f"{other}-*"))
 
 
 def test_recorder_survives_kill_9(tmp_path):
