@@ -72,6 +72,7 @@ class PlannerService:
         self.cell, self.session, self.log = cell, session, log
         self.start_from = start_from
         self._arm: tuple[np.ndarray, float] | None = None      # (q, monotonic receipt time)
+        self._arm_seen = threading.Event()
         self._life_sent: dict[str, float] = {}                # task id -> when executing progress was last published
         self.signer = planner_key(cell, signer)
         self.trust = TrustStore.of(cell.config.trust)
@@ -185,11 +186,14 @@ class PlannerService:
             return
         if list(js.name) == list(self.cell.joint_names) and q.shape == (len(js.name),) and np.isfinite(q).all():
             self._arm = (q, time.monotonic())
+            self._arm_seen.set()
 
     def arm_q(self) -> np.ndarray:
         """The arm's configuration from its latest joint state; NO_ARM_STATE when there is none as
         recent as the cell's ``planning.arm_state_max_age_s``."""
         max_age = self.cell.config.planning.arm_state_max_age_s
+        if self._arm is None:                  # a planner that just started: the arm's next state is due
+            self._arm_seen.wait(max_age)
         arm = self._arm
         if arm is None:
             raise PlanError(ErrorCode.NO_ARM_STATE, f"no joint state from the arm of cell '{self.cell.cell_id}' on "
