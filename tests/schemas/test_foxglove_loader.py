@@ -1,6 +1,6 @@
-"""Every schema a recording embeds keeps to what Foxglove's JSON-Schema channel parser accepts: a
-definite (single, non-null) ``type`` on every field, typed array items, no type unions; and every
-one stays a valid 2020-12 schema."""
+"""Every schema of the project (those a recording embeds above all) keeps to what Foxglove's
+JSON-Schema channel parser accepts: a definite (single, non-null) ``type`` on every field, typed
+array items, no type unions; and every one stays a valid 2020-12 schema."""
 import json
 from pathlib import Path
 
@@ -11,6 +11,7 @@ from scancell.service.contract.messages import _channels
 
 SCHEMAS = Path(__file__).resolve().parents[2] / "schemas"
 RECORDED = sorted({cls.SCHEMA for _, cls in _channels()})
+ALL = sorted(p.name.removesuffix(".schema.json") for p in SCHEMAS.glob("*.schema.json"))
 
 
 def problems(node: dict, path: str = "") -> list[str]:
@@ -39,8 +40,8 @@ def test_the_recorded_channels_are_the_contract_s_messages():
             "frame_transform", "selection_ack", "selection_refusal", "scan_quality"} <= set(RECORDED)
 
 
-@pytest.mark.parametrize("name", RECORDED)
-def test_a_recorded_schema_has_a_definite_type_everywhere(name):
+@pytest.mark.parametrize("name", ALL)
+def test_every_schema_has_a_definite_type_everywhere(name):
     doc = json.loads((SCHEMAS / f"{name}.schema.json").read_text())
     jsonschema.Draft202012Validator.check_schema(doc)
     assert problems(doc) == []
