@@ -8,7 +8,7 @@ import zenoh
 
 from scancell.service.adapters.zenoh_session import free_port, wait_port, zenoh_config
 
-__all__ = ["free_port", "wait_port", "eventually", "example", "paper_task", "small_joint_result", "LoopbackPair"]
+__all__ = ["free_port", "wait_port", "eventually", "protobuf_class", "example", "paper_task", "small_joint_result", "LoopbackPair"]
 
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLES = ROOT / "examples"
@@ -51,6 +51,17 @@ class LoopbackPair:
     def close(self) -> None:
         self.client.close()
         self.server.close()
+
+
+def protobuf_class(schema_name: str, file_descriptor_set: bytes):
+    """The protobuf message class of ``schema_name`` from an MCAP protobuf schema's descriptor set:
+    an independent reader of what foxglove-sdk wrote."""
+    from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
+
+    pool = descriptor_pool.DescriptorPool()
+    for fd in descriptor_pb2.FileDescriptorSet.FromString(bytes(file_descriptor_set)).file:
+        pool.Add(fd)
+    return message_factory.GetMessageClass(pool.FindMessageTypeByName(schema_name))
 
 
 def eventually(predicate, timeout: float = 30.0, what: str = "the condition", poll_s: float = 0.02):

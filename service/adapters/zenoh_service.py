@@ -73,6 +73,7 @@ class PlannerService:
         self.start_from = start_from
         self._arm: tuple[np.ndarray, float] | None = None      # (q, monotonic receipt time)
         self._arm_seen = threading.Event()
+        self._started = time.monotonic()
         self._life_sent: dict[str, float] = {}                # task id -> when executing progress was last published
         self.signer = planner_key(cell, signer)
         self.trust = TrustStore.of(cell.config.trust)
@@ -192,8 +193,9 @@ class PlannerService:
         """The arm's configuration from its latest joint state; NO_ARM_STATE when there is none as
         recent as the cell's ``planning.arm_state_max_age_s``."""
         max_age = self.cell.config.planning.arm_state_max_age_s
-        if self._arm is None:                  # a planner that just started: the arm's next state is due
-            self._arm_seen.wait(max_age)
+        if self._arm is None:
+            # a planner that just started may not have heard the arm yet; later, no state is an answer
+            self._arm_seen.wait(max(0.0, self._started + max_age - time.monotonic()))
         arm = self._arm
         if arm is None:
             raise PlanError(ErrorCode.NO_ARM_STATE, f"no joint state from the arm of cell '{self.cell.cell_id}' on "

@@ -272,8 +272,9 @@ def _every_channel_opens_in_foxglove(mcap_path):
     """Every JSON channel's schema keeps to Foxglove's JSON-Schema loader rules, every protobuf
     channel is a foxglove.* message that decodes with its embedded (SDK) schema, and the stamps of
     joint states and transforms are within 50 ms of their log time."""
-    from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
     from mcap.reader import make_reader
+
+    from tests.helpers import protobuf_class
 
     from tests.schemas.test_foxglove_loader import problems
 
@@ -289,10 +290,7 @@ def _every_channel_opens_in_foxglove(mcap_path):
             elif channel.message_encoding == "protobuf":
                 assert schema.name.startswith("foxglove.")
                 if schema.id not in decoders:
-                    pool = descriptor_pool.DescriptorPool()
-                    for fd in descriptor_pb2.FileDescriptorSet.FromString(schema.data).file:
-                        pool.Add(fd)
-                    decoders[schema.id] = message_factory.GetMessageClass(pool.FindMessageTypeByName(schema.name))
+                    decoders[schema.id] = protobuf_class(schema.name, schema.data)
                 decoded = decoders[schema.id].FromString(message.data)
                 if schema.name == "foxglove.FrameTransforms":
                     stamp = decoded.transforms[0].timestamp

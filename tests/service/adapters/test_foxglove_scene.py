@@ -5,7 +5,6 @@ import base64
 import time
 
 import numpy as np
-from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 from mcap.reader import make_reader
 
 from scancell.cell import transforms as tf
@@ -15,6 +14,7 @@ from scancell.service.adapters import foxglove_scene as fox
 from scancell.service.adapters.recorder import McapLog
 from scancell.service.planning.trajectory import Trajectory
 from tests.conftest import PAPER_VIA_POINTS
+from tests.helpers import protobuf_class
 
 
 def _decoders(path):
@@ -24,11 +24,7 @@ def _decoders(path):
         for schema, channel, message in make_reader(f).iter_messages():
             if channel.message_encoding != "protobuf":
                 continue
-            fds = descriptor_pb2.FileDescriptorSet.FromString(schema.data)
-            pool = descriptor_pool.DescriptorPool()
-            for fd in fds.file:
-                pool.Add(fd)
-            cls = message_factory.GetMessageClass(pool.FindMessageTypeByName(schema.name))
+            cls = protobuf_class(schema.name, schema.data)
             out.setdefault(channel.topic, []).append((schema.name, cls.FromString(message.data)))
     return out
 
@@ -36,10 +32,7 @@ def _decoders(path):
 def _decode(msg):
     """An SDK message through its own schema, with protobuf (the SDK's objects are write-only)."""
     schema = msg.get_schema()
-    pool = descriptor_pool.DescriptorPool()
-    for fd in descriptor_pb2.FileDescriptorSet.FromString(bytes(schema.data)).file:
-        pool.Add(fd)
-    return message_factory.GetMessageClass(pool.FindMessageTypeByName(schema.name)).FromString(msg.encode())
+    return protobuf_class(schema.name, schema.data).FromString(msg.encode())
 
 
 def test_the_recording_s_foxglove_channels_decode_as_foxglove_types(cell, ws, tmp_path):
