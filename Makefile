@@ -11,6 +11,7 @@ paper: setup
 	.venv/bin/scancell paper --out out/paper
 
 test: lint
+	@bash scripts/setup.sh --browser
 	.venv/bin/python -m pytest -q
 
 # the tests without the long end-to-end cases (marked slow)

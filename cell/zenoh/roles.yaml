@@ -9,19 +9,20 @@
 #   token      declare a liveliness token
 #   watch      liveliness subscriber and liveliness queries
 controller:
-  query: [planner/plan, pareto/**, planner/progress/**]
+  query: [planner/plan, pareto/**, planner/progress/**, planner/result/**, planner/selection/**]
   subscribe: [planner/progress/*, pareto/*, planner/result/*, planner/selection/*, robot/status, scanner/cloud/**,
               scanner/quality/*]
   publish: [robot/stop]
   watch: [alive/**]
 operator:
-  query: [planner/select, pareto/**, planner/progress/**]
-  subscribe: [planner/progress/*, pareto/*, planner/result/*, planner/selection/*, robot/status, robot/joint_states,
+  query: [planner/select, pareto/**, planner/progress/**, planner/result/**, planner/selection/**]
+  subscribe: [planner/progress/*, pareto/*, planner/result/*, planner/selection/*, planner/refused/*, robot/status,
+              robot/joint_states,
               robot/trajectory, scanner/cloud/**, scanner/quality/*]
   publish: [robot/stop]
   watch: [alive/**]
 planner:
-  serve: [planner/plan, planner/select, pareto/**, planner/progress/**]
+  serve: [planner/plan, planner/select, pareto/**, planner/progress/**, planner/result/**, planner/selection/**]
   publish: [planner/progress/*, pareto/*, planner/request/*, planner/result/*, planner/selection/*, planner/refused/*,
             robot/trajectory]
   subscribe: [robot/status, robot/joint_states, scanner/quality/*]

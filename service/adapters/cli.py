@@ -603,7 +603,8 @@ def _add_service(add):
     p = add("demo", "The whole cell in one command: planner, simulators, assembler and recorder on a loopback "
             "Zenoh network; plans, executes and scans the example task and writes a report.", cmd_demo)
     p.add_argument("--out", default="out/demo")
-    p.add_argument("--operator", action="store_true", help="wait for `scancell select` instead of auto-selecting")
+    p.add_argument("--operator", action="store_true", help="an operator chooses: opens the operator console (its URL "
+                   "and the password generated for the run are printed) instead of auto-selecting")
     p.add_argument("--population", type=int, help="NSGA-II population (default: the cell's)")
     p.add_argument("--generations", type=int, help="NSGA-II generations (default: the cell's)")
     p.add_argument("--speed", type=float, default=20.0, help="simulation speed factor")
@@ -691,7 +692,7 @@ def _add_secure(add):
     p.add_argument("--connect", action="append", metavar="ENDPOINT", help="where components reach the router "
                    "(default: the listen endpoints)")
     p.add_argument("--operator", action="append", metavar="NAME", help="an operator's signing key to make "
-                   "(repeatable; default one named 'operator')")
+                   "and console account (repeatable; default one named 'operator')")
     p.add_argument("--tls", action="store_true", help="TLS links with client certificates (for links between hosts)")
     p.add_argument("--host", action="append", help="extra host names or addresses in the router's certificate")
     p.add_argument("--days", type=int, default=365, help="certificate validity")
@@ -727,6 +728,78 @@ def _add_foxglove(add):
     _zenoh_args(p)
 
 
+def cmd_console(args) -> int:
+    from scancell.service.adapters.console.server import ConsoleServer
+
+    cell = _load_cell(args.cell)
+    host, _, port = args.listen.rpartition(":")
+    if not host or not port.isdigit():
+        raise PlanError(ErrorCode.INVALID_REQUEST, f"--listen {args.listen!r} is not HOST:PORT", {"field": "--listen"})
+    accounts = Path(args.accounts) if args.accounts else (Path(args.cell).parent / "console_accounts.yaml"
+                                                          if args.cell else None)
+    if accounts is None or not accounts.exists():
+        raise PlanError(ErrorCode.INVALID_REQUEST, f"no console accounts file ({accounts or '--accounts'}): create one "
+                        "with `scancell console-account FILE NAME` and pass it as --accounts FILE",
+                        {"field": "--accounts"})
+    args.listen = None                 # the console's --listen is its web address, not a Zenoh endpoint
+    session = _session(args, server=False)
+    try:
+        server = ConsoleServer(cell, session, accounts, host, int(port), args.data or (), args.recordings, log=_info)
+    except OSError as exc:
+        session.close()
+        raise PlanError(ErrorCode.INVALID_REQUEST, str(exc), {"field": "--listen"}) from exc
+    except PlanError:
+        session.close()
+        raise
+    _info(f"operator console of cell '{cell.cell_id}' on {server.url} (accounts {accounts}; "
+          + ("selections are signed by the logged-in operator's key)" if server.link.trust.enabled
+             else "an open cell: selections name the logged-in operator)"))
+    _emit({"url": server.url, "cell_id": cell.cell_id})
+    _wait_signal()
+    server.close()
+    session.close()
+    return 0
+
+
+def cmd_console_account(args) -> int:
+    import getpass
+
+    from scancell.service.adapters.console.accounts import set_password
+
+    if args.password_stdin:
+        password = sys.stdin.readline().rstrip("\n")
+    else:
+        password = getpass.getpass(f"password for {args.name}: ")
+        if getpass.getpass("again: ") != password:
+            raise PlanError(ErrorCode.INVALID_REQUEST, "the two passwords differ", {"field": "password"})
+    set_password(args.file, args.name, password, args.signing_key)
+    _emit({"accounts": str(Path(args.file).resolve()), "operator": args.name})
+    return 0
+
+
+def _add_console(add):
+    p = add("console", "The operator console: a web page with the cell's tasks, their Pareto fronts, candidate "
+            "previews, selection, execution and scan quality.", cmd_console)
+    p.add_argument("--listen", default="127.0.0.1:8080", metavar="HOST:PORT", help="the page's address (port 0: any)")
+    p.add_argument("--cell", help="cell YAML, for its cell_id, its part and its trust section")
+    p.add_argument("--accounts", metavar="FILE", help="operator accounts (default: console_accounts.yaml beside the "
+                   "cell file; `scancell console-account` writes it)")
+    p.add_argument("--data", metavar="DIR", action="append", help="a folder whose files (clouds, recordings) the "
+                   "page may link to (repeatable)")
+    p.add_argument("--recordings", metavar="DIR", help="the recorder's folder, for the recording link and the audit")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--zenoh", metavar="CONFIG.json5", help="a Zenoh configuration file (the operator role's)")
+    g.add_argument("--connect", metavar="ENDPOINT", action="append", help="the cell's router, e.g. tcp/10.0.0.5:7447")
+    p.add_argument("--cell-id", help=argparse.SUPPRESS)
+    p = add("console-account", "Add an operator account to a console accounts file, or change its password "
+            "(scrypt-hashed; read from the terminal, or one line of stdin with --password-stdin).", cmd_console_account)
+    p.add_argument("file", help="the accounts YAML (created owner-only if missing)")
+    p.add_argument("name", help="the operator's name (in a cell with keys: the name of its operator key)")
+    p.add_argument("--signing-key", metavar="FILE", help="the operator's Ed25519 key from `scancell secure init` "
+                   "(relative to the accounts file's folder, or absolute)")
+    p.add_argument("--password-stdin", action="store_true", help="read the password from stdin")
+
+
 def cmd_ros2(args) -> int:
     from scancell.service.adapters.ros2 import KEYS, Mirror
 
@@ -752,7 +825,7 @@ def _add_ros2(add):
 
 def _extra_commands():
     """Subcommands of later pipeline stages register here."""
-    return [_add_paper, _add_plan, _add_service, _add_warmup, _add_secure, _add_foxglove, _add_ros2]
+    return [_add_paper, _add_plan, _add_service, _add_warmup, _add_secure, _add_foxglove, _add_ros2, _add_console]
 
 
 def main(argv: list[str] | None = None) -> int:

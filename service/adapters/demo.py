@@ -32,13 +32,13 @@ def _exe() -> str:
     return str(here) if here.exists() else "scancell"
 
 
-def secure_bundle(out: Path, ep: str, cell_files: list[Path]):
+def secure_bundle(out: Path, ep: str, cell_files: list[Path], operators=("operator",)):
     """Fresh credentials, access control and keys for this run (never reused, never committed)."""
     from scancell.cell.config import read_yaml
     from scancell.service.adapters import security
 
     shutil.rmtree(out / "secure", ignore_errors=True)
-    return security.init(out / "secure", [(read_yaml(f), f.parent) for f in cell_files], [ep], [ep], ["operator"])
+    return security.init(out / "secure", [(read_yaml(f), f.parent) for f in cell_files], [ep], [ep], list(operators))
 
 
 def cell_dir(out: Path, cell_id: str, multi: bool) -> Path:
@@ -46,8 +46,8 @@ def cell_dir(out: Path, cell_id: str, multi: bool) -> Path:
     return out / cell_id if multi else out
 
 
-def start_cell(out: Path, speed: float, log, secure: bool = True,
-               cell_files: list[Path] | None = None) -> tuple[str, list, "Bundle | None"]:
+def start_cell(out: Path, speed: float, log, secure: bool = True, cell_files: list[Path] | None = None,
+               operators=("operator",)) -> tuple[str, list, "Bundle | None"]:
     """One router plus, for each cell file, its planner, simulators and recorder as processes;
     returns (endpoint, processes, the secure bundle or None). Secure: every process has its role's
     account and the router enforces the allow-list of every cell; each planner signs with its key."""
@@ -58,7 +58,7 @@ def start_cell(out: Path, speed: float, log, secure: bool = True,
     exe = _exe()
     logs = out / "logs"
     logs.mkdir(parents=True, exist_ok=True)
-    bundle = secure_bundle(out, ep, files) if secure else None
+    bundle = secure_bundle(out, ep, files, operators) if secure else None
     cmds: list = [("router", [exe, "router", "--zenoh", str(bundle.router)] if bundle else
                    [exe, "router", "--listen", ep])]
     for f in files:
@@ -185,6 +185,7 @@ def _drive(cell, ep: str, bundle, operator: bool, population, generations, out: 
 
     trust = TrustStore.of(cell.config.trust)
     stages: dict = {}
+    console = None
     session = zenoh.open(zenoh_config(connect=[ep], mode="client") if bundle is None else
                          zenoh_config(config_file=str(bundle.config(cell.cell_id, "controller"))))
     try:
@@ -202,6 +203,8 @@ def _drive(cell, ep: str, bundle, operator: bool, population, generations, out: 
                                    lambda s: selections.append(SelectionAck.from_wire(s.payload.to_bytes())))
         wait_alive(session, cell.cell_id, COMPONENTS)
         stages["start_s"] = time.perf_counter() - t0
+        if operator:
+            console = open_console(cell, ep, bundle, out, log)
         task = json.loads(resources.files("scancell.examples").joinpath(EXAMPLE).read_text())
         task["task_id"] = f"demo-{cell.cell_id}-{time.strftime('%Y%m%d-%H%M%S')}"
         task["operator"] = "cell-controller"
@@ -233,7 +236,8 @@ def _drive(cell, ep: str, bundle, operator: bool, population, generations, out: 
             how = f"--connect {ep}" if bundle is None else (
                 f"--zenoh {bundle.config(cell.cell_id, 'operator')} --cell {bundle.cell_file(cell.cell_id)} "
                 f"--signing-key {bundle.operator_key(cell.cell_id, 'operator')}")
-            log(f"waiting for an operator: scancell select {task['task_id']} --candidate N {how}")
+            log(f"[{cell.cell_id}] waiting for the operator to select on {console.url} (or: scancell select "
+                f"{task['task_id']} --candidate N {how})")
         t2 = time.perf_counter()
         if not cloud_arrived.wait(3600 if operator else 240):
             raise RuntimeError(f"[{cell.cell_id}] no point cloud arrived (see the logs)")
@@ -241,8 +245,46 @@ def _drive(cell, ep: str, bundle, operator: bool, population, generations, out: 
         stages["execute_scan_assemble_s"] = time.perf_counter() - t2
         wait_recorded(out / "recording", PointCloud)
     finally:
+        if console is not None:
+            console.close()
         session.close()
     return {"task": task, "result": result, "clouds": clouds, "selections": selections, "stages": stages}
+
+
+def open_console(cell, ep: str, bundle, out: Path, log):
+    """The operator console of the cell (``--operator``): on 127.0.0.1:8080 if free, else any port,
+    with an account per operator and the passwords generated for the run; opened in the browser
+    when the machine has one."""
+    import secrets
+    import socket
+    import webbrowser
+
+    from scancell.service.adapters.console.accounts import set_password
+    from scancell.service.adapters.console.server import ConsoleServer
+
+    if bundle is not None:
+        accounts, passwords = bundle.console_accounts(cell.cell_id), bundle.console_passwords(cell.cell_id)
+        conf = zenoh_config(config_file=str(bundle.config(cell.cell_id, "operator")))
+    else:
+        accounts, passwords = out / "console_accounts.yaml", {"operator": secrets.token_urlsafe(12)}
+        set_password(accounts, "operator", passwords["operator"])
+        conf = zenoh_config(connect=[ep], mode="client")
+    with socket.socket() as s:
+        port = 8080 if s.connect_ex(("127.0.0.1", 8080)) != 0 else 0
+    session = zenoh.open(conf)
+    try:
+        console = ConsoleServer(cell, session, accounts, "127.0.0.1", port, data_dirs=[out],
+                                recordings=out / "recording", owns_session=True)
+    except Exception:
+        session.close()
+        raise
+    who = ", ".join(f"'{name}' with password {pw}" for name, pw in passwords.items())
+    log(f"[{cell.cell_id}] operator console on {console.url}: log in as {who}")
+    try:
+        webbrowser.open(console.url)
+    except Exception:  # noqa: BLE001 - a machine without a browser: the URL is printed
+        pass
+    return console
 
 
 def _finish(out: Path, cell, drive: dict, t0: float, log) -> dict:

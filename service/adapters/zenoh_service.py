@@ -95,6 +95,8 @@ class PlannerService:
         self._sub_joints = session.declare_subscriber(self.k.joint_states, self._on_joint_state)
         self._sub_quality = session.declare_subscriber(self.k.quality(), self._on_quality)
         self._q_progress = session.declare_queryable(self.k.progress(), self._on_progress_query)
+        self._q_result = session.declare_queryable(self.k.result(), self._on_result_query)
+        self._q_selection = session.declare_queryable(self.k.selection(), self._on_selection_query)
         self._robot_alive = False
         self._sub_robot = session.liveliness().declare_subscriber(self.k.alive(Component.ROBOT), self._on_robot_token,
                                                                   history=True)
@@ -403,6 +405,34 @@ class PlannerService:
         finally:
             query.drop()
 
+    def _stored(self, query, key_of, wire_of) -> None:
+        """Answer a late joiner with ``wire_of(record)`` for each task whose ``key_of(task_id)`` the
+        query matches (the newest MAX_FRONT_REPLIES; records without an answer are skipped)."""
+        try:
+            sel = zenoh.KeyExpr(str(query.key_expr))
+            hits = [r for r in self.tasks.records() if zenoh.KeyExpr(key_of(r.task_id)).intersects(sel)]
+            sent = 0
+            for r in reversed(hits):
+                wire = wire_of(r)
+                if wire is None:
+                    continue
+                query.reply(key_of(r.task_id), wire, encoding=encoding_for(key_of(r.task_id)))
+                sent += 1
+                if sent >= MAX_FRONT_REPLIES:
+                    break
+        finally:
+            query.drop()
+
+    def _on_result_query(self, query) -> None:
+        """The PlanResult of each planned task (operator screens that start late preview candidates)."""
+        self._stored(query, self.k.result,
+                     lambda r: None if r.result is None else r.result.to_wire(check=False, signer=self.signer))
+
+    def _on_selection_query(self, query) -> None:
+        """The SelectionAck of each selected task (who selected what, for screens that start late)."""
+        self._stored(query, self.k.selection,
+                     lambda r: None if r.selection is None else r.selection.to_wire(signer=self.signer))
+
     def _on_pareto_query(self, query) -> None:
         try:
             sel = zenoh.KeyExpr(str(query.key_expr))
@@ -424,5 +454,5 @@ class PlannerService:
             time.sleep(0.05)
         self.cancel.set()
         self.pool.shutdown(wait=True, cancel_futures=False)
-        undeclare(self._q_plan, self._q_select, self._q_pareto, self._q_progress, self._pub_traj, self._sub_status,
+        undeclare(self._q_plan, self._q_select, self._q_pareto, self._q_progress, self._q_result, self._q_selection, self._pub_traj, self._sub_status,
                   self._sub_joints, self._sub_quality, self._sub_robot, self._token)

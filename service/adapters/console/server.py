@@ -1,0 +1,68 @@
+"""Run the console: the cell link on a Zenoh session and the web application under uvicorn."""
+from __future__ import annotations
+
+import threading
+import time
+from pathlib import Path
+
+import uvicorn
+
+from scancell.service.adapters.console.accounts import Accounts
+from scancell.service.adapters.console.app import Console
+from scancell.service.adapters.console.board import Board, CellLink
+from scancell.service.contract.signing import TrustStore
+
+
+class HttpThread:
+    """An ASGI application under uvicorn on ``host:port`` in a background thread (port 0: any free
+    port, read ``.port``)."""
+
+    def __init__(self, app, host: str = "127.0.0.1", port: int = 8080):
+        config = uvicorn.Config(app, host=host, port=port, log_level="warning", ws="websockets-sansio",
+                                lifespan="off", ws_ping_interval=10.0, ws_ping_timeout=10.0)
+        self.server = uvicorn.Server(config)
+        self.thread = threading.Thread(target=self.server.run, name="console-http", daemon=True)
+        self.thread.start()
+        deadline = time.monotonic() + 30.0
+        while not self.server.started:
+            if not self.thread.is_alive() or time.monotonic() > deadline:
+                raise OSError(f"the console could not listen on {host}:{port} (is the port taken?)")
+            time.sleep(0.02)
+        self.host = host
+        self.port = self.server.servers[0].sockets[0].getsockname()[1]
+
+    @property
+    def url(self) -> str:
+        return f"http://{self.host}:{self.port}"
+
+    def close(self) -> None:
+        self.server.should_exit = True
+        self.thread.join(10.0)
+
+
+class ConsoleServer:
+    """The console of one cell on ``host:port`` (port 0: any free port, read ``.port``), serving in
+    a background thread until ``close()``."""
+
+    def __init__(self, cell, session, accounts: Accounts | Path | str, host: str = "127.0.0.1", port: int = 8080,
+                 data_dirs=(), recordings: Path | None = None, log=lambda m: None, owns_session: bool = False):
+        """``owns_session``: ``close()`` closes the Zenoh session too."""
+        self.session, self.owns_session = session, owns_session
+        trust = TrustStore.of(cell.config.trust)
+        if not isinstance(accounts, Accounts):
+            accounts = Accounts.load(accounts, trust)
+        self.board = Board(cell.cell_id)
+        self.link = CellLink(self.board, session, trust, log)
+        self.console = Console(cell, self.board, self.link, accounts, data_dirs, recordings, log)
+        try:
+            self.http = HttpThread(self.console.app, host, port)
+        except OSError:
+            self.link.close()
+            raise
+        self.url, self.port = self.http.url, self.http.port
+
+    def close(self) -> None:
+        self.http.close()
+        self.link.close()
+        if self.owns_session:
+            self.session.close()
