@@ -69,6 +69,17 @@ services:
       - secure:/secure:ro
       - recordings:/data/recordings
 
+  console:                           # the operator console: http://127.0.0.1:8080, accounts and passwords from `secure`
+    <<: *scancell
+    command: ["console", "--cell", "/secure/${CELL_ID:-cell1}/cell.yaml", "--zenoh", "/secure/${CELL_ID:-cell1}/operator.json5",
+              "--listen", "0.0.0.0:8080", "--data", "/data/clouds", "--data", "/data/recordings",
+              "--recordings", "/data/recordings"]
+    ports: ["127.0.0.1:8080:8080"]
+    volumes:
+      - secure:/secure:ro
+      - clouds:/data/clouds:ro
+      - recordings:/data/recordings:ro
+
 volumes:
   secure:
   clouds:

@@ -541,7 +541,7 @@ def cmd_demo(args) -> int:
 
     summary = demo.run(Path(args.out), operator=args.operator, population=args.population,
                        generations=args.generations, speed=args.speed, log=_info, secure=not args.insecure,
-                       cells=args.cells)
+                       cells=args.cells, hold=_wait_signal)
     _emit(summary)
     return 0
 
@@ -604,7 +604,8 @@ def _add_service(add):
             "Zenoh network; plans, executes and scans the example task and writes a report.", cmd_demo)
     p.add_argument("--out", default="out/demo")
     p.add_argument("--operator", action="store_true", help="an operator chooses: opens the operator console (its URL "
-                   "and the password generated for the run are printed) instead of auto-selecting")
+                   "and the password generated for the run are printed) instead of auto-selecting; after the scan the "
+                   "cell keeps running for the operator until Ctrl-C, then the report is written")
     p.add_argument("--population", type=int, help="NSGA-II population (default: the cell's)")
     p.add_argument("--generations", type=int, help="NSGA-II generations (default: the cell's)")
     p.add_argument("--speed", type=float, default=20.0, help="simulation speed factor")

@@ -131,9 +131,11 @@ CELL_FILES = ("default.yaml", "cell2.yaml")      # the demo's cells, in cell/cel
 
 
 def run(out: Path, operator: bool = False, population: int | None = None, generations: int | None = None,
-        speed: float = 20.0, log=print, secure: bool = True, cells: int = 1) -> dict:
+        speed: float = 20.0, log=print, secure: bool = True, cells: int = 1, hold=None) -> dict:
     """The demo on ``cells`` cells (1 or 2) sharing one router; with two, each cell's files go to
-    ``out/<cell_id>`` and the summary has one entry per cell."""
+    ``out/<cell_id>`` and the summary has one entry per cell. With ``operator`` an operator selects
+    on the console; once scanned, the cell and its console keep running until ``hold()`` returns
+    (the command line: until Ctrl-C), so the operator can look at the result."""
     from scancell.cell import model as cell_model
     from scancell.cell.config import CELL_DIR
 
@@ -162,12 +164,19 @@ def run(out: Path, operator: bool = False, population: int | None = None, genera
             except Exception as exc:  # noqa: BLE001 - reported after the cell is stopped
                 errors.append(exc)
 
-        threads = [threading.Thread(target=one, args=(m,)) for m in models]
+        threads = [threading.Thread(target=one, args=(m,), daemon=True) for m in models]   # Ctrl-C ends them
         for t in threads:
             t.start()
         for t in threads:
-            t.join()
+            while t.is_alive():
+                t.join(0.5)                     # wakes for Ctrl-C
+        if operator and hold is not None and not errors:
+            log("scanned: review the result on the console; Ctrl-C stops the cell and writes the report")
+            hold()
     finally:
+        for d in drives.values():
+            if d.get("console") is not None:
+                d["console"].close()
         stop_cell(procs)
     if errors:
         raise errors[0]
@@ -199,7 +208,7 @@ def _drive(cell, ep: str, bundle, operator: bool, population, generations, out: 
             cloud_arrived.set()
 
         session.declare_subscriber(keys.cloud_all, on_cloud)
-        session.declare_subscriber(keys.selection_all,
+        session.declare_subscriber(keys.selection(),            # what the controller role may read
                                    lambda s: selections.append(SelectionAck.from_wire(s.payload.to_bytes())))
         wait_alive(session, cell.cell_id, COMPONENTS)
         stages["start_s"] = time.perf_counter() - t0
@@ -244,11 +253,14 @@ def _drive(cell, ep: str, bundle, operator: bool, population, generations, out: 
         sub.undeclare()
         stages["execute_scan_assemble_s"] = time.perf_counter() - t2
         wait_recorded(out / "recording", PointCloud)
-    finally:
+    except BaseException:
         if console is not None:
             console.close()
+        raise
+    finally:
         session.close()
-    return {"task": task, "result": result, "clouds": clouds, "selections": selections, "stages": stages}
+    return {"task": task, "result": result, "clouds": clouds, "selections": selections, "stages": stages,
+            "console": console}
 
 
 def open_console(cell, ep: str, bundle, out: Path, log):

@@ -33,6 +33,7 @@ from scancell.service.contract.wire import plain
 COOKIE = "scancell_console"
 SESSION_S = 12 * 3600.0          # a login lasts a shift
 PREVIEW_SAMPLES = 400            # joint and tcp samples of a candidate's preview
+LIVE_RECORDING_S = 5.0           # a recording written to this recently is taken as still being written
 PART_TRIANGLES = 6000            # the part's mesh in the 3-D views is decimated to about this many triangles
 STATUS = {ErrorCode.UNAUTHORIZED: 401, ErrorCode.UNKNOWN_TASK: 404, ErrorCode.TIMEOUT: 504, ErrorCode.BUSY: 503,
           ErrorCode.INTERNAL: 500}
@@ -68,6 +69,7 @@ class Console:
         self.sessions: dict[str, tuple[str, float]] = {}
         self.lock = threading.Lock()
         self._part: dict | None = None
+        self._part_lock = threading.Lock()
         self._coverage: dict[tuple, dict] = {}
         self.app = Starlette(routes=[
             Route("/", self.page),
@@ -256,10 +258,14 @@ class Console:
                 "tcp": np.round(X_WT[:, :3, 3], 5).T.tolist()}
 
     async def part(self, request: Request) -> Response:
-        return await asyncio.to_thread(self._guard, request, self._part_mesh)
+        return await asyncio.to_thread(self._guard, request, self.part_mesh)
 
-    def _part_mesh(self) -> dict:
+    def part_mesh(self) -> dict:
         """The workpiece in world (decimated for the browser) and the fixtures as boxes."""
+        with self._part_lock:
+            return self._part_mesh_locked()
+
+    def _part_mesh_locked(self) -> dict:
         if self._part is None:
             import open3d as o3d
 
@@ -354,8 +360,12 @@ class Console:
                 raise PlanError(ErrorCode.INVALID_REQUEST, "the console was started without --recordings: it has no "
                                 "recording to audit", {"field": "--recordings"})
             text, chain = audit.report(rec, t.task_id)
+            live = time.time() - rec.stat().st_mtime < LIVE_RECORDING_S
+            if live:
+                text = ("The recording is still being written: this audit reads it up to its last complete chunk "
+                        "(integrity says TRUNCATED until the recorder closes the file).\n\n" + text)
             return {"task_id": t.task_id, "recording": str(rec), "text": text, "integrity": chain["integrity"],
-                    "authentic": chain["authenticity"]["ok"]}
+                    "authentic": chain["authenticity"]["ok"], "live": live}
         return await asyncio.to_thread(self._guard, request, fn)
 
     async def file(self, request: Request) -> Response:

@@ -13,7 +13,7 @@ import base64
 import json
 import threading
 import time
-from collections import OrderedDict
+from collections import OrderedDict, deque
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -103,6 +103,7 @@ class Board:
         self.tasks: OrderedDict[str, TaskView] = OrderedDict()
         self.robot: dict | None = None
         self._status_sent = 0.0
+        self.lag_ms: deque = deque(maxlen=1000)     # a message's age when the board had it (stamped messages)
         self.alive: set[str] = set()
         self.link = {"zenoh": False, "routers": 0, "since_ns": time.time_ns()}
         self.dropped = {"unsigned": 0, "invalid": 0}
@@ -140,6 +141,7 @@ class Board:
         ev: dict = {"type": "task", "task": t.summary()}
         if stamp_ns is not None:
             ev["stamp_ns"] = int(stamp_ns)
+            self.lag_ms.append((time.time_ns() - int(stamp_ns)) / 1e6)
         self._emit(ev)
 
     # --- what the cell says -----------------------------------------------------------------
@@ -184,7 +186,7 @@ class Board:
             t.candidate, t.operator, t.trajectory_id = ack["candidate"], ack.get("operator"), ack["trajectory_id"]
             if t.state in ORDER[:3]:
                 t.state = "selected"
-            self._changed(t, ack.get("stamp_ns"))
+            self._changed(t)              # (an ack is stamped before the selection's verification, not when sent)
 
     def on_refusal(self, r: dict) -> None:
         with self.lock:
@@ -260,8 +262,11 @@ class Board:
     def snapshot(self) -> dict:
         with self.lock:
             tasks = [t.summary() for t in reversed(self.tasks.values())]
+            lag = sorted(self.lag_ms)
             return {"type": "snapshot", "cell_id": self.cell_id, "tasks": tasks, "robot": self.robot,
-                    "alive": sorted(self.alive), "link": dict(self.link), "dropped": dict(self.dropped)}
+                    "alive": sorted(self.alive), "link": dict(self.link), "dropped": dict(self.dropped),
+                    "lag_ms": {"n": len(lag), "median": lag[len(lag) // 2] if lag else None,
+                               "max": lag[-1] if lag else None}}
 
     def get(self, task_id: str) -> TaskView | None:
         with self.lock:

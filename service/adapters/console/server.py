@@ -54,6 +54,7 @@ class ConsoleServer:
         self.board = Board(cell.cell_id)
         self.link = CellLink(self.board, session, trust, log)
         self.console = Console(cell, self.board, self.link, accounts, data_dirs, recordings, log)
+        threading.Thread(target=self.console.part_mesh, name="console-part", daemon=True).start()   # ready when asked
         try:
             self.http = HttpThread(self.console.app, host, port)
         except OSError:

@@ -21,7 +21,7 @@ def test_help_on_every_subcommand():
     parser = build_parser()
     commands = set(next(a for a in parser._actions if a.dest == "command").choices)
     assert {"fk", "ik", "urdf", "cell", "paper", "plan", "serve", "select", "watch", "sim", "router", "record",
-            "audit", "demo", "warmup", "secure", "foxglove", "ros2"} == commands
+            "audit", "demo", "warmup", "secure", "foxglove", "ros2", "console", "console-account"} == commands
     top = run("--help").stdout
     for c in commands:
         assert c in top

@@ -103,7 +103,7 @@ function onEvent(ev) {
     if (ui.current) refreshDetail(true);
   } else if (ev.type === "task") {
     if (ev.stamp_ns) {   // the message's age when the page has it (the sender's clock; the cell's hosts are synchronised)
-      stats.update_latency_ms.push(Date.now() - ev.stamp_ns / 1e6);
+      stats.update_latency_ms.push([Date.now() - ev.stamp_ns / 1e6, ev.task.state]);
       if (stats.update_latency_ms.length > 1000) stats.update_latency_ms.shift();
     }
     ui.tasks.set(ev.task.task_id, ev.task);
@@ -344,9 +344,9 @@ function showPreview(p, part) {
   Plotly.react("tcp-plot", [
     { type: "mesh3d", x: V[0], y: V[1], z: V[2], i: T[0], j: T[1], k: T[2], color: "lightsteelblue", opacity: 0.6,
       name: part.name, hoverinfo: "name" },
-    { type: "scatter3d", mode: "lines", x, y, z, line: { color: "grey", width: 2 }, name: "transitions" },
+    { type: "scatter3d", mode: "lines", x, y, z, line: { color: "grey", width: 2 }, name: "tcp: transitions" },
     { type: "scatter3d", mode: "lines", x: masked(x, true), y: masked(y, true), z: masked(z, true),
-      line: { color: "#1f8a4c", width: 6 }, name: "scan passes", connectgaps: false },
+      line: { color: "#1f8a4c", width: 6 }, name: "tcp: scan passes", connectgaps: false },
   ], { margin: { t: 10, l: 0, r: 0, b: 0 }, scene: { aspectmode: "data" }, legend: { orientation: "h" } },
   { responsive: true, displaylogo: false });
 }
