@@ -745,7 +745,10 @@ def cmd_console(args) -> int:
     args.listen = None                 # the console's --listen is its web address, not a Zenoh endpoint
     session = _session(args, server=False)
     try:
-        server = ConsoleServer(cell, session, accounts, host, int(port), args.data or (), args.recordings, log=_info)
+        if bool(args.tls_cert) != bool(args.tls_key):
+            raise PlanError(ErrorCode.INVALID_REQUEST, "give both --tls-cert and --tls-key", {"field": "--tls-key"})
+        server = ConsoleServer(cell, session, accounts, host, int(port), args.data or (), args.recordings, log=_info,
+                               tls=(args.tls_cert, args.tls_key) if args.tls_cert else None)
     except OSError as exc:
         session.close()
         raise PlanError(ErrorCode.INVALID_REQUEST, str(exc), {"field": "--listen"}) from exc
@@ -788,6 +791,8 @@ def _add_console(add):
     p.add_argument("--data", metavar="DIR", action="append", help="a folder whose files (clouds, recordings) the "
                    "page may link to (repeatable)")
     p.add_argument("--recordings", metavar="DIR", help="the recorder's folder, for the recording link and the audit")
+    p.add_argument("--tls-cert", metavar="PEM", help="serve the page over HTTPS with this certificate (and --tls-key)")
+    p.add_argument("--tls-key", metavar="PEM", help="the certificate's private key")
     g = p.add_mutually_exclusive_group()
     g.add_argument("--zenoh", metavar="CONFIG.json5", help="a Zenoh configuration file (the operator role's)")
     g.add_argument("--connect", metavar="ENDPOINT", action="append", help="the cell's router, e.g. tcp/10.0.0.5:7447")

@@ -62,7 +62,9 @@ class Console:
     """The application's state: the board, the link to the cell, the accounts and the logins."""
 
     def __init__(self, cell, board: Board, link: CellLink | None, accounts: Accounts, data_dirs=(),
-                 recordings: Path | None = None, log=lambda m: None):
+                 recordings: Path | None = None, log=lambda m: None, secure_cookie: bool = False):
+        """``secure_cookie``: the page is served over HTTPS, so the login cookie is sent only there."""
+        self.secure_cookie = secure_cookie
         self.cell, self.board, self.link, self.accounts, self.log = cell, board, link, accounts, log
         self.data_dirs = [Path(d).resolve() for d in data_dirs]
         self.recordings = None if recordings is None else Path(recordings).resolve()
@@ -81,6 +83,7 @@ class Console:
             Route("/api/tasks/{task_id}", self.task),
             Route("/api/tasks/{task_id}/candidates/{index:int}", self.preview),
             Route("/api/tasks/{task_id}/select", self.select, methods=["POST"]),
+            Route("/api/robot/stop", self.stop_robot, methods=["POST"]),
             Route("/api/tasks/{task_id}/cloud", self.cloud),
             Route("/api/tasks/{task_id}/coverage", self.coverage),
             Route("/api/tasks/{task_id}/audit", self.audit),
@@ -143,7 +146,8 @@ class Console:
             self.sessions[token] = (acc.name, time.monotonic() + SESSION_S)
         self.log(f"console: operator {acc.name} logged in")
         resp = JSONResponse({"operator": acc.name, "signed": acc.signer is not None})
-        resp.set_cookie(COOKIE, token, max_age=int(SESSION_S), httponly=True, samesite="strict")
+        resp.set_cookie(COOKIE, token, max_age=int(SESSION_S), httponly=True, samesite="strict",
+                        secure=self.secure_cookie)
         return resp
 
     async def logout(self, request: Request) -> Response:
@@ -405,6 +409,17 @@ class Console:
                          if reply.get("code") == "INVALID_REQUEST" else None)
         self.log(f"console: {name} selected {task_id} candidate {reply.get('candidate')}")
         return JSONResponse(reply)
+
+    async def stop_robot(self, request: Request) -> Response:
+        name = self.operator(request)
+        if name is None:
+            return error("UNAUTHORIZED", "log in first (your session may have expired)", {"field": "login"})
+        if self.link is None:
+            return error("INTERNAL", "the console has no link to the cell: use the cell's emergency stop", {})
+        await asyncio.to_thread(self.link.stop_robot, name)
+        self.log(f"console: {name} sent a protective stop")
+        return JSONResponse({"stop": "sent", "operator": name,
+                             "robot": None if self.board.robot is None else self.board.robot.get("state")})
 
     # --- live updates -----------------------------------------------------------------------
     async def ws(self, websocket: WebSocket) -> None:

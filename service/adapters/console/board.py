@@ -403,6 +403,13 @@ class CellLink:
             self.board.on_ack(plain(SelectionAck.from_doc(doc).to_doc()))
         return ok, doc
 
+    def stop_robot(self, operator: str) -> None:
+        """A protective stop: the robot brings the arm to rest within its limits (any put on
+        ``robot/stop``; the operator's name and the time go with it for the recording)."""
+        self.session.put(self.k.robot_stop, json.dumps({"operator": operator, "stamp_ns": time.time_ns(),
+                                                        "source": "console"}).encode(),
+                         congestion_control=zenoh.CongestionControl.BLOCK, priority=zenoh.Priority.REAL_TIME)
+
     def close(self) -> None:
         self.stop.set()
         undeclare(*self.subs, self.alive_sub)

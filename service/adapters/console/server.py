@@ -17,9 +17,15 @@ class HttpThread:
     """An ASGI application under uvicorn on ``host:port`` in a background thread (port 0: any free
     port, read ``.port``)."""
 
-    def __init__(self, app, host: str = "127.0.0.1", port: int = 8080):
+    def __init__(self, app, host: str = "127.0.0.1", port: int = 8080, tls: tuple[str, str] | None = None):
+        """``tls``: (certificate, key) PEM files: the page is served over HTTPS."""
+        for f in tls or ():
+            if not Path(f).is_file():
+                raise OSError(f"no TLS file {f}")
         config = uvicorn.Config(app, host=host, port=port, log_level="warning", ws="websockets-sansio",
-                                lifespan="off", ws_ping_interval=10.0, ws_ping_timeout=10.0)
+                                lifespan="off", ws_ping_interval=10.0, ws_ping_timeout=10.0,
+                                ssl_certfile=tls[0] if tls else None, ssl_keyfile=tls[1] if tls else None)
+        self.scheme = "https" if tls else "http"
         self.server = uvicorn.Server(config)
         self.thread = threading.Thread(target=self.server.run, name="console-http", daemon=True)
         self.thread.start()
@@ -33,7 +39,7 @@ class HttpThread:
 
     @property
     def url(self) -> str:
-        return f"http://{self.host}:{self.port}"
+        return f"{self.scheme}://{self.host}:{self.port}"
 
     def close(self) -> None:
         self.server.should_exit = True
@@ -45,7 +51,8 @@ class ConsoleServer:
     a background thread until ``close()``."""
 
     def __init__(self, cell, session, accounts: Accounts | Path | str, host: str = "127.0.0.1", port: int = 8080,
-                 data_dirs=(), recordings: Path | None = None, log=lambda m: None, owns_session: bool = False):
+                 data_dirs=(), recordings: Path | None = None, log=lambda m: None, owns_session: bool = False,
+                 tls: tuple[str, str] | None = None):
         """``owns_session``: ``close()`` closes the Zenoh session too."""
         self.session, self.owns_session = session, owns_session
         trust = TrustStore.of(cell.config.trust)
@@ -53,10 +60,10 @@ class ConsoleServer:
             accounts = Accounts.load(accounts, trust)
         self.board = Board(cell.cell_id)
         self.link = CellLink(self.board, session, trust, log)
-        self.console = Console(cell, self.board, self.link, accounts, data_dirs, recordings, log)
+        self.console = Console(cell, self.board, self.link, accounts, data_dirs, recordings, log, secure_cookie=bool(tls))
         threading.Thread(target=self.console.part_mesh, name="console-part", daemon=True).start()   # ready when asked
         try:
-            self.http = HttpThread(self.console.app, host, port)
+            self.http = HttpThread(self.console.app, host, port, tls)
         except OSError:
             self.link.close()
             raise

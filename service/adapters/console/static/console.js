@@ -49,7 +49,7 @@ const post = (path, body) => api(path, { method: "POST", headers: { "Content-Typ
 // --- login ---------------------------------------------------------------------------------
 function showLogin(message) {
   if (ui.ws) { ui.ws.onclose = null; ui.ws.close(); ui.ws = null; }
-  $("app").hidden = true; $("logout").hidden = true; $("who").textContent = "";
+  $("app").hidden = true; $("logout").hidden = true; $("stop-robot").hidden = true; $("who").textContent = "";
   $("login-view").hidden = false;
   $("login-error").textContent = message || "";
 }
@@ -62,11 +62,18 @@ $("login-form").addEventListener("submit", async (ev) => {
     await start();
   } catch (e) { $("login-error").textContent = errorText(e); }
 });
+$("stop-robot").addEventListener("click", async () => {
+  try {
+    const r = await post("/api/robot/stop", {});
+    banner(`protective stop sent by ${r.operator}`);
+    setTimeout(() => { if ($("banner").textContent.startsWith("protective stop")) banner(null); }, 5000);
+  } catch (e) { banner(`the stop was not sent: ${errorText(e)}: use the cell's emergency stop`); }
+});
 $("logout").addEventListener("click", async () => { try { await post("/api/logout", {}); } catch (e) { } showLogin(); });
 
 async function start() {
   ui.me = await api("/api/me");
-  $("login-view").hidden = true; $("app").hidden = false; $("logout").hidden = false;
+  $("login-view").hidden = true; $("app").hidden = false; $("logout").hidden = false; $("stop-robot").hidden = false;
   $("who").textContent = `operator ${ui.me.operator}${ui.me.signed ? " (signs selections)" : ""}`;
   $("cell-id").textContent = ui.me.cell_id;
   connect();

@@ -181,3 +181,49 @@ def test_the_websocket_sends_a_snapshot_then_each_change_and_refuses_strangers(s
         assert e.value.rcvd is not None and e.value.rcvd.code == 4401
 
     asyncio.run(talk())
+
+
+def test_stop_goes_to_the_robot_key_and_https_sends_a_secure_cookie(cell, tmp_path):
+    import ssl
+    import threading
+
+    from tests.helpers import LoopbackPair
+
+    from scancell.service.adapters.console.board import CellLink
+    from scancell.service.adapters.security import _CA
+    from scancell.service.contract.keys import CellKeys
+
+    ca = _CA(tmp_path / "tls", 1)
+    cert, key = ca.issue("console", ["127.0.0.1"])
+    set_password(tmp_path / "accounts.yaml", "alice", "alice-password")
+    net = LoopbackPair()
+    got, arrived = [], threading.Event()
+    sub = net.server.declare_subscriber(CellKeys(cell.cell_id).robot_stop,
+                                        lambda s: (got.append(json.loads(s.payload.to_bytes())), arrived.set()))
+    board = Board(cell.cell_id)
+    link = CellLink(board, net.client)
+    console = Console(cell, board, link, Accounts.load(tmp_path / "accounts.yaml"), secure_cookie=True)
+    http_ = HttpThread(console.app, "127.0.0.1", 0, (str(cert), str(key)))
+    try:
+        assert http_.url.startswith("https://")
+        from scancell.service.adapters.zenoh_session import wait_subscribed
+
+        wait_subscribed(net.client, CellKeys(cell.cell_id).robot_stop)
+        ctx = ssl.create_default_context(cafile=str(ca.path))
+        b = Browser(http_.url)
+        b.opener = urllib.request.build_opener(urllib.request.HTTPCookieProcessor(b.jar),
+                                               urllib.request.HTTPSHandler(context=ctx))
+        req = urllib.request.Request(http_.url + "/api/login", data=json.dumps(
+            {"operator": "alice", "password": "alice-password"}).encode(), headers={"Content-Type": "application/json"})
+        with b.opener.open(req, timeout=10) as r:
+            assert "Secure" in r.headers["Set-Cookie"] and "HttpOnly" in r.headers["Set-Cookie"]
+        status, doc = b.json("/api/robot/stop", {})
+        assert status == 200 and doc["stop"] == "sent" and doc["operator"] == "alice"
+        assert arrived.wait(10) and got[0]["operator"] == "alice" and got[0]["source"] == "console"
+        with pytest.raises((urllib.error.URLError, ConnectionError)):          # plain HTTP is not served
+            urllib.request.urlopen(http_.url.replace("https", "http") + "/", timeout=5)
+    finally:
+        http_.close()
+        link.close()
+        sub.undeclare()
+        net.close()

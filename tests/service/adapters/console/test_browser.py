@@ -203,6 +203,8 @@ def test_demo_with_an_operator_in_the_console_then_its_outputs(tmp_path, out_dir
         page.click('[data-testid="audit-link"]')
         expect(page.get_by_test_id("audit")).to_contain_text(f"task {task_id}", timeout=30_000)
         expect(page.get_by_test_id("audit")).to_contain_text("still being written")
+        page.click('[data-testid="stop-robot"]')            # the arm is at rest: the robot ignores it, but it is sent
+        expect(page.get_by_test_id("banner")).to_contain_text("protective stop sent by operator")
         seen = page.evaluate("window.consoleStats.update_latency_ms")
         lat = sorted(ms for ms, _ in seen)
         timings["update_latency_ms"] = {"n": len(lat), "median": lat[len(lat) // 2], "p95": lat[int(0.95 * len(lat))],
