@@ -288,7 +288,10 @@ def test_the_page_reconnects_after_the_consoles_router_restarts(tmp_path, out_di
 
     try:
         a = Page(browser, console.url, out_dir)
+        t0 = time.perf_counter()
         a.page.goto(console.url)
+        expect(a.page.locator("#login-view")).to_be_visible()
+        page_load_s = time.perf_counter() - t0
         a.login("alice", "alice-password")
         expect(a.page.get_by_test_id("link")).to_have_text("cell link up")
         step("before-restart")
@@ -332,5 +335,5 @@ def test_the_page_reconnects_after_the_consoles_router_restarts(tmp_path, out_di
         planner.close()
         r.send_signal(signal.SIGTERM)
         r.wait(10)
-    (out_dir / "reconnect.json").write_text(json.dumps({"router_back_to_link_up_s": reconnect_s,
+    (out_dir / "reconnect.json").write_text(json.dumps({"page_load_s": page_load_s, "router_back_to_link_up_s": reconnect_s,
                                                         "idle_update_latency_ms": idle}, indent=2))
