@@ -214,10 +214,12 @@ class Assembler:
         if st.state is RobotState.DONE and st.trajectory_id:
             threading.Thread(target=self.finish, args=(st.trajectory_id,), daemon=True).start()
 
-    def finish(self, trajectory_id: str, quiet_s: float = 0.5, max_wait_s: float = 60.0,
-               stall_s: float = 5.0) -> dict | None:
+    def finish(self, trajectory_id: str, quiet_s: float = 0.5, max_wait_s: float = 180.0,
+               stall_s: float = 20.0) -> dict | None:
         """Assemble once the trajectory's profiles are in: as many as its scan windows give, or none
-        for ``stall_s`` (``quiet_s`` when the count is unknown), at most ``max_wait_s``."""
+        for ``stall_s`` (``quiet_s`` when the count is unknown), at most ``max_wait_s``. Profiles are
+        sent without loss (congestion control BLOCK), so a scanner that lags (a loaded host casts
+        slower than the simulated clock) is waited for; the report says how many were expected."""
         t_end = time.monotonic() + max_wait_s
         while time.monotonic() < t_end:          # profiles still in flight: wait until they are all in
             with self.lock:
@@ -241,6 +243,10 @@ class Assembler:
         q = quality(cell, P, np.concatenate(a.pass_ids), np.concatenate(a.profile_ids), spec)
         q["profiles"] = a.n_profiles
         q["profiles_dropped"] = a.dropped_profiles
+        with self.lock:
+            expected = self.expected.get(trajectory_id)
+        if expected is not None:
+            q["profiles_expected"] = expected
         pc = build_cloud(P)
         import open3d as o3d
 

@@ -276,7 +276,7 @@ function showFront(d) {
     const p = ev.points.find((q) => q.customdata !== undefined);
     if (p) showCandidate(p.customdata);
   });
-  if (ui.candidate == null) showCandidate(d.recommended);
+  if (ui.candidate == null) showCandidate(d.candidate != null ? d.candidate : d.recommended);   // the chosen one, once chosen
 }
 $("front-3d").addEventListener("change", () => ui.detail && showFront(ui.detail));
 for (const b of document.querySelectorAll("[data-policy]")) {
@@ -321,23 +321,37 @@ async function showCandidate(index) {
 }
 
 function showPreview(p, part) {
-  const kinds = [["position", "rad"], ["velocity", "rad/s"], ["acceleration", "rad/s²"], ["jerk", "rad/s³"]];
-  const limKey = { velocity: "velocity_rad_s", acceleration: "acceleration_rad_s2", jerk: "jerk_rad_s3" };
+  // each joint against its own limit: position within its range (-100 % lower end, +100 % upper end),
+  // velocity, acceleration and jerk as a percentage of their limits; the dashed lines are the limits
+  const kinds = [["position", "position_rad"], ["velocity", "velocity_rad_s"], ["acceleration", "acceleration_rad_s2"],
+                 ["jerk", "jerk_rad_s3"]];
   const traces = [];
   const layout = { margin: { t: 20, r: 10 }, grid: { rows: 4, columns: 1, pattern: "independent" }, showlegend: true,
-                   legend: { orientation: "h", y: -0.08 }, shapes: [] };
-  kinds.forEach(([kind, unit], k) => {
+                   legend: { orientation: "h", y: -0.1 }, shapes: [] };
+  const tEnd = p.t[p.t.length - 1];
+  kinds.forEach(([kind, limKey], k) => {
     const ax = k === 0 ? "" : String(k + 1);
-    p[kind].forEach((row, j) => traces.push({ x: p.t, y: row, xaxis: "x" + ax, yaxis: "y" + ax, mode: "lines",
-      name: p.joint_names[j], legendgroup: p.joint_names[j], showlegend: k === 0,
-      line: { width: 1.2, color: JOINT_COLOURS[j % JOINT_COLOURS.length] } }));
-    if (p.limits && limKey[kind]) {
-      const m = Math.max(...p.limits[limKey[kind]]);
-      for (const s of [-1, 1]) traces.push({ x: [0, p.t[p.t.length - 1]], y: [s * m, s * m], xaxis: "x" + ax, yaxis: "y" + ax,
-        mode: "lines", line: { dash: "dash", color: "red", width: 1 }, name: "largest limit", showlegend: false,
-        hoverinfo: "skip" });
+    p[kind].forEach((row, j) => {
+      let y = row, text = null;
+      if (p.limits) {
+        if (kind === "position") {
+          const [lo, hi] = p.limits.position_rad[j];
+          y = row.map((v) => (200 * (v - lo)) / (hi - lo) - 100);
+        } else {
+          const m = p.limits[limKey][j];
+          y = row.map((v) => (100 * v) / m);
+        }
+        text = row.map((v) => `${p.joint_names[j]}: ${v.toFixed(3)}`);
+      }
+      traces.push({ x: p.t, y, text, hovertemplate: text ? "%{text} (%{y:.0f} %)<extra></extra>" : undefined,
+        xaxis: "x" + ax, yaxis: "y" + ax, mode: "lines", name: p.joint_names[j], legendgroup: p.joint_names[j],
+        showlegend: k === 0, line: { width: 1.2, color: JOINT_COLOURS[j % JOINT_COLOURS.length] } });
+    });
+    if (p.limits) {
+      for (const s of [-100, 100]) traces.push({ x: [0, tEnd], y: [s, s], xaxis: "x" + ax, yaxis: "y" + ax, mode: "lines",
+        line: { dash: "dash", color: "red", width: 1 }, name: "limit", showlegend: false, hoverinfo: "skip" });
     }
-    layout["yaxis" + ax] = { title: { text: `${kind} [${unit}]`, font: { size: 10 } } };
+    layout["yaxis" + ax] = { title: { text: p.limits ? `${kind} [% of limit]` : kind, font: { size: 10 } } };
     for (const [a, b] of p.scan_windows_s) layout.shapes.push({ type: "rect", xref: "x" + ax, yref: `y${ax} domain`,
       x0: a, x1: b, y0: 0, y1: 1, fillcolor: "rgba(31,138,76,0.10)", line: { width: 0 } });
   });

@@ -217,7 +217,11 @@ def test_demo_with_an_operator_in_the_console_then_its_outputs(tmp_path, out_dir
     finally:
         if demo.proc.poll() is None:
             demo.proc.send_signal(signal.SIGINT)
-        stdout, _ = demo.proc.communicate(timeout=180)
+        try:
+            stdout, _ = demo.proc.communicate(timeout=180)
+        except subprocess.TimeoutExpired:
+            demo.proc.kill()
+            stdout, _ = demo.proc.communicate(timeout=30)
         (out_dir / "demo-summary.json").write_text(stdout)
         (out_dir / "timings.json").write_text(json.dumps(timings, indent=2))
     assert demo.proc.returncode == 0, "".join(demo.lines[-40:])
