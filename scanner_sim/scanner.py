@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import base64
 import threading
+import time
 
 import numpy as np
 import zenoh
@@ -217,10 +218,15 @@ class ScannerSimulator:
             for (stamp, _, tid, task, k), X, p, v in zip(batch, X_WT, pts, valid):
                 p64, v64 = encode_profile(p, v)
                 msg = LaserProfile(stamp, tid, len(v), p64, v64, tf.to_pose(X), task, k)
-                try:
-                    self.pub.put(msg.to_wire(check=False))
-                except Exception:  # noqa: BLE001 - closed while publishing
-                    return
+                wire = msg.to_wire(check=False)
+                for attempt in range(50):       # a congested or re-opening link: retry, never lose the profile
+                    try:
+                        self.pub.put(wire)
+                        break
+                    except Exception:  # noqa: BLE001 - zenoh raises its own error type
+                        if self.stopping.is_set():
+                            return
+                        time.sleep(0.1)
                 self.count += 1
 
     @property
