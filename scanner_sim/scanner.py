@@ -31,6 +31,7 @@ from scancell.service.contract.messages import JointState, JointTrajectory, Lase
 
 
 BATCH = 64   # exposures cast and published per round
+PUT_ATTEMPTS = 50   # a profile whose put keeps failing this many times (0.1 s apart) is counted as lost
 
 
 class LaserModel:
@@ -125,6 +126,7 @@ class ScannerSimulator:
         self.task_of: dict[str, str] = {}
         self.lock = threading.Lock()
         self.count = 0
+        self.lost = 0                 # profiles whose put failed PUT_ATTEMPTS times
         self.pending: list = []
         self.wake = threading.Event()
         self.stopping = threading.Event()
@@ -219,15 +221,17 @@ class ScannerSimulator:
                 p64, v64 = encode_profile(p, v)
                 msg = LaserProfile(stamp, tid, len(v), p64, v64, tf.to_pose(X), task, k)
                 wire = msg.to_wire(check=False)
-                for attempt in range(50):       # a congested or re-opening link: retry, never lose the profile
+                for _ in range(PUT_ATTEMPTS):   # a congested or re-opening link: retry before losing the profile
                     try:
                         self.pub.put(wire)
+                        self.count += 1
                         break
                     except Exception:  # noqa: BLE001 - zenoh raises its own error type
                         if self.stopping.is_set():
                             return
                         time.sleep(0.1)
-                self.count += 1
+                else:
+                    self.lost += 1
 
     @property
     def backlog(self) -> int:

@@ -73,10 +73,6 @@ class CellKeys:
     def selection(self, task_id: str = "*") -> str:
         return f"{self.root}/planner/selection/{task_id}"
 
-    @property
-    def selection_all(self) -> str:
-        return f"{self.root}/planner/selection/**"
-
     # robot
     @property
     def trajectory(self) -> str:

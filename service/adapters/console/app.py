@@ -28,11 +28,13 @@ from starlette.websockets import WebSocket, WebSocketDisconnect
 from scancell.service.adapters.console.accounts import Accounts
 from scancell.service.adapters.console.board import Board, CellLink, TaskView
 from scancell.service.contract.errors import ErrorCode, PlanError
-from scancell.service.contract.wire import plain
+from scancell.service.contract.wire import loads, plain
 
 COOKIE = "scancell_console"
 SESSION_S = 12 * 3600.0          # a login lasts a shift
 PREVIEW_SAMPLES = 400            # joint and tcp samples of a candidate's preview
+MAX_BODY_BYTES = 64 << 10        # a login or a selection is a few hundred bytes
+COVERAGE_MAPS = 8                # coverage maps kept (the newest); each is up to 60 000 samples
 LIVE_RECORDING_S = 5.0           # a recording written to this recently is taken as still being written
 PART_TRIANGLES = 6000            # the part's mesh in the 3-D views is decimated to about this many triangles
 STATUS = {ErrorCode.UNAUTHORIZED: 401, ErrorCode.UNKNOWN_TASK: 404, ErrorCode.TIMEOUT: 504, ErrorCode.BUSY: 503,
@@ -125,9 +127,9 @@ class Console:
         if request.headers.get("content-type", "").split(";")[0].strip() != "application/json":
             raise PlanError(ErrorCode.INVALID_REQUEST, "send the request as application/json", {"field": "body"})
         try:
-            doc = json.loads(await request.body())
-        except ValueError as exc:
-            raise PlanError(ErrorCode.INVALID_REQUEST, f"the body is not JSON: {exc}", {"field": "body"}) from None
+            doc = loads(await request.body(), MAX_BODY_BYTES)     # the contract's strict JSON: no NaN, bounded
+        except PlanError as exc:
+            raise PlanError(ErrorCode.INVALID_REQUEST, f"the body: {exc.message}", {"field": "body"}) from None
         if not isinstance(doc, dict):
             raise PlanError(ErrorCode.INVALID_REQUEST, "the body must be a JSON object", {"field": "body"})
         return doc
@@ -352,6 +354,8 @@ class Console:
                 out["scanned"] = seen.astype(int).tolist()
                 out["scanned_coverage"] = t.quality.get("coverage")
             self._coverage[key] = out
+            while len(self._coverage) > COVERAGE_MAPS:
+                self._coverage.pop(next(iter(self._coverage)))
         return {"task_id": task_id, **self._coverage[key]}
 
     async def audit(self, request: Request) -> Response:

@@ -22,7 +22,7 @@ import zenoh
 from scancell.service.adapters.client import PlannerClient
 from scancell.service.adapters.zenoh_session import undeclare
 from scancell.service.contract.errors import PlanError
-from scancell.service.contract.keys import CellKeys, Component
+from scancell.service.contract.keys import CellKeys
 from scancell.service.contract.messages import (ParetoFront, PlanProgress, PointCloud, RobotStatus, ScanQuality,
                                                 SelectionAck, SelectionRefusal, Stage, for_key)
 from scancell.service.contract.results import PlanResult
@@ -83,10 +83,10 @@ class TaskView:
         d["has_result"] = self.result is not None
         d["has_cloud"] = self.cloud is not None
         d["cloud_points"] = self.cloud_points
-        src = self.result.to_doc() if self.result is not None else self.front
-        if src is not None:
-            d["candidates"] = len(src["candidates"])
-            d["recommended"] = src["recommended"]
+        if self.result is not None:
+            d["candidates"], d["recommended"] = len(self.result.candidates), self.result.recommended
+        elif self.front is not None:
+            d["candidates"], d["recommended"] = len(self.front["candidates"]), self.front["recommended"]
         if self.front is not None:
             d["selection_mode"] = self.front.get("selection_mode")
         if self.ack is not None:
@@ -414,5 +414,3 @@ class CellLink:
         self.stop.set()
         undeclare(*self.subs, self.alive_sub)
 
-
-__all__ = ["Board", "CellLink", "TaskView", "cloud_points", "Component"]

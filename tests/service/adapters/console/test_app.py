@@ -87,7 +87,8 @@ def test_login_refuses_wrong_passwords_and_malformed_bodies(served):
         status, doc = b.json("/api/login", body, content_type=ctype)
         assert (status, doc["code"]) == (want_status, want_code), (body, doc)
         assert "Traceback" not in json.dumps(doc)
-    for raw in (b"{", b"[1, 2]", b"\xff\xfe", b"null"):
+    for raw in (b"{", b"[1, 2]", b"\xff\xfe", b"null", b'{"operator": "alice", "password": NaN}',
+                b'{"operator": "' + b"a" * 70_000 + b'", "password": "x"}'):
         status, doc = b.json("/api/login", raw=raw)
         assert status == 400 and doc["code"] == "INVALID_REQUEST" and doc["details"]["field"] == "body", raw
     assert b.json("/api/me")[0] == 401
