@@ -100,8 +100,12 @@ def provenance(msg: JointTrajectory, trust: TrustStore) -> dict | None:
 
 class RobotSimulator:
     def __init__(self, cell, session, rate_hz: float = 250.0, speed: float = 1.0, idle_rate_hz: float = 10.0,
-                 q0: np.ndarray | None = None, log=lambda m: None):
+                 q0: np.ndarray | None = None, log=lambda m: None, max_state_hz: float | None = None):
+        """``max_state_hz`` caps the joint-state stream in wall-clock time when the simulation runs
+        faster than real time (every tick is still simulated and checked; the scanner poses its
+        exposures from the trajectory, so a thinner stream loses no profile); None sends every tick."""
         self.cell, self.session, self.log = cell, session, log
+        self.state_every = 1 if not max_state_hz else max(1, int(np.ceil(rate_hz * speed / max_state_hz - 1e-9)))
         self.trust = TrustStore.of(cell.config.trust)
         self.executed: dict[str, None] = {}          # accepted trajectory ids, oldest first
         self.rate_hz, self.speed, self.idle_rate_hz = rate_hz, speed, idle_rate_hz
@@ -310,7 +314,8 @@ class RobotSimulator:
                 self.q, self.qd, self.qdd = q[i], qd[i], qdd[i]
                 done = i == len(self.plan_t) - 1
                 traj_id, progress = self.traj_id, t / self.traj.duration_s
-                self._publish_state(time.time_ns(), t, tau[i])      # the wall clock: one time base for all
+                if done or i % self.state_every == 0:
+                    self._publish_state(time.time_ns(), t, tau[i])  # the wall clock: one time base for all
                 if done:
                     self.q = np.asarray(self.traj.evaluate([self.traj.duration_s])[0])
                     self.qd = np.zeros(6)

@@ -455,7 +455,8 @@ def cmd_sim(args) -> int:
     if "robot" in which:
         from scancell.scanner_sim.robot import RobotSimulator
 
-        parts.append(RobotSimulator(cell, session, rate_hz=args.rate_hz, speed=args.speed, log=_info))
+        parts.append(RobotSimulator(cell, session, rate_hz=args.rate_hz, speed=args.speed, log=_info,
+                                    max_state_hz=args.max_state_hz or None))
     if "scanner" in which:
         from scancell.scanner_sim.scanner import ScannerSimulator
 
@@ -578,6 +579,9 @@ def _add_service(add):
     p.add_argument("component", choices=("robot", "scanner", "assembler", "all"))
     p.add_argument("--speed", type=float, default=1.0, help="simulated time per wall-clock second")
     p.add_argument("--rate-hz", type=float, default=250.0, help="controller rate of the robot")
+    p.add_argument("--max-state-hz", type=float, default=500.0,
+                   help="cap on the joint-state stream in wall-clock time when --speed makes the controller "
+                        "faster (0: every tick); the scanner poses exposures from the trajectory, not the stream")
     p.add_argument("--seed", type=int, default=0, help="scanner noise seed")
     p.add_argument("--out", default="out/clouds", help="where the assembler writes PLY and quality files")
     p.add_argument("--cell", help="cell YAML (default: the built-in default cell)")

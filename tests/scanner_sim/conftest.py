@@ -12,11 +12,11 @@ from tests.helpers import eventually, free_port
 
 
 class Rig:
-    def __init__(self, cell, speed=40.0):
+    def __init__(self, cell, speed=40.0, max_state_hz=None):
         ep = f"tcp/127.0.0.1:{free_port()}"
         self.a = zenoh.open(zenoh_config(listen=[ep]))
         self.b = zenoh.open(zenoh_config(connect=[ep]))
-        self.robot = RobotSimulator(cell, self.a, speed=speed)
+        self.robot = RobotSimulator(cell, self.a, speed=speed, max_state_hz=max_state_hz)
         self.states, self.status = [], []
         self.s1 = self.b.declare_subscriber("scancell/cell1/robot/joint_states",
                                             lambda s: self.states.append(json.loads(s.payload.to_bytes())))

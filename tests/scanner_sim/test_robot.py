@@ -104,6 +104,28 @@ def test_accepted_trajectory_is_executed_on_the_spline(cell, rig):
     assert rig.wait_status("good-back", ("done", "fault"))["state"] == "done"
 
 
+def test_a_fast_simulation_thins_its_joint_states_in_wall_time_not_its_trajectory(cell):
+    """At 40x the 250 Hz controller would send 10 kHz of wall-clock states; capped at 200 Hz it sends
+    every 50th tick, each on the spline, and always the trajectory's last state."""
+    from tests.scanner_sim.conftest import Rig
+
+    rig = Rig(cell, speed=40.0, max_state_hz=200.0)
+    try:
+        q0 = home(cell)
+        traj = Trajectory.through(np.stack([q0, q0 + [0.3, 0.2, -0.2, 0.3, 0.4, 0.5]]), np.array([4.0]))
+        rig.send(traj, "thin")
+        assert rig.wait_status("thin", ("done", "fault"))["state"] == "done"
+        eventually(lambda: any(s.get("trajectory_time_s") == traj.duration_s for s in rig.states), 10, "the last state")
+        run = [s for s in rig.states if s.get("trajectory_id") == "thin"]
+        t = np.array([s["trajectory_time_s"] for s in run])
+        assert rig.robot.state_every == 50 and 0.9 * 1000 / 50 <= len(run) <= 1000 / 50 + 2
+        assert np.allclose(np.diff(t)[:-1], 50 * 4e-3, atol=1e-9) and t[-1] == traj.duration_s
+        for s in run:
+            assert np.allclose(s["position"], traj.evaluate([s["trajectory_time_s"]])[0], atol=1e-6)
+    finally:
+        rig.close()
+
+
 def test_new_trajectory_while_executing_is_refused_and_stop_brings_rest(cell, rig):
     q0 = home(cell)
     slow = Trajectory.through(np.stack([q0, q0 + e(0, 1.0)]), np.array([60.0]))

@@ -142,7 +142,8 @@ def test_two_cells_in_the_shipped_secure_configuration_through_one_router(tmp_pa
             t.join(300)
         for cid, (ok, result, final) in outcomes.items():
             assert ok, result
-            assert final is not None and final["stage"] == "scanned", (cid, final)
+            assert final is not None and final["stage"] == "scanned", (cid, json.dumps(final)[:2000],
+                                                                       (tmp_path / "log.txt").read_text()[-4000:])
             assert abs(final["quality"]["coverage"] - result["scan"]["coverage"]) <= 0.02
             assert wait_recorded(tmp_path / cid / "rec", PointCloud), f"{cid}: the recorder never wrote the cloud"
     finally:
