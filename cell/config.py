@@ -110,7 +110,11 @@ class PlanningConfig:
     """Path planning and optimisation settings of a cell: the one place their defaults live
     (``planning`` in the cell YAML; ``schemas/cell.schema.json`` documents each)."""
 
-    rrt_time_budget_s: float = 0.5                   # per transition, split over the sampling boxes
+    rrt_time_budget_s: float = 5.0                   # per transition, wall clock: an upper bound only
+    rrt_max_iterations: int = 500                    # RRT* iterations per sampling box at most
+    rrt_converge_iterations: int = 200               # ... and stops when its path has not shortened
+    rrt_converge_ratio: float = 0.02                 # by this fraction for that many iterations
+    rrt_seed: int = 1                                # OMPL's sampling seed: the same task plans the same
     rrt_box_pads_rad: tuple[float, ...] = (0.4, 0.9, 1.6)
     rrt_range_rad: float = 0.3
     motion_resolution_rad: float = 0.03              # OMPL motion validation step

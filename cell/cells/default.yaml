@@ -51,7 +51,11 @@ collision:
 
 # Path planning and default optimisation for tasks (cell/config.py PlanningConfig documents each default).
 planning:
-  rrt_time_budget_s: 0.5        # per transition, split over the sampling boxes below
+  rrt_max_iterations: 500       # RRT* work per sampling box at most (machine-independent)
+  rrt_converge_iterations: 200  # RRT* stops when its path has not shortened by
+  rrt_converge_ratio: 0.02      #   this fraction for that many iterations
+  rrt_time_budget_s: 5.0        # per transition, wall clock: an upper bound, normally never reached
+  rrt_seed: 1                   # OMPL's sampling seed: the same task on the same cell plans the same path
   rrt_box_pads_rad: [0.4, 0.9, 1.6]
   rrt_range_rad: 0.3
   motion_resolution_rad: 0.03   # OMPL motion validation step; segments are then certified for all s

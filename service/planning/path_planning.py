@@ -1,7 +1,12 @@
 """Collision-free joint-space connections: straight when certified free, else OMPL's RRT*.
 
 Validity of a state is FCL clearance >= ``clearance_m`` (the cell margin plus a planning slack);
-OMPL validates motions at ``resolution_rad`` and simplifies the path (PathSimplifier.simplifyMax).
+OMPL validates motions at ``resolution_rad``. RRT* ends on the quality of its path (no shortening
+by ``converge_ratio`` over ``converge_iterations``, or within that ratio of the straight joint
+distance) or at ``max_iterations``, never on a clock alone, and OMPL's sampling is re-seeded for
+every solve: the same transition on the same cell gives the same path on any machine under any
+load (the wall-clock budget stays as an upper bound). The path is then shortcut lightly
+(PathSimplifier's rope shortcut and vertex reduction).
 Every resulting segment is then certified for all s by conservative advancement
 (:meth:`cell.collision.CollisionWorkspace.certify_segment`), and the path is densified so that no
 via-point step exceeds ``max_step_rad``; each segment carries its certified clearance, which bounds
@@ -9,6 +14,7 @@ how far the spline may stray from it.
 """
 from __future__ import annotations
 
+import threading
 import time
 from dataclasses import dataclass
 
@@ -22,20 +28,24 @@ from scancell.service.contract.errors import ErrorCode, PlanError
 class PlannerSettings:
     """RRT* settings of one plan, from the cell's :class:`scancell.cell.config.PlanningConfig`."""
 
-    time_budget_s: float
+    time_budget_s: float          # wall clock per transition: an upper bound only
     range_rad: float
     resolution_rad: float
     clearance_m: float            # the cell's margin plus the planning slack
     max_step_rad: float
     box_pads_rad: tuple
     seed: int = 1
+    max_iterations: int = 500     # per sampling box
+    converge_iterations: int = 200
+    converge_ratio: float = 0.02
 
     @staticmethod
     def from_cell(cell) -> "PlannerSettings":
         d = cell.config.planning
         return PlannerSettings(d.rrt_time_budget_s, d.rrt_range_rad, d.motion_resolution_rad,
                                cell.config.collision_margin_m + d.planning_slack_m, d.max_via_step_rad,
-                               d.rrt_box_pads_rad)
+                               d.rrt_box_pads_rad, d.rrt_seed, d.rrt_max_iterations, d.rrt_converge_iterations,
+                               d.rrt_converge_ratio)
 
 
 @dataclass(frozen=True)
@@ -79,32 +89,64 @@ def certify_path(ws, Q: np.ndarray, required_m: float, tol_m: float = 2e-3) -> t
     return ok, np.array(lbs), total
 
 
-_SEEDED = False
+_OMPL = threading.Lock()      # OMPL's seed sequence is one per process: one solve at a time
 
 
 def _seed_ompl(seed: int) -> None:
-    global _SEEDED
-    if not _SEEDED:
-        from ompl import util as ou
+    """Rewind OMPL's process-wide seed sequence, so that the samplers a solve allocates draw the same
+    numbers as in every other solve. OMPL keeps the first seed it was given and restarts its sequence
+    from it on every later ``setSeed`` (complaining at error level, hence the silence around it)."""
+    from ompl import util as ou
 
-        ou.RNG.setSeed(int(seed) & 0x7FFFFFFF or 1)
-        ou.setLogLevel(ou.LOG_WARN)
-        _SEEDED = True
+    ou.setLogLevel(ou.LOG_NONE)
+    ou.RNG.setSeed(int(seed) & 0x7FFFFFFF or 1)
+    ou.setLogLevel(ou.LOG_WARN)
+
+
+class _Converged:
+    """RRT*'s stopping rule: the best path within ``ratio`` of the straight joint distance, or no
+    shortening by ``ratio`` over ``window`` iterations, or ``cap`` iterations; and the plan's own
+    termination. Evaluated by OMPL once per iteration."""
+
+    def __init__(self, planner, lower: float, settings: PlannerSettings, termination: Termination) -> None:
+        self.planner, self.lower, self.termination = planner, lower, termination
+        self.ratio, self.window, self.cap = settings.converge_ratio, settings.converge_iterations, settings.max_iterations
+        self.best, self.at = np.inf, 0
+
+    def __call__(self) -> bool:
+        it = self.planner.numIterations()
+        if it >= self.cap or self.termination.expired:
+            return True
+        cost = self.planner.bestCost().value()
+        if not np.isfinite(cost):
+            return False
+        if cost < self.best * (1.0 - self.ratio):
+            self.best, self.at = cost, it
+        return cost <= self.lower * (1.0 + self.ratio) or it - self.at >= self.window
 
 
 def rrt_star(cell, ws, qa: np.ndarray, qb: np.ndarray, settings: PlannerSettings, ranges: np.ndarray,
-             label: str, planner_name: str = "RRTstar", termination: Termination = NEVER) -> tuple[np.ndarray, int]:
-    """OMPL RRT* in joint space; returns the simplified path (k, 6) and the number of validity checks.
+             label: str, planners: tuple[str, ...] = ("RRTstar", "RRTConnect"),
+             termination: Termination = NEVER) -> tuple[np.ndarray, int, str]:
+    """OMPL RRT* in joint space; returns the shortcut path (k, 6), the number of validity checks and
+    the planner that found it.
 
-    The sampling box grows over attempts (``settings.box_pads_rad`` around the two configurations),
-    each with an equal share of the time budget: a tight box finds the usual detour quickly, a wide
-    one the rare long way round. Each solve also ends as soon as the plan's termination expires
-    (deadline or cancellation), so a solve never outlives its task.
+    The sampling box grows over attempts (``settings.box_pads_rad`` around the two configurations):
+    a tight box finds the usual detour quickly, a wide one the rare long way round. In each box RRT*
+    runs until :class:`_Converged`; when it has no path by then (one tree may miss a narrow approach
+    to the goal) OMPL's bidirectional RRT-Connect runs to its first path or the same work, counted
+    in validity checks, before the box is widened. Every attempt also ends within its share of the
+    wall-clock budget and as soon as the plan's termination expires (deadline or cancellation).
     """
+    with _OMPL:
+        return _solve(cell, ws, np.asarray(qa, float), np.asarray(qb, float), settings, ranges, label,
+                      planners, termination)
+
+
+def _solve(cell, ws, qa, qb, settings, ranges, label, planners, termination):
     from ompl import base as ob
     from ompl import geometric as og
 
-    _seed_ompl(settings.seed)
     n = len(qa)
     counter = [0]
     q = np.empty(n)
@@ -118,47 +160,65 @@ def rrt_star(cell, ws, qa: np.ndarray, qb: np.ndarray, settings: PlannerSettings
             q[j] = state[j]
         return ws.collision.has_clearance(q, required)
 
-    share = settings.time_budget_s / len(settings.box_pads_rad)
+    share = settings.time_budget_s / (len(settings.box_pads_rad) * len(planners))
+    lower = float(np.linalg.norm(qb - qa))
+    work = [0]
     for pad in settings.box_pads_rad:
-        termination.check("path_planning")
         lo = np.maximum(np.minimum(qa, qb) - pad, ranges[:, 0])
         hi = np.minimum(np.maximum(qa, qb) + pad, ranges[:, 1])
-        space = ob.RealVectorStateSpace(n)
-        bounds = ob.RealVectorBounds(n)
-        for j in range(n):
-            bounds.setLow(j, float(lo[j]))
-            bounds.setHigh(j, float(hi[j]))
-        space.setBounds(bounds)
-        si = ob.SpaceInformation(space)
-        si.setStateValidityChecker(valid)
-        si.setStateValidityCheckingResolution(settings.resolution_rad / space.getMaximumExtent())
-        si.setup()
-        start, goal = space.allocState(), space.allocState()
-        for j in range(n):
-            start[j], goal[j] = float(qa[j]), float(qb[j])
-        pdef = ob.ProblemDefinition(si)
-        pdef.setStartAndGoalStates(start, goal)
-        pdef.setOptimizationObjective(ob.PathLengthOptimizationObjective(si))
-        planner = getattr(og, planner_name)(si)
-        planner.setRange(min(settings.range_rad, pad / 2.0))
-        if hasattr(planner, "setGoalBias"):
-            planner.setGoalBias(0.3)
-        planner.setProblemDefinition(pdef)
-        planner.setup()
-        until = ob.plannerOrTerminationCondition(ob.timedPlannerTerminationCondition(share),
-                                                 ob.PlannerTerminationCondition(lambda: termination.expired))
-        if planner_name != "RRTstar":   # a feasibility planner: stop at its first solution
-            until = ob.plannerOrTerminationCondition(until, ob.exactSolnPlannerTerminationCondition(pdef))
-        planner.solve(until)
-        if pdef.hasExactSolution():
-            path = pdef.getSolutionPath()
-            og.PathSimplifier(si).simplifyMax(path)
-            out = np.array([[path.getState(i)[j] for j in range(n)] for i in range(path.getStateCount())])
-            return out, counter[0]
+        for name in planners:
+            termination.check("path_planning")
+            _seed_ompl(settings.seed)
+            space = ob.RealVectorStateSpace(n)
+            bounds = ob.RealVectorBounds(n)
+            for j in range(n):
+                bounds.setLow(j, float(lo[j]))
+                bounds.setHigh(j, float(hi[j]))
+            space.setBounds(bounds)
+            si = ob.SpaceInformation(space)
+            si.setStateValidityChecker(valid)
+            si.setStateValidityCheckingResolution(settings.resolution_rad / space.getMaximumExtent())
+            si.setup()
+            start, goal = space.allocState(), space.allocState()
+            for j in range(n):
+                start[j], goal[j] = float(qa[j]), float(qb[j])
+            pdef = ob.ProblemDefinition(si)
+            pdef.setStartAndGoalStates(start, goal)
+            pdef.setOptimizationObjective(ob.PathLengthOptimizationObjective(si))
+            planner = getattr(og, name)(si)
+            planner.setRange(min(settings.range_rad, pad / 2.0))
+            if hasattr(planner, "setGoalBias"):
+                planner.setGoalBias(0.3)
+            planner.setProblemDefinition(pdef)
+            planner.setup()
+            checks0 = counter[0]
+            if name == "RRTstar":
+                rule = _Converged(planner, lower, settings, termination)
+            else:
+                cap = checks0 + max(work[0], 1000)
+
+                def rule(cap=cap) -> bool:
+                    return counter[0] >= cap or termination.expired
+            until = ob.plannerOrTerminationCondition(ob.timedPlannerTerminationCondition(share),
+                                                     ob.PlannerTerminationCondition(rule))
+            if name != "RRTstar":        # a feasibility planner: its first path
+                until = ob.plannerOrTerminationCondition(until, ob.exactSolnPlannerTerminationCondition(pdef))
+            planner.solve(until)
+            work[0] = counter[0] - checks0
+            if pdef.hasExactSolution():
+                path = pdef.getSolutionPath()
+                simplifier = og.PathSimplifier(si)
+                simplifier.ropeShortcutPath(path)
+                simplifier.reduceVertices(path)
+                out = np.array([[path.getState(i)[j] for j in range(n)] for i in range(path.getStateCount())])
+                return out, counter[0], name.lower()
     termination.check("path_planning")
-    raise PlanError(ErrorCode.NO_PATH, f"{planner_name} found no collision-free path for {label} within "
-                    f"{settings.time_budget_s:g} s (clearance {required:.3f} m)",
-                    {"transition": label, "budget_s": settings.time_budget_s, "states_checked": counter[0]})
+    raise PlanError(ErrorCode.NO_PATH, f"no collision-free path for {label}: {' and '.join(planners)} found none in "
+                    f"{len(settings.box_pads_rad)} sampling boxes up to {max(settings.box_pads_rad):g} rad around "
+                    f"the ends (clearance {required:.3f} m, at most {settings.max_iterations} RRT* iterations and "
+                    f"{settings.time_budget_s:g} s)",
+                    {"transition": label, "budget_s": settings.time_budget_s, "states_checked": counter[0],
+                     "max_iterations": settings.max_iterations})
 
 
 def connect(cell, ws, qa: np.ndarray, qb: np.ndarray, settings: PlannerSettings, ranges: np.ndarray,
@@ -177,20 +237,7 @@ def connect(cell, ws, qa: np.ndarray, qb: np.ndarray, settings: PlannerSettings,
         Q = densify(np.stack([qa, qb]), settings.max_step_rad)
         ok2, lbs, n2 = certify_path(ws, Q, margin)
         return Connection(Q, lbs, "straight", (time.perf_counter() - t0) * 1e3, checks + n2)
-    try:
-        path, n_rrt = rrt_star(cell, ws, qa, qb, settings, ranges, label, termination=termination)
-        method = "rrtstar"
-    except PlanError as first:
-        # RRT* grows one tree and may miss a narrow approach to the goal within the budget; OMPL's
-        # bidirectional RRT-Connect then finds a path with the same validity, simplified the same way
-        try:
-            path, n_rrt = rrt_star(cell, ws, qa, qb, settings, ranges, label, "RRTConnect", termination)
-        except PlanError:
-            raise PlanError(ErrorCode.NO_PATH, f"no collision-free path for {label}: RRT* and RRT-Connect found "
-                            f"none within {settings.time_budget_s:g} s each (clearance {settings.clearance_m:.3f} m)",
-                            first.details) from first
-        n_rrt += first.details.get("states_checked", 0)
-        method = "rrtconnect"
+    path, n_rrt, method = rrt_star(cell, ws, qa, qb, settings, ranges, label, termination=termination)
     Q = densify(path, settings.max_step_rad)
     ok, lbs, n2 = certify_path(ws, Q, margin)
     if not ok:

@@ -44,20 +44,21 @@ def test_cancellation_stops_a_running_optimisation(paper_problem):
 
 
 def _long_rrt(cell, ws, termination):
-    """RRT* (an optimising planner: it uses its whole budget) with 40 s of budget."""
+    """RRT* told never to converge (it would use all of 40 s and 10^9 iterations)."""
     import dataclasses
 
     import numpy as np
 
     from scancell.service.planning.path_planning import PlannerSettings, rrt_star
 
-    settings = dataclasses.replace(PlannerSettings.from_cell(cell), time_budget_s=40.0, box_pads_rad=(0.5,))
+    settings = dataclasses.replace(PlannerSettings.from_cell(cell), time_budget_s=40.0, box_pads_rad=(0.5,),
+                                   max_iterations=10**9, converge_iterations=10**9, converge_ratio=1e-9)
     qa = np.array(cell.robot.home_q, float)
     qb = qa + np.array([0.3, -0.2, 0.2, 0.1, 0.2, 0.1])
     ranges = np.asarray(cell.limits_vendor.position_rad, float)
     t0 = time.perf_counter()
     try:
-        rrt_star(cell, ws, qa, qb, settings, ranges, "long", termination=termination)
+        rrt_star(cell, ws, qa, qb, settings, ranges, "long", planners=("RRTstar",), termination=termination)
         code = None
     except PlanError as exc:
         code = exc.code
