@@ -24,6 +24,7 @@ lint: setup
 
 bench: setup
 	.venv/bin/python benchmarks/bench_cell.py
+	.venv/bin/python benchmarks/bench_collision.py
 	.venv/bin/python benchmarks/bench_nsga2.py
 	.venv/bin/python benchmarks/bench_planning.py
 	.venv/bin/python benchmarks/bench_service.py

@@ -1,9 +1,12 @@
-"""Collision scene with python-fcl: robot capsules and scanner box against the table, the workpiece,
-fixtures and each other (minus the ignored pairs).
+"""Collision scene: robot capsules and scanner box against the table, the workpiece, fixtures and
+each other (minus the ignored pairs), in two independent implementations.
 
-``SceneSpec`` is immutable and built once per cell (geometry, BVH of the workpiece, the pair list);
-``CollisionWorkspace`` owns the FCL objects whose poses a query sets. Poses of robot bodies come
-from Pinocchio frame placements of the payload model.
+``SceneSpec`` is immutable and built once per cell (geometry, BVH of the workpiece, the pair list,
+and the same scene as a Pinocchio GeometryModel over coal). ``CollisionWorkspace`` owns python-fcl
+objects whose poses a query sets pair by pair: the verifier's. ``CoalWorkspace`` answers the
+planner's questions (clearance of a state, every pair's distance) for all pairs of a configuration
+in one Pinocchio call, C++ throughout. The two check each other in the tests. Poses of robot bodies
+come from Pinocchio frame placements of the payload model.
 """
 from __future__ import annotations
 
@@ -11,6 +14,7 @@ from typing import Any
 
 from dataclasses import dataclass
 
+import coal
 import fcl
 import numpy as np
 import pinocchio as pin
@@ -132,6 +136,7 @@ class SceneSpec:
     pair_joints: np.ndarray = None   # (pairs, 2) joints [lo, hi) that move it
     body_reach: np.ndarray = None    # (bodies, 6) chain bound of each body's distance from each joint axis
     body_points: tuple = ()          # per body: (points (m, 3) in its link frame, radius)
+    coal: Any = None                 # CoalScene: the same bodies and pairs for coal
 
     @staticmethod
     def from_cell(cell) -> "SceneSpec":
@@ -175,11 +180,65 @@ class SceneSpec:
         reach = np.array([_body_reach(model, b, cell)[1] for b in bodies])
         return SceneSpec(tuple(bodies), tuple(env), pairs_env, pairs_self, cfg.X_WB, model,
                          tf.frozen(W.max(axis=0)), tf.frozen(W), mover, np.stack([lo, hi], 1), tf.frozen(reach),
-                         tuple(_body_points(b, cell) for b in bodies))
+                         tuple(_body_points(b, cell) for b in bodies),
+                         CoalScene.build(model, bodies, env, pairs_env, pairs_self, cfg.X_WB, wp))
 
     def pair_names(self) -> list[tuple[str, str]]:
         return ([(self.robot[i].name, self.env[j].name) for i, j in self.pairs_env]
                 + [(self.robot[i].name, self.robot[j].name) for i, j in self.pairs_self])
+
+
+def _coal_shape(shape, workpiece):
+    if isinstance(shape, fcl.Capsule):
+        return coal.Capsule(float(shape.radius), float(shape.lz))
+    if isinstance(shape, fcl.Box):
+        return coal.Box(*[float(v) for v in shape.side])
+    m = coal.BVHModelOBBRSS()
+    m.beginModel(len(workpiece.triangles), len(workpiece.vertices))
+    m.addVertices(np.asarray(workpiece.vertices, dtype=float))
+    m.addTriangles(np.asarray(workpiece.triangles, dtype=np.int32))
+    m.endModel()
+    return m
+
+
+@dataclass(frozen=True)
+class CoalScene:
+    """The scene as one Pinocchio GeometryModel: robot bodies on their frames, the environment on
+    the universe (in the base frame: the arm's model has its base at the origin). Collision pairs
+    0..n-1 are the scene's pairs in :meth:`SceneSpec.pair_names` order; after them, one pair per
+    mesh pair with the mesh's bounding box, a cheap lower bound of the mesh's distance."""
+
+    model: Any                    # pinocchio.GeometryModel
+    n_pairs: int
+    mesh_pairs: tuple[int, ...]   # pairs with a mesh
+    bound_pairs: tuple[int, ...]  # for each, its (body, bounding box) pair
+
+    @staticmethod
+    def build(model, bodies, env, pairs_env, pairs_self, X_WB, workpiece) -> "CoalScene":
+        gm = pin.GeometryModel()
+        X_BW = tf.inverse(X_WB)
+        robot = []
+        for b in bodies:
+            f = model.frames[b.frame_id]
+            robot.append(gm.addGeometryObject(pin.GeometryObject(
+                b.name, f.parentJoint, b.frame_id, f.placement * pin.SE3(b.X_LG), _coal_shape(b.make(), workpiece))))
+        world, bound = [], {}
+        for j, e in enumerate(env):
+            world.append(gm.addGeometryObject(pin.GeometryObject(
+                e.name, 0, 0, pin.SE3(X_BW @ e.X_WG), _coal_shape(e.geometry, workpiece))))
+            if e.bound is not None:
+                bound[j] = gm.addGeometryObject(pin.GeometryObject(
+                    f"{e.name}:bound", 0, 0, pin.SE3(X_BW @ e.X_WBound), _coal_shape(e.bound, workpiece)))
+        for i, j in pairs_env:
+            gm.addCollisionPair(pin.CollisionPair(robot[i], world[j]))
+        for i, j in pairs_self:
+            gm.addCollisionPair(pin.CollisionPair(robot[i], robot[j]))
+        n = len(pairs_env) + len(pairs_self)
+        mesh = tuple(k for k, (i, j) in enumerate(pairs_env) if j in bound)
+        for k in mesh:
+            i, j = pairs_env[k]
+            gm.addCollisionPair(pin.CollisionPair(robot[i], bound[j]))
+        return CoalScene(gm, n, mesh, tuple(range(n, n + len(mesh))))
 
 
 @dataclass(frozen=True)
@@ -378,3 +437,65 @@ class CollisionWorkspace:
             stack.append((a, m, d0, dm))
             stack.append((m, b, dm, d1))
         return bool(lower.min() >= required_m), np.maximum(lower, 0.0), checks
+
+
+class CoalWorkspace(CollisionWorkspace):
+    """The planner's collision queries through coal, all pairs of a configuration in one call.
+
+    ``has_clearance`` is one ``pinocchio.computeCollisions`` with every pair's security margin at the
+    required clearance (coal culls the mesh by its bounding volumes); ``pair_distances`` is one
+    ``pinocchio.computeDistances`` over the primitive pairs and the meshes' bounding boxes, then the
+    exact mesh distance only where the box is nearer than the cap. Distances are lowered by
+    ``DISTANCE_TOLERANCE_M``, more than GJK's duality gap at its absolute tolerance: a reported
+    distance never exceeds the true one, which the clearance certificate needs. The python-fcl
+    queries it inherits (contacts, the closest pair) stay the verifier's.
+    """
+
+    DISTANCE_TOLERANCE_M = 1e-5
+
+    def __init__(self, spec: SceneSpec) -> None:
+        super().__init__(spec)
+        cs = spec.coal
+        self._gm, self._n = cs.model, cs.n_pairs
+        self._mesh = list(zip(cs.mesh_pairs, cs.bound_pairs))
+        self._pdata = spec.pin_model.createData()
+        self._gcol = pin.GeometryData(cs.model)      # the scene's pairs: yes or no
+        self._gdist = pin.GeometryData(cs.model)     # primitives and mesh bounds: distances
+        for k in cs.bound_pairs:
+            self._gcol.deactivateCollisionPair(k)
+        for k in cs.mesh_pairs:
+            self._gdist.deactivateCollisionPair(k)
+        for r in self._gcol.collisionRequests:
+            r.enable_contact = False
+        for r in self._gdist.distanceRequests:
+            r.gjk_convergence_criterion = coal.GJKConvergenceCriterion.DualityGap
+            r.gjk_convergence_criterion_type = coal.GJKConvergenceCriterionType.Absolute
+            r.gjk_tolerance = self.DISTANCE_TOLERANCE_M / 10.0
+        self._margin: float | None = None
+
+    def has_clearance(self, q: np.ndarray, required_m: float) -> bool:
+        """True if every checked pair is at least ``required_m`` apart at q (6,)."""
+        if required_m != self._margin:
+            for r in self._gcol.collisionRequests:
+                r.security_margin = float(required_m)
+            self._margin = required_m
+        return not pin.computeCollisions(self.spec.pin_model, self._pdata, self._gm, self._gcol,
+                                         np.asarray(q, dtype=float), True)
+
+    def pair_distances(self, q: np.ndarray, cap_m: float = 0.08) -> np.ndarray:
+        """(pairs,) lower bounds of every checked pair's distance at q (0 when touching), exact below
+        ``cap_m`` (to the tolerance); a mesh pair whose bounding box is ``cap_m`` away reports the box."""
+        gd = self._gdist
+        pin.computeDistances(self.spec.pin_model, self._pdata, self._gm, gd, np.asarray(q, dtype=float))
+        res = gd.distanceResults
+        out = np.array([res[k].min_distance for k in range(self._n)])
+        for k, kb in self._mesh:
+            d = res[kb].min_distance
+            out[k] = d if d >= cap_m else pin.computeDistance(self._gm, gd, k).min_distance
+        return np.maximum(out - self.DISTANCE_TOLERANCE_M, 0.0)
+
+    def checked_pair_distances(self, q: np.ndarray, cap_m: float = 0.08) -> np.ndarray:
+        """(pairs,) the smaller of the coal and the python-fcl lower bound of each pair's distance at q:
+        the verifier's distances, right when either implementation is (libccd's GJK in python-fcl
+        over-estimates some capsule-box distances by up to a millimetre)."""
+        return np.minimum(self.pair_distances(q, cap_m), CollisionWorkspace.pair_distances(self, q, cap_m))

@@ -77,15 +77,15 @@ class CellModel:
 
 
 class Workspace:
-    """Mutable per-use state for one thread: Pinocchio Data and FCL collision objects."""
+    """Mutable per-use state for one thread: Pinocchio Data, coal and FCL collision objects."""
 
     def __init__(self, model: CellModel) -> None:
-        from scancell.cell.collision import CollisionWorkspace
+        from scancell.cell.collision import CoalWorkspace
 
         self.model = model
         self.data = model.pin_model.createData()
         self.data_bare = model.pin_model_bare.createData()
-        self.collision = CollisionWorkspace(model.scene)
+        self.collision = CoalWorkspace(model.scene)
 
 
 def _pin_model(urdf: str, X_WB: np.ndarray) -> pin.Model:

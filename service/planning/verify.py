@@ -1,7 +1,9 @@
 """Independent trajectory verifier: checks any B-spline trajectory against limits at 1 ms or finer.
 
 It shares no code with the optimiser's evaluation: positions and derivatives come from scipy's
-BSpline, torques from ``pinocchio.rnea`` on the cell's payload model, collisions from the FCL scene.
+BSpline, torques from ``pinocchio.rnea`` on the cell's payload model, contacts and clearance from
+the python-fcl scene, and the clearance certificate from the smaller of the python-fcl and the coal
+distance of each pair (the planner searches with coal alone).
 
 Stated margin: a kinematic quantity f passes when, at every sample, |f| + dt^2/8 * max|f''| <= limit
 (max|f''| over the samples), which bounds the excursion between samples of spacing dt; a torque
@@ -122,7 +124,7 @@ def certify_clearance(traj: Trajectory, ws, required_m: float, period_s: float =
     t = traj.times(period_s)
     jerk_peak = np.abs(traj.evaluate(traj.times(1e-3), 3)).max(axis=0) * 1.01
     W = ws.collision.spec.pair_weights
-    d = [ws.collision.pair_distances(q) for q in traj.evaluate(t)]
+    d = [ws.collision.checked_pair_distances(q) for q in traj.evaluate(t)]
     qd = {float(ti): np.abs(v) for ti, v in zip(t, traj.evaluate(t, 1))}
 
     def rate(a, b):
@@ -143,7 +145,7 @@ def certify_clearance(traj: Trajectory, ws, required_m: float, period_s: float =
                 lower, t_low = float(lb.min()), (a + b) / 2.0
             continue
         m = (a + b) / 2.0
-        dm = ws.collision.pair_distances(traj.evaluate([m])[0])
+        dm = ws.collision.checked_pair_distances(traj.evaluate([m])[0])
         qd[m] = np.abs(traj.evaluate([m], 1)[0])
         stack += [(a, m, da, dm), (m, b, dm, db)]
     return bool(lower >= required_m), float(max(lower, 0.0)), float(t_low)
