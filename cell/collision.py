@@ -494,6 +494,20 @@ class CoalWorkspace(CollisionWorkspace):
             out[k] = d if d >= cap_m else pin.computeDistance(self._gm, gd, k).min_distance
         return np.maximum(out - self.DISTANCE_TOLERANCE_M, 0.0)
 
+    def min_distance(self, q: np.ndarray) -> float:
+        """The smallest pair distance at q (0 when touching), exact to the tolerance: a mesh pair is
+        computed only when its bounding box is nearer than the best distance found."""
+        gd = self._gdist
+        pin.computeDistances(self.spec.pin_model, self._pdata, self._gm, gd, np.asarray(q, dtype=float))
+        res = gd.distanceResults
+        mesh = {k for k, _ in self._mesh}
+        best = min(res[k].min_distance for k in range(self._n) if k not in mesh)
+        for d, k in sorted((res[kb].min_distance, k) for k, kb in self._mesh):
+            if d >= best:
+                break
+            best = min(best, pin.computeDistance(self._gm, gd, k).min_distance)
+        return max(float(best) - self.DISTANCE_TOLERANCE_M, 0.0)
+
     def checked_pair_distances(self, q: np.ndarray, cap_m: float = 0.08) -> np.ndarray:
         """(pairs,) the smaller of the coal and the python-fcl lower bound of each pair's distance at q:
         the verifier's distances, right when either implementation is (libccd's GJK in python-fcl

@@ -121,10 +121,10 @@ def run(cell, out_dir: Path, settings: OptimizerSettings | None = None, energy: 
     clear = []
     for x in X:
         tr = Trajectory.through(prob.via_points, x)
-        clear.append(float(ws.collision.clearance_batch(tr.evaluate(tr.times(0.1))).min()))
+        clear.append(min(ws.collision.min_distance(q) for q in tr.evaluate(tr.times(0.1))))
     collision_reports = {}
     for name in ("min_time", "knee", "min_jerk"):
-        rep = verify(Trajectory.through(prob.via_points, X[chosen[name]]), prob.limits, cell, check_collision=True)
+        rep = verify(Trajectory.through(prob.via_points, X[chosen[name]]), prob.limits, cell, certify_collision=True)
         collision_reports[name] = rep.to_dict() | {"summary": rep.summary()}
     timings["verify_ms"] = (time.perf_counter() - t3) * 1e3
 
@@ -248,8 +248,9 @@ def _report(s: dict, result: PlanResult, ref: dict, prob: TimingProblem, setting
     L.append("\nThe paper's fitness values are not comparable (its normalisation is not stated).\n")
     L.append("## Verification\n")
     L.append("Every candidate was re-checked by `service/planning/verify.py` (scipy B-spline, `pinocchio.rnea`) at 1 ms "
-             f"against Table 1 and the torque limits: {s['verified']} pass. Collision (FCL, every 1 ms) and "
-             "clearance (every 10 ms) of the chosen candidates in the default cell:\n")
+             f"against Table 1 and the torque limits: {s['verified']} pass. The chosen candidates' clearance in the "
+             "default cell, certified for all t (conservative advancement between samples on the smaller of the "
+             "python-fcl and the coal distance of each pair; the minimum is the certified lower bound):\n")
     for name, rep in s["collision"].items():
         L.append(f"- {name}: {rep['summary']}; minimum clearance {rep['min_clearance_m']:.3f} m")
     L.append("\n## Files\n")

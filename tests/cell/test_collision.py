@@ -213,3 +213,14 @@ def test_coal_and_fcl_agree_on_clearance_over_random_configurations(cell, rng):
         for k in np.flatnonzero(near & (np.abs(dc - df) > 1e-3)):
             assert set(names[k]) & boxes, names[k]
         assert np.all(cw.checked_pair_distances(q) <= dc + 1e-12)
+
+
+def test_coal_min_distance_is_the_smallest_exact_pair_distance(cell, rng):
+    """The mesh is skipped only when its bounding box is already farther than the best pair."""
+    from scancell.cell.collision import CoalWorkspace, CollisionWorkspace
+
+    cw, fw = CoalWorkspace(cell.scene), CollisionWorkspace(cell.scene)
+    for q in _random_near(cell, rng, 300):
+        exact = cw.pair_distances(q, cap_m=np.inf).min()
+        assert abs(cw.min_distance(q) - exact) < 1e-9
+        assert cw.min_distance(q) <= fw.clearance(q).distance_m + 1e-4
