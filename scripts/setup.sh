@@ -30,5 +30,7 @@ if [ ! -f "$STAMP" ] || [ pyproject.toml -nt "$STAMP" ]; then
   echo "[setup] installing scancell and its dependencies into .venv" >&2
   .venv/bin/python -m pip install -q --upgrade pip >&2
   .venv/bin/python -m pip install -q -e '.[test]' >&2
+  echo "[setup] compiling numba's kernels into their cache (scancell warmup)" >&2
+  .venv/bin/scancell warmup >/dev/null
   touch "$STAMP"
 fi

@@ -223,6 +223,11 @@ def cmd_serve(args) -> int:
     if args.cell_id and args.cell_id != cell.cell_id:
         raise PlanError(ErrorCode.INVALID_REQUEST, f"--cell-id {args.cell_id} differs from the cell file's "
                         f"cell_id {cell.cell_id}", {"field": "--cell-id"})
+    if not args.no_warmup:
+        from scancell.service.planning.warmup import warm
+
+        # before the session opens: nobody sees the planner (its liveliness token) until it is warm
+        _info(f"warm: every kernel run once in {warm(cell):.1f} s")
     session = _session(args, server=True)
     stop = threading.Event()
     for sig in (signal.SIGTERM, signal.SIGINT):
@@ -554,6 +559,8 @@ def _add_service(add):
     p.add_argument("--workers", type=int, default=2, help="planning threads")
     p.add_argument("--queue", type=int, default=2, help="tasks waiting beyond the workers before BUSY")
     p.add_argument("--drain-s", type=float, default=30.0, help="on SIGTERM, how long running tasks may finish")
+    p.add_argument("--no-warmup", action="store_true", help="declare the planner before planning a tiny task once "
+                   "(by default it does, so the first real task runs as fast as the later ones)")
     p.add_argument("--state", metavar="FILE.sqlite3", help="durable task state (default: "
                    "$XDG_STATE_HOME/scancell/<cell_id>.sqlite3); a task is answered and executed once across restarts")
     p.add_argument("--signing-key", metavar="FILE", help="the planner's Ed25519 key (required when the cell file has "

@@ -152,6 +152,8 @@ def test_serve_plan_select_watch_through_the_entry_point(tmp_path):
         me.close()
         server.send_signal(signal.SIGTERM)
         assert server.wait(30) == 0
+    log = server.stderr.read()
+    assert log.index("warm: every kernel run once") < log.index("ready on"), log[-3000:]   # warm before it is seen
 
 
 def test_warmup_fills_numba_s_cache(tmp_path):
