@@ -46,6 +46,7 @@ motor_model:
   winding_resistance_ohm: [0.4, 0.4, 0.4, 1.2, 1.2, 1.2]
   coulomb_friction_nm: [3.0, 3.0, 2.0, 0.8, 0.8, 0.8]
   viscous_friction_nms: [2.0, 2.0, 1.5, 0.5, 0.5, 0.5]
+  regeneration_efficiency: 0.0     # braking power burnt in the drives' resistor, none fed back
 
 # The seed paper's experiment limits (Table 1), in degrees as printed, same for all joints.
 limits_paper:

@@ -12,6 +12,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import zenoh
 
 from scancell.cell.config import CELL_DIR
@@ -21,6 +22,7 @@ from scancell.service.adapters.zenoh_session import free_port, wait_alive, wait_
 from scancell.service.contract.keys import CellKeys, Component
 from scancell.service.contract.messages import PointCloud, SelectionAck
 from scancell.service.contract.results import PlanResult
+from scancell.service.planning import decision
 
 EXAMPLE = "scan_door_panel.json"          # the embedded default task (package data of scancell.examples)
 LAYOUT = CELL_DIR / "foxglove" / "layout.json"         # the committed Foxglove layout for cell1
@@ -335,6 +337,9 @@ def _executed(res: PlanResult, selections: list[SelectionAck], task_id: str) -> 
     return replace(res, recommended=rec)
 
 
+_ENERGY_NAMES = {"rigid": "eq. 13, rigid-body work", "motor": "drive model: copper and friction losses"}
+
+
 def _report(out, task, res: PlanResult, q, stages, chain, mcap_path, figures, rate_hz: float) -> None:
     c = res.candidates[res.recommended]
     L = [f"# scancell demo: {task['task_id']}", "",
@@ -344,13 +349,19 @@ def _report(out, task, res: PlanResult, q, stages, chain, mcap_path, figures, ra
          f"| candidates on the Pareto front | {len(res.candidates)} |",
          f"| executed candidate | {res.recommended} ({'auto: knee' if task['selection']['mode'] == 'auto' else 'operator'}) |",
          f"| execution time | {c.time_s:.2f} s |", f"| jerk (eq. 12) | {c.jerk_deg_s3:.2f} deg/s³ |",
-         f"| energy (eq. 13) | {c.energy_j:.1f} J |",
+         f"| energy ({_ENERGY_NAMES.get(res.energy_model or 'rigid', res.energy_model)}) | {c.energy_j:.1f} J |",
          f"| certified minimum clearance | {c.min_clearance_m * 1e3:.1f} mm |",
          f"| scan passes | {None if res.scan is None else res.scan.pass_count} |",
          f"| coverage of the region: planned / scanned (within {q['coverage_radius_m'] * 1e3:g} mm) | "
          f"{0.0 if res.scan is None else res.scan.coverage:.1%} / {q['coverage']:.1%} |",
          f"| accuracy RMS / 95th percentile | {q['accuracy_rms_m'] * 1e6:.0f} µm / {q['accuracy_p95_m'] * 1e6:.0f} µm |",
          f"| cloud points | {q['cloud_points']:,} |", ""]
+    L += ["## The front: how much each objective varies across its candidates", "",
+          "| objective | least | largest | (largest - least) / least |", "|---|---:|---:|---:|"]
+    for row in decision.spread(np.array([k.objectives for k in res.candidates])):
+        L.append(f"| {row['objective']} | {row['min']:.2f} {row['unit']} | {row['max']:.2f} {row['unit']} | "
+                 f"{row['spread']:.1%} |")
+    L.append("")
     scan = res.scan
     if scan is not None:
         L += ["## What is not covered, and why", "", "| cause | share of the region | where (workpiece frame, m) |",

@@ -81,12 +81,20 @@ class ScanTask:
     end: str = "last"
     workpiece: dict | None = None
     limits: dict = field(default_factory=dict)
-    energy_model: str = "rigid"
+    energy_model: str = "rigid"            # scan tasks default to "motor" (see :func:`default_energy_model`)
     optimizer: dict = field(default_factory=dict)
     selection: dict = field(default_factory=lambda: {"mode": "operator"})
     deadline_s: float | None = None
     operator: str | None = None
     raw: dict = field(default_factory=dict)
+
+
+def default_energy_model(kind: TaskKind) -> str:
+    """A scan task's front trades the drives' electrical energy (``motor``: copper and friction losses,
+    no regeneration unless the robot's drive figures say so), which changes by tens of per cent with
+    the timing; the paper's eq. 13 (``rigid``: gravity work along a fixed path, within about 1 % across
+    a scan front) stays the default for via-point tasks, the paper reproduction among them."""
+    return "motor" if kind is TaskKind.SCAN else "rigid"
 
 
 def parse(doc: object) -> ScanTask:
@@ -97,7 +105,8 @@ def parse(doc: object) -> ScanTask:
     kind = next(iter(k for k in TaskKind if k.value in wp))
     start = np.asarray(doc["start_joints"], float) if "start_joints" in doc else None
     common = dict(task_id=doc["task_id"], kind=kind, start_joints=start, workpiece=doc.get("workpiece"),
-                  limits=dict(doc.get("limits", {})), energy_model=doc.get("objectives", {}).get("energy_model", "rigid"),
+                  limits=dict(doc.get("limits", {})),
+                  energy_model=doc.get("objectives", {}).get("energy_model", default_energy_model(kind)),
                   optimizer=dict(doc.get("optimizer", {})), selection=dict(doc.get("selection", {"mode": "operator"})),
                   deadline_s=doc.get("deadline_s"), operator=doc.get("operator"), raw=doc,
                   end=doc.get("end", "last" if kind == "joints" else "start"))

@@ -6,8 +6,10 @@ tau from rigid-body inverse dynamics.
 ``motor``: electrical energy drawn by the joint drives: per joint, with gear ratio G, torque
 constant k_t and winding resistance R, the copper loss (R / (k_t G)^2) tau_m^2 plus the positive
 mechanical power tau_m qd, where tau_m = tau + tau_f includes Coulomb and viscous friction
-tau_f = F_c sign(qd) + F_v qd. Regenerated power is not recovered. Its figures live in the robot YAML
-(``motor_model``) and are assumptions, not vendor data.
+tau_f = F_c sign(qd) + F_v qd. Negative mechanical power is recovered at ``regeneration_efficiency``
+(0 unless the robot's drive figures say otherwise: most cobot drives burn it in a brake resistor).
+Its figures live in the robot YAML (``motor_model``) and are assumptions, not vendor data. It is the
+default for scan tasks.
 
 A model gives the summed joint power of sampled torques and velocities; the energy of a segment is
 its power integrated with the trapezoidal rule over its S+1 uniform samples. New models register in
@@ -64,6 +66,7 @@ class MotorEnergy(EnergyModel):
     copper_coeff: np.ndarray      # (J,) R / (k_t G)^2 in W / (N m)^2
     coulomb_nm: np.ndarray        # (J,)
     viscous_nms: np.ndarray       # (J,)
+    regeneration: float = 0.0     # share of negative mechanical power returned to the supply
 
     @staticmethod
     def of(robot) -> "MotorEnergy":
@@ -73,12 +76,19 @@ class MotorEnergy(EnergyModel):
         G = np.asarray(m["gear_ratio"], float)
         kt = np.asarray(m["torque_constant_nm_a"], float)
         R = np.asarray(m["winding_resistance_ohm"], float)
+        regen = float(m.get("regeneration_efficiency", 0.0))
+        if not 0.0 <= regen < 1.0:
+            raise ValueError(f"motor_model.regeneration_efficiency of robot '{robot.name}' is {regen}: it must be in [0, 1)")
         return MotorEnergy(R / (kt * G) ** 2, np.asarray(m["coulomb_friction_nm"], float),
-                           np.asarray(m["viscous_friction_nms"], float))
+                           np.asarray(m["viscous_friction_nms"], float), regen)
 
     def power(self, tau, qd):
         tau_m = tau + self.coulomb_nm * np.sign(qd) + self.viscous_nms * qd
-        return (np.maximum(tau_m * qd, 0.0) + self.copper_coeff * tau_m * tau_m).sum(axis=-1)
+        p = tau_m * qd
+        out = np.maximum(p, 0.0) + self.copper_coeff * tau_m * tau_m
+        if self.regeneration:
+            out = out + self.regeneration * np.minimum(p, 0.0)
+        return out.sum(axis=-1)
 
 
 def trapezoid_weights(count: int) -> np.ndarray:

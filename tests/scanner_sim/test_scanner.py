@@ -113,6 +113,9 @@ def example_scan(cell, tmp_path_factory):
 def test_example_scan_cloud_and_quality(cell, example_scan):
     result, cloud, scanner, _ = example_scan
     validate_message(cloud, "point_cloud")
+    # the front trades the drives' energy (the scan default), tens of per cent, not eq. 13's 1 %
+    E = [c["energy_j"] for c in result["candidates"]]
+    assert result["energy_model"] == "motor" and (max(E) - min(E)) / min(E) > 0.1, E
     q = cloud["quality"]
     # what the planner promised is what the simulated scan of the executed trajectory measures
     assert q["coverage"] >= 0.75 and abs(q["coverage"] - result["scan"]["coverage"]) <= 0.02

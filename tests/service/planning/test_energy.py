@@ -31,3 +31,38 @@ def test_the_problem_s_energy_is_the_model_s_integral_of_power(cell):
         tau = inverse_dynamics(cell, q.reshape(-1, 6), qd.reshape(-1, 6), qdd.reshape(-1, 6)).reshape(q.shape)
         ref = ((model.power(tau, qd) * trapezoid_weights(17)).sum(axis=2) * H).sum()
         assert e == pytest.approx(ref, rel=1e-9)
+
+
+def test_scan_tasks_default_to_the_drive_model_and_via_point_tasks_to_eq_13():
+    from scancell.service.contract.task import parse
+
+    scan = parse({"task_id": "s", "waypoints": {"scan": {}}})
+    joints = parse({"task_id": "j", "waypoints": {"joints": PAPER_VIA_POINTS[:2].tolist()}})
+    chosen = parse({"task_id": "c", "waypoints": {"scan": {}}, "objectives": {"energy_model": "rigid"}})
+    assert (scan.energy_model, joints.energy_model, chosen.energy_model) == ("motor", "rigid", "rigid")
+
+
+def test_regeneration_returns_braking_power_only_when_the_robot_says_so(cell):
+    """A joint lowering a load (tau qd < 0): no regeneration draws only copper loss; at 60 % the supply
+    gets 60 % of the braking power back; regenerating is never more than braking."""
+    import dataclasses
+
+    tau, qd = np.array([[-40.0, 0, 0, 0, 0, 0]]), np.array([[1.0, 0, 0, 0, 0, 0]])
+    plain = MotorEnergy.of(cell.robot)
+    regen = dataclasses.replace(plain, regeneration=0.6)
+    tau_m = -40.0 + plain.coulomb_nm[0] + plain.viscous_nms[0]
+    copper = plain.copper_coeff[0] * tau_m ** 2
+    assert plain.regeneration == 0.0
+    assert plain.power(tau, qd)[0] == pytest.approx(copper)
+    assert regen.power(tau, qd)[0] == pytest.approx(copper + 0.6 * tau_m)
+    bad = dataclasses.replace(cell.robot, motor_model={**cell.robot.motor_model, "regeneration_efficiency": 1.5})
+    with pytest.raises(ValueError, match="regeneration_efficiency"):
+        MotorEnergy.of(bad)
+
+
+def test_the_spread_of_a_front_says_how_much_each_objective_varies():
+    from scancell.service.planning.decision import spread
+
+    rows = spread(np.array([[10.0, 5.0, 300.0], [20.0, 2.0, 303.0]]))
+    assert [r["objective"] for r in rows] == ["time", "jerk", "energy"]
+    assert [round(r["spread"], 4) for r in rows] == [1.0, 1.5, 0.01]
