@@ -22,6 +22,7 @@ from enum import Enum
 from typing import Callable, ClassVar
 
 import numpy as np
+from numba import njit
 
 
 class EnergyName(str, Enum):
@@ -82,6 +83,13 @@ class MotorEnergy(EnergyModel):
         return MotorEnergy(R / (kt * G) ** 2, np.asarray(m["coulomb_friction_nm"], float),
                            np.asarray(m["viscous_friction_nms"], float), regen)
 
+    def energy(self, tau, qd, H):
+        out = np.empty(tau.shape[0])
+        _motor_energy(np.ascontiguousarray(tau), np.ascontiguousarray(qd), np.ascontiguousarray(H),
+                      trapezoid_weights(tau.shape[2]), self.copper_coeff, self.coulomb_nm, self.viscous_nms,
+                      float(self.regeneration), out)
+        return out
+
     def power(self, tau, qd):
         tau_m = tau + self.coulomb_nm * np.sign(qd) + self.viscous_nms * qd
         p = tau_m * qd
@@ -89,6 +97,28 @@ class MotorEnergy(EnergyModel):
         if self.regeneration:
             out = out + self.regeneration * np.minimum(p, 0.0)
         return out.sum(axis=-1)
+
+
+@njit(cache=True, nogil=True)
+def _motor_energy(tau, qd, H, w, copper, coulomb, viscous, regen, out):  # pragma: no cover
+    """:meth:`MotorEnergy.power` integrated per individual in one loop: out (P,) from tau, qd
+    (P, n, S+1, J), H (P, n) and the trapezoid weights w (S+1,)."""
+    P, n, S1, J = tau.shape
+    for p in range(P):
+        e = 0.0
+        for i in range(n):
+            seg = 0.0
+            for s_ in range(S1):
+                acc = 0.0
+                for j in range(J):
+                    v = qd[p, i, s_, j]
+                    sgn = 1.0 if v > 0.0 else (-1.0 if v < 0.0 else 0.0)
+                    tm = tau[p, i, s_, j] + coulomb[j] * sgn + viscous[j] * v
+                    pm = tm * v
+                    acc += (pm if pm > 0.0 else regen * pm) + copper[j] * tm * tm
+                seg += w[s_] * acc
+            e += seg * H[p, i]
+        out[p] = e
 
 
 def trapezoid_weights(count: int) -> np.ndarray:

@@ -82,6 +82,36 @@ def _knot_derivatives(Q, H, V, A):  # pragma: no cover
                 A[p, k + 1, j] = xa
 
 
+@njit(cache=True, nogil=True)
+def _sample_kernel(coeffs, H, u, orders, out):  # pragma: no cover
+    """Derivatives ``orders`` (R,) of every segment's quintic at fractions u (S,): out (R, P, n, S, J)."""
+    P, n, J, _ = coeffs.shape
+    S = u.shape[0]
+    for p in range(P):
+        for i in range(n):
+            h = H[p, i]
+            for s_ in range(S):
+                t = u[s_] * h
+                for j in range(J):
+                    c0, c1, c2, c3, c4, c5 = (coeffs[p, i, j, 0], coeffs[p, i, j, 1], coeffs[p, i, j, 2],
+                                              coeffs[p, i, j, 3], coeffs[p, i, j, 4], coeffs[p, i, j, 5])
+                    for r in range(orders.shape[0]):
+                        o = orders[r]
+                        if o == 0:
+                            v = c0 + t * (c1 + t * (c2 + t * (c3 + t * (c4 + t * c5))))
+                        elif o == 1:
+                            v = c1 + t * (2.0 * c2 + t * (3.0 * c3 + t * (4.0 * c4 + t * 5.0 * c5)))
+                        elif o == 2:
+                            v = 2.0 * c2 + t * (6.0 * c3 + t * (12.0 * c4 + t * 20.0 * c5))
+                        elif o == 3:
+                            v = 6.0 * c3 + t * (24.0 * c4 + t * 60.0 * c5)
+                        elif o == 4:
+                            v = 24.0 * c4 + t * 120.0 * c5
+                        else:
+                            v = 120.0 * c5
+                        out[r, p, i, s_, j] = v
+
+
 @dataclass(frozen=True)
 class PiecewiseQuintic:
     """P splines in power form per segment: q(t_i + s) = sum_k coeffs[p, i, j, k] s^k, 0 <= s <= h[p, i].
@@ -99,31 +129,14 @@ class PiecewiseQuintic:
         return self.sample(u, (order,))[0]
 
     def sample(self, u: np.ndarray, orders=(0, 1, 2)) -> list[np.ndarray]:
-        """Derivatives of the given orders at fractions u (S,) of each segment, each (P, n, S, J).
-
-        With s = h u, q(s) = sum_k (c_k h^k) u^k, so every order is one matrix product with a fixed
-        (6, S) power matrix, scaled by h^-order.
-        """
-        u = np.asarray(u, dtype=float)
-        h = self.durations[:, :, None, None]                       # (P, n, 1, 1)
-        k = np.arange(6)
-        scaled = self.coeffs * h ** k                              # (P, n, J, 6)
-        mats = []
-        for r in orders:
-            fall = np.ones(6)
-            for i in range(r):
-                fall = fall * (k - i)
-            expo = np.maximum(k - r, 0)
-            mats.append((fall[:, None] * u[None, :] ** expo[:, None]))  # (6, S)
-        stacked = scaled @ np.concatenate(mats, axis=1)            # (P, n, J, len(orders) * S)
-        S = len(u)
-        out = []
-        for i, r in enumerate(orders):
-            block = stacked[..., i * S:(i + 1) * S]
-            if r:
-                block = block / h ** r
-            out.append(np.ascontiguousarray(np.swapaxes(block, 2, 3)))
-        return out
+        """Derivatives of the given orders at fractions u (S,) of each segment, each (P, n, S, J):
+        Horner's rule per segment and joint, one compiled loop with no intermediate arrays."""
+        u = np.ascontiguousarray(u, dtype=float)
+        P, n, J, _ = self.coeffs.shape
+        out = np.empty((len(orders), P, n, len(u), J))
+        _sample_kernel(np.ascontiguousarray(self.coeffs), np.ascontiguousarray(self.durations), u,
+                       np.asarray(orders, dtype=np.int64), out)
+        return list(out)
 
     def segments(self, idx: np.ndarray) -> "PiecewiseQuintic":
         """The same population restricted to segments ``idx`` (k,)."""

@@ -46,7 +46,7 @@ def test_population_equals_scipy_bspline(rng, n_points):
             bs = spline.bspline(Q, H[p])
             t = spline.knots_from_durations(H[p])
             tt = (t[:-1, None] + H[p][:, None] * u[None]).ravel()
-            for order in range(4):
+            for order in range(5):   # the 5th derivative jumps at the knots
                 ours = pp.evaluate(u, order)[p].reshape(-1, 6)
                 ref = bs(tt, nu=order)
                 scale = max(1.0, np.abs(ref).max())
@@ -76,3 +76,9 @@ def test_wire_form_round_trip():
 def test_mismatched_lengths_are_refused():
     with pytest.raises(ValueError, match="durations"):
         spline.population(PAPER_VIA_POINTS, np.ones((1, 5)))
+
+
+def test_the_fifth_derivative_is_each_segment_s_constant(rng):
+    Q, H = random_case(rng, 9)
+    pp = spline.population(Q, H)
+    assert np.allclose(pp.evaluate(np.array([0.3, 0.7]), 5), 120.0 * pp.coeffs[..., 5][:, :, None, :])
