@@ -151,7 +151,7 @@ def _solve(cell, ws, qa, qb, settings, ranges, label, planners, termination):
     counter = [0]
     q = np.empty(n)
     # the ends may sit closer than the planning clearance (scan poses near a fixture): relax to them
-    ends = min(ws.collision.clearance(qa).distance_m, ws.collision.clearance(qb).distance_m)
+    ends = min(ws.collision.min_distance(qa), ws.collision.min_distance(qb))
     required = max(min(settings.clearance_m, ends - 1e-4), cell.config.collision_margin_m)
 
     def valid(state) -> bool:

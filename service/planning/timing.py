@@ -227,13 +227,44 @@ class ClearanceTube(SegmentConstraint):
     kind: str = "clearance"
 
     def evaluate(self, problem, s):
-        Q = problem.via_points
-        lerp = Q[None, :-1, None, :] + s.u[None, None, :, None] * np.diff(Q, axis=0)[None, :, None, :]
-        dev = np.abs(s.q - lerp).max(axis=2) + s.d2 * s.acc_peak                  # (P, n, J), all t
-        lin = np.einsum("pnj,nkj->pnk", dev, self.pair_weights, optimize=True)
-        quad = np.einsum("pnj,kji,pni->pnk", dev, self.pair_quadratic, dev, optimize=True)
-        bound = (self.pair_clearance_m[None] - lin - quad).min(axis=2)            # (P, n)
+        bound = np.empty(s.H.shape)                                               # (P, n)
+        _tube_kernel(s.q, np.ascontiguousarray(problem.via_points), s.u, np.ascontiguousarray(s.d2[..., 0]),
+                     np.ascontiguousarray(s.acc_peak), self.pair_clearance_m, self.pair_weights,
+                     self.pair_quadratic, bound)
         return (self.margin_m - bound) / 0.01, {"clearance_bound_m": bound}
+
+
+@njit(cache=True, nogil=True)
+def _tube_kernel(q, Q, u, d2, acc_peak, clearance, weights, quad, out):  # pragma: no cover
+    """out (P, n): per individual and segment the least over pairs k of clearance[i, k] - w.dev -
+    dev.U.dev, where dev (J,) bounds the spline's deviation from the chord Q[i] -> Q[i+1] for all t:
+    the largest sampled deviation (samples q (P, n, S+1, J) at fractions u) plus d2 (P, n) times
+    the segment's acceleration peak (P, n, J)."""
+    P, n, S1, J = q.shape
+    K = clearance.shape[1]
+    dev = np.empty(J)
+    for p in range(P):
+        for i in range(n):
+            for j in range(J):
+                a = Q[i, j]
+                b = Q[i + 1, j] - a
+                m = 0.0
+                for k in range(S1):
+                    d = abs(q[p, i, k, j] - (a + u[k] * b))
+                    if d > m:
+                        m = d
+                dev[j] = m + d2[p, i] * acc_peak[p, i, j]
+            best = 1e300
+            for k in range(K):
+                v = clearance[i, k]
+                for j in range(J):
+                    t = weights[i, k, j]
+                    for m in range(J):
+                        t += quad[k, j, m] * dev[m]
+                    v -= t * dev[j]
+                if v < best:
+                    best = v
+            out[p, i] = best
 
 
 @dataclass(frozen=True)

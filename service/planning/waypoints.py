@@ -72,7 +72,7 @@ def solve_chain(cell, ws, X_WT: np.ndarray, q_prev: np.ndarray, ranges: np.ndarr
             ref = q
         if not ok:
             continue
-        clear = ws.collision.clearance_batch(Q)
+        clear = np.array([ws.collision.min_distance(q) for q in Q])
         bad = np.flatnonzero(clear < margin_m)
         if len(bad):
             reasons.append(f"branch {br} is within {margin_m} m of an obstacle at {label} {bad[0] + index_offset}")

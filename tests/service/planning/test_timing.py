@@ -87,3 +87,27 @@ def test_bad_durations_give_infinite_objectives_not_nan(paper_problem):
     assert not np.isnan(ev.F).any() and not np.isnan(ev.G).any()
     assert ev.feasible.tolist() == [False, False, False]     # 1 s segments break the 60 deg/s^3 jerk limit
     assert np.isinf(ev.F[2]).all() and np.isinf(ev.G[2]).all()
+
+
+def test_the_clearance_tube_kernel_is_the_bound_it_documents(rng):
+    """Against the formula written with numpy: chord deviation (sampled plus the interpolation bound),
+    then the least over pairs of clearance - W dev - dev U dev."""
+    from types import SimpleNamespace
+
+    from scancell.service.planning.timing import ClearanceTube
+
+    P, n, S1, J, K = 5, 7, 9, 6, 11
+    Q = rng.normal(size=(n + 1, J))
+    u = np.linspace(0, 1, S1)
+    q = Q[None, :-1, None, :] + u[None, None, :, None] * np.diff(Q, axis=0)[None, :, None, :] \
+        + rng.normal(scale=0.01, size=(P, n, S1, J))
+    d2, acc = rng.random((P, n, 1)) * 1e-3, rng.random((P, n, J))
+    C, W, U = rng.random((n, K)) * 0.1, rng.random((n, K, J)), rng.random((K, J, J))
+    tube = ClearanceTube(C, W, U, 0.01)
+    g, info = tube.evaluate(SimpleNamespace(via_points=Q), SimpleNamespace(H=np.ones((P, n)), q=q, u=u, d2=d2,
+                                                                           acc_peak=acc))
+    lerp = Q[None, :-1, None, :] + u[None, None, :, None] * np.diff(Q, axis=0)[None, :, None, :]
+    dev = np.abs(q - lerp).max(axis=2) + d2 * acc
+    ref = (C[None] - np.einsum("pnj,nkj->pnk", dev, W) - np.einsum("pnj,kji,pni->pnk", dev, U, dev)).min(axis=2)
+    assert np.allclose(info["clearance_bound_m"], ref, rtol=1e-12, atol=1e-14)
+    assert np.allclose(g, (0.01 - ref) / 0.01)
