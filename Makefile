@@ -27,6 +27,7 @@ bench: setup
 	.venv/bin/python benchmarks/bench_collision.py
 	.venv/bin/python benchmarks/bench_nsga2.py
 	.venv/bin/python benchmarks/bench_planning.py
+	.venv/bin/python benchmarks/bench_scaling.py
 	.venv/bin/python benchmarks/bench_service.py
 	.venv/bin/python benchmarks/bench_sim.py
 	.venv/bin/python benchmarks/bench_scan_quality.py

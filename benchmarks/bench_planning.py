@@ -37,7 +37,8 @@ def main() -> None:
     rng = np.random.default_rng(2026)
 
     Q = rng.uniform(cell.robot.position_rad[:, 0], cell.robot.position_rad[:, 1], (400, 6))
-    print("## Collision queries (default cell: 10 robot bodies, table, 20k-triangle part, clamp bridge)\n")
+    print("## Collision queries (default cell: 10 robot bodies, table, 20k-triangle part, clamp bridge; "
+          "contact and minimum clearance by python-fcl, the rest by coal: see bench_collision.py)\n")
     print("| query | per second |")
     print("|---|---:|")
     print(f"| contact (FCL collide, all checked pairs) | {rate(ws.collision.in_collision, Q):,.0f} |")
@@ -74,8 +75,8 @@ def main() -> None:
         except PlanError as exc:
             failures.append(exc.message)
         times.append(time.perf_counter() - t)
-    print(f"\n## RRT* transitions (seeded, {len(pairs)} blocked straight motions, budget "
-          f"{settings.time_budget_s:g} s each)\n")
+    print(f"\n## RRT* transitions (seeded, {len(pairs)} blocked straight motions; RRT* to convergence, at most "
+          f"{settings.max_iterations} iterations per sampling box, wall-clock bound {settings.time_budget_s:g} s)\n")
     print("| success | by RRT* | by RRT-Connect fallback | median time [s] | 95th percentile [s] | median states checked |")
     print("|---:|---:|---:|---:|---:|---:|")
     print(f"| {ok}/{len(pairs)} | {methods.count('rrtstar')} | {methods.count('rrtconnect')} | "
@@ -89,7 +90,7 @@ def main() -> None:
     for _ in range(args.repeat):
         t = time.perf_counter()
         r = plan(task, cell)
-        runs.append((time.perf_counter() - t, r.timings_ms, len(r.via_points), len(r.candidates)))
+        runs.append((time.perf_counter() - t, r.timings_ms, len(r.via_points), len(r.candidates), r))
     print(f"\n## plan() of examples/scan_door_panel.json (median of {args.repeat})\n")
     stages = list(runs[0][1])
     print("| stage | ms |")
@@ -98,6 +99,11 @@ def main() -> None:
         print(f"| {s} | {statistics.median(r[1][s] for r in runs):.0f} |")
     print(f"| **total** | {statistics.median(r[0] for r in runs) * 1e3:.0f} |")
     print(f"\n{runs[0][2]} via-points, {runs[0][3]} candidates on the front")
+    first = runs[0][4]
+    same = all(np.array_equal(r[4].via_points, first.via_points)
+               and [c.durations_s.tolist() for c in r[4].candidates] == [c.durations_s.tolist() for c in first.candidates]
+               for r in runs[1:])
+    print(f"\nthe same task {len(runs)} times: {'identical' if same else 'DIFFERENT'} via-points and candidates")
 
 
 if __name__ == "__main__":
