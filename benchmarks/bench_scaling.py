@@ -5,7 +5,7 @@
 
 Via-point tasks are smooth random joint paths near the paper's (free of the cell's obstacles, so the
 connections are straight); scan tasks are the door example's region with the line width (and so the
-number of raster passes) scaled. Prints one Markdown table per kind; the first plan of each kind
+number of raster passes) scaled and 50 % coverage asked. Prints one Markdown table per kind; the first plan of each kind
 only warms caches.
 """
 from __future__ import annotations
@@ -26,14 +26,23 @@ STAGES = ("waypoints", "path_planning", "anchor", "optimise", "verify")
 
 
 def free_path(cell, n: int, rng: np.random.Generator) -> np.ndarray:
-    """n via-points (n, 6), each joint a smooth random walk around the home pose, every point clear."""
+    """n via-points (n, 6): the paper's Table 2 path resampled to n points (a cubic through its 13),
+    each point moved at random by up to 0.05 rad per joint and kept when it is 2 cm clear."""
+    from scipy.interpolate import CubicSpline
+
+    from scancell.service.reports import paper
+
     ws = cell.workspace()
-    home = np.asarray(cell.robot.home_q, float)
-    while True:
-        steps = rng.normal(0, 0.5 / np.sqrt(n), (n - 1, 6))
-        Q = np.vstack([home, home + np.cumsum(steps, axis=0)])
-        if all(ws.collision.has_clearance(q, 0.05) for q in Q):
-            return Q
+    base = paper.problem(cell).via_points
+    path = CubicSpline(np.linspace(0.0, 1.0, len(base)), base)(np.linspace(0.0, 1.0, n))
+    out = path.copy()
+    for i in range(1, n - 1):
+        for _ in range(20):
+            q = path[i] + rng.uniform(-0.05, 0.05, 6)
+            if ws.collision.has_clearance(q, 0.02):
+                out[i] = q
+                break
+    return out
 
 
 def row(label: str, r, seconds: float) -> str:
@@ -68,7 +77,7 @@ def main() -> None:
     print(head.format("line width / passes"))
     for k, scale in enumerate((1.0, 1.0, 0.5, 0.25, 0.125)):
         task = json.loads(json.dumps(base))
-        task["waypoints"]["scan"]["line_width_m"] = float(width * scale)
+        task["waypoints"]["scan"].update(line_width_m=float(width * scale), coverage=0.5)
         task["optimizer"] = opt
         t = time.perf_counter()
         try:
