@@ -79,7 +79,7 @@ def run_chain(cell, task, out_dir):
     ep = f"tcp/127.0.0.1:{free_port()}"
     sessions = [zenoh.open(zenoh_config(listen=[ep]))] + [zenoh.open(zenoh_config(connect=[ep])) for _ in range(4)]
     svc = PlannerService(cell, sessions[0])
-    robot = RobotSimulator(cell, sessions[1], speed=25.0, max_state_hz=200.0)   # one state in 31 ticks
+    robot = RobotSimulator(cell, sessions[1], speed=25.0, max_state_hz=200.0)   # one state in 32 ticks
     scanner = ScannerSimulator(cell, sessions[2], seed=3)
     asm = Assembler(cell, sessions[3], out_dir)
     profiles, clouds = [], []
