@@ -482,12 +482,15 @@ class CoalWorkspace(CollisionWorkspace):
         return not pin.computeCollisions(self.spec.pin_model, self._pdata, self._gm, self._gcol,
                                          np.asarray(q, dtype=float), True)
 
+    def _distances(self, q: np.ndarray):
+        """One computeDistances at q over the primitive pairs and the mesh bounds; their results."""
+        pin.computeDistances(self.spec.pin_model, self._pdata, self._gm, self._gdist, np.asarray(q, dtype=float))
+        return self._gdist.distanceResults
+
     def pair_distances(self, q: np.ndarray, cap_m: float = 0.08) -> np.ndarray:
         """(pairs,) lower bounds of every checked pair's distance at q (0 when touching), exact below
         ``cap_m`` (to the tolerance); a mesh pair whose bounding box is ``cap_m`` away reports the box."""
-        gd = self._gdist
-        pin.computeDistances(self.spec.pin_model, self._pdata, self._gm, gd, np.asarray(q, dtype=float))
-        res = gd.distanceResults
+        gd, res = self._gdist, self._distances(q)
         out = np.array([res[k].min_distance for k in range(self._n)])
         for k, kb in self._mesh:
             d = res[kb].min_distance
@@ -497,9 +500,7 @@ class CoalWorkspace(CollisionWorkspace):
     def min_distance(self, q: np.ndarray) -> float:
         """The smallest pair distance at q (0 when touching), exact to the tolerance: a mesh pair is
         computed only when its bounding box is nearer than the best distance found."""
-        gd = self._gdist
-        pin.computeDistances(self.spec.pin_model, self._pdata, self._gm, gd, np.asarray(q, dtype=float))
-        res = gd.distanceResults
+        gd, res = self._gdist, self._distances(q)
         mesh = {k for k, _ in self._mesh}
         best = min(res[k].min_distance for k in range(self._n) if k not in mesh)
         for d, k in sorted((res[kb].min_distance, k) for k, kb in self._mesh):
@@ -511,5 +512,5 @@ class CoalWorkspace(CollisionWorkspace):
     def checked_pair_distances(self, q: np.ndarray, cap_m: float = 0.08) -> np.ndarray:
         """(pairs,) the smaller of the coal and the python-fcl lower bound of each pair's distance at q:
         the verifier's distances, right when either implementation is (libccd's GJK in python-fcl
-        over-estimates some capsule-box distances by up to a millimetre)."""
+        over-estimates some capsule-box distances, by 5 mm in one case found)."""
         return np.minimum(self.pair_distances(q, cap_m), CollisionWorkspace.pair_distances(self, q, cap_m))

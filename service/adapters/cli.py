@@ -559,8 +559,8 @@ def _add_service(add):
     p.add_argument("--workers", type=int, default=2, help="planning threads")
     p.add_argument("--queue", type=int, default=2, help="tasks waiting beyond the workers before BUSY")
     p.add_argument("--drain-s", type=float, default=30.0, help="on SIGTERM, how long running tasks may finish")
-    p.add_argument("--no-warmup", action="store_true", help="declare the planner before planning a tiny task once "
-                   "(by default it does, so the first real task runs as fast as the later ones)")
+    p.add_argument("--no-warmup", action="store_true", help="declare the planner at once; by default it first "
+                   "plans a tiny task, so that the first real task runs as fast as the later ones")
     p.add_argument("--state", metavar="FILE.sqlite3", help="durable task state (default: "
                    "$XDG_STATE_HOME/scancell/<cell_id>.sqlite3); a task is answered and executed once across restarts")
     p.add_argument("--signing-key", metavar="FILE", help="the planner's Ed25519 key (required when the cell file has "

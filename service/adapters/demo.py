@@ -12,7 +12,6 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
 import zenoh
 
 from scancell.cell.config import CELL_DIR
@@ -22,7 +21,7 @@ from scancell.service.adapters.zenoh_session import free_port, wait_alive, wait_
 from scancell.service.contract.keys import CellKeys, Component
 from scancell.service.contract.messages import PointCloud, SelectionAck
 from scancell.service.contract.results import PlanResult
-from scancell.service.planning import decision
+from scancell.service.reports import tables
 
 EXAMPLE = "scan_door_panel.json"          # the embedded default task (package data of scancell.examples)
 LAYOUT = CELL_DIR / "foxglove" / "layout.json"         # the committed Foxglove layout for cell1
@@ -357,11 +356,7 @@ def _report(out, task, res: PlanResult, q, stages, chain, mcap_path, figures, ra
          f"| accuracy RMS / 95th percentile | {q['accuracy_rms_m'] * 1e6:.0f} µm / {q['accuracy_p95_m'] * 1e6:.0f} µm |",
          f"| cloud points | {q['cloud_points']:,} |", ""]
     L += ["## The front: how much each objective varies across its candidates", "",
-          "| objective | least | largest | (largest - least) / least |", "|---|---:|---:|---:|"]
-    for row in decision.spread(np.array([k.objectives for k in res.candidates])):
-        L.append(f"| {row['objective']} | {row['min']:.2f} {row['unit']} | {row['max']:.2f} {row['unit']} | "
-                 f"{row['spread']:.1%} |")
-    L.append("")
+          *tables.front_spread(res.candidates), ""]
     scan = res.scan
     if scan is not None:
         L += ["## What is not covered, and why", "", "| cause | share of the region | where (workpiece frame, m) |",

@@ -100,8 +100,8 @@ OBJECTIVES = (("time", "s"), ("jerk", "deg/s³"), ("energy", "J"))
 
 def spread(F: np.ndarray) -> list[dict]:
     """How much each objective varies across a front F (N, 3): its least and largest value and
-    (max - min) / min, so a report can say whether the front is a real trade-off in that objective."""
+    (max - min) / |min|, so a report can say whether the front is a real trade-off in that objective."""
     lo, hi = F.min(axis=0), F.max(axis=0)
     return [{"objective": name, "unit": unit, "min": float(a), "max": float(b),
-             "spread": float((b - a) / a) if a > 0 else float("inf")}
+             "spread": float((b - a) / abs(a)) if a != 0 else float("inf")}
             for (name, unit), a, b in zip(OBJECTIVES, lo, hi)]

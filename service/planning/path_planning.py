@@ -1,6 +1,6 @@
 """Collision-free joint-space connections: straight when certified free, else OMPL's RRT*.
 
-Validity of a state is FCL clearance >= ``clearance_m`` (the cell margin plus a planning slack);
+Validity of a state is coal clearance >= ``clearance_m`` (the cell margin plus a planning slack);
 OMPL validates motions at ``resolution_rad``. RRT* ends on the quality of its path (no shortening
 by ``converge_ratio`` over ``converge_iterations``, or within that ratio of the straight joint
 distance) or at ``max_iterations``, never on a clock alone, and OMPL's sampling is re-seeded for

@@ -11,6 +11,7 @@ import numpy as np
 
 from scancell.cell.config import CELL_DIR, read_yaml
 from scancell.service.planning import decision
+from scancell.service.reports import tables
 from scancell.service.reports import plots
 from scancell.service.planning.energy import energy_model
 from scancell.service.planning.optimize import OptimizerSettings, nsga2, weighted
@@ -201,11 +202,7 @@ def _report(s: dict, result: PlanResult, ref: dict, prob: TimingProblem, setting
     L.append(f"| hypervolume of the paper's feasible A/B/C, same normalisation | "
              f"{hv['paper_points_reevaluated_feasible']:.4f} |\n")
     L.append("How much each objective varies across the front:\n")
-    L.append("| objective | least | largest | (largest - least) / least |\n|---|---:|---:|---:|")
-    for row in decision.spread(np.array([k.objectives for k in result.candidates])):
-        L.append(f"| {row['objective']} | {row['min']:.2f} {row['unit']} | {row['max']:.2f} {row['unit']} | "
-                 f"{row['spread']:.1%} |")
-    L.append("")
+    L += [*tables.front_spread(result.candidates), ""]
 
     L.append("## Table 5 (Fig. 6(b)) side by side\n")
     L.append("Paper: the values it reports. Re-evaluated: the paper's own duration vectors (Fig. 6(b) text) "

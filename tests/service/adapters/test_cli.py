@@ -80,6 +80,9 @@ def test_paper_reproduction_writes_its_files(tmp_path):
     assert len(c["durations_s"]) == 12 and c["min_clearance_m"] > 0
     report = (tmp_path / "report.md").read_text()
     assert "Table 5" in report and "Table 3" in report and "14.86" in report
+    T = [c["time_s"] for c in result["candidates"]]
+    assert f"| time | {min(T):.2f} s | {max(T):.2f} s | {(max(T) - min(T)) / min(T):.1%} |" in report
+    assert "certified for all t" in report
     assert "NSGA-II generation" in proc.stderr
     assert run("paper", "--generations", "0", "--out", str(tmp_path), check_code=3).returncode == 3
 
