@@ -562,20 +562,19 @@ def generate(cell, spec: ScanSpec, start_tcp: np.ndarray | None = None, check: P
         if not (region.visible & region.of_group(g)).any():
             continue
         for view in fg.views:     # choose each view's direction on geometry alone, then check the arm
-            best, best_cov = None, None
             directions = _directions(cell, spec, region, g, view)
+            if len(directions) == 1:
+                setups.append(_setup(cell, spec, scene, region, standoff, width, g, view, directions[0], start_tcp))
+                continue
+            best: tuple | None = None          # (coverage of the group, passes, direction)
             for direction in directions:
                 su = _setup(cell, spec, scene, region, standoff, width, g, view, direction, start_tcp)
-                if len(directions) == 1:
-                    best = su
-                    break
                 trial = _cover(cell, spec, region, [su], None, start_tcp, causes=False, termination=termination)
-                c = float(trial.state[region.of_group(g)].__eq__(cov.COVERED).mean())
-                if best is None or c > best_cov[0] + 0.01 or (abs(c - best_cov[0]) <= 0.01 and
-                                                               len(trial.passes) < best_cov[1]):
-                    best, best_cov = su, (c, len(trial.passes))
-            setups.append(best if best_cov is None else
-                          _setup(cell, spec, scene, region, standoff, width, g, view, best.direction_deg, start_tcp))
+                c = float((trial.state[region.of_group(g)] == cov.COVERED).mean())
+                if best is None or c > best[0] + 0.01 or (abs(c - best[0]) <= 0.01 and len(trial.passes) < best[1]):
+                    best = (c, len(trial.passes), direction)
+            assert best is not None
+            setups.append(_setup(cell, spec, scene, region, standoff, width, g, view, best[2], start_tcp))
     plan = _cover(cell, spec, region, setups, check, start_tcp, causes=True, termination=termination)
     if not plan.passes:
         fr = plan.shortfall(cell)
