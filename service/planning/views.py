@@ -10,7 +10,8 @@ together, each with its outward mean normal. ``faces`` in a task chooses them:
   out);
 - a list of groups: an axis name (``"+x"``: that axis's cell of the same partition), a named mesh
   group of the workpiece, or ``{"name", "normal": [x, y, z] (workpiece frame), "max_normal_angle_deg"}``.
-  A triangle belongs to the first group that claims it.
+  A triangle belongs to the first group that claims it. A named group facing all round (a
+  housing's ``walls``) is clustered by normal into one group per axis (``walls+x``, ...).
 
 Each group has candidate *views*: the direction ``z_W`` from the surface towards the scanner (the
 laser axis reversed) that its raster is laid out across, and the rotation ``R_W`` that takes the
@@ -31,6 +32,7 @@ AXES = {"+z": (0.0, 0.0, 1.0), "+x": (1.0, 0.0, 0.0), "-x": (-1.0, 0.0, 0.0), "+
         "-y": (0.0, -1.0, 0.0), "-z": (0.0, 0.0, -1.0)}
 ALL_VISIBLE = ("+z", "+x", "-x", "+y", "-y")
 SIDE_ANGLE_DEG = 60.0          # a group whose normal is farther than this from +z is a side group
+SPLIT_ANGLE_DEG = 75.0         # a named group whose normals spread wider is split by nearest axis
 SIDE_ELEVATIONS_DEG = (30.0, 55.0)  # extra views of a side group: its normal raised towards +z by these
 
 
@@ -143,11 +145,28 @@ def face_groups(cell, spec, V_W: np.ndarray, T: np.ndarray, normals_W: np.ndarra
     for name, member, max_angle, own in items:
         member = member & ~claimed & (area > 0)
         claimed |= member
-        if not member.any():
+        normal, spread = _mean_normal(member, normals_W, area)
+        if normal is None:
             continue
-        m = (normals_W[member] * area[member, None]).sum(axis=0)
-        normal = m / np.linalg.norm(m) if np.linalg.norm(m) > 1e-12 else R_WP[:, 2]
-        if max_angle is None:
-            max_angle = float(np.degrees(np.arccos(np.clip((normals_W[member] @ normal).min(), -1.0, 1.0))))
-        groups.append(FaceGroup(name, member, normal, max_angle, _views(normal, R_WP, own)))
+        if max_angle is None and spread > SPLIT_ANGLE_DEG:      # faces all round (a named "walls"): one group per axis
+            for k, axis in enumerate(AXES):
+                sub = member & (nearest == k)
+                n_sub, spread_sub = _mean_normal(sub, normals_W, area)
+                if n_sub is not None:
+                    groups.append(FaceGroup(f"{name}{axis}", sub, n_sub, spread_sub, _views(n_sub, R_WP, False)))
+            continue
+        groups.append(FaceGroup(name, member, normal, spread if max_angle is None else max_angle,
+                                _views(normal, R_WP, own)))
     return groups
+
+
+def _mean_normal(member: np.ndarray, normals_W: np.ndarray, area: np.ndarray) -> tuple:
+    """(area-weighted mean unit normal (3,) or None when ``member`` is empty, largest angle of a
+    member's normal from it in degrees)."""
+    if not member.any():
+        return None, 0.0
+    m = (normals_W[member] * area[member, None]).sum(axis=0)
+    if np.linalg.norm(m) < 1e-12 * area[member].sum():
+        return np.array([0.0, 0.0, 1.0]), 180.0
+    normal = m / np.linalg.norm(m)
+    return normal, float(np.degrees(np.arccos(np.clip((normals_W[member] @ normal).min(), -1.0, 1.0))))
