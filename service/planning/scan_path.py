@@ -294,7 +294,8 @@ class _Builder:
         tri = np.where(part, hit["primitive_ids"].astype(np.int64), 0)
         ok = part & self.member[tri] & cov.in_bounds(self.cell, pts, self.spec.bounds_m)
         # a step: the height jumps between neighbouring samples by more than the region's slope allows
-        step = np.abs(np.diff(-t)) > TRACE_STEP_M * np.tan(np.radians(self.max_angle_deg)) * 1.5 + 2e-4
+        with np.errstate(invalid="ignore"):             # two misses in a row: inf - inf, not a step
+            step = np.abs(np.diff(-t)) > TRACE_STEP_M * np.tan(np.radians(self.max_angle_deg)) * 1.5 + 2e-4
         cut_after = ~part[:-1] | ~part[1:] | step          # no run-in across a step or off the part
         pad_n = int(np.ceil(pad / TRACE_STEP_M))
         out = []
