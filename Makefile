@@ -31,6 +31,7 @@ bench: setup
 	.venv/bin/python benchmarks/bench_service.py
 	.venv/bin/python benchmarks/bench_sim.py
 	.venv/bin/python benchmarks/bench_scan_quality.py
+	.venv/bin/python benchmarks/bench_views.py
 	.venv/bin/python benchmarks/bench_threads.py
 	.venv/bin/python benchmarks/bench_signing.py
 	.venv/bin/python benchmarks/bench_recording.py

@@ -19,6 +19,7 @@ class Workpiece:
     name: str
     vertices: np.ndarray   # (V, 3) in the workpiece frame
     triangles: np.ndarray  # (F, 3) int32 vertex indices, outward winding
+    groups: dict | None = None   # named face groups: name -> triangle indices (a task's region.faces may name them)
 
     @property
     def bounds(self) -> np.ndarray:
@@ -48,7 +49,15 @@ def door_panel(length: float = 0.42, width: float = 0.30, n_x: int = 84, n_y: in
     xs = np.linspace(0.0, length, n_x + 1)
     ys = np.linspace(0.0, width, n_y + 1)
     X, Y = np.meshgrid(xs, ys, indexing="ij")
-    Z = _door_panel_height(X, Y, length, width)
+    verts, tris = _heightfield(xs, ys, _door_panel_height(X, Y, length, width))
+    return Workpiece("door_panel", tf.frozen(verts - [length / 2, width / 2, 0.0]), _frozen_int(tris))
+
+
+def _heightfield(xs: np.ndarray, ys: np.ndarray, Z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """A closed mesh whose top is the grid ``Z`` (nx, ny) over ``xs`` x ``ys``, bottom at z = 0, and
+    whose sides close the outline: (vertices (V, 3), triangles (F, 3), outward winding)."""
+    n_x, n_y = len(xs) - 1, len(ys) - 1
+    X, Y = np.meshgrid(xs, ys, indexing="ij")
     top = np.stack([X, Y, Z], -1).reshape(-1, 3)
     bottom = np.stack([X, Y, np.zeros_like(Z)], -1).reshape(-1, 3)
     nv = top.shape[0]
@@ -59,9 +68,66 @@ def door_panel(length: float = 0.42, width: float = 0.30, n_x: int = 84, n_y: in
     ring = np.concatenate([idx[:, 0], idx[-1, 1:], idx[-2::-1, -1], idx[0, -2:0:-1]])
     r0, r1 = ring, np.roll(ring, -1)
     side = np.concatenate([np.stack([r1, r0, r0 + nv], -1), np.stack([r1, r0 + nv, r1 + nv], -1)])
-    verts = np.concatenate([top, bottom]) - [length / 2, width / 2, 0.0]
-    tris = np.concatenate([top_tris, bot_tris, side]).astype(np.int32)
-    return Workpiece("door_panel", tf.frozen(verts), _frozen_int(tris))
+    return np.concatenate([top, bottom]), np.concatenate([top_tris, bot_tris, side]).astype(np.int32)
+
+
+def _grid(half: float, step: float, edges=()) -> np.ndarray:
+    """Grid lines over [-half, half] about ``step`` apart, with lines 0.5 mm either side of each edge
+    (so a wall between them stands within a degree of vertical)."""
+    lines = np.linspace(-half, half, int(np.ceil(2 * half / step)) + 1)
+    for e in edges:
+        lines = lines[np.abs(lines - e) > 0.002]
+        lines = np.r_[lines, e - 5e-4, e + 5e-4]
+    return np.unique(np.round(lines, 9))
+
+
+def box(length: float = 0.22, width: float = 0.16, height: float = 0.12) -> Workpiece:
+    """A closed box centred on x, y (a top and four walls to inspect), faces meshed 5 mm fine."""
+    xs, ys = _grid(length / 2, 0.005), _grid(width / 2, 0.005)
+    V, T = _heightfield(xs, ys, np.full((len(xs), len(ys)), height))
+    return Workpiece("box", tf.frozen(V), _frozen_int(T))
+
+
+def housing(length: float = 0.34, width: float = 0.26, flange_t: float = 0.015, body=(0.20, 0.14),
+            height: float = 0.10) -> Workpiece:
+    """A gearbox-like housing: a flange plate ``length`` x ``width`` x ``flange_t`` with a body of
+    ``body`` (x, y) rising to ``height`` in its middle. Its walls hide the flange next to them from
+    oblique views. Named face groups: ``top`` (the body's top), ``walls`` (the body's sides),
+    ``flange`` (the plate's top) and ``flange_edge`` (the plate's rim)."""
+    bx, by = body[0] / 2, body[1] / 2
+    xs, ys = _grid(length / 2, 0.005, (-bx, bx)), _grid(width / 2, 0.005, (-by, by))
+    X, Y = np.meshgrid(xs, ys, indexing="ij")
+    Z = np.where((np.abs(X) < bx) & (np.abs(Y) < by), height, flange_t)
+    V, T = _heightfield(xs, ys, Z)
+    a, b, c = V[T[:, 0]], V[T[:, 1]], V[T[:, 2]]
+    n = np.cross(b - a, c - a)
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    zc = (a[:, 2] + b[:, 2] + c[:, 2]) / 3.0
+    rim = np.maximum(np.abs(a[:, 0]), np.abs(b[:, 0])) > length / 2 - 1e-9
+    rim |= np.maximum(np.abs(a[:, 1]), np.abs(b[:, 1])) > width / 2 - 1e-9
+    up = n[:, 2] > 0.9
+    groups = {"top": np.flatnonzero(up & (zc > (height + flange_t) / 2)),
+              "walls": np.flatnonzero(~up & (n[:, 2] > -0.9) & ~rim),
+              "flange": np.flatnonzero(up & (zc < (height + flange_t) / 2)),
+              "flange_edge": np.flatnonzero(~up & (n[:, 2] > -0.9) & rim)}
+    return Workpiece("housing", tf.frozen(V), _frozen_int(T), {k: _frozen_int(v) for k, v in groups.items()})
+
+
+def pipe(radius: float = 0.06, length: float = 0.36, segments: int = 96) -> Workpiece:
+    """A closed pipe (capped cylinder) lying along x on the table, centred on x, y."""
+    th = np.linspace(0.0, 2 * np.pi, segments, endpoint=False)
+    xs = np.linspace(-length / 2, length / 2, int(np.ceil(length / 0.01)) + 1)
+    ring = np.stack([np.zeros_like(th), radius * np.cos(th), radius * (1.0 + np.sin(th))], 1)
+    V = np.concatenate([ring + [x, 0.0, 0.0] for x in xs] + [[[xs[0], 0.0, radius], [xs[-1], 0.0, radius]]])
+    i, j = np.arange(segments), (np.arange(segments) + 1) % segments
+    T = []
+    for k in range(len(xs) - 1):
+        a, b = k * segments, (k + 1) * segments
+        T += [np.stack([a + i, b + j, b + i], 1), np.stack([a + i, a + j, b + j], 1)]
+    c0, c1 = len(V) - 2, len(V) - 1
+    last = (len(xs) - 1) * segments
+    T += [np.stack([np.full(segments, c0), j, i], 1), np.stack([np.full(segments, c1), last + i, last + j], 1)]
+    return Workpiece("pipe", tf.frozen(V), _frozen_int(np.concatenate(T)))
 
 
 def _frozen_int(a: np.ndarray) -> np.ndarray:
@@ -79,7 +145,8 @@ def plate(length: float = 0.36, width: float = 0.28, thickness: float = 0.02) ->
     return Workpiece("plate", tf.frozen(V), _frozen_int(T))
 
 
-BUILTIN: dict[str, Callable[[], Workpiece]] = {"door_panel": door_panel, "plate": plate}
+BUILTIN: dict[str, Callable[[], Workpiece]] = {"door_panel": door_panel, "plate": plate, "box": box,
+                                               "housing": housing, "pipe": pipe}
 
 
 def load_mesh(path: str | Path, scale: float = 1.0) -> Workpiece:
@@ -110,6 +177,6 @@ def load(source: str, scale: float = 1.0) -> Workpiece:
             raise CellConfigError("workpiece.source", f"unknown built-in workpiece '{name}'; known: {sorted(BUILTIN)}")
         wp = BUILTIN[name]()
         if scale != 1.0:
-            wp = Workpiece(wp.name, tf.frozen(wp.vertices * scale), wp.triangles)
+            wp = Workpiece(wp.name, tf.frozen(wp.vertices * scale), wp.triangles, wp.groups)
         return wp
     return load_mesh(source, scale)

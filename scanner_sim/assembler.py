@@ -36,6 +36,7 @@ from scancell.service.contract.messages import (JointTrajectory, LaserProfile, P
 
 
 ACCURACY_SAMPLES = 200_000   # points drawn (seeded) for the accuracy figures
+TABLE_CROP_M = 0.001         # points this close above the table top are the table's, not the part's
 
 
 MAX_SCANS = 8                 # trajectories accumulated at once (the oldest is dropped beyond)
@@ -47,6 +48,7 @@ class Accumulator:
     points: list = field(default_factory=list)     # (k, 3) world
     profile_ids: list = field(default_factory=list)
     pass_ids: list = field(default_factory=list)
+    origins: list = field(default_factory=list)    # (3,) world: where the scanner was for each profile
     task_id: str | None = None
     n_profiles: int = 0
     n_points: int = 0
@@ -60,13 +62,17 @@ def quality(cell, points: np.ndarray, pass_ids: np.ndarray, profile_ids: np.ndar
     Coverage is the planner's measure (:mod:`service.coverage`): the area fraction of the region's
     samples with a measured point on the part within ``coverage_radius_m``. Accuracy is the distance
     of the points over the region to the mesh; spacing along a pass is between consecutive profile
-    centres, across between neighbouring points of a profile.
+    centres, across between neighbouring points of a profile. Points within ``TABLE_CROP_M`` of the
+    table top are cropped first, as a cell's software removes the table plane: next to a wall's foot
+    they would pass for the part. ``groups`` gives coverage and accuracy per face group.
     """
     import open3d as o3d
 
     scene = CellScene(cell)
     region = cov.sample_region(cell, spec or ScanSpec(), scene, np.random.default_rng(0))
     base = {"coverage_radius_m": coverage_radius_m, "region_area_m2": region.area_m2}
+    above = points[:, 2] > cell.config.table_top_z + TABLE_CROP_M
+    points, pass_ids, profile_ids = points[above], pass_ids[above], profile_ids[above]
     if len(points) == 0 or region.n == 0:
         return {"points": int(len(points)), "coverage": 0.0, **base}
     rc = o3d.t.geometry.RaycastingScene()
@@ -78,9 +84,17 @@ def quality(cell, points: np.ndarray, pass_ids: np.ndarray, profile_ids: np.ndar
     thin = np.asarray(o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points)).voxel_down_sample(5e-4).points)
     d_thin = rc.compute_distance(tensor(o3d, thin, np.float32)).numpy()
     covered = cov.covered_by(region, thin[d_thin < 0.01], coverage_radius_m)
-    d_reg, _ = cKDTree(region.points).query(points[sub], distance_upper_bound=max(2.0 * region.spacing_m,
-                                                                                   coverage_radius_m))
+    d_reg, i_reg = cKDTree(region.points).query(points[sub], distance_upper_bound=max(2.0 * region.spacing_m,
+                                                                                       coverage_radius_m))
     near = (dist < 0.01) & np.isfinite(d_reg)
+    groups = {}
+    for g, fg in enumerate(region.groups):
+        m = region.of_group(g)
+        dg = dist[near][region.group[i_reg[near]] == g]
+        groups[fg.name] = {"area_m2": float(region.area_m2 * m.mean()), "coverage": float(covered[m].mean()),
+                           "accuracy_rms_m": float(np.sqrt(np.mean(dg ** 2))) if len(dg) else None,
+                           "accuracy_p95_m": float(np.percentile(dg, 95)) if len(dg) else None,
+                           "accuracy_points": int(len(dg))}
     along, across = [], []
     order = np.argsort(profile_ids, kind="stable")
     bounds = np.flatnonzero(np.diff(np.r_[-1, profile_ids[order], -2]))
@@ -103,19 +117,25 @@ def quality(cell, points: np.ndarray, pass_ids: np.ndarray, profile_ids: np.ndar
             "accuracy_p95_m": float(np.percentile(d, 95)) if len(d) else None,
             "accuracy_points": int(len(d)),
             "spacing_along_pass_m": float(np.median(along)) if along else None,
-            "spacing_across_pass_m": float(np.median(across)) if across else None}
+            "spacing_across_pass_m": float(np.median(across)) if across else None,
+            "points_cropped_at_table": int((~above).sum()), "groups": groups}
 
 
-def build_cloud(points: np.ndarray, voxel_m: float = 0.0005):
-    """open3d cloud: voxel down-sampled, statistical outliers removed, normals estimated."""
+def build_cloud(points: np.ndarray, voxel_m: float = 0.0005, viewpoints: np.ndarray | None = None):
+    """open3d cloud: voxel down-sampled, statistical outliers removed, normals estimated. With
+    ``viewpoints`` (M, 3), where the scanner stood for each point, every normal is turned towards
+    the scanner that saw it, so on a part scanned from all sides the normals point out of it."""
     import open3d as o3d
 
     pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
+    if viewpoints is not None:
+        look = viewpoints - points
+        pc.normals = o3d.utility.Vector3dVector(look / np.maximum(np.linalg.norm(look, axis=1, keepdims=True), 1e-12))
     if voxel_m > 0:
-        pc = pc.voxel_down_sample(voxel_m)
+        pc = pc.voxel_down_sample(voxel_m)             # averages the view directions per voxel
     if len(pc.points) > 30:
         pc, _ = pc.remove_statistical_outlier(nb_neighbors=20, std_ratio=3.0)
-        pc.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=0.005, max_nn=30))
+        pc.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=0.005, max_nn=30))   # kept on the view side
     return pc
 
 
@@ -182,6 +202,7 @@ class Assembler:
                 return
             a.points.append(W)
             a.profile_ids.append(np.full(len(W), a.n_profiles))
+            a.origins.append(X[:3, 3].copy())
             a.pass_ids.append(np.full(len(W), msg.pass_index or 0))
             a.n_profiles += 1
             a.n_points += len(W)
@@ -247,7 +268,8 @@ class Assembler:
             expected = self.expected.get(trajectory_id)
         if expected is not None:
             q["profiles_expected"] = expected
-        pc = build_cloud(P)
+        prof = np.concatenate(a.profile_ids)
+        pc = build_cloud(P, viewpoints=np.asarray(a.origins)[prof])
         import open3d as o3d
 
         name = safe_stem(a.task_id or trajectory_id)

@@ -73,10 +73,11 @@ class LaserModel:
 def simulate_scan(cell, traj, windows, rng: np.random.Generator, model: LaserModel | None = None) -> dict:
     """The scanner on an ideal controller: exposures at the profile rate inside each window
     [(t0, t1), ...] of the trajectory, in world. Returns ``points`` (M, 3), ``pass_ids`` (M,),
-    ``profile_ids`` (M,) and the exposure count, as the assembler accumulates them."""
+    ``profile_ids`` (M,), ``origins`` (profiles, 3) where each profile was exposed from, and the
+    exposure count, as the assembler accumulates them."""
     model = model or LaserModel(cell)
     period = 1.0 / cell.config.scanner.profile_rate_hz
-    pts_all, pass_ids, prof_ids, n_prof = [], [], [], 0
+    pts_all, pass_ids, prof_ids, origins, n_prof = [], [], [], [], 0
     for k, (a, b) in enumerate(windows):
         t = np.arange(a, b + 1e-12, period)
         if not len(t):
@@ -89,11 +90,13 @@ def simulate_scan(cell, traj, windows, rng: np.random.Generator, model: LaserMod
                 pts_all.append(W)
                 pass_ids.append(np.full(len(W), k))
                 prof_ids.append(np.full(len(W), n_prof))
+                origins.append(X[i + j][:3, 3])
                 n_prof += 1
     if not pts_all:
-        return {"points": np.zeros((0, 3)), "pass_ids": np.zeros(0, int), "profile_ids": np.zeros(0, int), "profiles": 0}
+        return {"points": np.zeros((0, 3)), "pass_ids": np.zeros(0, int), "profile_ids": np.zeros(0, int),
+                "origins": np.zeros((0, 3)), "profiles": 0}
     return {"points": np.vstack(pts_all), "pass_ids": np.concatenate(pass_ids), "profile_ids": np.concatenate(prof_ids),
-            "profiles": n_prof}
+            "origins": np.asarray(origins), "profiles": n_prof}
 
 
 def encode_profile(pts: np.ndarray, valid: np.ndarray) -> tuple[str, str]:

@@ -547,7 +547,7 @@ def cmd_demo(args) -> int:
 
     summary = demo.run(Path(args.out), operator=args.operator, population=args.population,
                        generations=args.generations, speed=args.speed, log=_info, secure=not args.insecure,
-                       cells=args.cells, hold=_wait_signal)
+                       cells=args.cells, hold=_wait_signal, task_path=Path(args.task) if args.task else None)
     _emit(summary)
     return 0
 
@@ -620,6 +620,8 @@ def _add_service(add):
     p.add_argument("--population", type=int, help="NSGA-II population (default: the cell's)")
     p.add_argument("--generations", type=int, help="NSGA-II generations (default: the cell's)")
     p.add_argument("--speed", type=float, default=20.0, help="simulation speed factor")
+    p.add_argument("--task", help="a ScanTask JSON file to run instead of the embedded example (door panel), e.g. "
+                   "examples/scan_housing.json: the housing scanned on its top, walls and flange")
     p.add_argument("--cells", type=int, choices=(1, 2), default=1, help="2: a second cell (cell/cells/cell2.yaml, "
                    "the plate on its own pose) on the same router, planned, executed and scanned at the same time; "
                    "each cell's files in OUT/<cell_id>")

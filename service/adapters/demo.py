@@ -132,11 +132,14 @@ CELL_FILES = ("default.yaml", "cell2.yaml")      # the demo's cells, in cell/cel
 
 
 def run(out: Path, operator: bool = False, population: int | None = None, generations: int | None = None,
-        speed: float = 20.0, log=print, secure: bool = True, cells: int = 1, hold=None) -> dict:
+        speed: float = 20.0, log=print, secure: bool = True, cells: int = 1, hold=None,
+        task_path: Path | None = None) -> dict:
     """The demo on ``cells`` cells (1 or 2) sharing one router; with two, each cell's files go to
     ``out/<cell_id>`` and the summary has one entry per cell. With ``operator`` an operator selects
     on the console; once scanned, the cell and its console keep running until ``hold()`` returns
-    (the command line: until Ctrl-C), so the operator can look at the result."""
+    (the command line: until Ctrl-C), so the operator can look at the result. ``task_path`` is a
+    ScanTask JSON file to run instead of the embedded example (its workpiece, if it names one, is
+    used on every cell)."""
     from scancell.cell import model as cell_model
     from scancell.cell.config import CELL_DIR
 
@@ -161,7 +164,7 @@ def run(out: Path, operator: bool = False, population: int | None = None, genera
         def one(cell):
             try:
                 drives[cell.cell_id] = _drive(cell, ep, bundle, operator, population, generations,
-                                              cell_dir(out, cell.cell_id, multi), t0, log)
+                                              cell_dir(out, cell.cell_id, multi), t0, log, task_path)
             except Exception as exc:  # noqa: BLE001 - reported after the cell is stopped
                 errors.append(exc)
 
@@ -189,7 +192,8 @@ def run(out: Path, operator: bool = False, population: int | None = None, genera
     return {"cells": summaries, "total_s": time.perf_counter() - t0, "secure": bundle is not None}
 
 
-def _drive(cell, ep: str, bundle, operator: bool, population, generations, out: Path, t0: float, log) -> dict:
+def _drive(cell, ep: str, bundle, operator: bool, population, generations, out: Path, t0: float, log,
+           task_path: Path | None = None) -> dict:
     """One cell's task while the cell runs: sent as its controller would, followed to the cloud."""
     from scancell.service.contract.signing import TrustStore
 
@@ -215,13 +219,15 @@ def _drive(cell, ep: str, bundle, operator: bool, population, generations, out: 
         stages["start_s"] = time.perf_counter() - t0
         if operator:
             console = open_console(cell, ep, bundle, out, log)
-        task = json.loads(resources.files("scancell.examples").joinpath(EXAMPLE).read_text())
+        task = json.loads(Path(task_path).read_text() if task_path else
+                          resources.files("scancell.examples").joinpath(EXAMPLE).read_text())
         task["task_id"] = f"demo-{cell.cell_id}-{time.strftime('%Y%m%d-%H%M%S')}"
         task["operator"] = "cell-controller"
         if population or generations:
             task["optimizer"] = {k: v for k, v in (("population", population), ("generations", generations)) if v}
         task["selection"] = {"mode": "operator"} if operator else {"mode": "auto", "policy": "knee"}
-        log(f"[{cell.cell_id}] sending {task['task_id']} (scan of {cell.workpiece.name}) to the planner")
+        wp_name = (task.get("workpiece") or {}).get("source", cell.workpiece.name)
+        log(f"[{cell.cell_id}] sending {task['task_id']} (scan of {wp_name}) to the planner")
 
         def progress(d):
             if d.get("best"):
@@ -260,7 +266,8 @@ def _drive(cell, ep: str, bundle, operator: bool, population, generations, out: 
         raise
     finally:
         session.close()
-    return {"task": task, "result": result, "clouds": clouds, "selections": selections, "stages": stages,
+    return {"task": task, "source": str(task_path) if task_path else f"examples/{EXAMPLE}",
+            "result": result, "clouds": clouds, "selections": selections, "stages": stages,
             "console": console}
 
 
@@ -316,7 +323,8 @@ def _finish(out: Path, cell, drive: dict, t0: float, log) -> dict:
     text, chain = audit.report(mcaps[-1], task["task_id"])
     (out / "audit.txt").write_text(text + "\n")
     stages["total_s"] = time.perf_counter() - t0
-    _report(out, task, res, q, stages, chain, mcaps[-1], figures, cell.config.scanner.profile_rate_hz)
+    _report(out, task, res, q, stages, chain, mcaps[-1], figures, cell.config.scanner.profile_rate_hz,
+            drive.get("source", f"examples/{EXAMPLE}"))
     files = [str(out / f) for f in ("report.md", *figures, "cloud.ply", "audit.txt")] + [str(mcaps[-1])]
     log(f"[{cell.cell_id}] wrote:\n  " + "\n  ".join(files))
     return {"task_id": task["task_id"], "candidate": res.recommended, "coverage": q["coverage"],
@@ -339,10 +347,11 @@ def _executed(res: PlanResult, selections: list[SelectionAck], task_id: str) -> 
 _ENERGY_NAMES = {"rigid": "eq. 13, rigid-body work", "motor": "drive model: copper and friction losses"}
 
 
-def _report(out, task, res: PlanResult, q, stages, chain, mcap_path, figures, rate_hz: float) -> None:
+def _report(out, task, res: PlanResult, q, stages, chain, mcap_path, figures, rate_hz: float,
+            source: str = f"examples/{EXAMPLE}") -> None:
     c = res.candidates[res.recommended]
     L = [f"# scancell demo: {task['task_id']}", "",
-         "The example scan task (`examples/scan_door_panel.json`) sent over Zenoh to the planner, the chosen "
+         f"The scan task `{source}` sent over Zenoh to the planner, the chosen "
          "candidate executed by the simulated EC66, scanned by the simulated profiler, assembled and recorded.", "",
          "| figure | value |", "|---|---:|",
          f"| candidates on the Pareto front | {len(res.candidates)} |",
@@ -363,6 +372,16 @@ def _report(out, task, res: PlanResult, q, stages, chain, mcap_path, figures, ra
               "|---|---:|---|"]
         for cause, v in scan.uncovered.items():
             L.append(f"| {cause} | {v['fraction']:.1%} | {v.get('bounds_m')} |")
+        if len(scan.groups) > 1:
+            scanned = q.get("groups", {})
+            L += ["", "## Face groups", "", "| face group | area | passes | planned | scanned | accuracy RMS | "
+                  "uncovered (cause: share of the group) |", "|---|---:|---:|---:|---:|---:|---|"]
+            for g in scan.groups:
+                sg = scanned.get(g["name"], {})
+                rms = sg.get("accuracy_rms_m")
+                why = ", ".join(f"{k}: {v:.1%}" for k, v in sorted(g["uncovered"].items(), key=lambda kv: -kv[1]))
+                L.append(f"| {g['name']} | {g['area_m2'] * 1e4:.0f} cm² | {len(g['passes'])} | {g['coverage']:.1%} | "
+                         f"{sg.get('coverage', 0.0):.1%} | {'-' if rms is None else f'{rms * 1e6:.0f} µm'} | {why or '-'} |")
         L += ["", "## Scan passes (the executed candidate, checked at 1 ms)", "",
               "| pass | length | speed | speed variation | path deviation | standoff error | profile spacing |",
               "|---:|---:|---:|---:|---:|---:|---:|"]

@@ -107,19 +107,21 @@ class PassPlan:
     speed_tolerance: float
     standoff_tolerance_m: float
     max_normal_angle_deg: float
+    face_group: str = ""         # the face group it scans (views.FaceGroup.name)
 
     def to_dict(self) -> dict:
         return {"index": self.index, "via_window": [int(v) for v in self.via_window], "length_m": self.length_m,
                 "path_m": np.round(self.path_m, 7).tolist(), "standoff_m": self.standoff_m,
                 "path_tolerance_m": self.path_tolerance_m, "speed_tolerance": self.speed_tolerance,
-                "standoff_tolerance_m": self.standoff_tolerance_m, "max_normal_angle_deg": self.max_normal_angle_deg}
+                "standoff_tolerance_m": self.standoff_tolerance_m, "max_normal_angle_deg": self.max_normal_angle_deg,
+                "face_group": self.face_group}
 
     @staticmethod
     def from_dict(d: dict) -> "PassPlan":
         return PassPlan(int(d["index"]), tuple(int(v) for v in d["via_window"]), float(d["length_m"]),
                         np.asarray(d["path_m"], float), float(d["standoff_m"]), float(d["path_tolerance_m"]),
                         float(d["speed_tolerance"]), float(d["standoff_tolerance_m"]),
-                        float(d["max_normal_angle_deg"]))
+                        float(d["max_normal_angle_deg"]), str(d.get("face_group", "")))
 
 
 @dataclass(frozen=True)
@@ -141,6 +143,7 @@ class ScanSummary:
     state_b64: str
     state_reasons: tuple
     report: tuple = ()           # per pass: the verifier's figures for the recommended candidate
+    groups: tuple = ()           # per face group: name, area, coverage, uncovered per cause, passes, views
 
     @property
     def pass_count(self) -> int:
@@ -162,7 +165,7 @@ class ScanSummary:
                 "standoff_m": self.standoff_m, "direction_deg": self.direction_deg,
                 "max_tcp_speed_m_s": self.max_tcp_speed_m_s, "pass_windows": self.pass_windows,
                 "state_b64": self.state_b64, "state_reasons": list(self.state_reasons),
-                "report": _wire_value(list(self.report))}
+                "report": _wire_value(list(self.report)), "groups": _wire_value(list(self.groups))}
 
     @staticmethod
     def from_dict(d: dict) -> "ScanSummary":
@@ -170,7 +173,7 @@ class ScanSummary:
                            float(d["required_coverage"]), dict(d["uncovered"]), dict(d["region"]),
                            float(d["region_area_m2"]), float(d["line_width_m"]), float(d["standoff_m"]),
                            float(d["direction_deg"]), float(d["max_tcp_speed_m_s"]), d["state_b64"],
-                           tuple(d["state_reasons"]), tuple(d.get("report", ())))
+                           tuple(d["state_reasons"]), tuple(d.get("report", ())), tuple(d.get("groups", ())))
 
 
 @dataclass(frozen=True)

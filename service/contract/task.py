@@ -27,7 +27,7 @@ class TaskKind(str, Enum):
 class ScanSpec:
     """The scan section of a task: the region, the scanner geometry and the tolerances of a pass."""
 
-    faces: str = "top"
+    faces: str | tuple = "top"             # "top", "all_visible" or a tuple of groups (service.planning.views)
     max_normal_angle_deg: float = 40.0
     bounds_m: tuple | None = None          # ((xmin, ymin), (xmax, ymax)) in the workpiece frame
     standoff_m: float | None = None        # default: the scanner's nominal standoff
@@ -50,13 +50,17 @@ class ScanSpec:
         keys = ("standoff_m", "line_width_m", "overlap", "direction_deg", "max_tilt_deg", "profile_spacing_m",
                 "pose_spacing_m", "coverage", "path_tolerance_m", "standoff_tolerance_m", "speed_tolerance",
                 "run_in_m")
-        return ScanSpec(faces=region.get("faces", "top"),
+        faces = region.get("faces", "top")
+        if isinstance(faces, (list, tuple)):
+            faces = tuple(dict(f) if isinstance(f, dict) else str(f) for f in faces)
+        return ScanSpec(faces=faces,
                         max_normal_angle_deg=float(region.get("max_normal_angle_deg", 40.0)),
                         bounds_m=None if b is None else (tuple(b[0]), tuple(b[1])),
                         **{k: d[k] for k in keys if k in d})
 
     def to_dict(self) -> dict:
-        region: dict = {"faces": self.faces, "max_normal_angle_deg": self.max_normal_angle_deg}
+        faces = self.faces if isinstance(self.faces, str) else [dict(f) if isinstance(f, dict) else f for f in self.faces]
+        region: dict = {"faces": faces, "max_normal_angle_deg": self.max_normal_angle_deg}
         if self.bounds_m is not None:
             region["bounds_m"] = [list(self.bounds_m[0]), list(self.bounds_m[1])]
         d: dict = {"region": region}

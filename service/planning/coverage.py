@@ -8,7 +8,8 @@ grazing limit, on the workpiece) lies within ``radius_m`` of it. The planner pre
 by casting the fan from the planned profile poses; the assembler counts the measured cloud with the
 same function, so planned and measured coverage are the same figure.
 
-Uncovered samples carry the cause: ``occluded`` (hidden from above by the part or a fixture),
+Uncovered samples carry the cause: ``occluded`` (hidden by the part itself, the table or a fixture
+from every view of its face group),
 ``fixture`` (the scanner body would have to come too close to a fixture), ``reach`` (no IK branch
 reaches the pose), ``collision`` (every branch collides), ``incidence`` (seen only beyond the
 grazing angle), ``range`` (seen only outside the measuring range), ``tracking`` (its pass cannot keep
@@ -28,18 +29,29 @@ COVERED, OCCLUDED, FIXTURE, REACH, COLLISION, INCIDENCE, RANGE, TRACKING, GAP = 
 @dataclass(frozen=True)
 class Region:
     """Area samples of the requested surface, in world: ``points`` (N, 3), outward ``normals`` (N, 3),
-    ``visible`` (N,) seen from above (not under the part or a fixture); ``area_m2`` is the region's
-    area, so each sample stands for ``area_m2 / N``."""
+    ``visible`` (N,) seen along one of its face group's views (not hidden by the part itself, the
+    table or a fixture); ``area_m2`` is the region's area, so each sample stands for ``area_m2 / N``.
+    ``group`` (N,) is each sample's index into ``groups`` (:class:`service.planning.views.FaceGroup`)."""
 
     points: np.ndarray
     normals: np.ndarray
     visible: np.ndarray
     area_m2: float
     spacing_m: float
+    group: np.ndarray | None = None
+    groups: tuple = ()
 
     @property
     def n(self) -> int:
         return len(self.points)
+
+    @property
+    def group_names(self) -> tuple:
+        return tuple(g.name for g in self.groups)
+
+    def of_group(self, g: int) -> np.ndarray:
+        """(N,) the samples of face group ``g``."""
+        return np.ones(self.n, bool) if self.group is None else self.group == g
 
 
 def triangle_frame(V: np.ndarray, T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -61,15 +73,22 @@ def in_bounds(cell, points: np.ndarray, bounds_m) -> np.ndarray:
 
 def sample_region(cell, spec, scene, rng: np.random.Generator, spacing_m: float = 0.0025,
                   max_samples: int = 60000) -> Region:
-    """Uniform area samples of the surface whose normal is within ``spec.max_normal_angle_deg`` of the
-    workpiece +z, inside ``spec.bounds_m`` (tested per sample, not per triangle)."""
+    """Uniform area samples of the face groups of ``spec.faces`` (:func:`views.face_groups`), inside
+    ``spec.bounds_m`` (tested per sample, not per triangle); a sample is visible when a ray from it
+    along one of its group's views leaves the cell unobstructed."""
+    from scancell.service.planning.views import face_groups
+
     V, T = scene.V, scene.T
     area, nrm = triangle_frame(V, T)
-    z_P = cell.X_WP[:3, 2]
-    tri = np.flatnonzero((nrm @ z_P >= np.cos(np.radians(spec.max_normal_angle_deg))) & (area > 0))
+    groups = tuple(face_groups(cell, spec, V, T, nrm, area))
+    tri_group = np.full(len(T), -1, np.int16)
+    for g, fg in enumerate(groups):
+        tri_group[fg.triangles] = g
+    tri = np.flatnonzero(tri_group >= 0)
     total = float(area[tri].sum())
     if total <= 0:
-        return Region(np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0, bool), 0.0, spacing_m)
+        return Region(np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0, bool), 0.0, spacing_m,
+                      np.zeros(0, np.int16), groups)
     n = int(np.clip(total / spacing_m ** 2, 1, max_samples))
     pick = rng.choice(tri, size=n, p=area[tri] / total)
     r1, r2 = rng.random(n), rng.random(n)
@@ -77,13 +96,17 @@ def sample_region(cell, spec, scene, rng: np.random.Generator, spacing_m: float 
     a, b, c = V[T[pick, 0]], V[T[pick, 1]], V[T[pick, 2]]
     pts = (1 - s)[:, None] * a + (s * (1 - r2))[:, None] * b + (s * r2)[:, None] * c
     keep = in_bounds(cell, pts, spec.bounds_m)
-    pts, nn = pts[keep], nrm[pick][keep]
+    pts, nn, label = pts[keep], nrm[pick][keep], tri_group[pick][keep]
     area_in = total * keep.mean() if n else 0.0
     visible = np.zeros(len(pts), bool)
-    if len(pts):
-        hit = scene.cast(pts + 1e-4 * nn, np.broadcast_to(z_P, pts.shape))
-        visible = ~np.isfinite(hit["t_hit"])
-    return Region(pts, nn, visible, float(area_in), float(np.sqrt(total / n)))
+    for g, fg in enumerate(groups):
+        sel = np.flatnonzero(label == g)
+        for view in fg.views:
+            todo = sel[~visible[sel]]
+            if len(todo):
+                hit = scene.cast(pts[todo] + 1e-4 * nn[todo], np.broadcast_to(view.z_W, (len(todo), 3)))
+                visible[todo] = ~np.isfinite(hit["t_hit"])
+    return Region(pts, nn, visible, float(area_in), float(np.sqrt(total / n)), label, groups)
 
 
 def covered_by(region: Region, points: np.ndarray, radius_m: float) -> np.ndarray:
@@ -113,12 +136,23 @@ def laser_returns(optics, scene, X_WT: np.ndarray) -> dict:
             "range": P[part & ~c["in_range"]]}
 
 
-def fractions(region: Region, state: np.ndarray) -> dict:
-    """Area fraction of the region per state in REASONS (they sum to 1)."""
-    if region.n == 0:
+def fractions(region: Region, state: np.ndarray, mask: np.ndarray | None = None) -> dict:
+    """Area fraction of the region (or of its samples in ``mask`` (N,)) per state in REASONS (they sum to 1)."""
+    st = state if mask is None else state[mask]
+    if len(st) == 0:
         return {r: 0.0 for r in REASONS}
-    counts = np.bincount(state, minlength=len(REASONS))
-    return {r: float(counts[k] / region.n) for k, r in enumerate(REASONS)}
+    counts = np.bincount(st, minlength=len(REASONS))
+    return {r: float(counts[k] / len(st)) for k, r in enumerate(REASONS)}
+
+
+def group_fractions(region: Region, state: np.ndarray) -> dict:
+    """Per face group name: its area (m2) and area fraction per state in REASONS."""
+    out = {}
+    for g, fg in enumerate(region.groups):
+        m = region.of_group(g)
+        out[fg.name] = {"area_m2": float(region.area_m2 * m.mean()) if region.n else 0.0,
+                        **fractions(region, state, m)}
+    return out
 
 
 def where(cell, region: Region, mask: np.ndarray) -> dict | None:

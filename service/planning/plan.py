@@ -552,12 +552,14 @@ def _scan_summary(cell, plan: ScanPlan, windows, vmax: float) -> ScanSummary:
     spec = plan.spec
     passes = tuple(PassPlan(k, (int(a), int(b)), float(p.length_m), np.round(simplify_path(p.path_W), 7),
                             float(plan.standoff_m), spec.path_tolerance_m, spec.speed_tolerance,
-                            spec.standoff_tolerance_m, spec.max_normal_angle_deg)
+                            spec.standoff_tolerance_m, float(p.max_incidence_deg),
+                            plan.region.groups[p.group].name if plan.region.groups else "")
                    for k, (p, (a, b)) in enumerate(zip(plan.passes, windows)))
     return ScanSummary(passes, float(plan.coverage), spec.coverage, plan.shortfall(cell), spec.to_dict()["region"],
                        float(plan.region_area_m2), float(plan.line_width_m), float(plan.standoff_m),
                        float(plan.direction_deg), float(vmax),
-                       base64.b64encode(plan.state.astype(np.int8).tobytes()).decode(), tuple(cov.REASONS))
+                       base64.b64encode(plan.state.astype(np.int8).tobytes()).decode(), tuple(cov.REASONS),
+                       groups=tuple(plan.group_summary()))
 
 
 def pass_specs(scan: ScanSummary | None, knots_s: np.ndarray, speeds_m_s) -> list[PassSpec]:

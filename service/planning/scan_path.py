@@ -33,6 +33,7 @@ from scancell.service.planning import coverage as cov
 from scancell.service.contract.errors import ErrorCode, PlanError
 from scancell.service.contract.task import ScanSpec
 from scancell.service.planning.termination import NEVER, Termination
+from scancell.service.planning.views import View
 
 TRACE_STEP_M = 0.001        # ray spacing of a pass trace
 RUN_SEGMENTS = 5            # segments of a run-in (and of a run-out)
@@ -42,6 +43,7 @@ BODY_ROOM_M = 0.02          # room kept between the scanner body and a fixture, 
 MAX_PASS_LINES = 200        # raster lines of one region: beyond it the task is refused up front
 MIN_PASS_M = 0.005          # shorter measured sections are not scanned
 GRADING = 0.25              # via spacing grows by at most this per metre of path
+SNAP_DEG = 3.0              # a long axis this close to the view frame's x or y is taken as it
 TRACKING_TRIM_M = 0.008     # a measured section that cannot be tracked loses this much around the trouble
 
 
@@ -60,6 +62,8 @@ class ScanPass:
     axis_W: np.ndarray
     surface_W: np.ndarray
     offset_m: float = 0.0
+    group: int = 0                     # index of its face group in the region
+    max_incidence_deg: float = 89.0    # largest angle between the laser axis and the surface it measures
     covers: np.ndarray | None = field(default=None, repr=False)   # (N,) region samples it is predicted to cover
     standoff_error_m: np.ndarray | None = field(default=None, repr=False)  # (M,) of the planned path itself
 
@@ -113,7 +117,8 @@ class ScanPlan:
     region: cov.Region
     state: np.ndarray              # (N,) per region sample: an index into coverage.REASONS
     max_speed_m_s: float           # profile rate x profile spacing
-    direction_deg: float
+    direction_deg: float           # of the first face group's passes
+    views: tuple = ()              # per candidate view: {"group", "elevation_deg", "direction_deg", "view_W"}
 
     @property
     def region_area_m2(self) -> float:
@@ -130,6 +135,20 @@ class ScanPlan:
         for k, r in enumerate(cov.REASONS[1:], start=1):
             if fr[r] > 0:
                 out[r] = {"fraction": fr[r], **(cov.where(cell, self.region, self.state == k) or {})}
+        return out
+
+    def group_summary(self) -> list[dict]:
+        """Per face group: its name, area, covered fraction, uncovered fractions per cause, its passes
+        (indices into ``passes``) and the views they were planned in."""
+        fr = cov.group_fractions(self.region, self.state)
+        out = []
+        for g, fg in enumerate(self.region.groups):
+            f = fr[fg.name]
+            out.append({"name": fg.name, "area_m2": f["area_m2"], "coverage": f["covered"],
+                        "uncovered": {r: f[r] for r in cov.REASONS[1:] if f[r] > 0},
+                        "normal_W": np.round(fg.normal_W, 6).tolist(),
+                        "passes": [i for i, p in enumerate(self.passes) if p.group == g],
+                        "views": [{k: v for k, v in w.items() if k != "group"} for w in self.views if w["group"] == g]})
         return out
 
 
@@ -227,22 +246,38 @@ class _Builder:
     """Pass construction for one task: the scene, the region and the settings."""
 
     def __init__(self, cell, spec: ScanSpec, scene: CellScene, region: cov.Region, standoff: float, width: float,
-                 d_W: np.ndarray):
+                 d_W: np.ndarray, group: int = 0, view: View | None = None):
         self.cell, self.spec, self.scene, self.region, self.d_W = cell, spec, scene, region, d_W
         self.standoff, self.width = standoff, width
         sc = cell.config.scanner
         self.optics = LaserOptics(sc, n_rays=int(min(sc.points_per_profile, np.ceil(width / 0.0008) + 1)))
-        self.R_WP, self.o_P = cell.X_WP[:3, :3], cell.X_WP[:3, 3]
+        fg = region.groups[group] if region.groups else None
+        self.group = group
+        self.view = view if view is not None else (fg.views[0] if fg else None)
+        self.R_WP = cell.X_WP[:3, :3] if self.view is None else self.view.R_WV       # the view frame
+        self.o_P = cell.X_WP[:3, 3]
         self.z_W = self.R_WP[:, 2]
-        self.cos_max = np.cos(np.radians(spec.max_normal_angle_deg))
-        self.tree = cKDTree(region.points) if region.n else None
+        self.sel = np.flatnonzero(region.of_group(group))
+        R_n = np.eye(3) if self.view is None else self.view.R_W
+        self.R_n = R_n
+        self.normals = region.normals[self.sel] @ R_n.T             # footprint normals, turned into the view
+        self.tree = cKDTree(region.points[self.sel]) if len(self.sel) else None
+        self.member = fg.triangles if fg is not None else np.ones(len(scene.T), bool)
+        if fg is None or fg.name == "top" and self.view.elevation_deg == 0.0:
+            self.max_angle_deg = float(spec.max_normal_angle_deg)
+        else:
+            n_m = region.normals[self.sel] if len(self.sel) else np.array([self.z_W])
+            self.max_angle_deg = float(min(80.0, np.degrees(np.arccos(np.clip((n_m @ self.z_W).min(), -1.0, 1.0)))))
+        self.max_incidence_deg = float(spec.max_normal_angle_deg) if fg is None or fg.name == "top" else \
+            float(min(89.0, self.max_angle_deg + spec.max_tilt_deg))
         body = np.asarray(sc.body_size, float)
         self.half_body = body[:2] / 2.0 + cell.config.collision_margin_m + BODY_ROOM_M   # tcp x, y
+        self.dropped: list = []                                   # (run, cause) cut away while building passes
 
     # --- traces ----------------------------------------------------------------------------
     def runs(self, offset: float, d_P: np.ndarray, c_P: np.ndarray) -> list[_Run]:
         """The stretches of the raster line at cross offset ``offset`` that lie on the region."""
-        P = (self.region.points - self.o_P) @ self.R_WP
+        P = (self.region.points[self.sel] - self.o_P) @ self.R_WP
         near = np.abs(P @ c_P - offset) <= self.width / 2.0
         if not near.any():
             return []
@@ -256,9 +291,11 @@ class _Builder:
         part = (hit["geometry_ids"] == self.scene.wp_id) & np.isfinite(t)
         nrm = hit["primitive_normals"].astype(float)
         pts = origins - np.where(np.isfinite(t), t, 0.0)[:, None] * self.z_W
-        ok = part & (nrm @ self.z_W >= self.cos_max) & cov.in_bounds(self.cell, pts, self.spec.bounds_m)
+        tri = np.where(part, hit["primitive_ids"].astype(np.int64), 0)
+        ok = part & self.member[tri] & cov.in_bounds(self.cell, pts, self.spec.bounds_m)
         # a step: the height jumps between neighbouring samples by more than the region's slope allows
-        step = np.abs(np.diff(-t)) > TRACE_STEP_M * np.tan(np.radians(self.spec.max_normal_angle_deg)) * 1.5 + 2e-4
+        with np.errstate(invalid="ignore"):             # two misses in a row: inf - inf, not a step
+            step = np.abs(np.diff(-t)) > TRACE_STEP_M * np.tan(np.radians(self.max_angle_deg)) * 1.5 + 2e-4
         cut_after = ~part[:-1] | ~part[1:] | step          # no run-in across a step or off the part
         pad_n = int(np.ceil(pad / TRACE_STEP_M))
         out = []
@@ -282,7 +319,7 @@ class _Builder:
         sub = np.r_[np.arange(0, len(pts), every), len(pts) - 1]
         foot_sub = np.empty((len(sub), 3))
         for i, nb in enumerate(self.tree.query_ball_point(pts[sub], self.width / 4.0)):
-            v = self.region.normals[nb].sum(axis=0) if nb else local[sub[i]]
+            v = self.normals[nb].sum(axis=0) if nb else self.R_n @ local[sub[i]]
             foot_sub[i] = v / np.linalg.norm(v)
         foot = _interp(sub.astype(float), foot_sub, np.arange(len(pts), dtype=float))
         # a smooth axis: the footprint normal averaged along the pass over half the line width, its
@@ -291,10 +328,11 @@ class _Builder:
         axis /= np.linalg.norm(axis, axis=1, keepdims=True)
         lim = max(np.radians(self.spec.max_tilt_deg), 1e-6)
         ang = np.arccos(np.clip(axis @ self.z_W, -1.0, 1.0))
-        tilted = ang > 1e-9
+        perp = axis - np.outer(axis @ self.z_W, self.z_W)
+        norm = np.linalg.norm(perp, axis=1)
+        tilted = (ang > 1e-9) & (norm > 1e-9)
         if tilted.any():
-            perp = axis[tilted] - np.outer(axis[tilted] @ self.z_W, self.z_W)
-            perp /= np.linalg.norm(perp, axis=1, keepdims=True)
+            perp = perp[tilted] / norm[tilted, None]
             new = lim * np.tanh(ang[tilted] / lim)
             axis[tilted] = np.cos(new)[:, None] * self.z_W + np.sin(new)[:, None] * perp
         # the planned path follows the surface's shape, not its facets (facet kinks are not a motion)
@@ -366,7 +404,7 @@ class _Builder:
         on = (hit["geometry_ids"] == self.scene.wp_id) & np.isfinite(r)
         err = np.where(on, np.abs(np.where(on, r, 0.0) - self.standoff), 0.0)
         return ScanPass(_poses(P, A, d_W), (n_in, n_in + k), coeff, path, axis, run.surface[sl].copy(), run.offset,
-                        standoff_error_m=err)
+                        group=self.group, max_incidence_deg=self.max_incidence_deg, standoff_error_m=err)
 
     def predict(self, p: ScanPass) -> dict:
         """Noise-free laser returns of the pass's measured section at the prediction spacing."""
@@ -454,28 +492,57 @@ def _run_of(run: _Run, p: ScanPass) -> _Run:
     return run.cut(min(i0, i1), max(i0, i1) + 1)
 
 
-def _directions(cell, spec: ScanSpec, region: cov.Region) -> list[float]:
-    if spec.direction_deg is not None:
+def _directions(cell, spec: ScanSpec, region: cov.Region, group: int, view: View) -> list[float]:
+    """Candidate raster directions of a view (degrees in its frame): the task's ``direction_deg``
+    for a view from the workpiece +z, else the group's long axis and its normal."""
+    R_WV = view.R_WV
+    from_top = abs(R_WV[:, 2] @ cell.X_WP[:3, 2]) > 0.9
+    if spec.direction_deg is not None and from_top:
         return [float(spec.direction_deg)]
-    P = (region.points[region.visible] - cell.X_WP[:3, 3]) @ cell.X_WP[:3, :3]
+    P = (region.points[region.visible & region.of_group(group)] - cell.X_WP[:3, 3]) @ R_WV
     if len(P) < 3:
         return [0.0]
     w, v = np.linalg.eigh(np.cov(P[:, :2].T))
     main = float(np.degrees(np.arctan2(v[1, -1], v[0, -1])))
     main = (main + 90.0) % 180.0 - 90.0
+    if abs(main) <= SNAP_DEG or abs(abs(main) - 90.0) <= SNAP_DEG:   # a frame-aligned face keeps square lines
+        main = 0.0 if abs(main) <= SNAP_DEG else -90.0
     return [round(main, 6), round(main + 90.0 if main < 0 else main - 90.0, 6)]
+
+
+@dataclass
+class _Setup:
+    """One candidate raster: a face group seen from one view, along one direction."""
+
+    builder: _Builder
+    d_P: np.ndarray            # raster direction and cross direction in the view frame
+    c_P: np.ndarray
+    direction_deg: float
+
+
+def _setup(cell, spec, scene, region, standoff, width, group: int, view: View, direction: float,
+           start_tcp) -> _Setup:
+    th = np.radians(direction)
+    d_P, c_P = np.array([np.cos(th), np.sin(th), 0.0]), np.array([-np.sin(th), np.cos(th), 0.0])
+    d_W = view.R_WV @ d_P
+    if start_tcp is not None and np.shape(start_tcp) == (4, 4) and start_tcp[:3, 1] @ d_W < 0:
+        d_W = -d_W        # the laser line is symmetric: keep the tool's y on the start's side (no half-turn of the wrist)
+    return _Setup(_Builder(cell, spec, scene, region, standoff, width, d_W, group, view), d_P, c_P, float(direction))
 
 
 def generate(cell, spec: ScanSpec, start_tcp: np.ndarray | None = None, check: PassCheck | None = None,
              rng: np.random.Generator | None = None, termination: Termination = NEVER) -> ScanPlan:
-    """Passes over the region that the laser is predicted to cover, ordered from ``start_tcp`` (a
-    position (3,) or the start's tcp pose (4, 4), whose y axis then decides which way the symmetric
-    laser line is turned).
+    """Passes over the region's face groups that the laser is predicted to cover, ordered from
+    ``start_tcp`` (a position (3,) or the start's tcp pose (4, 4), whose y axis then decides which
+    way the symmetric laser line is turned).
 
-    ``check`` tells which via poses the arm can take (see :data:`PassCheck`); without it every pose
-    counts as reachable. Raises UNREACHABLE when the region holds no visible surface or no pass fits,
-    INVALID_REQUEST when the region would need more than ``MAX_PASS_LINES`` raster lines, and TIMEOUT
-    or BUSY as soon as ``termination`` expires.
+    Each face group is rastered in each of its views (:mod:`service.planning.views`) along the
+    direction that covers it best on geometry alone; one set cover over the candidate passes of all
+    groups and views then picks the passes, checking the arm as it goes. ``check`` tells which via
+    poses the arm can take (see :data:`PassCheck`); without it every pose counts as reachable.
+    Raises UNREACHABLE when the region holds no visible surface or no pass fits, INVALID_REQUEST
+    when a view would need more than ``MAX_PASS_LINES`` raster lines or a face group is unknown, and
+    TIMEOUT or BUSY as soon as ``termination`` expires.
     """
     sc = cell.config.scanner
     standoff = sc.standoff_m if spec.standoff_m is None else spec.standoff_m
@@ -484,34 +551,40 @@ def generate(cell, spec: ScanSpec, start_tcp: np.ndarray | None = None, check: P
         raise PlanError(ErrorCode.INVALID_REQUEST,
                         f"scan.standoff_m {standoff} lies outside the scanner's measuring range [{near}, {far}] m",
                         {"field": "waypoints.scan.standoff_m"})
-    if spec.faces != "top":
-        raise PlanError(ErrorCode.INVALID_REQUEST, f"scan.region.faces '{spec.faces}' is not supported; use 'top'",
-                        {"field": "waypoints.scan.region.faces"})
     width = spec.line_width_m or 2.0 * standoff * np.tan(np.radians(sc.fan_angle_deg) / 2.0)
     scene = CellScene(cell)
     rng = np.random.default_rng(0) if rng is None else rng
     region = cov.sample_region(cell, spec, scene, rng)
     if region.n == 0 or not region.visible.any():
-        raise PlanError(ErrorCode.UNREACHABLE, "the scan region holds no visible surface; check region.bounds_m "
-                        "and max_normal_angle_deg", {"field": "waypoints.scan.region"})
-    best = None
-    directions = _directions(cell, spec, region)
-    for direction in directions:      # choose the direction on geometry alone, then check the arm
-        plan = _plan_direction(cell, spec, scene, region, standoff, width, direction, None, start_tcp,
-                               causes=check is None and len(directions) == 1, termination=termination)
-        if best is None or plan.coverage > best.coverage + 0.01 or (
-                abs(plan.coverage - best.coverage) <= 0.01 and len(plan.passes) < len(best.passes)):
-            best = plan
-    if check is not None or len(directions) > 1:
-        best = _plan_direction(cell, spec, scene, region, standoff, width, best.direction_deg, check, start_tcp,
-                               termination=termination)
-    if not best.passes:
-        fr = best.shortfall(cell)
+        raise PlanError(ErrorCode.UNREACHABLE, "the scan region holds no visible surface; check region.faces, "
+                        "region.bounds_m and max_normal_angle_deg", {"field": "waypoints.scan.region"})
+    setups = []
+    for g, fg in enumerate(region.groups):
+        if not (region.visible & region.of_group(g)).any():
+            continue
+        for view in fg.views:     # choose each view's direction on geometry alone, then check the arm
+            directions = _directions(cell, spec, region, g, view)
+            if len(directions) == 1:
+                setups.append(_setup(cell, spec, scene, region, standoff, width, g, view, directions[0], start_tcp))
+                continue
+            best: tuple | None = None          # (coverage of the group, passes, direction)
+            for direction in directions:
+                su = _setup(cell, spec, scene, region, standoff, width, g, view, direction, start_tcp)
+                trial = _cover(cell, spec, region, [su], None, start_tcp, causes=False, termination=termination)
+                c = float((trial.state[region.of_group(g)] == cov.COVERED).mean())
+                if best is None or c > best[0] + 0.01 or (abs(c - best[0]) <= 0.01 and len(trial.passes) < best[1]):
+                    best = (c, len(trial.passes), direction)
+            assert best is not None
+            setups.append(_setup(cell, spec, scene, region, standoff, width, g, view, best[2], start_tcp))
+    plan = _cover(cell, spec, region, setups, check, start_tcp, causes=True, termination=termination)
+    if not plan.passes:
+        fr = plan.shortfall(cell)
         cause = main_cause(fr)
         raise PlanError(ErrorCode.UNREACHABLE, f"no scan pass fits the region, which leaves it 0.0% covered "
                         f"({spec.coverage:.0%} required): {cause_text(cause)}",
-                        {"field": "waypoints.scan", "coverage": 0.0, "uncovered": fr})
-    return best
+                        {"field": "waypoints.scan", "coverage": 0.0, "uncovered": fr,
+                         "groups": plan.group_summary()})
+    return plan
 
 
 def main_cause(shortfall: dict) -> str:
@@ -521,7 +594,7 @@ def main_cause(shortfall: dict) -> str:
 
 def cause_text(cause: str) -> str:
     """What an uncovered cause means, and how to fix it where that can be said."""
-    return {"occluded": "it is hidden from above by the part or a fixture",
+    return {"occluded": "it is hidden from every view of its face group by the part itself, the table or a fixture",
             "fixture": "the scanner would come too close to a fixture",
             "reach": "the scan poses are out of the arm's reach; move the workpiece closer to the robot",
             "collision": "every IK branch of the scan poses collides",
@@ -531,17 +604,15 @@ def cause_text(cause: str) -> str:
             "gap": "no pass goes over it (region narrower than the line spacing or too short)"}.get(cause, cause)
 
 
-def _plan_direction(cell, spec, scene, region, standoff, width, direction, check, start_tcp,
-                    causes: bool = True, termination: Termination = NEVER) -> ScanPlan:
-    th = np.radians(direction)
-    d_P, c_P = np.array([np.cos(th), np.sin(th), 0.0]), np.array([-np.sin(th), np.cos(th), 0.0])
-    d_W = cell.X_WP[:3, :3] @ d_P
-    if start_tcp is not None and np.shape(start_tcp) == (4, 4) and start_tcp[:3, 1] @ d_W < 0:
-        d_W = -d_W        # the laser line is symmetric: keep the tool's y on the start's side (no half-turn of the wrist)
-    b = _Builder(cell, spec, scene, region, standoff, width, d_W)
-    P = (region.points[region.visible] - b.o_P) @ b.R_WP
+def _offsets(su: _Setup) -> list[float]:
+    """The raster line offsets of a setup: the regular raster over its group's visible samples and
+    the lines between (candidates for the set cover)."""
+    b, c_P = su.builder, su.c_P
+    region = b.region
+    P = (region.points[b.sel[region.visible[b.sel]]] - b.o_P) @ b.R_WP
     cs = P @ c_P
     lo, hi = cs.min(), cs.max()
+    width, spec = b.width, b.spec
     step = width * (1.0 - spec.overlap)
     n_lines = 1 if hi - lo <= width else int(np.ceil((hi - lo - width) / step)) + 1
     if n_lines > MAX_PASS_LINES:
@@ -552,67 +623,86 @@ def _plan_direction(cell, spec, scene, region, standoff, width, direction, check
     base = [0.5 * (lo + hi)] if n_lines == 1 else list(np.linspace(lo + width / 2, hi - width / 2, n_lines))
     gap = step if n_lines == 1 else (base[1] - base[0])
     extra = [o + gap * f for o in base[:-1] for f in (0.25, 0.5, 0.75)] + [lo + width / 4, hi - width / 4]
-    pool_offsets = sorted(set(np.round(base + extra, 6)))
-    dropped: list = []
-    pool: list = []                      # [pass, run, checked, covers, returns]
-    for off in pool_offsets:
-        termination.check("waypoints")
-        for run in b.runs(off, d_P, c_P):
-            pool += [[p, None, check is None, None, None] for p in _pieces(b, run, d_W, None, dropped)] \
-                if check is None else [[p, run, False, None, None] for p in _pieces(b, run, d_W, None, dropped)]
+    return sorted(set(np.round(base + extra, 6)))
+
+
+def _cover(cell, spec, region: cov.Region, setups: list, check, start_tcp, causes: bool = True,
+           termination: Termination = NEVER) -> ScanPlan:
+    """A greedy set cover of the region's samples over the candidate passes of ``setups``; with
+    ``check``, every chosen pass is checked and replaced by its feasible pieces until the cover
+    holds only feasible passes."""
+    pool: list = []                      # [pass, run, checked, covers, returns, setup]
+    for su in setups:
+        b = su.builder
+        for off in _offsets(su):
+            termination.check("waypoints")
+            for run in b.runs(off, su.d_P, su.c_P):
+                pool += [[p, None if check is None else run, check is None, None, None, su]
+                         for p in _pieces(b, run, b.d_W, None, b.dropped)]
     N = region.n
+    need = {g: max(1, 0.005 * int(region.of_group(g).sum())) for g in range(max(1, len(region.groups)))}
+    got = np.zeros(N, bool)
+    chosen: list[int] = []
     while True:
         for e in pool:
             if e[3] is None:
                 termination.check("waypoints")
-                e[4] = b.predict(e[0])
+                e[4] = e[5].builder.predict(e[0])
                 e[3] = cov.covered_by(region, e[4]["valid"], COVERAGE_RADIUS_M) & region.visible
-        chosen: list[int] = []
+        chosen = []
         got = np.zeros(N, bool)
         while True:
             gains = [int((e[3] & ~got).sum()) if i not in chosen else -1 for i, e in enumerate(pool)]
-            if not gains or max(gains) < max(1, 0.005 * N):
+            ok = [i for i, gn in enumerate(gains) if gn >= need[pool[i][0].group]]
+            if not ok:
                 break
-            i = int(np.argmax(gains))
+            i = max(ok, key=lambda i: (gains[i], -i))
             chosen.append(i)
             got |= pool[i][3]
         unchecked = [i for i in chosen if not pool[i][2]]
         if not unchecked:
             break
         for i in sorted(unchecked, reverse=True):   # replace each by its feasible pieces
-            p, run = pool[i][0], pool[i][1]
+            p, run, su = pool[i][0], pool[i][1], pool[i][5]
             codes = check(p)
             if not codes.any():
                 pool[i][2] = True
                 continue
             sub_run = _run_of(run, p)
             pool.pop(i)
-            pool += [[q, None, True, None, None] for q in _pieces(b, sub_run, d_W, check, dropped)]
-    passes = [replace(pool[i][0], covers=pool[i][3]) for i in sorted(chosen, key=lambda i: (pool[i][0].offset_m, i))]
+            b = su.builder
+            pool += [[q, None, True, None, None, su] for q in _pieces(b, sub_run, b.d_W, check, b.dropped)]
+    passes = [replace(pool[i][0], covers=pool[i][3])
+              for i in sorted(chosen, key=lambda i: (pool[i][0].group, pool[i][0].offset_m, i))]
     refused = [pool[i][4] for i in chosen]
     if causes:
-        state = _states(b, region, got, refused, dropped)
+        state = _states([su.builder for su in setups], region, got, refused)
     else:                              # choosing a direction: coverage is all that counts
         state = np.where(got, cov.COVERED, cov.GAP).astype(np.int8)
     start = passes[0].X_WT[0, :3, 3] if (start_tcp is None and passes) else np.asarray(start_tcp)[..., :3, 3] \
         if np.shape(start_tcp) == (4, 4) else start_tcp
     ordered = order_passes(passes, start) if passes else []
-    return ScanPlan(tuple(ordered), spec, standoff, width, region, state,
-                    cell.config.scanner.profile_rate_hz * spec.profile_spacing_m, float(direction))
+    views = tuple({"group": su.builder.group, "elevation_deg": su.builder.view.elevation_deg,
+                   "direction_deg": su.direction_deg, "view_W": np.round(su.builder.z_W, 6).tolist()} for su in setups)
+    return ScanPlan(tuple(ordered), spec, setups[0].builder.standoff if setups else 0.0,
+                    setups[0].builder.width if setups else 0.0, region, state,
+                    cell.config.scanner.profile_rate_hz * spec.profile_spacing_m,
+                    float(setups[0].direction_deg) if setups else 0.0, views)
 
 
-def _states(b: _Builder, region: cov.Region, covered: np.ndarray, returns: list, dropped: list) -> np.ndarray:
+def _states(builders: list, region: cov.Region, covered: np.ndarray, returns: list) -> np.ndarray:
     state = np.full(region.n, cov.GAP, np.int8)
     for reason in ("range", "incidence"):
         pts = np.vstack([r[reason] for r in returns]) if returns else np.zeros((0, 3))
         state[cov.covered_by(region, pts, COVERAGE_RADIUS_M)] = getattr(cov, reason.upper())
-    for run, code in dropped:                     # what a dropped stretch would have covered
-        if run.n < 2:
-            continue
-        X = _poses(run.m_tcp[::2], run.m_axis[::2], b.d_W)
-        hits = cov.laser_returns(b.optics, b.scene, X)["valid"]
-        m = cov.covered_by(region, hits, COVERAGE_RADIUS_M) & (state == cov.GAP)
-        state[m] = code
+    for b in builders:
+        for run, code in b.dropped:                     # what a dropped stretch would have covered
+            if run.n < 2:
+                continue
+            X = _poses(run.m_tcp[::2], run.m_axis[::2], b.d_W)
+            hits = cov.laser_returns(b.optics, b.scene, X)["valid"]
+            m = cov.covered_by(region, hits, COVERAGE_RADIUS_M) & (state == cov.GAP)
+            state[m] = code
     state[~region.visible] = cov.OCCLUDED
     state[covered] = cov.COVERED
     return state
@@ -634,14 +724,18 @@ def restate(cell, plan: ScanPlan, keep: list[int], reasons: dict[int, int]) -> S
 
 
 def order_passes(passes: list, start: np.ndarray) -> list:
-    """Greedy nearest endpoint from ``start``; each pass runs from its nearer end."""
+    """Face group by face group, each entered at the pass end nearest to where the last one left
+    off; inside a group greedy nearest endpoint, each pass running from its nearer end."""
     left = list(passes)
     out = []
     here = np.asarray(start, float)
+    group = None
     while left:
-        _, i, e = min(((np.linalg.norm(p.X_WT[e, :3, 3] - here), i, e) for i, p in enumerate(left) for e in (0, -1)))
+        cand = [(i, p) for i, p in enumerate(left) if p.group == group] or list(enumerate(left))
+        _, i, e = min(((np.linalg.norm(p.X_WT[e, :3, 3] - here), i, e) for i, p in cand for e in (0, -1)))
         p = left.pop(i)
         p = p if e == 0 else p.reversed()
         out.append(p)
+        group = p.group
         here = p.X_WT[-1, :3, 3]
     return out

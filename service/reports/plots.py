@@ -112,15 +112,21 @@ def tcp_profile(path: Path, traj: Trajectory, cell, windows_s=(), max_speed_m_s:
     return path
 
 
+COVERAGE_COLOURS = {"covered": "tab:green", "occluded": "dimgrey", "fixture": "tab:brown", "reach": "tab:red",
+                    "collision": "tab:purple", "incidence": "tab:orange", "range": "gold", "tracking": "tab:pink",
+                    "gap": "tab:blue"}
+
+
 def coverage_map(path: Path, cell, region, state: np.ndarray, title: str = "") -> Path:
     """The scan region seen from above in the workpiece frame, each area sample coloured by whether it
-    is covered and, if not, why (service.coverage.REASONS)."""
+    is covered and, if not, why (service.coverage.REASONS). A region of several face groups gets
+    :func:`coverage_views`: the part in 3-D and each group seen along its own normal."""
     from scancell.service.planning.coverage import REASONS
 
+    if len(region.groups) > 1:
+        return coverage_views(path, cell, region, state, title)
     P = (region.points - cell.X_WP[:3, 3]) @ cell.X_WP[:3, :3]
-    colours = {"covered": "tab:green", "occluded": "dimgrey", "fixture": "tab:brown", "reach": "tab:red",
-               "collision": "tab:purple", "incidence": "tab:orange", "range": "gold", "tracking": "tab:pink",
-               "gap": "tab:blue"}
+    colours = COVERAGE_COLOURS
     fig, ax = plt.subplots(figsize=(8, 7))
     total = max(len(state), 1)
     for k, name in enumerate(REASONS):
@@ -182,5 +188,53 @@ def path_3d(path: Path, traj: Trajectory, cell, windows_s=(), title: str = "") -
     ax.set_title(title)
     fig.tight_layout()
     fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
+def coverage_views(path: Path, cell, region, state: np.ndarray, title: str = "") -> Path:
+    """Coverage of a region of several face groups: the part in 3-D (workpiece frame), then one panel
+    per face group seen along its own normal (its view frame), samples coloured by state with the
+    group's covered fraction and its largest uncovered cause."""
+    from scancell.service.planning.coverage import REASONS, fractions
+
+    n = len(region.groups) + 1
+    cols = min(4, n)
+    rows = int(np.ceil(n / cols))
+    fig = plt.figure(figsize=(4.2 * cols, 3.9 * rows))
+    P = (region.points - cell.X_WP[:3, 3]) @ cell.X_WP[:3, :3]
+    ax3 = fig.add_subplot(rows, cols, 1, projection="3d")
+    total = max(len(state), 1)
+    for k, name in enumerate(REASONS):
+        m = state == k
+        if m.any():
+            sub = np.flatnonzero(m)[::max(1, int(m.sum() // 6000))]
+            ax3.scatter(P[sub, 0], P[sub, 1], P[sub, 2], s=0.6, color=COVERAGE_COLOURS[name],
+                        label=f"{name} {m.sum() / total:.1%}")
+    lo, hi = P.min(axis=0), P.max(axis=0)
+    ax3.set_box_aspect(tuple(np.maximum(hi - lo, 1e-3)))
+    ax3.view_init(elev=28, azim=-60)
+    ax3.set_title("whole region", fontsize=9)
+    ax3.legend(markerscale=8, fontsize=7, loc="upper left")
+    for g, fg in enumerate(region.groups):
+        ax = fig.add_subplot(rows, cols, g + 2)
+        m = region.of_group(g)
+        R = fg.views[0].R_WV
+        Q = (region.points[m] - cell.X_WP[:3, 3]) @ R
+        st = state[m]
+        for k, name in enumerate(REASONS):
+            mk = st == k
+            if mk.any():
+                ax.scatter(Q[mk, 0], Q[mk, 1], s=1.0, color=COVERAGE_COLOURS[name])
+        fr = fractions(region, state, m)
+        worst = max((r for r in REASONS[1:]), key=lambda r: fr[r])
+        ax.set_title(f"{fg.name}: {fr['covered']:.1%} covered" + (f", {worst} {fr[worst]:.1%}" if fr[worst] > 0 else ""),
+                     fontsize=9)
+        ax.set_aspect("equal")
+        ax.tick_params(labelsize=7)
+        ax.grid(alpha=0.3)
+    fig.suptitle(title or "coverage of the scan region")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
