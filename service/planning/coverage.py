@@ -38,8 +38,8 @@ class Region:
     visible: np.ndarray
     area_m2: float
     spacing_m: float
-    group: np.ndarray | None = None
-    groups: tuple = ()
+    group: np.ndarray
+    groups: tuple
 
     @property
     def n(self) -> int:
@@ -51,7 +51,7 @@ class Region:
 
     def of_group(self, g: int) -> np.ndarray:
         """(N,) the samples of face group ``g``."""
-        return np.ones(self.n, bool) if self.group is None else self.group == g
+        return self.group == g
 
 
 def triangle_frame(V: np.ndarray, T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

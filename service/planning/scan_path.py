@@ -246,30 +246,27 @@ class _Builder:
     """Pass construction for one task: the scene, the region and the settings."""
 
     def __init__(self, cell, spec: ScanSpec, scene: CellScene, region: cov.Region, standoff: float, width: float,
-                 d_W: np.ndarray, group: int = 0, view: View | None = None):
+                 d_W: np.ndarray, group: int, view: View):
         self.cell, self.spec, self.scene, self.region, self.d_W = cell, spec, scene, region, d_W
         self.standoff, self.width = standoff, width
         sc = cell.config.scanner
         self.optics = LaserOptics(sc, n_rays=int(min(sc.points_per_profile, np.ceil(width / 0.0008) + 1)))
-        fg = region.groups[group] if region.groups else None
-        self.group = group
-        self.view = view if view is not None else (fg.views[0] if fg else None)
-        self.R_WP = cell.X_WP[:3, :3] if self.view is None else self.view.R_WV       # the view frame
+        fg = region.groups[group]
+        self.group, self.view = group, view
+        self.R_WP = view.R_WV                     # the view frame (the workpiece frame for faces "top")
         self.o_P = cell.X_WP[:3, 3]
         self.z_W = self.R_WP[:, 2]
         self.sel = np.flatnonzero(region.of_group(group))
-        R_n = np.eye(3) if self.view is None else self.view.R_W
-        self.R_n = R_n
-        self.normals = region.normals[self.sel] @ R_n.T             # footprint normals, turned into the view
+        self.R_n = view.R_W
+        self.normals = region.normals[self.sel] @ view.R_W.T         # footprint normals, turned into the view
         self.tree = cKDTree(region.points[self.sel]) if len(self.sel) else None
-        self.member = fg.triangles if fg is not None else np.ones(len(scene.T), bool)
-        if fg is None or fg.name == "top" and self.view.elevation_deg == 0.0:
-            self.max_angle_deg = float(spec.max_normal_angle_deg)
+        self.member = fg.triangles
+        if spec.faces == "top":                   # the region's slope limit, as single-view tasks always had it
+            self.max_angle_deg = self.max_incidence_deg = float(spec.max_normal_angle_deg)
         else:
             n_m = region.normals[self.sel] if len(self.sel) else np.array([self.z_W])
             self.max_angle_deg = float(min(80.0, np.degrees(np.arccos(np.clip((n_m @ self.z_W).min(), -1.0, 1.0)))))
-        self.max_incidence_deg = float(spec.max_normal_angle_deg) if fg is None or fg.name == "top" else \
-            float(min(89.0, self.max_angle_deg + spec.max_tilt_deg))
+            self.max_incidence_deg = float(min(89.0, self.max_angle_deg + spec.max_tilt_deg))
         body = np.asarray(sc.body_size, float)
         self.half_body = body[:2] / 2.0 + cell.config.collision_margin_m + BODY_ROOM_M   # tcp x, y
         self.dropped: list = []                                   # (run, cause) cut away while building passes
@@ -640,16 +637,14 @@ def _cover(cell, spec, region: cov.Region, setups: list, check, start_tcp, cause
                 pool += [[p, None if check is None else run, check is None, None, None, su]
                          for p in _pieces(b, run, b.d_W, None, b.dropped)]
     N = region.n
-    need = {g: max(1, 0.005 * int(region.of_group(g).sum())) for g in range(max(1, len(region.groups)))}
-    got = np.zeros(N, bool)
-    chosen: list[int] = []
+    need = {g: max(1, 0.005 * int(region.of_group(g).sum())) for g in range(len(region.groups))}
     while True:
         for e in pool:
             if e[3] is None:
                 termination.check("waypoints")
                 e[4] = e[5].builder.predict(e[0])
                 e[3] = cov.covered_by(region, e[4]["valid"], COVERAGE_RADIUS_M) & region.visible
-        chosen = []
+        chosen: list[int] = []
         got = np.zeros(N, bool)
         while True:
             gains = [int((e[3] & ~got).sum()) if i not in chosen else -1 for i, e in enumerate(pool)]

@@ -98,7 +98,7 @@ def _views(normal_W: np.ndarray, R_WP: np.ndarray, own_frame: bool) -> tuple:
     return tuple(out)
 
 
-def _spec_field(spec, i: int | None = None) -> str:
+def _field(i: int | None = None) -> str:
     return "waypoints.scan.region.faces" + ("" if i is None else f"[{i}]")
 
 
@@ -120,7 +120,7 @@ def face_groups(cell, spec, V_W: np.ndarray, T: np.ndarray, normals_W: np.ndarra
         entries = ALL_VISIBLE if faces == "all_visible" else tuple(faces)
         named = getattr(cell.workpiece, "groups", None) or {}
         for i, e in enumerate(entries):
-            field = _spec_field(spec, None if faces == "all_visible" else i)
+            field = _field(None if faces == "all_visible" else i)
             if isinstance(e, dict):
                 n = np.asarray(e["normal"], float)
                 if not np.all(np.isfinite(n)) or np.linalg.norm(n) < 1e-9:
@@ -141,6 +141,12 @@ def face_groups(cell, spec, V_W: np.ndarray, T: np.ndarray, normals_W: np.ndarra
                 raise PlanError(ErrorCode.INVALID_REQUEST, f"{field}: '{e}' is neither an axis group nor a face group "
                                 f"of the workpiece; known: {known}, or give {{'normal': [x, y, z]}}",
                                 {"field": field, "known": known})
+    names = [it[0] for it in items]
+    for i, name in enumerate(names):
+        if name in names[:i]:
+            raise PlanError(ErrorCode.INVALID_REQUEST, f"{_field(i)}: the face group name '{name}' is given twice; "
+                            "every group needs its own name (its coverage is reported by name)",
+                            {"field": _field(i)})
     groups = []
     for name, member, max_angle, own in items:
         member = member & ~claimed & (area > 0)

@@ -59,8 +59,9 @@ def test_named_groups_are_clustered_by_normal_and_claim_each_triangle_once():
     assert set(names) == {"walls+x", "walls-x", "walls+y", "walls-y", "+z"}
     walls = sum(region.of_group(i).sum() for i, n in enumerate(names) if n.startswith("walls"))
     assert walls / region.n == pytest.approx(2 * 0.085 * (0.20 + 0.14) / region.area_m2, rel=0.06)
-    groups = face_groups(cell, ScanSpec(faces=("walls", "+z")), CellScene(cell).V, CellScene(cell).T,
-                         *cov.triangle_frame(CellScene(cell).V, CellScene(cell).T)[::-1])
+    scene = CellScene(cell)
+    area, normals = cov.triangle_frame(scene.V, scene.T)
+    groups = face_groups(cell, ScanSpec(faces=("walls", "+z")), scene.V, scene.T, normals, area)
     claimed = np.sum([g.triangles for g in groups], axis=0)
     assert claimed.max() == 1
 
@@ -72,6 +73,9 @@ def test_an_unknown_face_group_is_refused_with_the_names_that_exist():
     assert exc.value.code is ErrorCode.INVALID_REQUEST
     assert exc.value.details["field"] == "waypoints.scan.region.faces[1]"
     assert "walls" in exc.value.details["known"] and "+x" in exc.value.details["known"]
+    with pytest.raises(PlanError) as exc:                     # coverage is reported by name: names are unique
+        plan(_task("dup", [{"name": "a", "normal": [1, 0, 0]}, {"name": "a", "normal": [0, 1, 0]}], 0.5), cell)
+    assert exc.value.code is ErrorCode.INVALID_REQUEST and exc.value.details["field"] == "waypoints.scan.region.faces[1]"
     with pytest.raises(PlanError) as exc:                     # the schema refuses a malformed group
         parse(_task("bad", [{"normal": [1, 0]}], 0.5))
     assert exc.value.code is ErrorCode.INVALID_REQUEST
