@@ -116,7 +116,8 @@ def test_a_fast_simulation_thins_its_joint_states_in_wall_time_not_its_trajector
         rig.send(traj, "thin")
         assert rig.wait_status("thin", ("done", "fault"))["state"] == "done"
         eventually(lambda: any(s.get("trajectory_time_s") == traj.duration_s for s in rig.states), 10, "the last state")
-        run = [s for s in rig.states if s.get("trajectory_id") == "thin"]
+        # the trajectory's stream: the states at rest after it keep its id but carry no trajectory time
+        run = [s for s in rig.states if s.get("trajectory_id") == "thin" and s.get("trajectory_time_s") is not None]
         t = np.array([s["trajectory_time_s"] for s in run])
         assert rig.robot.state_every == 50 and 0.9 * 1000 / 50 <= len(run) <= 1000 / 50 + 2
         assert np.allclose(np.diff(t)[:-1], 50 * 4e-3, atol=1e-9) and t[-1] == traj.duration_s
