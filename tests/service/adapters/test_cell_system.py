@@ -126,7 +126,8 @@ def test_the_sender_hears_the_robot_s_refusal(cell):
     c = Cell(cell, start_from="task", speed=2.0)
     try:
         home = np.array(cell.robot.home_q)
-        busy = Trajectory.through(np.stack([home, home + 0.3, home]), [10.0, 10.0])   # 10 s at x2
+        # 60 s of wall time at x2: still moving when the task's trajectory arrives, however long planning takes
+        busy = Trajectory.through(np.stack([home, home + 0.3, home]), [60.0, 60.0])
         pub = c.client.session.declare_publisher("scancell/cell1/robot/trajectory")
         eventually(lambda: pub.matching_status.matching, 10, "the robot's subscription")
         pub.put(busy.to_message("busy-motion", "other", cell.joint_names, 0.05).to_wire())
