@@ -22,12 +22,14 @@ from __future__ import annotations
 
 from typing import Any
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
+from functools import cached_property
 
 import numpy as np
 
 from numba import njit, prange
 
+from scancell.cell import threads
 from scancell.cell.dynamics import rnea_point
 from scancell.cell.kinematics import tcp_state
 from scancell.cell.limits import JointLimits
@@ -228,23 +230,40 @@ class ClearanceTube(SegmentConstraint):
 
     def evaluate(self, problem, s):
         bound = np.empty(s.H.shape)                                               # (P, n)
+        order, linear, quadratic = self._pruning
         _tube_kernel(s.q, np.ascontiguousarray(problem.via_points), s.u, np.ascontiguousarray(s.d2[..., 0]),
                      np.ascontiguousarray(s.acc_peak), self.pair_clearance_m, self.pair_weights,
-                     self.pair_quadratic, bound)
+                     self.pair_quadratic, order, linear, quadratic, bound)
         return (self.margin_m - bound) / 0.01, {"clearance_bound_m": bound}
+
+    @cached_property
+    def _pruning(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Per segment the pairs by increasing clearance (n, pairs), and what bounds each pair's loss for
+        a deviation of at most d in every joint: linear[i, k] d + quadratic[k] d^2."""
+        order = np.ascontiguousarray(np.argsort(self.pair_clearance_m, axis=1, kind="stable"))
+        linear = np.ascontiguousarray(np.abs(self.pair_weights).sum(axis=2))
+        quadratic = np.ascontiguousarray(np.abs(self.pair_quadratic).sum(axis=(1, 2)))
+        return order, linear, quadratic
 
 
 @njit(cache=True, nogil=True)
-def _tube_kernel(q, Q, u, d2, acc_peak, clearance, weights, quad, out):  # pragma: no cover
+def _tube_kernel(q, Q, u, d2, acc_peak, clearance, weights, quad, order, linear, quadratic, out):  # pragma: no cover
     """out (P, n): per individual and segment the least over pairs k of clearance[i, k] - w.dev -
     dev.U.dev, where dev (J,) bounds the spline's deviation from the chord Q[i] -> Q[i+1] for all t:
     the largest sampled deviation (samples q (P, n, S+1, J) at fractions u) plus d2 (P, n) times
-    the segment's acceleration peak (P, n, J)."""
+    the segment's acceleration peak (P, n, J). Pairs go by increasing clearance (``order``); one whose
+    loss bound (``linear``, ``quadratic`` at the largest deviation) cannot bring it below the least so
+    far is skipped, and the rest once the nearest remaining pair's clearance, less the largest bound,
+    is no lower: the least is the same as over every pair."""
     P, n, S1, J = q.shape
     K = clearance.shape[1]
     dev = np.empty(J)
+    qmax = 0.0
+    for k in range(K):
+        qmax = max(qmax, quadratic[k])
     for p in range(P):
         for i in range(n):
+            dmax = 0.0
             for j in range(J):
                 a = Q[i, j]
                 b = Q[i + 1, j] - a
@@ -254,9 +273,19 @@ def _tube_kernel(q, Q, u, d2, acc_peak, clearance, weights, quad, out):  # pragm
                     if d > m:
                         m = d
                 dev[j] = m + d2[p, i] * acc_peak[p, i, j]
-            best = 1e300
+                dmax = max(dmax, dev[j])
+            lmax = 0.0
             for k in range(K):
+                lmax = max(lmax, linear[i, k])
+            worst = lmax * dmax + qmax * dmax * dmax
+            best = 1e300
+            for r in range(K):
+                k = order[i, r]
                 v = clearance[i, k]
+                if v - worst >= best:
+                    break
+                if v - (linear[i, k] * dmax + quadratic[k] * dmax * dmax) >= best:
+                    continue
                 for j in range(J):
                     t = weights[i, k, j]
                     for m in range(J):
@@ -472,7 +501,7 @@ def _segment_kernel(coeffs, H, vel_peak, jerk_peak, acc_peak, jerk_sq):  # pragm
 
 @njit(cache=True, nogil=True, fastmath=True, parallel=True)
 def _sampled_kernel(R_parent, p_parent, mass, com, inertia_c, armature, gravity,
-                    q, cq, sq, qd, qdd, qd_max, q_max, q_min, tau_max, tau_all):  # pragma: no cover
+                    q, qd, qdd, qd_max, q_max, q_min, tau_max, tau_all):  # pragma: no cover
     """Per-sample inverse dynamics into tau_all (P, n, S, J), reduced in place: per segment max|qd|,
     max q, min q, max|tau| (P, n, J)."""
     P, n, S, J = q.shape
@@ -480,6 +509,8 @@ def _sampled_kernel(R_parent, p_parent, mass, com, inertia_c, armature, gravity,
         F = np.empty((J, 3))
         M = np.empty((J, 3))
         tau = np.empty(J)
+        cq = np.empty(J)
+        sq = np.empty(J)
         for i in range(n):
             for j in range(J):
                 tau_max[p, i, j] = 0.0
@@ -487,8 +518,11 @@ def _sampled_kernel(R_parent, p_parent, mass, com, inertia_c, armature, gravity,
                 q_max[p, i, j] = -np.inf
                 q_min[p, i, j] = np.inf
             for k in range(S):
+                for j in range(J):
+                    cq[j] = np.cos(q[p, i, k, j])
+                    sq[j] = np.sin(q[p, i, k, j])
                 rnea_point(R_parent, p_parent, mass, com, inertia_c, armature, gravity,
-                           cq[p, i, k], sq[p, i, k], qd[p, i, k], qdd[p, i, k], F, M, tau)
+                           cq, sq, qd[p, i, k], qdd[p, i, k], F, M, tau)
                 for j in range(J):
                     v = qd[p, i, k, j]
                     t = tau[j]
@@ -499,7 +533,33 @@ def _sampled_kernel(R_parent, p_parent, mass, com, inertia_c, armature, gravity,
                     tau_max[p, i, j] = max(tau_max[p, i, j], abs(t))
 
 
+SPLIT_MIN_SEGMENTS = 4000   # individuals x segments below which a population is evaluated in one piece
+
+
 def evaluate(problem: TimingProblem, X: np.ndarray, S: int) -> Evaluation:
+    """The population X (P, m) evaluated in chunks of individuals on the compute pool
+    (:func:`scancell.cell.threads.compute_map`) when it is large enough to be worth splitting."""
+    P = X.shape[0]
+    parts = min(P, threads.compute_threads())
+    if parts < 2 or P * problem.n_segments < SPLIT_MIN_SEGMENTS:
+        return _evaluate(problem, X, S)
+    chunks = np.array_split(np.arange(P), parts)
+    return _concatenate(threads.compute_map(lambda idx: _evaluate(problem, X[idx], S), chunks))
+
+
+def _concatenate(evs: list[Evaluation]) -> Evaluation:
+    """One Evaluation of the individuals of several, in order (every field has individuals first)."""
+    def cat(values):
+        if values[0] is None:
+            return None
+        if isinstance(values[0], dict):
+            return {k: cat([v[k] for v in values]) for k in values[0]}
+        return np.concatenate(values, axis=0)
+
+    return Evaluation(*(cat([getattr(e, f.name) for e in evs]) for f in fields(Evaluation)))
+
+
+def _evaluate(problem: TimingProblem, X: np.ndarray, S: int) -> Evaluation:
     Q = problem.via_points
     H = problem.durations(X)
     P, n = H.shape
@@ -527,7 +587,7 @@ def evaluate(problem: TimingProblem, X: np.ndarray, S: int) -> Evaluation:
     tau = np.empty(q.shape)
     rp = problem.rnea_params
     _sampled_kernel(rp.R_parent, rp.p_parent, rp.mass, rp.com, rp.inertia_c, rp.armature, rp.gravity,
-                    q, np.cos(q), np.sin(q), qd, qdd, qd_seg, qmax_seg, qmin_seg, tau_seg, tau)
+                    q, qd, qdd, qd_seg, qmax_seg, qmin_seg, tau_seg, tau)
     energy = problem.energy.energy(tau, qd, H)
     d2 = (h / S) ** 2 / 8.0                                  # (P, n, 1)
     pos_slack = d2 * acc_peak_seg

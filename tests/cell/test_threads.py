@@ -36,3 +36,23 @@ def test_a_bad_setting_is_refused_with_its_name():
     env = {"SCANCELL_NUMERIC_THREADS": "3", "MKL_NUM_THREADS": "1"}
     assert threads.apply(env) == {"OMP_NUM_THREADS": "3", "OPENBLAS_NUM_THREADS": "3", "MKL_NUM_THREADS": "1",
                                   "NUMBA_NUM_THREADS": "3", "VECLIB_MAXIMUM_THREADS": "3"}
+
+
+def test_the_compute_pool_keeps_order_and_runs_on_as_many_threads_as_it_is_given(monkeypatch):
+    import threading
+
+    monkeypatch.setenv("SCANCELL_COMPUTE_THREADS", "2")
+    names = threads.compute_map(lambda k: (k, threading.current_thread().name), list(range(6)))
+    assert [k for k, _ in names] == list(range(6))
+    assert all(n.startswith("compute") for _, n in names)
+    # a chunk that maps again runs its own chunks in place rather than waiting on the pool it occupies
+    nested = threads.compute_map(lambda k: threads.compute_map(lambda j: j * k, [1, 2]), [3, 4])
+    assert nested == [[3, 6], [4, 8]]
+    monkeypatch.setenv("SCANCELL_COMPUTE_THREADS", "1")
+    assert threads.compute_map(lambda k: threading.current_thread().name, [0, 1]) == [threading.current_thread().name] * 2
+
+
+def test_a_bad_compute_pool_size_is_refused_with_its_name():
+    with pytest.raises(ValueError, match="SCANCELL_COMPUTE_THREADS"):
+        threads.compute_threads({"SCANCELL_COMPUTE_THREADS": "0"})
+    assert threads.compute_threads({"SCANCELL_COMPUTE_THREADS": "3"}) == 3

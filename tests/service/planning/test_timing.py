@@ -111,3 +111,43 @@ def test_the_clearance_tube_kernel_is_the_bound_it_documents(rng):
     ref = (C[None] - np.einsum("pnj,nkj->pnk", dev, W) - np.einsum("pnj,kji,pni->pnk", dev, U, dev)).min(axis=2)
     assert np.allclose(info["clearance_bound_m"], ref, rtol=1e-12, atol=1e-14)
     assert np.allclose(g, (0.01 - ref) / 0.01)
+
+
+def test_the_clearance_tube_skips_only_pairs_that_cannot_be_the_least(rng):
+    """Many pairs with clearances from 1 mm to 1 m (most are pruned) and deviations from none to large:
+    the least is the one over every pair, exactly."""
+    from types import SimpleNamespace
+
+    from scancell.service.planning.timing import ClearanceTube
+
+    P, n, S1, J, K = 30, 9, 5, 6, 60
+    Q = rng.normal(size=(n + 1, J))
+    u = np.linspace(0, 1, S1)
+    lerp = Q[None, :-1, None, :] + u[None, None, :, None] * np.diff(Q, axis=0)[None, :, None, :]
+    scale = np.geomspace(1e-6, 0.3, P)[:, None, None, None]
+    q = lerp + scale * rng.normal(size=(P, n, S1, J))
+    d2, acc = rng.random((P, n, 1)) * 1e-3, rng.random((P, n, J))
+    C = np.exp(rng.uniform(np.log(1e-3), 0.0, (n, K)))
+    W, U = rng.random((n, K, J)) * rng.random((n, K, 1)), rng.random((K, J, J)) * rng.random((K, 1, 1))
+    g, info = ClearanceTube(C, W, U, 0.01).evaluate(
+        SimpleNamespace(via_points=Q), SimpleNamespace(H=np.ones((P, n)), q=q, u=u, d2=d2, acc_peak=acc))
+    dev = np.abs(q - lerp).max(axis=2) + d2 * acc
+    ref = (C[None] - np.einsum("pnj,nkj->pnk", dev, W) - np.einsum("pnj,kji,pni->pnk", dev, U, dev)).min(axis=2)
+    assert np.allclose(info["clearance_bound_m"], ref, rtol=1e-12, atol=1e-14)
+
+
+def test_a_large_population_evaluated_in_chunks_is_the_same_as_in_one(paper_problem, rng, monkeypatch):
+    from dataclasses import fields
+
+    from scancell.service.planning import timing
+
+    H = rng.uniform(0.5, 4.0, (401, 12))
+    monkeypatch.setenv("SCANCELL_COMPUTE_THREADS", "3")
+    whole, split = timing._evaluate(paper_problem, H, 8), paper_problem.evaluate(H)
+    assert 401 * 12 >= timing.SPLIT_MIN_SEGMENTS
+    for f in fields(whole):
+        a, b = getattr(whole, f.name), getattr(split, f.name)
+        if isinstance(a, dict):
+            assert a.keys() == b.keys() and all(np.array_equal(a[k], b[k]) for k in a)
+        elif a is not None:
+            assert np.array_equal(a, b), f.name
