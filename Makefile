@@ -26,6 +26,7 @@ bench: setup
 	.venv/bin/python benchmarks/bench_cell.py
 	.venv/bin/python benchmarks/bench_collision.py
 	.venv/bin/python benchmarks/bench_nsga2.py
+	.venv/bin/python benchmarks/bench_knots.py
 	.venv/bin/python benchmarks/bench_planning.py
 	.venv/bin/python benchmarks/bench_scaling.py
 	.venv/bin/python benchmarks/bench_service.py

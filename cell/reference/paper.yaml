@@ -44,3 +44,8 @@ table5:   # front points of Fig. 6(b), 200 generations
   A: { time_s: 14.86, energy_j: 674.299, jerk_deg_s3: 47.9384 }
   B: { time_s: 19.92, energy_j: 211.866, jerk_deg_s3: 23.3562 }
   C: { time_s: 34.79, energy_j: 68.8839, jerk_deg_s3: 3.29715 }
+
+# Beyond one quintic per segment (scancell paper --free-knots K, benchmarks/bench_knots.py): K free
+# knots in every binding segment. The reference is a direct-collocation optimum through the same
+# via-points under the same limits (issue 13's figure; not a figure of the paper).
+free_knots: { per_segment: 3, collocation_reference_s: 10.36 }

@@ -137,9 +137,11 @@ def cmd_paper(args) -> int:
     settings = paper.paper_settings(None, args.population, args.generations, args.seed)
     if settings.population < 4 or settings.generations < 1:
         raise PlanError(ErrorCode.INVALID_REQUEST, "--population must be >= 4 and --generations >= 1")
+    if args.free_knots is not None and not 0 <= args.free_knots <= 6:
+        raise PlanError(ErrorCode.INVALID_REQUEST, "--free-knots must be between 1 and 6 knots per segment")
     cell = _load_cell(args.cell)
-    summary = paper.run(cell, Path(args.out), settings, args.energy, _info)
-    _emit({"out": str(Path(args.out).resolve()), "front_size": summary["front_size"],
+    summary = paper.run(cell, Path(args.out), settings, args.energy, _info, free_knots=args.free_knots)
+    _emit({"free_knots": summary.get("free_knots"), "out": str(Path(args.out).resolve()), "front_size": summary["front_size"],
            "time_optimal_s": summary["time_optimal_s"], "fastest_on_front_s": summary["fastest_on_front_s"],
            "nsga2_ms": summary["nsga2_ms"], "verified": summary["verified"],
            "hypervolume": summary["hypervolume"]["ours"], "files": ["pareto.json", "report.md", "pareto.png",
@@ -641,6 +643,9 @@ def _add_paper(add):
     p.add_argument("--seed", type=int, default=1)
     p.add_argument("--energy", choices=("rigid", "motor"), default="rigid",
                    help="energy model: eq. 13 on rigid-body torques, or with motor copper/friction losses")
+    p.add_argument("--free-knots", type=int, nargs="?", const=0, default=None, metavar="K",
+                   help="also search past one quintic per segment: K free knots in every binding segment "
+                        "(no K: the reference's 3; takes tens of seconds)")
     p.add_argument("--cell", help="cell YAML (default: the built-in default cell)")
 
 

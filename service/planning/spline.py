@@ -20,16 +20,18 @@ DEGREE = 5
 
 
 @njit(cache=True, nogil=True)
-def _knot_derivatives(Q, H, V, A):  # pragma: no cover
-    """Block-Thomas solve of jerk and snap continuity at interior knots; V, A (P, n+1, J) out."""
+def _knot_derivatives(QP, H, V, A):  # pragma: no cover
+    """Block-Thomas solve of jerk and snap continuity at interior knots; V, A (P, n+1, J) out. Via-points
+    QP (1 or P, n+1, J): one set for every individual, or each its own."""
     P, n = H.shape
-    J = Q.shape[1]
+    J = QP.shape[2]
     m = n - 1
     if m <= 0:
         return
     Cp = np.empty((m, 2, 2))
     Dp = np.empty((m, 2, J))
     for p in range(P):
+        Q = QP[p if QP.shape[0] > 1 else 0]
         for k in range(m):
             i = k + 1
             hl = H[p, i - 1]
@@ -150,17 +152,21 @@ class PiecewiseQuintic:
 
 
 def population(via_points: np.ndarray, durations: np.ndarray) -> PiecewiseQuintic:
-    """The rest-to-rest quintic spline for each row of ``durations`` (P, n) through via_points (n+1, J)."""
+    """The rest-to-rest quintic spline for each row of ``durations`` (P, n) through via_points (n+1, J),
+    or through each individual's own via-points (P, n+1, J)."""
     Q = np.ascontiguousarray(via_points, dtype=float)
+    Q = Q[None] if Q.ndim == 2 else Q
     H = np.ascontiguousarray(np.atleast_2d(durations), dtype=float)
     P, n = H.shape
-    if Q.shape[0] != n + 1:
-        raise ValueError(f"{Q.shape[0]} via-points need {Q.shape[0] - 1} durations, got {n}")
-    V = np.zeros((P, n + 1, Q.shape[1]))
+    if Q.shape[1] != n + 1:
+        raise ValueError(f"{Q.shape[1]} via-points need {Q.shape[1] - 1} durations, got {n}")
+    if Q.shape[0] not in (1, P):
+        raise ValueError(f"via-points for {Q.shape[0]} individuals, durations for {P}")
+    V = np.zeros((P, n + 1, Q.shape[2]))
     A = np.zeros_like(V)
     _knot_derivatives(Q, H, V, A)
     h = H[:, :, None]
-    q0, q1 = Q[None, :-1, :], Q[None, 1:, :]
+    q0, q1 = Q[:, :-1, :], Q[:, 1:, :]
     v0, v1, a0, a1 = V[:, :-1], V[:, 1:], A[:, :-1], A[:, 1:]
     d = q1 - q0
     c3 = (20.0 * d - (8.0 * v1 + 12.0 * v0) * h - (3.0 * a0 - a1) * h ** 2) / (2.0 * h ** 3)

@@ -536,15 +536,17 @@ def _sampled_kernel(R_parent, p_parent, mass, com, inertia_c, armature, gravity,
 SPLIT_MIN_SEGMENTS = 4000   # individuals x segments below which a population is evaluated in one piece
 
 
-def evaluate(problem: TimingProblem, X: np.ndarray, S: int) -> Evaluation:
+def evaluate(problem: TimingProblem, X: np.ndarray, S: int, via_points: np.ndarray | None = None) -> Evaluation:
     """The population X (P, m) evaluated in chunks of individuals on the compute pool
-    (:func:`scancell.cell.threads.compute_map`) when it is large enough to be worth splitting."""
+    (:func:`scancell.cell.threads.compute_map`) when it is large enough to be worth splitting;
+    ``via_points`` (P, n+1, J) as in :func:`_evaluate`."""
     P = X.shape[0]
     parts = min(P, threads.compute_threads())
     if parts < 2 or P * problem.n_segments < SPLIT_MIN_SEGMENTS:
-        return _evaluate(problem, X, S)
+        return _evaluate(problem, X, S, via_points)
     chunks = np.array_split(np.arange(P), parts)
-    return _concatenate(threads.compute_map(lambda idx: _evaluate(problem, X[idx], S), chunks))
+    return _concatenate(threads.compute_map(
+        lambda idx: _evaluate(problem, X[idx], S, None if via_points is None else via_points[idx]), chunks))
 
 
 def _concatenate(evs: list[Evaluation]) -> Evaluation:
@@ -559,11 +561,15 @@ def _concatenate(evs: list[Evaluation]) -> Evaluation:
     return Evaluation(*(cat([getattr(e, f.name) for e in evs]) for f in fields(Evaluation)))
 
 
-def _evaluate(problem: TimingProblem, X: np.ndarray, S: int) -> Evaluation:
-    Q = problem.via_points
+def _evaluate(problem: TimingProblem, X: np.ndarray, S: int, via_points: np.ndarray | None = None) -> Evaluation:
+    """``via_points`` (P, n+1, J): each individual's own, in place of the problem's (only for a problem
+    with no segment constraints: those are built on the problem's via-points)."""
+    if via_points is not None and problem.constraints:
+        raise ValueError("per-individual via-points need a problem without segment constraints")
+    Q = problem.via_points if via_points is None else via_points
     H = problem.durations(X)
     P, n = H.shape
-    J = Q.shape[1]
+    J = Q.shape[-1]
     pp = spline.population(Q, H)
     T = H.sum(axis=1)
 

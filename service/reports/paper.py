@@ -10,7 +10,7 @@ from typing import Callable
 import numpy as np
 
 from scancell.cell.config import CELL_DIR, read_yaml
-from scancell.service.planning import decision
+from scancell.service.planning import decision, spline
 from scancell.service.reports import tables
 from scancell.service.reports import plots
 from scancell.service.planning.energy import energy_model
@@ -60,8 +60,10 @@ def paper_settings(ref: dict | None = None, population: int | None = None, gener
 
 
 def run(cell, out_dir: Path, settings: OptimizerSettings | None = None, energy: str = "rigid",
-        progress: Callable[[str], None] = lambda s: None) -> dict:
-    """Run the experiment and write pareto.json, report.md, pareto.png and joint plots into out_dir."""
+        progress: Callable[[str], None] = lambda s: None, free_knots: int | None = None) -> dict:
+    """Run the experiment and write pareto.json, report.md, pareto.png and joint plots into out_dir.
+    ``free_knots`` K (0: the reference's): also the fastest trajectory with K free knots per binding
+    segment (:mod:`scancell.service.planning.knots`), verified at 1 ms and certified collision-free."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     ref = reference()
@@ -129,6 +131,11 @@ def run(cell, out_dir: Path, settings: OptimizerSettings | None = None, energy: 
         collision_reports[name] = rep.to_dict() | {"summary": rep.summary()}
     timings["verify_ms"] = (time.perf_counter() - t3) * 1e3
 
+    knots = None if free_knots is None else _free_knots(cell, prob, res.fastest.durations_s, ref, free_knots,
+                                                         out_dir, progress)
+    if knots is not None:
+        timings["free_knots_ms"] = knots["ms"]
+
     pw = decision.pseudo_weights(F)
     cands = candidates_from(X, res.evaluation, clear, pw)
     all_F = np.vstack([F] + [np.array([[v["time_s"], v["jerk_deg_s3"], v["energy_j"]]]) for v in paper_eval.values()])
@@ -167,11 +174,42 @@ def run(cell, out_dir: Path, settings: OptimizerSettings | None = None, energy: 
                "fastest_on_front_s": float(F[:, 0].min()), "nsga2_ms": res.timings_ms.get("nsga2"),
                "anchors_ms": res.timings_ms.get("anchors"), "verified": f"{n_ok}/{len(X)}", "hypervolume": hv,
                "paper_points": paper_eval, "weighted": weighted_rows, "policies": chosen,
-               "collision": collision_reports, "figures": figures, "scanner_kg": cell.config.scanner.mass_kg}
+               "collision": collision_reports, "figures": figures, "scanner_kg": cell.config.scanner.mass_kg,
+               "free_knots": knots}
     (out_dir / "report.md").write_text(_report(summary, result, ref, prob, settings))
     progress(f"wrote {out_dir / 'pareto.json'}, {out_dir / 'report.md'}, {out_dir / 'pareto.png'}, "
              + ", ".join(str(out_dir / f) for f in figures.values()))
     return summary
+
+
+def _free_knots(cell, prob: TimingProblem, anchor_h: np.ndarray, ref: dict, per_segment: int, out_dir: Path,
+                progress: Callable[[str], None]) -> dict:
+    """The fastest trajectory with free knots, verified (limits at 1 ms, clearance for all t), its
+    joint profiles plotted; what the report and the CLI say of it."""
+    from scancell.service.planning.knots import KnotSettings, refine
+
+    fk = ref["free_knots"]
+    k = per_segment or int(fk["per_segment"])
+    progress(f"free knots: {k} per binding segment, SLSQP from the {anchor_h.sum():.3f} s anchor")
+    r = refine(prob, anchor_h, KnotSettings(per_segment=k, **{key: fk[key] for key in ("max_iterations", "rounds")
+                                                               if key in fk}))
+    traj = Trajectory.through(r.via_points, r.durations_s)
+    rep = verify(traj, prob.limits, cell, certify_collision=True)
+    reference_s = float(ref["free_knots"]["collocation_reference_s"])
+    plots.joint_profiles(out_dir / "joints_free_knots.png", traj, prob.limits,
+                         f"{r.free_knots} free knots: T = {r.time_s:.3f} s", spline.knots_from_durations(r.durations_s))
+    (out_dir / "free_knots.json").write_text(json.dumps(
+        {"status": r.status.value, "per_segment": k, "via_points_rad": r.via_points.tolist(),
+         "durations_s": r.durations_s.tolist(), "given": r.given.tolist(), "time_s": r.time_s,
+         "verification": rep.to_dict()}, indent=1))
+    progress(f"free knots: {r.time_s:.3f} s ({r.status.value}, {r.free_knots} knots, {r.iterations} SLSQP "
+             f"iterations), {r.time_s / reference_s:.3f}x the {reference_s:g} s collocation reference; verifier: "
+             f"{rep.summary()}")
+    return {"status": r.status.value, "per_segment": k, "knots": r.free_knots, "time_s": r.time_s,
+            "anchor_s": r.anchor_s, "ratio_to_anchor": r.time_s / r.anchor_s, "reference_s": reference_s,
+            "ratio_to_reference": r.time_s / reference_s, "iterations": r.iterations, "verified": rep.ok,
+            "verifier": rep.summary(), "min_clearance_m": rep.min_clearance_m, "ms": r.timings_ms["knots"],
+            "figure": "joints_free_knots.png"}
 
 
 def _f(x, nd=2):
@@ -196,6 +234,12 @@ def _report(s: dict, result: PlanResult, ref: dict, prob: TimingProblem, setting
     L.append(f"| front size | {s['front_size']} |")
     L.append(f"| time-optimal timing under Table 1 limits | {_f(s['time_optimal_s'])} s |")
     L.append(f"| fastest on the front | {_f(s['fastest_on_front_s'])} s |")
+    fk = s.get("free_knots")
+    if fk:
+        L.append(f"| fastest with {fk['per_segment']} free knots per binding segment ({fk['knots']} knots, "
+                 f"{'verified' if fk['verified'] else 'NOT verified'}) | {_f(fk['time_s'], 3)} s "
+                 f"({_f(fk['ratio_to_anchor'], 3)}x the anchor, {_f(fk['ratio_to_reference'], 3)}x the "
+                 f"{fk['reference_s']:g} s collocation reference) |")
     L.append(f"| candidates passing the independent verifier (1 ms) | {s['verified']} |")
     hv = s["hypervolume"]
     L.append(f"| hypervolume of our front (normalised, ref 1.1) | {hv['ours']:.4f} |")

@@ -5,6 +5,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 SCRIPT = Path(sys.executable).parent / "scancell"
 
@@ -85,6 +86,24 @@ def test_paper_reproduction_writes_its_files(tmp_path):
     assert "certified for all t" in report
     assert "NSGA-II generation" in proc.stderr
     assert run("paper", "--generations", "0", "--out", str(tmp_path), check_code=3).returncode == 3
+    assert "--free-knots" in run("paper", "--free-knots", "9", "--out", str(tmp_path), check_code=3).stderr
+
+
+def test_the_paper_s_free_knot_row_is_verified_plotted_and_written(cell, tmp_path):
+    from scancell.service.planning.optimize import time_optimal
+    from scancell.service.reports import paper
+
+    ref = paper.reference()
+    ref["free_knots"] = ref["free_knots"] | {"max_iterations": 25, "rounds": 1}
+    prob = paper.problem(cell)
+    anchor = time_optimal(prob).durations_s
+    lines: list = []
+    fk = paper._free_knots(cell, prob, anchor, ref, 1, tmp_path, lines.append)
+    assert fk["status"] == "improved" and fk["verified"] and fk["time_s"] < anchor.sum()
+    assert fk["ratio_to_reference"] == pytest.approx(fk["time_s"] / 10.36)
+    saved = json.loads((tmp_path / "free_knots.json").read_text())
+    assert saved["verification"]["ok"] and len(saved["durations_s"]) == 12 + fk["knots"]
+    assert (tmp_path / fk["figure"]).stat().st_size > 0 and "collocation reference" in lines[-1]
 
 
 def test_plan_local_example_with_figures(tmp_path):
