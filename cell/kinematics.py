@@ -241,6 +241,141 @@ def ik(model, X_W: np.ndarray, frame: str = "flange", q_near: np.ndarray | None 
 
 
 @njit(cache=True, nogil=True)
+def _dh_link_into(alpha, a, d, theta, out):  # pragma: no cover
+    ct, st, ca, sa = np.cos(theta), np.sin(theta), np.cos(alpha), np.sin(alpha)
+    out[0, 0], out[0, 1], out[0, 2], out[0, 3] = ct, -st * ca, st * sa, a * ct
+    out[1, 0], out[1, 1], out[1, 2], out[1, 3] = st, ct * ca, -ct * sa, a * st
+    out[2, 0], out[2, 1], out[2, 2], out[2, 3] = 0.0, sa, ca, d
+    out[3, 0], out[3, 1], out[3, 2], out[3, 3] = 0.0, 0.0, 0.0, 1.0
+
+
+@njit(cache=True, nogil=True)
+def _rigid_inverse(X):  # pragma: no cover
+    out = np.zeros((4, 4))
+    for r in range(3):
+        for c in range(3):
+            out[r, c] = X[c, r]
+        out[r, 3] = -(X[0, r] * X[0, 3] + X[1, r] * X[1, 3] + X[2, r] * X[2, 3])
+    out[3, 3] = 1.0
+    return out
+
+
+@njit(cache=True, nogil=True)
+def _ik_kernel(rows, offset, sign, X_0F, q6_free, singular_tol, sols, valid, branch):  # pragma: no cover
+    """:func:`ik_dh` for K flange poses X_0F (K, 4, 4) at once: up to 8 solutions per pose into sols
+    (K, 8, 6), in the same order, with ``valid`` (K, 8) and their branch signs (K, 8, 3)."""
+    K = X_0F.shape[0]
+    a2, a3, d4, d6 = rows[1, 1], rows[2, 1], rows[3, 2], rows[5, 2]
+    D = -d4
+    X01 = np.empty((4, 4))
+    X45 = np.empty((4, 4))
+    X56 = np.empty((4, 4))
+    ca3, sa3, ca2, sa2 = np.cos(rows[3, 0]), np.sin(rows[3, 0]), np.cos(rows[2, 0]), np.sin(rows[2, 0])
+    Rx3T = np.array([[1.0, 0.0, 0.0], [0.0, ca3, sa3], [0.0, -sa3, ca3]])
+    Rx2T = np.array([[1.0, 0.0, 0.0], [0.0, ca2, sa2], [0.0, -sa2, ca2]])
+    theta = np.empty(6)
+    for k in range(K):
+        for m in range(8):
+            valid[k, m] = False
+        X = X_0F[k]
+        p5x = X[0, 3] - d6 * X[0, 2]
+        p5y = X[1, 3] - d6 * X[1, 2]
+        r = np.hypot(p5x, p5y)
+        if r < abs(D) - 1e-12:
+            continue
+        phi = np.arctan2(p5x, p5y)
+        c = min(1.0, max(-1.0, D / r)) if r > 0 else 1.0
+        slot = 0
+        for s1 in (1, -1):
+            th1 = -phi + s1 * np.arccos(c)
+            z1x, z1y = -np.sin(th1), np.cos(th1)
+            c5 = -(X[0, 2] * z1x + X[1, 2] * z1y)
+            c5 = min(1.0, max(-1.0, c5))
+            for s5 in (1, -1):
+                th5 = s5 * np.arccos(c5)
+                s5v = np.sin(th5)
+                if abs(s5v) < singular_tol:
+                    th6 = q6_free
+                else:
+                    th6 = np.arctan2((X[0, 1] * z1x + X[1, 1] * z1y) / s5v, -(X[0, 0] * z1x + X[1, 0] * z1y) / s5v)
+                _dh_link_into(rows[0, 0], rows[0, 1], rows[0, 2], th1, X01)
+                _dh_link_into(rows[4, 0], rows[4, 1], rows[4, 2], th5, X45)
+                _dh_link_into(rows[5, 0], rows[5, 1], rows[5, 2], th6, X56)
+                X14 = _rigid_inverse(X01) @ X @ _rigid_inverse(X45 @ X56)
+                x, y = X14[0, 3], X14[1, 3]
+                c3 = (x * x + y * y - a2 * a2 - a3 * a3) / (2.0 * a2 * a3)
+                if abs(c3) > 1.0 + 1e-12:
+                    slot += 2
+                    continue
+                c3 = min(1.0, max(-1.0, c3))
+                M = np.ascontiguousarray(X14[:3, :3]) @ Rx3T @ Rx2T
+                phi4 = np.arctan2(M[1, 0], M[0, 0])
+                for s3 in (1, -1):
+                    th3 = s3 * np.arccos(c3)
+                    th2 = np.arctan2(y, x) - np.arctan2(a3 * np.sin(th3), a2 + a3 * np.cos(th3))
+                    theta[0], theta[1], theta[2] = th1, th2, th3
+                    theta[3], theta[4], theta[5] = th2 + th3 - phi4, th5, th6
+                    for j in range(6):
+                        v = (theta[j] - offset[j]) * sign[j]
+                        sols[k, slot, j] = (v + np.pi) % _TWO_PI - np.pi
+                    valid[k, slot] = True
+                    branch[k, slot, 0], branch[k, slot, 1], branch[k, slot, 2] = s1, s3, s5
+                    slot += 1
+
+
+def ik_many(model, X_W: np.ndarray, frame: str = "flange", q_near: np.ndarray | None = None,
+            position_rad: np.ndarray | None = None, tol: float = 1e-9) -> list[IKResult]:
+    """:func:`ik` for K poses X_W (K, 4, 4) sharing one reference ``q_near``: the analytic solutions of
+    all poses in one compiled loop, then the same choice of 2*pi-equivalents, order and FK check, as
+    arrays. A pose with no solution is answered by :func:`ik` itself (its reason names the cause)."""
+    if frame not in ("flange", "tcp"):
+        raise ValueError(f"frame must be 'flange' or 'tcp', got {frame!r}")
+    X_W = np.asarray(X_W, dtype=float).reshape(-1, 4, 4)
+    q_ref = np.asarray(model.robot.home_q if q_near is None else q_near, dtype=float)
+    ranges = np.asarray(model.robot.position_rad if position_rad is None else position_rad, dtype=float)
+    X_WF = X_W if frame == "flange" else X_W @ tf.inverse(model.X_FT)
+    X_BF = np.ascontiguousarray(tf.inverse(model.X_WB) @ X_WF)
+    K = len(X_BF)
+    t = model.robot.dh_ik
+    raw, valid, branch = np.zeros((K, 8, 6)), np.zeros((K, 8), bool), np.zeros((K, 8, 3), np.int64)
+    _ik_kernel(np.ascontiguousarray(t.rows), np.ascontiguousarray(t.offset), np.ascontiguousarray(t.sign), X_BF,
+               float(q_ref[5]), 1e-9, raw, valid, branch)
+    cand = raw + np.round((q_ref - raw) / _TWO_PI) * _TWO_PI
+    opts = np.stack([cand, cand - _TWO_PI, cand + _TWO_PI])                       # (3, K, 8, 6)
+    inside = (opts >= ranges[:, 0] - 1e-12) & (opts <= ranges[:, 1] + 1e-12)
+    dist = np.where(inside, np.abs(opts - q_ref), np.inf)
+    pick = np.argmin(dist, axis=0)
+    best = np.take_along_axis(opts, pick[None], axis=0)[0]                       # (K, 8, 6)
+    usable = valid & np.isfinite(dist.min(axis=0)).all(axis=2)
+    X_check = model.X_WB @ dh_fk(t, best)                                       # (K, 8, 4, 4)
+    dp = np.linalg.norm(X_check[..., :3, 3] - X_WF[:, None, :3, 3], axis=-1)
+    dR = np.swapaxes(X_check[..., :3, :3], -1, -2) @ X_WF[:, None, :3, :3]
+    cos = np.clip((np.trace(dR, axis1=-2, axis2=-1) - 1.0) / 2.0, -1.0, 1.0)
+    sin = np.linalg.norm(np.stack([dR[..., 2, 1] - dR[..., 1, 2], dR[..., 0, 2] - dR[..., 2, 0],
+                                   dR[..., 1, 0] - dR[..., 0, 1]], axis=-1), axis=-1) / 2.0
+    reproduces = np.maximum(dp, np.arctan2(sin, cos)) <= tol
+    norms = np.linalg.norm(best - q_ref, axis=2)
+    out = []
+    for k in range(K):
+        if not valid[k].any():
+            out.append(ik(model, X_W[k], frame, q_near=q_ref, position_rad=ranges, tol=tol))
+            continue
+        slots = np.flatnonzero(usable[k])
+        if not len(slots):
+            out.append(IKResult(IKStatus.UNREACHABLE, np.zeros((0, 6)), (),
+                                f"all {int(valid[k].sum())} IK branches violate the joint ranges"))
+            continue
+        slots = slots[np.argsort(norms[k, slots], kind="stable")]
+        keep = slots[reproduces[k, slots]]
+        if not len(keep):
+            out.append(IKResult(IKStatus.UNREACHABLE, np.zeros((0, 6)), (), "no branch reproduces the pose (numerical)"))
+            continue
+        out.append(IKResult(IKStatus.OK, tf.frozen(best[k, keep]),
+                            tuple((int(b[0]), int(b[1]), int(b[2])) for b in branch[k, keep])))
+    return out
+
+
+@njit(cache=True, nogil=True)
 def _tcp_state_kernel(rows, offset, sign, X_6T, q, qd, pos, vel):  # pragma: no cover
     """tcp position pos (N, 3) and linear velocity vel (N, 3) in the base frame for configurations
     q (N, 6) moving at qd (N, 6), from the DH chain."""

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from scancell.cell.kinematics import ik
+from scancell.cell.kinematics import ik_many
 from scancell.service.contract.errors import ErrorCode, PlanError
 
 _TWO_PI = 2 * np.pi
@@ -42,8 +42,7 @@ def solve_chain(cell, ws, X_WT: np.ndarray, q_prev: np.ndarray, ranges: np.ndarr
     """Joint configurations (K, 6) for poses X_WT (K, 4, 4), one branch throughout."""
     K = len(X_WT)
     sols = []
-    for k, X in enumerate(X_WT):
-        r = ik(cell, X, frame, q_near=q_prev, position_rad=ranges)
+    for k, r in enumerate(ik_many(cell, X_WT, frame, q_near=q_prev, position_rad=ranges)):
         if not r.ok:
             raise PlanError(ErrorCode.UNREACHABLE, f"{label} {k + index_offset} is unreachable: {r.reason}",
                             {"pose_index": k + index_offset, "reason": r.reason})
@@ -93,8 +92,7 @@ def pose_codes(cell, ws, X_WT: np.ndarray, q_near: np.ndarray, ranges: np.ndarra
     from scancell.service.planning.coverage import COLLISION, REACH
 
     out = np.zeros(len(X_WT), np.int8)
-    for k, X in enumerate(X_WT):
-        r = ik(cell, X, "tcp", q_near=q_near, position_rad=ranges)
+    for k, r in enumerate(ik_many(cell, X_WT, "tcp", q_near=q_near, position_rad=ranges)):
         if not r.ok:
             out[k] = REACH
         elif not any(ws.collision.has_clearance(q, margin_m) for q in r.solutions):

@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from scancell.cell import transforms as tf
-from scancell.cell.kinematics import IKStatus, dh_fk, fk, fk_batch, ik
+from scancell.cell.kinematics import IKStatus, dh_fk, fk, fk_batch, ik, ik_many
 
 
 def random_q(cell, rng, n):
@@ -120,3 +120,25 @@ def test_the_link_frames_compose_to_the_tcp_and_each_has_one_parent(cell, ws, rn
             frames[child] = frames[parent] @ X_pc
         X_WF, X_WT = fk(cell, ws, q)
         assert np.allclose(frames["flange"], X_WF, atol=1e-12) and np.allclose(frames["tcp"], X_WT, atol=1e-12)
+
+
+@pytest.mark.parametrize("frame", ["flange", "tcp"])
+def test_ik_many_answers_every_pose_as_ik_does(cell, rng, frame):
+    """Seeded random poses (reachable, out of reach, at the wrist singularity) against narrow and full
+    ranges: the batch gives the same status, reason, branches and solutions as one ik() per pose."""
+    Q = random_q(cell, rng, 400)
+    Q[:20, 4] = 0.0                                          # wrist singular
+    X_WF, X_WT = fk_batch(cell, Q)
+    X = (X_WF if frame == "flange" else X_WT).copy()
+    X[380:, 0, 3] += 2.0                                     # out of reach
+    near = Q[7] + 0.3
+    for ranges in (cell.robot.position_rad, np.stack([Q[7] - 1.0, Q[7] + 1.0], 1)):
+        batch = ik_many(cell, X, frame, q_near=near, position_rad=ranges)
+        assert len(batch) == len(X)
+        for x, b in zip(X, batch):
+            a = ik(cell, x, frame, q_near=near, position_rad=ranges)
+            assert (a.status, a.reason, a.branches) == (b.status, b.reason, b.branches)
+            assert np.allclose(a.solutions, b.solutions, atol=1e-9, rtol=0)
+    assert sum(r.ok for r in batch) < len(X) - 20 and any(r.ok for r in batch)
+    with pytest.raises(ValueError, match="frame"):
+        ik_many(cell, X[:1], "elbow")
