@@ -266,6 +266,7 @@ class CollisionWorkspace:
                           for e in spec.env]
         self._creq = fcl.CollisionRequest()
         self._dreq = fcl.DistanceRequest()
+        self._axis_cache: dict[bytes, np.ndarray] = {}
 
     def set_configuration(self, q: np.ndarray) -> None:
         pin.framesForwardKinematics(self.spec.pin_model, self.data, np.asarray(q, dtype=float))
@@ -348,21 +349,34 @@ class CollisionWorkspace:
         return np.abs(dq) @ self.spec.axis_reach
 
     def axis_distances(self, q: np.ndarray) -> np.ndarray:
-        """(bodies, 6): the largest distance of each robot body from each joint's axis at q."""
+        """(bodies, 6): the largest distance of each robot body from each joint's axis at q. The last
+        few configurations are remembered (consecutive chords share their ends)."""
+        q = np.asarray(q, dtype=float)
+        key = q.tobytes()
+        cache = self._axis_cache
+        if key in cache:
+            return cache[key]
         spec = self.spec
         self.set_configuration(q)
         model, data = spec.pin_model, self.data
-        out = np.zeros((len(spec.robot), model.njoints - 1))
-        axes = [(data.oMi[j].translation, data.oMi[j].rotation[:, 2]) for j in range(1, model.njoints)]
+        nj = model.njoints - 1
+        out = np.zeros((len(spec.robot), nj))
+        O = np.array([data.oMi[j].translation for j in range(1, model.njoints)])     # (6, 3)
+        Z = np.array([data.oMi[j].rotation[:, 2] for j in range(1, model.njoints)])  # (6, 3)
         for b, body in enumerate(spec.robot):
             pts, radius = spec.body_points[b]
             X = data.oMf[body.frame_id].homogeneous
             P = pts @ X[:3, :3].T + X[:3, 3]
             k = int(model.frames[body.frame_id].parentJoint)
-            for j in range(k):
-                o, z = axes[j]
-                r = P - o
-                out[b, j] = np.linalg.norm(r - np.outer(r @ z, z), axis=1).max() + radius
+            if k == 0:
+                continue
+            r = P[None, :, :] - O[:k, None, :]                                     # (k, points, 3)
+            along = np.einsum("kpi,ki->kp", r, Z[:k])
+            out[b, :k] = np.linalg.norm(r - along[..., None] * Z[:k, None, :], axis=2).max(axis=1) + radius
+        if len(cache) >= 8:
+            cache.pop(next(iter(cache)))
+        out.setflags(write=False)
+        cache[key] = out
         return out
 
     def segment_weights(self, qa: np.ndarray, qb: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
