@@ -334,12 +334,12 @@ def _front(problem: TimingProblem, X: np.ndarray) -> tuple[np.ndarray, Evaluatio
 
     X = np.unique(np.round(X, 12), axis=0)
     ev = problem.evaluate(X)
-    X = X[ev.feasible]
-    ev = problem.evaluate(X)
-    nd = NonDominatedSorting().do(ev.F, only_non_dominated_front=True)
-    X = X[nd]
-    X = X[np.argsort(problem.evaluate(X).F[:, 0], kind="stable")]
-    return X, problem.evaluate(X)
+    keep = np.flatnonzero(ev.feasible)
+    if not len(keep):
+        return X[keep], ev.take(keep)
+    keep = keep[NonDominatedSorting().do(ev.F[keep], only_non_dominated_front=True)]
+    keep = keep[np.argsort(ev.F[keep, 0], kind="stable")]
+    return X[keep], ev.take(keep)
 
 
 def normalised_weighted(F: np.ndarray, w: np.ndarray, f_min: np.ndarray, f_max: np.ndarray) -> np.ndarray:

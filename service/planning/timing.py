@@ -387,6 +387,19 @@ class Evaluation:
     def feasible(self) -> np.ndarray:
         return np.all(self.G <= 0.0, axis=1)
 
+    def take(self, idx: np.ndarray) -> "Evaluation":
+        """The evaluation of individuals ``idx`` (k,) only, in that order."""
+        idx = np.asarray(idx, dtype=np.int64)
+
+        def pick(v):
+            if v is None:
+                return None
+            if isinstance(v, dict):
+                return {k: pick(x) for k, x in v.items()}
+            return v[idx]
+
+        return Evaluation(*(pick(getattr(self, f.name)) for f in fields(Evaluation)))
+
     def binding(self, p: int, joint_names, extra_kinds=("clearance", "scan_speed")) -> tuple[str, str | None, float]:
         """(kind, joint, ratio) of the most violated (or tightest) constraint of individual p."""
         J = len(joint_names)

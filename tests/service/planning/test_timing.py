@@ -151,3 +151,18 @@ def test_a_large_population_evaluated_in_chunks_is_the_same_as_in_one(paper_prob
             assert a.keys() == b.keys() and all(np.array_equal(a[k], b[k]) for k in a)
         elif a is not None:
             assert np.array_equal(a, b), f.name
+
+
+def test_taking_individuals_of_an_evaluation_is_evaluating_them(paper_problem, rng):
+    from dataclasses import fields
+
+    H = rng.uniform(0.5, 4.0, (9, 12))
+    idx = np.array([7, 2, 2, 0])
+    a, b = paper_problem.evaluate(H).take(idx), paper_problem.evaluate(H[idx])
+    for f in fields(a):
+        x, y = getattr(a, f.name), getattr(b, f.name)
+        if isinstance(x, dict):
+            assert x.keys() == y.keys() and all(np.array_equal(x[k], y[k]) for k in x)
+        elif x is not None:
+            assert np.array_equal(x, y), f.name
+    assert len(paper_problem.evaluate(H).take(np.array([], int)).F) == 0
