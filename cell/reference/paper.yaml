@@ -46,6 +46,8 @@ table5:   # front points of Fig. 6(b), 200 generations
   C: { time_s: 34.79, energy_j: 68.8839, jerk_deg_s3: 3.29715 }
 
 # Beyond one quintic per segment (scancell paper --free-knots K, benchmarks/bench_knots.py): K free
-# knots in every binding segment. The reference is a direct-collocation optimum through the same
-# via-points under the same limits (issue 13's figure; not a figure of the paper).
-free_knots: { per_segment: 3, collocation_reference_s: 10.36 }
+# knots in every segment whose tightest limit is at `binding` of it or more at the time-optimal anchor
+# (0: every segment; freeing the slack ones too lets time move between segments). The reference is a
+# direct-collocation optimum through the same via-points under the same limits (issue 13's figure;
+# not a figure of the paper).
+free_knots: { per_segment: 3, binding: 0.0, collocation_reference_s: 10.36 }

@@ -645,7 +645,7 @@ def _add_paper(add):
                    help="energy model: eq. 13 on rigid-body torques, or with motor copper/friction losses")
     p.add_argument("--free-knots", type=int, nargs="?", const=0, default=None, metavar="K",
                    help="also search past one quintic per segment: K free knots in every binding segment "
-                        "(no K: the reference's 3; takes tens of seconds)")
+                        "(no K: the reference's 3; about a minute)")
     p.add_argument("--cell", help="cell YAML (default: the built-in default cell)")
 
 

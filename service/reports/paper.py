@@ -62,7 +62,7 @@ def paper_settings(ref: dict | None = None, population: int | None = None, gener
 def run(cell, out_dir: Path, settings: OptimizerSettings | None = None, energy: str = "rigid",
         progress: Callable[[str], None] = lambda s: None, free_knots: int | None = None) -> dict:
     """Run the experiment and write pareto.json, report.md, pareto.png and joint plots into out_dir.
-    ``free_knots`` K (0: the reference's): also the fastest trajectory with K free knots per binding
+    ``free_knots`` K (0: the reference's): also the fastest trajectory with K free knots per
     segment (:mod:`scancell.service.planning.knots`), verified at 1 ms and certified collision-free."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -190,8 +190,8 @@ def _free_knots(cell, prob: TimingProblem, anchor_h: np.ndarray, ref: dict, per_
 
     fk = ref["free_knots"]
     k = per_segment or int(fk["per_segment"])
-    progress(f"free knots: {k} per binding segment, SLSQP from the {anchor_h.sum():.3f} s anchor")
-    r = refine(prob, anchor_h, KnotSettings(per_segment=k, **{key: fk[key] for key in ("max_iterations", "rounds")
+    progress(f"free knots: {k} per segment, SLSQP from the {anchor_h.sum():.3f} s anchor")
+    r = refine(prob, anchor_h, KnotSettings(per_segment=k, **{key: fk[key] for key in ("binding", "max_iterations", "rounds")
                                                                if key in fk}))
     traj = Trajectory.through(r.via_points, r.durations_s)
     rep = verify(traj, prob.limits, cell, certify_collision=True)
@@ -236,7 +236,7 @@ def _report(s: dict, result: PlanResult, ref: dict, prob: TimingProblem, setting
     L.append(f"| fastest on the front | {_f(s['fastest_on_front_s'])} s |")
     fk = s.get("free_knots")
     if fk:
-        L.append(f"| fastest with {fk['per_segment']} free knots per binding segment ({fk['knots']} knots, "
+        L.append(f"| fastest with {fk['per_segment']} free knots per segment ({fk['knots']} knots, "
                  f"{'verified' if fk['verified'] else 'NOT verified'}) | {_f(fk['time_s'], 3)} s "
                  f"({_f(fk['ratio_to_anchor'], 3)}x the anchor, {_f(fk['ratio_to_reference'], 3)}x the "
                  f"{fk['reference_s']:g} s collocation reference) |")
