@@ -1,5 +1,6 @@
 """The thread policy measured: plan() of the door example in 1 or 2 concurrent worker processes, with
-each numeric library on 1 thread (the policy) or 2 (the libraries' default on this machine).
+each numeric library on 1 thread (the policy) or 2 (the libraries' default on this machine), and the
+population's evaluation on a compute pool of 1 or 2 threads (SCANCELL_COMPUTE_THREADS).
 
     .venv/bin/python benchmarks/bench_threads.py [--repeat N]
 
@@ -30,9 +31,10 @@ print(json.dumps({"plan_s": time.perf_counter() - t}))
 """
 
 
-def run(threads: int, workers: int) -> list[float]:
+def run(threads: int, workers: int, compute: int) -> list[float]:
     env = {k: v for k, v in os.environ.items() if not k.endswith("_NUM_THREADS")}
     env["SCANCELL_NUMERIC_THREADS"] = str(threads)
+    env["SCANCELL_COMPUTE_THREADS"] = str(compute)
     procs = [subprocess.Popen([sys.executable, "-c", PLAN_ONCE, str(ROOT / "examples" / "scan_door_panel.json")],
                               stdout=subprocess.PIPE, text=True, env=env) for _ in range(workers)]
     return [json.loads(p.communicate()[0])["plan_s"] for p in procs]
@@ -43,15 +45,16 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=2)
     args = ap.parse_args()
     print(f"## plan() of examples/scan_door_panel.json (population 24, 20 generations), {os.cpu_count()} cores\n")
-    print("| concurrent plans | numeric threads each | median plan time [s] | ratio to the policy (1 thread) |")
-    print("|---:|---:|---:|---:|")
+    print("| concurrent plans (processes) | numeric threads each | compute pool threads each | median plan time [s] "
+          "| ratio to 1 numeric thread, no pool |")
+    print("|---:|---:|---:|---:|---:|")
     for workers in (1, 2):
         base = None
-        for threads in (1, 2):
-            times = [t for _ in range(args.repeat) for t in run(threads, workers)]
+        for threads, compute in ((1, 1), (2, 1), (1, 2)):
+            times = [t for _ in range(args.repeat) for t in run(threads, workers, compute)]
             med = statistics.median(times)
             base = base or med
-            print(f"| {workers} | {threads} | {med:.2f} | {med / base:.2f} |", flush=True)
+            print(f"| {workers} | {threads} | {compute} | {med:.2f} | {med / base:.2f} |", flush=True)
 
 
 if __name__ == "__main__":
