@@ -30,6 +30,7 @@ def apply(environ=None) -> dict:
     n = str(env.get("SCANCELL_NUMERIC_THREADS", "1"))
     if not n.isdigit() or int(n) < 1:
         raise ValueError(f"SCANCELL_NUMERIC_THREADS must be a positive integer, got {n!r}")
+    compute_threads(env)            # refused now, at start, rather than at a plan's first evaluation
     for var in VARIABLES:
         env.setdefault(var, n)
     return {var: env[var] for var in VARIABLES}

@@ -55,4 +55,6 @@ def test_the_compute_pool_keeps_order_and_runs_on_as_many_threads_as_it_is_given
 def test_a_bad_compute_pool_size_is_refused_with_its_name():
     with pytest.raises(ValueError, match="SCANCELL_COMPUTE_THREADS"):
         threads.compute_threads({"SCANCELL_COMPUTE_THREADS": "0"})
+    with pytest.raises(ValueError, match="SCANCELL_COMPUTE_THREADS"):
+        threads.apply({"SCANCELL_COMPUTE_THREADS": "two"})
     assert threads.compute_threads({"SCANCELL_COMPUTE_THREADS": "3"}) == 3
