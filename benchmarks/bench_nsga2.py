@@ -1,4 +1,5 @@
-"""NSGA-II on the paper problem: our vectorised evaluation vs a naive baseline, and scaling in n.
+"""NSGA-II on the paper problem: our vectorised evaluation vs a naive baseline, what pymoo spends on
+itself, and scaling in n.
 
 Run: ``.venv/bin/python benchmarks/bench_nsga2.py [--baseline-generations N]``. Prints Markdown tables.
 The baseline is what one writes first: a pymoo ElementwiseProblem, scipy's make_interp_spline per
@@ -14,7 +15,7 @@ from dataclasses import replace
 import numpy as np
 import pinocchio as pin
 from pymoo.algorithms.moo.nsga2 import NSGA2
-from pymoo.core.problem import ElementwiseProblem
+from pymoo.core.problem import ElementwiseProblem, Problem
 from pymoo.operators.crossover.sbx import SBX
 from pymoo.operators.mutation.pm import PM
 from pymoo.optimize import minimize
@@ -52,6 +53,30 @@ class NaiveProblem(ElementwiseProblem):
         out["G"] = G
 
 
+class TrivialProblem(Problem):
+    """The paper problem's shape (12 variables, 3 objectives, 30 constraints) at almost no cost: what
+    pymoo's NSGA-II spends on itself."""
+
+    def __init__(self, prob: TimingProblem):
+        super().__init__(n_var=prob.n_segments, n_obj=3, n_ieq_constr=prob.n_constraints, xl=prob.lower_s,
+                         xu=prob.upper_s)
+
+    def _evaluate(self, X, out, *args, **kwargs):
+        out["F"] = np.stack([X.sum(axis=1), (1.0 / X ** 2).sum(axis=1), np.sqrt(X).sum(axis=1)], axis=1)
+        out["G"] = np.repeat(0.5 - X[:, :1], self.n_ieq_constr, axis=1)
+
+
+def run_pymoo_alone(prob, settings) -> float:
+    from pymoo.core.duplicate import HashDuplicateElimination
+
+    algo = NSGA2(pop_size=settings.population, crossover=SBX(prob=settings.crossover, eta=15),
+                 mutation=PM(prob=1.0, prob_var=settings.mutation, eta=20),
+                 eliminate_duplicates=HashDuplicateElimination())
+    t = time.perf_counter()
+    minimize(TrivialProblem(prob), algo, ("n_gen", settings.generations), seed=settings.seed, verbose=False)
+    return time.perf_counter() - t
+
+
 def run_naive(prob, cell, settings):
     algo = NSGA2(pop_size=settings.population, crossover=SBX(prob=settings.crossover, eta=15),
                  mutation=PM(prob=1.0, prob_var=settings.mutation, eta=20))
@@ -80,6 +105,7 @@ def main() -> None:
     runs = [nsga2(prob, settings) for _ in range(args.repeat)]
     ours = [r.timings_ms["nsga2"] / 1e3 for r in runs]
     anchors = [r.timings_ms["anchors"] / 1e3 for r in runs]
+    alone = statistics.median(run_pymoo_alone(prob, settings) for _ in range(args.repeat))
     base_settings = replace(settings, generations=args.baseline_generations)
     t_base = run_naive(prob, cell, base_settings)
     scale = settings.generations / base_settings.generations
@@ -89,6 +115,8 @@ def main() -> None:
     print("|---|---:|---:|")
     print(f"| ours: NSGA-II (median of {args.repeat}) | {ours_med:.3f} | 1.0 |")
     print(f"| ours: time-optimal anchor before it (median) | {statistics.median(anchors):.3f} | |")
+    print(f"| pymoo's NSGA-II alone: the same run on a trivial problem of the same shape (median) | {alone:.3f} | "
+          f"{alone / ours_med:.2f} |")
     label = "" if scale == 1 else f" ({base_settings.generations} generations, scaled x{scale:g})"
     print(f"| naive baseline{label} | {t_base * scale:.3f} | {t_base * scale / ours_med:.1f} |")
     r = runs[0]
