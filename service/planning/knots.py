@@ -13,7 +13,8 @@ trajectory at equal fractions of its segment: the same trajectory, since a quint
 itself. SLSQP then minimises the total time over the sub-segment durations (as logarithms: the peaks
 scale as powers of them) and the free knots' positions. Its constraints are smooth where they bind:
 jerk, the limit that binds on a time-optimal quintic, at every knot and at each sub-segment's
-extreme; the other limits enter as each sub-segment's tightest exact peak. The Jacobian is by forward
+extreme; every limit also enters as each sub-segment's tightest exact peak, a guard against steps
+that would break one the smooth set leaves out. The Jacobian is by forward
 differences from one batched evaluation. A round ends by stretching the result to feasibility under
 the evaluation's exact peaks (the factor the kinematic limits ask for, then up until torque agrees);
 the next round starts there, until a round gains nothing. The given via-points never move.
