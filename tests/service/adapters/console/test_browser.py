@@ -176,6 +176,11 @@ def test_demo_with_an_operator_in_the_console_then_its_outputs(tmp_path, out_dir
         t_sel = time.perf_counter()
         expect(page.get_by_test_id("ack")).to_contain_text(f"Candidate {target} selected by operator",
                                                            timeout=60_000)
+        # the run lasts its trajectory over the demo's speed (a few seconds at 20x): seen while it lasts,
+        # before the second screen's checks, which can take as long
+        expect(card).to_have_attribute("data-state", "executing", timeout=60_000)
+        expect(page.get_by_test_id("run")).to_be_visible()
+        a.shot("06-executing")
         expect(b.page.get_by_test_id("ack")).to_contain_text(f"Candidate {target} selected by operator")
         other = 1 if target != 1 else 0
         refused = b.page.request.post(f"{url}/api/tasks/{task_id}/select", data={"candidate": other})
@@ -186,9 +191,6 @@ def test_demo_with_an_operator_in_the_console_then_its_outputs(tmp_path, out_dir
             expect(p.get_by_test_id("refusals")).to_contain_text(f"candidate {target} by operator")
         b.shot("05-second-selection-refused")
 
-        expect(card).to_have_attribute("data-state", "executing", timeout=60_000)
-        expect(page.get_by_test_id("run")).to_be_visible()
-        a.shot("06-executing")
         expect(card).to_have_attribute("data-state", "done", timeout=300_000)
         timings["selected_to_scanned_s"] = time.perf_counter() - t_sel
         expect(page.get_by_test_id("after")).to_be_visible()
