@@ -80,12 +80,6 @@ class FreeKnotResult:
     def free_knots(self) -> int:
         return int((~self.given).sum())
 
-    def problem(self, base: TimingProblem) -> TimingProblem:
-        """The timing problem through the result's via-points (knots fixed), bounds around its durations."""
-        h = self.durations_s
-        return replace(base, via_points=self.via_points, lower_s=np.minimum(base.lower_s.min(), h),
-                       upper_s=np.full(len(h), float(base.upper_s.max())), name=f"{base.name}+knots")
-
 
 def _ratios(ev: Evaluation) -> np.ndarray:
     """(n,) per segment of the first individual: its tightest limit as a fraction of the limit."""

@@ -254,7 +254,7 @@ def _tube_kernel(q, Q, u, d2, acc_peak, clearance, weights, quad, order, linear,
     the segment's acceleration peak (P, n, J). Pairs go by increasing clearance (``order``); one whose
     loss bound (``linear``, ``quadratic`` at the largest deviation) cannot bring it below the least so
     far is skipped, and the rest once the nearest remaining pair's clearance, less the largest bound,
-    is no lower: the least is the same as over every pair."""
+    is no lower: the least is the same as over every pair. A segment with a NaN sample or peak is NaN."""
     P, n, S1, J = q.shape
     K = clearance.shape[1]
     dev = np.empty(J)
@@ -264,6 +264,7 @@ def _tube_kernel(q, Q, u, d2, acc_peak, clearance, weights, quad, order, linear,
     for p in range(P):
         for i in range(n):
             dmax = 0.0
+            finite = True
             for j in range(J):
                 a = Q[i, j]
                 b = Q[i + 1, j] - a
@@ -272,8 +273,15 @@ def _tube_kernel(q, Q, u, d2, acc_peak, clearance, weights, quad, order, linear,
                     d = abs(q[p, i, k, j] - (a + u[k] * b))
                     if d > m:
                         m = d
+                    elif d != d:
+                        finite = False
                 dev[j] = m + d2[p, i] * acc_peak[p, i, j]
+                if dev[j] != dev[j]:
+                    finite = False
                 dmax = max(dmax, dev[j])
+            if not finite:
+                out[p, i] = np.nan          # a NaN sample or peak bounds nothing: never a clear segment
+                continue
             lmax = 0.0
             for k in range(K):
                 lmax = max(lmax, linear[i, k])

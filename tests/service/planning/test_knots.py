@@ -29,8 +29,12 @@ def test_free_knots_beat_the_one_quintic_optimum_and_hold_every_limit(cell, pape
     assert r.evaluation.feasible[0]
     rep = verify(Trajectory.through(r.via_points, r.durations_s), paper_problem.limits, cell)
     assert rep.ok, rep.summary()
-    # the problem through the result's knots holds the same trajectory as its fastest
-    assert r.problem(paper_problem).evaluate(r.durations_s[None]).F[0, 0] == pytest.approx(r.time_s)
+    # the result's knots, fixed, are a plain via-point problem whose evaluation is the result's
+    n1 = len(r.durations_s)
+    fixed = replace(paper_problem, via_points=r.via_points, lower_s=np.full(n1, 1e-3), upper_s=np.full(n1, 4.0))
+    again = fixed.evaluate(r.durations_s[None])
+    assert again.feasible[0] and again.F[0, 0] == pytest.approx(r.time_s)
+    assert np.array_equal(again.G, r.evaluation.G)
 
 
 def test_a_slow_anchor_has_nothing_binding_and_a_constrained_problem_is_refused(paper_problem, anchor):

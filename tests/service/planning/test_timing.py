@@ -134,35 +134,39 @@ def test_the_clearance_tube_skips_only_pairs_that_cannot_be_the_least(rng):
     dev = np.abs(q - lerp).max(axis=2) + d2 * acc
     ref = (C[None] - np.einsum("pnj,nkj->pnk", dev, W) - np.einsum("pnj,kji,pni->pnk", dev, U, dev)).min(axis=2)
     assert np.allclose(info["clearance_bound_m"], ref, rtol=1e-12, atol=1e-14)
+    # a NaN sample or peak bounds nothing: that segment's bound and constraint are NaN, never clear
+    q[3, 2, 1, 4], acc[5, 6, 0] = np.nan, np.nan
+    g, info = ClearanceTube(C, W, U, 0.01).evaluate(
+        SimpleNamespace(via_points=Q), SimpleNamespace(H=np.ones((P, n)), q=q, u=u, d2=d2, acc_peak=acc))
+    bad = np.zeros((P, n), bool)
+    bad[3, 2] = bad[5, 6] = True
+    assert np.isnan(info["clearance_bound_m"][bad]).all() and np.isnan(g[bad]).all()
+    assert np.isfinite(info["clearance_bound_m"][~bad]).all()
+
+
+def _assert_same_evaluation(a, b) -> None:
+    """Every field of two Evaluations equal, arrays and the arrays of dict fields alike."""
+    from dataclasses import fields
+
+    for f in fields(a):
+        x, y = getattr(a, f.name), getattr(b, f.name)
+        if isinstance(x, dict):
+            assert x.keys() == y.keys() and all(np.array_equal(x[k], y[k]) for k in x), f.name
+        else:
+            assert (x is None and y is None) or np.array_equal(x, y), f.name
 
 
 def test_a_large_population_evaluated_in_chunks_is_the_same_as_in_one(paper_problem, rng, monkeypatch):
-    from dataclasses import fields
-
     from scancell.service.planning import timing
 
     H = rng.uniform(0.5, 4.0, (401, 12))
     monkeypatch.setenv("SCANCELL_COMPUTE_THREADS", "3")
-    whole, split = timing._evaluate(paper_problem, H, 8), paper_problem.evaluate(H)
     assert 401 * 12 >= timing.SPLIT_MIN_SEGMENTS
-    for f in fields(whole):
-        a, b = getattr(whole, f.name), getattr(split, f.name)
-        if isinstance(a, dict):
-            assert a.keys() == b.keys() and all(np.array_equal(a[k], b[k]) for k in a)
-        elif a is not None:
-            assert np.array_equal(a, b), f.name
+    _assert_same_evaluation(timing._evaluate(paper_problem, H, 8), paper_problem.evaluate(H))
 
 
 def test_taking_individuals_of_an_evaluation_is_evaluating_them(paper_problem, rng):
-    from dataclasses import fields
-
     H = rng.uniform(0.5, 4.0, (9, 12))
     idx = np.array([7, 2, 2, 0])
-    a, b = paper_problem.evaluate(H).take(idx), paper_problem.evaluate(H[idx])
-    for f in fields(a):
-        x, y = getattr(a, f.name), getattr(b, f.name)
-        if isinstance(x, dict):
-            assert x.keys() == y.keys() and all(np.array_equal(x[k], y[k]) for k in x)
-        elif x is not None:
-            assert np.array_equal(x, y), f.name
+    _assert_same_evaluation(paper_problem.evaluate(H).take(idx), paper_problem.evaluate(H[idx]))
     assert len(paper_problem.evaluate(H).take(np.array([], int)).F) == 0
