@@ -1,7 +1,8 @@
 """Independent trajectory verifier: checks any B-spline trajectory against limits at 1 ms or finer.
 
 It shares no code with the optimiser's evaluation: positions and derivatives come from scipy's
-BSpline, torques from ``pinocchio.rnea`` on the cell's payload model, contacts and clearance from
+BSpline, torques from Pinocchio's RNEA on the cell's payload model (``pinocchio.rneaInParallel``: every
+sample in one C++ call), contacts and clearance from
 the python-fcl scene, and the clearance certificate from the smaller of the python-fcl and the coal
 distance of each pair (the planner searches with coal alone).
 
@@ -115,6 +116,14 @@ def _first_exceed(values: np.ndarray, bound: np.ndarray, t: np.ndarray, kind: st
     return out
 
 
+def joint_torques(model: pin.Model, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> np.ndarray:
+    """(N, nv) inverse-dynamics torques of N samples (N, nq), (N, nv), (N, nv) by Pinocchio's RNEA, all
+    samples in one call on one thread (the thread policy: numerics single-threaded in a worker)."""
+    pool = pin.ModelPool(model, 1)
+    return np.asarray(pin.rneaInParallel(1, pool, np.asfortranarray(q.T), np.asfortranarray(qd.T),
+                                         np.asfortranarray(qdd.T))).T
+
+
 def certify_clearance(traj: Trajectory, ws, required_m: float, period_s: float = 0.05,
                       tol_m: float = 1e-2) -> tuple[bool, float, float]:
     """Clearance of the trajectory for all t by conservative advancement per checked pair: between
@@ -206,7 +215,7 @@ def verify(traj: Trajectory, limits: JointLimits, cell=None, period_s: float = 1
     if cell is not None:
         model = cell.pin_model
         data = model.createData()
-        tau = np.array([pin.rnea(model, data, q, v, a) for q, v, a in zip(d[0], d[1], d[2])])
+        tau = joint_torques(model, d[0], d[1], d[2])
         peaks["torque"] = np.abs(tau).max(axis=0)
         viol += _first_exceed(np.abs(tau), np.asarray(limits.torque_nm) * (1 + 1e-9), t, "torque", names,
                               limits.torque_nm)

@@ -80,3 +80,17 @@ def test_collision_is_caught(cell):
 def test_sampling_coarser_than_1ms_is_refused(cell):
     with pytest.raises(ValueError):
         verify(Trajectory.through(PAPER_VIA_POINTS, B), cell.limits_paper, cell, period_s=0.01)
+
+
+def test_joint_torques_equal_pinocchio_rnea_sample_by_sample(cell):
+    """The verifier's batched RNEA gives what ``pinocchio.rnea`` gives one sample at a time."""
+    import pinocchio as pin
+    from scancell.service.planning.verify import joint_torques
+
+    rng = np.random.default_rng(11)
+    q, qd, qdd = (rng.uniform(-3, 3, (257, 6)) for _ in range(3))
+    data = cell.pin_model.createData()
+    want = np.array([pin.rnea(cell.pin_model, data, *x) for x in zip(q, qd, qdd)])
+    got = joint_torques(cell.pin_model, q, qd, qdd)
+    assert got.shape == (257, 6)
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-10)
