@@ -1,4 +1,4 @@
-"""Cell-model timings: FK, IK, inverse dynamics (batched vs pinocchio.rnea loop), collision.
+"""Cell-model timings: FK, IK, inverse dynamics (batched and the verifier's vs a pinocchio.rnea loop), collision.
 
 Run: ``.venv/bin/python benchmarks/bench_cell.py``. Prints a Markdown table; ratios compare each
 batched path with its per-call baseline measured in the same run.
@@ -13,6 +13,7 @@ import pinocchio as pin
 from scancell.cell import model as cell_model
 from scancell.cell.dynamics import inverse_dynamics
 from scancell.cell.kinematics import fk, fk_batch, ik
+from scancell.service.planning.verify import joint_torques
 
 
 def best_of(fn, repeat: int = 5) -> float:
@@ -46,7 +47,10 @@ def main() -> None:
     t_rnea = best_of(lambda: [pin.rnea(cell.pin_model, data, a, b, c) for a, b, c in zip(Q, Qd, Qdd)]) / n
     t_batch = best_of(lambda: inverse_dynamics(cell, Q, Qd, Qdd)) / n
     rows.append(("inverse dynamics, pinocchio.rnea loop, per sample", t_rnea, "1.0"))
+    t_verify = best_of(lambda: joint_torques(cell.pin_model, Q, Qd, Qdd)) / n
     rows.append((f"inverse dynamics, batched ({n}), per sample", t_batch, f"{t_rnea / t_batch:.2f}x"))
+    rows.append((f"inverse dynamics, the verifier's (pinocchio.rneaInParallel, 1 thread, {n}), per sample", t_verify,
+                 f"{t_rnea / t_verify:.2f}x"))
     Qc = Q[:300]
     t_col = best_of(lambda: ws.collision.in_collision_batch(Qc), 3) / len(Qc)
     t_dist = best_of(lambda: ws.collision.clearance_batch(Qc), 3) / len(Qc)
