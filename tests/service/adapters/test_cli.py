@@ -16,7 +16,9 @@ def run(*args, check_code=0):
     return proc
 
 
-def test_help_on_every_subcommand():
+def test_help_on_every_subcommand(capsys):
+    """The entry point's help names every subcommand; each subcommand's help (the same parser, in
+    this process: a process per subcommand only repeats the import) exits 0 with its usage."""
     from scancell.service.adapters.cli import build_parser
 
     parser = build_parser()
@@ -24,9 +26,13 @@ def test_help_on_every_subcommand():
     assert {"fk", "ik", "urdf", "cell", "paper", "plan", "serve", "select", "watch", "sim", "router", "record",
             "audit", "demo", "warmup", "secure", "foxglove", "ros2", "console", "console-account"} == commands
     top = run("--help").stdout
+    assert "usage: scancell " + "serve" in run("serve", "--help").stdout
     for c in commands:
         assert c in top
-        assert "usage: scancell " + c in run(c, "--help").stdout
+        with pytest.raises(SystemExit) as exit_:
+            build_parser().parse_args([c, "--help"])
+        assert exit_.value.code == 0
+        assert "usage: scancell " + c in capsys.readouterr().out
 
 
 def test_fk_then_ik_round_trip():
