@@ -117,7 +117,9 @@ def covered_by(region: Region, points: np.ndarray, radius_m: float) -> np.ndarra
     lo, hi = points.min(axis=0) - radius_m, points.max(axis=0) + radius_m
     near = np.flatnonzero(np.all((region.points >= lo) & (region.points <= hi), axis=1))
     if len(near):
-        d, _ = cKDTree(points).query(region.points[near], distance_upper_bound=radius_m)
+        # an unbalanced, uncompacted tree builds faster and answers the same nearest distances
+        d, _ = cKDTree(points, balanced_tree=False, compact_nodes=False).query(region.points[near],
+                                                                          distance_upper_bound=radius_m)
         out[near] = np.isfinite(d)
     return out
 
