@@ -445,16 +445,30 @@ class Console:
                     events.put_nowait(event)
             loop.call_soon_threadsafe(put)
 
-        self.board.subscribe(push)
-        try:
+        async def send() -> None:
             await websocket.send_text(json.dumps(self.board.snapshot()))
             while True:
                 ev = await events.get()
                 if ev.get("type") == "resync":
                     ev = self.board.snapshot()
                 await websocket.send_text(json.dumps(plain(ev)))
-        except (WebSocketDisconnect, RuntimeError, ConnectionError):
-            pass
+
+        async def closed() -> None:
+            # the page sends nothing: what arrives is its disconnect, or the server's own at shutdown
+            while (await websocket.receive())["type"] != "websocket.disconnect":
+                pass
+
+        self.board.subscribe(push)
+        tasks = [asyncio.ensure_future(send()), asyncio.ensure_future(closed())]
+        try:
+            done, _ = await asyncio.wait(tasks, return_when=asyncio.FIRST_COMPLETED)
+            for t in done:
+                if not t.cancelled() and t.exception() is not None and \
+                        not isinstance(t.exception(), (WebSocketDisconnect, RuntimeError, ConnectionError)):
+                    raise t.exception()
         finally:
+            for t in tasks:
+                t.cancel()
+            await asyncio.gather(*tasks, return_exceptions=True)
             self.board.unsubscribe(push)
 

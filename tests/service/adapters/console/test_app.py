@@ -184,6 +184,38 @@ def test_the_websocket_sends_a_snapshot_then_each_change_and_refuses_strangers(s
     asyncio.run(talk())
 
 
+def test_a_page_that_leaves_is_forgotten_and_an_open_page_does_not_hold_the_console_up(cell, tmp_path):
+    """A closed page's live updates end at once, not at the next board event; closing the console while
+    a page is connected ends its server thread (the page is told, and its updates end)."""
+    from tests.helpers import eventually
+
+    set_password(tmp_path / "accounts.yaml", "alice", "alice-password")
+    board = Board(cell.cell_id)
+    http_ = HttpThread(Console(cell, board, None, Accounts.load(tmp_path / "accounts.yaml")).app, "127.0.0.1", 0)
+    ws_url = http_.url.replace("http", "ws") + "/ws"
+    cookie = _logged_in(http_.url).cookie()
+
+    async def leave_then_stay():
+        async with websockets.connect(ws_url, additional_headers={"Cookie": cookie}) as ws:
+            assert json.loads(await asyncio.wait_for(ws.recv(), 10))["type"] == "snapshot"
+            assert len(board.listeners) == 1
+        eventually(lambda: not board.listeners, 5, "the closed page's updates to end")
+        ws = await websockets.connect(ws_url, additional_headers={"Cookie": cookie})
+        assert json.loads(await asyncio.wait_for(ws.recv(), 10))["type"] == "snapshot"
+        return ws
+
+    try:
+        loop = asyncio.new_event_loop()
+        ws = loop.run_until_complete(leave_then_stay())
+        http_.close()
+        assert not http_.thread.is_alive()
+        assert not board.listeners
+        loop.run_until_complete(ws.close())
+        loop.close()
+    finally:
+        http_.close()
+
+
 def test_stop_goes_to_the_robot_key_and_https_sends_a_secure_cookie(cell, tmp_path):
     import ssl
     import threading
