@@ -261,7 +261,7 @@ class PlannerService:
             self.log(f"planned {task.task_id}: {len(result.candidates)} candidates in {(time.perf_counter() - t0):.2f} s")
             if mode is SelectionMode.AUTO:
                 policy = task.selection.get("policy", "knee")
-                self.select_and_publish(rec, None, policy, f"auto:{policy}", reserved=True)
+                self.select_and_publish(rec, None, policy, f"auto:{policy}", reserved=True, planned_here=True)
         except Exception as exc:  # noqa: BLE001 - every failure is answered with its code
             err = exc if isinstance(exc, PlanError) else \
                 PlanError(ErrorCode.INTERNAL, f"unexpected error while planning: {exc!r}")
@@ -326,17 +326,20 @@ class PlannerService:
         return check.signer
 
     def select_and_publish(self, rec: TaskRecord, candidate: int | None, policy: str | None,
-                           operator: str | None, origin: dict | None = None, reserved: bool = False) -> bytes:
+                           operator: str | None, origin: dict | None = None, reserved: bool = False,
+                           planned_here: bool = False) -> bytes:
         """Reserve the task, run the selection stage in the task's own cell and limits, publish the
         JointTrajectory (carrying ``origin``, the selection it was made for); returns the signed
-        SelectionAck's payload."""
+        SelectionAck's payload. ``planned_here``: the auto selection right after this process planned
+        the task (its verification of the recommended candidate stands: :func:`selection.select`)."""
         result = rec.result if reserved else self.tasks.reserve(rec)
         try:
             self._check_start(rec, result)
             if rec.cell is None:                      # restored from the store: rebuild the task's cell
                 rec.cell = task_cell(rec.task, self.cell)
                 rec.limits = resolve_limits(rec.task, rec.cell)
-            chosen = selection.select(result, rec.cell, rec.limits, candidate, policy, operator, origin=origin)
+            chosen = selection.select(result, rec.cell, rec.limits, candidate, policy, operator, origin=origin,
+                                      planned_here=planned_here)
         except Exception:
             self.tasks.release(rec)
             raise

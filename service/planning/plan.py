@@ -32,7 +32,7 @@ from scancell.service.contract.task import ScanTask, parse
 from scancell.service.planning.timing import (ClearanceTube, Evaluation, PassSpeedCeiling, PassTracking, TimingProblem,
                                              VariableMap)
 from scancell.service.planning.trajectory import Trajectory
-from scancell.service.planning.verify import PassSpec, simplify_path, verify
+from scancell.service.planning.verify import PassSpec, VerificationReport, simplify_path, verify
 from scancell.service.planning.waypoints import pose_codes, solve_chain
 
 Progress = Callable[[str, dict], None]
@@ -521,27 +521,25 @@ def _result(req: _Request, route: Route, scan_plan: ScanPlan | None, problem: Ti
         pace_vars = [int(problem.variables.var[a]) for a, _ in windows]
         speeds = 1.0 / X[:, pace_vars]
         summary = _scan_summary(cell, scan_plan, windows, vmax)
-    traj = Trajectory.through(Q, H[rec])
-    specs = pass_specs(summary, traj.knots[5:-5], None if speeds is None else speeds[rec])
-    report = verify(traj, limits, cell, start_q=start, certify_collision=True,
-                    scan_windows=[s.window_s for s in specs], max_tcp_speed_m_s=vmax, passes=specs)
+    clearances = np.maximum(ev_all.clearance_bound_m, 0.0).min(axis=1)
+    cands = candidates_from(H, ev_all, clearances, decision.pseudo_weights(ev_all.F), speeds)
+    result = PlanResult(task.task_id, cands, rec, Q, {}, algorithm=algorithm.value,
+                        energy_model=problem.energy.name, limits=limits,
+                        segments=Segments(scan.tolist(), clear.min(axis=1).tolist()),
+                        transitions=tuple(req.counters["transitions"]), policy=str(policy),
+                        time_optimal_s=float(fastest.durations_s.sum()), scan=summary)
+    report = verify_candidate(result, rec, cell, limits)
     if not report.ok:
         raise PlanError(ErrorCode.INTERNAL, f"the recommended trajectory failed independent verification: "
                         f"{report.summary()}", {"violations": [v.to_dict() for v in report.violations[:5]]})
     req.timer.lap("verify")
-    clearances = np.maximum(ev_all.clearance_bound_m, 0.0).min(axis=1)
-    cands = candidates_from(H, ev_all, clearances, decision.pseudo_weights(ev_all.F), speeds)
     if summary is not None:
         rate = cell.config.scanner.profile_rate_hz
         for fig, p in zip(report.passes, summary.passes):
             fig.update(length_m=p.length_m, profile_spacing_m=fig["speed_m_s"] / rate)
         summary = replace(summary, report=tuple(report.passes))
-    result = PlanResult(task.task_id, cands, rec, Q, req.timer.ms, algorithm=algorithm.value,
-                        energy_model=problem.energy.name, limits=limits,
-                        segments=Segments(scan.tolist(), clear.min(axis=1).tolist()),
-                        transitions=tuple(req.counters["transitions"]),
-                        verification=Verification(**report.to_dict(), candidate=int(rec)), policy=str(policy),
-                        time_optimal_s=float(fastest.durations_s.sum()), scan=summary)
+    result = replace(result, timings_ms=req.timer.ms, scan=summary,
+                     verification=Verification(**report.to_dict(), candidate=int(rec)))
     req.say("done", {"candidates": len(cands)})
     return result
 
@@ -583,6 +581,16 @@ def chosen_trajectory(result: PlanResult, index: int | None = None) -> tuple[Tra
     traj = Trajectory.through(result.via_points, c.durations_s)
     specs = pass_specs(result.scan, traj.knots[5:-5], c.pass_speeds_m_s)
     return traj, [s.window_s for s in specs], specs
+
+
+def verify_candidate(result: PlanResult, k: int, cell, limits: JointLimits) -> VerificationReport:
+    """The independent verification of candidate k of ``result``: limits at 1 ms, start and end,
+    clearance certified for all t, the scan speed and every pass's tracking (what plan() reports on
+    its recommended candidate and what a selection checks)."""
+    traj, windows, specs = chosen_trajectory(result, k)
+    vmax = None if result.scan is None else result.scan.max_tcp_speed_m_s
+    return verify(traj, limits, cell, start_q=result.via_points[0], end_q=result.via_points[-1],
+                  certify_collision=True, scan_windows=windows, max_tcp_speed_m_s=vmax, passes=specs)
 
 
 def trajectory_message(result: PlanResult, candidate: int, trajectory_id: str, cell,

@@ -15,8 +15,8 @@ from scancell.service.contract.errors import ErrorCode, PlanError
 from scancell.service.contract.messages import JointTrajectory, SelectionAck, now_ns
 from scancell.service.contract.results import PlanResult
 from scancell.service.planning import decision
-from scancell.service.planning.plan import chosen_trajectory, trajectory_message
-from scancell.service.planning.verify import VerificationReport, verify
+from scancell.service.planning.plan import trajectory_message, verify_candidate
+from scancell.service.planning.verify import VerificationReport
 
 
 @dataclass(frozen=True)
@@ -41,17 +41,25 @@ def choose(result: PlanResult, candidate: int | None, policy: str | None) -> int
 
 
 def select(result: PlanResult, cell, limits: JointLimits, candidate: int | None = None, policy: str | None = None,
-           operator: str | None = None, trajectory_id: str | None = None, origin: dict | None = None) -> Selection:
+           operator: str | None = None, trajectory_id: str | None = None, origin: dict | None = None,
+           planned_here: bool = False) -> Selection:
     """Choose, verify and build the trajectory of a candidate of ``result`` (planned in ``cell`` under
     ``limits``); a candidate that fails verification is INTERNAL, with the first violations.
 
     ``origin`` is the selection the trajectory is made for, carried in it verbatim (the operator's
-    signed Selection document); without it the trajectory refers to this call's own choice."""
+    signed Selection document); without it the trajectory refers to this call's own choice.
+    ``planned_here``: ``result`` is what :func:`~scancell.service.planning.plan.plan` returned in this
+    process for this ``cell`` and ``limits`` (an auto selection right after planning). Its own report
+    on its recommended candidate is then the report of this very check (:func:`~scancell.service.planning.plan.verify_candidate`, the
+    same verifier on the same trajectory) and stands for it; any other candidate, or a result read back
+    from a store or the wire, is verified here."""
     k = choose(result, candidate, policy)
-    traj, windows, specs = chosen_trajectory(result, k)
-    vmax = None if result.scan is None else result.scan.max_tcp_speed_m_s
-    report = verify(traj, limits, cell, start_q=result.via_points[0], end_q=result.via_points[-1],
-                    certify_collision=True, scan_windows=windows, max_tcp_speed_m_s=vmax, passes=specs)
+    v = result.verification
+    if planned_here and v is not None and v.ok and v.candidate == k == result.recommended:
+        report = VerificationReport(v.ok, v.period_s, v.n_samples, list(v.violations), dict(v.peaks),
+                                    v.min_clearance_m, list(v.passes))
+    else:
+        report = verify_candidate(result, k, cell, limits)
     if not report.ok:
         raise PlanError(ErrorCode.INTERNAL, f"candidate {k} failed independent verification: {report.summary()}",
                         {"violations": [v.to_dict() for v in report.violations[:5]]})

@@ -45,3 +45,31 @@ def test_a_candidate_that_breaks_tighter_limits_fails_verification(cell):
     assert exc.value.code is ErrorCode.INTERNAL and "verification" in exc.value.message
     assert exc.value.details["violations"][0]["kind"] == "velocity"
     assert np.all(res.limits.velocity_rad_s > tight.velocity_rad_s)
+
+
+def test_an_auto_selection_right_after_planning_keeps_the_plan_s_own_verification(cell, monkeypatch):
+    """plan()'s report on its recommended candidate is the very check a selection makes
+    (verify_candidate on the same trajectory): it equals a fresh run, and for the auto selection of that
+    candidate in the planning process it stands; any other candidate, or a result not planned here,
+    is verified again."""
+    from scancell.service.planning import plan as plan_module
+    from scancell.service.planning import selection
+
+    res = small_joint_result(cell)
+    fresh = plan_module.verify_candidate(res, res.recommended, cell, res.limits)
+    v = res.verification
+    assert v.candidate == res.recommended and v.ok and fresh.ok
+    assert (v.n_samples, v.min_clearance_m, v.passes) == (fresh.n_samples, fresh.min_clearance_m, fresh.passes)
+    assert {k: np.asarray(x).tolist() for k, x in v.peaks.items()} == \
+        {k: np.asarray(x).tolist() for k, x in fresh.peaks.items()}
+
+    calls = []
+    real = selection.verify_candidate
+    monkeypatch.setattr(selection, "verify_candidate", lambda *a: calls.append(a[1]) or real(*a))
+    kept = select(res, cell, res.limits, None, "knee", "auto:knee", planned_here=True)
+    assert kept.candidate == res.recommended and calls == [] and kept.report.ok
+    assert kept.ack.verification["min_clearance_m"] == v.min_clearance_m
+    select(res, cell, res.limits, None, "knee", "auto:knee")                      # not known to be planned here
+    other = next(i for i in range(len(res.candidates)) if i != res.recommended)
+    select(res, cell, res.limits, other, None, "ann", planned_here=True)          # another candidate
+    assert calls == [res.recommended, other]
