@@ -66,12 +66,14 @@ class TrivialProblem(Problem):
         out["G"] = np.repeat(0.5 - X[:, :1], self.n_ieq_constr, axis=1)
 
 
-def run_pymoo_alone(prob, settings) -> float:
+def run_pymoo_alone(prob, settings, duplicates: str = "hash") -> float:
+    """pymoo's NSGA-II on the trivial problem, with duplicate elimination by ``duplicates``: hash (ours),
+    none, or pymoo's default (distance-based)."""
     from pymoo.core.duplicate import HashDuplicateElimination
 
+    eliminate = {"hash": HashDuplicateElimination(), "none": False, "default": True}[duplicates]
     algo = NSGA2(pop_size=settings.population, crossover=SBX(prob=settings.crossover, eta=15),
-                 mutation=PM(prob=1.0, prob_var=settings.mutation, eta=20),
-                 eliminate_duplicates=HashDuplicateElimination())
+                 mutation=PM(prob=1.0, prob_var=settings.mutation, eta=20), eliminate_duplicates=eliminate)
     t = time.perf_counter()
     minimize(TrivialProblem(prob), algo, ("n_gen", settings.generations), seed=settings.seed, verbose=False)
     return time.perf_counter() - t
@@ -117,6 +119,9 @@ def main() -> None:
     print(f"| ours: time-optimal anchor before it (median) | {statistics.median(anchors):.3f} | |")
     print(f"| pymoo's NSGA-II alone: the same run on a trivial problem of the same shape (median) | {alone:.3f} | "
           f"{alone / ours_med:.2f} |")
+    for how in ("none", "default"):
+        t_how = statistics.median(run_pymoo_alone(prob, settings, how) for _ in range(args.repeat))
+        print(f"| pymoo's NSGA-II alone, duplicate elimination {how} (median) | {t_how:.3f} | {t_how / ours_med:.2f} |")
     label = "" if scale == 1 else f" ({base_settings.generations} generations, scaled x{scale:g})"
     print(f"| naive baseline{label} | {t_base * scale:.3f} | {t_base * scale / ours_med:.1f} |")
     r = runs[0]
