@@ -1,6 +1,6 @@
 """Beyond one quintic per segment: the fastest trajectory through the paper's via-points with K free
-knots per segment (those the reference frees: ``cell/reference/paper.yaml``), against the one-quintic optimum (12.01 s) and the direct-collocation
-reference (10.36 s), each verified independently at 1 ms.
+knots per segment (those the reference frees: ``cell/reference/paper.yaml``), against the one-quintic
+optimum (12.01 s) and the direct-collocation reference (10.36 s), each verified independently at 1 ms.
 
 Run: ``.venv/bin/python benchmarks/bench_knots.py [--knots 1 2 3]``. Prints a Markdown table.
 """

@@ -50,9 +50,10 @@ def select(result: PlanResult, cell, limits: JointLimits, candidate: int | None 
     signed Selection document); without it the trajectory refers to this call's own choice.
     ``planned_here``: ``result`` is what :func:`~scancell.service.planning.plan.plan` returned in this
     process for this ``cell`` and ``limits`` (an auto selection right after planning). Its own report
-    on its recommended candidate is then the report of this very check (:func:`~scancell.service.planning.plan.verify_candidate`, the
-    same verifier on the same trajectory) and stands for it; any other candidate, or a result read back
-    from a store or the wire, is verified here."""
+    on its recommended candidate is then the report of this very check
+    (:func:`~scancell.service.planning.plan.verify_candidate`, the same verifier on the same trajectory)
+    and stands for it; any other candidate, or a result read back from a store or the wire, is
+    verified here."""
     k = choose(result, candidate, policy)
     v = result.verification
     if planned_here and v is not None and v.ok and v.candidate == k == result.recommended:

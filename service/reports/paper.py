@@ -191,8 +191,8 @@ def _free_knots(cell, prob: TimingProblem, anchor_h: np.ndarray, ref: dict, per_
     fk = ref["free_knots"]
     k = per_segment or int(fk["per_segment"])
     progress(f"free knots: {k} per segment, SLSQP from the {anchor_h.sum():.3f} s anchor")
-    r = refine(prob, anchor_h, KnotSettings(per_segment=k, **{key: fk[key] for key in ("binding", "max_iterations", "rounds")
-                                                               if key in fk}))
+    given = {key: fk[key] for key in ("binding", "max_iterations", "rounds") if key in fk}
+    r = refine(prob, anchor_h, KnotSettings(per_segment=k, **given))
     traj = Trajectory.through(r.via_points, r.durations_s)
     rep = verify(traj, prob.limits, cell, certify_collision=True)
     reference_s = float(ref["free_knots"]["collocation_reference_s"])

@@ -23,7 +23,8 @@ class HttpThread:
             if not Path(f).is_file():
                 raise OSError(f"no TLS file {f}")
         config = uvicorn.Config(app, host=host, port=port, log_level="warning", ws="websockets-sansio",
-                                lifespan="off", ws_ping_interval=10.0, ws_ping_timeout=10.0, timeout_graceful_shutdown=3,
+                                lifespan="off", ws_ping_interval=10.0, ws_ping_timeout=10.0,
+                                timeout_graceful_shutdown=3,
                                 ssl_certfile=tls[0] if tls else None, ssl_keyfile=tls[1] if tls else None)
         self.scheme = "https" if tls else "http"
         self.server = uvicorn.Server(config)
