@@ -1,5 +1,5 @@
 # The README's two commands. Each does its own set-up (scripts/setup.sh) first.
-.PHONY: demo test quick lint bench setup paper
+.PHONY: demo test quick lint bench setup paper lock test-latest burn
 
 setup:
 	@bash scripts/setup.sh
@@ -13,6 +13,24 @@ paper: setup
 test: lint
 	@bash scripts/setup.sh --browser
 	.venv/bin/python -m pytest -q
+
+# the lock: every transitive package of pyproject.toml (with the test and dev extras and the build
+# backend) at exact versions with hashes, for Python 3.11 on Linux; setup, CI and the Dockerfile install it
+lock:
+	@test -x .venv/bin/uv || (bash scripts/setup.sh)
+	.venv/bin/uv pip compile pyproject.toml requirements/build.in --extra test --extra dev --generate-hashes \
+	  --python-version 3.11 --python-platform x86_64-manylinux_2_35 --upgrade -o requirements/lock.txt
+
+# the suite against the newest versions pyproject.toml's ranges allow (not in CI): drift found by a command
+test-latest:
+	@bash scripts/setup.sh --browser --latest
+	@echo "[test-latest] versions under test: .venv-latest/versions.txt"
+	.venv-latest/bin/python -m pytest -q
+
+# the suite with both cores burnt by two extra busy processes (the suite must hold on a busy machine)
+burn: lint
+	@bash scripts/setup.sh --browser
+	bash scripts/burn.sh .venv/bin/python -m pytest -q
 
 # the tests without the long end-to-end cases (marked slow)
 quick: lint

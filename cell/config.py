@@ -263,6 +263,19 @@ class DHTable:
 
 
 @dataclass(frozen=True)
+class IKRules:
+    """The analytic IK's numerical rules, read by both of its implementations (``ik_rules`` in the
+    robot YAML): below ``singular_sin`` of |sin q5| the wrist is singular; ``boundary`` is the slack
+    of the shoulder-offset (m) and elbow-reach (cosine) tests; ``range_slack_rad`` that of the joint
+    ranges; a branch counts only when its FK reproduces the pose to ``pose_tol`` (m and rad)."""
+
+    singular_sin: float
+    boundary: float
+    range_slack_rad: float
+    pose_tol: float
+
+
+@dataclass(frozen=True)
 class RobotDescription:
     name: str
     base_link: str
@@ -278,6 +291,7 @@ class RobotDescription:
     paper_limits: dict
     dh_paper: DHTable
     dh_ik: DHTable
+    ik_rules: IKRules
     capsules: tuple[Capsule, ...]
     static_links: tuple[str, ...]
     self_collision_ignored: frozenset
@@ -291,6 +305,16 @@ def _dh(doc: dict, field: str, source: str) -> DHTable:
         raise CellConfigError(f"{field}.rows", f"expected 6 rows of [alpha, a, d], got shape {rows.shape}", source)
     return DHTable(tf.frozen(rows), tf.frozen([parse_angle(v, f"{field}.offset_rad") for v in doc["offset_rad"]]),
                    tf.frozen(doc["sign"]))
+
+
+def _ik_rules(doc: dict, source: str) -> IKRules:
+    vals = {}
+    for f in ("singular_sin", "boundary", "range_slack_rad", "pose_tol"):
+        v = doc.get(f) if isinstance(doc, dict) else None
+        if not isinstance(v, (int, float)) or isinstance(v, bool) or not (0.0 < float(v) < 1e-3):
+            raise CellConfigError(f"ik_rules.{f}", f"expected a number in (0, 1e-3), got {v!r}", source)
+        vals[f] = float(v)
+    return IKRules(**vals)
 
 
 def load_robot(name: str) -> RobotDescription:
@@ -314,6 +338,7 @@ def load_robot(name: str) -> RobotDescription:
             effort_nm=tf.frozen(lim["effort_nm"]), acceleration_rad_s2=tf.frozen(lim["acceleration_rad_s2"]),
             jerk_rad_s3=tf.frozen(lim["jerk_rad_s3"]), paper_limits=d["limits_paper"],
             dh_paper=_dh(d["dh_paper"], "dh_paper", src), dh_ik=_dh(d["dh_ik"], "dh_ik", src),
+            ik_rules=_ik_rules(d["ik_rules"], src),
             capsules=caps, static_links=tuple(d.get("static_links", [d["base_link"]])),
             self_collision_ignored=frozenset(frozenset(p) for p in d["self_collision_ignored"]),
             motor_model=d.get("motor_model"),

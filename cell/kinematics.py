@@ -13,7 +13,7 @@ import pinocchio as pin
 from numba import njit
 
 from scancell.cell import transforms as tf
-from scancell.cell.config import DHTable
+from scancell.cell.config import DHTable, IKRules
 
 _TWO_PI = 2.0 * np.pi
 
@@ -115,66 +115,14 @@ class IKResult:
         return self.status is IKStatus.OK
 
 
+# Why a pose has no analytic solution at all (the solvers' ``cause`` per pose).
+_SOLVED, _SHOULDER, _REACH = 0, 1, 2
+# The (shoulder, elbow, wrist) branch signs of the solvers' 8 slots: shoulder outermost, then wrist, elbow.
+SLOT_BRANCHES = tuple((s1, s3, s5) for s1 in (1, -1) for s5 in (1, -1) for s3 in (1, -1))
+
+
 def _wrap(a: np.ndarray) -> np.ndarray:
     return (a + np.pi) % _TWO_PI - np.pi
-
-
-def ik_dh(table: DHTable, X_0F: np.ndarray, singular_tol: float = 1e-9,
-          q6_free: float = 0.0) -> tuple[list[tuple[np.ndarray, tuple[int, int, int]]], str]:
-    """All (up to 8) analytic solutions for the flange pose X_0F (4, 4) in DH frame 0.
-
-    For arms with a spherical-free UR-like wrist (axes 2, 3, 4 parallel). Returns the solutions as
-    controller angles wrapped to (-pi, pi], each with its (shoulder, elbow, wrist) branch signs, and
-    the reason when there are none. At the wrist singularity (q5 = 0 or pi) q6 takes ``q6_free``.
-    """
-    rows = table.rows
-    _d1, a2, a3, d4, _d5, d6 = rows[0, 2], rows[1, 1], rows[2, 1], rows[3, 2], rows[4, 2], rows[5, 2]
-    R = X_0F[:3, :3]
-    p = X_0F[:3, 3]
-    x6, y6, z6 = R[:, 0], R[:, 1], R[:, 2]
-    p5 = p - d6 * z6
-    r = np.hypot(p5[0], p5[1])
-    D = -d4
-    if r < abs(D) - 1e-12:
-        return [], (f"wrist centre {r:.4f} m from the base axis, closer than the shoulder offset "
-                    f"{abs(D):.4f} m: no shoulder angle reaches it")
-    phi = np.arctan2(p5[0], p5[1])
-    c = np.clip(D / r, -1.0, 1.0) if r > 0 else 1.0
-    reasons = []
-    out = []
-    for s1 in (1, -1):
-        th1 = -phi + s1 * np.arccos(c)
-        z1 = np.array([-np.sin(th1), np.cos(th1), 0.0])
-        c5 = -float(z6 @ z1)
-        c5 = float(np.clip(c5, -1.0, 1.0))
-        for s5 in (1, -1):
-            th5 = s5 * np.arccos(c5)
-            s5v = np.sin(th5)
-            if abs(s5v) < singular_tol:
-                th6 = q6_free  # wrist singular: q4 and q6 are coupled, pick q6 and solve q4
-            else:
-                th6 = np.arctan2((y6 @ z1) / s5v, -(x6 @ z1) / s5v)
-            X01 = _dh_link(rows[0], th1)
-            X45 = _dh_link(rows[4], th5)
-            X56 = _dh_link(rows[5], th6)
-            X14 = tf.inverse(X01) @ X_0F @ tf.inverse(X45 @ X56)
-            x, y = X14[0, 3], X14[1, 3]
-            c3 = (x * x + y * y - a2 * a2 - a3 * a3) / (2.0 * a2 * a3)
-            if abs(c3) > 1.0 + 1e-12:
-                reasons.append(f"wrist {np.hypot(x, y):.4f} m from the shoulder, outside the arm's reach "
-                               f"[{abs(abs(a2) - abs(a3)):.4f}, {abs(a2) + abs(a3):.4f}] m")
-                continue
-            c3 = float(np.clip(c3, -1.0, 1.0))
-            for s3 in (1, -1):
-                th3 = s3 * np.arccos(c3)
-                th2 = np.arctan2(y, x) - np.arctan2(a3 * np.sin(th3), a2 + a3 * np.cos(th3))
-                M = X14[:3, :3] @ _rx(rows[3, 0]).T @ _rx(rows[2, 0]).T
-                phi4 = np.arctan2(M[1, 0], M[0, 0])
-                th4 = th2 + th3 - phi4
-                theta = np.array([th1, th2, th3, th4, th5, th6])
-                q = _wrap((theta - table.offset) * table.sign)
-                out.append((q, (s1, s3, s5)))
-    return out, (reasons[0] if reasons else "")
 
 
 def _rx(alpha: float) -> np.ndarray:
@@ -182,62 +130,80 @@ def _rx(alpha: float) -> np.ndarray:
     return np.array([[1.0, 0, 0], [0, c, -s], [0, s, c]])
 
 
-def _dh_link(row: np.ndarray, theta: float) -> np.ndarray:
+def _dh_links(row: np.ndarray, theta: np.ndarray) -> np.ndarray:
+    """(..., 4, 4) DH link transforms of one row (alpha, a, d) at joint angles theta (...)."""
     alpha, a, d = row
     ct, st, ca, sa = np.cos(theta), np.sin(theta), np.cos(alpha), np.sin(alpha)
-    return np.array([[ct, -st * ca, st * sa, a * ct], [st, ct * ca, -ct * sa, a * st], [0, sa, ca, d], [0, 0, 0, 1.0]])
+    X = np.zeros(theta.shape + (4, 4))
+    X[..., 0, 0], X[..., 0, 1], X[..., 0, 2], X[..., 0, 3] = ct, -st * ca, st * sa, a * ct
+    X[..., 1, 0], X[..., 1, 1], X[..., 1, 2], X[..., 1, 3] = st, ct * ca, -ct * sa, a * st
+    X[..., 2, 1], X[..., 2, 2], X[..., 2, 3] = sa, ca, d
+    X[..., 3, 3] = 1.0
+    return X
 
 
-def ik(model, X_W: np.ndarray, frame: str = "flange", q_near: np.ndarray | None = None,
-       position_rad: np.ndarray | None = None, tol: float = 1e-9) -> IKResult:
-    """All IK branches for a flange or tcp pose X_W (4, 4) in world, within joint ranges.
+def ik_dh(table: DHTable, X_0F: np.ndarray, rules: IKRules,
+          q6_free: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """All (up to 8) analytic solutions of K flange poses X_0F (K, 4, 4) in DH frame 0, in numpy.
 
-    Each geometric branch (shoulder, elbow, wrist: up to 8) is returned once, as the 2*pi-equivalent
-    closest to ``q_near`` (default: home) inside ``position_rad`` (6, 2) (default: the arm's ranges).
-    Solutions are sorted by distance to ``q_near``; each is checked against the Pinocchio FK to ``tol``.
+    The readable reference of :func:`_ik_kernel` (the compiled solver :func:`ik_many` uses); both
+    follow ``rules`` and fill the same arrays, and a property test holds them equal. For arms with a
+    UR-like wrist (axes 2, 3, 4 parallel). Returns ``sols`` (K, 8, 6) as controller angles wrapped to
+    (-pi, pi] in the slots of :data:`SLOT_BRANCHES`, ``valid`` (K, 8), and per pose
+    ``cause`` (K,) with its ``measure`` (K,) when no slot is valid (shoulder: the wrist centre's distance
+    from the base axis; reach: the first failing branch's wrist distance from the shoulder). The wrist
+    angle comes from atan2(|z6 x z1|, -z6 . z1), exact to rounding near q5 = 0 where arccos loses half
+    the digits; below ``rules.singular_sin`` q4 and q6 are coupled and q6 takes ``q6_free``.
     """
-    if frame not in ("flange", "tcp"):
-        raise ValueError(f"frame must be 'flange' or 'tcp', got {frame!r}")
-    q_ref = np.asarray(model.robot.home_q if q_near is None else q_near, dtype=float)
-    ranges = np.asarray(model.robot.position_rad if position_rad is None else position_rad, dtype=float)
-    X_WF = X_W if frame == "flange" else X_W @ tf.inverse(model.X_FT)
-    X_BF = tf.inverse(model.X_WB) @ X_WF
-    raw, reason = ik_dh(model.robot.dh_ik, X_BF, q6_free=float(q_ref[5]))
-    if not raw:
-        return IKResult(IKStatus.UNREACHABLE, np.zeros((0, 6)), (), reason)
-    sols, branches, out_of_range = [], [], 0
-    for q, br in raw:
-        k = np.round((q_ref - q) / _TWO_PI)
-        cand = q + k * _TWO_PI
-        # nearest equivalent may lie outside the range: try the neighbours
-        options = [cand, cand - _TWO_PI, cand + _TWO_PI]
-        best = None
-        for j in range(6):
-            vals = [o[j] for o in options if ranges[j, 0] - 1e-12 <= o[j] <= ranges[j, 1] + 1e-12]
-            if not vals:
-                best = None
-                break
-            v = min(vals, key=lambda v: abs(v - q_ref[j]))
-            best = cand.copy() if best is None else best
-            best[j] = v
-        if best is None:
-            out_of_range += 1
-            continue
-        sols.append(best)
-        branches.append(br)
-    if not sols:
-        return IKResult(IKStatus.UNREACHABLE, np.zeros((0, 6)), (),
-                        f"all {len(raw)} IK branches violate the joint ranges")
-    S = np.array(sols)
-    order = np.argsort(np.linalg.norm(S - q_ref, axis=1), kind="stable")
-    S = S[order]
-    ordered = tuple(branches[i] for i in order)
-    X_check = model.X_WB @ dh_fk(model.robot.dh_ik, S)
-    keep = [i for i in range(len(S)) if max(tf.pose_error(X_check[i], X_WF)) <= tol]
-    if not keep:
-        return IKResult(IKStatus.UNREACHABLE, np.zeros((0, 6)), (), "no branch reproduces the pose (numerical)")
-    S = tf.frozen(S[keep])
-    return IKResult(IKStatus.OK, S, tuple(ordered[i] for i in keep))
+    X = np.asarray(X_0F, dtype=float).reshape(-1, 4, 4)
+    K = len(X)
+    rows = table.rows
+    a2, a3, d4, d6 = rows[1, 1], rows[2, 1], rows[3, 2], rows[5, 2]
+    D = -d4
+    x6, y6, z6 = X[:, :3, 0], X[:, :3, 1], X[:, :3, 2]
+    p5 = X[:, :3, 3] - d6 * z6
+    r = np.hypot(p5[:, 0], p5[:, 1])
+    shoulder_ok = ~(r < abs(D) - rules.boundary)
+    phi = np.arctan2(p5[:, 0], p5[:, 1])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        c = np.where(r > 0, np.clip(D / np.where(r > 0, r, 1.0), -1.0, 1.0), 1.0)
+    s1 = np.array([1.0, -1.0])
+    th1 = -phi[:, None] + s1 * np.arccos(c)[:, None]                               # (K, 2)
+    z1 = np.stack([-np.sin(th1), np.cos(th1), np.zeros_like(th1)], axis=-1)       # (K, 2, 3)
+    c5 = np.clip(-np.einsum("ki,kbi->kb", z6, z1), -1.0, 1.0)
+    sin5 = np.linalg.norm(np.cross(z6[:, None, :], z1), axis=-1)                 # |sin q5|, exact near 0
+    s5 = np.array([1.0, -1.0])
+    th5 = s5 * np.arctan2(sin5, c5)[..., None]                                    # (K, 2, 2)
+    s5v = np.sin(th5)
+    singular = np.abs(s5v) < rules.singular_sin
+    safe = np.where(singular, 1.0, s5v)
+    ny = np.einsum("ki,kbi->kb", y6, z1)[..., None]
+    nx = np.einsum("ki,kbi->kb", x6, z1)[..., None]
+    th6 = np.where(singular, q6_free, np.arctan2(ny / safe, -nx / safe))
+    th1b = np.broadcast_to(th1[..., None], th5.shape)
+    X01 = _dh_links(rows[0], th1b)
+    X45 = _dh_links(rows[4], th5)
+    X56 = _dh_links(rows[5], th6)
+    X14 = tf.inverse(X01) @ X[:, None, None] @ tf.inverse(X45 @ X56)              # (K, 2, 2, 4, 4)
+    x, y = X14[..., 0, 3], X14[..., 1, 3]
+    c3 = (x * x + y * y - a2 * a2 - a3 * a3) / (2.0 * a2 * a3)
+    reach_ok = ~(np.abs(c3) > 1.0 + rules.boundary)                               # (K, 2, 2)
+    c3 = np.clip(c3, -1.0, 1.0)
+    M = X14[..., :3, :3] @ _rx(rows[3, 0]).T @ _rx(rows[2, 0]).T
+    phi4 = np.arctan2(M[..., 1, 0], M[..., 0, 0])
+    s3 = np.array([1.0, -1.0])
+    th3 = s3 * np.arccos(c3)[..., None]                                           # (K, 2, 2, 2)
+    th2 = np.arctan2(y, x)[..., None] - np.arctan2(a3 * np.sin(th3), a2 + a3 * np.cos(th3))
+    th4 = th2 + th3 - phi4[..., None]
+    full = th3.shape
+    theta = np.stack([np.broadcast_to(th1[..., None, None], full), th2, th3, th4,
+                      np.broadcast_to(th5[..., None], full), np.broadcast_to(th6[..., None], full)], axis=-1)
+    sols = _wrap((theta - table.offset) * table.sign).reshape(K, 8, 6)
+    valid = (shoulder_ok[:, None, None, None] & reach_ok[..., None] & np.ones(full, bool)).reshape(K, 8)
+    cause = np.where(valid.any(axis=1), _SOLVED, np.where(shoulder_ok, _REACH, _SHOULDER))
+    first_fail = np.argmax(~reach_ok.reshape(K, 4), axis=1)
+    measure = np.where(shoulder_ok, np.hypot(x, y).reshape(K, 4)[np.arange(K), first_fail], r)
+    return sols, valid, cause.astype(np.int64), measure
 
 
 @njit(cache=True, nogil=True)
@@ -261,9 +227,8 @@ def _rigid_inverse(X):  # pragma: no cover
 
 
 @njit(cache=True, nogil=True)
-def _ik_kernel(rows, offset, sign, X_0F, q6_free, singular_tol, sols, valid, branch):  # pragma: no cover
-    """:func:`ik_dh` for K flange poses X_0F (K, 4, 4) at once: up to 8 solutions per pose into sols
-    (K, 8, 6), in the same order, with ``valid`` (K, 8) and their branch signs (K, 8, 3)."""
+def _ik_kernel(rows, offset, sign, X_0F, q6_free, singular_sin, boundary, sols, valid, cause, measure):  # pragma: no cover
+    """:func:`ik_dh` compiled, one pose at a time: the same rules, slots and causes."""
     K = X_0F.shape[0]
     a2, a3, d4, d6 = rows[1, 1], rows[2, 1], rows[3, 2], rows[5, 2]
     D = -d4
@@ -281,20 +246,29 @@ def _ik_kernel(rows, offset, sign, X_0F, q6_free, singular_tol, sols, valid, bra
         p5x = X[0, 3] - d6 * X[0, 2]
         p5y = X[1, 3] - d6 * X[1, 2]
         r = np.hypot(p5x, p5y)
-        if r < abs(D) - 1e-12:
+        if r < abs(D) - boundary:
+            cause[k] = 1
+            measure[k] = r
             continue
         phi = np.arctan2(p5x, p5y)
         c = min(1.0, max(-1.0, D / r)) if r > 0 else 1.0
         slot = 0
+        solved = False
+        failed = False
         for s1 in (1, -1):
             th1 = -phi + s1 * np.arccos(c)
             z1x, z1y = -np.sin(th1), np.cos(th1)
             c5 = -(X[0, 2] * z1x + X[1, 2] * z1y)
             c5 = min(1.0, max(-1.0, c5))
+            # |z6 x z1| with z1 = (z1x, z1y, 0)
+            cx = -X[2, 2] * z1y
+            cy = X[2, 2] * z1x
+            cz = X[0, 2] * z1y - X[1, 2] * z1x
+            sin5 = np.sqrt(cx * cx + cy * cy + cz * cz)
             for s5 in (1, -1):
-                th5 = s5 * np.arccos(c5)
+                th5 = s5 * np.arctan2(sin5, c5)
                 s5v = np.sin(th5)
-                if abs(s5v) < singular_tol:
+                if abs(s5v) < singular_sin:
                     th6 = q6_free
                 else:
                     th6 = np.arctan2((X[0, 1] * z1x + X[1, 1] * z1y) / s5v, -(X[0, 0] * z1x + X[1, 0] * z1y) / s5v)
@@ -304,7 +278,10 @@ def _ik_kernel(rows, offset, sign, X_0F, q6_free, singular_tol, sols, valid, bra
                 X14 = _rigid_inverse(X01) @ X @ _rigid_inverse(X45 @ X56)
                 x, y = X14[0, 3], X14[1, 3]
                 c3 = (x * x + y * y - a2 * a2 - a3 * a3) / (2.0 * a2 * a3)
-                if abs(c3) > 1.0 + 1e-12:
+                if abs(c3) > 1.0 + boundary:
+                    if not failed:
+                        measure[k] = np.hypot(x, y)
+                        failed = True
                     slot += 2
                     continue
                 c3 = min(1.0, max(-1.0, c3))
@@ -319,17 +296,31 @@ def _ik_kernel(rows, offset, sign, X_0F, q6_free, singular_tol, sols, valid, bra
                         v = (theta[j] - offset[j]) * sign[j]
                         sols[k, slot, j] = (v + np.pi) % _TWO_PI - np.pi
                     valid[k, slot] = True
-                    branch[k, slot, 0], branch[k, slot, 1], branch[k, slot, 2] = s1, s3, s5
+                    solved = True
                     slot += 1
+        cause[k] = 0 if solved else 2
+        if solved:
+            measure[k] = 0.0
 
 
-def ik_many(model, X_W: np.ndarray, frame: str = "flange", q_near: np.ndarray | None = None,
-            position_rad: np.ndarray | None = None, tol: float = 1e-9) -> list[IKResult]:
-    """:func:`ik` for K poses X_W (K, 4, 4) sharing one reference ``q_near``: the analytic solutions of
-    all poses in one compiled loop, then the same choice of 2*pi-equivalents, order and FK check, as
-    arrays. A pose with no solution is answered by :func:`ik` itself (its reason names the cause)."""
+def _unreachable(cause: int, measure: float, table: DHTable) -> str:
+    """The reason a pose has no analytic solution, stated once for both solvers."""
+    rows = table.rows
+    if cause == _SHOULDER:
+        return (f"wrist centre {measure:.4f} m from the base axis, closer than the shoulder offset "
+                f"{abs(rows[3, 2]):.4f} m: no shoulder angle reaches it")
+    a2, a3 = abs(rows[1, 1]), abs(rows[2, 1])
+    return f"wrist {measure:.4f} m from the shoulder, outside the arm's reach [{abs(a2 - a3):.4f}, {a2 + a3:.4f}] m"
+
+
+def _solve(model, X_W: np.ndarray, frame: str, q_near, position_rad, tol, compiled: bool) -> list[IKResult]:
+    """Both entry points: the analytic solutions (compiled or numpy), then one rule for which branches
+    count: each branch's 2*pi-equivalent nearest ``q_near`` inside the ranges (with the rules' slack),
+    nearest first, kept only when its FK reproduces the pose to ``tol``."""
     if frame not in ("flange", "tcp"):
         raise ValueError(f"frame must be 'flange' or 'tcp', got {frame!r}")
+    rules = model.robot.ik_rules
+    tol = rules.pose_tol if tol is None else float(tol)
     X_W = np.asarray(X_W, dtype=float).reshape(-1, 4, 4)
     q_ref = np.asarray(model.robot.home_q if q_near is None else q_near, dtype=float)
     ranges = np.asarray(model.robot.position_rad if position_rad is None else position_rad, dtype=float)
@@ -337,42 +328,64 @@ def ik_many(model, X_W: np.ndarray, frame: str = "flange", q_near: np.ndarray | 
     X_BF = np.ascontiguousarray(tf.inverse(model.X_WB) @ X_WF)
     K = len(X_BF)
     t = model.robot.dh_ik
-    raw, valid, branch = np.zeros((K, 8, 6)), np.zeros((K, 8), bool), np.zeros((K, 8, 3), np.int64)
-    _ik_kernel(np.ascontiguousarray(t.rows), np.ascontiguousarray(t.offset), np.ascontiguousarray(t.sign), X_BF,
-               float(q_ref[5]), 1e-9, raw, valid, branch)
+    if compiled:
+        raw, valid, cause, measure = np.zeros((K, 8, 6)), np.zeros((K, 8), bool), np.zeros(K, np.int64), np.zeros(K)
+        _ik_kernel(np.ascontiguousarray(t.rows), np.ascontiguousarray(t.offset), np.ascontiguousarray(t.sign), X_BF,
+                   float(q_ref[5]), rules.singular_sin, rules.boundary, raw, valid, cause, measure)
+    else:
+        raw, valid, cause, measure = ik_dh(t, X_BF, rules, q6_free=float(q_ref[5]))
     cand = raw + np.round((q_ref - raw) / _TWO_PI) * _TWO_PI
     opts = np.stack([cand, cand - _TWO_PI, cand + _TWO_PI])                       # (3, K, 8, 6)
-    inside = (opts >= ranges[:, 0] - 1e-12) & (opts <= ranges[:, 1] + 1e-12)
+    slack = rules.range_slack_rad
+    inside = (opts >= ranges[:, 0] - slack) & (opts <= ranges[:, 1] + slack)
     dist = np.where(inside, np.abs(opts - q_ref), np.inf)
     pick = np.argmin(dist, axis=0)
     best = np.take_along_axis(opts, pick[None], axis=0)[0]                       # (K, 8, 6)
     usable = valid & np.isfinite(dist.min(axis=0)).all(axis=2)
     X_check = model.X_WB @ dh_fk(t, best)                                       # (K, 8, 4, 4)
-    dp = np.linalg.norm(X_check[..., :3, 3] - X_WF[:, None, :3, 3], axis=-1)
-    dR = np.swapaxes(X_check[..., :3, :3], -1, -2) @ X_WF[:, None, :3, :3]
-    cos = np.clip((np.trace(dR, axis1=-2, axis2=-1) - 1.0) / 2.0, -1.0, 1.0)
-    sin = np.linalg.norm(np.stack([dR[..., 2, 1] - dR[..., 1, 2], dR[..., 0, 2] - dR[..., 2, 0],
-                                   dR[..., 1, 0] - dR[..., 0, 1]], axis=-1), axis=-1) / 2.0
-    reproduces = np.maximum(dp, np.arctan2(sin, cos)) <= tol
-    norms = np.linalg.norm(best - q_ref, axis=2)
+    dp, dr = tf.pose_errors(X_check, X_WF[:, None])
+    reproduces = np.maximum(dp, dr) <= tol
+    # per pose: slots nearest first, those out of range after (they never count)
+    order = np.argsort(np.where(usable, np.linalg.norm(best - q_ref, axis=2), np.inf), axis=1, kind="stable")
+    counts = (usable & reproduces).sum(axis=1)
+    n_usable, n_valid, solved = usable.sum(axis=1), valid.sum(axis=1), valid.any(axis=1)
+    kept = np.take_along_axis(usable & reproduces, order, axis=1)
     out = []
     for k in range(K):
-        if not valid[k].any():
-            out.append(ik(model, X_W[k], frame, q_near=q_ref, position_rad=ranges, tol=tol))
-            continue
-        slots = np.flatnonzero(usable[k])
-        if not len(slots):
+        if not solved[k]:
             out.append(IKResult(IKStatus.UNREACHABLE, np.zeros((0, 6)), (),
-                                f"all {int(valid[k].sum())} IK branches violate the joint ranges"))
-            continue
-        slots = slots[np.argsort(norms[k, slots], kind="stable")]
-        keep = slots[reproduces[k, slots]]
-        if not len(keep):
+                                _unreachable(int(cause[k]), float(measure[k]), t)))
+        elif not n_usable[k]:
+            out.append(IKResult(IKStatus.UNREACHABLE, np.zeros((0, 6)), (),
+                                f"all {int(n_valid[k])} IK branches violate the joint ranges"))
+        elif not counts[k]:
             out.append(IKResult(IKStatus.UNREACHABLE, np.zeros((0, 6)), (), "no branch reproduces the pose (numerical)"))
-            continue
-        out.append(IKResult(IKStatus.OK, tf.frozen(best[k, keep]),
-                            tuple((int(b[0]), int(b[1]), int(b[2])) for b in branch[k, keep])))
+        else:
+            keep = order[k][kept[k]]
+            out.append(IKResult(IKStatus.OK, tf.frozen(best[k, keep]),
+                                tuple(SLOT_BRANCHES[m] for m in keep)))
     return out
+
+
+def ik(model, X_W: np.ndarray, frame: str = "flange", q_near: np.ndarray | None = None,
+       position_rad: np.ndarray | None = None, tol: float | None = None) -> IKResult:
+    """All IK branches for a flange or tcp pose X_W (4, 4) in world, within joint ranges.
+
+    Each geometric branch (shoulder, elbow, wrist: up to 8) is returned once, as the 2*pi-equivalent
+    closest to ``q_near`` (default: home) inside ``position_rad`` (6, 2) (default: the arm's ranges),
+    nearest first; each reproduces the pose to ``tol`` (default: the robot's ``ik_rules.pose_tol``).
+    Solved by the numpy reference :func:`ik_dh`.
+    """
+    return _solve(model, X_W, frame, q_near, position_rad, tol, compiled=False)[0]
+
+
+def ik_many(model, X_W: np.ndarray, frame: str = "flange", q_near: np.ndarray | None = None,
+            position_rad: np.ndarray | None = None, tol: float | None = None,
+            compiled: bool = True) -> list[IKResult]:
+    """:func:`ik` for K poses X_W (K, 4, 4) sharing one reference ``q_near``, solved by the compiled
+    kernel (``compiled=False``: by the numpy reference, as :func:`ik`); the two give the same branches,
+    order, reasons and solutions (property-tested)."""
+    return _solve(model, X_W, frame, q_near, position_rad, tol, compiled=compiled)
 
 
 @njit(cache=True, nogil=True)

@@ -59,10 +59,17 @@ def frozen(a: npt.ArrayLike) -> np.ndarray:
 
 
 def pose_error(X_a: np.ndarray, X_b: np.ndarray) -> tuple[float, float]:
-    """(position error m, rotation angle error rad) between two (4, 4) transforms."""
-    dp = float(np.linalg.norm(X_a[:3, 3] - X_b[:3, 3]))
-    dR = X_a[:3, :3].T @ X_b[:3, :3]
-    c = np.clip((np.trace(dR) - 1.0) / 2.0, -1.0, 1.0)
-    # arccos loses precision near 0; use the skew part there.
-    s = np.linalg.norm([dR[2, 1] - dR[1, 2], dR[0, 2] - dR[2, 0], dR[1, 0] - dR[0, 1]]) / 2.0
-    return dp, float(np.arctan2(s, c))
+    """(position error m, rotation angle error rad) between two (4, 4) transforms; the angle from the
+    skew and symmetric parts together (arccos alone loses half the digits near 0)."""
+    dp, dr = pose_errors(X_a, X_b)
+    return float(dp), float(dr)
+
+
+def pose_errors(X_a: np.ndarray, X_b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`pose_error` over broadcast stacks (..., 4, 4): position errors (m) and rotation angles (rad)."""
+    dp = np.linalg.norm(X_a[..., :3, 3] - X_b[..., :3, 3], axis=-1)
+    dR = np.swapaxes(X_a[..., :3, :3], -1, -2) @ X_b[..., :3, :3]
+    c = np.clip((np.trace(dR, axis1=-2, axis2=-1) - 1.0) / 2.0, -1.0, 1.0)
+    s = np.linalg.norm(np.stack([dR[..., 2, 1] - dR[..., 1, 2], dR[..., 0, 2] - dR[..., 2, 0],
+                                 dR[..., 1, 0] - dR[..., 0, 1]], axis=-1), axis=-1) / 2.0
+    return dp, np.arctan2(s, c)

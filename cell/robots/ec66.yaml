@@ -68,6 +68,15 @@ dh_ik:
   offset_rad: [0, pi, 0, pi, 0, 0]
   sign: [1, 1, 1, -1, 1, 1]
 
+# The analytic IK's numerical rules (cell/kinematics.py: the numpy reference and the compiled solver
+# both read them). The wrist angle is computed exactly near q5 = 0, so a tiny |sin q5| marks the
+# singularity; the boundary slack covers rounding at the shoulder offset and at full elbow stretch.
+ik_rules:
+  singular_sin: 1.0e-12     # |sin q5| below this: wrist singular, q6 takes the reference's value
+  boundary: 1.0e-12         # slack of the shoulder-offset (m) and elbow-reach (cosine) tests
+  range_slack_rad: 1.0e-12  # slack of the joint ranges
+  pose_tol: 1.0e-9          # a branch counts when its FK reproduces the pose to this (m and rad)
+
 # Collision capsules in link frames: segment p0-p1, radius; sized to the EC66 housings (reach 0.914 m).
 # base: pedestal; link1: shoulder housing along joint-2 axis; link2: upper arm; link3: elbow housing
 # and forearm (offset 0.122 along the joint axis); link4/link5: wrist-1/wrist-2 housings; link6: flange.
