@@ -10,9 +10,13 @@ demo: setup
 paper: setup
 	.venv/bin/scancell paper --out out/paper
 
+# two pytest workers, one per core, each taking whole files (a file's module fixtures are set up once);
+# the 20 slowest tests are listed at the end of every run
+PYTEST = .venv/bin/python -m pytest -q -n 2 --dist loadfile --durations=20
+
 test: lint
 	@bash scripts/setup.sh --browser
-	.venv/bin/python -m pytest -q
+	$(PYTEST)
 
 # the lock: every transitive package of pyproject.toml (with the test and dev extras and the build
 # backend) at exact versions with hashes, for Python 3.11 on Linux; setup, CI and the Dockerfile install it
@@ -25,16 +29,16 @@ lock:
 test-latest:
 	@bash scripts/setup.sh --browser --latest
 	@echo "[test-latest] versions under test: .venv-latest/versions.txt"
-	.venv-latest/bin/python -m pytest -q
+	.venv-latest/bin/python -m pytest -q -n 2 --dist loadfile --durations=20
 
 # the suite with both cores burnt by two extra busy processes (the suite must hold on a busy machine)
 burn: lint
 	@bash scripts/setup.sh --browser
-	bash scripts/burn.sh .venv/bin/python -m pytest -q
+	bash scripts/burn.sh $(PYTEST)
 
 # the tests without the long end-to-end cases (marked slow)
 quick: lint
-	.venv/bin/python -m pytest -q -m "not slow"
+	$(PYTEST) -m "not slow"
 
 lint: setup
 	.venv/bin/python -m ruff check cell service scanner_sim schemas tests benchmarks examples

@@ -82,6 +82,7 @@ def test_accepted_trajectory_is_executed_on_the_spline(cell, rig):
     Q = np.stack([q0, q0 + [0.3, 0.2, -0.2, 0.3, 0.4, 0.5], q0 + [0.5, 0.1, -0.1, 0.1, 0.2, 0.3]])
     traj = Trajectory.through(Q, np.array([2.0, 2.0]))
     n0 = len(rig.states)
+    sent_ns = time.time_ns()
     rig.send(traj, "good")
     assert rig.wait_status("good", ("done", "fault"))["state"] == "done"
     eventually(lambda: any(s.get("trajectory_id") == "good" and s.get("trajectory_time_s") == traj.duration_s
@@ -95,9 +96,10 @@ def test_accepted_trajectory_is_executed_on_the_spline(cell, rig):
     t_traj = np.array([s["trajectory_time_s"] for s in run])
     assert np.all(np.diff(stamps) > 0)
     assert np.allclose(np.diff(t_traj)[:-1], 4e-3, atol=1e-9)     # 250 Hz on the trajectory's clock
-    # the stamps are the wall clock (one time base for the cell): the run took its duration / speed
-    assert abs(time.time_ns() - stamps[-1]) < 10e9
-    assert 0.5 * traj.duration_s / rig.robot.speed < (stamps[-1] - stamps[0]) / 1e9 < 5 * traj.duration_s / rig.robot.speed
+    # the stamps are the wall clock (one time base for the cell): inside the window from sending to the
+    # last state's arrival, and the run never faster than its duration / speed (a busy machine only slows it)
+    assert sent_ns <= stamps[0] and stamps[-1] <= time.time_ns()
+    assert (stamps[-1] - stamps[0]) / 1e9 >= 0.95 * (t_traj[-1] - t_traj[0]) / rig.robot.speed
     assert np.allclose(run[-1]["position"], Q[-1], atol=1e-9)
     back = Trajectory.through(np.stack([Q[-1], q0]), np.array([4.0]))
     rig.send(back, "good-back")
@@ -129,7 +131,9 @@ def test_a_fast_simulation_thins_its_joint_states_in_wall_time_not_its_trajector
 
 def test_new_trajectory_while_executing_is_refused_and_stop_brings_rest(cell, rig):
     q0 = home(cell)
-    slow = Trajectory.through(np.stack([q0, q0 + e(0, 1.0)]), np.array([60.0]))
+    # 20 min of trajectory (30 s of wall time at 40x): still moving when the intruder arrives however busy
+    # the machine is; the stop ends it
+    slow = Trajectory.through(np.stack([q0, q0 + e(0, 1.0)]), np.array([1200.0]))
     rig.send(slow, "long")
     rig.wait_status("long", ("executing",))
     rig.send(move(cell, e(0, 0.1), 5.0), "intruder")

@@ -11,7 +11,7 @@ from pathlib import Path
 import yaml
 import zenoh
 
-from tests.helpers import free_port
+from tests.helpers import eventually, free_port
 
 from scancell.service.adapters import audit
 from scancell.service.adapters.client import PlannerClient
@@ -127,8 +127,10 @@ def test_two_cells_in_the_shipped_secure_configuration_through_one_router(tmp_pa
             wait_alive(s, cid, {"planner", "robot", "scanner", "assembler", "recorder"}, 120)
 
         def run(cid):
-            task = json.loads((ROOT / "examples" / "scan_door_panel.json").read_text())
-            task.update(task_id=f"{cid}-scan", optimizer={"population": 14, "generations": 8})
+            # a strip of each cell's part (the whole door example runs in tests/scanner_sim/test_scanner.py
+            # and in the console's browser test): what is tested here is two cells at once, kept apart
+            task = {"task_id": f"{cid}-scan", "end": "start", "optimizer": {"population": 10, "generations": 5},
+                    "waypoints": {"scan": {"region": {"bounds_m": [[0.1, -0.1], [0.2, 0.1]]}, "coverage": 0.5}}}
             trust = TrustStore.of(load_cell(doc["cells"][cid]["cell_file"]).trust)
             outcomes[cid] = PlannerClient(sessions[cid], cid, trust=trust).plan_and_follow(
                 json.dumps(task).encode(), 240)
@@ -184,15 +186,18 @@ def test_recorder_survives_kill_9(tmp_path):
     try:
         wait_alive(s, "cell1", {"recorder"}, 60)
         wait_subscribed(s, "scancell/cell1/robot/status")
-        pub = s.declare_publisher("scancell/cell1/robot/status")
-        sent_at = []
+        pub = s.declare_publisher("scancell/cell1/robot/status", congestion_control=zenoh.CongestionControl.BLOCK)
         for i in range(300):
             doc = {"stamp_ns": time.time_ns(), "state": "executing", "trajectory_id": f"seq-{i}", "progress": i / 300,
                    "reason": None}
             pub.put(json.dumps(doc).encode())
-            sent_at.append(time.monotonic())
-            time.sleep(0.01)
-        killed_at = time.monotonic()
+
+        def on_disk() -> int:
+            files = sorted(tmp_path.glob("*.mcap"))
+            return len([1 for t, _, _ in audit.read(files[0]).messages if t.endswith("robot/status")]) if files else 0
+
+        # the recorder's chunks reach the disk while it runs (every 0.3 s): wait until most are there
+        durable = eventually(lambda: (n := on_disk()) >= 200 and n, 60, "200 statuses in the recorder's file")
         rec.send_signal(signal.SIGKILL)
         rec.wait(10)
     finally:
@@ -206,8 +211,7 @@ def test_recorder_survives_kill_9(tmp_path):
     got = [json.loads(d)["trajectory_id"] for t, _, d in r.messages if t.endswith("robot/status")]
     seq = [int(x.split("-")[1]) for x in got]
     assert seq == list(range(len(seq)))                       # a prefix, in order, nothing corrupt
-    must_have = sum(1 for t in sent_at if t < killed_at - 1.0)  # everything older than a chunk period + slack
-    assert len(seq) >= must_have > 100
+    assert len(seq) >= durable                                # what was on disk before the kill stays
     assert {a[0] for a in r.attachments} >= {"cell.yaml", "robot.urdf"}
 
 

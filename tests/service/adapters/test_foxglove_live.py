@@ -16,7 +16,7 @@ from scancell.service.adapters.client import PlannerClient
 from scancell.service.adapters.foxglove_live import LiveView
 from scancell.service.adapters.zenoh_service import PlannerService
 from scancell.service.adapters.zenoh_session import wait_alive, zenoh_config
-from tests.helpers import SMALL, eventually, example, free_port
+from tests.helpers import SMALL, eventually, free_port
 
 
 class Viewer:
@@ -81,7 +81,10 @@ def test_an_operator_watches_and_selects_from_foxglove(cell, tmp_path):
     try:
         wait_alive(c, "cell1", {"planner", "robot", "scanner", "assembler"}, 30)
         eventually(lambda: planner._arm is not None, 10, "the arm's state at the planner")
-        task = example("scan_door_panel.json", task_id="fox-1", optimizer=SMALL, selection={"mode": "operator"})
+        # a strip of the door panel: enough passes for a front, a run and a cloud (the whole example is
+        # scanned in tests/scanner_sim/test_scanner.py)
+        task = {"task_id": "fox-1", "end": "start", "optimizer": SMALL, "selection": {"mode": "operator"},
+                "waypoints": {"scan": {"region": {"bounds_m": [[0.1, -0.1], [0.2, 0.1]]}, "coverage": 0.5}}}
         ok, result = client.plan(json.dumps(task).encode(), 120)
         assert ok, result
         eventually(lambda: view.counts["messages"] > 0, 10, "the bridge's first message")

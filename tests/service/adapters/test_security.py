@@ -119,14 +119,15 @@ def test_wrong_roles_cannot_plan_select_move_stop_or_impersonate(secure):
         askers[r].session.put(K.trajectory, traj.to_wire())
     for r in ("planner", "robot", "scanner", "assembler", "recorder"):
         askers[r].session.put(K.robot_stop, b"{}")
-    time.sleep(0.5)
-    assert secure.robot.counts["accepted"] == counts0["accepted"] and secure.robot.counts["refused"] == counts0["refused"]
-    assert secure.robot.counts["stops"] == counts0["stops"]
-    # the controls: the planner's account reaches the robot (and is refused: it is unsigned); the operator can stop
+    # the controls, sent after the probes through the same router: the planner's account reaches the robot
+    # (and is refused: it is unsigned); the operator can stop. Once they have landed, a probe that got
+    # through would have landed too: exactly one refusal and one stop, nothing accepted.
     askers["planner"].session.put(K.trajectory, traj.to_wire())
     askers["operator"].session.put(K.robot_stop, b"{}")
-    eventually(lambda: secure.robot.counts["refused"] == counts0["refused"] + 1, 10, "the control's refusal")
-    eventually(lambda: secure.robot.counts["stops"] == counts0["stops"] + 1, 10, "the operator's stop")
+    eventually(lambda: secure.robot.counts["refused"] >= counts0["refused"] + 1, 30, "the control's refusal")
+    eventually(lambda: secure.robot.counts["stops"] >= counts0["stops"] + 1, 30, "the operator's stop")
+    assert secure.robot.counts["refused"] == counts0["refused"] + 1
+    assert secure.robot.counts["stops"] == counts0["stops"] + 1
     assert secure.robot.counts["accepted"] == counts0["accepted"]
 
 
@@ -184,11 +185,16 @@ def test_the_legitimate_flow_works_and_forgeries_are_refused_and_flagged(secure,
     thief.put(K.pareto("sec-1"), front.to_wire(signer=SigningKey.generate("planner")))
     q = thief.declare_queryable(K.pareto_all, lambda query: (query.reply(K.pareto("sec-1"), front.to_wire()),
                                                              query.drop()))
-    time.sleep(0.3)
-    fronts = secure.operator.pareto("sec-1", 3)
+    answered = []
+
+    def forged_reply_refused():
+        answered.append(secure.operator.pareto("sec-1", 3))   # until the thief's queryable has answered too
+        return any(r["verdict"] == "unsigned" for r in secure.operator.refused)
+
+    eventually(forged_reply_refused, 30, "the thief's unsigned front refused")
     q.undeclare()
+    fronts = answered[-1]
     assert [f["task_id"] for f in fronts] == ["sec-1"] and fronts[0]["signature"]["key_id"] == "planner"
-    assert any(r["verdict"] == "unsigned" for r in secure.operator.refused)
 
     # the audit of the recording
     eventually(lambda: sum(1 for t, _, _ in _recorded(secure) if t.endswith("pareto/sec-1")) >= 2, 10,

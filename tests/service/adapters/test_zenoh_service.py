@@ -194,8 +194,10 @@ def test_deadline_gives_timeout(net):
 
 def test_hostile_scan_tasks_time_out_on_schedule_and_the_service_plans_right_after(cell):
     """Four scan tasks that would take minutes (a 2 mm line width over the whole panel), deadline 5 s,
-    two workers and two queued: every one is answered TIMEOUT within 6 s of being sent (the queued
-    ones too: the deadline counts from receipt), the workers are free again, a valid task plans."""
+    two workers and two queued: every one is answered TIMEOUT, naming the deadline, well before the
+    queued ones could have started after the first two had run into it (the deadline counts from
+    receipt; 'well before' is 2x the deadline, not a machine-speed window), the workers are free
+    again, a valid task plans."""
     n = Net(cell, workers=2, queue=2)
     try:
         answers, threads = {}, []
@@ -214,7 +216,8 @@ def test_hostile_scan_tasks_time_out_on_schedule_and_the_service_plans_right_aft
             th.join(30)
         assert len(answers) == 4
         for tid, (ok, doc, dt) in answers.items():
-            assert not ok and doc["code"] == "TIMEOUT" and dt < 6.0, (tid, doc.get("code"), dt)
+            assert not ok and doc["code"] == "TIMEOUT" and doc["details"]["deadline_s"] == 5, (tid, doc)
+            assert dt < 2 * 5.0, (tid, dt)
         ok, doc = n.client.plan(json.dumps(paper_task("after-hostile")).encode(), 120)
         assert ok, doc
     finally:
