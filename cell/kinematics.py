@@ -348,7 +348,8 @@ def _solve(model, X_W: np.ndarray, frame: str, q_near, position_rad, tol, compil
     # per pose: slots nearest first, those out of range after (they never count)
     order = np.argsort(np.where(usable, np.linalg.norm(best - q_ref, axis=2), np.inf), axis=1, kind="stable")
     counts = (usable & reproduces).sum(axis=1)
-    n_usable, n_valid, solved = usable.sum(axis=1), valid.sum(axis=1), valid.any(axis=1)
+    n_usable, n_valid = usable.sum(axis=1), valid.sum(axis=1)
+    solved = np.asarray(valid.any(axis=1))
     kept = np.take_along_axis(usable & reproduces, order, axis=1)
     out = []
     for k in range(K):
