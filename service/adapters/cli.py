@@ -727,10 +727,9 @@ def cmd_foxglove(args) -> int:
     if not host or not port.isdigit():
         raise PlanError(ErrorCode.INVALID_REQUEST, f"--ws {args.ws!r} is not HOST:PORT", {"field": "--ws"})
     session = _session(args, server=False)
-    view = LiveView(cell, session, host, int(port), signer=_signing_key(args), trust=_trust(args), log=_info)
+    view = LiveView(cell, session, host, int(port), log=_info)
     _info(f"Foxglove live view of cell '{cell.cell_id}' on ws://{host}:{view.port} (open it in Foxglove: "
-          "Open connection, Foxglove WebSocket); the select service signs as "
-          + (view.client.signer.key_id if view.client.signer else "nobody (an open cell)"))
+          "Open connection, Foxglove WebSocket); read-only: select in the console or with `scancell select`")
     _wait_signal()
     view.close()
     session.close()
@@ -739,11 +738,10 @@ def cmd_foxglove(args) -> int:
 
 def _add_foxglove(add):
     p = add("foxglove", "Live view: Foxglove's WebSocket server bridging the cell (contract messages, the moving "
-            "URDF frames, the scene, paths, clouds) with a select service for operators.", cmd_foxglove)
+            "URDF frames, the scene, paths, clouds), read-only: it offers no service and signs nothing.", cmd_foxglove)
     p.add_argument("--ws", default="127.0.0.1:8765", metavar="HOST:PORT", help="where Foxglove connects "
                    "(port 0: any free port)")
     p.add_argument("--cell", help="cell YAML, for its cell_id, its scene and its trust section")
-    p.add_argument("--signing-key", metavar="FILE", help="the operator's Ed25519 key the select service signs with")
     _zenoh_args(p)
 
 

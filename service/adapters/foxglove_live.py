@@ -5,10 +5,12 @@ An engineer connects Foxglove to ``ws://HOST:PORT`` (the URDF layer loads
 contract message as JSON with its schema from ``schemas/``, and beside them Foxglove's well-known
 messages built from them (``foxglove_scene``): every link frame (the URDF moves), the cell's
 scene, each trajectory's tcp path and scan passes, every laser profile in ``world`` (with a decay
-time the cloud grows as it is scanned) and the assembled cloud. Operators who
-work from Foxglove call the ``select`` service (a Selection without ``operator``: the bridge signs
-it with its operator key, so the operator is the key's owner) and get the SelectionAck or the
-planner's refusal back.
+time the cloud grows as it is scanned) and the assembled cloud.
+
+The bridge is read-only: Foxglove's WebSocket protocol has no login, and any page a browser on the
+machine opens can reach a local WebSocket, so the bridge offers no service and signs nothing; an
+operator selects in the console (logged in, signed with the operator's own key) or with
+``scancell select``.
 """
 from __future__ import annotations
 
@@ -22,20 +24,14 @@ from foxglove.channels import FrameTransformsChannel, PointCloudChannel, SceneUp
 
 from scancell.cell.config import schema as load_schema
 from scancell.service.adapters import foxglove_scene as fox
-from scancell.service.adapters.client import PlannerClient
 from scancell.service.adapters.recorder import log_stamp
 from scancell.service.contract.errors import PlanError
 from scancell.service.contract.keys import CellKeys
-from scancell.service.contract.messages import (JointState, JointTrajectory, LaserProfile, PointCloud, Selection,
-                                                for_key)
+from scancell.service.contract.messages import JointState, JointTrajectory, LaserProfile, PointCloud, for_key
 
 TF_RATE_HZ = 30.0
 SCENE_PERIOD_S = 2.0         # the static scene is sent again this often, for viewers that join late
 MAX_LATCHED = 256            # latest messages kept for viewers that join late (oldest dropped)
-
-
-class Refused(Exception):
-    """A selection the planner (or the contract) refused; Foxglove shows "Refused: CODE: message"."""
 
 
 def _json_schema(name: str, schema_file: str) -> foxglove.Schema:
@@ -63,8 +59,7 @@ class _Latch(foxglove.ServerListener):
 class LiveView:
     """The bridge: a Zenoh subscriber on ``scancell/{cell}/**`` feeding a Foxglove WebSocket server."""
 
-    def __init__(self, cell, session, host: str = "127.0.0.1", port: int = 8765, signer=None, trust=None,
-                 log=lambda m: None):
+    def __init__(self, cell, session, host: str = "127.0.0.1", port: int = 8765, log=lambda m: None):
         self.cell, self.session, self.log = cell, session, log
         self.k = CellKeys(cell.cell_id)
         self.ctx = foxglove.Context()
@@ -76,25 +71,12 @@ class LiveView:
         self.path = SceneUpdateChannel(self.k.root + "/" + fox.PATH, context=self.ctx)
         self.cloud = PointCloudChannel(self.k.root + "/" + fox.CLOUD, context=self.ctx)
         self.profiles = PointCloudChannel(self.k.root + "/" + fox.PROFILES, context=self.ctx)
-        self.client = PlannerClient(session, cell.cell_id, signer=signer, trust=trust)
-        request = {k: v for k, v in load_schema("selection").items() if k != "$id"}
-        request["properties"] = {k: v for k, v in request["properties"].items() if k not in ("operator", "signature")}
-        select = foxglove.Service(
-            name="select",
-            schema=foxglove.ServiceSchema(
-                name="scancell.Select",
-                request=foxglove.MessageSchema(encoding="json", schema=foxglove.Schema(
-                    name="scancell.Selection", encoding="jsonschema", data=json.dumps(request).encode())),
-                response=foxglove.MessageSchema(encoding="json",
-                                                schema=_json_schema("scancell.SelectionAck", "selection_ack"))),
-            handler=self._on_select)
         self.server = foxglove.start_server(name=f"scancell {cell.cell_id}", host=host, port=port, context=self.ctx,
-                                            services=[select], capabilities=[foxglove.Capability.Services],
                                             supported_encodings=["json"], server_listener=_Latch(self),
                                             asset_handler=self._asset)
         self.port = self.server.port
         self.last_tf = 0
-        self.counts = {"messages": 0, "selections": 0}
+        self.counts = {"messages": 0}
         self.stop = threading.Event()
         self.sub = session.declare_subscriber(self.k.all, self._on_sample)
         self.timer = threading.Thread(target=self._scene_loop, name="foxglove-scene", daemon=True)
@@ -156,21 +138,6 @@ class LiveView:
                 self.profiles.log(fox.profile_points(LaserProfile.from_wire(data, check=False)), log_time=stamp)
         except (PlanError, ValueError, KeyError, TypeError) as exc:
             self.log(f"foxglove: {topic}: not shown ({exc})")
-
-    def _on_select(self, request) -> bytes:
-        """The ``select`` service: a Selection (task_id and candidate or policy) -> the SelectionAck;
-        a refusal comes back as the service's error with the contract's code and message."""
-        try:
-            doc = json.loads(bytes(request.payload))
-            sel = Selection.from_doc({k: v for k, v in doc.items() if k not in ("operator", "signature")}
-                                     if isinstance(doc, dict) else doc)
-        except (ValueError, PlanError) as exc:
-            raise Refused(f"INVALID_REQUEST: {getattr(exc, 'message', exc)}") from None
-        ok, reply = self.client.select(sel.task_id, sel.candidate, sel.policy, None, 60.0)
-        if not ok:
-            raise Refused(f"{reply.get('code')}: {reply.get('message')}")
-        self.counts["selections"] += 1
-        return json.dumps(reply).encode()
 
     def close(self) -> None:
         self.stop.set()

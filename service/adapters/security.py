@@ -35,6 +35,9 @@ from scancell.cell.config import CELL_DIR, read_yaml
 from scancell.service.contract.keys import CellKeys
 from scancell.service.contract.signing import OPERATOR_PREFIX, PLANNER_KEY_ID, SigningKey
 
+# The file `secure init` leaves in its bundle: the folder holds the cell's secrets (keys, passwords,
+# Zenoh configurations); the console serves nothing under a folder that has it.
+SECRETS_MARKER = ".scancell-secrets"
 ROLES = ("controller", "operator", "planner", "robot", "scanner", "assembler", "recorder")
 ROLES_FILE = CELL_DIR / "zenoh" / "roles.yaml"
 
@@ -93,10 +96,22 @@ def acl(cell_ids: list[str], tls: bool = False) -> dict:
             "policies": policies}
 
 
-def _write_private(path: Path, text: str | bytes) -> None:
-    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
-    with os.fdopen(fd, "wb") as f:
-        f.write(text.encode() if isinstance(text, str) else text)
+def write_private(path: Path, text: str | bytes) -> None:
+    """Write ``path`` readable by its owner only (0o600), whatever mode a file there had: a fresh
+    owner-only file beside it, synced, then renamed over it."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.{secrets.token_hex(4)}.tmp")
+    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(text.encode() if isinstance(text, str) else text)
+            f.flush()
+            os.fsync(f.fileno())
+        os.chmod(tmp, 0o600)
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
 
 
 def _json5(doc: dict) -> str:
@@ -115,6 +130,7 @@ class _CA:
         self.x509, self.hashes, self.ser, self.ec, self.oid = x509, hashes, serialization, ec, NameOID
         self.folder, self.days = folder, days
         folder.mkdir(parents=True, exist_ok=True)
+        os.chmod(folder, 0o700)
         self.key = ec.generate_private_key(ec.SECP256R1())
         name = x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, "scancell cell CA")])
         now = dt.datetime.now(dt.timezone.utc)
@@ -147,7 +163,7 @@ class _CA:
         cert = b.sign(self.key, self.hashes.SHA256())
         crt, kf = self.folder / f"{name}.pem", self.folder / f"{name}.key"
         crt.write_bytes(cert.public_bytes(self.ser.Encoding.PEM))
-        _write_private(kf, key.private_bytes(self.ser.Encoding.PEM, self.ser.PrivateFormat.PKCS8,
+        write_private(kf, key.private_bytes(self.ser.Encoding.PEM, self.ser.PrivateFormat.PKCS8,
                                              self.ser.NoEncryption()))
         return crt, kf
 
@@ -199,7 +215,7 @@ def _console_accounts(folder: Path, operators) -> None:
         set_password(folder / "console_accounts.yaml", name, password, f"operator-{name}.key")
         lines.append(f"{name}:{password}")
     if lines:
-        _write_private(folder / "console-passwords.txt", "\n".join(lines) + "\n")
+        write_private(folder / "console-passwords.txt", "\n".join(lines) + "\n")
 
 
 def _endpoint_hosts(endpoints) -> list[str]:
@@ -222,6 +238,7 @@ def init(out: Path | str, cells: list[tuple[dict, Path | None]], listen: list[st
     out = Path(out).resolve()
     out.mkdir(parents=True, exist_ok=True)
     os.chmod(out, 0o700)
+    write_private(out / SECRETS_MARKER, "the cell's secrets (scancell secure init): never served, never shared\n")
     if tls:
         listen, connect = _as_tls(listen), _as_tls(connect)
     ca = _CA(out / "tls", days) if tls else None
@@ -233,6 +250,7 @@ def init(out: Path | str, cells: list[tuple[dict, Path | None]], listen: list[st
         cell_ids.append(cell_id)
         folder = out / cell_id
         folder.mkdir(exist_ok=True)
+        os.chmod(folder, 0o700)
         src = doc.get("workpiece", {}).get("source", "")
         if base is not None and not src.startswith("builtin:") and not Path(src).is_absolute():
             doc["workpiece"]["source"] = str((Path(base) / src).resolve())
@@ -258,8 +276,8 @@ def init(out: Path | str, cells: list[tuple[dict, Path | None]], listen: list[st
                 crt, kf = ca.issue(name)
                 conf["transport"]["link"] = {"tls": {"root_ca_certificate": str(ca.path), "enable_mtls": True,
                                                      "connect_certificate": str(crt), "connect_private_key": str(kf)}}
-            _write_private(folder / f"{role}.json5", _json5(conf))
-    _write_private(out / "users.txt", "\n".join(users) + "\n")
+            write_private(folder / f"{role}.json5", _json5(conf))
+    write_private(out / "users.txt", "\n".join(users) + "\n")
     router: dict = {"mode": "router", "listen": {"endpoints": list(listen)},
                     "scouting": {"multicast": {"enabled": False}},
                     "transport": {"auth": {"usrpwd": {"dictionary_file": str((out / "users.txt").resolve())}}},
@@ -268,5 +286,5 @@ def init(out: Path | str, cells: list[tuple[dict, Path | None]], listen: list[st
         crt, kf = ca.issue("router", sorted(set(_endpoint_hosts(listen + connect)) | set(hosts)))
         router["transport"]["link"] = {"tls": {"root_ca_certificate": str(ca.path), "enable_mtls": True,
                                                "listen_certificate": str(crt), "listen_private_key": str(kf)}}
-    _write_private(out / "router.json5", _json5(router))
+    write_private(out / "router.json5", _json5(router))
     return Bundle(out, tuple(cell_ids), tuple(listen), tuple(connect), tls)

@@ -131,6 +131,10 @@ class PlannerService:
             task = parse(doc)
             task_id = task.task_id
             digest = hashlib.sha256(dumps(task.raw)).hexdigest()
+            known = self.tasks.find(task.task_id)
+            if known is not None and known.digest == digest and (known.result is not None or known.error is not None):
+                self._answer_known(query, known)       # a retry gets its stored answer, wherever the arm is now
+                return
             if self.start_from == "arm" and task.start_joints is None:
                 task = dataclasses.replace(task, start_joints=self.arm_q())
             if self.closing.is_set():

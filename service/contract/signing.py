@@ -84,6 +84,7 @@ class SigningKey:
                                          serialization.NoEncryption())
         path = Path(path)
         fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+        os.fchmod(fd, 0o600)                  # an existing file keeps its mode through O_CREAT: set it
         with os.fdopen(fd, "wb") as f:
             f.write(f"# key_id: {self.key_id}\n".encode() + pem)
 

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import time
 from functools import lru_cache
 
@@ -18,6 +19,9 @@ from scancell.cell.config import schema
 from scancell.service.contract.errors import ErrorCode, PlanError
 
 MAX_PAYLOAD_BYTES = 1 << 20
+MAX_DEPTH = 32                      # arrays and objects inside each other; the contract's deepest is 6
+MAX_INT_DIGITS = 19                 # integers within 64 bits (a joint of 10**400 is no number the cell takes)
+_STRING = re.compile(rb'"(?:[^"\\]|\\.)*"', re.S)
 
 
 def now_ns() -> int:
@@ -50,6 +54,23 @@ def _path(p) -> str:
     return out or "(root)"
 
 
+def nesting_depth(raw: bytes) -> int:
+    """How deep arrays and objects nest in a JSON text, counted before parsing (brackets inside
+    strings left out), so that no deep payload reaches a recursive parser or validator."""
+    if b"[" not in raw and b"{" not in raw:
+        return 0
+    a = np.frombuffer(_STRING.sub(b'""', raw), dtype=np.uint8)
+    step = np.isin(a, (0x5B, 0x7B)).astype(np.int32) - np.isin(a, (0x5D, 0x7D)).astype(np.int32)
+    return int(np.cumsum(step).max(initial=0))
+
+
+def _bounded_int(text: str) -> int:
+    if len(text.lstrip("-")) > MAX_INT_DIGITS:
+        raise ValueError(f"the integer {text[:12]}... has {len(text.lstrip('-'))} digits; at most "
+                         f"{MAX_INT_DIGITS} are taken")
+    return int(text)
+
+
 def _reject_constant(name: str):
     raise ValueError(f"{name} is not a number JSON allows")
 
@@ -60,8 +81,12 @@ def loads(payload: bytes | str, max_bytes: int = MAX_PAYLOAD_BYTES) -> object:
     if len(raw) > max_bytes:
         raise PlanError(ErrorCode.INVALID_REQUEST, f"payload is {len(raw)} bytes; the limit is {max_bytes} bytes",
                         {"field": "(payload)", "size_bytes": len(raw), "limit_bytes": max_bytes})
+    depth = nesting_depth(raw)
+    if depth > MAX_DEPTH:
+        raise PlanError(ErrorCode.INVALID_REQUEST, f"payload nests arrays and objects {depth} deep; the limit is "
+                        f"{MAX_DEPTH}", {"field": "(payload)", "depth": depth, "limit": MAX_DEPTH})
     try:
-        return json.loads(raw.decode("utf-8"), parse_constant=_reject_constant)
+        return json.loads(raw.decode("utf-8"), parse_constant=_reject_constant, parse_int=_bounded_int)
     except RecursionError as exc:
         raise PlanError(ErrorCode.INVALID_REQUEST, "payload is nested too deeply; send a flat JSON object",
                         {"field": "(payload)"}) from exc

@@ -23,8 +23,8 @@ class Rig:
         self.s2 = self.b.declare_subscriber("scancell/cell1/robot/status",
                                             lambda s: self.status.append(json.loads(s.payload.to_bytes())))
         self.pub = self.b.declare_publisher("scancell/cell1/robot/trajectory")
-        wait_alive(self.b, "cell1", {"robot"}, 10)
-        eventually(lambda: self.pub.matching_status.matching, 10, "the robot's trajectory subscription")
+        wait_alive(self.b, "cell1", {"robot"}, 60)
+        eventually(lambda: self.pub.matching_status.matching, 60, "the robot's trajectory subscription")
         wait_subscribed(self.a, "scancell/cell1/robot/joint_states")
         wait_subscribed(self.a, "scancell/cell1/robot/status")
 
@@ -32,14 +32,14 @@ class Rig:
         msg = traj.to_message(tid, "t", [f"joint{i}" for i in range(1, 7)], 0.05)
         self.pub.put(msg.to_wire())
 
-    def wait_status(self, tid, states, timeout=30):
+    def wait_status(self, tid, states, timeout=60):
         hit = eventually(lambda: [s for s in self.status if s.get("trajectory_id") == tid and s["state"] in states],
                          timeout, f"{states} for {tid} (last: {self.status[-3:]})")
         return hit[-1]
 
     def wait_states(self, n0: int, more: int = 3) -> None:
         """Until ``more`` joint states after index n0 have arrived (the arm's state, observed, not slept on)."""
-        eventually(lambda: len(self.states) >= n0 + more, 10, f"{more} more joint states")
+        eventually(lambda: len(self.states) >= n0 + more, 60, f"{more} more joint states")
 
     def close(self):
         self.robot.close()

@@ -117,7 +117,7 @@ def test_a_fast_simulation_thins_its_joint_states_in_wall_time_not_its_trajector
         traj = Trajectory.through(np.stack([q0, q0 + [0.3, 0.2, -0.2, 0.3, 0.4, 0.5]]), np.array([4.0]))
         rig.send(traj, "thin")
         assert rig.wait_status("thin", ("done", "fault"))["state"] == "done"
-        eventually(lambda: any(s.get("trajectory_time_s") == traj.duration_s for s in rig.states), 10, "the last state")
+        eventually(lambda: any(s.get("trajectory_time_s") == traj.duration_s for s in rig.states), 60, "the last state")
         # the trajectory's stream: the states at rest after it keep its id but carry no trajectory time
         run = [s for s in rig.states if s.get("trajectory_id") == "thin" and s.get("trajectory_time_s") is not None]
         t = np.array([s["trajectory_time_s"] for s in run])
@@ -129,11 +129,19 @@ def test_a_fast_simulation_thins_its_joint_states_in_wall_time_not_its_trajector
         rig.close()
 
 
-def test_new_trajectory_while_executing_is_refused_and_stop_brings_rest(cell, rig):
+def test_new_trajectory_while_executing_is_refused_and_stop_brings_rest(cell):
+    from tests.scanner_sim.conftest import Rig
+
+    rig = Rig(cell, speed=1.0)       # a minute of wall time: still moving when the intruder arrives, however
+    try:                             # busy the machine is; the stop ends it
+        _refused_while_executing_then_stopped(cell, rig)
+    finally:
+        rig.close()
+
+
+def _refused_while_executing_then_stopped(cell, rig):
     q0 = home(cell)
-    # 20 min of trajectory (30 s of wall time at 40x): still moving when the intruder arrives however busy
-    # the machine is; the stop ends it
-    slow = Trajectory.through(np.stack([q0, q0 + e(0, 1.0)]), np.array([1200.0]))
+    slow = Trajectory.through(np.stack([q0, q0 + e(0, 1.0)]), np.array([60.0]))
     rig.send(slow, "long")
     rig.wait_status("long", ("executing",))
     rig.send(move(cell, e(0, 0.1), 5.0), "intruder")

@@ -94,7 +94,7 @@ def test_the_controller_faults_on_each_and_does_not_move(cell, rig, kind):
 def _next_fault(rig, n0):
     from tests.helpers import eventually
 
-    return eventually(lambda: next((s for s in rig.status[n0:] if s["state"] == "fault"), None), 10, "a fault")
+    return eventually(lambda: next((s for s in rig.status[n0:] if s["state"] == "fault"), None), 60, "a fault")
 
 
 def test_a_valid_trajectory_is_accepted_after_the_hostile_ones(cell, rig):

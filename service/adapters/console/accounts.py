@@ -17,7 +17,6 @@ from __future__ import annotations
 import base64
 import hashlib
 import hmac
-import os
 import secrets
 import threading
 import time
@@ -31,8 +30,14 @@ from scancell.service.contract.signing import OPERATOR_PREFIX, Role, SigningKey,
 
 SCRYPT_N, SCRYPT_R, SCRYPT_P = 1 << 14, 8, 1
 MIN_PASSWORD = 8
-LOCKOUT_FAILURES = 5          # failed logins in a row that lock an account ...
-LOCKOUT_S = 30.0              # ... for this long
+# Failed logins slow down the source they come from, never the account: an attacker elsewhere cannot
+# lock the operator out. After THROTTLE_FREE failures in a row from one source (its address) it waits
+# THROTTLE_BASE_S before its next try, twice as long after each further failure, at most THROTTLE_MAX_S;
+# a try while it must wait is refused without looking at the password; a success clears the source.
+THROTTLE_FREE = 3
+THROTTLE_BASE_S = 1.0
+THROTTLE_MAX_S = 60.0
+THROTTLE_SOURCES = 10_000     # sources remembered at most (the oldest forgotten first)
 
 
 def hash_password(password: str, salt: bytes | None = None) -> str:
@@ -64,8 +69,8 @@ class Account:
 
 
 class Accounts:
-    """The accounts file, loaded once; ``login`` checks a password (and locks an account for
-    ``LOCKOUT_S`` after ``LOCKOUT_FAILURES`` failures in a row)."""
+    """The accounts file, loaded once; ``login`` checks a password and throttles the source of
+    failed logins (exponential back-off per source, see ``THROTTLE_*``)."""
 
     def __init__(self, accounts: dict[str, Account], path: Path | None = None):
         self.by_name, self.path = dict(accounts), path
@@ -115,21 +120,28 @@ class Accounts:
             out[str(name)] = Account(str(name), str(e["password"]), signer)
         return Accounts(out, path)
 
-    def login(self, name: str, password: str) -> Account:
-        """The account, or UNAUTHORIZED (the same message for an unknown name and a wrong password)."""
+    def login(self, name: str, password: str, source: str = "local") -> Account:
+        """The account, or UNAUTHORIZED (the same message for an unknown name and a wrong password).
+        ``source`` is where the try comes from (the client's address): only that source is slowed."""
+        now = time.monotonic()
         with self._lock:
-            n, until = self._failures.get(name, (0, 0.0))
-            if n >= LOCKOUT_FAILURES and time.monotonic() < until:
-                raise PlanError(ErrorCode.UNAUTHORIZED, f"too many failed logins for '{name}': try again in "
-                                f"{until - time.monotonic():.0f} s", {"field": "password"})
+            n, until = self._failures.get(source, (0, 0.0))
+            if now < until:
+                wait = until - now
+                raise PlanError(ErrorCode.UNAUTHORIZED, f"too many failed logins from {source}: try again in "
+                                f"{max(1, round(wait))} s", {"field": "password", "retry_after_s": round(wait, 3)})
         acc = self.by_name.get(name)
         ok = check_password(password, acc.password_hash if acc else _DUMMY)
         with self._lock:
             if acc is None or not ok:
-                n, _ = self._failures.get(name, (0, 0.0))
-                self._failures[name] = (n + 1, time.monotonic() + LOCKOUT_S)
+                n, _ = self._failures.pop(source, (0, 0.0))
+                n += 1
+                wait = 0.0 if n < THROTTLE_FREE else min(THROTTLE_MAX_S, THROTTLE_BASE_S * 2.0 ** (n - THROTTLE_FREE))
+                self._failures[source] = (n, time.monotonic() + wait)
+                while len(self._failures) > THROTTLE_SOURCES:
+                    self._failures.pop(next(iter(self._failures)))
                 raise PlanError(ErrorCode.UNAUTHORIZED, "wrong operator name or password", {"field": "password"})
-            self._failures.pop(name, None)
+            self._failures.pop(source, None)
         assert acc is not None
         return acc
 
@@ -155,6 +167,7 @@ def set_password(path: Path | str, name: str, password: str, signing_key: str | 
     entries[name] = entry
     text = "# scancell console accounts (`scancell console-account`): scrypt password hashes\n" + \
         yaml.safe_dump(doc, sort_keys=False)
-    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
-    with os.fdopen(fd, "w") as f:
-        f.write(text)
+    from scancell.service.adapters.security import write_private
+
+    write_private(path, text)
+

@@ -5,6 +5,15 @@ Every answer that is not a success is the contract's error document ``{code, mes
 (``details.field`` names what to fix) with an HTTP status; nothing shows a stack trace. The page
 and the API need a login (a session cookie, HttpOnly, SameSite=Strict); a selection is sent as the
 logged-in operator, signed with that operator's key in a cell with keys.
+
+Hardened to OWASP ASVS level 1 basics: a request that changes anything (every POST) and the
+WebSocket are refused when they come from another origin (``Origin`` against the console's own, and
+the browser's ``Sec-Fetch-Site``), every POST must be ``application/json`` (which no cross-site form can
+send), every answer carries a content security policy without inline script, ``frame-ancestors
+'none'`` and ``nosniff``; failed logins slow down their source (exponential back-off), never the
+account; ``/files`` serves only what an operator needs (reports, plots, clouds, recordings, results:
+:data:`SERVED_SUFFIXES`), never a key, password, account or Zenoh file, nor anything in a folder
+``scancell secure init`` marked as holding secrets.
 """
 from __future__ import annotations
 
@@ -26,6 +35,7 @@ from starlette.staticfiles import StaticFiles
 from starlette.websockets import WebSocket, WebSocketDisconnect
 
 from scancell.service.adapters.console.accounts import Accounts
+from scancell.service.adapters.security import SECRETS_MARKER
 from scancell.service.adapters.console.board import Board, CellLink, TaskView
 from scancell.service.contract.errors import ErrorCode, PlanError
 from scancell.service.contract.wire import loads, plain
@@ -37,6 +47,18 @@ MAX_BODY_BYTES = 64 << 10        # a login or a selection is a few hundred bytes
 COVERAGE_MAPS = 8                # coverage maps kept (the newest); each is up to 60 000 samples
 LIVE_RECORDING_S = 5.0           # a recording written to this recently is taken as still being written
 PART_TRIANGLES = 6000            # the part's mesh in the 3-D views is decimated to about this many triangles
+# What /files serves: the outputs an operator looks at. Anything else (keys, passwords, accounts, Zenoh
+# configurations, certificates, YAML, text) is never served, wherever it lies.
+SERVED_SUFFIXES = frozenset({".ply", ".pcd", ".png", ".svg", ".jpg", ".jpeg", ".html", ".md", ".mcap", ".csv"})
+SERVED_JSON_NAMES = ("pareto.json", "result.json", "outcome.json", "free_knots.json", "summary.json", "timings.json")
+# The console's content security policy: scripts only from the console itself (Plotly's WebGL traces
+# compile their shaders' glue with Function(), hence 'unsafe-eval'; no inline script), no framing.
+CSP = ("default-src 'self'; script-src 'self' 'unsafe-eval'; style-src 'self' 'unsafe-inline'; "
+       "img-src 'self' data: blob:; connect-src 'self'; worker-src 'self' blob:; font-src 'self' data:; "
+       "object-src 'none'; base-uri 'none'; form-action 'self'; frame-ancestors 'none'")
+SECURITY_HEADERS = [(b"content-security-policy", CSP.encode()), (b"x-content-type-options", b"nosniff"),
+                    (b"x-frame-options", b"DENY"), (b"referrer-policy", b"no-referrer"),
+                    (b"cross-origin-opener-policy", b"same-origin"), (b"cache-control", b"no-store")]
 STATUS = {ErrorCode.UNAUTHORIZED: 401, ErrorCode.UNKNOWN_TASK: 404, ErrorCode.TIMEOUT: 504, ErrorCode.BUSY: 503,
           ErrorCode.INTERNAL: 500}
 
@@ -60,6 +82,77 @@ def error(code: str, message: str, details: dict | None = None, status: int | No
     return JSONResponse({"code": code, "message": message, "details": details or {}}, status_code=status)
 
 
+def servable(path: Path) -> bool:
+    """Whether /files may serve ``path`` (an existing, resolved file): an operator's kind of output,
+    outside every folder marked as holding the cell's secrets."""
+    name = path.name.lower()
+    if path.suffix.lower() not in SERVED_SUFFIXES and not (name.endswith(".json") and name in SERVED_JSON_NAMES):
+        return False
+    return not any((d / SECRETS_MARKER).exists() for d in path.parents)
+
+
+def _header(scope, name: bytes) -> str | None:
+    for k, v in scope.get("headers", ()):
+        if k == name:
+            return v.decode("latin-1")
+    return None
+
+
+def cross_site(scope) -> str | None:
+    """Why a request or WebSocket from a browser must be refused as coming from another site, or None.
+    The console's own origin is the scheme and ``Host`` it was reached by; a request without ``Origin``
+    (a command-line client, not a browser) passes, a browser always sends it on POST and WebSocket."""
+    site = _header(scope, b"sec-fetch-site")
+    if site is not None and site not in ("same-origin", "none"):
+        return f"a {site} request"
+    origin = _header(scope, b"origin")
+    if origin is None:
+        return None
+    host = _header(scope, b"host") or ""
+    scheme = {"ws": "http", "wss": "https"}.get(scope.get("scheme", "http"), scope.get("scheme", "http"))
+    if origin.lower() != f"{scheme}://{host}".lower():
+        return f"a request from {origin}"
+    return None
+
+
+class Guard:
+    """ASGI middleware: the security headers on every answer; POSTs and WebSockets from another
+    origin refused; every POST must be application/json."""
+
+    def __init__(self, app, log=lambda m: None):
+        self.app, self.log = app, log
+
+    async def __call__(self, scope, receive, send):
+        if scope["type"] == "websocket":
+            why = cross_site(scope)
+            if why is not None:
+                self.log(f"console: refused a WebSocket: {why}")
+                await send({"type": "websocket.close", "code": 4403, "reason": "cross-site WebSocket refused"})
+                return
+            return await self.app(scope, receive, send)
+        if scope["type"] != "http":
+            return await self.app(scope, receive, send)
+
+        async def send_with_headers(message):
+            if message["type"] == "http.response.start":
+                message = {**message, "headers": [*message.get("headers", []), *SECURITY_HEADERS]}
+            await send(message)
+
+        if scope["method"] not in ("GET", "HEAD", "OPTIONS"):
+            why = cross_site(scope)
+            ctype = (_header(scope, b"content-type") or "").split(";")[0].strip().lower()
+            resp = None
+            if why is not None:
+                self.log(f"console: refused {scope['method']} {scope['path']}: {why}")
+                resp = error("UNAUTHORIZED", f"{why} is refused: the console takes changes only from its own "
+                             "page", {"field": "origin"}, 403)
+            elif ctype != "application/json":
+                resp = error("INVALID_REQUEST", "send the request as application/json", {"field": "body"}, 415)
+            if resp is not None:
+                return await resp(scope, receive, send_with_headers)
+        return await self.app(scope, receive, send_with_headers)
+
+
 class Console:
     """The application's state: the board, the link to the cell, the accounts and the logins."""
 
@@ -75,7 +168,7 @@ class Console:
         self._part: dict | None = None
         self._part_lock = threading.Lock()
         self._coverage: dict[tuple, dict] = {}
-        self.app = Starlette(routes=[
+        self.starlette = Starlette(routes=[
             Route("/", self.page),
             Route("/api/login", self.login, methods=["POST"]),
             Route("/api/logout", self.logout, methods=["POST"]),
@@ -94,6 +187,7 @@ class Console:
             Mount("/static", StaticFiles(directory=_static_dir()), name="static"),
             WebSocketRoute("/ws", self.ws),
         ], exception_handlers={HTTPException: self._http_error, Exception: self._internal})
+        self.app = Guard(self.starlette, log)        # what is served: the routes behind the guard
 
     # --- errors and logins ------------------------------------------------------------------
     async def _http_error(self, request: Request, exc: Exception) -> Response:
@@ -140,7 +234,8 @@ class Console:
             name, password = doc.get("operator"), doc.get("password")
             if not isinstance(name, str) or not name or not isinstance(password, str):
                 raise PlanError(ErrorCode.INVALID_REQUEST, "give operator and password", {"field": "operator"})
-            acc = await asyncio.to_thread(self.accounts.login, name, password)
+            source = request.client.host if request.client is not None else "unknown"
+            acc = await asyncio.to_thread(self.accounts.login, name, password, source)
         except PlanError as exc:
             return error(exc.code.value, exc.message, exc.details)
         token = secrets.token_urlsafe(32)
@@ -303,7 +398,7 @@ class Console:
             return None
         p = Path(path).resolve()
         for root in self.data_dirs:
-            if p.is_relative_to(root) and p.is_file():
+            if p.is_relative_to(root) and p.is_file() and servable(p):
                 return f"/files/{p.relative_to(root.parent)}"
         return None
 
@@ -384,8 +479,12 @@ class Console:
         for root in self.data_dirs:
             p = (root.parent / rel).resolve()
             if p.is_relative_to(root) and p.is_file():
+                if not servable(p):
+                    self.log(f"console: refused to serve {p} (not an operator's kind of file, or a secret)")
+                    break
                 return FileResponse(p, filename=p.name)
-        return error("INVALID_REQUEST", f"no file {rel} under the console's data folders", {"field": "path"}, 404)
+        return error("INVALID_REQUEST", f"no file {rel} the console serves under its data folders (it serves "
+                     "reports, plots, clouds, recordings and results only)", {"field": "path"}, 404)
 
     # --- selecting --------------------------------------------------------------------------
     async def select(self, request: Request) -> Response:

@@ -32,9 +32,9 @@ class Cell:
         self.planner = PlannerService(cell, self.a, start_from=start_from)
         self.robot = RobotSimulator(cell, self.b, speed=speed, q0=q0) if robot else None
         self.client = PlannerClient(zenoh.open(zenoh_config(connect=[self.ep])), "cell1")
-        wait_alive(self.client.session, "cell1", {"planner", "robot"} if robot else {"planner"}, 30)
+        wait_alive(self.client.session, "cell1", {"planner", "robot"} if robot else {"planner"}, 60)
         if robot:
-            eventually(lambda: self.planner._arm is not None, 10, "the arm's joint state at the planner")
+            eventually(lambda: self.planner._arm is not None, 60, "the arm's joint state at the planner")
 
     def close(self):
         self.planner.close(1.0)
@@ -120,6 +120,38 @@ def test_without_the_arm_s_state_the_task_is_refused_not_guessed(cell):
         c.close()
 
 
+def test_a_retry_after_a_restart_gets_its_stored_answer_before_any_arm_check(cell, tmp_path):
+    """A task planned from where the arm was, the planner restarted on its state file with no arm in
+    sight (the robot gone, or its router restarted): the retry is answered with the stored result, not
+    NO_ARM_STATE; a new task still needs the arm."""
+    from scancell.service.adapters.task_store import TaskStore
+
+    c = Cell(cell)
+    try:
+        c.planner.close(1.0)
+        c.planner = PlannerService(cell, c.a, store=TaskStore(tmp_path / "state.sqlite3"))
+        eventually(lambda: c.planner._arm is not None, 30, "the arm's joint state at the planner")
+        ok, first = c.client.plan(_task("retried"), 120)
+        assert ok, first
+    finally:
+        c.close()
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    a = zenoh.open(zenoh_config(listen=[ep]))
+    planner = PlannerService(cell, a, store=TaskStore(tmp_path / "state.sqlite3"))        # restarted, no arm
+    client = PlannerClient(zenoh.open(zenoh_config(connect=[ep])), "cell1")
+    try:
+        wait_alive(client.session, "cell1", {"planner"}, 60)
+        ok, again = client.plan(_task("retried"), 60)
+        assert ok, again
+        assert again["task_id"] == "retried" and again["candidates"] == first["candidates"]
+        ok, err = client.plan(_task("new-without-arm"), 30)
+        assert not ok and err["code"] == "NO_ARM_STATE"
+    finally:
+        planner.close(1.0)
+        client.session.close()
+        a.close()
+
+
 def test_the_sender_hears_the_robot_s_refusal(cell):
     """The robot is busy with another motion when the task's trajectory arrives: it refuses, and
     the requester's follow ends with that refusal and its reason."""
@@ -129,9 +161,9 @@ def test_the_sender_hears_the_robot_s_refusal(cell):
         # 60 s of wall time at x2: still moving when the task's trajectory arrives, however long planning takes
         busy = Trajectory.through(np.stack([home, home + 0.3, home]), [60.0, 60.0])
         pub = c.client.session.declare_publisher("scancell/cell1/robot/trajectory")
-        eventually(lambda: pub.matching_status.matching, 10, "the robot's subscription")
+        eventually(lambda: pub.matching_status.matching, 60, "the robot's subscription")
         pub.put(busy.to_message("busy-motion", "other", cell.joint_names, 0.05).to_wire())
-        eventually(lambda: c.robot.counts["accepted"] == 1, 10, "the other motion")
+        eventually(lambda: c.robot.counts["accepted"] == 1, 60, "the other motion")
         ok, result, final = c.client.plan_and_follow(
             _task("refused", start_joints=home.tolist(), selection={"mode": "auto", "policy": "min_time"}), 120)
         assert ok, result

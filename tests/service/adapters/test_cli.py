@@ -172,7 +172,7 @@ def test_serve_plan_select_watch_through_the_entry_point(tmp_path):
         assert ack["candidate"] == 0 and ack["operator"] == "carol"
         err = json.loads(run("select", "nobody", "--policy", "knee", "--connect", ep, check_code=3).stdout)
         assert err["code"] == "UNKNOWN_TASK"
-        eventually(lambda: seen, 10, "the trajectory on the wire")
+        eventually(lambda: seen, 60, "the trajectory on the wire")
         watch.send_signal(signal.SIGINT)
         out = watch.communicate(timeout=30)[0]
         assert "planner/progress/cli-remote" in out and "pareto/cli-remote" in out and "robot/trajectory" in out

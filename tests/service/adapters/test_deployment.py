@@ -111,7 +111,7 @@ def test_two_cells_in_the_shipped_secure_configuration_through_one_router(tmp_pa
         d = tmp_path / cid
         procs += [start(a, log) for a in (["serve", *role("planner"), "--state", str(d / "state.sqlite3"),
                                            "--signing-key", b["planner_key"]],
-                                          ["sim", "robot", *role("robot"), "--speed", "25"],
+                                          ["sim", "robot", *role("robot"), "--speed", "5"],
                                           ["sim", "scanner", *role("scanner")],
                                           ["sim", "assembler", *role("assembler"), "--out", str(d / "clouds")],
                                           ["record", *role("recorder"), "--out", str(d / "rec"), "--chunk-s", "0.5"])]
@@ -130,6 +130,7 @@ def test_two_cells_in_the_shipped_secure_configuration_through_one_router(tmp_pa
             # a strip of each cell's part (the whole door example runs in tests/scanner_sim/test_scanner.py
             # and in the console's browser test): what is tested here is two cells at once, kept apart
             task = {"task_id": f"{cid}-scan", "end": "start", "optimizer": {"population": 10, "generations": 5},
+                    "selection": {"mode": "auto", "policy": "knee"},
                     "waypoints": {"scan": {"region": {"bounds_m": [[0.1, -0.1], [0.2, 0.1]]}, "coverage": 0.5}}}
             trust = TrustStore.of(load_cell(doc["cells"][cid]["cell_file"]).trust)
             outcomes[cid] = PlannerClient(sessions[cid], cid, trust=trust).plan_and_follow(

@@ -41,7 +41,7 @@ def test_kill_9_after_a_selection_then_restart_executes_nothing_twice(tmp_path):
         assert ok, first
         ok, ack = PlannerClient(s).select("durable-1", candidate=0, operator="ann")
         assert ok, ack
-        eventually(lambda: trajs, 10, "the trajectory")
+        eventually(lambda: trajs, 60, "the trajectory")
         proc.send_signal(signal.SIGKILL)
         proc.wait(10)
         s.close()

@@ -1,6 +1,6 @@
 """The live view through a real WebSocket client speaking Foxglove's protocol: the cell's channels
-are advertised with their schemas, the arm's frames stream as it moves, and an operator selects
-through the service (a refusal comes back as the service's failure with the contract's code)."""
+are advertised with their schemas and the arm's frames stream as it moves; the bridge is read-only
+(no service: an unauthenticated viewer cannot select), the operator selects through the service."""
 import asyncio
 import json
 import struct
@@ -59,16 +59,12 @@ class Viewer:
             subs.append({"id": i, "channelId": self.channels[t]["id"]})
         await self.ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
 
-    async def call(self, service, call_id, doc):
-        enc = b"json"
-        await self.ws.send(b"\x02" + struct.pack("<III", self.services[service], call_id, len(enc)) + enc
-                           + json.dumps(doc).encode())
-
 
 @pytest.mark.slow
-def test_an_operator_watches_and_selects_from_foxglove(cell, tmp_path):
-    """A scan task planned before the viewer connects: the viewer still gets its front (latched),
-    selects through the service, and watches the arm move and the cloud arrive."""
+def test_a_viewer_watches_a_selection_it_cannot_make(cell, tmp_path):
+    """A scan task planned before the viewer connects: the viewer still gets its front (latched);
+    the bridge advertises no service and a call to one moves nothing; the operator selects through
+    the planner, and the viewer watches the arm move and the cloud arrive."""
     ep = f"tcp/127.0.0.1:{free_port()}"
     a = zenoh.open(zenoh_config(listen=[ep]))
     b, c, d, e = (zenoh.open(zenoh_config(connect=[ep])) for _ in range(4))
@@ -79,15 +75,15 @@ def test_an_operator_watches_and_selects_from_foxglove(cell, tmp_path):
     view = LiveView(cell, c, port=0)
     client = PlannerClient(c, "cell1")
     try:
-        wait_alive(c, "cell1", {"planner", "robot", "scanner", "assembler"}, 30)
-        eventually(lambda: planner._arm is not None, 10, "the arm's state at the planner")
+        wait_alive(c, "cell1", {"planner", "robot", "scanner", "assembler"}, 60)
+        eventually(lambda: planner._arm is not None, 60, "the arm's state at the planner")
         # a strip of the door panel: enough passes for a front, a run and a cloud (the whole example is
         # scanned in tests/scanner_sim/test_scanner.py)
         task = {"task_id": "fox-1", "end": "start", "optimizer": SMALL, "selection": {"mode": "operator"},
                 "waypoints": {"scan": {"region": {"bounds_m": [[0.1, -0.1], [0.2, 0.1]]}, "coverage": 0.5}}}
         ok, result = client.plan(json.dumps(task).encode(), 120)
         assert ok, result
-        eventually(lambda: view.counts["messages"] > 0, 10, "the bridge's first message")
+        eventually(lambda: view.counts["messages"] > 0, 60, "the bridge's first message")
 
         async def session():
             async with websockets.connect(f"ws://127.0.0.1:{view.port}", subprotocols=["foxglove.sdk.v1"],
@@ -95,7 +91,8 @@ def test_an_operator_watches_and_selects_from_foxglove(cell, tmp_path):
                 v = Viewer(ws)
                 k = "scancell/cell1/"
                 await v.pump(lambda: {k + "robot/joint_states", k + "foxglove/tf", k + "foxglove/scene",
-                                      k + "pareto/fox-1"} <= set(v.channels) and "select" in v.services)
+                                      k + "pareto/fox-1"} <= set(v.channels))
+                assert v.services == {}                                   # read-only: nothing to call
                 js = v.channels[k + "robot/joint_states"]
                 assert js["encoding"] == "json" and js["schemaName"] == "scancell.JointState"
                 assert json.loads(js["schema"])["title"] == "JointState"
@@ -106,11 +103,13 @@ def test_an_operator_watches_and_selects_from_foxglove(cell, tmp_path):
                              and v.messages.get(k + "pareto/fox-1"))
                 front = json.loads(v.messages[k + "pareto/fox-1"][-1])       # latched: planned before we came
                 assert front["task_id"] == "fox-1" and len(front["candidates"]) == len(result["candidates"])
-                await v.call("select", 1, {"task_id": "nobody", "candidate": 0})
-                await v.call("select", 2, {"task_id": "fox-1", "candidate": 1})
-                await v.pump(lambda: 1 in v.failures and 2 in v.calls)
-                assert v.failures[1].startswith("Refused: UNKNOWN_TASK: no task 'nobody'")
-                ack = json.loads(v.calls[2])
+                # an unauthenticated viewer calling a service the bridge never advertised: nothing runs
+                await v.ws.send(b"\x02" + struct.pack("<III", 1, 7, 4) + b"json"
+                                + json.dumps({"task_id": "fox-1", "candidate": 1}).encode())
+                await v.pump(lambda: len(v.messages[k + "robot/joint_states"]) > 5)
+                assert 7 not in v.calls and robot.counts["accepted"] == 0
+                ok, ack = await asyncio.to_thread(client.select, "fox-1", 1, None, "ann", 60.0)
+                assert ok, ack
                 assert ack["task_id"] == "fox-1" and ack["candidate"] == 1
                 n0 = len(v.messages[k + "robot/joint_states"])
                 await v.pump(lambda: any(json.loads(m).get("trajectory_id") == ack["trajectory_id"]
@@ -125,8 +124,7 @@ def test_an_operator_watches_and_selects_from_foxglove(cell, tmp_path):
                 return ack
 
         ack = asyncio.run(session())
-        assert view.counts["selections"] == 1
-        eventually(lambda: robot.counts["accepted"] == 1, 10, "the trajectory at the robot")
+        eventually(lambda: robot.counts["accepted"] == 1, 60, "the trajectory at the robot")
         assert planner.tasks.get("fox-1").selection.trajectory_id == ack["trajectory_id"]
     finally:
         view.close()

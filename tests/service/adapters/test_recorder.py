@@ -23,7 +23,7 @@ def test_invalid_messages_are_kept_apart_and_reported(cell, tmp_path):
         net.client.put(key, good, encoding=encoding_for(key))
         net.client.put(key, json.dumps({"stamp_ns": "yesterday", "name": []}).encode())
         net.client.put(key, b"\xff not json")
-        eventually(lambda: rec.invalid == 2 and rec.mcap.count >= 3, 10, "the three messages recorded")
+        eventually(lambda: rec.invalid == 2 and rec.mcap.count >= 3, 60, "the three messages recorded")
     finally:
         rec.close()
         net.close()

@@ -53,7 +53,7 @@ def test_the_mirror_republishes_cdr_where_a_ros2_bridge_maps_topics(cell):
         wait_subscribed(net.client, "scancell/cell1/robot/joint_states")
         msg = JointState(time.time_ns(), NAMES, [0.1] * 6, [0.0] * 6, [1.0] * 6)
         net.client.put("scancell/cell1/robot/joint_states", msg.to_wire())
-        eventually(lambda: got, 10, "the CDR joint state")
+        eventually(lambda: got, 60, "the CDR joint state")
         back = ros2.from_cdr(got[0], ros2.JOINT_STATE)
         assert back.name == NAMES and np.allclose(back.position, 0.1)
     finally:

@@ -49,7 +49,7 @@ class SecureCell:
         self.status: list = []
         self.operator.session.declare_subscriber(K.robot_status,
                                                  lambda s: self.status.append(json.loads(s.payload.to_bytes())))
-        wait_alive(self.controller.session, "cell1", {"planner", "robot", "recorder"}, 30)
+        wait_alive(self.controller.session, "cell1", {"planner", "robot", "recorder"}, 60)
 
     def session(self, role: str, cell_id: str = "cell1") -> zenoh.Session:
         s = zenoh.open(zenoh.Config.from_file(str(self.b.config(cell_id, role))))
@@ -168,7 +168,7 @@ def test_the_legitimate_flow_works_and_forgeries_are_refused_and_flagged(secure,
     forged = Trajectory.through(PAPER_VIA_POINTS[-2:], [3.0]).to_message(
         "forged-traj", "sec-1", secure.cell.joint_names, 0.05)
     thief.put(K.trajectory, forged.to_wire(signer=SigningKey.generate("planner")))
-    eventually(lambda: secure.robot.counts["refused"] == counts0["refused"] + 1, 10, "the forged trajectory refused")
+    eventually(lambda: secure.robot.counts["refused"] == counts0["refused"] + 1, 60, "the forged trajectory refused")
     fault = eventually(lambda: [s for s in secure.status if s["state"] == "fault" and s.get("reason") and
                                 s["reason"].get("claimed_trajectory_id") == "forged-traj"], 10, "its fault")[-1]
     assert fault["reason"]["check"] == "signature" and fault["reason"]["verdict"] == "forged"

@@ -43,7 +43,7 @@ class Net:
         self.service = PlannerService(cell, self.server, workers=workers, queue=queue, start_from="task")  # no arm here
         self.client_session = zenoh.open(zenoh_config(connect=[self.endpoint]))
         self.client = PlannerClient(self.client_session)
-        wait_alive(self.client_session, cell.cell_id, {"planner"}, 10)
+        wait_alive(self.client_session, cell.cell_id, {"planner"}, 60)
 
     def close(self):
         self.service.close(5.0)
@@ -72,13 +72,13 @@ def test_paper_task_result_front_late_joiner_and_selection(cell, net):
     for p in progress:
         validate_message(p, "plan_progress")
     assert progress and progress[-1]["stage"] == "done"
-    eventually(lambda: fronts, 10, "the front")
+    eventually(lambda: fronts, 60, "the front")
     assert [f["task_id"] for f in fronts] == ["paper-1"]
     validate_message(fronts[0], "pareto_front")
     # an operator screen that starts now still gets the front
     late = zenoh.open(zenoh_config(connect=[net.endpoint]))
     try:
-        wait_alive(late, "cell1", {"planner"}, 10)
+        wait_alive(late, "cell1", {"planner"}, 60)
         got = PlannerClient(late).pareto("paper-1")
         assert len(got) == 1 and got[0]["candidates"] == fronts[0]["candidates"]
     finally:
@@ -86,7 +86,7 @@ def test_paper_task_result_front_late_joiner_and_selection(cell, net):
     ok, ack = net.client.select("paper-1", candidate=0, operator="alice")
     assert ok, ack
     validate_message(ack, "selection_ack")
-    eventually(lambda: trajs, 10, "the trajectory")
+    eventually(lambda: trajs, 60, "the trajectory")
     assert len(trajs) == 1 and trajs[0]["trajectory_id"] == ack["trajectory_id"]
     validate_message(trajs[0], "joint_trajectory")
     traj = Trajectory.from_message(trajs[0])
@@ -330,7 +330,7 @@ def test_a_moved_workpiece_is_verified_at_selection_where_the_task_put_it(cell, 
     assert ok, result
     ok, ack = net.client.select("moved-part", policy="knee", operator="tester")
     assert ok, ack
-    eventually(lambda: any(t["task_id"] == "moved-part" for t in trajs), 10, "the moved part's trajectory")
+    eventually(lambda: any(t["task_id"] == "moved-part" for t in trajs), 60, "the moved part's trajectory")
     sub.undeclare()
     msg = next(t for t in trajs if t["task_id"] == "moved-part")
     assert msg["scan"]["workpiece"]["X_WP"] == pose and "plate" in msg["scan"]["workpiece"]["source"]

@@ -1,4 +1,4 @@
-"""Console accounts: scrypt hashes, the same answer for unknown names and wrong passwords, lockout,
+"""Console accounts: scrypt hashes, the same answer for unknown names and wrong passwords, per-source back-off,
 and the tie to the operator's signing key in a cell with keys."""
 import stat
 
@@ -38,25 +38,23 @@ def test_file_is_owner_only_and_holds_no_password(tmp_path):
         acc.set_password(f, "../evil", "long enough password")
 
 
-def test_unknown_name_and_wrong_password_read_the_same_and_lock_out(tmp_path, monkeypatch):
+def test_unknown_name_and_wrong_password_read_the_same_and_never_lock_the_account(tmp_path):
     f = tmp_path / "accounts.yaml"
     acc.set_password(f, "alice", "alice-password")
     a = acc.Accounts.load(f)
     msgs = set()
     for name in ("alice", "mallory"):
         with pytest.raises(PlanError) as e:
-            a.login(name, "guess")
+            a.login(name, "guess", "source-a")
         msgs.add(e.value.message)
     assert len(msgs) == 1
-    for _ in range(acc.LOCKOUT_FAILURES):
+    for _ in range(acc.THROTTLE_FREE + 3):
         with pytest.raises(PlanError):
-            a.login("alice", "guess")
+            a.login("alice", "guess", "source-a")
     with pytest.raises(PlanError) as e:
-        a.login("alice", "alice-password")          # locked, even with the right password
-    assert "too many failed logins" in e.value.message
-    monkeypatch.setattr(acc, "LOCKOUT_S", 0.0)
-    a._failures["alice"] = (acc.LOCKOUT_FAILURES, 0.0)
-    assert a.login("alice", "alice-password").name == "alice"
+        a.login("alice", "alice-password", "source-a")        # that source waits, even with the right password
+    assert "too many failed logins from source-a" in e.value.message
+    assert a.login("alice", "alice-password", "source-b").name == "alice"     # the account itself is not locked
 
 
 def test_a_cell_with_keys_needs_each_operators_own_listed_key(tmp_path):

@@ -82,7 +82,7 @@ def test_login_refuses_wrong_passwords_and_malformed_bodies(served):
              ({"operator": "nobody", "password": "alice-password"}, "application/json", 401, "UNAUTHORIZED"),
              ({"operator": "alice"}, "application/json", 400, "INVALID_REQUEST"),
              ({"operator": ["alice"], "password": "x"}, "application/json", 400, "INVALID_REQUEST"),
-             ({"operator": "alice", "password": "alice-password"}, "text/plain", 400, "INVALID_REQUEST")]
+             ({"operator": "alice", "password": "alice-password"}, "text/plain", 415, "INVALID_REQUEST")]
     for body, ctype, want_status, want_code in cases:
         status, doc = b.json("/api/login", body, content_type=ctype)
         assert (status, doc["code"]) == (want_status, want_code), (body, doc)

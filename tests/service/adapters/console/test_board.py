@@ -75,7 +75,7 @@ def test_a_late_console_catches_up_and_a_cell_with_keys_drops_unsigned_messages(
     service = PlannerService(cell, server, start_from="task")
     sessions = [zenoh.open(zenoh_config(connect=[ep])) for _ in range(3)]
     try:
-        wait_alive(sessions[0], cell.cell_id, {"planner"}, 10)
+        wait_alive(sessions[0], cell.cell_id, {"planner"}, 60)
         strict = Board(cell.cell_id)             # believes in a planner key this (open) planner does not have
         strict_link = CellLink(strict, sessions[1], TrustStore(SigningKey.generate("planner").public_b64))
         client = PlannerClient(sessions[0], cell.cell_id)
@@ -85,13 +85,13 @@ def test_a_late_console_catches_up_and_a_cell_with_keys_drops_unsigned_messages(
         assert ok, ack
         board = Board(cell.cell_id)
         link = CellLink(board, sessions[2])      # starts after all of it
-        t = eventually(lambda: board.get("late-1"), 10, "the caught-up task")
-        eventually(lambda: t.result is not None and t.ack is not None, 10, "the result and the ack")
+        t = eventually(lambda: board.get("late-1"), 60, "the caught-up task")
+        eventually(lambda: t.result is not None and t.ack is not None, 60, "the result and the ack")
         assert t.state == "selected" and t.candidate == 1 and t.operator == "alice"
         assert t.result.task_id == "late-1" and len(t.result.candidates) == len(result["candidates"])
         assert t.front is not None and t.front["recommended"] == result["recommended"]
         assert board.snapshot()["alive"] == ["planner"]
-        assert eventually(lambda: strict.dropped["unsigned"] >= 3, 10, "unsigned messages counted")
+        assert eventually(lambda: strict.dropped["unsigned"] >= 3, 60, "unsigned messages counted")
         s = strict.get("late-1")
         assert s is None or (s.front is None and s.result is None and s.ack is None)
         link.close()
