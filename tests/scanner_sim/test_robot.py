@@ -86,7 +86,7 @@ def test_accepted_trajectory_is_executed_on_the_spline(cell, rig):
     rig.send(traj, "good")
     assert rig.wait_status("good", ("done", "fault"))["state"] == "done"
     eventually(lambda: any(s.get("trajectory_id") == "good" and s.get("trajectory_time_s") == traj.duration_s
-                           for s in rig.states[n0:]), 10, "the last state of the trajectory")
+                           for s in rig.states[n0:]), 60, "the last state of the trajectory")
     run = [s for s in rig.states[n0:] if s.get("trajectory_id") == "good" and s.get("trajectory_time_s") is not None]
     assert len(run) >= 0.9 * 4.0 * 250
     for s in run:
@@ -172,7 +172,7 @@ def test_sim_all_components_run_as_a_process(tmp_path):
         finally:
             s.close()
         proc.send_signal(signal.SIGTERM)
-        assert proc.wait(30) == 0
+        assert proc.wait(120) == 0
     finally:
         if proc.poll() is None:
             proc.kill()

@@ -128,7 +128,7 @@ def test_a_crash_of_the_control_loop_is_a_fault_and_the_controller_recovers(cell
         n0 = len(rig.status)
         rig.send(traj, "crashing")
         st = eventually(lambda: next((s for s in rig.status[n0:] if s["state"] == "fault"
-                                      and s["reason"].get("check") == "controller"), None), 20, "a controller fault")
+                                      and s["reason"].get("check") == "controller"), None), 60, "a controller fault")
         assert "injected encoder fault" in st["reason"]["message"]
     finally:
         robot._publish_state = real

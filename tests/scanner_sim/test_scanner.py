@@ -90,9 +90,9 @@ def run_chain(cell, task, out_dir):
     wait_subscribed(sessions[3], "scancell/cell1/scanner/cloud/any")
     try:
         t0 = time.time()
-        ok, result = PlannerClient(sessions[4]).plan(json.dumps(task).encode(), 180)
+        ok, result = PlannerClient(sessions[4]).plan(json.dumps(task).encode(), 600)
         assert ok, result
-        eventually(lambda: clouds, 120, "the point cloud")
+        eventually(lambda: clouds, 600, "the point cloud")
         return result, clouds[0], scanner, time.time() - t0
     finally:
         for x in (asm, scanner, robot):

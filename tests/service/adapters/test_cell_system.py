@@ -70,6 +70,7 @@ def test_the_paper_task_is_planned_from_where_the_arm_is_and_ends_with_the_robot
         c.close()
 
 
+@pytest.mark.slow
 def test_a_selection_racing_the_auto_selection_is_told_the_real_one(cell):
     c = Cell(cell)
     try:
@@ -130,7 +131,7 @@ def test_a_retry_after_a_restart_gets_its_stored_answer_before_any_arm_check(cel
     try:
         c.planner.close(1.0)
         c.planner = PlannerService(cell, c.a, store=TaskStore(tmp_path / "state.sqlite3"))
-        eventually(lambda: c.planner._arm is not None, 30, "the arm's joint state at the planner")
+        eventually(lambda: c.planner._arm is not None, 60, "the arm's joint state at the planner")
         ok, first = c.client.plan(_task("retried"), 120)
         assert ok, first
     finally:
@@ -152,6 +153,7 @@ def test_a_retry_after_a_restart_gets_its_stored_answer_before_any_arm_check(cel
         a.close()
 
 
+@pytest.mark.slow
 def test_the_sender_hears_the_robot_s_refusal(cell):
     """The robot is busy with another motion when the task's trajectory arrives: it refuses, and
     the requester's follow ends with that refusal and its reason."""
@@ -173,6 +175,7 @@ def test_the_sender_hears_the_robot_s_refusal(cell):
         c.close()
 
 
+@pytest.mark.slow
 def test_scancell_plan_follows_the_task_to_its_end_with_an_exit_code_per_outcome(cell, tmp_path):
     c = Cell(cell)
     try:

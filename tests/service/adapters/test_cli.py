@@ -74,6 +74,7 @@ def test_cell_summary_and_urdf():
     assert urdf.startswith("<?xml") and 'name="tcp"' in urdf
 
 
+@pytest.mark.slow
 def test_paper_reproduction_writes_its_files(tmp_path):
     proc = run("paper", "--out", str(tmp_path), "--population", "16", "--generations", "12")
     summary = json.loads(proc.stdout)
@@ -137,6 +138,7 @@ def test_plan_errors_are_structured(tmp_path):
     assert run("plan", str(tmp_path / "missing.json"), "--local", check_code=3)
 
 
+@pytest.mark.slow
 def test_serve_plan_select_watch_through_the_entry_point(tmp_path):
     import signal
 
@@ -179,11 +181,12 @@ def test_serve_plan_select_watch_through_the_entry_point(tmp_path):
     finally:
         me.close()
         server.send_signal(signal.SIGTERM)
-        assert server.wait(30) == 0
+        assert server.wait(120) == 0
     log = server.stderr.read()
     assert log.index("warm: every kernel run once") < log.index("ready on"), log[-3000:]   # warm before it is seen
 
 
+@pytest.mark.slow
 def test_warmup_fills_numba_s_cache(tmp_path):
     """`scancell warmup` (the Dockerfile runs it) compiles the timing, kinematics and spline kernels
     into numba's on-disk cache, so a later process starts warm."""

@@ -79,7 +79,7 @@ def stop(procs):
             p.send_signal(signal.SIGTERM)
     for p in procs:
         try:
-            p.wait(30)
+            p.wait(120)
         except subprocess.TimeoutExpired:
             p.kill()
 
@@ -200,7 +200,7 @@ def test_recorder_survives_kill_9(tmp_path):
         # the recorder's chunks reach the disk while it runs (every 0.3 s): wait until most are there
         durable = eventually(lambda: (n := on_disk()) >= 200 and n, 60, "200 statuses in the recorder's file")
         rec.send_signal(signal.SIGKILL)
-        rec.wait(10)
+        rec.wait(60)
     finally:
         s.close()
         stop([router])

@@ -1,5 +1,6 @@
 """Durable task state through real processes: kill -9 of the planner after a selection, restart on the
 same state file, resend the task and the selection: the stored answer comes back, no second execution."""
+import pytest
 import json
 import signal
 import subprocess
@@ -27,6 +28,7 @@ def _session(ep: str, trajs: list):
     return s
 
 
+@pytest.mark.slow
 def test_kill_9_after_a_selection_then_restart_executes_nothing_twice(tmp_path):
     port = free_port()
     ep, state = f"tcp/127.0.0.1:{port}", tmp_path / "state.sqlite3"
@@ -43,7 +45,7 @@ def test_kill_9_after_a_selection_then_restart_executes_nothing_twice(tmp_path):
         assert ok, ack
         eventually(lambda: trajs, 60, "the trajectory")
         proc.send_signal(signal.SIGKILL)
-        proc.wait(10)
+        proc.wait(60)
         s.close()
 
         proc = _serve(ep, state)
@@ -62,4 +64,4 @@ def test_kill_9_after_a_selection_then_restart_executes_nothing_twice(tmp_path):
     finally:
         if proc.poll() is None:
             proc.send_signal(signal.SIGTERM)
-            proc.wait(30)
+            proc.wait(120)

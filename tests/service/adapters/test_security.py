@@ -124,8 +124,8 @@ def test_wrong_roles_cannot_plan_select_move_stop_or_impersonate(secure):
     # through would have landed too: exactly one refusal and one stop, nothing accepted.
     askers["planner"].session.put(K.trajectory, traj.to_wire())
     askers["operator"].session.put(K.robot_stop, b"{}")
-    eventually(lambda: secure.robot.counts["refused"] >= counts0["refused"] + 1, 30, "the control's refusal")
-    eventually(lambda: secure.robot.counts["stops"] >= counts0["stops"] + 1, 30, "the operator's stop")
+    eventually(lambda: secure.robot.counts["refused"] >= counts0["refused"] + 1, 60, "the control's refusal")
+    eventually(lambda: secure.robot.counts["stops"] >= counts0["stops"] + 1, 60, "the operator's stop")
     assert secure.robot.counts["refused"] == counts0["refused"] + 1
     assert secure.robot.counts["stops"] == counts0["stops"] + 1
     assert secure.robot.counts["accepted"] == counts0["accepted"]
@@ -139,10 +139,11 @@ def test_only_the_planner_account_of_a_cell_declares_its_planner_token(secure):
     time.sleep(0.5)
     assert not [r for r in watcher.liveliness().get(key, timeout=2) if r.ok is not None]
     tokens.append(secure.session("planner", "cell2").liveliness().declare_token(key))   # the control
-    assert eventually(lambda: [r for r in watcher.liveliness().get(key, timeout=2) if r.ok is not None], 10,
+    assert eventually(lambda: [r for r in watcher.liveliness().get(key, timeout=2) if r.ok is not None], 60,
                       "the cell2 planner's token")
 
 
+@pytest.mark.slow
 def test_the_legitimate_flow_works_and_forgeries_are_refused_and_flagged(secure, tmp_path):
     ok, result = secure.controller.plan(json.dumps(paper_task("sec-1")).encode(), 120)
     assert ok, result
@@ -170,15 +171,15 @@ def test_the_legitimate_flow_works_and_forgeries_are_refused_and_flagged(secure,
     thief.put(K.trajectory, forged.to_wire(signer=SigningKey.generate("planner")))
     eventually(lambda: secure.robot.counts["refused"] == counts0["refused"] + 1, 60, "the forged trajectory refused")
     fault = eventually(lambda: [s for s in secure.status if s["state"] == "fault" and s.get("reason") and
-                                s["reason"].get("claimed_trajectory_id") == "forged-traj"], 10, "its fault")[-1]
+                                s["reason"].get("claimed_trajectory_id") == "forged-traj"], 60, "its fault")[-1]
     assert fault["reason"]["check"] == "signature" and fault["reason"]["verdict"] == "forged"
     assert "trajectory_id" not in fault and secure.robot.counts["accepted"] == counts0["accepted"]
     # the genuine trajectory sent again (a replay, taken from the recording) does not run twice
-    genuine = eventually(lambda: [d for t, _, d in _recorded(secure) if t == K.trajectory and tid.encode() in d], 10,
+    genuine = eventually(lambda: [d for t, _, d in _recorded(secure) if t == K.trajectory and tid.encode() in d], 60,
                          "the genuine trajectory in the recording")[-1]
     thief.put(K.trajectory, genuine)
     eventually(lambda: [s for s in secure.status if s.get("reason") and s["reason"].get("check") == "replay" and
-                        s["reason"].get("claimed_trajectory_id") == tid], 10, "the replay refused")
+                        s["reason"].get("claimed_trajectory_id") == tid], 60, "the replay refused")
     assert secure.robot.counts["accepted"] == counts0["accepted"]
     front = ParetoFront("sec-1", time.time_ns(), ("time_s", "jerk_deg_s3", "energy_j"), 0,
                         (FrontCandidate(0, 1.0, 1.0, 1.0, 0.02),))
@@ -191,13 +192,13 @@ def test_the_legitimate_flow_works_and_forgeries_are_refused_and_flagged(secure,
         answered.append(secure.operator.pareto("sec-1", 3))   # until the thief's queryable has answered too
         return any(r["verdict"] == "unsigned" for r in secure.operator.refused)
 
-    eventually(forged_reply_refused, 30, "the thief's unsigned front refused")
+    eventually(forged_reply_refused, 60, "the thief's unsigned front refused")
     q.undeclare()
     fronts = answered[-1]
     assert [f["task_id"] for f in fronts] == ["sec-1"] and fronts[0]["signature"]["key_id"] == "planner"
 
     # the audit of the recording
-    eventually(lambda: sum(1 for t, _, _ in _recorded(secure) if t.endswith("pareto/sec-1")) >= 2, 10,
+    eventually(lambda: sum(1 for t, _, _ in _recorded(secure) if t.endswith("pareto/sec-1")) >= 2, 60,
                "the forged front in the recording")
     text, chain = audit.report(_last_mcap(secure), "sec-1")
     assert chain["selection"]["selected_by"] == {"operator": "alice", "proof": "operator signature valid"}

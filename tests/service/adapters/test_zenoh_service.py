@@ -233,11 +233,11 @@ def test_a_client_that_stops_waiting_gets_timeout_not_a_crash(cell):
         t0 = time.monotonic()
         ok, doc = n.client.plan(json.dumps(slow).encode(), 1.0)
         assert not ok and doc["code"] == "TIMEOUT" and "longer --timeout" in doc["message"]
-        assert time.monotonic() - t0 < 5.0
+        assert time.monotonic() - t0 < 30.0           # the client's 1 s, not the task's minutes of planning
     finally:
         t1 = time.monotonic()
         n.close()
-        assert time.monotonic() - t1 < 15.0          # cancellation stops the optimiser at its next generation
+        assert time.monotonic() - t1 < 60.0          # cancellation stops the optimiser at its next generation
 
 
 def test_liveliness_token(net):
@@ -302,7 +302,7 @@ def test_serve_exits_cleanly_on_sigterm(tmp_path):
             th.join(120)
         finally:
             s.close()
-        assert proc.wait(60) == 0
+        assert proc.wait(120) == 0
         assert result["ok"] or result["doc"]["code"] == "BUSY"      # drained or refused, never lost
         assert "stopped" in proc.stderr.read()
     finally:

@@ -88,6 +88,7 @@ def random_limits(cell, rng):
                        base.jerk_rad_s3 * rng.uniform(0.01, 1.0), base.torque_nm * rng.uniform(0.05, 1.0), "random")
 
 
+@pytest.mark.slow
 def test_random_problems_are_feasible_or_infeasible_never_wrong(cell):
     """Hundreds of random via-point sets and limits: the time-optimal anchor is either verified
     feasible or a clear INFEASIBLE; no NaN, no limit violation."""

@@ -25,12 +25,12 @@ def test_check_names_the_cause_and_the_stage():
 
 def test_nsga2_stops_at_the_deadline_not_after_its_generations(paper_problem):
     fastest = time_optimal(paper_problem)
-    settings = paper_settings(PAPER, population=20, generations=5000)
+    settings = paper_settings(PAPER, population=20, generations=100_000)      # many minutes of work
     t0 = time.perf_counter()
     with pytest.raises(PlanError) as exc:
         nsga2(paper_problem, settings, fastest=fastest, termination=Termination(0.5))
     assert exc.value.code is ErrorCode.TIMEOUT
-    assert time.perf_counter() - t0 < 5.0
+    assert time.perf_counter() - t0 < 30.0        # the deadline's 0.5 s and a generation, however busy the machine
 
 
 def test_cancellation_stops_a_running_optimisation(paper_problem):

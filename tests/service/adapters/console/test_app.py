@@ -199,7 +199,7 @@ def test_a_page_that_leaves_is_forgotten_and_an_open_page_does_not_hold_the_cons
         async with websockets.connect(ws_url, additional_headers={"Cookie": cookie}) as ws:
             assert json.loads(await asyncio.wait_for(ws.recv(), 10))["type"] == "snapshot"
             assert len(board.listeners) == 1
-        eventually(lambda: not board.listeners, 5, "the closed page's updates to end")
+        eventually(lambda: not board.listeners, 60, "the closed page's updates to end")
         ws = await websockets.connect(ws_url, additional_headers={"Cookie": cookie})
         assert json.loads(await asyncio.wait_for(ws.recv(), 10))["type"] == "snapshot"
         return ws

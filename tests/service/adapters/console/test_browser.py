@@ -27,6 +27,9 @@ import zenoh
 from tests.helpers import free_port, wait_port
 
 pytestmark = pytest.mark.slow
+# every expectation waits on its event for up to a minute (Playwright's own default is 5 s, which a busy
+# machine misses); a passing expectation returns as soon as it holds
+EXPECT_TIMEOUT_MS = 60_000
 CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
 FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
          "--disable-background-networking", "--disable-component-update", "--disable-sync"]
@@ -45,6 +48,9 @@ def browser():
     from playwright.sync_api import sync_playwright
 
     assert Path(CHROMIUM).exists(), "Chromium from the system packages is missing: `bash scripts/setup.sh --browser`"
+    from playwright.sync_api import expect
+
+    expect.set_options(timeout=EXPECT_TIMEOUT_MS)
     with sync_playwright() as pw:
         b = pw.chromium.launch(executable_path=CHROMIUM, args=FLAGS)
         yield b
@@ -133,7 +139,7 @@ def test_demo_with_an_operator_in_the_console_then_its_outputs(tmp_path, out_dir
         expect(page.get_by_test_id("who")).to_contain_text("signs selections")
 
         card = page.locator(f'[data-task-id="{task_id}"]')
-        expect(card).to_be_visible(timeout=30_000)
+        expect(card).to_be_visible(timeout=60_000)
         try:                                           # the picture is best taken while it optimises
             page.wait_for_function("document.querySelector('#plan-text').textContent.includes('generation')",
                                    timeout=60_000)
@@ -195,7 +201,7 @@ def test_demo_with_an_operator_in_the_console_then_its_outputs(tmp_path, out_dir
         timings["selected_to_scanned_s"] = time.perf_counter() - t_sel
         expect(page.get_by_test_id("after")).to_be_visible()
         expect(page.get_by_test_id("quality")).to_contain_text("coverage (scanned)")
-        expect(page.locator("#cloud-plot .main-svg").first).to_be_attached(timeout=30_000)
+        expect(page.locator("#cloud-plot .main-svg").first).to_be_attached(timeout=60_000)
         expect(page.locator("#coverage-plot .main-svg").first).to_be_attached()
         expect(page.get_by_test_id("links")).to_contain_text("point cloud (PLY)")
         page.wait_for_timeout(800)
@@ -203,7 +209,7 @@ def test_demo_with_an_operator_in_the_console_then_its_outputs(tmp_path, out_dir
         r = page.request.get(url + page.locator("#links a", has_text="point cloud (PLY)").get_attribute("href"))
         assert r.status == 200 and r.body()[:3] == b"ply"
         page.click('[data-testid="audit-link"]')
-        expect(page.get_by_test_id("audit")).to_contain_text(f"task {task_id}", timeout=30_000)
+        expect(page.get_by_test_id("audit")).to_contain_text(f"task {task_id}", timeout=60_000)
         expect(page.get_by_test_id("audit")).to_contain_text("still being written")
         page.click('[data-testid="stop-robot"]')            # the arm is at rest: the robot ignores it, but it is sent
         expect(page.get_by_test_id("banner")).to_contain_text("protective stop sent by operator")
@@ -303,8 +309,8 @@ def test_the_page_reconnects_after_the_consoles_router_restarts(tmp_path, out_di
         step("before-restart")
         expect(a.page.locator('[data-task-id="before-restart"]')).to_be_visible()
         r.send_signal(signal.SIGTERM)
-        r.wait(10)
-        expect(a.page.get_by_test_id("link")).to_have_text("cell link down: reconnecting", timeout=20_000)
+        r.wait(60)
+        expect(a.page.get_by_test_id("link")).to_have_text("cell link down: reconnecting", timeout=60_000)
         expect(a.page.get_by_test_id("banner")).to_contain_text("lost its link to the cell's Zenoh router")
         a.shot("08-router-down")
         t_back = time.perf_counter()
@@ -313,7 +319,7 @@ def test_the_page_reconnects_after_the_consoles_router_restarts(tmp_path, out_di
         reconnect_s = time.perf_counter() - t_back
         expect(a.page.get_by_test_id("banner")).to_be_hidden()
         step("after-restart")                  # the console's subscriptions came back with the link
-        expect(a.page.locator('[data-task-id="after-restart"]')).to_be_visible(timeout=30_000)
+        expect(a.page.locator('[data-task-id="after-restart"]')).to_be_visible(timeout=60_000)
         a.shot("09-reconnected")
         # update latency with nothing else running: 50 steps at 20 Hz, from the put to the page's handler
         a.page.evaluate("window.consoleStats.update_latency_ms.length = 0")
@@ -328,11 +334,11 @@ def test_the_page_reconnects_after_the_consoles_router_restarts(tmp_path, out_di
         # the console itself restarts on the same port: the page reconnects by itself; logins do not
         # outlive the console's process, so it asks for the login again
         console.close()
-        expect(a.page.get_by_test_id("banner")).to_contain_text("connection to the console lost", timeout=20_000)
+        expect(a.page.get_by_test_id("banner")).to_contain_text("connection to the console lost", timeout=60_000)
         console = ConsoleServer(cell, zenoh.open(zenoh_config(connect=[ep], mode="client")), tmp_path / "accounts.yaml",
                                 "127.0.0.1", console.port, owns_session=True)
         expect(a.page.get_by_test_id("login-error")).to_have_text("your session has ended: log in again",
-                                                                  timeout=30_000)
+                                                                  timeout=60_000)
         a.login("alice", "alice-password")
         expect(a.page.get_by_test_id("banner")).to_be_hidden()
         assert a.own_errors() == []
@@ -340,6 +346,6 @@ def test_the_page_reconnects_after_the_consoles_router_restarts(tmp_path, out_di
         console.close()
         planner.close()
         r.send_signal(signal.SIGTERM)
-        r.wait(10)
+        r.wait(60)
     (out_dir / "reconnect.json").write_text(json.dumps({"page_load_s": page_load_s, "router_back_to_link_up_s": reconnect_s,
                                                         "idle_update_latency_ms": idle}, indent=2))

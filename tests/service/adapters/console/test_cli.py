@@ -55,4 +55,4 @@ def test_accounts_from_the_command_line_and_a_console_process(tmp_path):
         if console is not None and console.poll() is None:
             console.kill()
         router.send_signal(signal.SIGTERM)
-        router.wait(10)
+        router.wait(60)

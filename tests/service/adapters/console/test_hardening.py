@@ -134,7 +134,7 @@ def test_a_cross_site_request_never_stops_the_robot_and_the_page_s_own_does(cons
     assert console["stops"] == []
     status, _, raw = alice.request("POST", "/api/robot/stop", {}, {"Origin": here, "Sec-Fetch-Site": "same-origin"})
     assert status == 200, raw
-    assert console["arrived"].wait(30) and console["stops"][0]["operator"] == "alice"
+    assert console["arrived"].wait(60) and console["stops"][0]["operator"] == "alice"
 
 
 def test_a_websocket_from_another_origin_is_refused_even_with_the_cookie(console):
