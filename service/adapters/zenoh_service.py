@@ -306,9 +306,11 @@ class PlannerService:
             self._reply_err(query, PlanError(ErrorCode.INTERNAL, f"unexpected error: {exc!r}"), task_id)
 
     def _record_refusal(self, task_id: str, exc: PlanError, doc: dict) -> None:
-        """A refused selection goes on the audit trail (signed, so the audit can tell it is the planner's)."""
+        """A refused selection goes on the audit trail (signed, so the audit can tell it is the planner's),
+        as it arrived less the fields sent as null (a selection without an operator is still recorded)."""
+        request = {k: v for k, v in doc.items() if v is not None}
         try:
-            msg = SelectionRefusal(task_id, now_ns(), exc.code.value, exc.message[:4000], doc)
+            msg = SelectionRefusal(task_id, now_ns(), exc.code.value, exc.message[:4000], request)
             self._put_record(self.k.refused(task_id), msg.to_wire(signer=self.signer))
         except PlanError as err:
             self.log(f"could not record the refused selection of {task_id}: {err.message}")

@@ -339,3 +339,20 @@ def test_a_moved_workpiece_is_verified_at_selection_where_the_task_put_it(cell, 
     rep = verify(traj, moved.limits_vendor, moved, certify_collision=True,
                  passes=[PassSpec.from_dict(p) for p in msg["scan"]["passes"]])
     assert rep.ok, rep.summary()
+
+
+def test_a_refused_selection_without_an_operator_is_still_recorded(cell, net):
+    """The audit never loses a refusal, whatever fields the selection lacked (here: no operator, sent as
+    null, to a task that does not exist)."""
+    got = []
+    sub = net.client_session.declare_subscriber("scancell/cell1/planner/refused/**",
+                                                lambda s: got.append(json.loads(s.payload.to_bytes())))
+    wait_subscribed(net.server, "scancell/cell1/planner/refused/nobody-task")
+    raw = json.dumps({"task_id": "nobody-task", "candidate": 0, "operator": None}).encode()
+    replies = list(net.client_session.get("scancell/cell1/planner/select", payload=raw, timeout=60))
+    assert replies and replies[0].err is not None
+    assert json.loads(replies[0].err.payload.to_bytes())["code"] == "UNKNOWN_TASK"
+    refusal = eventually(lambda: [r for r in got if r["task_id"] == "nobody-task"], 60, "the recorded refusal")[-1]
+    validate_message(refusal, "selection_refusal")
+    assert refusal["code"] == "UNKNOWN_TASK" and refusal["request"] == {"task_id": "nobody-task", "candidate": 0}
+    sub.undeclare()
