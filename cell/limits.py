@@ -46,6 +46,21 @@ class JointLimits:
                   if k in ("velocity_rad_s", "acceleration_rad_s2", "jerk_rad_s3", "torque_nm")}
         return replace(self, name=f"{self.name}+overrides", **fields)
 
+    def min_duration_s(self, Q: np.ndarray) -> tuple[float, int, str]:
+        """A lower bound on the duration of any rest-to-rest motion through the via-points Q (N, 6) in
+        order, under these limits, with the joint and the limit that set it. Joint j travels at least
+        its total variation L_j = sum |dq_j|; with |v| <= v_j that takes L_j / v_j; starting and ending
+        at rest with |a| <= a_j, |v(t)| <= a_j min(t, T - t), so L_j <= a_j T^2 / 4; with the acceleration
+        also zero at both ends and |jerk| <= j_j, L_j <= j_j T^3 / 24. Sound for any interpolation."""
+        L = np.abs(np.diff(np.asarray(Q, float), axis=0)).sum(axis=0)
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+            bounds = np.stack([np.where(L > 0, L / self.velocity_rad_s, 0.0),
+                               np.where(L > 0, 2.0 * np.sqrt(L / self.acceleration_rad_s2), 0.0),
+                               np.where(L > 0, np.cbrt(24.0 * L / self.jerk_rad_s3), 0.0)])
+        bounds = np.nan_to_num(bounds, nan=np.inf, posinf=np.inf)
+        k, j = np.unravel_index(int(np.argmax(bounds)), bounds.shape)
+        return float(bounds[k, j]), int(j), ("velocity_rad_s", "acceleration_rad_s2", "jerk_rad_s3")[k]
+
     def as_dict(self) -> dict:
         return {"name": self.name, "position_rad": self.position_rad.tolist(),
                 "velocity_rad_s": self.velocity_rad_s.tolist(), "acceleration_rad_s2": self.acceleration_rad_s2.tolist(),

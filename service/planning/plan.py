@@ -32,7 +32,7 @@ from scancell.service.contract.task import ScanTask, parse
 from scancell.service.planning.timing import (ClearanceTube, Evaluation, PassSpeedCeiling, PassTracking, TimingProblem,
                                              VariableMap)
 from scancell.service.planning.trajectory import Trajectory
-from scancell.service.planning.verify import PassSpec, VerificationReport, simplify_path, verify
+from scancell.service.planning.verify import MAX_DURATION_S, PassSpec, VerificationReport, simplify_path, verify
 from scancell.service.planning.waypoints import pose_codes, solve_chain
 
 Progress = Callable[[str, dict], None]
@@ -400,10 +400,26 @@ def plan(task: ScanTask | dict, cell, progress: Progress | None = None, terminat
     req.say("waypoints", {})
     route, scan_plan = _route(req, start)
     req.lap("path_planning")
+    _check_duration_floor(req, route)
     problem, vmax = _timing_problem(req, route, scan_plan)
     req.say("optimise", {"via_points": len(route.Q)})
     X, ev, fastest, algorithm = _optimise(req, problem)
     return _result(req, route, scan_plan, problem, X, ev, fastest, algorithm, start, vmax)
+
+
+def _check_duration_floor(req: _Request, route: Route) -> None:
+    """INFEASIBLE before any optimisation when the limits make every trajectory through the route
+    longer than a trajectory may last (limits.min_duration_s: a bound no interpolation can beat)."""
+    Q, _, _ = route.arrays()
+    t_min, joint, limit = req.limits.min_duration_s(Q)
+    if t_min > MAX_DURATION_S:
+        value = float(getattr(req.limits, limit)[joint])
+        raise PlanError(ErrorCode.INFEASIBLE, f"limits.{limit}[{joint}] = {value:g} makes any trajectory through "
+                        f"the {len(Q)} via-points last at least {t_min:.4g} s, longer than the {MAX_DURATION_S:g} s "
+                        "a trajectory may last; raise that limit", {"field": f"limits.{limit}[{joint}]",
+                                                                      "limit": limit, "joint": joint, "value": value,
+                                                                      "min_duration_s": t_min,
+                                                                      "max_duration_s": MAX_DURATION_S})
 
 
 def _start(req: _Request) -> np.ndarray:

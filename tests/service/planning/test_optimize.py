@@ -127,3 +127,40 @@ def test_random_problems_nsga2_fronts_verify(cell):
         for x in res.X[:: max(1, len(res.X) // 4)]:
             rep = verify(Trajectory.through(Q, x), lim, cell)
             assert rep.ok, f"case {case}: {rep.summary()}"
+
+
+def test_the_duration_floor_is_never_above_a_verified_trajectory(cell):
+    """limits.min_duration_s is a true lower bound: below every verified time-optimal trajectory of
+    random via-points and limits (and within a small factor of it, or it would refuse nothing)."""
+    rng = np.random.default_rng(2026)
+    ratios = []
+    for _ in range(25):
+        n = int(rng.integers(2, 6))
+        Q = random_via_points(cell, rng, n)
+        lim = random_limits(cell, rng)
+        prob = TimingProblem(Q, lim, np.full(n - 1, 0.01), np.full(n - 1, 60.0), cell.rnea, EnergyModel.rigid(),
+                             samples_per_segment=8)
+        try:
+            anchor = time_optimal(prob, max_iter=40)
+        except PlanError:
+            continue
+        assert verify(Trajectory.through(Q, anchor.durations_s), lim, cell).ok
+        floor, joint, limit = lim.min_duration_s(Q)
+        assert 0 <= joint < 6 and limit in ("velocity_rad_s", "acceleration_rad_s2", "jerk_rad_s3")
+        ratios.append(anchor.durations_s.sum() / floor)
+    assert len(ratios) > 15 and min(ratios) >= 1.0 and np.median(ratios) < 6.0, ratios
+
+
+def test_limits_no_trajectory_can_keep_are_infeasible_up_front_naming_the_joint(cell):
+    from scancell.service.planning.plan import plan
+    from tests.helpers import paper_task
+
+    for field, value in (("velocity_rad_s", 1e-9), ("acceleration_rad_s2", 1e-300), ("jerk_rad_s3", 1e-300)):
+        task = paper_task(f"tiny-{field}")
+        task["limits"] = {field: [value] * 6}
+        with pytest.raises(PlanError) as exc:
+            plan(task, cell)
+        e = exc.value
+        assert e.code is ErrorCode.INFEASIBLE and e.details["limit"] == field, (field, e.message)
+        assert e.details["field"] == f"limits.{field}[{e.details['joint']}]"
+        assert e.details["min_duration_s"] > 3600 and "raise that limit" in e.message
