@@ -182,6 +182,19 @@ def log_stamp(data: bytes, received_ns: int) -> int:
     return stamp if abs(stamp - received_ns) <= MAX_STAMP_SKEW_NS else received_ns
 
 
+MAX_STOP_BYTES = 4096          # a stop request is a few dozen bytes; beyond this it is recorded by its digest
+
+
+def bounded_stop(data: bytes) -> bytes:
+    """A stop request as recorded: as it came up to MAX_STOP_BYTES, else its size and SHA-256 (a stop is
+    always obeyed, whatever it carries; the recording must not be flooded through it)."""
+    if len(data) <= MAX_STOP_BYTES:
+        return data
+    import hashlib
+
+    return json.dumps({"oversized_stop": {"bytes": len(data), "sha256": hashlib.sha256(data).hexdigest()}}).encode()
+
+
 class Recorder:
     """Zenoh component: subscribes to the cell's keys and writes them through an McapLog."""
 
@@ -209,7 +222,10 @@ class Recorder:
         suffix = self.k.relative(topic)
         data = sample.payload.to_bytes()
         now = time.time_ns()
-        stamp = log_stamp(data, now)
+        if topic == self.k.robot_stop:
+            stamp, data = now, bounded_stop(data)      # a stop is logged when it came, never at a stamp it claims
+        else:
+            stamp = log_stamp(data, now)
         cls = for_key(suffix)
         msg = None
         if cls is not None:

@@ -35,3 +35,36 @@ def test_invalid_messages_are_kept_apart_and_reported(cell, tmp_path):
     text, chain = audit.report(path)
     assert chain["invalid"] == {"scancell/cell1/_invalid/robot/joint_states": 2} and "kept apart" in text
     assert (path.parent / "robot.urdf").read_text() == cell.urdf
+
+
+def test_a_stop_is_logged_when_it_came_and_bounded_in_size(cell, tmp_path):
+    """A stop claiming a stamp five minutes back is logged at its arrival; a 1 MB stop is recorded as
+    its size and digest (the robot obeys any stop; the recording must not grow by what it carries)."""
+    import hashlib
+
+    net = LoopbackPair()
+    rec = Recorder(cell, net.server, tmp_path, chunk_s=0.1)
+    key = "scancell/cell1/robot/stop"
+    try:
+        seen = []
+        sub = net.server.declare_subscriber(key, lambda s: seen.append(len(s.payload.to_bytes())))
+        wait_subscribed(net.client, key)
+        n0 = rec.mcap.count
+        claimed = time.time_ns() - 300 * 10**9
+        sent = time.time_ns()
+        net.client.put(key, json.dumps({"operator": "alice", "stamp_ns": claimed}).encode())
+        big = b'{"operator": "x", "pad": "' + b"a" * 1_000_000 + b'"}'
+        net.client.put(key, big)
+        eventually(lambda: len(seen) == 2, 60, "both stops on the network")
+        eventually(lambda: rec.mcap.count >= n0 + 2, 60, "the two stops recorded")
+        sub.undeclare()
+    finally:
+        rec.close()
+        net.close()
+    with open(rec.mcap.files[0], "rb") as f:
+        stops = [(m.log_time, m.data) for _, ch, m in make_reader(f).iter_messages() if ch.topic == key]
+    assert len(stops) == 2
+    (t1, d1), (t2, d2) = stops
+    assert json.loads(d1)["stamp_ns"] == claimed and t1 >= sent                # at arrival, not the claim
+    assert json.loads(d2) == {"oversized_stop": {"bytes": len(big), "sha256": hashlib.sha256(big).hexdigest()}}
+    assert len(d2) < 200                                                      # not the megabyte it carried
