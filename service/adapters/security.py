@@ -38,6 +38,10 @@ from scancell.service.contract.signing import OPERATOR_PREFIX, PLANNER_KEY_ID, S
 # The file `secure init` leaves in its bundle: the folder holds the cell's secrets (keys, passwords,
 # Zenoh configurations); the console serves nothing under a folder that has it.
 SECRETS_MARKER = ".scancell-secrets"
+# The router's accept limits (slow-loris): a connection that has not finished its handshake within
+# accept_timeout ms is dropped, and up to accept_pending may be half-open at once, so idle connections
+# from an attacker cannot take the places of the cell's own sessions (Zenoh's defaults: 10 s, 100).
+ROUTER_ACCEPT = {"accept_timeout": 2000, "accept_pending": 4096, "max_sessions": 1000}
 ROLES = ("controller", "operator", "planner", "robot", "scanner", "assembler", "recorder")
 ROLES_FILE = CELL_DIR / "zenoh" / "roles.yaml"
 
@@ -280,7 +284,8 @@ def init(out: Path | str, cells: list[tuple[dict, Path | None]], listen: list[st
     write_private(out / "users.txt", "\n".join(users) + "\n")
     router: dict = {"mode": "router", "listen": {"endpoints": list(listen)},
                     "scouting": {"multicast": {"enabled": False}},
-                    "transport": {"auth": {"usrpwd": {"dictionary_file": str((out / "users.txt").resolve())}}},
+                    "transport": {"auth": {"usrpwd": {"dictionary_file": str((out / "users.txt").resolve())}},
+                                  "unicast": dict(ROUTER_ACCEPT)},
                     "access_control": acl(cell_ids, tls)}
     if ca is not None:
         crt, kf = ca.issue("router", sorted(set(_endpoint_hosts(listen + connect)) | set(hosts)))

@@ -271,3 +271,38 @@ def every_channel_opens_in_foxglove(mcap_path):
                     assert abs(message.log_time - (stamp.seconds * 10**9 + stamp.nanos)) <= 50_000_000
     assert checked and {"foxglove.FrameTransforms", "foxglove.SceneUpdate", "foxglove.PointCloud"} <= {
         cls.DESCRIPTOR.full_name for cls in decoders.values()}
+
+
+def test_idle_connections_do_not_keep_the_cell_s_sessions_out(tmp_path):
+    """Slow-loris against the generated router: 250 idle TCP connections that never finish a handshake;
+    the cell's own accounts still open their sessions (the router's accept limits: a handshake must
+    finish within 2 s, and thousands may be pending). With Zenoh's defaults (100 pending) none open."""
+    import socket
+
+    from scancell.service.adapters import security
+    from scancell.cell.config import CELL_DIR, read_yaml
+
+    port = free_port()
+    ep = f"tcp/127.0.0.1:{port}"
+    b = security.init(tmp_path / "secure", [(read_yaml(CELL_DIR / "cells" / "default.yaml"), CELL_DIR / "cells")],
+                      [ep], [ep], ["operator"])
+    unicast = json.loads(b.router.read_text().split("\n", 1)[1])["transport"]["unicast"]
+    assert unicast == security.ROUTER_ACCEPT
+    log = open(tmp_path / "log.txt", "w")
+    router = start(["router", "--zenoh", str(b.router)], log)
+    idle = []
+    try:
+        wait_port(port)
+        for _ in range(250):
+            idle.append(socket.create_connection(("127.0.0.1", port), timeout=10))
+        opened = []
+        for role in ("controller", "operator", "planner", "robot"):
+            s = zenoh.open(zenoh.Config.from_file(str(b.config("cell1", role))))
+            opened.append(s)
+            assert str(s.zid())
+        for s in opened:
+            s.close()
+    finally:
+        for c in idle:
+            c.close()
+        stop([router])
