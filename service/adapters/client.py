@@ -18,8 +18,9 @@ class PlannerClient:
     """Requests to one cell's planner. Replies come back as plain documents (``(ok, doc)``) so a
     caller can print them; the typed messages parse them (``PlanResult.from_doc``).
 
-    With ``trust`` (the cell's public keys) every answer must carry the planner's signature: one
-    that does not is refused as UNAUTHORIZED (results, acks) or left out and counted (fronts);
+    With ``trust`` (the cell's public keys) every answer must carry the planner's signature, error
+    replies too: one that does not is skipped while the signed one is waited for, and refused as
+    UNAUTHORIZED if no other comes (results, acks, errors) or left out and counted (fronts);
     ``signer`` (an operator's key) signs selections."""
 
     def __init__(self, session: zenoh.Session, cell_id: str = "cell1", signer: SigningKey | None = None,
@@ -61,7 +62,13 @@ class PlannerClient:
             except ValueError:
                 doc = None
             if isinstance(doc, dict) and "code" in doc:
-                return False, doc
+                # in a cell with keys an error counts only when the planner signed it: an unsigned BUSY
+                # from whoever holds a planner account must not win over the real answer
+                err = self._authentic(key, doc)
+                if err is None:
+                    return False, {k: v for k, v in doc.items() if k != "signature"}
+                refused = err
+                continue
             if refused is not None:
                 continue
             return False, ErrorReply(None, "TIMEOUT", f"no answer from {key} within {timeout:g} s "

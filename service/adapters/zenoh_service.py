@@ -116,7 +116,7 @@ class PlannerService:
     def _reply_err(self, query, exc: PlanError, task_id=None) -> None:
         self._count("errors")
         try:
-            query.reply_err(ErrorReply.of(exc, task_id).to_wire(), encoding=ERROR)
+            query.reply_err(ErrorReply.of(exc, task_id).to_wire(signer=self.signer), encoding=ERROR)
         finally:
             query.drop()
 
@@ -164,7 +164,7 @@ class PlannerService:
             if rec.result is not None:
                 query.reply(self.k.plan, rec.result.to_wire(check=False, signer=self.signer), encoding=RESULT)
             elif rec.error is not None:
-                query.reply_err(rec.error.to_wire(), encoding=ERROR)
+                query.reply_err(rec.error.to_wire(signer=self.signer), encoding=ERROR)
         finally:
             query.drop()
 
@@ -275,7 +275,7 @@ class PlannerService:
                 self._count("errors")
                 self._progress(task.task_id, Stage.FAILED, (time.perf_counter() - t0) * 1e3, code=reply.code,
                                message=reply.message)
-                query.reply_err(reply.to_wire(), encoding=ERROR)
+                query.reply_err(reply.to_wire(signer=self.signer), encoding=ERROR)
                 query.drop()
             else:
                 self.log(f"auto-selection of {task.task_id} failed: {reply.code}: {reply.message}")

@@ -239,3 +239,30 @@ def test_the_roles_file_is_the_allow_list_and_is_checked(tmp_path):
     bad.write_text(yaml.safe_dump({k: v for k, v in table.items() if k != "recorder"}))
     with pytest.raises(ValueError, match="roles must be exactly"):
         security.grants(bad)
+
+
+def test_an_unsigned_error_reply_does_not_win_over_the_planner_s_signed_answer(secure):
+    """Someone holding the planner's account (not its key) answers every plan request at once with an
+    unsigned BUSY: the controller skips it, waits, and gets the planner's signed result; a signed error
+    of the planner still comes through (and reads without its signature)."""
+    from scancell.service.contract.messages import ErrorReply
+
+    thief = secure.session("planner")
+    busy = ErrorReply("sec-err", "BUSY", "all planning slots are taken; retry shortly", {"capacity": 2}).to_wire()
+    answered = []
+
+    def on_query(query):
+        answered.append(1)
+        query.reply_err(busy)
+        query.drop()
+
+    q = thief.declare_queryable(K.plan, on_query)
+    try:
+        ok, result = secure.controller.plan(json.dumps(paper_task("sec-err")).encode(), 180)
+        assert answered, "the thief's queryable never answered: the test proves nothing"
+        assert ok and result["task_id"] == "sec-err" and result["signature"]["key_id"] == "planner", result
+        assert any(r["key"].endswith("planner/plan") for r in secure.controller.refused)
+        ok, err = secure.controller.plan(json.dumps({"task_id": "sec-bad", "waypoints": {}}).encode(), 60)
+        assert not ok and err["code"] == "INVALID_REQUEST" and "signature" not in err, err
+    finally:
+        q.undeclare()
