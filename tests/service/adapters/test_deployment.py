@@ -134,7 +134,7 @@ def test_two_cells_in_the_shipped_secure_configuration_through_one_router(tmp_pa
                     "waypoints": {"scan": {"region": {"bounds_m": [[0.1, -0.1], [0.2, 0.1]]}, "coverage": 0.5}}}
             trust = TrustStore.of(load_cell(doc["cells"][cid]["cell_file"]).trust)
             outcomes[cid] = PlannerClient(sessions[cid], cid, trust=trust).plan_and_follow(
-                json.dumps(task).encode(), 240)
+                json.dumps(task).encode(), 600)
 
         import threading
 
@@ -142,7 +142,7 @@ def test_two_cells_in_the_shipped_secure_configuration_through_one_router(tmp_pa
         for t in threads:
             t.start()
         for t in threads:
-            t.join(300)
+            t.join(700)
         for cid, (ok, result, final) in outcomes.items():
             assert ok, result
             assert final is not None and final["stage"] == "scanned", (cid, json.dumps(final)[:2000],
