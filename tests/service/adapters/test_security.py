@@ -258,6 +258,10 @@ def test_an_unsigned_error_reply_does_not_win_over_the_planner_s_signed_answer(s
 
     q = thief.declare_queryable(K.plan, on_query)
     try:
+        # until the router routes plan queries to the thief too (an empty task: the planner refuses it)
+        eventually(lambda: (list(secure.controller.session.get(K.plan, payload=b"{}", timeout=10)), answered)[1],
+                   60, "the thief's queryable reachable")
+        answered.clear()
         ok, result = secure.controller.plan(json.dumps(paper_task("sec-err")).encode(), 180)
         assert answered, "the thief's queryable never answered: the test proves nothing"
         assert ok and result["task_id"] == "sec-err" and result["signature"]["key_id"] == "planner", result
