@@ -59,10 +59,9 @@ def _poses(cell, rng, kind: str, n: int) -> tuple[np.ndarray, np.ndarray]:
 def dh_fk_prefix(cell, Q: np.ndarray) -> np.ndarray:
     """DH frame 1 (the shoulder) for configurations Q: the first link of the IK's table."""
     t = cell.robot.dh_ik
-    X = dh_fk(type(t)(t.rows, t.offset, t.sign), Q)  # full chain, for the shape
     theta1 = t.offset[0] + t.sign[0] * Q[:, 0]
     alpha, a, d = t.rows[0]
-    X[:] = np.eye(4)
+    X = np.broadcast_to(np.eye(4), (len(Q), 4, 4)).copy()
     X[:, 0, 0], X[:, 0, 1], X[:, 0, 2] = np.cos(theta1), -np.sin(theta1) * np.cos(alpha), np.sin(theta1) * np.sin(alpha)
     X[:, 1, 0], X[:, 1, 1], X[:, 1, 2] = np.sin(theta1), np.cos(theta1) * np.cos(alpha), -np.cos(theta1) * np.sin(alpha)
     X[:, 2, 1], X[:, 2, 2], X[:, 2, 3] = np.sin(alpha), np.cos(alpha), d
