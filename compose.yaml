@@ -47,7 +47,11 @@ services:
 
   robot:
     <<: *scancell
-    command: ["sim", "robot", "--cell", "/secure/${CELL_ID:-cell1}/cell.yaml", "--zenoh", "/secure/${CELL_ID:-cell1}/robot.json5"]
+    command: ["sim", "robot", "--cell", "/secure/${CELL_ID:-cell1}/cell.yaml", "--zenoh", "/secure/${CELL_ID:-cell1}/robot.json5",
+              "--replay-db", "/data/state/robot-${CELL_ID:-cell1}.sqlite3"]   # what ran, kept across restarts
+    volumes:
+      - secure:/secure:ro
+      - state:/data/state
 
   scanner:
     <<: *scancell

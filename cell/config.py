@@ -122,6 +122,9 @@ class PlanningConfig:
     max_via_step_rad: float = 0.25                   # transitions are densified to this joint step
     arm_state_max_age_s: float = 2.0                 # a joint state older than this is not where the arm is
     start_tolerance_rad: float = 1e-3                # a plan starts where the arm is within this, per joint
+    selection_lifetime_s: float = 300.0              # a signed selection expires at most this long after it is made
+    trajectory_lifetime_s: float = 120.0             # the robot refuses to start a trajectory older than this
+    clock_skew_s: float = 5.0                        # how far ahead of the receiver's clock a stamp may be
     optimizer: OptimizerConfig = OptimizerConfig()
 
     @staticmethod

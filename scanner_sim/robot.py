@@ -21,13 +21,14 @@ from scancell.cell.dynamics import inverse_dynamics
 from scancell.service.adapters.zenoh_session import encoding_for, undeclare
 from scancell.service.contract.errors import ErrorCode, PlanError
 from scancell.service.contract.keys import CellKeys, Component
-from scancell.service.contract.messages import JointState, JointTrajectory, RobotState, RobotStatus
+from scancell.service.contract.messages import JointState, JointTrajectory, RobotState, RobotStatus, StopRequest
 from scancell.service.contract.signing import Role, TrustStore
-from scancell.service.contract.wire import loads
+from scancell.service.contract.wire import loads, now_ns
 from scancell.service.planning.trajectory import Trajectory
 from scancell.service.planning.verify import PassSpec, verify
 from scancell.cell.errors import CellConfigError
 from scancell.scanner_sim.cell_state import SimCells
+from scancell.scanner_sim.replay import ReplayMemory
 
 
 def _plain(obj):
@@ -76,13 +77,36 @@ def stop_trajectory(q: np.ndarray, qd: np.ndarray, qdd: np.ndarray, limits, cell
     raise PlanError(ErrorCode.INTERNAL, "no stopping trajectory within the limits")
 
 
-MAX_REMEMBERED = 4096       # trajectory ids remembered against replays
+def _auto_chain(msg: JointTrajectory, sel: dict, trust: TrustStore) -> dict | None:
+    """Why an automatic selection may not run: it must carry the task as the cell controller signed
+    it, for this task, asking for an automatic selection by the policy the planner applied. So the
+    planner's key alone cannot move the arm: it needs a task the controller signed."""
+    task = sel.get("task")
+    if not isinstance(task, dict):
+        return {"check": "selection", "message": "an automatic selection must carry the controller-signed task "
+                "that asked for it; none is in the trajectory"}
+    check = trust.verify(task, Role.CONTROLLER)
+    if not check.ok:
+        return {"check": "selection", "verdict": check.verdict.value, "key_id": check.key_id,
+                "message": f"the task of the automatic selection is not the controller's: {check.detail}"}
+    if task.get("task_id") != msg.task_id:
+        return {"check": "selection", "message": f"the trajectory is for task {msg.task_id!r} but carries the "
+                f"controller's task {task.get('task_id')!r}"}
+    asked = task.get("selection") if isinstance(task.get("selection"), dict) else {}
+    if asked.get("mode") != "auto":
+        return {"check": "selection", "message": f"task {msg.task_id!r} asked for an operator's selection, not an "
+                "automatic one: an operator must sign it"}
+    policy = asked.get("policy", "knee")
+    if sel.get("operator") != f"auto:{policy}" or sel.get("policy", policy) != policy:
+        return {"check": "selection", "message": f"the task asked for the '{policy}' policy, the selection says "
+                f"{sel.get('operator')!r}"}
+    return None
 
 
 def provenance(msg: JointTrajectory, trust: TrustStore) -> dict | None:
-    """Why a planner-signed trajectory may still not run: the selection it refers to must be the
-    planner's own auto-selection, or a selection signed by an operator of the cell, for this task.
-    None when it may run."""
+    """Why a planner-signed trajectory may still not run: the selection it refers to must be signed
+    by an operator of the cell, or be an automatic selection that a controller-signed task asked
+    for, for this task. None when it may run."""
     sel = msg.selection
     if sel is None:
         return {"check": "selection", "message": "the trajectory refers to no selection"}
@@ -90,7 +114,7 @@ def provenance(msg: JointTrajectory, trust: TrustStore) -> dict | None:
         return {"check": "selection", "message": f"the trajectory is for task {msg.task_id!r} but refers to a "
                 f"selection of {sel.get('task_id')!r}"}
     if "signature" not in sel and str(sel.get("operator", "")).startswith("auto:"):
-        return None
+        return _auto_chain(msg, sel, trust)
     check = trust.verify(sel, Role.OPERATOR)
     if not check.ok:
         return {"check": "selection", "verdict": check.verdict.value, "key_id": check.key_id,
@@ -98,16 +122,50 @@ def provenance(msg: JointTrajectory, trust: TrustStore) -> dict | None:
     return None
 
 
+def grant_of(msg: JointTrajectory) -> str:
+    """What a trajectory's selection grants, once: an operator's signed selection (by its signature)
+    or a controller-signed task's automatic selection (by its task). A stolen planner key and a
+    recorded selection or task therefore cannot make the arm run a second trajectory for it."""
+    import hashlib
+
+    sel = msg.selection or {}
+    sig = sel.get("signature")
+    if isinstance(sig, dict) and isinstance(sig.get("value"), str):
+        return "selection:" + hashlib.sha256(sig["value"].encode()).hexdigest()
+    return f"auto:{msg.task_id}"
+
+
+def freshness(msg: JointTrajectory, now: int, skew_s: float, required: bool) -> dict | None:
+    """Why a trajectory is too old or too new to start: past its ``expires_ns``, or issued (``stamp_ns``)
+    further ahead of this clock than the cell's clock skew. ``required``: in a cell with keys a
+    trajectory without an expiry is refused too. None when it may start."""
+    if msg.expires_ns is None:
+        return {"check": "expiry", "message": "the trajectory has no expiry (expires_ns); the cell's planner "
+                "stamps one"} if required else None
+    if now > msg.expires_ns:
+        return {"check": "expiry", "value": (now - msg.expires_ns) / 1e9, "limit": 0.0,
+                "message": f"the trajectory expired {(now - msg.expires_ns) / 1e9:.1f} s ago: select again"}
+    if msg.stamp_ns is not None and msg.stamp_ns > now + skew_s * 1e9:
+        return {"check": "expiry", "value": (msg.stamp_ns - now) / 1e9, "limit": skew_s,
+                "message": f"the trajectory is stamped {(msg.stamp_ns - now) / 1e9:.1f} s in the future (the cell's "
+                f"clocks agree to {skew_s:g} s)"}
+    return None
+
+
 class RobotSimulator:
     def __init__(self, cell, session, rate_hz: float = 250.0, speed: float = 1.0, idle_rate_hz: float = 10.0,
-                 q0: np.ndarray | None = None, log=lambda m: None, max_state_hz: float | None = None):
+                 q0: np.ndarray | None = None, log=lambda m: None, max_state_hz: float | None = None,
+                 replay_db: str | None = None):
         """``max_state_hz`` caps the joint-state stream in wall-clock time when the simulation runs
         faster than real time (every tick is still simulated and checked; the scanner poses its
-        exposures from the trajectory, so a thinner stream loses no profile); None sends every tick."""
+        exposures from the trajectory, so a thinner stream loses no profile); None sends every tick.
+        ``replay_db``: the SQLite file of the accepted trajectory ids (kept across restarts), None
+        to keep them in memory."""
         self.cell, self.session, self.log = cell, session, log
         self.state_every = 1 if not max_state_hz else max(1, int(np.ceil(rate_hz * speed / max_state_hz - 1e-9)))
         self.trust = TrustStore.of(cell.config.trust)
-        self.executed: dict[str, None] = {}          # accepted trajectory ids, oldest first
+        self.executed = ReplayMemory(replay_db)      # accepted trajectory ids
+        self.stops: list[dict] = []                  # who each stop was from (the newest 100)
         self.rate_hz, self.speed, self.idle_rate_hz = rate_hz, speed, idle_rate_hz
         self.keys = k = CellKeys(cell.cell_id)
         self.limits = cell.limits_vendor
@@ -183,8 +241,11 @@ class RobotSimulator:
             if why is not None:
                 self._refuse_claim(traj_id, why)
                 return
-        with self.lock:
-            replay = traj_id in self.executed
+        why = freshness(msg, now_ns(), self.cell.config.planning.clock_skew_s, self.trust.enabled)
+        if why is not None:
+            self._refuse_claim(traj_id, why)
+            return
+        replay = traj_id in self.executed
         if replay:
             self._refuse_claim(traj_id, {"check": "replay", "message": f"trajectory {traj_id!r} was accepted before; "
                                   "a trajectory runs once (select again for a new one)"})
@@ -219,22 +280,34 @@ class RobotSimulator:
                 reason["bodies"] = list(v.bodies)
             self._fault(traj_id, reason)
             return
+        grant = grant_of(msg) if self.trust.enabled else None
         with self.lock:
-            if traj_id in self.executed:
+            if grant is not None and grant in self.executed:
+                self._refuse_claim(traj_id, {"check": "replay", "message": "the selection this trajectory refers to "
+                                             "was used for another trajectory before: one selection, one run"})
+                return
+            if not self.executed.add(traj_id):        # written (durably) before the arm moves
                 self._refuse_claim(traj_id, {"check": "replay", "message": f"trajectory {traj_id!r} was accepted before"})
                 return
-            self.executed[traj_id] = None
-            while len(self.executed) > MAX_REMEMBERED:
-                self.executed.pop(next(iter(self.executed)))
+            if grant is not None:
+                self.executed.add(grant)
             self._set(traj, traj_id)
             self.counts["accepted"] += 1
         self.log(f"executing {traj_id!r} ({traj.duration_s:.2f} s)")
         self._status("executing", traj_id, 0.0, None)
 
     def _on_stop(self, sample) -> None:
+        """Obey every stop (never blocked by its form or signature); note who it says it is from."""
+        try:
+            sender = StopRequest.sender(sample.payload.to_bytes(), self.trust)
+        except Exception as exc:  # noqa: BLE001 - the stop is obeyed whatever its payload does
+            sender = {"verdict": "unreadable", "detail": repr(exc)[:200]}
         try:
             with self.lock:
                 self.counts["stops"] += 1
+                self.stops = [*self.stops[-99:], sender]
+                if self.trust.enabled and sender["verdict"] != "valid":
+                    self.log(f"stop from an unverified sender ({sender['verdict']}): obeyed")
                 if self.state != "executing":
                     return
                 stop = stop_trajectory(self.q, self.qd, self.qdd, self.limits, self.cell)
@@ -343,3 +416,4 @@ class RobotSimulator:
         self.stop_flag.set()
         self.thread.join(5)
         undeclare(self.sub, self.sub_stop, self.pub_js, self.pub_st, self.token)
+        self.executed.close()

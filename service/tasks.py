@@ -61,6 +61,7 @@ class TaskStorage(Protocol):
     def update(self, task_id: str, state: str, **payloads) -> None: ...
     def delete(self, task_id: str) -> None: ...
     def interrupted(self, states: tuple[str, ...]) -> list[str]: ...
+    def spend_nonce(self, task_id: str, nonce: str) -> bool: ...
 
 
 SELECT_WAIT_S = 60.0      # a selection racing one in flight waits this long for it to finish
@@ -83,6 +84,8 @@ class TaskRecord:
     created_ns: int = field(default_factory=time.time_ns)
     received_s: float = field(default_factory=time.perf_counter)   # the task's deadline counts from here
     progress: bytes | None = None            # the latest PlanProgress of its life (for late joiners)
+    nonces: set = field(default_factory=set)  # selection nonces seen (without a store)
+    result_digest: str | None = None          # signing.digest of the result's wire form (selections bind to it)
 
     @property
     def task_id(self) -> str:
@@ -157,6 +160,16 @@ class TaskRegistry:
             rec = self._records.get(task_id)
             if rec is not None:
                 rec.progress = wire
+
+    def spend_nonce(self, rec: TaskRecord, nonce: str) -> bool:
+        """Note a selection nonce for the task; False when it was seen before (durable with a store)."""
+        with self.lock:
+            if self.store is not None:
+                return self.store.spend_nonce(rec.task_id, nonce)
+            if nonce in rec.nonces:
+                return False
+            rec.nonces.add(nonce)
+            return True
 
     def by_trajectory(self, trajectory_id: str) -> TaskRecord | None:
         with self.lock:

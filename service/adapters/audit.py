@@ -141,10 +141,42 @@ def _selector(traj: JointTrajectory, trust: TrustStore, acked: str | None) -> di
         return {"operator": who, "proof": "open cell: not verified"}
     if "signature" not in sel:
         auto = isinstance(who, str) and who.startswith("auto:")
-        return {"operator": who, "proof": "the planner's auto-selection" if auto else "UNSIGNED selection"}
-    check: Check = trust.verify(sel, Role.OPERATOR)
-    return {"operator": check.signer if check.ok else who,
-            "proof": "operator signature valid" if check.ok else f"{check.verdict.value.upper()}: {check.detail}"}
+        if not auto:
+            return {"operator": who, "proof": "UNSIGNED selection"}
+        task = sel.get("task")
+        check = trust.verify(task, Role.CONTROLLER) if isinstance(task, dict) else None
+        if check is not None and check.ok:
+            return {"operator": who, "proof": "auto-selection asked for by the controller-signed task"}
+        return {"operator": who, "proof": "auto-selection WITHOUT a controller-signed task" +
+                (f" ({check.verdict.value.upper()}: {check.detail})" if check is not None else "")}
+    op: Check = trust.verify(sel, Role.OPERATOR)
+    return {"operator": op.signer if op.ok else who,
+            "proof": "operator signature valid" if op.ok else f"{op.verdict.value.upper()}: {op.detail}"}
+
+
+def _sender(task: dict, trust: TrustStore) -> dict:
+    """Whether the recorded task carries the cell controller's signature."""
+    if not trust.enabled:
+        return {"verdict": "open cell: not verified"}
+    check = trust.verify(task, Role.CONTROLLER)
+    return {"verdict": check.verdict.value, "key_id": check.key_id, "detail": check.detail}
+
+
+def stops(rec: Recording) -> list[dict]:
+    """Every stop the recorder saw, at its arrival, with the verdict on its sender (the recorder's
+    note on ``recorder/stops``): obeyed by the robot whether signed or not."""
+    import json
+
+    out = []
+    for topic, _, data in rec.messages:
+        if topic.endswith("/recorder/stops"):
+            try:
+                note = json.loads(data)
+            except ValueError:
+                continue
+            if isinstance(note, dict):
+                out.append(note)
+    return out
 
 
 def task_chain(rec: Recording, task_id: str | None = None) -> dict:
@@ -157,7 +189,8 @@ def task_chain(rec: Recording, task_id: str | None = None) -> dict:
     if pick:
         r = pick[-1]
         out["request"] = {"operator": r.operator, "received_ns": r.received_ns, "source": r.source,
-                          "kind": next(iter(r.task.get("waypoints", {"?": 0}))), "digest": r.digest}
+                          "kind": next(iter(r.task.get("waypoints", {"?": 0}))), "digest": r.digest,
+                          "signed_by": _sender(r.task, rec.trust)}
     results = [m for _, m in rec.of(PlanResult) if m.task_id == task_id]
     result = results[-1] if results else None
     fronts = [m for _, m in rec.of(ParetoFront) if m.task_id == task_id]
@@ -168,8 +201,9 @@ def task_chain(rec: Recording, task_id: str | None = None) -> dict:
                         "recommended_objectives": [c.time_s, c.jerk_deg_s3, c.energy_j]}
     out["refused_selections"] = [
         {"code": m.code, "message": m.message, "stamp_ns": m.stamp_ns, "claimed_operator": m.request.get("operator"),
-         "key_id": (m.request.get("signature") or {}).get("key_id") if isinstance(m.request.get("signature"), dict)
-         else None} for _, m in rec.of(SelectionRefusal) if m.task_id == task_id]
+         "key_id": (m.signature_seen or {}).get("key_id"), "signature": (m.signature_seen or {}).get("verdict")}
+        for _, m in rec.of(SelectionRefusal) if m.task_id == task_id]
+    out["stops"] = stops(rec)
     sels = [(t, m) for t, m in rec.of(SelectionAck) if m.task_id == task_id]
     out["selections"] = [{"operator": m.operator, "candidate": m.candidate, "trajectory_id": m.trajectory_id,
                           "stamp_ns": m.stamp_ns or t, "robot_alive": m.robot_alive} for t, m in sels]
@@ -227,9 +261,14 @@ def report(path: str | Path, task_id: str | None = None, trust: TrustStore | Non
                  f"attachments: {', '.join(a[0] for a in rec.attachments) or 'none'}")
     lines.append(f"task {_p(chain['task_id'])}")
     r = chain.get("request")
-    lines.append(f"  request: {_p(r['kind'])} task from {_p(r['operator'] or 'unnamed sender')} (as the task names "
-                 f"its sender: tasks are not signed) at "
-                 f"{_t(r['received_ns'])} (digest {_p(r['digest'][:12])})" if r else "  request: not in the recording")
+    if r:
+        sb = r["signed_by"]
+        proof = {"valid": "signed by the cell controller"}.get(sb["verdict"], f"{sb['verdict'].upper()}: "
+                                                                         f"{sb.get('detail') or 'not verified'}")
+        lines.append(f"  request: {_p(r['kind'])} task from {_p(r['operator'] or 'unnamed sender')} ({_p(proof)}) at "
+                     f"{_t(r['received_ns'])} (digest {_p(r['digest'][:12])})")
+    else:
+        lines.append("  request: not in the recording")
     f = chain.get("front")
     if f:
         o = f["recommended_objectives"]
@@ -252,8 +291,8 @@ def report(path: str | Path, task_id: str | None = None, trust: TrustStore | Non
         lines.append("  selection: none recorded")
     for x in chain.get("refused_selections", [])[:20]:
         who = x["claimed_operator"] or "an unnamed sender"
-        lines.append(f"  REFUSED selection by {_p(who)} (key {_p(x['key_id'] or 'none')}) at {_t(x['stamp_ns'])}: "
-                     f"{_p(x['code'])}: {_p(x['message'][:200])}")
+        lines.append(f"  REFUSED selection by {_p(who)} (key {_p(x['key_id'] or 'none')}, signature "
+                     f"{_p(x['signature'] or '?')}) at {_t(x['stamp_ns'])}: {_p(x['code'])}: {_p(x['message'][:200])}")
     if len(chain.get("selections", [])) > 1:
         lines.append(f"  WARNING: {len(chain['selections'])} selections recorded for this task: " + "; ".join(
             f"candidate {x['candidate']} by {_p(x['operator'])} -> {_p(x['trajectory_id'])}" for x in chain["selections"]))
@@ -269,6 +308,10 @@ def report(path: str | Path, task_id: str | None = None, trust: TrustStore | Non
     if rb:
         lines.append(f"  robot: final state {rb['final_state']}; faults: {_p(rb['faults']) if rb['faults'] else 'none'}"
                      + ("" if rb["complete"] else "; INCOMPLETE: the run ended without 'done'"))
+    for x in chain.get("stops", [])[:20]:
+        v = x.get("verdict")
+        who = f"signed by {x.get('key_id')}" if v == "valid" else f"{str(v).upper()} (claims {x.get('operator')!r})"
+        lines.append(f"  stop at {_t(int(x.get('received_ns', 0)))} ({x.get('bytes')} bytes): {_p(who)}; obeyed")
     q = chain.get("scan_quality")
     if q:
         lines.append(f"  scan quality: coverage {q['coverage']:.1%} (within {q['coverage_radius_m'] * 1e3:g} mm), "

@@ -206,10 +206,13 @@ def _trust(args):
 def _signing_key(args):
     from scancell.service.contract.signing import SigningKey
 
+    from scancell.service.contract.signing import passphrase_from
+
     if not getattr(args, "signing_key", None):
         return None
     try:
-        return SigningKey.load(args.signing_key)
+        fd = getattr(args, "passphrase_fd", None)
+        return SigningKey.load(args.signing_key, passphrase_from(fd) if fd is not None else None)
     except (OSError, ValueError) as exc:
         raise PlanError(ErrorCode.INVALID_REQUEST, f"cannot load the signing key {args.signing_key}: {exc}",
                         {"field": "--signing-key"}) from exc
@@ -407,7 +410,7 @@ def _plan_remote(args, payload: bytes, task) -> int:
         elif d.get("generation") is None:
             _info(f"{stage} ({d['elapsed_ms'] / 1e3:.1f} s)")
 
-    client = PlannerClient(session, _cell_id(args), trust=_trust(args))
+    client = PlannerClient(session, _cell_id(args), signer=_signing_key(args), trust=_trust(args))
     try:
         if args.no_follow:
             ok, doc = client.plan(payload, args.timeout, progress)
@@ -448,6 +451,54 @@ def _add_plan(add):
                    "PlanResult with --no-follow)")
     p.add_argument("--no-follow", action="store_true", help="stop at the PlanResult instead of following the task's "
                    "selection, execution and scan (exit 0 done, 3 error/TIMEOUT, 4 refused by the robot, 5 fault)")
+    _key_args(p, "the cell controller's Ed25519 key (controller.key from `scancell secure init`): signs the task; "
+              "required when the cell's trust section has a controller key")
+    _zenoh_args(p)
+
+
+def _key_args(p, help_text: str) -> None:
+    p.add_argument("--signing-key", metavar="FILE", help=help_text)
+    p.add_argument("--passphrase-fd", type=int, metavar="N", help="read an encrypted key's passphrase from file "
+                   "descriptor N (default: the SCANCELL_KEY_PASSPHRASE environment variable)")
+
+
+def cmd_stop(args) -> int:
+    """A protective stop, signed when a key is given (the robot obeys it either way)."""
+    import time
+
+    import zenoh
+
+    from scancell.service.contract.keys import CellKeys
+    from scancell.service.contract.messages import StopRequest
+
+    key = _signing_key(args)
+    operator = args.operator or (key.key_id.split(":", 1)[1] if key is not None and ":" in key.key_id else None)
+    msg = StopRequest(time.time_ns(), operator, args.reason, "cli")
+    session = _session(args, server=False)
+    try:
+        pub = session.declare_publisher(CellKeys(_cell_id(args)).robot_stop, priority=zenoh.Priority.REAL_TIME,
+                                        congestion_control=zenoh.CongestionControl.BLOCK)
+        deadline = time.monotonic() + args.wait
+        while not pub.matching_status.matching and time.monotonic() < deadline:
+            time.sleep(0.01)                       # a fresh session: until the robot's subscription is known
+        if not pub.matching_status.matching:
+            _info(f"no robot of cell '{_cell_id(args)}' is listening for stops (after {args.wait:g} s); sent anyway")
+        pub.put(msg.to_wire(signer=key))
+        pub.undeclare()
+    finally:
+        session.close()
+    _info(f"stop sent to cell '{_cell_id(args)}'" + (f", signed by {key.key_id}" if key else ", unsigned"))
+    return 0
+
+
+def _add_stop(add):
+    p = add("stop", "Protective stop: the robot brings the arm to rest within its limits.", cmd_stop)
+    p.add_argument("--reason", help="why (recorded)")
+    p.add_argument("--wait", type=float, default=5.0, help="seconds to wait for the robot's subscription")
+    p.add_argument("--operator", help="who stops (default: the signing key's operator)")
+    p.add_argument("--cell", help="cell YAML, for its cell_id")
+    _key_args(p, "an operator's or the cell controller's Ed25519 key: signs the stop (it is obeyed unsigned "
+              "too, and recorded as unsigned)")
     _zenoh_args(p)
 
 
@@ -462,8 +513,11 @@ def cmd_sim(args) -> int:
     if "robot" in which:
         from scancell.scanner_sim.robot import RobotSimulator
 
+        replay_db = Path(args.replay_db) if args.replay_db else \
+            Path(os.environ.get("XDG_STATE_HOME", Path.home() / ".local" / "state")) / "scancell" / \
+            f"robot-{cell.cell_id}.sqlite3"
         parts.append(RobotSimulator(cell, session, rate_hz=args.rate_hz, speed=args.speed, log=_info,
-                                    max_state_hz=args.max_state_hz or None))
+                                    max_state_hz=args.max_state_hz or None, replay_db=str(replay_db)))
     if "scanner" in which:
         from scancell.scanner_sim.scanner import ScannerSimulator
 
@@ -565,8 +619,8 @@ def _add_service(add):
                    "plans a tiny task, so that the first real task runs as fast as the later ones")
     p.add_argument("--state", metavar="FILE.sqlite3", help="durable task state (default: "
                    "$XDG_STATE_HOME/scancell/<cell_id>.sqlite3); a task is answered and executed once across restarts")
-    p.add_argument("--signing-key", metavar="FILE", help="the planner's Ed25519 key (required when the cell file has "
-                   "a trust section; from `scancell secure init`)")
+    _key_args(p, "the planner's Ed25519 key (required when the cell file has a trust section; from "
+              "`scancell secure init`)")
     p.add_argument("--start-from", choices=("arm", "task"), default="arm",
                    help="arm (default): a task without start_joints is planned from the robot's latest joint state "
                    "and a selection is refused unless the arm is where its plan starts; task: plan from the task "
@@ -580,8 +634,8 @@ def _add_service(add):
     p.add_argument("--operator", default=None, help="who chooses (recorded in the audit trail)")
     p.add_argument("--timeout", type=float, default=60.0)
     p.add_argument("--cell", help="cell YAML, for its cell_id and its trust section")
-    p.add_argument("--signing-key", metavar="FILE", help="the operator's Ed25519 key: signs the selection (required "
-                   "when the cell has a trust section; the operator is the key's owner)")
+    _key_args(p, "the operator's Ed25519 key: signs the selection (required when the cell has a trust section; "
+              "the operator is the key's owner)")
     _zenoh_args(p)
     p = add("sim", "Run the simulated hardware: the EC66 controller, the laser scanner, the point-cloud "
             "assembler, or all three.", cmd_sim)
@@ -593,6 +647,8 @@ def _add_service(add):
                         "faster (0: every tick); the scanner poses exposures from the trajectory, not the stream")
     p.add_argument("--seed", type=int, default=0, help="scanner noise seed")
     p.add_argument("--out", default="out/clouds", help="where the assembler writes PLY and quality files")
+    p.add_argument("--replay-db", metavar="FILE", help="the robot's memory of accepted trajectories, kept across "
+                   "restarts (default: $XDG_STATE_HOME/scancell/robot-<cell_id>.sqlite3)")
     p.add_argument("--cell", help="cell YAML (default: the built-in default cell)")
     _zenoh_args(p)
     p = add("router", "Run a Zenoh router (the Python binding in router mode) for a multi-process cell.", cmd_router)
@@ -687,12 +743,21 @@ def cmd_secure_init(args) -> int:
         raise PlanError(ErrorCode.INVALID_REQUEST, f"operator names must be 1-64 of A-Z a-z 0-9 _ . @ -: {bad}",
                         {"field": "--operator"})
     listen = args.listen or ["tcp/127.0.0.1:7447"]
+    passphrase = None
+    if args.encrypt_keys:
+        from scancell.service.contract.signing import PASSPHRASE_ENV, passphrase_from
+
+        passphrase = passphrase_from(args.passphrase_fd)
+        if not passphrase or len(passphrase) < 12:
+            raise PlanError(ErrorCode.INVALID_REQUEST, f"--encrypt-keys needs a passphrase of at least 12 bytes in "
+                            f"{PASSPHRASE_ENV} or on --passphrase-fd", {"field": "--encrypt-keys"})
     b = security.init(Path(args.out), cells, listen, args.connect or listen, args.operator or ["operator"],
-                      tls=args.tls, hosts=args.host or [], days=args.days)
+                      tls=args.tls, hosts=args.host or [], days=args.days, passphrase=passphrase)
     _info(f"wrote the secure configuration of {', '.join(ids)} to {b.root} (keep it private)")
     _emit({"root": str(b.root), "router": str(b.router), "tls": b.tls, "listen": list(b.listen),
            "connect": list(b.connect),
            "cells": {c: {"cell_file": str(b.cell_file(c)), "planner_key": str(b.planner_key(c)),
+                         "controller_key": str(b.controller_key(c)),
                          "roles": {r: str(b.config(c, r)) for r in security.ROLES},
                          "operator_keys": {n: str(b.operator_key(c, n)) for n in (args.operator or ["operator"])}}
                      for c in ids}})
@@ -717,6 +782,9 @@ def _add_secure(add):
     p.add_argument("--days", type=int, default=365, help="certificate validity")
     p.add_argument("--if-missing", action="store_true", help="leave an existing configuration in --out as it is "
                    "(for a deployment's init step that runs on every start)")
+    p.add_argument("--encrypt-keys", action="store_true", help="encrypt the signing keys (PKCS#8) with the passphrase "
+                   "in SCANCELL_KEY_PASSPHRASE or read from --passphrase-fd; every program then needs it")
+    p.add_argument("--passphrase-fd", type=int, metavar="N", help="read the passphrase from file descriptor N")
 
 
 def cmd_foxglove(args) -> int:
@@ -847,7 +915,7 @@ def _add_ros2(add):
 
 def _extra_commands():
     """Subcommands of later pipeline stages register here."""
-    return [_add_paper, _add_plan, _add_service, _add_warmup, _add_secure, _add_foxglove, _add_ros2, _add_console]
+    return [_add_paper, _add_plan, _add_stop, _add_service, _add_warmup, _add_secure, _add_foxglove, _add_ros2, _add_console]
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -10,7 +10,7 @@ import zenoh
 from scancell.service.contract.keys import CellKeys
 from scancell.service.contract.errors import PlanError
 from scancell.service.contract.messages import ErrorReply, ParetoFront, PlanProgress, Selection, Stage
-from scancell.service.contract.signing import Role, SigningKey, TrustStore
+from scancell.service.contract.signing import CONTROLLER_KEY_ID, Role, SigningKey, TrustStore
 from scancell.service.contract.wire import plain
 
 
@@ -21,13 +21,27 @@ class PlannerClient:
     With ``trust`` (the cell's public keys) every answer must carry the planner's signature, error
     replies too: one that does not is skipped while the signed one is waited for, and refused as
     UNAUTHORIZED if no other comes (results, acks, errors) or left out and counted (fronts);
-    ``signer`` (an operator's key) signs selections."""
+    ``signer`` signs what its role sends: the controller's key its tasks, an operator's key its
+    selections (each bound to the signed result it chooses from, with a nonce and an expiry)."""
 
     def __init__(self, session: zenoh.Session, cell_id: str = "cell1", signer: SigningKey | None = None,
                  trust: TrustStore | None = None):
         self.session, self.k = session, CellKeys(cell_id)
         self.signer, self.trust = signer, trust or TrustStore()
         self.refused: list[dict] = []          # answers dropped for their signature: {key, verdict, detail}
+
+    def signed_task(self, payload: bytes) -> bytes:
+        """The task as sent: signed when the client holds the controller's key (a payload that is no
+        JSON object goes as it is, for the planner to refuse with its reason)."""
+        if self.signer is None or self.signer.key_id != CONTROLLER_KEY_ID:
+            return payload
+        try:
+            doc = json.loads(payload)
+        except ValueError:
+            return payload
+        if not isinstance(doc, dict):
+            return payload
+        return json.dumps(self.signer.sign(doc), allow_nan=False).encode()
 
     def _authentic(self, key: str, doc: dict) -> dict | None:
         """None if the answer is the planner's (or the cell is open), else the UNAUTHORIZED error."""
@@ -95,7 +109,7 @@ class PlannerClient:
         sub = self.session.declare_subscriber(self.k.progress(task_id), lambda smp: steps.put(smp.payload.to_bytes()))
         t_end = time.monotonic() + timeout
         try:
-            ok, result = self._get(self.k.plan, payload, timeout)
+            ok, result = self._get(self.k.plan, self.signed_task(payload), timeout)
             if not ok:
                 return ok, result, None
             for reply in self.session.get(self.k.progress(task_id), timeout=5.0):   # a task answered from storage
@@ -131,17 +145,47 @@ class PlannerClient:
             sub = self.session.declare_subscriber(self.k.progress(task_id),
                                                   lambda s: on_progress(json.loads(s.payload.to_bytes())))
         try:
-            return self._get(self.k.plan, payload, timeout)
+            return self._get(self.k.plan, self.signed_task(payload), timeout)
         finally:
             if sub is not None:
                 sub.undeclare()
 
     def select(self, task_id: str, candidate: int | None = None, policy: str | None = None,
                operator: str | None = None, timeout: float = 60.0) -> tuple[bool, dict]:
+        """Select a candidate (or a policy's choice) of a planned task. With an operator's key the
+        selection is bound to the task's signed PlanResult, read from the planner first, so it cannot
+        be replayed later or choose from another result."""
         if self.signer is not None and operator is None and self.signer.key_id.startswith("operator:"):
             operator = self.signer.key_id.split(":", 1)[1]
-        msg = Selection(task_id, candidate, policy, operator or None)
+        if self.signer is None:
+            msg = Selection(task_id, candidate, policy, operator or None)
+        else:
+            # no result to bind to (not planned, failed, still planning): sent unbound to it, for the
+            # planner to answer with the task's state
+            ok, result = self.result(task_id, min(timeout, 30.0))
+            msg = Selection.bound(task_id, result if ok else None, candidate, policy, operator or None)
         return self._get(self.k.select, msg.to_wire(signer=self.signer), timeout, Selection.NAME)
+
+    def result(self, task_id: str, timeout: float = 10.0) -> tuple[bool, dict]:
+        """The task's PlanResult as the planner published it (with ``trust``: signed by it), or the error."""
+        refused = None
+        for reply in self.session.get(self.k.result(task_id), timeout=timeout,
+                                      consolidation=zenoh.ConsolidationMode.NONE):
+            if reply.ok is None:
+                continue
+            try:
+                doc = json.loads(reply.ok.payload.to_bytes())
+            except ValueError:
+                continue
+            if not isinstance(doc, dict) or doc.get("task_id") != task_id:
+                continue
+            err = self._authentic(str(reply.ok.key_expr), doc)
+            if err is None:
+                return True, doc
+            refused = err
+        return False, refused or ErrorReply(task_id, "UNKNOWN_TASK", f"the planner holds no result of task "
+                                            f"'{task_id}' to select from (is it planned, in this cell?)",
+                                            {"field": "task_id", "key": self.k.result(task_id)}).to_doc()
 
     def pareto(self, task_id: str = "*", timeout: float = 5.0) -> list[dict]:
         """The fronts the planner holds (its late-joiner queryable); with ``trust`` only the signed ones."""

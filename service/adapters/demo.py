@@ -75,14 +75,15 @@ def start_cell(out: Path, speed: float, log, secure: bool = True, cell_files: li
 
             cmds += [(f"{tag}planner", [exe, "serve", *z("planner"), *state, "--signing-key",
                                         str(bundle.planner_key(cid))]),
-                     (f"{tag}robot", [exe, "sim", "robot", *z("robot"), *sims]),
+                     (f"{tag}robot", [exe, "sim", "robot", *z("robot"), *sims, "--replay-db",
+                                      str(d / "robot.sqlite3")]),
                      (f"{tag}scanner", [exe, "sim", "scanner", *z("scanner"), *sims]),
                      (f"{tag}assembler", [exe, "sim", "assembler", *z("assembler"), *sims]),
                      (f"{tag}recorder", [exe, "record", *z("recorder"), *rec])]
         else:
             cell = ["--cell", str(f), "--connect", ep]
             cmds += [(f"{tag}planner", [exe, "serve", *cell, *state]),
-                     (f"{tag}sim", [exe, "sim", "all", *cell, *sims]),
+                     (f"{tag}sim", [exe, "sim", "all", *cell, *sims, "--replay-db", str(d / "robot.sqlite3")]),
                      (f"{tag}recorder", [exe, "record", *cell, *rec])]
     procs = []
     for name, cmd in cmds:
@@ -195,7 +196,7 @@ def run(out: Path, operator: bool = False, population: int | None = None, genera
 def _drive(cell, ep: str, bundle, operator: bool, population, generations, out: Path, t0: float, log,
            task_path: Path | None = None) -> dict:
     """One cell's task while the cell runs: sent as its controller would, followed to the cloud."""
-    from scancell.service.contract.signing import TrustStore
+    from scancell.service.contract.signing import SigningKey, TrustStore
 
     trust = TrustStore.of(cell.config.trust)
     stages: dict = {}
@@ -242,7 +243,10 @@ def _drive(cell, ep: str, bundle, operator: bool, population, generations, out: 
                 log(f"[{cell.cell_id}]   planning: {d['stage']} ({d['elapsed_ms'] / 1e3:.1f} s)")
 
         t1 = time.perf_counter()
-        ok, result = PlannerClient(session, cell.cell_id, trust=trust).plan(json.dumps(task).encode(), 300, progress)
+        # the demo is the cell controller: in the secure cell it signs the task with the controller's key
+        signer = None if bundle is None else SigningKey.load(bundle.controller_key(cell.cell_id))
+        ok, result = PlannerClient(session, cell.cell_id, signer=signer, trust=trust).plan(json.dumps(task).encode(),
+                                                                                           300, progress)
         if not ok:
             raise RuntimeError(f"[{cell.cell_id}] planning failed: {result['code']}: {result['message']}")
         stages["plan_s"] = time.perf_counter() - t1

@@ -28,7 +28,8 @@ from scancell.cell.config import schema as load_schema
 from scancell.service.adapters import foxglove_scene as fox
 from scancell.service.contract.errors import PlanError
 from scancell.service.contract.keys import CellKeys, Component
-from scancell.service.contract.messages import JointState, JointTrajectory, PlanRequest, PointCloud, for_key
+from scancell.service.contract.messages import JointState, JointTrajectory, PlanRequest, PointCloud, StopRequest, for_key
+from scancell.service.contract.signing import TrustStore
 from scancell.service.contract.results import PlanResult
 
 
@@ -195,6 +196,19 @@ def bounded_stop(data: bytes) -> bytes:
     return json.dumps({"oversized_stop": {"bytes": len(data), "sha256": hashlib.sha256(data).hexdigest()}}).encode()
 
 
+STOP_CHECKS = "recorder/stops"   # the recorder's note on each stop: when it came, its size and digest, its sender
+
+
+def stop_check(data: bytes, received_ns: int, trust) -> dict:
+    """What the recording says of a stop beside the stop itself: its arrival (the only time it is
+    logged at), its size and SHA-256, and the verdict on its sender (a signed operator or controller,
+    or unsigned: obeyed all the same)."""
+    import hashlib
+
+    return {"received_ns": received_ns, "bytes": len(data), "sha256": hashlib.sha256(data).hexdigest(),
+            **StopRequest.sender(data[:MAX_STOP_BYTES + 1], trust)}
+
+
 class Recorder:
     """Zenoh component: subscribes to the cell's keys and writes them through an McapLog."""
 
@@ -202,6 +216,7 @@ class Recorder:
                  cell_id: str | None = None, **mcap_opts):
         self.cell, self.session, self.log = cell, session, log
         self.k = CellKeys(cell_id or cell.cell_id)
+        self.trust = TrustStore.of(cell.config.trust)
         self.mcap = McapLog(out_dir, cell, **mcap_opts)
         self.tf_period_ns = int(1e9 / tf_rate_hz)
         self.invalid = 0
@@ -223,7 +238,9 @@ class Recorder:
         data = sample.payload.to_bytes()
         now = time.time_ns()
         if topic == self.k.robot_stop:
+            note = stop_check(data, now, self.trust)
             stamp, data = now, bounded_stop(data)      # a stop is logged when it came, never at a stamp it claims
+            self.mcap.write(f"{self.k.root}/{STOP_CHECKS}", STOP_CHECKS, json.dumps(note).encode(), now, now)
         else:
             stamp = log_stamp(data, now)
         cls = for_key(suffix)

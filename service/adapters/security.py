@@ -9,8 +9,9 @@ TLS with client certificates, and the signing keys, generated into one directory
 - ``users.txt``: the dictionary (``user:password``, owner-only);
 - ``<cell>/<role>.json5`` for controller, operator, planner, robot, scanner, assembler, recorder: a
   client configuration with that role's account (owner-only; pass it as ``--zenoh``);
-- ``<cell>/planner.key`` and ``<cell>/operator-<name>.key``: Ed25519 signing keys, and
-  ``<cell>/cell.yaml``: the cell file with their public keys as its ``trust`` section;
+- ``<cell>/planner.key``, ``<cell>/controller.key`` and ``<cell>/operator-<name>.key``: Ed25519
+  signing keys (PKCS#8, encrypted with a passphrase when one is given), and ``<cell>/cell.yaml``:
+  the cell file with their public keys as its ``trust`` section;
 - ``<cell>/console_accounts.yaml``: the operator console's accounts (scrypt hashes, each tied to its
   operator's key) and ``<cell>/console-passwords.txt``: their generated passwords (owner-only);
 - with ``tls``: ``tls/ca.pem``, the router's certificate and one client certificate per account
@@ -33,7 +34,7 @@ import yaml
 
 from scancell.cell.config import CELL_DIR, read_yaml
 from scancell.service.contract.keys import CellKeys
-from scancell.service.contract.signing import OPERATOR_PREFIX, PLANNER_KEY_ID, SigningKey
+from scancell.service.contract.signing import CONTROLLER_KEY_ID, OPERATOR_PREFIX, PLANNER_KEY_ID, SigningKey
 
 # The file `secure init` leaves in its bundle: the folder holds the cell's secrets (keys, passwords,
 # Zenoh configurations); the console serves nothing under a folder that has it.
@@ -195,6 +196,9 @@ class Bundle:
     def planner_key(self, cell_id: str) -> Path:
         return self.root / cell_id / "planner.key"
 
+    def controller_key(self, cell_id: str) -> Path:
+        return self.root / cell_id / "controller.key"
+
     def operator_key(self, cell_id: str, name: str) -> Path:
         return self.root / cell_id / f"operator-{name}.key"
 
@@ -236,9 +240,11 @@ def _as_tls(endpoints) -> list[str]:
 
 
 def init(out: Path | str, cells: list[tuple[dict, Path | None]], listen: list[str], connect: list[str],
-         operators: list[str], tls: bool = False, hosts: tuple[str, ...] | list[str] = (), days: int = 365) -> Bundle:
+         operators: list[str], tls: bool = False, hosts: tuple[str, ...] | list[str] = (), days: int = 365,
+         passphrase: bytes | None = None) -> Bundle:
     """Generate the bundle for ``cells`` (each a cell document and the directory its relative paths
-    are in). ``listen``: the router's endpoints; ``connect``: where the components reach it."""
+    are in). ``listen``: the router's endpoints; ``connect``: where the components reach it;
+    ``passphrase``: encrypt the signing keys with it (each program then needs it to load its key)."""
     out = Path(out).resolve()
     out.mkdir(parents=True, exist_ok=True)
     os.chmod(out, 0o700)
@@ -259,11 +265,13 @@ def init(out: Path | str, cells: list[tuple[dict, Path | None]], listen: list[st
         if base is not None and not src.startswith("builtin:") and not Path(src).is_absolute():
             doc["workpiece"]["source"] = str((Path(base) / src).resolve())
         planner = SigningKey.generate(PLANNER_KEY_ID)
-        planner.save(folder / "planner.key")
-        trust: dict = {"planner": planner.public_b64, "operators": {}}
+        planner.save(folder / "planner.key", passphrase)
+        controller = SigningKey.generate(CONTROLLER_KEY_ID)
+        controller.save(folder / "controller.key", passphrase)
+        trust: dict = {"planner": planner.public_b64, "controller": controller.public_b64, "operators": {}}
         for name in operators:
             key = SigningKey.generate(OPERATOR_PREFIX + name)
-            key.save(folder / f"operator-{name}.key")
+            key.save(folder / f"operator-{name}.key", passphrase)
             trust["operators"][name] = key.public_b64
         doc["trust"] = trust
         _console_accounts(folder, operators)

@@ -26,6 +26,12 @@ CREATE TABLE IF NOT EXISTS tasks (
     created_ns  INTEGER NOT NULL,
     updated_ns  INTEGER NOT NULL
 );
+CREATE TABLE IF NOT EXISTS nonces (      -- the selection nonces seen per task: a selection is accepted once
+    task_id     TEXT NOT NULL,
+    nonce       TEXT NOT NULL,
+    seen_ns     INTEGER NOT NULL,
+    PRIMARY KEY (task_id, nonce)
+);
 """
 
 
@@ -76,6 +82,14 @@ class TaskStore:
     def delete(self, task_id: str) -> None:
         with self._lock:
             self._db.execute("DELETE FROM tasks WHERE task_id = ?", (task_id,))
+            self._db.execute("DELETE FROM nonces WHERE task_id = ?", (task_id,))
+
+    def spend_nonce(self, task_id: str, nonce: str) -> bool:
+        """Record a selection nonce of a task; False when it was seen before (a replay)."""
+        with self._lock:
+            cur = self._db.execute("INSERT OR IGNORE INTO nonces (task_id, nonce, seen_ns) VALUES (?, ?, ?)",
+                                   (task_id, nonce, time.time_ns()))
+            return cur.rowcount == 1
 
     def interrupted(self, states: tuple[str, ...]) -> list[str]:
         """Task ids left in one of ``states`` (a planner that died while planning them)."""

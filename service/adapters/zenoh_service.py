@@ -27,7 +27,7 @@ from scancell.service.contract.messages import (ErrorReply, JointState, ParetoFr
                                                 RobotStatus, ScanQuality, Selection, SelectionAck, SelectionMode, SelectionRefusal,
                                                 Stage)
 from scancell.service.contract.results import PlanResult
-from scancell.service.contract.signing import PLANNER_KEY_ID, Role, SigningKey, TrustStore
+from scancell.service.contract.signing import PLANNER_KEY_ID, Role, SigningKey, TrustStore, digest as signed_digest
 from scancell.service.contract.wire import dumps, loads, now_ns
 from scancell.service.contract.task import parse
 from scancell.service.planning import selection
@@ -130,6 +130,7 @@ class PlannerService:
                 task_id = doc["task_id"][:64]
             task = parse(doc)
             task_id = task.task_id
+            self._check_sender(task, doc)
             digest = hashlib.sha256(dumps(task.raw)).hexdigest()
             known = self.tasks.find(task.task_id)
             if known is not None and known.digest == digest and (known.result is not None or known.error is not None):
@@ -157,6 +158,23 @@ class PlannerService:
             self._reply_err(query, exc, task_id)
         except Exception as exc:  # noqa: BLE001 - the service must answer whatever happens
             self._reply_err(query, PlanError(ErrorCode.INTERNAL, f"unexpected error: {exc!r}"), task_id)
+
+    def _check_sender(self, task, doc: object) -> None:
+        """In a cell whose trust section has the controller's key, a task must carry the controller's
+        signature (UNAUTHORIZED otherwise); an automatic selection needs one, as the robot checks it."""
+        mode = (task.selection or {}).get("mode", "operator")
+        if self.trust.has_controller:
+            check = self.trust.verify(doc, Role.CONTROLLER)
+            if not check.ok:
+                raise PlanError(ErrorCode.UNAUTHORIZED, f"task refused: not signed by the controller of cell "
+                                f"'{self.cell.cell_id}': {check.detail}; sign it with the controller's key "
+                                "(scancell plan --signing-key <bundle>/<cell>/controller.key)",
+                                {"field": "signature", "verdict": check.verdict.value, "key_id": check.key_id})
+        elif self.trust.enabled and mode == "auto":
+            raise PlanError(ErrorCode.UNAUTHORIZED, f"task refused: an automatic selection needs a task signed by the "
+                            f"cell controller, and the trust section of cell '{self.cell.cell_id}' has no controller "
+                            "key; regenerate the bundle (scancell secure init) or select as an operator",
+                            {"field": "selection.mode"})
 
     def _answer_known(self, query, rec: TaskRecord) -> None:
         """The stored answer of a task sent again."""
@@ -265,7 +283,10 @@ class PlannerService:
             self.log(f"planned {task.task_id}: {len(result.candidates)} candidates in {(time.perf_counter() - t0):.2f} s")
             if mode is SelectionMode.AUTO:
                 policy = task.selection.get("policy", "knee")
-                self.select_and_publish(rec, None, policy, f"auto:{policy}", reserved=True, planned_here=True)
+                origin = {"task_id": task.task_id, "policy": policy, "operator": f"auto:{policy}"}
+                if self.trust.enabled:
+                    origin["task"] = task.raw     # the controller-signed task that asked for it: the robot checks it
+                self.select_and_publish(rec, None, policy, f"auto:{policy}", origin, reserved=True, planned_here=True)
         except Exception as exc:  # noqa: BLE001 - every failure is answered with its code
             err = exc if isinstance(exc, PlanError) else \
                 PlanError(ErrorCode.INTERNAL, f"unexpected error while planning: {exc!r}")
@@ -294,7 +315,10 @@ class PlannerService:
             assert isinstance(doc, dict)
             try:
                 operator = self._operator(req, doc)
-                ack = self.select_and_publish(self.tasks.get(req.task_id), req.candidate, req.policy, operator, doc)
+                rec = self.tasks.get(req.task_id)
+                if self.trust.enabled:
+                    self._check_binding(rec, req)
+                ack = self.select_and_publish(rec, req.candidate, req.policy, operator, doc)
             except PlanError as exc:
                 self._record_refusal(req.task_id, exc, doc)
                 raise
@@ -305,12 +329,52 @@ class PlannerService:
         except Exception as exc:  # noqa: BLE001
             self._reply_err(query, PlanError(ErrorCode.INTERNAL, f"unexpected error: {exc!r}"), task_id)
 
+    def _result_digest(self, rec: TaskRecord) -> str:
+        """What a selection of the task binds to: the digest of its PlanResult as the planner publishes it."""
+        if rec.result_digest is None:
+            import json
+
+            rec.result_digest = signed_digest(json.loads(rec.result.to_wire(check=False)))
+        return rec.result_digest
+
+    def _check_binding(self, rec: TaskRecord, req: Selection) -> None:
+        """A signed selection is valid once, until it expires, for the result it names (UNAUTHORIZED
+        naming the field otherwise): a refused or recorded selection cannot be replayed later, and a
+        selection made for another result (another planner's, an older plan) cannot choose from this one."""
+        # (a task with no result yet is refused by its state: there is nothing to bind to)
+        fields = ("nonce", "expires_ns", "result_digest") if rec.result is not None else ("nonce", "expires_ns")
+        missing = [f for f in fields if getattr(req, f) is None]
+        if missing:
+            raise PlanError(ErrorCode.UNAUTHORIZED, f"selection refused: it is not bound to what it chooses (no "
+                            f"{', '.join(missing)}); select with `scancell select` or the console, which bind it",
+                            {"field": missing[0]})
+        now, p = now_ns(), self.cell.config.planning
+        if req.expires_ns <= now:
+            raise PlanError(ErrorCode.UNAUTHORIZED, f"selection refused: it expired {(now - req.expires_ns) / 1e9:.1f} s "
+                            "ago; select again", {"field": "expires_ns", "now_ns": now})
+        ahead = (req.expires_ns - now) / 1e9
+        if ahead > p.selection_lifetime_s + p.clock_skew_s:
+            raise PlanError(ErrorCode.UNAUTHORIZED, f"selection refused: it expires {ahead:.0f} s from now, more than "
+                            f"the cell's selection_lifetime_s ({p.selection_lifetime_s:g} s)",
+                            {"field": "expires_ns", "limit_s": p.selection_lifetime_s})
+        if not self.tasks.spend_nonce(rec, req.nonce):
+            raise PlanError(ErrorCode.UNAUTHORIZED, f"selection refused: its nonce was seen before for task "
+                            f"'{rec.task_id}' (a replay); a selection is accepted once: select again",
+                            {"field": "nonce"})
+        if rec.result is not None and req.result_digest != self._result_digest(rec):
+            raise PlanError(ErrorCode.UNAUTHORIZED, f"selection refused: it chooses from another result than task "
+                            f"'{rec.task_id}' has; read the task's result again and select from it",
+                            {"field": "result_digest"})
+
     def _record_refusal(self, task_id: str, exc: PlanError, doc: dict) -> None:
         """A refused selection goes on the audit trail (signed, so the audit can tell it is the planner's),
-        as it arrived less the fields sent as null (a selection without an operator is still recorded)."""
-        request = {k: v for k, v in doc.items() if v is not None}
+        as it arrived less the fields sent as null, and without its signature: only its key id and
+        digest, so a refusal anyone may read is no signed selection that could be replayed."""
+        request, seen = SelectionRefusal.request_of(doc)
+        if "sha256" in seen:
+            seen["verdict"] = self.trust.verify(doc, Role.OPERATOR).verdict.value if self.trust.enabled else "unsigned"
         try:
-            msg = SelectionRefusal(task_id, now_ns(), exc.code.value, exc.message[:4000], request)
+            msg = SelectionRefusal(task_id, now_ns(), exc.code.value, exc.message[:4000], request, seen)
             self._put_record(self.k.refused(task_id), msg.to_wire(signer=self.signer))
         except PlanError as err:
             self.log(f"could not record the refused selection of {task_id}: {err.message}")
@@ -433,7 +497,11 @@ class PlannerService:
             query.drop()
 
     def _on_result_query(self, query) -> None:
-        """The PlanResult of each planned task (operator screens that start late preview candidates)."""
+        """The PlanResult of each planned task (operator screens that start late preview candidates;
+        a selecting client binds its selection to it). One task asked by name is found in the store too."""
+        tail = str(query.key_expr)[len(self.k.result("")):]
+        if tail and "*" not in tail and "$" not in tail:
+            self.tasks.find(tail)                    # restored into memory if the store has it
         self._stored(query, self.k.result,
                      lambda r: None if r.result is None else r.result.to_wire(check=False, signer=self.signer))
 

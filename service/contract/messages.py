@@ -276,13 +276,33 @@ class PlanRequest(Message):
 
 @dataclass(frozen=True)
 class Selection(Message):
+    """An operator's choice, bound to what it chooses: a ``nonce`` the planner accepts once per task,
+    an expiry, and the digest of the signed PlanResult it chooses from (:func:`Selection.bound`)."""
+
     SCHEMA: ClassVar[str] = "selection"
     NAME: ClassVar[str] = "scancell.Selection"
     task_id: str
     candidate: int | None = None
     policy: str | None = None
     operator: str | None = None
+    nonce: str | None = None
+    expires_ns: int | None = None
+    result_digest: str | None = None
     signature: dict | None = None
+
+    @staticmethod
+    def bound(task_id: str, result_doc: dict | None, candidate: int | None = None, policy: str | None = None,
+              operator: str | None = None, lifetime_s: float = 60.0, now: int | None = None) -> "Selection":
+        """A selection of ``result_doc`` (the signed PlanResult as received; None when there is none to
+        choose from) with a fresh 128-bit nonce, valid for ``lifetime_s`` from ``now`` (ns since the
+        epoch, the wall clock by default)."""
+        import secrets
+
+        from scancell.service.contract.signing import digest
+
+        now = now_ns() if now is None else now
+        return Selection(task_id, candidate, policy, operator, secrets.token_urlsafe(16),
+                         int(now + lifetime_s * 1e9), None if result_doc is None else digest(result_doc))
 
 
 @dataclass(frozen=True)
@@ -310,7 +330,26 @@ class SelectionRefusal(Message):
     code: str
     message: str
     request: dict
+    signature_seen: dict | None = None
     signature: dict | None = None
+
+    @staticmethod
+    def request_of(doc: dict) -> tuple[dict, dict]:
+        """(the request as recorded, what was seen of its signature): the fields that arrived, less
+        those sent as null and less the signature, which is replaced by its key id and digest, so a
+        refusal anyone may read never carries a signed request that could be replayed."""
+        import hashlib
+
+        request = {k: v for k, v in doc.items() if v is not None and k != "signature"}
+        sig = doc.get("signature")
+        if not isinstance(sig, dict):
+            return request, {"verdict": "unsigned"}
+        seen: dict = {"verdict": "forged"}
+        if isinstance(sig.get("key_id"), str):
+            seen["key_id"] = sig["key_id"][:200]
+        if isinstance(sig.get("value"), str):
+            seen["sha256"] = hashlib.sha256(sig["value"].encode("utf-8", "replace")).hexdigest()
+        return request, seen
 
 
 @dataclass(frozen=True)
@@ -332,6 +371,7 @@ class JointTrajectory(Message):
     stamp_ns: int | None = None
     scan: dict | None = None
     selection: dict | None = None
+    expires_ns: int | None = None
     signature: dict | None = None
 
 
@@ -434,6 +474,39 @@ class FrameTransform(Message):
                               dict(zip("xyzw", map(float, quaternion))))
 
 
+@dataclass(frozen=True)
+class StopRequest(Message):
+    """A protective stop. The robot obeys every put on its stop key, signed or not (a stop must never
+    be blocked); a signature (an operator's or the controller's) tells the record who sent it."""
+
+    SCHEMA: ClassVar[str] = "stop_request"
+    NAME: ClassVar[str] = "scancell.StopRequest"
+    MAX_BYTES: ClassVar[int] = 4096
+    stamp_ns: int
+    operator: str | None = None
+    reason: str | None = None
+    source: str | None = None
+    signature: dict | None = None
+
+    @staticmethod
+    def sender(payload: bytes, trust) -> dict:
+        """Who a stop says it is from, as far as it can be told (``trust``: the cell's TrustStore): the
+        verdict on its signature (an operator's or the controller's key), the signer and the name it
+        gives; ``unreadable`` for a payload that is no StopRequest. Obeyed whatever this says."""
+        from scancell.service.contract.signing import Role
+
+        try:
+            doc = loads(payload, StopRequest.MAX_BYTES)
+            msg = StopRequest.from_doc(doc)
+        except PlanError as exc:
+            return {"verdict": "unreadable", "detail": exc.message[:200]}
+        if not trust.enabled:
+            return {"verdict": "unsigned" if msg.signature is None else "unchecked", "operator": msg.operator}
+        check = trust.verify_any(doc, (Role.OPERATOR, Role.CONTROLLER))
+        return {"verdict": check.verdict.value, "key_id": check.key_id, "signer": check.signer,
+                "operator": msg.operator, "detail": check.detail}
+
+
 def _channels() -> tuple:
     from scancell.service.contract.results import PlanResult
 
@@ -445,6 +518,7 @@ def _channels() -> tuple:
         ("planner/progress/", PlanProgress),
         ("pareto/", ParetoFront),
         ("robot/trajectory", JointTrajectory),
+        ("robot/stop", StopRequest),
         ("robot/joint_states", JointState),
         ("robot/status", RobotStatus),
         ("scanner/profile", LaserProfile),

@@ -69,7 +69,11 @@ def select(result: PlanResult, cell, limits: JointLimits, candidate: int | None 
     if origin is None:
         origin = {"task_id": result.task_id, **({"policy": policy or "knee"} if candidate is None else {"candidate": k}),
                   **({"operator": operator} if operator else {})}
-    msg = dataclasses.replace(trajectory_message(result, k, trajectory_id, cell, stamp_ns=stamp), selection=origin)
+    # a trajectory is issued at ``stamp`` and expires after the cell's lifetime: the robot refuses to
+    # start a stale one (one held back and sent later, or recorded and replayed)
+    expires = stamp + int(cell.config.planning.trajectory_lifetime_s * 1e9)
+    msg = dataclasses.replace(trajectory_message(result, k, trajectory_id, cell, stamp_ns=stamp), selection=origin,
+                              expires_ns=expires)
     ack = SelectionAck(result.task_id, k, trajectory_id, operator, stamp,
                        {"ok": True, "min_clearance_m": report.min_clearance_m, "samples": report.n_samples})
     return Selection(k, msg, report, ack)

@@ -214,3 +214,54 @@ def test_a_scan_pass_that_would_not_be_kept_is_refused(cell, scan_rig, scan_mess
 def test_the_planned_scan_trajectory_is_executed(cell, scan_rig, scan_message):
     scan_rig.pub.put(scan_message.to_wire())
     assert scan_rig.wait_status("robot-scan-0", ("done", "fault"), 60)["state"] == "done"
+
+
+def test_the_replay_memory_is_durable_and_bounded(tmp_path):
+    from scancell.scanner_sim.replay import ReplayMemory
+
+    m = ReplayMemory(tmp_path / "r.sqlite3", limit=1500)
+    assert m.add("a") and not m.add("a") and "a" in m and "b" not in m
+    for i in range(2999):
+        m.add(f"t{i}")
+    assert len(m) <= 1500 + 1000 and "t2998" in m       # pruned to the newest `limit` every 1000 additions
+    m.close()
+    again = ReplayMemory(tmp_path / "r.sqlite3")
+    assert "t2998" in again and not again.add("t2998")
+    again.close()
+
+
+def test_a_restarted_robot_still_refuses_what_it_ran(cell, tmp_path):
+    """The accepted ids survive the controller's restart (SQLite beside it): a recorded trajectory
+    sent again to a new controller process is refused as a replay, and the arm does not move."""
+    from scancell.scanner_sim.robot import RobotSimulator
+
+    db = tmp_path / "robot.sqlite3"
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    a = zenoh.open(zenoh_config(listen=[ep]))
+    b = zenoh.open(zenoh_config(connect=[ep]))
+    status: list = []
+    b.declare_subscriber("scancell/cell1/robot/status", lambda s: status.append(json.loads(s.payload.to_bytes())))
+    pub = b.declare_publisher("scancell/cell1/robot/trajectory")
+    wire = move(cell, e(0, 0.05), 1.0).to_message("durable-traj", "t", cell.joint_names, 0.05).to_wire()
+    try:
+        for life in range(2):
+            robot = RobotSimulator(cell, a, speed=40.0, replay_db=str(db))
+            try:
+                wait_alive(b, "cell1", {"robot"}, 60)
+                eventually(lambda: pub.matching_status.matching, 60, "the robot's trajectory subscription")
+                n0 = len(status)
+                pub.put(wire)
+                if life == 0:
+                    eventually(lambda: [s for s in status[n0:] if s.get("trajectory_id") == "durable-traj" and
+                                        s["state"] == "done"], 60, "the first run done")
+                else:
+                    st = eventually(lambda: [s for s in status[n0:] if s["state"] == "fault"], 60, "the refusal")[-1]
+                    assert st["reason"]["check"] == "replay" and st["reason"]["claimed_trajectory_id"] == "durable-traj"
+                    assert robot.counts["accepted"] == 0 and np.allclose(robot.q, home(cell))
+            finally:
+                robot.close()
+            # the old controller's subscription gone before the new one is awaited (no stale match)
+            eventually(lambda: not pub.matching_status.matching, 60, "the old robot's subscription undeclared")
+    finally:
+        b.close()
+        a.close()

@@ -519,7 +519,7 @@ class Console:
             return error("UNAUTHORIZED", "log in first (your session may have expired)", {"field": "login"})
         if self.link is None:
             return error("INTERNAL", "the console has no link to the cell: use the cell's emergency stop", {})
-        await asyncio.to_thread(self.link.stop_robot, name)
+        await asyncio.to_thread(self.link.stop_robot, name, self.accounts.by_name[name].signer)
         self.log(f"console: {name} sent a protective stop")
         return JSONResponse({"stop": "sent", "operator": name,
                              "robot": None if self.board.robot is None else self.board.robot.get("state")})

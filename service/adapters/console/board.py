@@ -24,6 +24,7 @@ from scancell.service.adapters.zenoh_session import undeclare
 from scancell.service.contract.errors import PlanError
 from scancell.service.contract.keys import CellKeys
 from scancell.service.contract.messages import (ParetoFront, PlanProgress, PointCloud, RobotStatus, ScanQuality,
+                                                StopRequest,
                                                 SelectionAck, SelectionRefusal, Stage, for_key)
 from scancell.service.contract.results import PlanResult
 from scancell.service.contract.signing import Role, TrustStore
@@ -403,11 +404,12 @@ class CellLink:
             self.board.on_ack(plain(SelectionAck.from_doc(doc).to_doc()))
         return ok, doc
 
-    def stop_robot(self, operator: str) -> None:
-        """A protective stop: the robot brings the arm to rest within its limits (any put on
-        ``robot/stop``; the operator's name and the time go with it for the recording)."""
-        self.session.put(self.k.robot_stop, json.dumps({"operator": operator, "stamp_ns": time.time_ns(),
-                                                        "source": "console"}).encode(),
+    def stop_robot(self, operator: str, signer=None) -> None:
+        """A protective stop: the robot brings the arm to rest within its limits (it obeys any put on
+        ``robot/stop``); the operator's name, the time and, with the operator's key, its signature go
+        with it, so the recording tells who stopped the arm."""
+        msg = StopRequest(time.time_ns(), operator, "protective stop from the operator console", "console")
+        self.session.put(self.k.robot_stop, msg.to_wire(signer=signer),
                          congestion_control=zenoh.CongestionControl.BLOCK, priority=zenoh.Priority.REAL_TIME)
 
     def close(self) -> None:

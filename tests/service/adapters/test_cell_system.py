@@ -212,9 +212,13 @@ def test_paper_joints_through_the_demo_cell_ends_with_the_robot_done(tmp_path):
             wait_alive(s, "cell1", demo.COMPONENTS, 120)
         finally:
             s.close()
-        proc = subprocess.run([EXE, "plan", str(f), "--zenoh", str(bundle.config("cell1", "controller")),
-                               "--cell", str(bundle.cell_file("cell1")), "--timeout", "180", "--out", str(tmp_path)],
-                              capture_output=True, text=True, timeout=240)
+        plan = [EXE, "plan", str(f), "--zenoh", str(bundle.config("cell1", "controller")),
+                "--cell", str(bundle.cell_file("cell1")), "--timeout", "180", "--out", str(tmp_path)]
+        # the controller's account alone is not enough: the task must carry the controller's signature
+        proc = subprocess.run(plan, capture_output=True, text=True, timeout=240)
+        assert proc.returncode == 3 and "UNAUTHORIZED: task refused: not signed by the controller" in proc.stderr
+        proc = subprocess.run([*plan, "--signing-key", str(bundle.controller_key("cell1"))], capture_output=True,
+                              text=True, timeout=240)
         assert proc.returncode == 0, proc.stderr[-3000:]
         outcome = json.loads((tmp_path / "outcome.json").read_text())
         assert outcome["stage"] == "executed" and "executed:" in proc.stderr

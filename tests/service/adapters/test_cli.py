@@ -24,7 +24,7 @@ def test_help_on_every_subcommand(capsys):
     parser = build_parser()
     commands = set(next(a for a in parser._actions if a.dest == "command").choices)
     assert {"fk", "ik", "urdf", "cell", "paper", "plan", "serve", "select", "watch", "sim", "router", "record",
-            "audit", "demo", "warmup", "secure", "foxglove", "ros2", "console", "console-account"} == commands
+            "audit", "demo", "warmup", "secure", "foxglove", "ros2", "console", "console-account", "stop"} == commands
     top = run("--help").stdout
     assert "usage: scancell " + "serve" in run("serve", "--help").stdout
     for c in commands:
@@ -198,3 +198,55 @@ def test_warmup_fills_numba_s_cache(tmp_path):
     assert json.loads(proc.stdout)["warmup_s"] > 0
     cached = {p.name.split(".")[0] for p in tmp_path.rglob("*.nbi")}
     assert {"timing", "kinematics", "spline"} <= cached, cached
+
+
+def test_secure_init_encrypts_the_keys_and_stop_signs_with_one(tmp_path):
+    """``secure init --encrypt-keys`` writes PKCS#8-encrypted keys (the passphrase from the environment
+    or a file descriptor, never an argument); ``scancell stop`` with such a key and the passphrase on
+    a pipe puts a signed StopRequest that the cell's trust section verifies."""
+    import os
+
+    import zenoh
+
+    from scancell.cell.config import load_cell
+    from scancell.service.adapters.zenoh_session import zenoh_config
+    from scancell.service.contract.messages import StopRequest
+    from scancell.service.contract.signing import TrustStore
+    from tests.helpers import eventually, free_port
+
+    out = tmp_path / "sec"
+    env = {**os.environ, "SCANCELL_KEY_PASSPHRASE": ""}
+    short = subprocess.run([str(SCRIPT), "secure", "init", "--out", str(out), "--encrypt-keys"], capture_output=True,
+                           text=True, timeout=120, env=env)
+    assert short.returncode == 3 and "at least 12 bytes" in short.stderr
+    env["SCANCELL_KEY_PASSPHRASE"] = "a passphrase of the cell"
+    doc = json.loads(subprocess.run([str(SCRIPT), "secure", "init", "--out", str(out), "--encrypt-keys"],
+                                    capture_output=True, text=True, timeout=120, env=env, check=True).stdout)
+    c = doc["cells"]["cell1"]
+    for f in [c["planner_key"], c["controller_key"], *c["operator_keys"].values()]:
+        assert "ENCRYPTED PRIVATE KEY" in Path(f).read_text(), f
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    me = zenoh.open(zenoh_config(listen=[ep]))
+    got: list = []
+    me.declare_subscriber("scancell/cell1/robot/stop", lambda s: got.append(s.payload.to_bytes()))
+    try:
+        r, w = os.pipe()
+        os.write(w, b"a passphrase of the cell\n")
+        os.close(w)
+        bare = {k: v for k, v in os.environ.items() if k != "SCANCELL_KEY_PASSPHRASE"}
+        proc = subprocess.Popen([str(SCRIPT), "stop", "--connect", ep, "--reason", "door open", "--signing-key",
+                                 c["operator_keys"]["operator"], "--passphrase-fd", str(r)], pass_fds=(r,),
+                                stderr=subprocess.PIPE, text=True, env=bare)
+        os.close(r)
+        assert proc.wait(120) == 0, proc.stderr.read()
+        eventually(lambda: got, 60, "the stop")
+        trust = TrustStore.of(load_cell(c["cell_file"]).trust)
+        note = StopRequest.sender(got[0], trust)
+        assert note["verdict"] == "valid" and note["signer"] == "operator" and note["operator"] == "operator"
+        assert StopRequest.from_wire(got[0]).reason == "door open"
+        # without the passphrase the key does not load: a clear error, exit 3
+        err = subprocess.run([str(SCRIPT), "stop", "--connect", ep, "--signing-key", c["controller_key"]],
+                             capture_output=True, text=True, timeout=120, env=bare)
+        assert err.returncode == 3 and "is encrypted: give its passphrase" in err.stderr
+    finally:
+        me.close()

@@ -111,14 +111,15 @@ def test_two_cells_in_the_shipped_secure_configuration_through_one_router(tmp_pa
         d = tmp_path / cid
         procs += [start(a, log) for a in (["serve", *role("planner"), "--state", str(d / "state.sqlite3"),
                                            "--signing-key", b["planner_key"]],
-                                          ["sim", "robot", *role("robot"), "--speed", "5"],
+                                          ["sim", "robot", *role("robot"), "--speed", "5", "--replay-db",
+                                           str(d / "robot.sqlite3")],
                                           ["sim", "scanner", *role("scanner")],
                                           ["sim", "assembler", *role("assembler"), "--out", str(d / "clouds")],
                                           ["record", *role("recorder"), "--out", str(d / "rec"), "--chunk-s", "0.5"])]
     from scancell.cell.config import load_cell
     from scancell.service.adapters.demo import wait_recorded
     from scancell.service.contract.messages import PointCloud
-    from scancell.service.contract.signing import TrustStore
+    from scancell.service.contract.signing import SigningKey, TrustStore
 
     sessions = {cid: zenoh.open(zenoh.Config.from_file(b["roles"]["controller"])) for cid, b in doc["cells"].items()}
     outcomes: dict = {}
@@ -133,7 +134,8 @@ def test_two_cells_in_the_shipped_secure_configuration_through_one_router(tmp_pa
                     "selection": {"mode": "auto", "policy": "knee"},
                     "waypoints": {"scan": {"region": {"bounds_m": [[0.1, -0.1], [0.2, 0.1]]}, "coverage": 0.5}}}
             trust = TrustStore.of(load_cell(doc["cells"][cid]["cell_file"]).trust)
-            outcomes[cid] = PlannerClient(sessions[cid], cid, trust=trust).plan_and_follow(
+            signer = SigningKey.load(doc["cells"][cid]["controller_key"])     # the controller signs its tasks
+            outcomes[cid] = PlannerClient(sessions[cid], cid, signer=signer, trust=trust).plan_and_follow(
                 json.dumps(task).encode(), 600)
 
         import threading

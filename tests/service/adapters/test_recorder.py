@@ -56,15 +56,23 @@ def test_a_stop_is_logged_when_it_came_and_bounded_in_size(cell, tmp_path):
         big = b'{"operator": "x", "pad": "' + b"a" * 1_000_000 + b'"}'
         net.client.put(key, big)
         eventually(lambda: len(seen) == 2, 60, "both stops on the network")
-        eventually(lambda: rec.mcap.count >= n0 + 2, 60, "the two stops recorded")
+        eventually(lambda: rec.mcap.count >= n0 + 4, 60, "the two stops and their notes recorded")
         sub.undeclare()
     finally:
         rec.close()
         net.close()
     with open(rec.mcap.files[0], "rb") as f:
-        stops = [(m.log_time, m.data) for _, ch, m in make_reader(f).iter_messages() if ch.topic == key]
-    assert len(stops) == 2
-    (t1, d1), (t2, d2) = stops
+        msgs = [(ch.topic, m.log_time, m.data) for _, ch, m in make_reader(f).iter_messages()]
+    stops = [(t, d) for topic, t, d in msgs if topic == key]
+    apart = [(t, d) for topic, t, d in msgs if topic == "scancell/cell1/_invalid/robot/stop"]
+    notes = [json.loads(d) for topic, _, d in msgs if topic == "scancell/cell1/recorder/stops"]
+    assert len(stops) == 1 and len(apart) == 1 and len(notes) == 2
+    (t1, d1), (t2, d2) = stops[0], apart[0]
     assert json.loads(d1)["stamp_ns"] == claimed and t1 >= sent                # at arrival, not the claim
+    # the oversized one is no StopRequest: kept apart, as its size and digest
     assert json.loads(d2) == {"oversized_stop": {"bytes": len(big), "sha256": hashlib.sha256(big).hexdigest()}}
-    assert len(d2) < 200                                                      # not the megabyte it carried
+    assert len(d2) < 200 and t2 >= sent                                       # not the megabyte it carried
+    # the recorder's note on each: arrival, size, digest, sender (an open cell: unsigned / unreadable)
+    assert [n["verdict"] for n in notes] == ["unsigned", "unreadable"] and notes[0]["operator"] == "alice"
+    assert notes[1]["bytes"] == len(big) and notes[1]["sha256"] == hashlib.sha256(big).hexdigest()
+    assert all(n["received_ns"] >= sent for n in notes)

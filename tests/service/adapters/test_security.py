@@ -29,12 +29,12 @@ OTHERS = {role: [r for r in security.ROLES if r != role] for role in security.RO
 
 
 class SecureCell:
-    def __init__(self, root):
+    def __init__(self, root, operators=("alice",)):
         self.ep = f"tcp/127.0.0.1:{free_port()}"
         doc = read_yaml(DEFAULT_CELL)
         doc2 = {**copy.deepcopy(doc), "cell_id": "cell2"}
         self.b = security.init(root / "bundle", [(doc, DEFAULT_CELL.parent), (doc2, DEFAULT_CELL.parent)],
-                               [self.ep], [self.ep], ["alice"])
+                               [self.ep], [self.ep], list(operators))
         self.router = zenoh.open(zenoh.Config.from_file(str(self.b.router)))
         self.cell = cell_model.load(self.b.cell_file("cell1"))
         self.trust = TrustStore.of(self.cell.config.trust)
@@ -43,7 +43,8 @@ class SecureCell:
                                       signer=SigningKey.load(self.b.planner_key("cell1")))
         self.robot = RobotSimulator(self.cell, self.session("robot"), speed=40.0, q0=PAPER_VIA_POINTS[0])
         self.recorder = Recorder(self.cell, self.session("recorder"), root / "rec", chunk_s=0.2)
-        self.controller = PlannerClient(self.session("controller"), "cell1", trust=self.trust)
+        self.controller = PlannerClient(self.session("controller"), "cell1", trust=self.trust,
+                                        signer=SigningKey.load(self.b.controller_key("cell1")))
         self.operator = PlannerClient(self.session("operator"), "cell1", trust=self.trust,
                                       signer=SigningKey.load(self.b.operator_key("cell1", "alice")))
         self.status: list = []
@@ -94,7 +95,7 @@ def test_sessions_without_valid_credentials_are_refused(secure):
 
 def test_the_bundle_is_private_and_the_acl_is_an_allow_list(secure):
     for path in [secure.b.root / "users.txt", secure.b.router, secure.b.config("cell1", "planner"),
-                 secure.b.planner_key("cell1"), secure.b.operator_key("cell1", "alice")]:
+                 secure.b.planner_key("cell1"), secure.b.controller_key("cell1"), secure.b.operator_key("cell1", "alice")]:
         assert path.stat().st_mode & 0o077 == 0, path
     acl = json.loads((secure.b.router.read_text().split("\n", 1)[1]))["access_control"]
     assert acl["default_permission"] == "deny" and {r["permission"] for r in acl["rules"]} == {"allow"}
@@ -210,7 +211,8 @@ def test_the_legitimate_flow_works_and_forgeries_are_refused_and_flagged(secure,
     refused = chain["refused_selections"]
     assert [r["code"] for r in refused] == ["UNAUTHORIZED"] * 3
     assert {r["claimed_operator"] for r in refused} == {"alice", "mallory", "bob"}
-    assert "REFUSED selection by mallory (key operator:mallory)" in text
+    assert "REFUSED selection by mallory (key operator:mallory, signature unknown_key)" in text
+    assert chain["request"]["signed_by"]["verdict"] == "valid" and "signed by the cell controller" in text
     # one clock: every joint state is stamped on the wall clock and logged at its stamp
     states = [(t, json.loads(d)) for topic, t, d in _recorded(secure) if topic == K.joint_states]
     assert states and all(t == js["stamp_ns"] for t, js in states)

@@ -72,3 +72,63 @@ def test_an_open_cell_verifies_nothing_but_says_so():
     open_cell = TrustStore.of(None)
     assert not open_cell.enabled
     assert open_cell.verify(loads(front().to_wire(signer=PLANNER)), Role.PLANNER).verdict is Verdict.UNKNOWN_KEY
+
+
+def test_an_encrypted_key_needs_its_passphrase(tmp_path, monkeypatch):
+    from scancell.service.contract.signing import PASSPHRASE_ENV
+
+    monkeypatch.delenv(PASSPHRASE_ENV, raising=False)
+    f = tmp_path / "k.key"
+    ALICE.save(f, b"correct horse battery")
+    text = f.read_text()
+    assert "ENCRYPTED PRIVATE KEY" in text and "BEGIN PRIVATE KEY" not in text
+    assert f.stat().st_mode & 0o077 == 0
+    with pytest.raises(ValueError, match=f"is encrypted: give its passphrase in {PASSPHRASE_ENV}"):
+        SigningKey.load(f)
+    with pytest.raises(ValueError, match="wrong passphrase"):
+        SigningKey.load(f, b"wrong")
+    assert SigningKey.load(f, b"correct horse battery").public_b64 == ALICE.public_b64
+    monkeypatch.setenv(PASSPHRASE_ENV, "correct horse battery")
+    assert SigningKey.load(f).key_id == "operator:alice"
+
+
+def test_a_passphrase_comes_from_a_file_descriptor(tmp_path):
+    import os
+
+    from scancell.service.contract.signing import passphrase_from
+
+    r, w = os.pipe()
+    os.write(w, b"from a pipe\n")
+    os.close(w)
+    try:
+        assert passphrase_from(r) == b"from a pipe"
+    finally:
+        os.close(r)
+
+
+def test_each_key_signs_its_role_only():
+    controller = SigningKey.generate("controller")
+    trust = TrustStore.of({"planner": PLANNER.public_b64, "controller": controller.public_b64,
+                           "operators": {"alice": ALICE.public_b64}})
+    task = controller.sign({"task_id": "t"})
+    assert trust.has_controller and trust.verify(task, Role.CONTROLLER).ok
+    assert trust.verify(task, Role.PLANNER).verdict is Verdict.WRONG_ROLE
+    assert trust.verify(PLANNER.sign({"task_id": "t"}), Role.CONTROLLER).verdict is Verdict.WRONG_ROLE
+    stop = ALICE.sign({"stamp_ns": 1})
+    assert trust.verify_any(stop, (Role.OPERATOR, Role.CONTROLLER)).signer == "alice"
+    assert trust.verify_any(controller.sign({"stamp_ns": 1}), (Role.OPERATOR, Role.CONTROLLER)).ok
+    assert trust.verify_any(PLANNER.sign({"stamp_ns": 1}), (Role.OPERATOR, Role.CONTROLLER)).verdict \
+        is Verdict.WRONG_ROLE
+    assert not TrustStore.of({"planner": PLANNER.public_b64}).has_controller
+
+
+def test_a_bound_selection_names_its_result_and_expires():
+    from scancell.service.contract.signing import digest
+
+    result = {"task_id": "t1", "candidates": [1, 2], "signature": {"alg": "ed25519", "key_id": "planner", "value": "x"}}
+    a = Selection.bound("t1", result, candidate=1, operator="alice", lifetime_s=30, now=10**18)
+    b = Selection.bound("t1", {**result, "signature": None}, candidate=1, operator="alice", lifetime_s=30, now=10**18)
+    assert a.result_digest == b.result_digest == digest(result) and a.nonce != b.nonce   # the signature is no part of it
+    assert a.expires_ns == 10**18 + 30 * 10**9 and len(a.nonce) >= 16
+    Selection.from_wire(a.to_wire(signer=ALICE))
+    assert Selection.bound("t1", None, policy="knee").result_digest is None
