@@ -121,6 +121,7 @@ class PlanningConfig:
     planning_slack_m: float = 0.01                   # RRT* keeps margin + slack from obstacles
     max_via_step_rad: float = 0.25                   # transitions are densified to this joint step
     arm_state_max_age_s: float = 2.0                 # a joint state older than this is not where the arm is
+    arm_rest_wait_s: float = 10.0                    # while the arm moves, wait this long for it to rest
     start_tolerance_rad: float = 1e-3                # a plan starts where the arm is within this, per joint
     selection_lifetime_s: float = 300.0              # a signed selection expires at most this long after it is made
     trajectory_lifetime_s: float = 120.0             # the robot refuses to start a trajectory older than this

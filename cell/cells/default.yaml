@@ -62,6 +62,7 @@ planning:
   planning_slack_m: 0.01        # RRT* keeps margin + slack from obstacles
   max_via_step_rad: 0.25        # transitions are densified to this joint step
   arm_state_max_age_s: 2.0      # the service plans from the arm's joint state when it is at most this old
+  arm_rest_wait_s: 10           # while the arm moves, the service waits this long for it to rest
   start_tolerance_rad: 0.001    # a selection is refused when the arm is farther than this from the plan's start
   selection_lifetime_s: 300     # a signed selection expires at most this long after it is made
   trajectory_lifetime_s: 120    # the robot refuses to start a trajectory older than this

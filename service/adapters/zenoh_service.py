@@ -38,6 +38,7 @@ from scancell.service.tasks import TaskRecord, TaskRegistry, TaskState
 PROGRESS_PERIOD_S = 0.2      # generations are reported at most this often (the first and last always)
 RESULT = json_encoding(PlanResult.NAME)
 ACK = json_encoding(SelectionAck.NAME)
+ARM_REST_RAD_S = 1e-6      # a joint state with every velocity below this is the arm at rest
 ERROR = json_encoding(ErrorReply.NAME)
 MAX_FRONT_REPLIES = 64       # a late joiner's query is answered with at most this many fronts (the newest)
 
@@ -73,6 +74,8 @@ class PlannerService:
         self.start_from = start_from
         self._arm: tuple[np.ndarray, float] | None = None      # (q, monotonic receipt time)
         self._arm_seen = threading.Event()
+        self._arm_moving = False                                # the latest joint state has a velocity
+        self._arm_changed = threading.Condition()
         self._started = time.monotonic()
         self._life_sent: dict[str, float] = {}                # task id -> when executing progress was last published
         self.signer = planner_key(cell, signer)
@@ -210,16 +213,25 @@ class PlannerService:
         except (PlanError, TypeError, ValueError):
             return
         if list(js.name) == list(self.cell.joint_names) and q.shape == (len(js.name),) and np.isfinite(q).all():
-            self._arm = (q, time.monotonic())
+            qd = np.asarray(js.velocity, float)
+            with self._arm_changed:
+                self._arm = (q, time.monotonic())
+                self._arm_moving = bool(qd.shape == q.shape and np.abs(qd).max() > ARM_REST_RAD_S)
+                self._arm_changed.notify_all()
             self._arm_seen.set()
 
     def arm_q(self) -> np.ndarray:
-        """The arm's configuration from its latest joint state; NO_ARM_STATE when there is none as
-        recent as the cell's ``planning.arm_state_max_age_s``."""
-        max_age = self.cell.config.planning.arm_state_max_age_s
+        """The arm's configuration from its latest joint state, at rest: while the arm moves (the end
+        of a trajectory may still be on its way to this planner) up to ``planning.arm_rest_wait_s``
+        for a state at rest; NO_ARM_STATE when there is no state as recent as
+        ``planning.arm_state_max_age_s``."""
+        p = self.cell.config.planning
+        max_age = p.arm_state_max_age_s
         if self._arm is None:
             # a planner that just started may not have heard the arm yet; later, no state is an answer
             self._arm_seen.wait(max(0.0, self._started + max_age - time.monotonic()))
+        with self._arm_changed:
+            self._arm_changed.wait_for(lambda: not self._arm_moving, p.arm_rest_wait_s)
         arm = self._arm
         if arm is None:
             raise PlanError(ErrorCode.NO_ARM_STATE, f"no joint state from the arm of cell '{self.cell.cell_id}' on "

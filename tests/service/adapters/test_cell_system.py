@@ -5,6 +5,7 @@ import json
 import subprocess
 import sys
 import threading
+import time
 from pathlib import Path
 
 import numpy as np
@@ -118,6 +119,33 @@ def test_without_the_arm_s_state_the_task_is_refused_not_guessed(cell):
         ok, result = c.client.plan(_task("no-arm-given", start_joints=PAPER_VIA_POINTS[0].tolist()), 120)
         assert ok, result
     finally:
+        c.close()
+
+
+def test_a_task_sent_while_the_arm_still_moves_is_planned_from_where_it_comes_to_rest(cell):
+    """The end of a motion may still be on its way to the planner when the next task arrives: the
+    planner waits for a joint state at rest (``planning.arm_rest_wait_s``) and plans from there,
+    not from the last moving one."""
+    from scancell.service.contract.messages import JointState
+
+    c = Cell(cell, robot=False)
+    arm = c.b.declare_publisher("scancell/cell1/robot/joint_states")
+    q_moving, q_rest = np.asarray(cell.robot.home_q), np.asarray(PAPER_VIA_POINTS[0])
+    names = list(cell.joint_names)
+    try:
+        arm.put(JointState(time.time_ns(), names, q_moving.tolist(), [0.1] * 6, [0.0] * 6).to_wire())
+        eventually(lambda: c.planner._arm is not None and c.planner._arm_moving, 60, "the moving arm at the planner")
+        n0 = c.planner.counts["plan_requests"]
+        out: dict = {}
+        t = threading.Thread(target=lambda: out.update(zip(("ok", "doc"), c.client.plan(_task("after-motion"), 120))))
+        t.start()
+        eventually(lambda: c.planner.counts["plan_requests"] > n0, 60, "the task at the planner")
+        arm.put(JointState(time.time_ns(), names, q_rest.tolist(), [0.0] * 6, [0.0] * 6).to_wire())
+        t.join(180)
+        assert out["ok"], out
+        assert np.allclose(out["doc"]["via_points"][0], q_rest)       # where the arm came to rest
+    finally:
+        arm.undeclare()
         c.close()
 
 

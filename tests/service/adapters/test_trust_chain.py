@@ -102,9 +102,10 @@ def _recorded(cell, predicate):
 
 def test_the_planner_s_key_alone_does_not_move_the_arm(cell):
     """A thief with the planner's account and its key, and what it can read of the cell's traffic."""
-    _planned(cell, "auto-1", selection={"mode": "auto", "policy": "knee"})
-    done = eventually(lambda: [s for s in cell.status if s.get("trajectory_id", "").startswith("auto-1-") and
-                               s["state"] == "done"], 120, "the auto-selected trajectory done")[-1]
+    ok, _, final = cell.controller.plan_and_follow(
+        json.dumps(paper_task("auto-1", selection={"mode": "auto", "policy": "knee"})).encode(), 300)
+    assert ok and final is not None and final["stage"] == "executed", json.dumps(final)
+    done = {"trajectory_id": final["trajectory_id"]}
     genuine = json.loads(eventually(lambda: _recorded(cell, lambda t, d: t == K.trajectory and
                                                       done["trajectory_id"].encode() in d), 60,
                                     "the auto trajectory in the recording")[-1][1])

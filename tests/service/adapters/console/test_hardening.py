@@ -231,3 +231,86 @@ def test_account_and_bundle_files_stay_private(tmp_path):
         if p.is_file() and p.suffix in (".key", ".json5", ".txt", ".yaml") and p.name != "cell.yaml":
             assert p.stat().st_mode & 0o077 == 0, p
     assert (b.root / security.SECRETS_MARKER).is_file()
+
+
+FOREIGN_PAGE = """<!doctype html><html><body>
+<iframe name="sink" id="sink"></iframe>
+<form id="f1" method="POST" action="{console}/api/robot/stop" target="sink" enctype="text/plain">
+  <input name='{{"operator":"x","a":"' value='"}}'></form>
+<form id="f2" method="POST" action="{console}/api/robot/stop" target="sink"><input name="a" value="1"></form>
+<script>
+window.results = {{}};
+const done = (k, v) => {{ window.results[k] = v; }};
+let loads = 0;
+window.addEventListener("load", () => {{       // the frame's own blank page loaded: then one form after the other
+  document.getElementById("sink").addEventListener("load", () => {{
+    loads += 1;
+    if (loads === 1) document.getElementById("f2").submit(); else done("forms", "sent");
+  }});
+  document.getElementById("f1").submit();
+}});
+fetch("{console}/api/robot/stop", {{method: "POST", mode: "no-cors", credentials: "include",
+  headers: {{"Content-Type": "text/plain"}}, body: "{{}}"}}).then(() => done("no_cors", "sent"), e => done("no_cors", "error"));
+fetch("{console}/api/robot/stop", {{method: "POST", credentials: "include",
+  headers: {{"Content-Type": "application/json"}}, body: "{{}}"}}).then(r => done("json", r.status), e => done("json", "blocked"));
+const ws = new WebSocket("{ws}/ws");
+ws.onmessage = (m) => done("ws", "message: " + String(m.data).slice(0, 40));
+ws.onclose = (e) => {{ if (!("ws" in window.results)) done("ws", "closed " + e.code); }};
+</script></body></html>"""
+
+
+def test_a_foreign_page_in_chromium_cannot_stop_the_robot_or_read_the_cell(console):
+    """A real browser with the operator logged in (its session cookie in the browser) opens a page of
+    another origin (a local web page on another port, the same site, and one on another site): its
+    form posts, no-cors and JSON fetches and WebSocket reach nothing; the console's own page, the
+    control, stops the robot."""
+    import functools
+    import http.server
+    import shutil
+    from pathlib import Path
+
+    from playwright.sync_api import sync_playwright
+
+    from tests.helpers import eventually
+
+    chromium = shutil.which("chromium") or "/usr/bin/chromium"
+    assert Path(chromium).exists(), "Chromium from the system packages is missing: `bash scripts/setup.sh --browser`"
+    folder = console["root"] / "foreign"
+    folder.mkdir(exist_ok=True)
+    for host in ("127.0.0.1", "localhost"):
+        base = f"http://{host}:{console['port']}"
+        (folder / f"{host}.html").write_text(FOREIGN_PAGE.format(console=base, ws=base.replace("http", "ws")))
+    handler = functools.partial(http.server.SimpleHTTPRequestHandler, directory=str(folder))
+    server = http.server.ThreadingHTTPServer(("127.0.0.1", 0), handler)
+    threading.Thread(target=server.serve_forever, daemon=True).start()
+    n0 = len(console["stops"])
+    try:
+        with sync_playwright() as pw:
+            browser = pw.chromium.launch(executable_path=chromium, args=["--headless", "--no-sandbox", "--disable-gpu"])
+            ctx = browser.new_context()
+            console_url = f"http://127.0.0.1:{console['port']}"
+            r = ctx.request.post(console_url + "/api/login", data={"operator": "alice", "password": "alice-password"})
+            assert r.status == 200 and any(c["name"] for c in ctx.cookies(console_url))
+            page = ctx.new_page()
+            for origin in (f"http://127.0.0.1:{server.server_address[1]}/127.0.0.1.html",    # same site, other port
+                           f"http://localhost:{server.server_address[1]}/127.0.0.1.html",    # another site
+                           f"http://localhost:{server.server_address[1]}/localhost.html"):
+                page.goto(origin)
+                try:
+                    results = eventually(lambda: (lambda r: r if len(r) == 4 else None)(page.evaluate("window.results")),
+                                         20, f"the foreign page's four attempts from {origin}")
+                except AssertionError:
+                    raise AssertionError(page.evaluate("window.results"))
+                assert not str(results["ws"]).startswith("message"), (origin, results)
+                assert results["json"] in ("blocked", 403), (origin, results)
+            assert len(console["stops"]) == n0, console["stops"][n0:]
+            # the control: the console's own page, logged in, stops the robot
+            page.goto(console_url + "/")
+            status = page.evaluate("""() => fetch("/api/robot/stop", {method: "POST", credentials: "same-origin",
+                                      headers: {"Content-Type": "application/json"}, body: "{}"}).then(r => r.status)""")
+            assert status == 200
+            eventually(lambda: len(console["stops"]) > n0, 60, "the console page's own stop")
+            assert console["stops"][n0]["operator"] == "alice"
+            browser.close()
+    finally:
+        server.shutdown()
