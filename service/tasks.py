@@ -138,6 +138,7 @@ class TaskRegistry:
         rec.robot_reason = None if row.robot is None else json.loads(row.robot)
         if rec.state is TaskState.SELECTED and rec.selection is None:
             rec.state = TaskState.FRONT_READY        # reserved but never sent: the crash came before the trajectory
+            self.store.update(task_id, rec.state.value)   # the store says so too
         rec.history.append((rec.state, time.time_ns()))
         self._records[task_id] = rec
         self._evict()

@@ -183,6 +183,7 @@ class ErrorReply(Message):
     code: str
     message: str
     details: dict
+    signature: dict | None = None        # the planner's, in a cell with keys
 
     @staticmethod
     def of(exc: PlanError, task_id: str | None = None) -> "ErrorReply":

@@ -173,3 +173,63 @@ def test_state_survives_a_restart_through_the_store(tmp_path):
     assert not new and failed.error.code == "NO_PATH"
     with pytest.raises(PlanError, match="different task"):
         reg2.admit(task("done-1"), "other digest")
+
+
+@pytest.fixture(scope="module")
+def small_result(cell):
+    from tests.helpers import small_joint_result
+
+    return small_joint_result(cell)
+
+
+def test_random_event_sequences_never_reach_an_illegal_state_and_every_end_is_stored(tmp_path, small_result):
+    """Seeded random sequences of everything that happens to a task (planning ends or fails, a
+    selection reserves, is released, acknowledged or withdrawn, the robot executes, finishes or
+    faults, the planner restarts on its store): every state reached is one the machine allows from
+    the one before, a refused event changes nothing, and the store always holds the record's state,
+    so a terminal state survives a restart."""
+    from scancell.service.adapters.task_store import TaskStore
+
+    rng = np.random.default_rng(20261222)
+    events = ("plan", "fail", "planned", "reserve", "release", "ack", "withdraw", "executing", "done", "fault",
+              "restart")
+    for run in range(60):
+        store = TaskStore(tmp_path / f"s{run}.sqlite3")
+        reg = TaskRegistry(store=store, select_wait_s=0.0)
+        rec, _ = reg.admit(task(f"r{run}"), "d")
+        tid = f"r{run}-0-x"
+        for event in rng.choice(events, size=int(rng.integers(3, 25))):
+            before = rec.state
+            try:
+                if event == "plan":
+                    reg.move(rec, TaskState.PLANNING)
+                elif event == "fail":
+                    reg.failed(rec, ErrorReply(rec.task_id, "INFEASIBLE", "x", {}))
+                elif event == "planned":
+                    reg.planned(rec, small_result)
+                elif event == "reserve":
+                    reg.reserve(rec)
+                elif event == "release":
+                    reg.release(rec)
+                elif event == "ack":
+                    if rec.state is not TaskState.SELECTED:
+                        raise PlanError(ErrorCode.INVALID_REQUEST, "no reservation")
+                    reg.selected(rec, SelectionAck(rec.task_id, 0, tid, "ann"))
+                elif event == "withdraw":
+                    reg.withdraw(rec)
+                elif event in ("executing", "done", "fault"):
+                    reg.robot(tid, event, {"check": "x"} if event == "fault" else None)
+                elif event == "restart":
+                    if rec.state in (TaskState.RECEIVED, TaskState.PLANNING):
+                        continue                     # a task being planned is forgotten on restart (by design)
+                    reg = TaskRegistry(store=store, select_wait_s=0.0)
+                    rec = reg.find(rec.task_id)
+            except PlanError:
+                assert rec.state is before, (run, event)        # a refused event changes nothing
+            after = rec.state
+            assert after is before or after in NEXT[before], (run, event, before, after)
+            assert store.get(rec.task_id).state == after.value, (run, event)
+        if rec.state in (TaskState.DONE, TaskState.FAILED):
+            again = TaskRegistry(store=store).find(rec.task_id)
+            assert again is not None and again.state is rec.state
+        store.close()

@@ -134,3 +134,18 @@ def test_plan_result_round_trips_with_its_front(cell):
     assert back.transitions == res.transitions and back.verification == res.verification
     front = ParetoFront.from_wire(ParetoFront.of(back, "operator").to_wire())
     assert [c.time_s for c in front.candidates] == [c.time_s for c in res.candidates]
+
+
+def test_every_schema_has_exactly_its_class_s_fields():
+    """One message, one shape: the fields of each typed message are the properties of its schema
+    (a field added to one and not the other fails here, not on the wire)."""
+    import dataclasses
+
+    from scancell.cell.config import schema
+    from scancell.service.contract import messages as m
+    from scancell.service.contract.results import PlanResult
+
+    classes = [c for c in vars(m).values() if isinstance(c, type) and issubclass(c, m.Message) and c is not m.Message]
+    assert len(classes) >= 15
+    for cls in [*classes, PlanResult]:
+        assert set(schema(cls.SCHEMA)["properties"]) == {f.name for f in dataclasses.fields(cls)}, cls.__name__

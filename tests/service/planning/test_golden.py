@@ -1,0 +1,45 @@
+"""Golden plans: the paper task and a small scan task planned as they were when the golden files were
+written (tests/data/make_golden_results.py), within tolerances. A refactoring must leave them as
+they are; a change that is meant to change the plans regenerates them and says so."""
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from scancell.service.planning.plan import plan
+from tests.helpers import SMALL, example
+
+GOLDEN = Path(__file__).resolve().parents[2] / "data" / "golden"
+CASES = {
+    "paper": example("paper_joints.json", task_id="golden-paper", optimizer=SMALL, selection={"mode": "operator"}),
+    "door_strip": {"task_id": "golden-strip", "end": "start", "optimizer": {"population": 10, "generations": 5, "seed": 3},
+                   "selection": {"mode": "operator"},
+                   "waypoints": {"scan": {"region": {"bounds_m": [[0.1, -0.1], [0.2, 0.1]]}, "coverage": 0.5}}},
+}
+# the numbers are deterministic for a given build; across BLAS/compiler builds they may differ in the
+# last bits, which an optimiser can amplify a little: relative 1e-6 on objectives, 1e-7 rad on paths
+RTOL_OBJECTIVES, ATOL_RAD = 1e-6, 1e-7
+
+
+def figures(result) -> dict:
+    """What a golden plan pins: the via-points, every candidate's objectives and durations, the
+    recommendation and the verification's verdict."""
+    return {"task_id": result.task_id, "via_points": np.asarray(result.via_points).tolist(),
+            "objectives": np.asarray(result.F).tolist(),
+            "durations_s": [list(map(float, c.durations_s)) for c in result.candidates],
+            "recommended": int(result.recommended),
+            "verified": bool(result.verification is not None and result.verification.ok)}
+
+
+@pytest.mark.parametrize("name", sorted(CASES))
+def test_the_plan_is_the_golden_one(cell, name):
+    want = json.loads((GOLDEN / f"{name}.json").read_text())
+    got = figures(plan(CASES[name], cell))
+    assert got["task_id"] == want["task_id"] and got["verified"] and want["verified"]
+    np.testing.assert_allclose(got["via_points"], want["via_points"], rtol=0, atol=ATOL_RAD)
+    assert len(got["objectives"]) == len(want["objectives"])
+    np.testing.assert_allclose(got["objectives"], want["objectives"], rtol=RTOL_OBJECTIVES)
+    for a, b in zip(got["durations_s"], want["durations_s"]):
+        np.testing.assert_allclose(a, b, rtol=RTOL_OBJECTIVES)
+    assert got["recommended"] == want["recommended"]
