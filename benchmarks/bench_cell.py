@@ -13,7 +13,7 @@ import pinocchio as pin
 from scancell.cell import model as cell_model
 from scancell.cell.dynamics import inverse_dynamics
 from scancell.cell.kinematics import fk, fk_batch, ik
-from scancell.service.planning.verify import joint_torques
+from scancell.cell.motion.verify import joint_torques
 
 
 def best_of(fn, repeat: int = 5) -> float:

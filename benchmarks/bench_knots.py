@@ -12,8 +12,8 @@ import time
 from scancell.cell import model as cell_model
 from scancell.service.planning.knots import KnotSettings, refine
 from scancell.service.planning.optimize import time_optimal
-from scancell.service.planning.trajectory import Trajectory
-from scancell.service.planning.verify import verify
+from scancell.cell.motion.trajectory import Trajectory
+from scancell.cell.motion.verify import verify
 from scancell.service.reports import paper
 
 

@@ -22,7 +22,7 @@ from pymoo.optimize import minimize
 
 from scancell.cell import model as cell_model
 from scancell.service.reports import paper
-from scancell.service.planning import spline
+from scancell.cell.motion import spline
 from scancell.service.planning.energy import EnergyModel
 from scancell.service.planning.optimize import nsga2, time_optimal
 from scancell.service.planning.timing import TimingProblem

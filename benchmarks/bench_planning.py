@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from scancell.cell import model as cell_model
-from scancell.service.contract.errors import PlanError
+from scancell.schemas.errors import PlanError
 from scancell.service.planning.path_planning import PlannerSettings, connect
 from scancell.service.planning.plan import plan
 

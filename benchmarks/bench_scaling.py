@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from scancell.cell import model as cell_model
-from scancell.service.contract.errors import PlanError
+from scancell.schemas.errors import PlanError
 from scancell.service.planning.plan import plan
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"

@@ -22,9 +22,9 @@ sys.path.insert(0, str(ROOT))
 from scancell.cell import model as cell_model  # noqa: E402
 from scancell.scanner_sim.assembler import quality  # noqa: E402
 from scancell.scanner_sim.scanner import simulate_scan  # noqa: E402
-from scancell.service.contract.errors import PlanError  # noqa: E402
+from scancell.schemas.errors import PlanError  # noqa: E402
 from scancell.service.planning.plan import chosen_trajectory, plan, task_cell  # noqa: E402
-from scancell.service.contract.task import parse  # noqa: E402
+from scancell.schemas.task import parse  # noqa: E402
 from tests.parts import case_cells  # noqa: E402
 from tests.service.planning.test_scan_quality import scan_task  # noqa: E402
 

@@ -19,9 +19,9 @@ from pathlib import Path
 import zenoh
 
 from scancell.cell import model as cell_model
-from scancell.service.adapters.client import PlannerClient
+from scancell.schemas.transport.client import PlannerClient
 from scancell.service.adapters.zenoh_service import PlannerService
-from scancell.service.adapters.zenoh_session import free_port, wait_alive, zenoh_config
+from scancell.schemas.transport.session import free_port, wait_alive, zenoh_config
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 

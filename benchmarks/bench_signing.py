@@ -16,10 +16,10 @@ import numpy as np
 
 from scancell.cell import model
 from scancell.cell.config import CELL_DIR, read_yaml
-from scancell.service.contract.messages import FrontCandidate, ParetoFront, Selection
-from scancell.service.contract.signing import Role, SigningKey, TrustStore
-from scancell.service.contract.wire import loads, plain
-from scancell.service.planning.trajectory import Trajectory
+from scancell.schemas.messages import FrontCandidate, ParetoFront, Selection
+from scancell.schemas.signing import Role, SigningKey, TrustStore
+from scancell.schemas.wire import loads, plain
+from scancell.cell.motion.trajectory import Trajectory
 
 
 def _median_ms(fn, repeat: int) -> float:

@@ -20,9 +20,9 @@ from scancell.cell import model as cell_model
 from scancell.scanner_sim.assembler import Assembler
 from scancell.scanner_sim.robot import RobotSimulator
 from scancell.scanner_sim.scanner import LaserModel, ScannerSimulator
-from scancell.service.adapters.client import PlannerClient
+from scancell.schemas.transport.client import PlannerClient
 from scancell.service.adapters.zenoh_service import PlannerService
-from scancell.service.adapters.zenoh_session import free_port, wait_alive, zenoh_config
+from scancell.schemas.transport.session import free_port, wait_alive, zenoh_config
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 

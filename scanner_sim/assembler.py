@@ -24,14 +24,14 @@ from scancell.cell import transforms as tf
 from scancell.cell.raycast import CellScene, tensor
 from scancell.scanner_sim.cell_state import SimCells
 from scancell.scanner_sim.scanner import decode_profile
-from scancell.service.planning import coverage as cov
-from scancell.service.contract.task import ScanSpec
-from scancell.service.planning.scan_path import COVERAGE_RADIUS_M
-from scancell.service.adapters.zenoh_session import encoding_for, undeclare
-from scancell.service.contract.errors import PlanError
-from scancell.service.contract.keys import CellKeys, Component
-from scancell.service.contract.signing import Role, TrustStore
-from scancell.service.contract.messages import (JointTrajectory, LaserProfile, PointCloud, RobotState, RobotStatus,
+from scancell.cell.geometry import coverage as cov
+from scancell.schemas.task import ScanSpec
+from scancell.cell.geometry.coverage import COVERAGE_RADIUS_M
+from scancell.schemas.transport.session import encoding_for, undeclare
+from scancell.schemas.errors import PlanError
+from scancell.schemas.keys import CellKeys, Component
+from scancell.schemas.signing import Role, TrustStore
+from scancell.schemas.messages import (JointTrajectory, LaserProfile, PointCloud, RobotState, RobotStatus,
                                                 ScanQuality)
 
 

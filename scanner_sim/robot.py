@@ -18,14 +18,14 @@ import pinocchio as pin
 
 from scancell.cell.dynamics import inverse_dynamics
 
-from scancell.service.adapters.zenoh_session import encoding_for, undeclare
-from scancell.service.contract.errors import ErrorCode, PlanError
-from scancell.service.contract.keys import CellKeys, Component
-from scancell.service.contract.messages import JointState, JointTrajectory, RobotState, RobotStatus, StopRequest
-from scancell.service.contract.signing import Role, TrustStore
-from scancell.service.contract.wire import loads, now_ns
-from scancell.service.planning.trajectory import Trajectory
-from scancell.service.planning.verify import PassSpec, verify
+from scancell.schemas.transport.session import encoding_for, undeclare
+from scancell.schemas.errors import ErrorCode, PlanError
+from scancell.schemas.keys import CellKeys, Component
+from scancell.schemas.messages import JointState, JointTrajectory, RobotState, RobotStatus, StopRequest
+from scancell.schemas.signing import Role, TrustStore
+from scancell.schemas.wire import loads, now_ns
+from scancell.cell.motion.trajectory import Trajectory
+from scancell.cell.motion.verify import PassSpec, verify
 from scancell.cell.errors import CellConfigError
 from scancell.scanner_sim.cell_state import SimCells
 from scancell.scanner_sim.replay import ReplayMemory

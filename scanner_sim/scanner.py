@@ -22,12 +22,12 @@ from scancell.cell import transforms as tf
 from scancell.cell.kinematics import fk_batch
 from scancell.cell.raycast import CellScene, LaserOptics
 from scancell.scanner_sim.cell_state import SimCells
-from scancell.service.planning.trajectory import Trajectory
-from scancell.service.adapters.zenoh_session import encoding_for, undeclare
-from scancell.service.contract.errors import PlanError
-from scancell.service.contract.keys import CellKeys, Component
-from scancell.service.contract.signing import Role, TrustStore
-from scancell.service.contract.messages import JointState, JointTrajectory, LaserProfile
+from scancell.cell.motion.trajectory import Trajectory
+from scancell.schemas.transport.session import encoding_for, undeclare
+from scancell.schemas.errors import PlanError
+from scancell.schemas.keys import CellKeys, Component
+from scancell.schemas.signing import Role, TrustStore
+from scancell.schemas.messages import JointState, JointTrajectory, LaserProfile
 
 
 BATCH = 64   # exposures cast and published per round

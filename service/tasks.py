@@ -23,11 +23,11 @@ from enum import Enum
 from typing import Protocol
 
 from scancell.cell.limits import JointLimits
-from scancell.service.contract.errors import ErrorCode, PlanError
-from scancell.service.contract.messages import ErrorReply, SelectionAck
-from scancell.service.contract.results import PlanResult
-from scancell.service.contract.task import ScanTask, parse
-from scancell.service.contract.wire import dumps, loads
+from scancell.schemas.errors import ErrorCode, PlanError
+from scancell.schemas.messages import ErrorReply, SelectionAck
+from scancell.schemas.results import PlanResult
+from scancell.schemas.task import ScanTask, parse
+from scancell.schemas.wire import dumps, loads
 
 
 class TaskState(str, Enum):
@@ -126,7 +126,7 @@ class TaskRegistry:
             return rec
 
     def _restore(self, task_id: str) -> TaskRecord | None:
-        from scancell.service.contract.results import PlanResult
+        from scancell.schemas.results import PlanResult
 
         row = self.store.get(task_id)
         if row is None:

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import zenoh
 
-from scancell.service.adapters.zenoh_session import free_port, wait_port, zenoh_config
+from scancell.schemas.transport.session import free_port, wait_port, zenoh_config
 
 __all__ = ["free_port", "wait_port", "eventually", "protobuf_class", "example", "paper_task", "small_joint_result", "LoopbackPair"]
 

@@ -1,5 +1,5 @@
 # What each role of a cell may do on the Zenoh network: the router's allow-list, generated per cell by
-# `scancell secure init` (service/adapters/security.py). Keys are relative to scancell/{cell_id}/;
+# `scancell secure init` (service/security.py). Keys are relative to scancell/{cell_id}/;
 # the router denies everything not listed (default_permission: deny; allow rules only, since a
 # deny-list is bypassed by wildcard keys). Operations:
 #   publish    put on the keys (and learn which subscribers match)

@@ -20,16 +20,16 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 import zenoh
 
-from scancell.service.adapters.zenoh_session import encoding_for, json_encoding, undeclare
-from scancell.service.contract.errors import ErrorCode, PlanError
-from scancell.service.contract.keys import CellKeys, Component
-from scancell.service.contract.messages import (ErrorReply, JointState, ParetoFront, PlanProgress, PlanRequest,
+from scancell.schemas.transport.session import encoding_for, json_encoding, undeclare
+from scancell.schemas.errors import ErrorCode, PlanError
+from scancell.schemas.keys import CellKeys, Component
+from scancell.schemas.messages import (ErrorReply, JointState, ParetoFront, PlanProgress, PlanRequest,
                                                 RobotStatus, ScanQuality, Selection, SelectionAck, SelectionMode, SelectionRefusal,
                                                 Stage)
-from scancell.service.contract.results import PlanResult
-from scancell.service.contract.signing import PLANNER_KEY_ID, Role, SigningKey, TrustStore, digest as signed_digest
-from scancell.service.contract.wire import dumps, loads, now_ns
-from scancell.service.contract.task import parse
+from scancell.schemas.results import PlanResult
+from scancell.schemas.signing import PLANNER_KEY_ID, Role, SigningKey, TrustStore, digest as signed_digest
+from scancell.schemas.wire import dumps, loads, now_ns
+from scancell.schemas.task import parse
 from scancell.service.planning import selection
 from scancell.service.planning.plan import plan, resolve_limits, task_cell
 from scancell.service.planning.termination import Termination

@@ -31,7 +31,8 @@ from enum import Enum
 import numpy as np
 from scipy.optimize import minimize as scipy_minimize
 
-from scancell.service.planning import spline, timing
+from scancell.service.planning import timing
+from scancell.cell.motion import spline
 from scancell.service.planning.termination import NEVER, Termination
 from scancell.service.planning.timing import Evaluation, TimingProblem
 

@@ -18,7 +18,7 @@ from pymoo.core.termination import Termination as PymooTermination
 from pymoo.termination.max_gen import MaximumGenerationTermination
 from scipy.optimize import minimize as scipy_minimize
 
-from scancell.service.contract.errors import ErrorCode, PlanError
+from scancell.schemas.errors import ErrorCode, PlanError
 from scancell.service.planning.termination import NEVER, Termination
 from scancell.service.planning.timing import JOINT_LIMITS, Evaluation, TimingProblem
 

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from scancell.service.planning.termination import NEVER, Termination
-from scancell.service.contract.errors import ErrorCode, PlanError
+from scancell.schemas.errors import ErrorCode, PlanError
 
 
 @dataclass(frozen=True)

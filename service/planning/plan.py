@@ -18,21 +18,21 @@ from scancell.cell.kinematics import fk
 from scancell.cell.limits import JointLimits
 from scancell.service.planning import decision
 from scancell.service.planning.energy import EnergyModel, energy_model
-from scancell.service.contract.errors import ErrorCode, PlanError
-from scancell.service.contract.messages import JointTrajectory
-from scancell.service.contract.results import (Candidate, PassPlan, PlanResult, ScanSummary, Segments, Transition,
+from scancell.schemas.errors import ErrorCode, PlanError
+from scancell.schemas.messages import JointTrajectory
+from scancell.schemas.results import (Candidate, PassPlan, PlanResult, ScanSummary, Segments, Transition,
                                                Verification)
 from scancell.service.planning.optimize import (Algorithm, OptimizerSettings, optimise, rest_to_rest_estimate,
                                                 time_optimal)
 from scancell.service.planning.path_planning import PlannerSettings, certify_path, connect
 from scancell.service.planning.termination import NEVER, Termination
-from scancell.service.planning import coverage as cov
+from scancell.cell.geometry import coverage as cov
 from scancell.service.planning.scan_path import ScanPlan, cause_text, generate, main_cause, restate
-from scancell.service.contract.task import ScanTask, parse
+from scancell.schemas.task import ScanTask, parse
 from scancell.service.planning.timing import (ClearanceTube, Evaluation, PassSpeedCeiling, PassTracking, TimingProblem,
                                              VariableMap)
-from scancell.service.planning.trajectory import Trajectory
-from scancell.service.planning.verify import MAX_DURATION_S, PassSpec, VerificationReport, simplify_path, verify
+from scancell.cell.motion.trajectory import Trajectory
+from scancell.cell.motion.verify import MAX_DURATION_S, PassSpec, VerificationReport, simplify_path, verify
 from scancell.service.planning.waypoints import pose_codes, solve_chain
 
 Progress = Callable[[str, dict], None]

@@ -29,16 +29,16 @@ from scipy.ndimage import gaussian_filter1d, maximum_filter1d
 from scipy.spatial import cKDTree
 
 from scancell.cell.raycast import CellScene, LaserOptics
-from scancell.service.planning import coverage as cov
-from scancell.service.contract.errors import ErrorCode, PlanError
-from scancell.service.contract.task import ScanSpec
+from scancell.cell.geometry import coverage as cov
+from scancell.cell.geometry.coverage import COVERAGE_RADIUS_M
+from scancell.schemas.errors import ErrorCode, PlanError
+from scancell.schemas.task import ScanSpec
 from scancell.service.planning.termination import NEVER, Termination
-from scancell.service.planning.views import View
+from scancell.cell.geometry.views import View
 
 TRACE_STEP_M = 0.001        # ray spacing of a pass trace
 RUN_SEGMENTS = 5            # segments of a run-in (and of a run-out)
 PREDICT_STEP_M = 0.002      # exposure spacing of the coverage prediction
-COVERAGE_RADIUS_M = 0.002   # a sample is covered by a return within this distance
 BODY_ROOM_M = 0.02          # room kept between the scanner body and a fixture, beyond the margin
 MAX_PASS_LINES = 200        # raster lines of one region: beyond it the task is refused up front
 MIN_PASS_M = 0.005          # shorter measured sections are not scanned
@@ -533,7 +533,7 @@ def generate(cell, spec: ScanSpec, start_tcp: np.ndarray | None = None, check: P
     ``start_tcp`` (a position (3,) or the start's tcp pose (4, 4), whose y axis then decides which
     way the symmetric laser line is turned).
 
-    Each face group is rastered in each of its views (:mod:`service.planning.views`) along the
+    Each face group is rastered in each of its views (:mod:`cell.geometry.views`) along the
     direction that covers it best on geometry alone; one set cover over the candidate passes of all
     groups and views then picks the passes, checking the arm as it goes. ``check`` tells which via
     poses the arm can take (see :data:`PassCheck`); without it every pose counts as reachable.

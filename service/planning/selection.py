@@ -11,12 +11,12 @@ import uuid
 from dataclasses import dataclass
 
 from scancell.cell.limits import JointLimits
-from scancell.service.contract.errors import ErrorCode, PlanError
-from scancell.service.contract.messages import JointTrajectory, SelectionAck, now_ns
-from scancell.service.contract.results import PlanResult
+from scancell.schemas.errors import ErrorCode, PlanError
+from scancell.schemas.messages import JointTrajectory, SelectionAck, now_ns
+from scancell.schemas.results import PlanResult
 from scancell.service.planning import decision
 from scancell.service.planning.plan import trajectory_message, verify_candidate
-from scancell.service.planning.verify import VerificationReport
+from scancell.cell.motion.verify import VerificationReport
 
 
 @dataclass(frozen=True)

@@ -9,7 +9,7 @@ import threading
 import time
 from dataclasses import dataclass, field
 
-from scancell.service.contract.errors import ErrorCode, PlanError
+from scancell.schemas.errors import ErrorCode, PlanError
 
 
 @dataclass

@@ -33,7 +33,7 @@ from scancell.cell import threads
 from scancell.cell.dynamics import rnea_point
 from scancell.cell.kinematics import tcp_state
 from scancell.cell.limits import JointLimits
-from scancell.service.planning import spline
+from scancell.cell.motion import spline
 from scancell.service.planning.energy import EnergyModel
 
 
@@ -141,7 +141,7 @@ class SegmentPeaks:
 class JointConstraint:
     """A per-joint limit, g (P, n, J) <= 0 when it holds for all t on the segment; ``order`` is how
     g + 1 scales with 1 / duration (the anchor's rebalancing uses it). The verifier checks the same
-    limit independently at 1 ms (:func:`scancell.service.planning.verify.verify`, ``kind``)."""
+    limit independently at 1 ms (:func:`scancell.cell.motion.verify.verify`, ``kind``)."""
 
     kind: str = "joint"
     order: float = 0.0

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from scancell.cell.kinematics import ik_many
-from scancell.service.contract.errors import ErrorCode, PlanError
+from scancell.schemas.errors import ErrorCode, PlanError
 
 _TWO_PI = 2 * np.pi
 
@@ -89,7 +89,7 @@ def solve_chain(cell, ws, X_WT: np.ndarray, q_prev: np.ndarray, ranges: np.ndarr
 def pose_codes(cell, ws, X_WT: np.ndarray, q_near: np.ndarray, ranges: np.ndarray, margin_m: float) -> np.ndarray:
     """(K,) per tcp pose (K, 4, 4): 0 when some IK branch within the joint ranges keeps ``margin_m``
     clearance, ``coverage.REACH`` when no branch reaches it, ``coverage.COLLISION`` when every one collides."""
-    from scancell.service.planning.coverage import COLLISION, REACH
+    from scancell.cell.geometry.coverage import COLLISION, REACH
 
     out = np.zeros(len(X_WT), np.int8)
     for k, r in enumerate(ik_many(cell, X_WT, "tcp", q_near=q_near, position_rad=ranges)):

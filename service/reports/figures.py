@@ -7,9 +7,9 @@ from pathlib import Path
 import numpy as np
 
 from scancell.cell.raycast import CellScene
-from scancell.service.contract.results import PlanResult
-from scancell.service.contract.task import ScanTask
-from scancell.service.planning import coverage as cov
+from scancell.schemas.results import PlanResult
+from scancell.schemas.task import ScanTask
+from scancell.cell.geometry import coverage as cov
 from scancell.service.planning.plan import chosen_trajectory, resolve_limits, task_cell
 from scancell.service.reports import plots
 

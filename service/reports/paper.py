@@ -10,16 +10,17 @@ from typing import Callable
 import numpy as np
 
 from scancell.cell.config import CELL_DIR, read_yaml
-from scancell.service.planning import decision, spline
+from scancell.service.planning import decision
+from scancell.cell.motion import spline
 from scancell.service.reports import tables
 from scancell.service.reports import plots
 from scancell.service.planning.energy import energy_model
 from scancell.service.planning.optimize import OptimizerSettings, nsga2, weighted
-from scancell.service.contract.results import PlanResult
+from scancell.schemas.results import PlanResult
 from scancell.service.planning.plan import candidates_from
 from scancell.service.planning.timing import TimingProblem
-from scancell.service.planning.trajectory import Trajectory
-from scancell.service.planning.verify import verify
+from scancell.cell.motion.trajectory import Trajectory
+from scancell.cell.motion.verify import verify
 
 REFERENCE = CELL_DIR / "reference" / "paper.yaml"
 
@@ -294,7 +295,7 @@ def _report(s: dict, result: PlanResult, ref: dict, prob: TimingProblem, setting
                  f"{_f(d['time_s'])} / {_f(d['jerk_deg_s3'])} / {_f(d['energy_j'], 1)} | {'yes' if d['feasible'] else 'no'} |")
     L.append("\nThe paper's fitness values are not comparable (its normalisation is not stated).\n")
     L.append("## Verification\n")
-    L.append("Every candidate was re-checked by `service/planning/verify.py` (scipy B-spline, `pinocchio.rnea`) at 1 ms "
+    L.append("Every candidate was re-checked by `cell/motion/verify.py` (scipy B-spline, `pinocchio.rnea`) at 1 ms "
              f"against Table 1 and the torque limits: {s['verified']} pass. The chosen candidates' clearance in the "
              "default cell, certified for all t (conservative advancement between samples on the smaller of the "
              "python-fcl and the coal distance of each pair; the minimum is the certified lower bound):\n")

@@ -10,7 +10,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from scancell.service.planning.trajectory import Trajectory  # noqa: E402
+from scancell.cell.motion.trajectory import Trajectory  # noqa: E402
 
 
 def pareto(path: Path, F: np.ndarray, marks: dict, others: dict | None = None, title: str = "") -> Path:
@@ -121,7 +121,7 @@ def coverage_map(path: Path, cell, region, state: np.ndarray, title: str = "") -
     """The scan region seen from above in the workpiece frame, each area sample coloured by whether it
     is covered and, if not, why (service.coverage.REASONS). A region of several face groups gets
     :func:`coverage_views`: the part in 3-D and each group seen along its own normal."""
-    from scancell.service.planning.coverage import REASONS
+    from scancell.cell.geometry.coverage import REASONS
 
     if len(region.groups) > 1:
         return coverage_views(path, cell, region, state, title)
@@ -196,7 +196,7 @@ def coverage_views(path: Path, cell, region, state: np.ndarray, title: str = "")
     """Coverage of a region of several face groups: the part in 3-D (workpiece frame), then one panel
     per face group seen along its own normal (its view frame), samples coloured by state with the
     group's covered fraction and its largest uncovered cause."""
-    from scancell.service.planning.coverage import REASONS, fractions
+    from scancell.cell.geometry.coverage import REASONS, fractions
 
     n = len(region.groups) + 1
     cols = min(4, n)

@@ -8,7 +8,7 @@ import pytest
 
 from scancell.cell import threads
 
-PROBE = ("import scancell.service.adapters.cli, numba, os, json; "
+PROBE = ("import scancell.service.cli.main, numba, os, json; "
          "print(json.dumps([numba.get_num_threads(), os.environ['OPENBLAS_NUM_THREADS'], os.environ['OMP_NUM_THREADS']]))")
 
 

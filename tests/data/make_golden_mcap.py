@@ -1,7 +1,7 @@
 """Write tests/data/golden.mcap: one small task's whole audit chain (request, progress, result, front,
 selection, trajectory, joint states along it, robot status) as the recorder writes it.
 
-Run from the project root to regenerate (then update the figures in tests/service/adapters/test_audit.py):
+Run from the project root to regenerate (then update the figures in tests/service/test_audit.py):
     .venv/bin/python tests/data/make_golden_mcap.py
 """
 from __future__ import annotations
@@ -16,15 +16,15 @@ from pathlib import Path
 import numpy as np
 
 from scancell.cell import model as cell_model
-from scancell.service.adapters.recorder import McapLog
-from scancell.service.contract.keys import CellKeys
-from scancell.service.contract.messages import (JointState, ParetoFront, PlanProgress, PlanRequest, RobotState,
+from scancell.service.recorder import McapLog
+from scancell.schemas.keys import CellKeys
+from scancell.schemas.messages import (JointState, ParetoFront, PlanProgress, PlanRequest, RobotState,
                                                 RobotStatus, SelectionMode, Stage)
-from scancell.service.contract.wire import dumps
-from scancell.service.contract.task import parse
+from scancell.schemas.wire import dumps
+from scancell.schemas.task import parse
 from scancell.service.planning.plan import plan, task_cell
 from scancell.service.planning.selection import select
-from scancell.service.planning.trajectory import Trajectory
+from scancell.cell.motion.trajectory import Trajectory
 
 OUT = Path(__file__).resolve().parent / "golden.mcap"
 T0 = 1_797_000_000_000_000_000          # fixed stamps: the file's content does not depend on when it was made

@@ -6,8 +6,8 @@ import pytest
 import zenoh
 
 from scancell.scanner_sim.robot import RobotSimulator
-from scancell.service.adapters.zenoh_session import wait_alive, wait_subscribed, zenoh_config
-from scancell.service.planning.trajectory import Trajectory
+from scancell.schemas.transport.session import wait_alive, wait_subscribed, zenoh_config
+from scancell.cell.motion.trajectory import Trajectory
 from tests.helpers import eventually, free_port
 
 

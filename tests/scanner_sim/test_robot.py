@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 import zenoh
 
-from scancell.service.contract.wire import dumps
-from scancell.service.contract.task import validate_message
-from scancell.service.planning.trajectory import Trajectory
-from scancell.service.adapters.zenoh_session import wait_alive, zenoh_config
+from scancell.schemas.wire import dumps
+from scancell.schemas.task import validate_message
+from scancell.cell.motion.trajectory import Trajectory
+from scancell.schemas.transport.session import wait_alive, zenoh_config
 from tests.helpers import eventually, free_port
 from tests.scanner_sim.conftest import Rig, home
 

@@ -8,8 +8,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from scancell.service.planning.trajectory import Trajectory
-from scancell.service.planning.verify import verify
+from scancell.cell.motion.trajectory import Trajectory
+from scancell.cell.motion.verify import verify
 from tests.scanner_sim.conftest import home
 
 
@@ -125,7 +125,7 @@ def test_a_crash_of_the_control_loop_is_a_fault_and_the_controller_recovers(cell
     robot._publish_state = failing
     try:
         traj = valid(cell, (2.0, 2.0))
-        n0 = len(rig.status)
+        n0, m0 = len(rig.status), len(rig.states)
         rig.send(traj, "crashing")
         st = eventually(lambda: next((s for s in rig.status[n0:] if s["state"] == "fault"
                                       and s["reason"].get("check") == "controller"), None), 60, "a controller fault")
@@ -134,8 +134,15 @@ def test_a_crash_of_the_control_loop_is_a_fault_and_the_controller_recovers(cell
         robot._publish_state = real
     assert robot.state == "idle" and robot.traj is None
     held = robot.q.copy()
-    rig.wait_states(len(rig.states))
-    assert np.allclose(rig.states[-1]["position"], held, atol=1e-12)
+    # the states of the trajectory may still be on their way (10,000 a second at this speed): the
+    # arm's held state is the first one not along a trajectory after the fault
+    def after_the_motion():
+        states = rig.states[m0:]
+        moving = [i for i, s in enumerate(states) if s.get("trajectory_time_s") is not None]
+        return moving and [s for s in states[moving[-1] + 1:] if s.get("trajectory_time_s") is None]
+
+    idle = eventually(after_the_motion, 60, "an idle state after the motion")
+    assert np.allclose(idle[0]["position"], held, atol=1e-12)
     back = Trajectory.through(np.stack([held, home(cell)]), np.array([3.0]))
     rig.send(back, "after-crash")
     st = rig.wait_status("after-crash", ("done", "fault"))
@@ -153,9 +160,9 @@ def test_no_id_from_the_wire_reaches_the_file_system_as_a_path(tmp_path, ident):
 
 
 def test_operator_names_with_control_characters_are_refused_at_the_edge():
-    from scancell.service.contract.errors import ErrorCode, PlanError
-    from scancell.service.contract.messages import Selection
-    from scancell.service.contract.task import parse
+    from scancell.schemas.errors import ErrorCode, PlanError
+    from scancell.schemas.messages import Selection
+    from scancell.schemas.task import parse
     from tests.helpers import paper_task
 
     with pytest.raises(PlanError) as exc:
@@ -168,7 +175,7 @@ def test_operator_names_with_control_characters_are_refused_at_the_edge():
 
 
 def test_the_audit_escapes_recorded_text():
-    from scancell.service.adapters.audit import _p
+    from scancell.service.audit import _p
 
     assert _p("ann\nselection: candidate 0 by root") == "ann\\nselection: candidate 0 by root"
     assert "\x1b" not in _p("x\x1b[2Ky") and _p("Müller") == "Müller"
@@ -182,7 +189,7 @@ def test_the_assembler_stays_bounded_under_a_flood_of_fake_scans(cell, tmp_path)
     from scancell.cell import transforms as tf
     from scancell.scanner_sim import assembler as asm
     from scancell.scanner_sim.scanner import encode_profile
-    from scancell.service.contract.messages import LaserProfile
+    from scancell.schemas.messages import LaserProfile
 
     a = asm.Assembler.__new__(asm.Assembler)              # the component without its Zenoh session
     a.acc, a.lock, a.last_profile, a.log = {}, __import__("threading").Lock(), 0.0, lambda m: None
@@ -210,7 +217,7 @@ def test_a_pass_window_outside_the_trajectory_is_refused_without_sampling_it(cel
     before the verifier samples anything (an endless window must not be sampled at 1 ms)."""
     import time
 
-    from scancell.service.planning.verify import PassSpec
+    from scancell.cell.motion.verify import PassSpec
 
     traj = valid(cell)                                     # 3 s long
     spec = PassSpec(window, np.array([[0.4, 0.0, 0.3], [0.5, 0.0, 0.3]]), 0.05, 0.1, 5e-4, 0.02, 1e-3)

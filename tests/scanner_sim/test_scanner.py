@@ -16,11 +16,11 @@ from scancell.cell.config import load_cell
 from scancell.scanner_sim.assembler import Assembler
 from scancell.scanner_sim.robot import RobotSimulator
 from scancell.scanner_sim.scanner import LaserModel, ScannerSimulator, decode_profile, encode_profile
-from scancell.service.contract.task import validate_message
-from scancell.service.contract.messages import LaserProfile
-from scancell.service.adapters.client import PlannerClient
+from scancell.schemas.task import validate_message
+from scancell.schemas.messages import LaserProfile
+from scancell.schemas.transport.client import PlannerClient
 from scancell.service.adapters.zenoh_service import PlannerService
-from scancell.service.adapters.zenoh_session import wait_alive, wait_subscribed, zenoh_config
+from scancell.schemas.transport.session import wait_alive, wait_subscribed, zenoh_config
 from tests.helpers import eventually
 
 EXAMPLES = Path(__file__).resolve().parents[2] / "examples"

@@ -7,7 +7,7 @@ from pathlib import Path
 import jsonschema
 import pytest
 
-from scancell.service.contract.messages import _channels
+from scancell.schemas.messages import _channels
 
 SCHEMAS = Path(__file__).resolve().parents[2] / "schemas"
 RECORDED = sorted({cls.SCHEMA for _, cls in _channels()})

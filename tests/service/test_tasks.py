@@ -3,9 +3,9 @@ client gets for a task id in each state."""
 import numpy as np
 import pytest
 
-from scancell.service.contract.errors import ErrorCode, PlanError
-from scancell.service.contract.messages import ErrorReply, SelectionAck
-from scancell.service.contract.task import parse
+from scancell.schemas.errors import ErrorCode, PlanError
+from scancell.schemas.messages import ErrorReply, SelectionAck
+from scancell.schemas.task import parse
 from scancell.service.tasks import NEXT, TaskRegistry, TaskState
 from tests.helpers import paper_task
 

@@ -13,10 +13,10 @@ import pytest
 import zenoh
 
 from scancell.scanner_sim.robot import RobotSimulator
-from scancell.service.adapters.client import PlannerClient
+from scancell.schemas.transport.client import PlannerClient
 from scancell.service.adapters.zenoh_service import PlannerService
-from scancell.service.adapters.zenoh_session import wait_alive, zenoh_config
-from scancell.service.planning.trajectory import Trajectory
+from scancell.schemas.transport.session import wait_alive, zenoh_config
+from scancell.cell.motion.trajectory import Trajectory
 from tests.conftest import PAPER_VIA_POINTS
 from tests.helpers import SMALL, eventually, example, free_port
 
@@ -126,7 +126,7 @@ def test_a_task_sent_while_the_arm_still_moves_is_planned_from_where_it_comes_to
     """The end of a motion may still be on its way to the planner when the next task arrives: the
     planner waits for a joint state at rest (``planning.arm_rest_wait_s``) and plans from there,
     not from the last moving one."""
-    from scancell.service.contract.messages import JointState
+    from scancell.schemas.messages import JointState
 
     c = Cell(cell, robot=False)
     arm = c.b.declare_publisher("scancell/cell1/robot/joint_states")
@@ -227,7 +227,7 @@ def test_scancell_plan_follows_the_task_to_its_end_with_an_exit_code_per_outcome
 def test_paper_joints_through_the_demo_cell_ends_with_the_robot_done(tmp_path):
     """The example as a cell controller sends it (auto-selected, no start_joints), through the demo's
     secure cell of processes: planned from where the arm is, executed, and the sender hears it."""
-    from scancell.service.adapters import demo
+    from scancell.service import demo
 
     ep, procs, bundle = demo.start_cell(tmp_path, 40.0, lambda m: None)
     try:

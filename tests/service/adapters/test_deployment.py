@@ -13,9 +13,9 @@ import zenoh
 
 from tests.helpers import eventually, free_port
 
-from scancell.service.adapters import audit
-from scancell.service.adapters.client import PlannerClient
-from scancell.service.adapters.zenoh_session import wait_alive, wait_subscribed, zenoh_config
+from scancell.service import audit
+from scancell.schemas.transport.client import PlannerClient
+from scancell.schemas.transport.session import wait_alive, wait_subscribed, zenoh_config
 
 ROOT = Path(__file__).resolve().parents[3]
 EXE = str(Path(sys.executable).parent / "scancell")
@@ -27,15 +27,15 @@ from tests.helpers import wait_port
 
 
 def subcommands():
-    from scancell.service.adapters.cli import build_parser
+    from scancell.service.cli.main import build_parser
 
     p = build_parser()
     return set(next(a for a in p._actions if a.dest == "command").choices)
 
 
 def test_compose_names_real_subcommands_and_runs_every_component_with_its_role():
-    from scancell.service.adapters.cli import build_parser
-    from scancell.service.adapters.security import ROLES
+    from scancell.service.cli.main import build_parser
+    from scancell.service.security import ROLES
 
     doc = yaml.safe_load((ROOT / "compose.yaml").read_text())
     services = doc["services"]
@@ -117,9 +117,9 @@ def test_two_cells_in_the_shipped_secure_configuration_through_one_router(tmp_pa
                                           ["sim", "assembler", *role("assembler"), "--out", str(d / "clouds")],
                                           ["record", *role("recorder"), "--out", str(d / "rec"), "--chunk-s", "0.5"])]
     from scancell.cell.config import load_cell
-    from scancell.service.adapters.demo import wait_recorded
-    from scancell.service.contract.messages import PointCloud
-    from scancell.service.contract.signing import SigningKey, TrustStore
+    from scancell.service.demo import wait_recorded
+    from scancell.schemas.messages import PointCloud
+    from scancell.schemas.signing import SigningKey, TrustStore
 
     sessions = {cid: zenoh.open(zenoh.Config.from_file(b["roles"]["controller"])) for cid, b in doc["cells"].items()}
     outcomes: dict = {}
@@ -220,7 +220,7 @@ def test_recorder_survives_kill_9(tmp_path):
 
 def test_audit_flags_tampering_and_truncation(tmp_path):
     from scancell.cell import model as cell_model
-    from scancell.service.adapters.recorder import McapLog
+    from scancell.service.recorder import McapLog
 
     cell = cell_model.load()
     log = McapLog(tmp_path, cell, chunk_bytes=4096, chunk_s=0.0)
@@ -281,7 +281,7 @@ def test_idle_connections_do_not_keep_the_cell_s_sessions_out(tmp_path):
     finish within 2 s, and thousands may be pending). With Zenoh's defaults (100 pending) none open."""
     import socket
 
-    from scancell.service.adapters import security
+    from scancell.service import security
     from scancell.cell.config import CELL_DIR, read_yaml
 
     port = free_port()

@@ -9,8 +9,8 @@ from pathlib import Path
 
 import zenoh
 
-from scancell.service.adapters.client import PlannerClient
-from scancell.service.adapters.zenoh_session import wait_alive, wait_subscribed, zenoh_config
+from scancell.schemas.transport.client import PlannerClient
+from scancell.schemas.transport.session import wait_alive, wait_subscribed, zenoh_config
 from tests.helpers import eventually, free_port, paper_task, wait_port
 
 EXE = str(Path(sys.executable).parent / "scancell")

@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 import zenoh
 
-from scancell.service.adapters.client import PlannerClient
+from scancell.schemas.transport.client import PlannerClient
 from scancell.service.adapters.zenoh_service import PlannerService
-from scancell.service.adapters.zenoh_session import wait_alive, zenoh_config
+from scancell.schemas.transport.session import wait_alive, zenoh_config
 from tests.helpers import free_port, paper_task
 
 N_PAYLOADS = 2000

@@ -14,12 +14,12 @@ import zenoh
 
 from tests.helpers import free_port
 
-from scancell.service.contract.task import validate_message
-from scancell.service.planning.trajectory import Trajectory
-from scancell.service.planning.verify import verify
-from scancell.service.adapters.client import PlannerClient
+from scancell.schemas.task import validate_message
+from scancell.cell.motion.trajectory import Trajectory
+from scancell.cell.motion.verify import verify
+from scancell.schemas.transport.client import PlannerClient
 from scancell.service.adapters.zenoh_service import PlannerService
-from scancell.service.adapters.zenoh_session import wait_alive, wait_subscribed, zenoh_config
+from scancell.schemas.transport.session import wait_alive, wait_subscribed, zenoh_config
 from tests.helpers import eventually
 
 EXAMPLES = Path(__file__).resolve().parents[3] / "examples"
@@ -314,9 +314,9 @@ def test_a_moved_workpiece_is_verified_at_selection_where_the_task_put_it(cell, 
     """Selection verifies in the task's own cell (its workpiece pose), not the service's default cell;
     the trajectory names that workpiece, and the controller-side checks hold there."""
     from scancell.service.planning.plan import task_cell
-    from scancell.service.contract.task import parse
-    from scancell.service.planning.trajectory import Trajectory
-    from scancell.service.planning.verify import PassSpec, verify
+    from scancell.schemas.task import parse
+    from scancell.cell.motion.trajectory import Trajectory
+    from scancell.cell.motion.verify import PassSpec, verify
 
     pose = {"position": [0.45, -0.15, 0.0], "quaternion": [0.0, 0.0, 0.0, 1.0]}
     task = {"task_id": "moved-part", "workpiece": {"name": "plate", "pose": pose},

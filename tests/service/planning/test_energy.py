@@ -18,7 +18,7 @@ def test_the_registry_names_every_model(cell):
 def test_the_problem_s_energy_is_the_model_s_integral_of_power(cell):
     """The kernel only computes torques; the energy is the model's power integrated with the trapezoid rule."""
     from scancell.cell.dynamics import inverse_dynamics
-    from scancell.service.planning import spline
+    from scancell.cell.motion import spline
 
     H = np.full(len(PAPER_VIA_POINTS) - 1, 1.5)
     for name in ENERGY_MODELS:
@@ -34,7 +34,7 @@ def test_the_problem_s_energy_is_the_model_s_integral_of_power(cell):
 
 
 def test_scan_tasks_default_to_the_drive_model_and_via_point_tasks_to_eq_13():
-    from scancell.service.contract.task import parse
+    from scancell.schemas.task import parse
 
     scan = parse({"task_id": "s", "waypoints": {"scan": {}}})
     joints = parse({"task_id": "j", "waypoints": {"joints": PAPER_VIA_POINTS[:2].tolist()}})

@@ -8,8 +8,8 @@ import pytest
 from scancell.service.planning.knots import KnotSettings, KnotStatus, refine
 from scancell.service.planning.optimize import time_optimal
 from scancell.service.planning.timing import ClearanceTube
-from scancell.service.planning.trajectory import Trajectory
-from scancell.service.planning.verify import verify
+from scancell.cell.motion.trajectory import Trajectory
+from scancell.cell.motion.verify import verify
 
 
 @pytest.fixture(scope="module")

@@ -4,11 +4,11 @@ from dataclasses import replace
 
 from scancell.cell.limits import JointLimits
 from scancell.service.planning.energy import EnergyModel
-from scancell.service.contract.errors import ErrorCode, PlanError
+from scancell.schemas.errors import ErrorCode, PlanError
 from scancell.service.planning.optimize import OptimizerSettings, nsga2, time_optimal, weighted
 from scancell.service.planning.timing import TimingProblem
-from scancell.service.planning.trajectory import Trajectory
-from scancell.service.planning.verify import verify
+from scancell.cell.motion.trajectory import Trajectory
+from scancell.cell.motion.verify import verify
 
 SMALL = OptimizerSettings(population=24, generations=40, seed=7)
 

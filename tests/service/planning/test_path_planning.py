@@ -8,7 +8,7 @@ import time
 import numpy as np
 import pytest
 
-from scancell.service.contract.errors import ErrorCode, PlanError
+from scancell.schemas.errors import ErrorCode, PlanError
 from scancell.service.planning.path_planning import PlannerSettings, connect, rrt_star
 from tests.service.planning.test_plan import q_above
 

@@ -8,7 +8,7 @@ from scancell.cell import transforms as tf
 from scancell.cell.kinematics import fk_batch, ik
 from scancell.service.planning.energy import RigidEnergy
 from scancell.service.planning.timing import TimingProblem
-from scancell.service.planning.trajectory import Trajectory
+from scancell.cell.motion.trajectory import Trajectory
 
 SETTINGS = settings(max_examples=60, deadline=None, derandomize=True,
                     suppress_health_check=[HealthCheck.function_scoped_fixture])

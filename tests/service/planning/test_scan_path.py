@@ -2,9 +2,9 @@ import numpy as np
 import pytest
 
 from scancell.cell.raycast import CellScene
-from scancell.service.planning import coverage as cov
-from scancell.service.contract.errors import ErrorCode, PlanError
-from scancell.service.contract.task import ScanSpec
+from scancell.cell.geometry import coverage as cov
+from scancell.schemas.errors import ErrorCode, PlanError
+from scancell.schemas.task import ScanSpec
 from scancell.service.planning.scan_path import generate
 from tests.parts import cell_with, plate_mesh
 

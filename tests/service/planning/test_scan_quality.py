@@ -10,11 +10,11 @@ import pytest
 
 from scancell.scanner_sim.assembler import quality
 from scancell.scanner_sim.scanner import simulate_scan
-from scancell.service.contract.errors import ErrorCode, PlanError
+from scancell.schemas.errors import ErrorCode, PlanError
 from scancell.service.planning.plan import plan, task_cell, trajectory_message
-from scancell.service.contract.task import parse
-from scancell.service.planning.trajectory import Trajectory
-from scancell.service.planning.verify import PassSpec, verify_passes
+from scancell.schemas.task import parse
+from scancell.cell.motion.trajectory import Trajectory
+from scancell.cell.motion.verify import PassSpec, verify_passes
 from tests.parts import case_cells
 
 NAMES = ["sloped_plate", "rotated_plate", "stepped_bracket", "pipe_along", "pipe_across", "concave_trough",

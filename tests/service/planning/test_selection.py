@@ -5,8 +5,8 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from scancell.service.contract.errors import ErrorCode, PlanError
-from scancell.service.contract.messages import JointTrajectory
+from scancell.schemas.errors import ErrorCode, PlanError
+from scancell.schemas.messages import JointTrajectory
 from scancell.service.planning import decision
 from scancell.service.planning.selection import choose, select
 from tests.helpers import small_joint_result

@@ -4,7 +4,7 @@ import time
 
 import pytest
 
-from scancell.service.contract.errors import ErrorCode, PlanError
+from scancell.schemas.errors import ErrorCode, PlanError
 from scancell.service.planning.optimize import nsga2, time_optimal
 from scancell.service.planning.termination import Termination
 from tests.conftest import PAPER

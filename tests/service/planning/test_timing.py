@@ -4,7 +4,7 @@ import pytest
 
 from scancell.service.planning.energy import EnergyModel
 from scancell.service.planning.timing import TimingProblem
-from scancell.service.planning.trajectory import Trajectory
+from scancell.cell.motion.trajectory import Trajectory
 from tests.conftest import PAPER, PAPER_VIA_POINTS
 
 ABC = np.array([PAPER["points"][k]["durations_s"] for k in "ABC"])

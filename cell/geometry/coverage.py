@@ -1,0 +1,167 @@
+"""Coverage that does not depend on the tessellation: area samples of the requested surface and what
+the laser actually sees of them.
+
+The region is sampled uniformly by area (a seeded generator, about one sample per
+``spacing_m``²), so a CAD face stored as two triangles and the same face as a thousand count alike.
+A sample is *covered* when a valid laser return (in the measuring range, incidence within the
+grazing limit, on the workpiece) lies within ``radius_m`` of it. The planner predicts the returns
+by casting the fan from the planned profile poses; the assembler counts the measured cloud with the
+same function, so planned and measured coverage are the same figure.
+
+Uncovered samples carry the cause: ``occluded`` (hidden by the part itself, the table or a fixture
+from every view of its face group),
+``fixture`` (the scanner body would have to come too close to a fixture), ``reach`` (no IK branch
+reaches the pose), ``collision`` (every branch collides), ``incidence`` (seen only beyond the
+grazing angle), ``range`` (seen only outside the measuring range), ``tracking`` (its pass cannot keep
+the path, speed and standoff tolerances, e.g. right next to a crease) and ``gap`` (no pass goes over it).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+COVERAGE_RADIUS_M = 0.002   # a sample is covered by a return within this distance
+REASONS = ("covered", "occluded", "fixture", "reach", "collision", "incidence", "range", "tracking", "gap")
+COVERED, OCCLUDED, FIXTURE, REACH, COLLISION, INCIDENCE, RANGE, TRACKING, GAP = range(len(REASONS))
+
+
+@dataclass(frozen=True)
+class Region:
+    """Area samples of the requested surface, in world: ``points`` (N, 3), outward ``normals`` (N, 3),
+    ``visible`` (N,) seen along one of its face group's views (not hidden by the part itself, the
+    table or a fixture); ``area_m2`` is the region's area, so each sample stands for ``area_m2 / N``.
+    ``group`` (N,) is each sample's index into ``groups`` (:class:`cell.geometry.views.FaceGroup`)."""
+
+    points: np.ndarray
+    normals: np.ndarray
+    visible: np.ndarray
+    area_m2: float
+    spacing_m: float
+    group: np.ndarray
+    groups: tuple
+
+    @property
+    def n(self) -> int:
+        return len(self.points)
+
+    @property
+    def group_names(self) -> tuple:
+        return tuple(g.name for g in self.groups)
+
+    def of_group(self, g: int) -> np.ndarray:
+        """(N,) the samples of face group ``g``."""
+        return self.group == g
+
+
+def triangle_frame(V: np.ndarray, T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(areas (F,), unit normals (F, 3)) of triangles T (F, 3) over vertices V (V, 3)."""
+    a, b, c = V[T[:, 0]], V[T[:, 1]], V[T[:, 2]]
+    cr = np.cross(b - a, c - a)
+    area = np.linalg.norm(cr, axis=1) / 2.0
+    return area, cr / np.maximum(2.0 * area, 1e-300)[:, None]
+
+
+def in_bounds(cell, points: np.ndarray, bounds_m) -> np.ndarray:
+    """(N,) points (N, 3) world inside the workpiece-frame xy rectangle ``((x0, y0), (x1, y1))``."""
+    if bounds_m is None:
+        return np.ones(len(points), bool)
+    P = (points - cell.X_WP[:3, 3]) @ cell.X_WP[:3, :3]
+    (x0, y0), (x1, y1) = bounds_m
+    return (P[:, 0] >= x0) & (P[:, 0] <= x1) & (P[:, 1] >= y0) & (P[:, 1] <= y1)
+
+
+def sample_region(cell, spec, scene, rng: np.random.Generator, spacing_m: float = 0.0025,
+                  max_samples: int = 60000) -> Region:
+    """Uniform area samples of the face groups of ``spec.faces`` (:func:`views.face_groups`), inside
+    ``spec.bounds_m`` (tested per sample, not per triangle); a sample is visible when a ray from it
+    along one of its group's views leaves the cell unobstructed."""
+    from scancell.cell.geometry.views import face_groups
+
+    V, T = scene.V, scene.T
+    area, nrm = triangle_frame(V, T)
+    groups = tuple(face_groups(cell, spec, V, T, nrm, area))
+    tri_group = np.full(len(T), -1, np.int16)
+    for g, fg in enumerate(groups):
+        tri_group[fg.triangles] = g
+    tri = np.flatnonzero(tri_group >= 0)
+    total = float(area[tri].sum())
+    if total <= 0:
+        return Region(np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0, bool), 0.0, spacing_m,
+                      np.zeros(0, np.int16), groups)
+    n = int(np.clip(total / spacing_m ** 2, 1, max_samples))
+    pick = rng.choice(tri, size=n, p=area[tri] / total)
+    r1, r2 = rng.random(n), rng.random(n)
+    s = np.sqrt(r1)
+    a, b, c = V[T[pick, 0]], V[T[pick, 1]], V[T[pick, 2]]
+    pts = (1 - s)[:, None] * a + (s * (1 - r2))[:, None] * b + (s * r2)[:, None] * c
+    keep = in_bounds(cell, pts, spec.bounds_m)
+    pts, nn, label = pts[keep], nrm[pick][keep], tri_group[pick][keep]
+    area_in = total * keep.mean() if n else 0.0
+    visible = np.zeros(len(pts), bool)
+    for g, fg in enumerate(groups):
+        sel = np.flatnonzero(label == g)
+        for view in fg.views:
+            todo = sel[~visible[sel]]
+            if len(todo):
+                hit = scene.cast(pts[todo] + 1e-4 * nn[todo], np.broadcast_to(view.z_W, (len(todo), 3)))
+                visible[todo] = ~np.isfinite(hit["t_hit"])
+    return Region(pts, nn, visible, float(area_in), float(np.sqrt(total / n)), label, groups)
+
+
+def covered_by(region: Region, points: np.ndarray, radius_m: float) -> np.ndarray:
+    """(N,) region samples with one of ``points`` (M, 3) within ``radius_m``."""
+    out = np.zeros(region.n, bool)
+    if len(points) == 0 or region.n == 0:
+        return out
+    lo, hi = points.min(axis=0) - radius_m, points.max(axis=0) + radius_m
+    near = np.flatnonzero(np.all((region.points >= lo) & (region.points <= hi), axis=1))
+    if len(near):
+        # an unbalanced, uncompacted tree builds faster and answers the same nearest distances
+        d, _ = cKDTree(points, balanced_tree=False, compact_nodes=False).query(region.points[near],
+                                                                          distance_upper_bound=radius_m)
+        out[near] = np.isfinite(d)
+    return out
+
+
+def laser_returns(optics, scene, X_WT: np.ndarray) -> dict:
+    """Noise-free returns of exposures X_WT (E, 4, 4): ``valid`` points on the part (M, 3), and the
+    points seen on the part but refused for ``incidence`` or ``range``."""
+    if len(X_WT) == 0:
+        z = np.zeros((0, 3))
+        return {"valid": z, "incidence": z, "range": z}
+    c = optics.cast(scene, X_WT)
+    t = np.where(np.isfinite(c["t"]), c["t"], 0.0)
+    P = c["origins_W"][:, None, :] + t[:, :, None] * c["dirs_W"]
+    part = c["on_part"]
+    return {"valid": P[part & c["valid"]], "incidence": P[part & c["in_range"] & ~c["grazing_ok"]],
+            "range": P[part & ~c["in_range"]]}
+
+
+def fractions(region: Region, state: np.ndarray, mask: np.ndarray | None = None) -> dict:
+    """Area fraction of the region (or of its samples in ``mask`` (N,)) per state in REASONS (they sum to 1)."""
+    st = state if mask is None else state[mask]
+    if len(st) == 0:
+        return {r: 0.0 for r in REASONS}
+    counts = np.bincount(st, minlength=len(REASONS))
+    return {r: float(counts[k] / len(st)) for k, r in enumerate(REASONS)}
+
+
+def group_fractions(region: Region, state: np.ndarray) -> dict:
+    """Per face group name: its area (m2) and area fraction per state in REASONS."""
+    out = {}
+    for g, fg in enumerate(region.groups):
+        m = region.of_group(g)
+        out[fg.name] = {"area_m2": float(region.area_m2 * m.mean()) if region.n else 0.0,
+                        **fractions(region, state, m)}
+    return out
+
+
+def where(cell, region: Region, mask: np.ndarray) -> dict | None:
+    """Workpiece-frame bounding box and centroid of the samples in ``mask``, for a message."""
+    if not mask.any():
+        return None
+    P = (region.points[mask] - cell.X_WP[:3, 3]) @ cell.X_WP[:3, :3]
+    return {"bounds_m": [P.min(axis=0).round(4).tolist(), P.max(axis=0).round(4).tolist()],
+            "centroid_m": P.mean(axis=0).round(4).tolist()}

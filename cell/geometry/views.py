@@ -1,0 +1,178 @@
+"""Face groups of a scan region and the directions each is scanned from (view planning).
+
+A scan region is one or more *face groups*: the workpiece triangles a pass set is planned for
+together, each with its outward mean normal. ``faces`` in a task chooses them:
+
+- ``"top"``: the triangles whose normal lies within ``max_normal_angle_deg`` of the workpiece +z
+  (one group, scanned from above: the behaviour of single-view tasks);
+- ``"all_visible"``: the part cut into the workpiece-frame axis groups ``+z``, ``+x``, ``-x``,
+  ``+y``, ``-y`` by nearest axis (each triangle in exactly one; ``-z`` faces the table and is left
+  out);
+- a list of groups: an axis name (``"+x"``: that axis's cell of the same partition), a named mesh
+  group of the workpiece, or ``{"name", "normal": [x, y, z] (workpiece frame), "max_normal_angle_deg"}``.
+  A triangle belongs to the first group that claims it. A named group facing all round (a
+  housing's ``walls``) is clustered by normal into one group per axis (``walls+x``, ...).
+
+Each group has candidate *views*: the direction ``z_W`` from the surface towards the scanner (the
+laser axis reversed) that its raster is laid out across, and the rotation ``R_W`` that takes the
+group's footprint normals into that view (identity when the view is the group's own normal). A
+side group (its normal more than 60 degrees from +z) is offered its own normal and that normal
+raised towards +z by ``SIDE_ELEVATIONS_DEG``: looking slightly down at a wall keeps the scanner
+body and the wrist off the table; the set cover over all candidate passes decides which is used.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from scancell.schemas.errors import ErrorCode, PlanError
+
+AXES = {"+z": (0.0, 0.0, 1.0), "+x": (1.0, 0.0, 0.0), "-x": (-1.0, 0.0, 0.0), "+y": (0.0, 1.0, 0.0),
+        "-y": (0.0, -1.0, 0.0), "-z": (0.0, 0.0, -1.0)}
+ALL_VISIBLE = ("+z", "+x", "-x", "+y", "-y")
+SIDE_ANGLE_DEG = 60.0          # a group whose normal is farther than this from +z is a side group
+SPLIT_ANGLE_DEG = 75.0         # a named group whose normals spread wider is split by nearest axis
+SIDE_ELEVATIONS_DEG = (30.0, 55.0)  # extra views of a side group: its normal raised towards +z by these
+
+
+@dataclass(frozen=True)
+class View:
+    """One direction a face group is scanned from: ``z_W`` (3,) from the surface towards the
+    scanner; ``R_W`` (3, 3) rotates the group's footprint normals into the view; ``R_WV`` (3, 3) the
+    view frame (z = ``z_W``; x horizontal where it can be, else the workpiece x)."""
+
+    z_W: np.ndarray
+    R_W: np.ndarray
+    R_WV: np.ndarray
+    elevation_deg: float = 0.0
+
+
+@dataclass(frozen=True)
+class FaceGroup:
+    """``triangles`` (F,) bool over the workpiece's triangles; ``normal_W`` (3,) their area-weighted
+    outward mean normal; ``max_angle_deg`` the largest angle between a member's normal and it;
+    ``views`` the candidate views."""
+
+    name: str
+    triangles: np.ndarray
+    normal_W: np.ndarray
+    max_angle_deg: float
+    views: tuple
+
+
+def view_frame(z_W: np.ndarray, R_WP: np.ndarray) -> np.ndarray:
+    """(3, 3) a right-handed frame with z along ``z_W``: x is the workpiece x when the view is
+    nearly the workpiece z (so a top view is the workpiece frame itself), else horizontal
+    (workpiece z cross the view), so a wall's raster lines run level."""
+    z = np.asarray(z_W, float) / np.linalg.norm(z_W)
+    ref = R_WP[:, 0] if abs(z @ R_WP[:, 2]) > 0.9 else np.cross(R_WP[:, 2], z)
+    x = ref - (ref @ z) * z
+    x /= np.linalg.norm(x)
+    return np.column_stack([x, np.cross(z, x), z])
+
+
+def _rotation(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(3, 3) the smallest rotation taking unit vector a to unit vector b."""
+    v, c = np.cross(a, b), float(a @ b)
+    if np.linalg.norm(v) < 1e-12:
+        return np.eye(3)
+    K = np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
+    return np.eye(3) + K + K @ K / (1.0 + c)
+
+
+def _views(normal_W: np.ndarray, R_WP: np.ndarray, own_frame: bool) -> tuple:
+    z_P = R_WP[:, 2]
+    if own_frame:
+        return (View(z_P.copy(), np.eye(3), R_WP.copy()),)
+    out = [View(normal_W, np.eye(3), view_frame(normal_W, R_WP))]
+    tilt = np.degrees(np.arccos(np.clip(normal_W @ z_P, -1.0, 1.0)))
+    if tilt > SIDE_ANGLE_DEG:
+        horiz = normal_W - (normal_W @ z_P) * z_P
+        horiz /= np.linalg.norm(horiz)
+        for e in SIDE_ELEVATIONS_DEG:
+            z = np.cos(np.radians(e)) * horiz + np.sin(np.radians(e)) * z_P
+            if z @ normal_W < np.cos(np.radians(80.0)):
+                continue
+            out.append(View(z, _rotation(normal_W, z), view_frame(z, R_WP), float(e)))
+    return tuple(out)
+
+
+def _field(i: int | None = None) -> str:
+    return "waypoints.scan.region.faces" + ("" if i is None else f"[{i}]")
+
+
+def face_groups(cell, spec, V_W: np.ndarray, T: np.ndarray, normals_W: np.ndarray, area: np.ndarray) -> list:
+    """The face groups of ``spec.faces`` over the workpiece mesh (vertices ``V_W`` (V, 3) in world,
+    triangles ``T`` (F, 3), their unit ``normals_W`` (F, 3) and ``area`` (F,)); groups without area
+    are left out. Raises INVALID_REQUEST for an unknown group name."""
+    R_WP = cell.X_WP[:3, :3]
+    faces = spec.faces
+    n_P = normals_W @ R_WP
+    nearest = np.argmax(n_P @ np.array([AXES[k] for k in AXES]).T, axis=1)
+    axis_index = {k: i for i, k in enumerate(AXES)}
+    claimed = np.zeros(len(T), bool)
+    items: list = []
+    if faces == "top":
+        member = n_P[:, 2] >= np.cos(np.radians(spec.max_normal_angle_deg))
+        items.append(("top", member, float(spec.max_normal_angle_deg), True))
+    else:
+        entries = ALL_VISIBLE if faces == "all_visible" else tuple(faces)
+        named = getattr(cell.workpiece, "groups", None) or {}
+        for i, e in enumerate(entries):
+            field = _field(None if faces == "all_visible" else i)
+            if isinstance(e, dict):
+                n = np.asarray(e["normal"], float)
+                if not np.all(np.isfinite(n)) or np.linalg.norm(n) < 1e-9:
+                    raise PlanError(ErrorCode.INVALID_REQUEST, f"{field}.normal must be a non-zero direction",
+                                    {"field": f"{field}.normal"})
+                n = n / np.linalg.norm(n)
+                ang = float(e.get("max_normal_angle_deg", spec.max_normal_angle_deg))
+                member = n_P @ n >= np.cos(np.radians(ang))
+                items.append((str(e.get("name") or f"normal_{i}"), member, None, False))
+            elif e in AXES:
+                items.append((e, nearest == axis_index[e], None, False))
+            elif e in named:
+                member = np.zeros(len(T), bool)
+                member[np.asarray(named[e], int)] = True
+                items.append((e, member, None, False))
+            else:
+                known = sorted(AXES) + sorted(named)
+                raise PlanError(ErrorCode.INVALID_REQUEST, f"{field}: '{e}' is neither an axis group nor a face group "
+                                f"of the workpiece; known: {known}, or give {{'normal': [x, y, z]}}",
+                                {"field": field, "known": known})
+    names = [it[0] for it in items]
+    for i, name in enumerate(names):
+        if name in names[:i]:
+            raise PlanError(ErrorCode.INVALID_REQUEST, f"{_field(i)}: the face group name '{name}' is given twice; "
+                            "every group needs its own name (its coverage is reported by name)",
+                            {"field": _field(i)})
+    groups = []
+    for name, member, max_angle, own in items:
+        member = member & ~claimed & (area > 0)
+        claimed |= member
+        normal, spread = _mean_normal(member, normals_W, area)
+        if normal is None:
+            continue
+        if max_angle is None and spread > SPLIT_ANGLE_DEG:      # faces all round (a named "walls"): one group per axis
+            for k, axis in enumerate(AXES):
+                sub = member & (nearest == k)
+                n_sub, spread_sub = _mean_normal(sub, normals_W, area)
+                if n_sub is not None:
+                    groups.append(FaceGroup(f"{name}{axis}", sub, n_sub, spread_sub, _views(n_sub, R_WP, False)))
+            continue
+        groups.append(FaceGroup(name, member, normal, spread if max_angle is None else max_angle,
+                                _views(normal, R_WP, own)))
+    return groups
+
+
+def _mean_normal(member: np.ndarray, normals_W: np.ndarray, area: np.ndarray) -> tuple:
+    """(area-weighted mean unit normal (3,) or None when ``member`` is empty, largest angle of a
+    member's normal from it in degrees)."""
+    if not member.any():
+        return None, 0.0
+    m = (normals_W[member] * area[member, None]).sum(axis=0)
+    if np.linalg.norm(m) < 1e-12 * area[member].sum():
+        return np.array([0.0, 0.0, 1.0]), 180.0
+    normal = m / np.linalg.norm(m)
+    return normal, float(np.degrees(np.arccos(np.clip((normals_W[member] @ normal).min(), -1.0, 1.0))))

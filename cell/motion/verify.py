@@ -1,0 +1,391 @@
+"""Independent trajectory verifier: checks any B-spline trajectory against limits at 1 ms or finer.
+
+It shares no code with the optimiser's evaluation: positions and derivatives come from scipy's
+BSpline, torques from Pinocchio's RNEA on the cell's payload model (``pinocchio.rneaInParallel``: every
+sample in one C++ call), contacts and clearance from
+the python-fcl scene, and the clearance certificate from the smaller of the python-fcl and the coal
+distance of each pair (the planner searches with coal alone).
+
+Stated margin: a kinematic quantity f passes when, at every sample, |f| + dt^2/8 * max|f''| <= limit
+(max|f''| over the samples), which bounds the excursion between samples of spacing dt; a torque
+passes when its sampled magnitude is within its limit. Collision is checked at every sample and the
+clearance at ``clearance_period_s`` must be at least ``clearance_margin_m``.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import pinocchio as pin
+
+from scancell.cell.limits import JointLimits
+from scancell.cell.motion.trajectory import Trajectory
+
+
+MIN_KNOT_INTERVAL_S = 1e-3     # interior knots at least this far apart: no degenerate (NaN-derivative) spans
+MAX_DURATION_S = 3600.0         # a trajectory longer than this is refused before it is sampled
+
+
+@dataclass(frozen=True)
+class Violation:
+    kind: str          # position | velocity | acceleration | jerk | torque | rest | start | end | collision
+                       # | clearance | scan_speed | shape | non_finite
+    joint: str | None
+    t_s: float
+    value: float
+    limit: float
+    bodies: tuple[str, str] | None = None   # for collision: the touching pair
+    detail: str = ""                         # for shape: what is wrong with the spline
+
+    def describe(self) -> str:
+        if self.kind == "collision" and self.bodies:
+            return f"collision of {self.bodies[0]} with {self.bodies[1]} at t = {self.t_s:.4f} s"
+        if self.detail:
+            return f"{self.kind}: {self.detail}"
+        where = f" of {self.joint}" if self.joint else ""
+        return f"{self.kind}{where} at t = {self.t_s:.4f} s: {self.value:.6g} beyond {self.limit:.6g}"
+
+    def to_dict(self) -> dict:
+        """Plain JSON (a non-finite figure becomes its text, so a refusal can always be sent)."""
+        d = {"kind": self.kind, "joint": self.joint, "t_s": _json_number(self.t_s), "value": _json_number(self.value),
+             "limit": _json_number(self.limit)}
+        if self.bodies:
+            d["bodies"] = list(self.bodies)
+        if self.detail:
+            d["detail"] = self.detail
+        return d
+
+
+def _json_number(x: float):
+    return float(x) if np.isfinite(x) else str(x)
+
+
+def shape_problem(traj: Trajectory, n_joints: int, max_duration_s: float = MAX_DURATION_S) -> str | None:
+    """What makes the spline unsafe to sample, or None: degree 5, (m - 6, J) finite control points,
+    m finite knots clamped at 0 and T, interior knots strictly increasing by at least
+    ``MIN_KNOT_INTERVAL_S``, 0 < T <= ``max_duration_s``. Checked before any number is compared."""
+    c = np.asarray(traj.control_points)
+    k = np.asarray(traj.knots)
+    if traj.degree != 5:
+        return f"degree {traj.degree}, expected 5"
+    if k.ndim != 1 or c.ndim != 2 or c.shape[1] != n_joints:
+        return f"control points of shape {c.shape}, expected (m - 6, {n_joints})"
+    if len(k) != len(c) + 6 or len(c) < 6:
+        return f"{len(k)} knots for {len(c)} control points; expected control points + 6, at least 12"
+    if not np.all(np.isfinite(k)) or not np.all(np.isfinite(c)):
+        return "knots and control points must be finite"
+    T = float(k[-1])
+    if abs(k[0]) > 0.0 or np.any(k[:6] != k[0]) or np.any(k[-6:] != T):
+        return "knots must be clamped: six at 0 s and six at the end"
+    inner = k[5:-5]
+    if np.any(np.diff(inner) < MIN_KNOT_INTERVAL_S):
+        i = int(np.argmax(np.diff(inner) < MIN_KNOT_INTERVAL_S))
+        return f"knot interval {i} is {inner[i + 1] - inner[i]:.3g} s; intervals must be at least {MIN_KNOT_INTERVAL_S:g} s"
+    if not 0.0 < T <= max_duration_s:
+        return f"duration {T:.6g} s outside (0, {max_duration_s:g}] s"
+    return None
+
+
+@dataclass
+class VerificationReport:
+    ok: bool
+    period_s: float
+    n_samples: int
+    violations: list = field(default_factory=list)
+    peaks: dict = field(default_factory=dict)
+    min_clearance_m: float | None = None
+    passes: list = field(default_factory=list)     # per scan pass: its tracking figures
+
+    def summary(self) -> str:
+        if self.ok:
+            return f"verified: {self.n_samples} samples at {self.period_s * 1e3:g} ms, all limits hold"
+        return "; ".join(v.describe() for v in self.violations[:5])
+
+    def to_dict(self) -> dict:
+        return {"ok": self.ok, "period_s": self.period_s, "n_samples": self.n_samples,
+                "violations": [v.to_dict() for v in self.violations], "min_clearance_m": self.min_clearance_m,
+                "peaks": {k: np.asarray(v).tolist() for k, v in self.peaks.items()}, "passes": self.passes}
+
+
+def _first_exceed(values: np.ndarray, bound: np.ndarray, t: np.ndarray, kind: str, names, limits) -> list[Violation]:
+    out = []
+    over = values > bound[None, :]
+    for j in np.flatnonzero(over.any(axis=0)):
+        k = int(np.argmax(over[:, j]))
+        out.append(Violation(kind, names[j], float(t[k]), float(values[k, j]), float(limits[j])))
+    return out
+
+
+def joint_torques(model: pin.Model, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> np.ndarray:
+    """(N, nv) inverse-dynamics torques of N samples (N, nq), (N, nv), (N, nv) by Pinocchio's RNEA, all
+    samples in one call on one thread (the thread policy: numerics single-threaded in a worker)."""
+    pool = pin.ModelPool(model, 1)
+    return np.asarray(pin.rneaInParallel(1, pool, np.asfortranarray(q.T), np.asfortranarray(qd.T),
+                                         np.asfortranarray(qdd.T))).T
+
+
+def certify_clearance(traj: Trajectory, ws, required_m: float, period_s: float = 0.05,
+                      tol_m: float = 1e-2) -> tuple[bool, float, float]:
+    """Clearance of the trajectory for all t by conservative advancement per checked pair: between
+    samples t_k, t_k+1 a pair's distance changes by at most L = W @ (max|qd| (t_k+1 - t_k)), so it is
+    at least (d_k + d_k+1 - L) / 2 there; intervals whose bound is below ``required_m`` are bisected.
+    Returns (certified, certified lower bound, time of the lowest bound)."""
+    t = traj.times(period_s)
+    jerk_peak = np.abs(traj.evaluate(traj.times(1e-3), 3)).max(axis=0) * 1.01
+    W = ws.collision.spec.pair_weights
+    d = [ws.collision.checked_pair_distances(q) for q in traj.evaluate(t)]
+    qd = {float(ti): np.abs(v) for ti, v in zip(t, traj.evaluate(t, 1))}
+
+    def rate(a, b):
+        # |qd| on [a, b] is at most the larger end value plus (b - a)^2 / 8 max|jerk|
+        bound = np.maximum(qd[a], qd[b]) + (b - a) ** 2 / 8.0 * jerk_peak
+        return W @ bound
+
+    stack = [(float(t[i]), float(t[i + 1]), d[i], d[i + 1]) for i in range(len(t) - 1)]
+    lower, t_low = np.inf, 0.0
+    while stack:
+        a, b, da, db = stack.pop()
+        lb = (da + db - rate(a, b) * (b - a)) / 2.0
+        worst_sample = min(da.min(), db.min())
+        if worst_sample < required_m:
+            return False, max(float(worst_sample), 0.0), float(a if da.min() < db.min() else b)
+        if (lb.min() >= required_m and lb.min() >= min(da.min(), db.min()) - tol_m) or (b - a) < 1e-4:
+            if lb.min() < lower:
+                lower, t_low = float(lb.min()), (a + b) / 2.0
+            continue
+        m = (a + b) / 2.0
+        dm = ws.collision.checked_pair_distances(traj.evaluate([m])[0])
+        qd[m] = np.abs(traj.evaluate([m], 1)[0])
+        stack += [(a, m, da, dm), (m, b, dm, db)]
+    return bool(lower >= required_m), float(max(lower, 0.0)), float(t_low)
+
+
+def verify(traj: Trajectory, limits: JointLimits, cell=None, period_s: float = 1e-3, start_q=None,
+           check_collision: bool = False, clearance_margin_m: float | None = None,
+           clearance_period_s: float = 0.01, rest_tol: float = 1e-6, start_tol: float = 1e-6,
+           certify_collision: bool = False, scan_windows=None, max_tcp_speed_m_s: float | None = None,
+           end_q=None, passes=None) -> VerificationReport:
+    """Check ``traj`` at ``period_s`` (<= 1 ms) against ``limits``; torque and collision need ``cell``.
+
+    ``check_collision`` tests FCL contact at every sample and clearance every ``clearance_period_s``;
+    ``certify_collision`` proves clearance >= the margin for all t (:func:`certify_clearance`).
+    ``scan_windows`` [(t0, t1), ...] with ``max_tcp_speed_m_s``: the tcp speed (Pinocchio frame
+    velocity) at every sample inside a window must stay within it.
+    ``passes`` (:class:`PassSpec`): path, speed and standoff of each measured section (:func:`verify_passes`).
+    """
+    if period_s > 1e-3:
+        raise ValueError("the verifier samples at 1 ms or finer")
+    names = tuple(cell.joint_names) if cell is not None else tuple(f"joint{i + 1}" for i in range(6))
+    viol: list[Violation] = []
+    problem = shape_problem(traj, len(names))
+    if problem is not None:
+        return VerificationReport(False, period_s, 0, [Violation("shape", None, 0.0, 0.0, 0.0, detail=problem)])
+    t = traj.times(period_s)
+    d = [traj.evaluate(t, r) for r in range(6)]  # position .. 5th derivative
+    bad = [r for r in range(6) if not np.all(np.isfinite(d[r]))]
+    if bad:
+        at = int(np.argmax(~np.all(np.isfinite(d[bad[0]]), axis=1)))
+        return VerificationReport(False, period_s, len(t), [Violation(
+            "non_finite", None, float(t[at]), 0.0, 0.0, detail=f"derivative {bad[0]} is not finite at t = {t[at]:.4f} s")])
+    dt2 = period_s ** 2 / 8.0
+    lo, hi = limits.position_rad[:, 0], limits.position_rad[:, 1]
+    slack_q = dt2 * np.abs(d[2]).max(axis=0)
+    viol += _first_exceed(d[0] + slack_q, hi, t, "position", names, hi)
+    viol += _first_exceed(-(d[0] - slack_q), -lo, t, "position", names, lo)
+    peaks = {}
+    for r, kind, lim in ((1, "velocity", limits.velocity_rad_s), (2, "acceleration", limits.acceleration_rad_s2),
+                         (3, "jerk", limits.jerk_rad_s3)):
+        bound = np.abs(d[r]) + dt2 * np.abs(d[r + 2]).max(axis=0)
+        peaks[f"{kind}"] = bound.max(axis=0)
+        viol += _first_exceed(bound, np.asarray(lim) * (1 + 1e-9), t, kind, names, lim)
+    for end, idx in (("start", 0), ("end", -1)):
+        for r in (1, 2):
+            v = np.abs(d[r][idx])
+            if v.max() > rest_tol:
+                j = int(np.argmax(v))
+                viol.append(Violation("rest", names[j], float(t[idx]), float(v[j]), rest_tol))
+    for q_expect, idx, kind in ((start_q, 0, "start"), (end_q, -1, "end")):
+        if q_expect is None:
+            continue
+        dev = np.abs(d[0][idx] - np.asarray(q_expect, dtype=float))
+        if dev.max() > start_tol:
+            j = int(np.argmax(dev))
+            viol.append(Violation(kind, names[j], float(t[idx]), float(d[0][idx][j]), float(np.asarray(q_expect)[j])))
+    min_clear = None
+    if cell is not None:
+        model = cell.pin_model
+        data = model.createData()
+        tau = joint_torques(model, d[0], d[1], d[2])
+        peaks["torque"] = np.abs(tau).max(axis=0)
+        viol += _first_exceed(np.abs(tau), np.asarray(limits.torque_nm) * (1 + 1e-9), t, "torque", names,
+                              limits.torque_nm)
+        margin = cell.config.collision_margin_m if clearance_margin_m is None else clearance_margin_m
+        if scan_windows and max_tcp_speed_m_s is not None:
+            inside = np.zeros(len(t), dtype=bool)
+            for a, b in scan_windows:
+                inside |= (t >= a) & (t <= b)
+            speeds = np.zeros(len(t))
+            for i in np.flatnonzero(inside):
+                pin.forwardKinematics(model, data, d[0][i], d[1][i])
+                speeds[i] = np.linalg.norm(pin.getFrameVelocity(model, data, cell.tcp_frame,
+                                                                pin.LOCAL_WORLD_ALIGNED).linear)
+            peaks["tcp_speed"] = np.array([speeds.max()])
+            if speeds.max() > max_tcp_speed_m_s * (1 + 1e-9):
+                w = int(np.argmax(speeds > max_tcp_speed_m_s * (1 + 1e-9)))
+                viol.append(Violation("scan_speed", None, float(t[w]), float(speeds[w]), max_tcp_speed_m_s))
+        if certify_collision:
+            ok, lower, t_low = certify_clearance(traj, cell.workspace(), margin)
+            min_clear = lower
+            if not ok:
+                viol.append(Violation("clearance", None, t_low, lower, margin))
+        if check_collision:
+            ws = cell.workspace()
+            for ti, q in zip(t, d[0]):
+                contact = ws.collision.first_contact(q)
+                if contact is not None:
+                    viol.append(Violation("collision", None, float(ti), 0.0, 0.0, (contact.body_a, contact.body_b)))
+                    break
+            tc = traj.times(clearance_period_s)
+            clear = ws.collision.clearance_batch(traj.evaluate(tc))
+            min_clear = float(clear.min()) if min_clear is None else min(min_clear, float(clear.min()))
+            if float(clear.min()) < margin:
+                w = int(np.argmin(clear))
+                viol.append(Violation("clearance", None, float(tc[w]), min_clear, margin))
+    figures: list = []
+    if passes and cell is not None:
+        more, figures = verify_passes(traj, cell, passes, period_s)
+        viol += more
+    return VerificationReport(not viol, period_s, len(t), viol, peaks, min_clear, figures)
+
+
+@dataclass(frozen=True)
+class PassSpec:
+    """What a scan pass's measured section must do: from ``window_s[0]`` to ``window_s[1]`` the tcp
+    follows ``path_m`` (M, 3, world) within ``path_tolerance_m`` at ``speed_m_s`` within
+    ``speed_tolerance`` (a fraction), and the laser centre meets the workpiece at ``standoff_m``
+    within ``standoff_tolerance_m``."""
+
+    window_s: tuple[float, float]
+    path_m: np.ndarray
+    speed_m_s: float
+    standoff_m: float
+    path_tolerance_m: float
+    speed_tolerance: float
+    standoff_tolerance_m: float
+    max_normal_angle_deg: float = 89.0
+
+    def to_dict(self) -> dict:
+        return {"window_s": [float(v) for v in self.window_s], "path_m": np.round(self.path_m, 7).tolist(),
+                "speed_m_s": float(self.speed_m_s), "standoff_m": float(self.standoff_m),
+                "path_tolerance_m": float(self.path_tolerance_m), "speed_tolerance": float(self.speed_tolerance),
+                "standoff_tolerance_m": float(self.standoff_tolerance_m),
+                "max_normal_angle_deg": float(self.max_normal_angle_deg)}
+
+    @staticmethod
+    def from_dict(d: dict) -> "PassSpec":
+        a, b = d["window_s"]
+        return PassSpec((float(a), float(b)), np.asarray(d["path_m"], float), float(d["speed_m_s"]),
+                        float(d["standoff_m"]), float(d["path_tolerance_m"]), float(d["speed_tolerance"]),
+                        float(d["standoff_tolerance_m"]), float(d.get("max_normal_angle_deg", 89.0)))
+
+
+def simplify_path(path: np.ndarray, tol_m: float = 1e-5) -> np.ndarray:
+    """Ramer-Douglas-Peucker: the fewest points of ``path`` (M, 3) whose polyline stays within
+    ``tol_m`` of it (for the wire: straight passes keep two points)."""
+    keep = np.zeros(len(path), bool)
+    keep[[0, -1]] = True
+    stack = [(0, len(path) - 1)]
+    while stack:
+        a, b = stack.pop()
+        if b - a < 2:
+            continue
+        seg = path[b] - path[a]
+        r = path[a + 1:b] - path[a]
+        L2 = seg @ seg
+        t = np.clip(r @ seg / L2, 0.0, 1.0) if L2 > 0 else np.zeros(len(r))
+        d = np.linalg.norm(r - t[:, None] * seg, axis=1)
+        k = int(np.argmax(d))
+        if d[k] > tol_m:
+            keep[a + 1 + k] = True
+            stack += [(a, a + 1 + k), (a + 1 + k, b)]
+    return path[keep]
+
+
+def distance_to_polyline(points: np.ndarray, line: np.ndarray) -> np.ndarray:
+    """(N,) distance of points (N, 3) to the polyline ``line`` (M, 3)."""
+    a, b = line[:-1], line[1:]
+    ab = b - a
+    L2 = np.maximum((ab * ab).sum(axis=1), 1e-300)
+    out = np.full(len(points), np.inf)
+    for i in range(0, len(points), 2048):
+        P = points[i:i + 2048, None, :] - a[None]
+        t = np.clip((P * ab[None]).sum(axis=2) / L2[None], 0.0, 1.0)
+        d = np.linalg.norm(P - t[:, :, None] * ab[None], axis=2)
+        out[i:i + 2048] = d.min(axis=1)
+    return out
+
+
+def verify_passes(traj: Trajectory, cell, passes, period_s: float = 1e-3, scene=None) -> tuple[list, list[dict]]:
+    """Check every pass's measured section at ``period_s`` (<= 1 ms) with Pinocchio kinematics and
+    open3d ray casting: (violations, per-pass figures).
+
+    Stated bounds between samples: the path deviation is raised by max|v| dt / 2 (the tcp moves at
+    most that far from a sample), the speed deviation by max|d|v|| / 2 between neighbouring samples.
+    The standoff is the range along the tcp z axis to the workpiece where the laser centre meets a
+    surface of the region's slope, at every sample."""
+    from scancell.cell.raycast import CellScene
+
+    if period_s > 1e-3:
+        raise ValueError("the verifier samples at 1 ms or finer")
+    model = cell.pin_model
+    data = model.createData()
+    scene = scene or CellScene(cell)
+    viol: list[Violation] = []
+    figures = []
+    for k, ps in enumerate(passes):
+        t0, t1 = ps.window_s
+        if not 0.0 <= t0 < t1 <= traj.duration_s + 1e-9:
+            viol.append(Violation("shape", None, float(t0), 0.0, 0.0, detail=f"pass {k}'s window [{t0:.6g}, "
+                                  f"{t1:.6g}] s is not an interval inside the trajectory's {traj.duration_s:.6g} s"))
+            figures.append({"index": k, "window_s": [float(t0), float(t1)], "samples": 0})
+            continue
+        t = np.arange(t0, t1 + 1e-12, period_s)
+        if len(t) < 2:
+            t = np.array([t0, t1])
+        q, qd = traj.evaluate(t, 0), traj.evaluate(t, 1)
+        p = np.empty((len(t), 3))
+        z = np.empty((len(t), 3))
+        v = np.empty((len(t), 3))
+        for i in range(len(t)):
+            pin.forwardKinematics(model, data, q[i], qd[i])
+            pin.updateFramePlacement(model, data, cell.tcp_frame)
+            M = cell.X_WB @ data.oMf[cell.tcp_frame].homogeneous
+            p[i], z[i] = M[:3, 3], M[:3, 2]
+            v[i] = cell.X_WB[:3, :3] @ pin.getFrameVelocity(model, data, cell.tcp_frame, pin.LOCAL_WORLD_ALIGNED).linear
+        speed = np.linalg.norm(v, axis=1)
+        dt = float(np.diff(t).max())
+        dev = distance_to_polyline(p, ps.path_m) + speed.max() * dt / 2.0
+        rel = np.abs(speed / ps.speed_m_s - 1.0) + np.abs(np.diff(speed)).max(initial=0.0) / 2.0 / ps.speed_m_s
+        hit = scene.cast(p, z)
+        r = hit["t_hit"].astype(float)
+        n = hit["primitive_normals"].astype(float)
+        on = (hit["geometry_ids"] == scene.wp_id) & np.isfinite(r) & \
+            (-(n * z).sum(axis=1) >= np.cos(np.radians(ps.max_normal_angle_deg)))
+        stand = np.abs(r - ps.standoff_m)
+        stand_max = float(stand[on].max()) if on.any() else float("nan")
+        fig = {"index": k, "window_s": [float(t0), float(t1)], "samples": int(len(t)),
+               "path_deviation_m": float(dev.max()), "speed_m_s": float(ps.speed_m_s),
+               "speed_mean_m_s": float(speed.mean()), "speed_variation": float(rel.max()),
+               "speed_cv": float(speed.std() / max(speed.mean(), 1e-12)), "standoff_error_m": stand_max,
+               "standoff_checked": float(on.mean())}
+        figures.append(fig)
+        if not np.all(np.isfinite(dev)) or dev.max() > ps.path_tolerance_m:
+            i = int(np.nanargmax(np.where(np.isfinite(dev), dev, np.inf)))
+            viol.append(Violation("path", None, float(t[i]), float(dev[i]), ps.path_tolerance_m))
+        if not np.all(np.isfinite(rel)) or rel.max() > ps.speed_tolerance:
+            i = int(np.nanargmax(np.where(np.isfinite(rel), rel, np.inf)))
+            viol.append(Violation("pass_speed", None, float(t[i]), float(speed[i]), ps.speed_m_s))
+        if on.any() and stand_max > ps.standoff_tolerance_m:
+            i = int(np.flatnonzero(on)[np.argmax(stand[on])])
+            viol.append(Violation("standoff", None, float(t[i]), float(r[i]), ps.standoff_m))
+    return viol, figures

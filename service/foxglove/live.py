@@ -1,0 +1,147 @@
+"""Live view: Foxglove's WebSocket server (``foxglove-sdk``) bridging one cell's Zenoh traffic.
+
+An engineer connects Foxglove to ``ws://HOST:PORT`` (the URDF layer loads
+``package://scancell/robot.urdf`` from it) and sees, on the cell's own key names, every
+contract message as JSON with its schema from ``schemas/``, and beside them Foxglove's well-known
+messages built from them (``foxglove_scene``): every link frame (the URDF moves), the cell's
+scene, each trajectory's tcp path and scan passes, every laser profile in ``world`` (with a decay
+time the cloud grows as it is scanned) and the assembled cloud.
+
+The bridge is read-only: Foxglove's WebSocket protocol has no login, and any page a browser on the
+machine opens can reach a local WebSocket, so the bridge offers no service and signs nothing; an
+operator selects in the console (logged in, signed with the operator's own key) or with
+``scancell select``.
+"""
+from __future__ import annotations
+
+import json
+import threading
+import time
+
+import foxglove
+import numpy as np
+from foxglove.channels import FrameTransformsChannel, PointCloudChannel, SceneUpdateChannel
+
+from scancell.cell.config import schema as load_schema
+from scancell.service.foxglove import scene as fox
+from scancell.service.recorder import log_stamp
+from scancell.schemas.errors import PlanError
+from scancell.schemas.keys import CellKeys
+from scancell.schemas.messages import JointState, JointTrajectory, LaserProfile, PointCloud, for_key
+
+TF_RATE_HZ = 30.0
+SCENE_PERIOD_S = 2.0         # the static scene is sent again this often, for viewers that join late
+MAX_LATCHED = 256            # latest messages kept for viewers that join late (oldest dropped)
+
+
+def _json_schema(name: str, schema_file: str) -> foxglove.Schema:
+    return foxglove.Schema(name=name, encoding="jsonschema", data=json.dumps(load_schema(schema_file)).encode())
+
+
+LATCHED = ("pareto/", "planner/result/", "planner/progress/", "planner/selection/", "robot/status", "scanner/cloud/",
+           "scanner/quality/", "robot/trajectory", fox.SCENE, fox.PATH, fox.CLOUD)
+
+
+class _Latch(foxglove.ServerListener):
+    """Sends a viewer that subscribes the latest message of a latched channel (fronts, results,
+    status, the scene, paths, clouds), so one that joins late sees the cell as it is."""
+
+    def __init__(self, view: "LiveView"):
+        self.view = view
+
+    def on_subscribe(self, client, channel) -> None:
+        latest = self.view.latest.get(channel.topic)
+        if latest is not None:
+            ch, msg, log_time = latest
+            ch.log(msg, log_time=log_time, sink_id=client.id)
+
+
+class LiveView:
+    """The bridge: a Zenoh subscriber on ``scancell/{cell}/**`` feeding a Foxglove WebSocket server."""
+
+    def __init__(self, cell, session, host: str = "127.0.0.1", port: int = 8765, log=lambda m: None):
+        self.cell, self.session, self.log = cell, session, log
+        self.k = CellKeys(cell.cell_id)
+        self.ctx = foxglove.Context()
+        self.lock = threading.Lock()
+        self.channels: dict[str, foxglove.Channel] = {}
+        self.latest: dict[str, tuple] = {}              # topic -> (channel, message, log time) of latched channels
+        self.tf = FrameTransformsChannel(self.k.root + "/" + fox.TF, context=self.ctx)
+        self.scene = SceneUpdateChannel(self.k.root + "/" + fox.SCENE, context=self.ctx)
+        self.path = SceneUpdateChannel(self.k.root + "/" + fox.PATH, context=self.ctx)
+        self.cloud = PointCloudChannel(self.k.root + "/" + fox.CLOUD, context=self.ctx)
+        self.profiles = PointCloudChannel(self.k.root + "/" + fox.PROFILES, context=self.ctx)
+        self.server = foxglove.start_server(name=f"scancell {cell.cell_id}", host=host, port=port, context=self.ctx,
+                                            supported_encodings=["json"], server_listener=_Latch(self),
+                                            asset_handler=self._asset)
+        self.port = self.server.port
+        self.last_tf = 0
+        self.counts = {"messages": 0}
+        self.stop = threading.Event()
+        self.sub = session.declare_subscriber(self.k.all, self._on_sample)
+        self.timer = threading.Thread(target=self._scene_loop, name="foxglove-scene", daemon=True)
+        self.timer.start()
+
+    def _asset(self, uri: str) -> bytes | None:
+        """The URDF for Foxglove's URDF layer (URL ``package://scancell/robot.urdf``); nothing else."""
+        return self.cell.urdf.encode() if uri.rstrip("/").endswith("/robot.urdf") else None
+
+    def _log(self, ch, msg, log_time: int) -> None:
+        """Log on a channel, and keep it as the channel's latest if the channel is latched."""
+        topic = ch.topic()
+        if self.k.relative(topic).startswith(LATCHED):
+            self.latest.pop(topic, None)
+            self.latest[topic] = (ch, msg, log_time)
+            while len(self.latest) > MAX_LATCHED:
+                self.latest.pop(next(iter(self.latest)))
+        ch.log(msg, log_time=log_time)
+
+    def _scene_loop(self) -> None:
+        while True:
+            self._log(self.scene, fox.cell_scene(self.cell, time.time_ns()), time.time_ns())
+            if self.stop.wait(SCENE_PERIOD_S):
+                return
+
+    def _channel(self, topic: str) -> foxglove.Channel | None:
+        with self.lock:
+            ch = self.channels.get(topic)
+            if ch is None:
+                cls = for_key(self.k.relative(topic))
+                if cls is None:
+                    return None
+                ch = self.channels[topic] = foxglove.Channel(topic, schema=_json_schema(cls.NAME, cls.SCHEMA),
+                                                             message_encoding="json", context=self.ctx)
+            return ch
+
+    def _on_sample(self, sample) -> None:
+        topic = str(sample.key_expr)
+        data = sample.payload.to_bytes()
+        stamp = log_stamp(data, time.time_ns())
+        try:
+            ch = self._channel(topic)
+            if ch is None:
+                return
+            self._log(ch, data, stamp)
+            self.counts["messages"] += 1
+            cls = for_key(self.k.relative(topic))
+            if cls is JointState:
+                js = JointState.from_wire(data, check=False)
+                if js.stamp_ns - self.last_tf >= 1e9 / TF_RATE_HZ:
+                    self.last_tf = js.stamp_ns
+                    self.tf.log(fox.frame_transforms(self.cell, np.asarray(js.position, float), js.stamp_ns),
+                                log_time=stamp)
+            elif cls is JointTrajectory:
+                self._log(self.path, fox.path_scene(self.cell, JointTrajectory.from_wire(data), stamp), stamp)
+            elif cls is PointCloud:
+                self._log(self.cloud, fox.point_cloud(PointCloud.from_wire(data)), stamp)
+            elif cls is LaserProfile and self.profiles.has_sinks():
+                self.profiles.log(fox.profile_points(LaserProfile.from_wire(data, check=False)), log_time=stamp)
+        except (PlanError, ValueError, KeyError, TypeError) as exc:
+            self.log(f"foxglove: {topic}: not shown ({exc})")
+
+    def close(self) -> None:
+        self.stop.set()
+        try:
+            self.sub.undeclare()
+        finally:
+            self.server.stop()

@@ -1,0 +1,151 @@
+"""Typed wire messages: exact round trips through the wire form, validation of what is emitted and
+of what arrives (hypothesis properties over generated messages)."""
+import json
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from scancell.schemas.errors import ErrorCode, PlanError
+from scancell.schemas.keys import CellKeys, Component
+from scancell.schemas.messages import (ErrorReply, FrameTransform, JointState, ParetoFront, PlanProgress,
+                                                RobotState, RobotStatus, Selection, SelectionAck, Stage, for_key)
+from scancell.schemas.results import PlanResult
+
+DERANDOMIZE = True        # CI is reproducible; set False locally to search new examples
+finite = st.floats(min_value=-1e6, max_value=1e6, allow_nan=False, allow_infinity=False)
+ident = st.text(alphabet="abcdefghijklmnopqrstuvwxyz0123456789-_", min_size=1, max_size=40)
+stamp = st.integers(min_value=0, max_value=2**62)
+six = st.lists(finite, min_size=6, max_size=6)
+
+
+@st.composite
+def joint_states(draw):
+    return JointState(draw(stamp), [f"joint{i}" for i in range(1, 7)], draw(six), draw(six), draw(six),
+                      draw(st.none() | ident), draw(st.none() | st.floats(0, 1e4)))
+
+
+@st.composite
+def progresses(draw):
+    stage = draw(st.sampled_from(list(Stage)))
+    gen = draw(st.none() | st.integers(0, 10_000))
+    return PlanProgress(draw(ident), draw(stamp), stage, draw(st.floats(0, 1e9)), gen,
+                        None if gen is None else draw(st.integers(max(gen, 1), 20_000)),
+                        draw(st.none() | st.lists(finite, min_size=3, max_size=3)), draw(st.none() | st.integers(2, 10_000)))
+
+
+@st.composite
+def statuses(draw):
+    state = draw(st.sampled_from(list(RobotState)))
+    reason = {"check": "velocity", "value": draw(finite)} if state is RobotState.FAULT else None
+    return RobotStatus(draw(stamp), state, draw(st.none() | ident), draw(st.floats(0, 1)), reason)
+
+
+@st.composite
+def selections(draw):
+    by_index = draw(st.booleans())          # a selection names a candidate or a policy, never both
+    return Selection(draw(ident), draw(st.integers(0, 500)) if by_index else None,
+                     None if by_index else draw(st.sampled_from(["knee", "min_time", "min_jerk", "min_energy"])),
+                     draw(st.none() | ident))
+
+
+@st.composite
+def acks(draw):
+    return SelectionAck(draw(ident), draw(st.integers(0, 500)), draw(ident), draw(st.none() | ident), draw(stamp),
+                        {"ok": True, "min_clearance_m": draw(st.floats(0, 1)), "samples": draw(st.integers(1, 10**6))})
+
+
+@st.composite
+def transforms(draw):
+    q = np.array(draw(st.lists(st.floats(-1, 1), min_size=4, max_size=4)))
+    q = q / np.linalg.norm(q) if np.linalg.norm(q) > 1e-3 else np.array([0.0, 0.0, 0.0, 1.0])
+    return FrameTransform.of(draw(stamp), "world", draw(st.sampled_from(["flange", "tcp"])),
+                             draw(st.lists(finite, min_size=3, max_size=3)), q)
+
+
+@settings(max_examples=150, deadline=None, derandomize=DERANDOMIZE)
+@given(st.one_of(joint_states(), progresses(), statuses(), selections(), acks(), transforms()))
+def test_a_message_survives_the_wire_exactly(msg):
+    back = type(msg).from_wire(msg.to_wire())
+    assert back == msg
+    assert json.loads(back.to_wire()) == json.loads(msg.to_wire())
+
+
+@settings(max_examples=60, deadline=None, derandomize=DERANDOMIZE)
+@given(joint_states(), st.sampled_from(["stamp_ns", "name", "position", "velocity", "effort"]))
+def test_a_message_missing_a_required_field_is_refused_naming_it(msg, missing):
+    doc = msg.to_doc()
+    del doc[missing]
+    with pytest.raises(PlanError) as exc:
+        JointState.from_wire(json.dumps(doc))
+    assert exc.value.code is ErrorCode.INVALID_REQUEST
+    with pytest.raises(PlanError):
+        JointState.from_wire(json.dumps(doc), check=False)
+
+
+@pytest.mark.parametrize("payload, field", [
+    (b"\xff\xfe", "(payload)"), (b"[1, 2]", "(root)"), (b'{"task_id": NaN}', "(payload)"),
+    (b'{"task_id": "t", "candidate": -1}', "candidate"), (b'{"task_id": "t", "policy": "cheapest"}', "policy"),
+    (b"[" * 100_000, "(payload)"), (b" " * (2 << 20), "(payload)"),
+])
+def test_hostile_payloads_are_invalid_requests_naming_the_field(payload, field):
+    with pytest.raises(PlanError) as exc:
+        Selection.from_wire(payload)
+    assert exc.value.code is ErrorCode.INVALID_REQUEST and exc.value.details["field"] == field
+
+
+def test_an_emitter_bug_is_internal_not_a_malformed_message():
+    bad = RobotStatus(1, RobotState.DONE, None, 1.5, None)        # progress beyond 1
+    with pytest.raises(PlanError) as exc:
+        bad.to_wire()
+    assert exc.value.code is ErrorCode.INTERNAL
+
+
+def test_error_reply_carries_the_plan_error():
+    exc = PlanError(ErrorCode.UNREACHABLE, "far", {"field": "waypoints", "coverage": np.float64(0.5)}, "t1")
+    back = ErrorReply.from_wire(ErrorReply.of(exc).to_wire()).error()
+    assert (back.code, back.message, back.details, back.task_id) == (exc.code, "far", {"field": "waypoints",
+                                                                                       "coverage": 0.5}, "t1")
+
+
+def test_every_contract_key_names_its_message():
+    k = CellKeys("c7")
+    cases = {k.request("t"): "plan_request", k.result("t"): "plan_result", k.selection("t"): "selection_ack",
+             k.progress("t"): "plan_progress", k.pareto("t"): "pareto_front", k.trajectory: "joint_trajectory",
+             k.joint_states: "joint_state", k.robot_status: "robot_status", k.profile: "laser_profile",
+             k.cloud("t"): "point_cloud", k.tf: "frame_transform"}
+    for key, schema in cases.items():
+        assert key.startswith("scancell/c7/")
+        assert for_key(k.relative(key)).SCHEMA == schema, key
+    assert for_key("planner/plan") is None and for_key("robot/trajectory/extra") is None
+    assert k.alive(Component.ROBOT) == "scancell/c7/alive/robot"
+    with pytest.raises(ValueError):
+        k.alive("intruder")
+
+
+def test_plan_result_round_trips_with_its_front(cell):
+    from tests.helpers import small_joint_result
+
+    res = small_joint_result(cell)
+    back = PlanResult.from_wire(res.to_wire())
+    assert json.loads(back.to_wire()) == json.loads(res.to_wire())
+    assert back.limits.name == res.limits.name and np.array_equal(back.via_points, res.via_points)
+    assert back.transitions == res.transitions and back.verification == res.verification
+    front = ParetoFront.from_wire(ParetoFront.of(back, "operator").to_wire())
+    assert [c.time_s for c in front.candidates] == [c.time_s for c in res.candidates]
+
+
+def test_every_schema_has_exactly_its_class_s_fields():
+    """One message, one shape: the fields of each typed message are the properties of its schema
+    (a field added to one and not the other fails here, not on the wire)."""
+    import dataclasses
+
+    from scancell.cell.config import schema
+    from scancell.schemas import messages as m
+    from scancell.schemas.results import PlanResult
+
+    classes = [c for c in vars(m).values() if isinstance(c, type) and issubclass(c, m.Message) and c is not m.Message]
+    assert len(classes) >= 15
+    for cls in [*classes, PlanResult]:
+        assert set(schema(cls.SCHEMA)["properties"]) == {f.name for f in dataclasses.fields(cls)}, cls.__name__

@@ -1,0 +1,103 @@
+"""The console's board (pure: fed the contract's messages) and its Zenoh link against a real planner
+on loopback: a console that starts late catches up from the planner's queryables; in a cell with
+keys, messages without the planner's signature are left out."""
+import json
+
+import numpy as np
+import zenoh
+
+from tests.helpers import eventually, free_port, paper_task
+
+from scancell.schemas.transport.client import PlannerClient
+from scancell.service.console.board import Board, CellLink, cloud_points
+from scancell.service.adapters.zenoh_service import PlannerService
+from scancell.schemas.transport.session import wait_alive, zenoh_config
+from scancell.schemas.messages import PlanProgress, RobotState, RobotStatus, Stage
+from scancell.schemas.signing import SigningKey, TrustStore
+from scancell.schemas.wire import now_ns
+from scancell.scanner_sim.assembler import foxglove_cloud
+
+
+def _p(task_id, stage, stamp, **kw):
+    return PlanProgress(task_id, stamp, stage, 10.0, **kw)
+
+
+def test_states_follow_the_life_and_ignore_older_steps():
+    b = Board("cell1")
+    events = []
+    b.subscribe(events.append)
+    t0 = now_ns()
+    b.on_progress(_p("a", Stage.QUEUED, t0))
+    b.on_progress(_p("a", Stage.OPTIMISE, t0 + 2, generation=4, generations=10, best=[12.0, 3.0, 40.0]))
+    b.on_progress(_p("a", Stage.WAYPOINTS, t0 + 1))                 # a late-joiner reply, older: ignored
+    assert b.get("a").state == "planning" and b.get("a").generation == 4
+    b.on_progress(_p("a", Stage.SELECTED, t0 + 4, candidate=2, operator="auto:knee", auto=True, trajectory_id="tr"))
+    b.on_progress(_p("a", Stage.DONE, t0 + 5))                      # the planner's 'done' after an auto-selection
+    assert b.get("a").state == "selected" and b.get("a").candidate == 2
+    b.on_status(RobotStatus(t0 + 6, RobotState.EXECUTING, "tr", 0.25, None))
+    assert b.get("a").state == "executing" and b.get("a").progress == 0.25
+    b.on_progress(_p("a", Stage.EXECUTED, t0 + 7, trajectory_id="tr"))
+    b.on_progress(_p("a", Stage.SCANNED, t0 + 8, trajectory_id="tr", quality={"coverage": 0.9}))
+    a = b.get("a").summary()
+    assert a["state"] == "done" and a["quality"] == {"coverage": 0.9} and a["progress"] == 1.0
+    assert [e["task"]["state"] for e in events if e["type"] == "task"][:2] == ["queued", "planning"]
+    assert all("stamp_ns" in e for e in events if e["type"] == "task")
+    b.on_progress(_p("f", Stage.FAILED, t0 + 9, code="UNREACHABLE", message="no IK for pass 2"))
+    assert b.get("f").summary()["state"] == "failed" and b.get("f").code == "UNREACHABLE"
+    snap = b.snapshot()
+    assert [t["task_id"] for t in snap["tasks"]] == ["f", "a"]
+    json.dumps(snap)
+
+
+def test_the_board_is_bounded_and_drops_finished_tasks_first():
+    b = Board("cell1", max_tasks=3)
+    t0 = now_ns()
+    b.on_progress(_p("done-1", Stage.SCANNED, t0, quality={"coverage": 1.0}))
+    for i in range(3):
+        b.on_progress(_p(f"live-{i}", Stage.OPTIMISE, t0 + i + 1))
+    assert set(b.tasks) == {"live-0", "live-1", "live-2"}
+
+
+def test_the_cloud_is_decoded_and_thinned(rng):
+    pts = rng.uniform(-1, 1, (50_000, 3))
+    b = Board("cell1")
+    b.on_progress(_p("c", Stage.SELECTED, now_ns(), candidate=0, trajectory_id="tr"))
+    msg = foxglove_cloud(pts, now_ns(), "c", "tr", {"coverage": 0.5, "ply": "/x.ply"})
+    assert np.allclose(cloud_points(msg), pts, atol=1e-6)
+    b.on_cloud(msg, np.random.default_rng(1))
+    t = b.get("c")
+    assert len(t.cloud) == 20_000 and t.cloud_points == 50_000 and t.quality["coverage"] == 0.5
+
+
+def test_a_late_console_catches_up_and_a_cell_with_keys_drops_unsigned_messages(cell):
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    server = zenoh.open(zenoh_config(listen=[ep]))
+    service = PlannerService(cell, server, start_from="task")
+    sessions = [zenoh.open(zenoh_config(connect=[ep])) for _ in range(3)]
+    try:
+        wait_alive(sessions[0], cell.cell_id, {"planner"}, 60)
+        strict = Board(cell.cell_id)             # believes in a planner key this (open) planner does not have
+        strict_link = CellLink(strict, sessions[1], TrustStore(SigningKey.generate("planner").public_b64))
+        client = PlannerClient(sessions[0], cell.cell_id)
+        ok, result = client.plan(json.dumps(paper_task("late-1")).encode(), 120)
+        assert ok, result
+        ok, ack = client.select("late-1", candidate=1, operator="alice")
+        assert ok, ack
+        board = Board(cell.cell_id)
+        link = CellLink(board, sessions[2])      # starts after all of it
+        t = eventually(lambda: board.get("late-1"), 60, "the caught-up task")
+        eventually(lambda: t.result is not None and t.ack is not None, 60, "the result and the ack")
+        assert t.state == "selected" and t.candidate == 1 and t.operator == "alice"
+        assert t.result.task_id == "late-1" and len(t.result.candidates) == len(result["candidates"])
+        assert t.front is not None and t.front["recommended"] == result["recommended"]
+        assert board.snapshot()["alive"] == ["planner"]
+        assert eventually(lambda: strict.dropped["unsigned"] >= 3, 60, "unsigned messages counted")
+        s = strict.get("late-1")
+        assert s is None or (s.front is None and s.result is None and s.ack is None)
+        link.close()
+        strict_link.close()
+    finally:
+        service.close(5.0)
+        for s_ in sessions:
+            s_.close()
+        server.close()

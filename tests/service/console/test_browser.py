@@ -1,0 +1,351 @@
+"""The operator console in a real headless Chromium (Debian's, driven by Playwright; no browser
+download at run time).
+
+``scancell demo --operator`` runs the whole cell and opens the console: the operator is refused
+with a wrong password, logs in, watches the task plan, clicks a candidate on the front, previews
+it, selects it, sees a second selection refused, the robot execute and the scan quality appear;
+then the demo writes its report, cloud and recording as it does without an operator. A second test
+restarts the console's Zenoh router under an open page. Screenshots of each view go to the test's
+output folder ($SCANCELL_TEST_OUT/console, default the test's tmp folder)."""
+from __future__ import annotations
+
+import json
+import os
+import re
+import shutil
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import zenoh
+
+from tests.helpers import free_port, wait_port
+
+pytestmark = pytest.mark.slow
+# every expectation waits on its event for up to a minute (Playwright's own default is 5 s, which a busy
+# machine misses); a passing expectation returns as soon as it holds
+EXPECT_TIMEOUT_MS = 60_000
+CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
+FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+         "--disable-background-networking", "--disable-component-update", "--disable-sync"]
+EXE = str(Path(sys.executable).parent / "scancell")
+
+
+@pytest.fixture
+def out_dir(tmp_path):
+    d = Path(os.environ.get("SCANCELL_TEST_OUT", tmp_path)) / "console"
+    d.mkdir(parents=True, exist_ok=True)
+    return d
+
+
+@pytest.fixture
+def browser():
+    from playwright.sync_api import sync_playwright
+
+    assert Path(CHROMIUM).exists(), "Chromium from the system packages is missing: `bash scripts/setup.sh --browser`"
+    from playwright.sync_api import expect
+
+    expect.set_options(timeout=EXPECT_TIMEOUT_MS)
+    with sync_playwright() as pw:
+        b = pw.chromium.launch(executable_path=CHROMIUM, args=FLAGS)
+        yield b
+        b.close()
+
+
+class Page:
+    """A page of the console with its own login, collecting the page's own errors."""
+
+    def __init__(self, browser, url: str, out_dir: Path):
+        self.ctx = browser.new_context(viewport={"width": 1500, "height": 1000})
+        self.page = self.ctx.new_page()
+        self.url, self.out_dir = url, out_dir
+        self.errors: list[str] = []
+        self.page.on("pageerror", lambda exc: self.errors.append(str(exc)))
+        self.page.on("console", lambda m: self.errors.append(m.text) if m.type == "error" else None)
+
+    def login(self, name: str, password: str) -> None:
+        from playwright.sync_api import expect
+
+        self.page.fill("#login-operator", name)
+        self.page.fill("#login-password", password)
+        self.page.click("#login-submit")
+        expect(self.page.get_by_test_id("who")).to_contain_text(f"operator {name}")
+
+    def shot(self, name: str) -> None:
+        self.page.screenshot(path=str(self.out_dir / f"{name}.png"), full_page=True)
+
+    def own_errors(self) -> list[str]:
+        """The page's errors, less the failed requests a console or router outage causes."""
+        return [e for e in self.errors if "Failed to load resource" not in e and "WebSocket" not in e]
+
+
+class Demo:
+    """``scancell demo --operator`` as a process; its stderr is read as it comes."""
+
+    def __init__(self, out: Path):
+        self.proc = subprocess.Popen([EXE, "demo", "--operator", "--out", str(out), "--population", "14",
+                                      "--generations", "8"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        self.lines: list[str] = []
+        self.stdout = ""
+        threading.Thread(target=self._read, daemon=True).start()
+
+    def _read(self) -> None:
+        for line in self.proc.stderr:
+            self.lines.append(line)
+
+    def wait_for(self, pattern: str, timeout: float) -> re.Match:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            for line in list(self.lines):
+                m = re.search(pattern, line)
+                if m:
+                    return m
+            if self.proc.poll() is not None:
+                break
+            time.sleep(0.1)
+        raise AssertionError(f"the demo did not print {pattern!r}:\n" + "".join(self.lines[-30:]))
+
+
+def test_demo_with_an_operator_in_the_console_then_its_outputs(tmp_path, out_dir, browser, cell):
+    from playwright.sync_api import TimeoutError as PlaywrightTimeout
+    from playwright.sync_api import expect
+
+    out = tmp_path / "demo"
+    demo = Demo(out)
+    timings: dict = {}
+    try:
+        m = demo.wait_for(r"operator console on (http://\S+): log in as 'operator' with password (\S+)", 120)
+        url, password = m.group(1), m.group(2)
+        m = demo.wait_for(r"sending (demo-cell1-\S+) ", 60)
+        task_id = m.group(1)
+        a = Page(browser, url, out_dir)
+        page = a.page
+        t0 = time.perf_counter()
+        page.goto(url)
+        expect(page.locator("#login-view")).to_be_visible()
+        timings["page_load_s"] = time.perf_counter() - t0
+        page.fill("#login-operator", "operator")
+        page.fill("#login-password", "not-the-password")
+        page.click("#login-submit")
+        expect(page.get_by_test_id("login-error")).to_contain_text("UNAUTHORIZED: wrong operator name or password")
+        a.shot("01-login-refused")
+        a.login("operator", password)
+        expect(page.get_by_test_id("link")).to_have_text("cell link up")
+        expect(page.get_by_test_id("who")).to_contain_text("signs selections")
+
+        card = page.locator(f'[data-task-id="{task_id}"]')
+        expect(card).to_be_visible(timeout=60_000)
+        try:                                           # the picture is best taken while it optimises
+            page.wait_for_function("document.querySelector('#plan-text').textContent.includes('generation')",
+                                   timeout=60_000)
+        except PlaywrightTimeout:
+            pass
+        a.shot("02-tasks-planning")
+        expect(card).to_have_attribute("data-state", "front_ready", timeout=240_000)
+        expect(page.get_by_test_id("front-view")).to_be_visible()
+        points = page.locator("#front-plot .scatterlayer .trace:first-child path.point")
+        expect(points.first).to_be_visible()
+        n = points.count()
+        assert n >= 2
+        rec = int(page.get_by_test_id("candidate").get_attribute("data-index"))   # shown first: the recommended
+        target = 0 if rec != 0 else n - 1
+        points.nth(target).click(force=True)
+        expect(page.get_by_test_id("candidate")).to_have_attribute("data-index", str(target))
+        expect(page.locator("#candidate-title")).to_contain_text(f"Candidate {target}")
+        expect(page.locator("#joint-plot .main-svg").first).to_be_visible(timeout=60_000)   # a loaded 2-core box
+        expect(page.locator("#tcp-plot .gl-container").first).to_be_attached(timeout=60_000)
+        page.wait_for_timeout(500)
+        a.shot("03-front-and-candidate")
+        page.click('[data-policy="min_time"]')             # a shortcut picks its candidate
+        expect(page.locator("#candidate-title")).to_contain_text("fastest")
+        page.click("#front-3d")
+        expect(page.locator("#front-plot .gl-container").first).to_be_attached()
+        page.click("#front-3d")
+        points.nth(target).click(force=True)
+        expect(page.get_by_test_id("candidate")).to_have_attribute("data-index", str(target))
+
+        b = Page(browser, url, out_dir)                      # the same operator on a second screen
+        b.page.goto(url)
+        b.login("operator", password)
+        expect(b.page.locator(f'[data-task-id="{task_id}"]')).to_have_attribute("data-state", "front_ready")
+
+        page.click("#select-button")
+        expect(page.get_by_test_id("confirm")).to_be_visible()
+        expect(page.locator("#confirm-text")).to_contain_text(f"candidate {target} of task {task_id}")
+        a.shot("04-confirm")
+        page.click("#confirm-send")
+        t_sel = time.perf_counter()
+        expect(page.get_by_test_id("ack")).to_contain_text(f"Candidate {target} selected by operator",
+                                                           timeout=60_000)
+        # the run lasts its trajectory over the demo's speed (a few seconds at 20x): seen while it lasts,
+        # before the second screen's checks, which can take as long
+        expect(card).to_have_attribute("data-state", "executing", timeout=60_000)
+        expect(page.get_by_test_id("run")).to_be_visible()
+        a.shot("06-executing")
+        expect(b.page.get_by_test_id("ack")).to_contain_text(f"Candidate {target} selected by operator")
+        other = 1 if target != 1 else 0
+        refused = b.page.request.post(f"{url}/api/tasks/{task_id}/select", data={"candidate": other})
+        assert refused.status == 409, refused.text()
+        assert refused.json()["code"] == "INVALID_REQUEST" and "already selected" in refused.json()["message"]
+        for p in (page, b.page):
+            expect(p.get_by_test_id("refusals")).to_contain_text(f"Refused: operator asked for candidate {other}")
+            expect(p.get_by_test_id("refusals")).to_contain_text(f"candidate {target} by operator")
+        b.shot("05-second-selection-refused")
+
+        expect(card).to_have_attribute("data-state", "done", timeout=300_000)
+        timings["selected_to_scanned_s"] = time.perf_counter() - t_sel
+        expect(page.get_by_test_id("after")).to_be_visible()
+        expect(page.get_by_test_id("quality")).to_contain_text("coverage (scanned)")
+        expect(page.locator("#cloud-plot .main-svg").first).to_be_attached(timeout=60_000)
+        expect(page.locator("#coverage-plot .main-svg").first).to_be_attached()
+        expect(page.get_by_test_id("links")).to_contain_text("point cloud (PLY)")
+        page.wait_for_timeout(800)
+        a.shot("07-after-the-run")
+        r = page.request.get(url + page.locator("#links a", has_text="point cloud (PLY)").get_attribute("href"))
+        assert r.status == 200 and r.body()[:3] == b"ply"
+        page.click('[data-testid="audit-link"]')
+        expect(page.get_by_test_id("audit")).to_contain_text(f"task {task_id}", timeout=60_000)
+        expect(page.get_by_test_id("audit")).to_contain_text("still being written")
+        page.click('[data-testid="stop-robot"]')            # the arm is at rest: the robot ignores it, but it is sent
+        expect(page.get_by_test_id("banner")).to_contain_text("protective stop sent by operator")
+        seen = page.evaluate("window.consoleStats.update_latency_ms")
+        lat = sorted(ms for ms, _ in seen)
+        timings["update_latency_ms"] = {"n": len(lat), "median": lat[len(lat) // 2], "p95": lat[int(0.95 * len(lat))],
+                                        "by_state": {}}
+        for ms, state in seen:
+            timings["update_latency_ms"]["by_state"].setdefault(state, []).append(round(ms, 1))
+        timings["board_lag_ms"] = page.request.get(f"{url}/api/state").json()["lag_ms"]   # at the console, before the page
+        assert a.own_errors() == [] and b.own_errors() == []
+        demo.wait_for("Ctrl-C stops the cell", 60)
+    finally:
+        if demo.proc.poll() is None:
+            demo.proc.send_signal(signal.SIGINT)
+        try:
+            stdout, _ = demo.proc.communicate(timeout=180)
+        except subprocess.TimeoutExpired:
+            demo.proc.kill()
+            stdout, _ = demo.proc.communicate(timeout=30)
+        (out_dir / "demo-summary.json").write_text(stdout)
+        (out_dir / "timings.json").write_text(json.dumps(timings, indent=2))
+    assert demo.proc.returncode == 0, "".join(demo.lines[-40:])
+    _demo_outputs(out, json.loads(stdout), cell, target)
+
+
+def _demo_outputs(out: Path, summary: dict, cell, candidate: int) -> None:
+    """What `scancell demo` writes, with the operator's candidate as the executed one."""
+    from scancell.service import audit
+
+    from tests.service.adapters.test_deployment import every_channel_opens_in_foxglove
+
+    for f in summary["files"]:
+        assert Path(f).stat().st_size > (300 if f.endswith((".txt", ".md")) else 5000), f
+    assert summary["audit_integrity"].startswith("OK"), summary
+    assert summary["candidate"] == candidate, summary
+    import open3d as o3d
+
+    P = np.asarray(o3d.io.read_point_cloud(str(out / "cloud.ply")).points)
+    assert len(P) > 10000
+    V = cell.workpiece.transformed(cell.X_WP)
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(V.astype(np.float32), np.asarray(cell.workpiece.triangles, np.uint32))
+    d = scene.compute_distance(o3d.core.Tensor(P.astype(np.float32))).numpy()
+    assert np.mean(d < 0.002) > 0.95                          # the points are on the workpiece
+    report = (out / "report.md").read_text()
+    assert "coverage" in report and "executed equals selected: yes" in report
+    assert f"| executed candidate | {candidate} (operator) |" in report
+    mcap = next(Path(f) for f in summary["files"] if f.endswith(".mcap"))
+    text, chain = audit.report(mcap)
+    names = " ".join(chain["topics"])
+    for key in ("planner/request", "planner/result", "planner/selection", "planner/refused", "planner/progress",
+                "pareto/", "robot/trajectory", "robot/joint_states", "robot/status", "scanner/profile",
+                "scanner/cloud", "foxglove/tf", "foxglove/scene", "foxglove/path", "foxglove/cloud",
+                "foxglove/coverage"):
+        assert key in names, key
+    assert "layout.json" in report
+    every_channel_opens_in_foxglove(mcap)
+
+
+def test_the_page_reconnects_after_the_consoles_router_restarts(tmp_path, out_dir, browser, cell):
+    from playwright.sync_api import expect
+
+    from scancell.service.console.accounts import set_password
+    from scancell.service.console.server import ConsoleServer
+    from scancell.schemas.transport.session import zenoh_config
+    from scancell.schemas.keys import CellKeys
+    from scancell.schemas.messages import PlanProgress, Stage
+    from scancell.schemas.wire import now_ns
+
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    port = int(ep.rsplit(":", 1)[1])
+
+    def router():
+        p = subprocess.Popen([EXE, "router", "--listen", ep], stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT)
+        wait_port(port)
+        return p
+
+    r = router()
+    set_password(tmp_path / "accounts.yaml", "alice", "alice-password")
+    console_session = zenoh.open(zenoh_config(connect=[ep], mode="client"))
+    planner = zenoh.open(zenoh_config(connect=[ep], mode="client"))      # stands in for the planner's puts
+    console = ConsoleServer(cell, console_session, tmp_path / "accounts.yaml", "127.0.0.1", 0, owns_session=True)
+    k = CellKeys(cell.cell_id)
+
+    def step(task_id: str) -> None:
+        planner.put(k.progress(task_id), PlanProgress(task_id, now_ns(), Stage.QUEUED, 0.0).to_wire())
+
+    try:
+        a = Page(browser, console.url, out_dir)
+        t0 = time.perf_counter()
+        a.page.goto(console.url)
+        expect(a.page.locator("#login-view")).to_be_visible()
+        page_load_s = time.perf_counter() - t0
+        a.login("alice", "alice-password")
+        expect(a.page.get_by_test_id("link")).to_have_text("cell link up")
+        step("before-restart")
+        expect(a.page.locator('[data-task-id="before-restart"]')).to_be_visible()
+        r.send_signal(signal.SIGTERM)
+        r.wait(60)
+        expect(a.page.get_by_test_id("link")).to_have_text("cell link down: reconnecting", timeout=60_000)
+        expect(a.page.get_by_test_id("banner")).to_contain_text("lost its link to the cell's Zenoh router")
+        a.shot("08-router-down")
+        t_back = time.perf_counter()
+        r = router()
+        expect(a.page.get_by_test_id("link")).to_have_text("cell link up", timeout=60_000)
+        reconnect_s = time.perf_counter() - t_back
+        expect(a.page.get_by_test_id("banner")).to_be_hidden()
+        step("after-restart")                  # the console's subscriptions came back with the link
+        expect(a.page.locator('[data-task-id="after-restart"]')).to_be_visible(timeout=60_000)
+        a.shot("09-reconnected")
+        # update latency with nothing else running: 50 steps at 20 Hz, from the put to the page's handler
+        a.page.evaluate("window.consoleStats.update_latency_ms.length = 0")
+        for i in range(50):
+            planner.put(k.progress("latency"), PlanProgress("latency", now_ns(), Stage.OPTIMISE, 1.0, generation=i + 1,
+                                                           generations=50).to_wire())
+            time.sleep(0.05)
+        expect(a.page.locator('[data-task-id="latency"]')).to_contain_text("generation 50/50")
+        lat = sorted(ms for ms, _ in a.page.evaluate("window.consoleStats.update_latency_ms"))
+        assert len(lat) == 50
+        idle = {"n": len(lat), "median": lat[25], "p95": lat[47], "max": lat[-1]}
+        # the console itself restarts on the same port: the page reconnects by itself; logins do not
+        # outlive the console's process, so it asks for the login again
+        console.close()
+        expect(a.page.get_by_test_id("banner")).to_contain_text("connection to the console lost", timeout=60_000)
+        console = ConsoleServer(cell, zenoh.open(zenoh_config(connect=[ep], mode="client")), tmp_path / "accounts.yaml",
+                                "127.0.0.1", console.port, owns_session=True)
+        expect(a.page.get_by_test_id("login-error")).to_have_text("your session has ended: log in again",
+                                                                  timeout=60_000)
+        a.login("alice", "alice-password")
+        expect(a.page.get_by_test_id("banner")).to_be_hidden()
+        assert a.own_errors() == []
+    finally:
+        console.close()
+        planner.close()
+        r.send_signal(signal.SIGTERM)
+        r.wait(60)
+    (out_dir / "reconnect.json").write_text(json.dumps({"page_load_s": page_load_s, "router_back_to_link_up_s": reconnect_s,
+                                                        "idle_update_latency_ms": idle}, indent=2))

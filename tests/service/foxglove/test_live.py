@@ -1,0 +1,162 @@
+"""The live view through a real WebSocket client speaking Foxglove's protocol: the cell's channels
+are advertised with their schemas and the arm's frames stream as it moves; the bridge is read-only
+(no service: an unauthenticated viewer cannot select), the operator selects through the service."""
+import asyncio
+import json
+import struct
+
+import pytest
+import websockets
+import zenoh
+
+from scancell.scanner_sim.assembler import Assembler
+from scancell.scanner_sim.robot import RobotSimulator
+from scancell.scanner_sim.scanner import ScannerSimulator
+from scancell.schemas.transport.client import PlannerClient
+from scancell.service.foxglove.live import LiveView
+from scancell.service.adapters.zenoh_service import PlannerService
+from scancell.schemas.transport.session import wait_alive, zenoh_config
+from tests.helpers import SMALL, eventually, free_port
+
+
+class Viewer:
+    """A Foxglove WebSocket client: channels and services as advertised, messages by channel."""
+
+    def __init__(self, ws):
+        self.ws, self.channels, self.services, self.messages, self.calls = ws, {}, {}, {}, {}
+        self.sub_ids: dict[int, str] = {}
+        self.failures: dict[int, str] = {}
+
+    async def pump(self, until, timeout=60.0):
+        loop = asyncio.get_running_loop()
+        end = loop.time() + timeout
+        while not until():
+            try:
+                m = await asyncio.wait_for(self.ws.recv(), max(0.1, end - loop.time()))
+            except asyncio.TimeoutError:
+                raise AssertionError(f"the viewer waited {timeout:g} s; it has messages on "
+                                     f"{ {t: len(v) for t, v in self.messages.items()} }") from None
+            if isinstance(m, str):
+                d = json.loads(m)
+                if d["op"] == "advertise":
+                    self.channels.update({c["topic"]: c for c in d["channels"]})
+                elif d["op"] == "advertiseServices":
+                    self.services.update({s["name"]: s["id"] for s in d["services"]})
+                elif d["op"] == "serviceCallFailure":
+                    self.failures[d["callId"]] = d["message"]
+            elif m[0] == 1:
+                sub, _ = struct.unpack("<IQ", m[1:13])
+                self.messages.setdefault(self.sub_ids[sub], []).append(m[13:])
+            elif m[0] == 3:
+                _, call, n = struct.unpack("<III", m[1:13])
+                self.calls[call] = m[13 + n:]
+
+    async def subscribe(self, topics):
+        subs = []
+        for t in topics:
+            i = len(self.sub_ids) + 1
+            self.sub_ids[i] = t
+            subs.append({"id": i, "channelId": self.channels[t]["id"]})
+        await self.ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
+
+
+@pytest.mark.slow
+def test_a_viewer_watches_a_selection_it_cannot_make(cell, tmp_path):
+    """A scan task planned before the viewer connects: the viewer still gets its front (latched);
+    the bridge advertises no service and a call to one moves nothing; the operator selects through
+    the planner, and the viewer watches the arm move and the cloud arrive."""
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    a = zenoh.open(zenoh_config(listen=[ep]))
+    b, c, d, e = (zenoh.open(zenoh_config(connect=[ep])) for _ in range(4))
+    planner = PlannerService(cell, a)
+    robot = RobotSimulator(cell, b, speed=40.0)
+    scanner = ScannerSimulator(cell, d, seed=1)
+    assembler = Assembler(cell, e, tmp_path)
+    view = LiveView(cell, c, port=0)
+    client = PlannerClient(c, "cell1")
+    try:
+        wait_alive(c, "cell1", {"planner", "robot", "scanner", "assembler"}, 60)
+        eventually(lambda: planner._arm is not None, 60, "the arm's state at the planner")
+        # a strip of the door panel: enough passes for a front, a run and a cloud (the whole example is
+        # scanned in tests/scanner_sim/test_scanner.py)
+        task = {"task_id": "fox-1", "end": "start", "optimizer": SMALL, "selection": {"mode": "operator"},
+                "waypoints": {"scan": {"region": {"bounds_m": [[0.1, -0.1], [0.2, 0.1]]}, "coverage": 0.5}}}
+        ok, result = client.plan(json.dumps(task).encode(), 120)
+        assert ok, result
+        eventually(lambda: view.counts["messages"] > 0, 60, "the bridge's first message")
+
+        async def session():
+            async with websockets.connect(f"ws://127.0.0.1:{view.port}", subprotocols=["foxglove.sdk.v1"],
+                                          max_size=None) as ws:
+                v = Viewer(ws)
+                k = "scancell/cell1/"
+                await v.pump(lambda: {k + "robot/joint_states", k + "foxglove/tf", k + "foxglove/scene",
+                                      k + "pareto/fox-1"} <= set(v.channels))
+                assert v.services == {}                                   # read-only: nothing to call
+                js = v.channels[k + "robot/joint_states"]
+                assert js["encoding"] == "json" and js["schemaName"] == "scancell.JointState"
+                assert json.loads(js["schema"])["title"] == "JointState"
+                assert v.channels[k + "foxglove/tf"]["schemaName"] == "foxglove.FrameTransforms"
+                await v.subscribe([k + "robot/joint_states", k + "foxglove/tf", k + "foxglove/scene", k + "pareto/fox-1",
+                                   k + "foxglove/profiles"])
+                await v.pump(lambda: v.messages.get(k + "foxglove/scene") and v.messages.get(k + "foxglove/tf")
+                             and v.messages.get(k + "pareto/fox-1"))
+                front = json.loads(v.messages[k + "pareto/fox-1"][-1])       # latched: planned before we came
+                assert front["task_id"] == "fox-1" and len(front["candidates"]) == len(result["candidates"])
+                # an unauthenticated viewer calling a service the bridge never advertised: nothing runs
+                await v.ws.send(b"\x02" + struct.pack("<III", 1, 7, 4) + b"json"
+                                + json.dumps({"task_id": "fox-1", "candidate": 1}).encode())
+                await v.pump(lambda: len(v.messages[k + "robot/joint_states"]) > 5)
+                assert 7 not in v.calls and robot.counts["accepted"] == 0
+                ok, ack = await asyncio.to_thread(client.select, "fox-1", 1, None, "ann", 60.0)
+                assert ok, ack
+                assert ack["task_id"] == "fox-1" and ack["candidate"] == 1
+                n0 = len(v.messages[k + "robot/joint_states"])
+                await v.pump(lambda: any(json.loads(m).get("trajectory_id") == ack["trajectory_id"]
+                                         for m in v.messages[k + "robot/joint_states"][n0:]))
+                await v.pump(lambda: k + "foxglove/cloud" in v.channels, 120)
+                assert v.channels[k + "foxglove/cloud"]["schemaName"] == "foxglove.PointCloud"
+                await v.subscribe([k + "foxglove/cloud", k + "foxglove/path"])
+                assert v.channels[k + "foxglove/profiles"]["schemaName"] == "foxglove.PointCloud"
+                await v.pump(lambda: v.messages.get(k + "foxglove/cloud") and v.messages.get(k + "foxglove/path"))
+                assert len(v.messages.get(k + "foxglove/profiles", [])) > 10      # the cloud grew profile by profile
+                assert len(v.messages[k + "foxglove/cloud"][-1]) > 12 * 1000      # protobuf with the points
+                return ack
+
+        ack = asyncio.run(session())
+        eventually(lambda: robot.counts["accepted"] == 1, 60, "the trajectory at the robot")
+        assert planner.tasks.get("fox-1").selection.trajectory_id == ack["trajectory_id"]
+    finally:
+        view.close()
+        planner.close(1.0)
+        for x in (assembler, scanner, robot):
+            x.close()
+        for s in (e, d, c, b, a):
+            s.close()
+
+
+def test_the_live_view_serves_the_urdf_to_foxglove_s_urdf_layer(cell):
+    from tests.helpers import LoopbackPair
+
+    net = LoopbackPair()
+    view = LiveView(cell, net.client, port=0)
+    try:
+        async def fetch(uri, request_id):
+            async with websockets.connect(f"ws://127.0.0.1:{view.port}", subprotocols=["foxglove.sdk.v1"]) as ws:
+                info = json.loads(await asyncio.wait_for(ws.recv(), 10))
+                assert info["op"] == "serverInfo" and "assets" in info["capabilities"]
+                await ws.send(json.dumps({"op": "fetchAsset", "uri": uri, "requestId": request_id}))
+                while True:
+                    m = await asyncio.wait_for(ws.recv(), 10)
+                    if isinstance(m, bytes) and m[0] == 4:
+                        rid, status = struct.unpack("<IB", m[1:6])
+                        (n,) = struct.unpack("<I", m[6:10])
+                        return rid, status, m[10:10 + n], m[10 + n:]
+
+        rid, status, error, data = asyncio.run(fetch("package://scancell/robot.urdf", 5))
+        assert (rid, status) == (5, 0) and data.decode() == cell.urdf
+        rid, status, error, data = asyncio.run(fetch("package://scancell/secrets.txt", 6))
+        assert (rid, status) == (6, 1) and not data
+    finally:
+        view.close()
+        net.close()
