@@ -15,12 +15,24 @@ class ErrorCode(str, Enum):
     NO_PATH = "NO_PATH"
     INFEASIBLE = "INFEASIBLE"
     UNKNOWN_TASK = "UNKNOWN_TASK"
-    BUSY = "BUSY"
+    BUSY = "BUSY"                      # every planning slot is taken: retry shortly
     TIMEOUT = "TIMEOUT"
     INTERNAL = "INTERNAL"
-    UNAUTHORIZED = "UNAUTHORIZED"      # a selection not signed by an operator key of the cell
+    UNAUTHORIZED = "UNAUTHORIZED"      # not signed by the key of the role that must sign it (or not bound)
     NO_ARM_STATE = "NO_ARM_STATE"      # the arm's joint state is missing or stale: where it is is unknown
     START_MISMATCH = "START_MISMATCH"  # the plan does not start where the arm is
+    # state conflicts, one code per cause (they were INVALID_REQUEST, and SHUTTING_DOWN was BUSY,
+    # before scancell 0.2: an old client that matched those codes matches these)
+    TASK_ID_REUSED = "TASK_ID_REUSED"      # a different task under a task_id the cell has used
+    STILL_PLANNING = "STILL_PLANNING"      # the task is being planned: wait for its result
+    ALREADY_SELECTED = "ALREADY_SELECTED"  # the task was selected (it runs once): plan it again under a new id
+    NOTHING_TO_SELECT = "NOTHING_TO_SELECT"  # the task failed to plan: there is no front to select from
+    SHUTTING_DOWN = "SHUTTING_DOWN"        # the planner is shutting down: send the task to another planner
+
+# what each new code was before it (README "Error codes")
+REPLACED = {ErrorCode.TASK_ID_REUSED: ErrorCode.INVALID_REQUEST, ErrorCode.STILL_PLANNING: ErrorCode.INVALID_REQUEST,
+            ErrorCode.ALREADY_SELECTED: ErrorCode.INVALID_REQUEST, ErrorCode.NOTHING_TO_SELECT: ErrorCode.INVALID_REQUEST,
+            ErrorCode.SHUTTING_DOWN: ErrorCode.BUSY}
 
 
 class PlanError(Exception):

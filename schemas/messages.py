@@ -31,7 +31,8 @@ class Stage(str, Enum):
     WAYPOINTS = "waypoints"
     OPTIMISE = "optimise"
     VERIFY = "verify"
-    DONE = "done"                  # planned: the PlanResult is out
+    PLANNED = "planned"            # the PlanResult is stored and out: a selection may follow
+    DONE = "done"                  # what planners before 0.2 sent for PLANNED (read, never sent)
     FAILED = "failed"              # planning (or an auto-selection) failed: code and message
     SELECTED = "selected"          # candidate, operator (or auto:<policy>), trajectory id; sent to the robot
     REFUSED = "refused"            # the robot refused the trajectory before moving: reason

@@ -182,8 +182,8 @@ class TaskRegistry:
 
     def admit(self, task: ScanTask, digest: str) -> tuple[TaskRecord, bool]:
         """The task's record and whether it is new. A known id with the same task returns its record
-        (a finished one answers with its stored result); a different task under a used id, or one
-        still being planned, is INVALID_REQUEST."""
+        (a finished one answers with its stored result); a different task under a used id is
+        TASK_ID_REUSED, one still being planned STILL_PLANNING."""
         with self.lock:
             rec = self.find(task.task_id)
             if rec is None:
@@ -195,11 +195,11 @@ class TaskRegistry:
                 self._evict()
                 return rec, True
         if rec.digest != digest:
-            raise PlanError(ErrorCode.INVALID_REQUEST, f"task_id '{rec.task_id}' was already used for a different "
+            raise PlanError(ErrorCode.TASK_ID_REUSED, f"task_id '{rec.task_id}' was already used for a different "
                             "task; task ids are unique per cell, send it under a new task_id",
                             {"field": "task_id", "state": rec.state.value})
         if rec.state in ACTIVE:
-            raise PlanError(ErrorCode.INVALID_REQUEST, f"task '{rec.task_id}' is already being planned; wait for "
+            raise PlanError(ErrorCode.STILL_PLANNING, f"task '{rec.task_id}' is already being planned; wait for "
                             "its result (or watch its progress topic)", {"field": "task_id", "state": rec.state.value})
         return rec, False
 
@@ -237,24 +237,24 @@ class TaskRegistry:
 
     def reserve(self, rec: TaskRecord) -> PlanResult:
         """Reserve the task for one selection (front_ready -> selected); the reason it cannot be selected
-        otherwise is INVALID_REQUEST naming the state."""
+        otherwise has its own code (STILL_PLANNING, NOTHING_TO_SELECT, ALREADY_SELECTED) naming the state."""
         with self.lock:
             # a selection in flight (reserved, not yet acknowledged): wait for it, then answer with it
             self.changed.wait_for(lambda: not (rec.state is TaskState.SELECTED and rec.selection is None),
                                   self.select_wait_s)
             s = rec.state
             if s in ACTIVE:
-                raise PlanError(ErrorCode.INVALID_REQUEST, f"task '{rec.task_id}' is still being planned; select "
+                raise PlanError(ErrorCode.STILL_PLANNING, f"task '{rec.task_id}' is still being planned; select "
                                 "after its PlanResult arrives", {"field": "task_id", "state": s.value})
             if s is TaskState.FAILED and rec.result is None:
                 code = rec.error.code if rec.error is not None else "?"
-                raise PlanError(ErrorCode.INVALID_REQUEST, f"task '{rec.task_id}' failed to plan ({code}); nothing "
+                raise PlanError(ErrorCode.NOTHING_TO_SELECT, f"task '{rec.task_id}' failed to plan ({code}); nothing "
                                 "to select", {"field": "task_id", "state": s.value})
             if s is not TaskState.FRONT_READY:
                 sel = rec.selection
                 who = "being selected" if sel is None else \
                     f"selected (candidate {sel.candidate} by {sel.operator}, trajectory {sel.trajectory_id})"
-                raise PlanError(ErrorCode.INVALID_REQUEST, f"task '{rec.task_id}' was already {who}; plan it again "
+                raise PlanError(ErrorCode.ALREADY_SELECTED, f"task '{rec.task_id}' was already {who}; plan it again "
                                 "under a new task_id to run it again",
                                 {"field": "task_id", "state": s.value, "trajectory_id": rec.trajectory_id})
             self.move(rec, TaskState.SELECTED)

@@ -142,7 +142,7 @@ class PlannerService:
             if self.start_from == "arm" and task.start_joints is None:
                 task = dataclasses.replace(task, start_joints=self.arm_q())
             if self.closing.is_set():
-                raise PlanError(ErrorCode.BUSY, "the planner is shutting down; send the task to another planner",
+                raise PlanError(ErrorCode.SHUTTING_DOWN, "the planner is shutting down; send the task to another planner",
                                 {"reason": "shutting down"})
             rec, new = self.tasks.admit(task, digest)
             if not new:
@@ -267,14 +267,13 @@ class PlannerService:
         termination = Termination(task.deadline_s, self.cancel, rec.received_s)   # queued time counts
         last = [0.0]
 
-        def progress(stage, info):
+        def progress(stage: Stage, info: dict) -> None:
             now = time.perf_counter()
-            if stage == "optimise" and "generation" in info and now - last[0] < PROGRESS_PERIOD_S and \
+            if stage is Stage.OPTIMISE and "generation" in info and now - last[0] < PROGRESS_PERIOD_S and \
                     info["generation"] != info.get("generations"):
                 return
             last[0] = now
-            name = Stage(stage) if stage in Stage._value2member_map_ else Stage.OPTIMISE
-            self._progress(task.task_id, name, (now - t0) * 1e3, **info)
+            self._progress(task.task_id, Stage(stage), (now - t0) * 1e3, **info)
 
         try:
             self.tasks.move(rec, TaskState.PLANNING)
@@ -290,6 +289,8 @@ class PlannerService:
                 self.tasks.reserve(rec)
             self._put_record(self.k.pareto(task.task_id), ParetoFront.of(result, mode).to_wire(signer=self.signer))
             self._put_record(self.k.result(task.task_id), wire)
+            # stored, then said: a selection that follows PLANNED finds the result
+            self._progress(task.task_id, Stage.PLANNED, (time.perf_counter() - t0) * 1e3)
             query.reply(self.k.plan, wire, encoding=RESULT)
             query.drop()
             self.log(f"planned {task.task_id}: {len(result.candidates)} candidates in {(time.perf_counter() - t0):.2f} s")

@@ -354,7 +354,7 @@ def cmd_plan(args) -> int:
             _info(f"  optimise: generation {info['generation']}/{info['generations']}: fastest {b[0]:.2f} s, "
                   f"smoothest {b[1]:.2f} deg/s³, least energy {b[2]:.1f} J")
         elif stage != "optimise" or "via_points" in info:
-            _info(f"{stage}: {info}" if info else stage)
+            _info(f"{stage.value}: {info}" if info else stage.value)
 
     try:
         result = planner.plan(task, cell, progress)

@@ -60,7 +60,8 @@ SECURITY_HEADERS = [(b"content-security-policy", CSP.encode()), (b"x-content-typ
                     (b"x-frame-options", b"DENY"), (b"referrer-policy", b"no-referrer"),
                     (b"cross-origin-opener-policy", b"same-origin"), (b"cache-control", b"no-store")]
 STATUS = {ErrorCode.UNAUTHORIZED: 401, ErrorCode.UNKNOWN_TASK: 404, ErrorCode.TIMEOUT: 504, ErrorCode.BUSY: 503,
-          ErrorCode.INTERNAL: 500}
+          ErrorCode.SHUTTING_DOWN: 503, ErrorCode.INTERNAL: 500, ErrorCode.ALREADY_SELECTED: 409,
+          ErrorCode.STILL_PLANNING: 409, ErrorCode.NOTHING_TO_SELECT: 409, ErrorCode.TASK_ID_REUSED: 409}
 
 
 def _static_dir() -> Path:
@@ -508,8 +509,7 @@ class Console:
         except PlanError as exc:
             return error(exc.code.value, exc.message, exc.details)
         if not ok:
-            return error(str(reply.get("code")), str(reply.get("message")), reply.get("details") or {}, 409
-                         if reply.get("code") == "INVALID_REQUEST" else None)
+            return error(str(reply.get("code")), str(reply.get("message")), reply.get("details") or {})
         self.log(f"console: {name} selected {task_id} candidate {reply.get('candidate')}")
         return JSONResponse(reply)
 

@@ -37,7 +37,7 @@ KEEP_FULL_CLOUDS = 4           # tasks whose whole cloud is kept (for their scan
 LINK_POLL_S = 0.5              # how often the link to the router is looked at
 
 PLANNING = {Stage.QUEUED: "queued", Stage.WAYPOINTS: "planning", Stage.OPTIMISE: "planning",
-            Stage.VERIFY: "planning", Stage.DONE: "front_ready", Stage.FAILED: "failed",
+            Stage.VERIFY: "planning", Stage.PLANNED: "front_ready", Stage.DONE: "front_ready", Stage.FAILED: "failed",
             Stage.SELECTED: "selected", Stage.REFUSED: "refused", Stage.EXECUTING: "executing",
             Stage.EXECUTED: "executed", Stage.FAULT: "fault", Stage.SCANNED: "done"}
 ORDER = ["queued", "planning", "front_ready", "selected", "executing", "executed", "done", "refused", "fault",

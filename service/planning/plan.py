@@ -19,7 +19,7 @@ from scancell.cell.limits import JointLimits
 from scancell.service.planning import decision
 from scancell.service.planning.energy import EnergyModel, energy_model
 from scancell.schemas.errors import ErrorCode, PlanError
-from scancell.schemas.messages import JointTrajectory
+from scancell.schemas.messages import JointTrajectory, Stage
 from scancell.schemas.results import (Candidate, PassPlan, PlanResult, ScanSummary, Segments, Transition,
                                                Verification)
 from scancell.service.planning.optimize import (Algorithm, OptimizerSettings, optimise, rest_to_rest_estimate,
@@ -35,7 +35,7 @@ from scancell.cell.motion.trajectory import Trajectory
 from scancell.cell.motion.verify import MAX_DURATION_S, PassSpec, VerificationReport, simplify_path, verify
 from scancell.service.planning.waypoints import pose_codes, solve_chain
 
-Progress = Callable[[str, dict], None]
+Progress = Callable[[Stage, dict], None]      # the stage (a Stage member) and what it reports
 PLANNED_SHARE = 0.85  # the optimiser keeps pass tracking within this share of the task's tolerances
 
 
@@ -397,12 +397,12 @@ def plan(task: ScanTask | dict, cell, progress: Progress | None = None, terminat
                    progress or (lambda stage, info: None), termination)
     start = _start(req)
     req.lap("validate")
-    req.say("waypoints", {})
+    req.say(Stage.WAYPOINTS, {})
     route, scan_plan = _route(req, start)
     req.lap("path_planning")
     _check_duration_floor(req, route)
     problem, vmax = _timing_problem(req, route, scan_plan)
-    req.say("optimise", {"via_points": len(route.Q)})
+    req.say(Stage.OPTIMISE, {"via_points": len(route.Q)})
     X, ev, fastest, algorithm = _optimise(req, problem)
     return _result(req, route, scan_plan, problem, X, ev, fastest, algorithm, start, vmax)
 
@@ -513,7 +513,7 @@ def _optimise(req: _Request, problem: TimingProblem):
     req.lap("anchor")
 
     def gen_progress(stage, gen, total, best):
-        req.say("optimise", {"generation": gen, "generations": total,
+        req.say(Stage.OPTIMISE, {"generation": gen, "generations": total,
                              "best": None if best is None else [float(v) for v in best]})
 
     X, ev_all = optimise(problem, osettings, fastest, gen_progress, req.termination)
@@ -544,6 +544,7 @@ def _result(req: _Request, route: Route, scan_plan: ScanPlan | None, problem: Ti
                         segments=Segments(scan.tolist(), clear.min(axis=1).tolist()),
                         transitions=tuple(req.counters["transitions"]), policy=str(policy),
                         time_optimal_s=float(fastest.durations_s.sum()), scan=summary)
+    req.say(Stage.VERIFY, {})
     report = verify_candidate(result, rec, cell, limits)
     if not report.ok:
         raise PlanError(ErrorCode.INTERNAL, f"the recommended trajectory failed independent verification: "
@@ -556,8 +557,7 @@ def _result(req: _Request, route: Route, scan_plan: ScanPlan | None, problem: Ti
         summary = replace(summary, report=tuple(report.passes))
     result = replace(result, timings_ms=req.timer.ms, scan=summary,
                      verification=Verification(**report.to_dict(), candidate=int(rec)))
-    req.say("done", {"candidates": len(cands)})
-    return result
+    return result           # PLANNED is the adapter's to say, once the result is stored
 
 
 def _scan_summary(cell, plan: ScanPlan, windows, vmax: float) -> ScanSummary:

@@ -37,9 +37,9 @@ class Termination:
         return self.cancelled or self.remaining_s() <= 0.0
 
     def check(self, stage: str) -> None:
-        """Raise BUSY when cancelled, TIMEOUT past the deadline, naming the stage."""
+        """Raise SHUTTING_DOWN when cancelled, TIMEOUT past the deadline, naming the stage."""
         if self.cancelled:
-            raise PlanError(ErrorCode.BUSY, "the planner shut down while planning; resend the task",
+            raise PlanError(ErrorCode.SHUTTING_DOWN, "the planner shut down while planning; resend the task",
                             {"reason": "shutting down", "stage": stage})
         if self.remaining_s() <= 0.0:
             raise PlanError(ErrorCode.TIMEOUT, f"planning passed the task's deadline of {self.deadline_s:g} s in "

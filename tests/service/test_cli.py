@@ -169,7 +169,7 @@ def test_serve_plan_select_watch_through_the_entry_point(tmp_path):
         proc = run("plan", str(f), "--connect", ep, "--no-follow")
         result = json.loads(proc.stdout)
         assert result["task_id"] == "cli-remote" and result["candidates"]
-        assert "done" in proc.stderr
+        assert "planned" in proc.stderr
         ack = json.loads(run("select", "cli-remote", "--candidate", "0", "--operator", "carol", "--connect", ep).stdout)
         assert ack["candidate"] == 0 and ack["operator"] == "carol"
         err = json.loads(run("select", "nobody", "--policy", "knee", "--connect", ep, check_code=3).stdout)

@@ -59,7 +59,7 @@ def test_the_paper_task_is_planned_from_where_the_arm_is_and_ends_with_the_robot
         assert np.allclose(result["via_points"][0], cell.robot.home_q)   # the arm's home, not the task's via-point 0
         assert final is not None and final["stage"] == "executed", steps[-3:]
         stages = [s["stage"] for s in steps]
-        assert stages.index("done") < stages.index("selected") < stages.index("executed")
+        assert stages.index("verify") < stages.index("planned") < stages.index("selected") < stages.index("executed")
         selected = next(s for s in steps if s["stage"] == "selected")
         assert selected["auto"] is True and selected["operator"] == "auto:knee"
         assert c.robot.counts["accepted"] == 1
@@ -78,7 +78,7 @@ def test_a_selection_racing_the_auto_selection_is_told_the_real_one(cell):
         answers = {}
 
         def on_step(step):
-            if step["stage"] == "done" and "race" not in answers:      # the moment the result is out
+            if step["stage"] == "planned" and "race" not in answers:      # the moment the result is out
                 answers["race"] = threading.Thread(target=lambda: answers.setdefault(
                     "sel", c.client.select("raced", 0, None, "eve", 30)))
                 answers["race"].start()
@@ -87,7 +87,7 @@ def test_a_selection_racing_the_auto_selection_is_told_the_real_one(cell):
                                                      120, on_step)
         answers["race"].join(30)
         ok_sel, err = answers["sel"]
-        assert not ok_sel and err["code"] == "INVALID_REQUEST"
+        assert not ok_sel and err["code"] == "ALREADY_SELECTED"
         real = c.planner.tasks.get("raced").selection
         assert real is not None and real.operator == "auto:knee"
         assert f"by auto:knee, trajectory {real.trajectory_id}" in err["message"], err

@@ -54,7 +54,7 @@ def test_kill_9_after_a_selection_then_restart_executes_nothing_twice(tmp_path):
         ok, again = PlannerClient(s).plan(task, 120)
         assert ok and again == first                                  # the stored answer, not a new plan
         ok, err = PlannerClient(s).select("durable-1", policy="knee", operator="bob")
-        assert not ok and err["code"] == "INVALID_REQUEST", err
+        assert not ok and err["code"] == "ALREADY_SELECTED", err
         assert "candidate 0 by ann" in err["message"] and err["details"]["trajectory_id"] == ack["trajectory_id"]
         other = json.dumps(paper_task("durable-1", optimizer={"population": 16, "generations": 3})).encode()
         ok, err = PlannerClient(s).plan(other, 60)

@@ -71,7 +71,7 @@ def test_paper_task_result_front_late_joiner_and_selection(cell, net):
     assert len(result["via_points"]) == 13 and result["candidates"]
     for p in progress:
         validate_message(p, "plan_progress")
-    assert progress and progress[-1]["stage"] == "done"
+    assert progress and progress[-1]["stage"] == "planned"
     eventually(lambda: fronts, 60, "the front")
     assert [f["task_id"] for f in fronts] == ["paper-1"]
     validate_message(fronts[0], "pareto_front")
@@ -148,7 +148,7 @@ HOSTILE_SELECT = [
     ("out of range", {"task_id": "paper-h", "candidate": 9999}, "INVALID_REQUEST"),
     ("negative", {"task_id": "paper-h", "candidate": -1}, "INVALID_REQUEST"),
     ("bad policy", {"task_id": "paper-h", "policy": "fastest"}, "INVALID_REQUEST"),
-    ("failed task", {"task_id": "h15", "candidate": 0}, "INVALID_REQUEST"),
+    ("failed task", {"task_id": "h15", "candidate": 0}, "NOTHING_TO_SELECT"),
 ]
 
 
@@ -183,7 +183,7 @@ def test_duplicate_task_ids(net):
     assert ok1 and ok2 and r1 == r2                       # a retry of the same task gets the same answer
     other = json.dumps(paper_task("dup-1", optimizer={"population": 16, "generations": 4})).encode()
     ok3, r3 = net.client.plan(other, 60)
-    assert not ok3 and r3["code"] == "INVALID_REQUEST" and "already used" in r3["message"]
+    assert not ok3 and r3["code"] == "TASK_ID_REUSED" and "already used" in r3["message"]
 
 
 def test_deadline_gives_timeout(net):
@@ -303,7 +303,7 @@ def test_serve_exits_cleanly_on_sigterm(tmp_path):
         finally:
             s.close()
         assert proc.wait(120) == 0
-        assert result["ok"] or result["doc"]["code"] == "BUSY"      # drained or refused, never lost
+        assert result["ok"] or result["doc"]["code"] == "SHUTTING_DOWN"      # drained or refused, never lost
         assert "stopped" in proc.stderr.read()
     finally:
         if proc.poll() is None:

@@ -32,7 +32,7 @@ def test_states_follow_the_life_and_ignore_older_steps():
     b.on_progress(_p("a", Stage.WAYPOINTS, t0 + 1))                 # a late-joiner reply, older: ignored
     assert b.get("a").state == "planning" and b.get("a").generation == 4
     b.on_progress(_p("a", Stage.SELECTED, t0 + 4, candidate=2, operator="auto:knee", auto=True, trajectory_id="tr"))
-    b.on_progress(_p("a", Stage.DONE, t0 + 5))                      # the planner's 'done' after an auto-selection
+    b.on_progress(_p("a", Stage.PLANNED, t0 + 5))                   # the planner's 'planned' after an auto-selection
     assert b.get("a").state == "selected" and b.get("a").candidate == 2
     b.on_status(RobotStatus(t0 + 6, RobotState.EXECUTING, "tr", 0.25, None))
     assert b.get("a").state == "executing" and b.get("a").progress == 0.25

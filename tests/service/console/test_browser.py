@@ -191,7 +191,7 @@ def test_demo_with_an_operator_in_the_console_then_its_outputs(tmp_path, out_dir
         other = 1 if target != 1 else 0
         refused = b.page.request.post(f"{url}/api/tasks/{task_id}/select", data={"candidate": other})
         assert refused.status == 409, refused.text()
-        assert refused.json()["code"] == "INVALID_REQUEST" and "already selected" in refused.json()["message"]
+        assert refused.json()["code"] == "ALREADY_SELECTED" and "already selected" in refused.json()["message"]
         for p in (page, b.page):
             expect(p.get_by_test_id("refusals")).to_contain_text(f"Refused: operator asked for candidate {other}")
             expect(p.get_by_test_id("refusals")).to_contain_text(f"candidate {target} by operator")

@@ -20,7 +20,7 @@ def test_check_names_the_cause_and_the_stage():
     ev.set()
     with pytest.raises(PlanError) as exc:
         Termination(None, ev).check("optimise")
-    assert exc.value.code is ErrorCode.BUSY
+    assert exc.value.code is ErrorCode.SHUTTING_DOWN
 
 
 def test_nsga2_stops_at_the_deadline_not_after_its_generations(paper_problem):
@@ -40,7 +40,7 @@ def test_cancellation_stops_a_running_optimisation(paper_problem):
     with pytest.raises(PlanError) as exc:
         nsga2(paper_problem, paper_settings(PAPER, population=20, generations=5000), fastest=fastest,
               termination=Termination(None, cancel))
-    assert exc.value.code is ErrorCode.BUSY
+    assert exc.value.code is ErrorCode.SHUTTING_DOWN
 
 
 def _long_rrt(cell, ws, termination):
@@ -74,7 +74,7 @@ def test_a_single_rrt_star_solve_ends_when_cancelled(cell, ws):
     cancel = threading.Event()
     threading.Timer(0.3, cancel.set).start()
     seconds, code = _long_rrt(cell, ws, Termination(None, cancel))
-    assert seconds < 2.0 and code in (None, ErrorCode.BUSY)
+    assert seconds < 2.0 and code in (None, ErrorCode.SHUTTING_DOWN)
 
 
 def test_the_time_optimal_anchor_stops_between_iterations(paper_problem):
@@ -82,4 +82,4 @@ def test_the_time_optimal_anchor_stops_between_iterations(paper_problem):
     cancel.set()
     with pytest.raises(PlanError) as exc:
         time_optimal(paper_problem, termination=Termination(None, cancel))
-    assert exc.value.code is ErrorCode.BUSY
+    assert exc.value.code is ErrorCode.SHUTTING_DOWN
