@@ -58,3 +58,4 @@ bench: setup
 	.venv/bin/python benchmarks/bench_threads.py
 	.venv/bin/python benchmarks/bench_signing.py
 	.venv/bin/python benchmarks/bench_recording.py
+	.venv/bin/python benchmarks/bench_reuse.py

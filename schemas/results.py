@@ -202,6 +202,7 @@ class PlanResult(Message):
     transitions: tuple | None = None
     verification: Verification | None = None
     scan: ScanSummary | None = None
+    reused_from: str | None = None                 # the task whose stored plan this is (verified again)
     signature: dict | None = None
 
     @property

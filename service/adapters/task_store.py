@@ -26,6 +26,13 @@ CREATE TABLE IF NOT EXISTS tasks (
     created_ns  INTEGER NOT NULL,
     updated_ns  INTEGER NOT NULL
 );
+CREATE TABLE IF NOT EXISTS plans (       -- plans by content address (service.planning.reuse.plan_key)
+    key         TEXT PRIMARY KEY,
+    task_id     TEXT NOT NULL,           -- the task it was planned for
+    result      BLOB NOT NULL,           -- PlanResult wire form
+    created_ns  INTEGER NOT NULL,
+    used_ns     INTEGER NOT NULL
+);
 CREATE TABLE IF NOT EXISTS nonces (      -- the selection nonces seen per task: a selection is accepted once
     task_id     TEXT NOT NULL,
     nonce       TEXT NOT NULL,
@@ -83,6 +90,27 @@ class TaskStore:
         with self._lock:
             self._db.execute("DELETE FROM tasks WHERE task_id = ?", (task_id,))
             self._db.execute("DELETE FROM nonces WHERE task_id = ?", (task_id,))
+
+    def plan_get(self, key: str) -> bytes | None:
+        """The stored plan under ``key`` (marked used now), or None."""
+        with self._lock:
+            row = self._db.execute("SELECT result FROM plans WHERE key = ?", (key,)).fetchone()
+            if row is not None:
+                self._db.execute("UPDATE plans SET used_ns = ? WHERE key = ?", (time.time_ns(), key))
+        return None if row is None else bytes(row[0])
+
+    def plan_put(self, key: str, task_id: str, result: bytes, keep: int = 256) -> None:
+        """Store a plan under its content address; the ``keep`` most recently used are kept."""
+        now = time.time_ns()
+        with self._lock:
+            self._db.execute("INSERT OR REPLACE INTO plans (key, task_id, result, created_ns, used_ns) "
+                             "VALUES (?, ?, ?, ?, ?)", (key, task_id, result, now, now))
+            self._db.execute("DELETE FROM plans WHERE key IN (SELECT key FROM plans ORDER BY used_ns DESC "
+                             "LIMIT -1 OFFSET ?)", (keep,))
+
+    def plan_count(self) -> int:
+        with self._lock:
+            return int(self._db.execute("SELECT COUNT(*) FROM plans").fetchone()[0])
 
     def spend_nonce(self, task_id: str, nonce: str) -> bool:
         """Record a selection nonce of a task; False when it was seen before (a replay)."""

@@ -32,6 +32,7 @@ from scancell.schemas.wire import dumps, loads, now_ns
 from scancell.schemas.task import parse
 from scancell.service.planning import selection
 from scancell.service.planning.plan import plan, resolve_limits, task_cell
+from scancell.service.planning.reuse import plan_key, reuse
 from scancell.service.planning.termination import Termination
 from scancell.service.tasks import TaskRecord, TaskRegistry, TaskState
 
@@ -85,10 +86,11 @@ class PlannerService:
         self.slots = threading.BoundedSemaphore(workers + queue)
         self.capacity = workers + queue
         self.tasks = TaskRegistry(max_tasks, store)   # store: durable state (adapters.task_store.TaskStore)
+        self.store = store                            # ... and the plans by content address (planning.reuse)
         self.lock = threading.RLock()
         self.closing = threading.Event()
         self.cancel = threading.Event()
-        self.counts = {"plan_requests": 0, "busy": 0, "errors": 0, "planned": 0, "selected": 0}
+        self.counts = {"plan_requests": 0, "busy": 0, "errors": 0, "planned": 0, "selected": 0, "reused": 0}
         self._q_plan = session.declare_queryable(self.k.plan, self._on_plan)
         self._q_select = session.declare_queryable(self.k.select, self._on_select)
         self._q_pareto = session.declare_queryable(self.k.pareto_all, self._on_pareto_query)
@@ -178,6 +180,27 @@ class PlannerService:
                             f"cell controller, and the trust section of cell '{self.cell.cell_id}' has no controller "
                             "key; regenerate the bundle (scancell secure init) or select as an operator",
                             {"field": "selection.mode"})
+
+    def _reused(self, task, rec: TaskRecord, key: str | None, progress) -> PlanResult | None:
+        """The stored plan of the same task content (another task id: the same part again), verified
+        again for this task; None when there is none or it no longer verifies."""
+        raw = None if key is None else self.store.plan_get(key)
+        if raw is None:
+            return None
+        try:
+            stored = PlanResult.from_wire(raw, check=False)
+        except PlanError as exc:
+            self.log(f"stored plan {key[:12]} does not read ({exc.message}); planning {task.task_id} afresh")
+            return None
+        progress(Stage.VERIFY, {})
+        result = reuse(stored, task, rec.cell, rec.limits)
+        if result is None:
+            self.log(f"stored plan of {stored.task_id} does not verify for {task.task_id}; planning it afresh")
+            return None
+        self._count("reused")
+        self.log(f"{task.task_id}: the plan of {stored.task_id} reused (verified again in "
+                 f"{result.timings_ms['reuse_verify'] / 1e3:.2f} s)")
+        return result
 
     def _answer_known(self, query, rec: TaskRecord) -> None:
         """The stored answer of a task sent again."""
@@ -279,7 +302,12 @@ class PlannerService:
             self.tasks.move(rec, TaskState.PLANNING)
             rec.cell = task_cell(task, self.cell)
             rec.limits = resolve_limits(task, rec.cell)
-            result = plan(task, rec.cell, progress, termination)
+            key = plan_key(task, rec.cell, rec.limits) if self.store is not None else None
+            result = self._reused(task, rec, key, progress)
+            if result is None:
+                result = plan(task, rec.cell, progress, termination)
+                if key is not None:
+                    self.store.plan_put(key, task.task_id, result.to_wire(check=False))
             wire = result.to_wire(signer=self.signer)
             self.tasks.planned(rec, result)
             self._count("planned")
