@@ -140,7 +140,8 @@ def cmd_paper(args) -> int:
     if args.free_knots is not None and not 0 <= args.free_knots <= 6:
         raise PlanError(ErrorCode.INVALID_REQUEST, "--free-knots must be between 1 and 6 knots per segment")
     cell = _load_cell(args.cell)
-    summary = paper.run(cell, Path(args.out), settings, args.energy, _info, free_knots=args.free_knots)
+    summary = paper.run(cell, Path(args.out), settings, args.energy, _info, free_knots=args.free_knots,
+                        weighted_solvers=("gwo", "de") if args.with_de else ("gwo",))
     _emit({"free_knots": summary.get("free_knots"), "out": str(Path(args.out).resolve()), "front_size": summary["front_size"],
            "time_optimal_s": summary["time_optimal_s"], "fastest_on_front_s": summary["fastest_on_front_s"],
            "nsga2_ms": summary["nsga2_ms"], "verified": summary["verified"],
@@ -697,6 +698,8 @@ def _add_paper(add):
     p.add_argument("--population", type=int, help="NSGA-II population (default: the paper's 50)")
     p.add_argument("--generations", type=int, help="NSGA-II generations (default: the paper's 200)")
     p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--with-de", action="store_true", help="also run the weighted-sum method with pymoo's DE "
+                   "(the paper's method is GWO)")
     p.add_argument("--energy", choices=("rigid", "motor"), default="rigid",
                    help="energy model: eq. 13 on rigid-body torques, or with motor copper/friction losses")
     p.add_argument("--free-knots", type=int, nargs="?", const=0, default=None, metavar="K",

@@ -60,13 +60,30 @@ def paper_settings(ref: dict | None = None, population: int | None = None, gener
                              gwo_iterations=ref["gwo"]["iterations"])
 
 
+def _plot_all(out_dir: Path, F, marks: dict, others: dict, title: str, profiles: list) -> list[str]:
+    """The figures (in a worker process: matplotlib's import and drawing off the result's path)."""
+    for path, traj, limits, caption, knots in profiles:
+        plots.joint_profiles(path, traj, limits, caption, knots)
+    plots.pareto(out_dir / "pareto.png", F, marks, others, title)
+    return [p.name for p, *_ in profiles]
+
+
 def run(cell, out_dir: Path, settings: OptimizerSettings | None = None, energy: str = "rigid",
-        progress: Callable[[str], None] = lambda s: None, free_knots: int | None = None) -> dict:
+        progress: Callable[[str], None] = lambda s: None, free_knots: int | None = None,
+        weighted_solvers: tuple[str, ...] = ("gwo",)) -> dict:
     """Run the experiment and write pareto.json, report.md, pareto.png and joint plots into out_dir.
     ``free_knots`` K (0: the reference's): also the fastest trajectory with K free knots per
-    segment (:mod:`scancell.service.planning.knots`), verified at 1 ms and certified collision-free."""
+    segment (:mod:`scancell.service.planning.knots`), verified at 1 ms and certified collision-free.
+    ``weighted_solvers``: the weighted-sum method by the paper's GWO, and by pymoo's DE with "de".
+    The figures are drawn by a worker process while the candidates are verified."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
+    # started now, so its imports overlap the optimisation (spawn: no state of this process is shared)
+    drawer = ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn"))
+    drawer.submit(int)
     ref = reference()
     settings = settings or paper_settings(ref)
     prob = problem(cell, energy, ref)
@@ -100,24 +117,35 @@ def run(cell, out_dir: Path, settings: OptimizerSettings | None = None, energy: 
                             "reported": {k: p[k] for k in ("time_s", "jerk_deg_s3", "energy_j")}}
     timings["paper_points_ms"] = (time.perf_counter() - t1) * 1e3
 
-    # weighted-sum method: the paper's GWO settings and pymoo's DE
+    # the figures of the front and the chosen candidates, drawn while the rest is computed
+    chosen = {"min_time": decision.select(F, "min_time"), "knee": decision.select(F, "knee"),
+              "min_jerk": decision.select(F, "min_jerk"), "min_energy": decision.select(F, "min_energy")}
+    marks = {"min time": chosen["min_time"], "knee": chosen["knee"], "min jerk": chosen["min_jerk"]}
+    others = {f"paper {k}": [v["time_s"], v["jerk_deg_s3"], v["energy_j"]] for k, v in paper_eval.items()}
+    profiles = [(out_dir / f"joints_{name}.png", Trajectory.through(prob.via_points, X[chosen[name]]), prob.limits,
+                 f"{name}: T = {F[chosen[name], 0]:.2f} s, jerk {F[chosen[name], 1]:.2f} deg/s³, "
+                 f"energy {F[chosen[name], 2]:.1f} J", np.concatenate([[0], np.cumsum(X[chosen[name]])]))
+                for name in ("min_time", "knee", "min_jerk")]
+    drawing = drawer.submit(_plot_all, out_dir, F, marks, others,
+                            f"NSGA-II front, Table 2 via-points, Table 1 limits ({prob.energy.name} energy)", profiles)
+
+    # weighted-sum method: the paper's GWO settings (and pymoo's DE on request)
     t2 = time.perf_counter()
     weighted_rows = []
     for row in ref["table3"]:
         entry = {"weights": row["weights"], "paper_fitness": row["fitness"],
                  "paper_durations_printed": row["durations_s_printed"]}
-        for solver in ("gwo", "de"):
+        for solver in weighted_solvers:
             x, ev, n_eval = weighted(prob, settings, row["weights"], solver, res.fastest)
             entry[solver] = {"durations_s": x.tolist(), "time_s": float(ev.F[0, 0]), "jerk_deg_s3": float(ev.F[0, 1]),
                              "energy_j": float(ev.F[0, 2]), "feasible": bool(ev.feasible[0]), "evaluations": n_eval}
         weighted_rows.append(entry)
-        progress(f"weighted {row['weights']}: GWO {entry['gwo']['time_s']:.2f} s, DE {entry['de']['time_s']:.2f} s")
+        progress(f"weighted {row['weights']}: " + ", ".join(f"{s.upper()} {entry[s]['time_s']:.2f} s"
+                                                           for s in weighted_solvers))
     timings["weighted_ms"] = (time.perf_counter() - t2) * 1e3
 
     # decision making and independent verification of every candidate
     t3 = time.perf_counter()
-    chosen = {"min_time": decision.select(F, "min_time"), "knee": decision.select(F, "knee"),
-              "min_jerk": decision.select(F, "min_jerk"), "min_energy": decision.select(F, "min_energy")}
     reports = [verify(Trajectory.through(prob.via_points, x), prob.limits, cell) for x in X]
     n_ok = sum(r.ok for r in reports)
     progress(f"verifier: {n_ok}/{len(X)} candidates hold every limit at 1 ms")
@@ -159,18 +187,10 @@ def run(cell, out_dir: Path, settings: OptimizerSettings | None = None, energy: 
         time_optimal_s=float(res.fastest.durations_s.sum()))
     (out_dir / "pareto.json").write_text(json.dumps(result.to_dict(), indent=1, allow_nan=False))
 
-    marks = {"min time": chosen["min_time"], "knee": chosen["knee"], "min jerk": chosen["min_jerk"]}
-    others = {f"paper {k}": [v["time_s"], v["jerk_deg_s3"], v["energy_j"]] for k, v in paper_eval.items()}
-    plots.pareto(out_dir / "pareto.png", F, marks, others,
-                 f"NSGA-II front, Table 2 via-points, Table 1 limits ({prob.energy.name} energy)")
-    figures = {}
-    for name in ("min_time", "knee", "min_jerk"):
-        x = X[chosen[name]]
-        path = out_dir / f"joints_{name}.png"
-        plots.joint_profiles(path, Trajectory.through(prob.via_points, x), prob.limits,
-                             f"{name}: T = {F[chosen[name], 0]:.2f} s, jerk {F[chosen[name], 1]:.2f} deg/s³, "
-                             f"energy {F[chosen[name], 2]:.1f} J", np.concatenate([[0], np.cumsum(x)]))
-        figures[name] = path.name
+    t4 = time.perf_counter()
+    figures = dict(zip(("min_time", "knee", "min_jerk"), drawing.result()))
+    drawer.shutdown()
+    timings["figures_wait_ms"] = (time.perf_counter() - t4) * 1e3
     summary = {"front_size": len(X), "time_optimal_s": float(res.fastest.durations_s.sum()),
                "fastest_on_front_s": float(F[:, 0].min()), "nsga2_ms": res.timings_ms.get("nsga2"),
                "anchors_ms": res.timings_ms.get("anchors"), "verified": f"{n_ok}/{len(X)}", "hypervolume": hv,
@@ -284,15 +304,17 @@ def _report(s: dict, result: PlanResult, ref: dict, prob: TimingProblem, setting
     L.append("## Table 3: weighted-sum method\n")
     L.append("Objectives normalised to [0, 1] between the time-optimal and the slowest (upper-bound) timing. "
              f"GWO: the paper's settings ({settings.gwo_agents} agents, {settings.gwo_iterations} iterations). "
-             f"DE: pymoo's DE/rand/1/bin, population {settings.de_population}, {settings.de_generations} "
-             "generations, with pymoo's constraint handling.\n")
-    L.append("| weights | paper fitness | paper durations | GWO T / jerk / energy | GWO feasible | DE T / jerk / energy | DE feasible |")
-    L.append("|---|---:|---|---|:-:|---|:-:|")
+             + (f"DE (`scancell paper --with-de`): pymoo's DE/rand/1/bin, population {settings.de_population}, "
+                f"{settings.de_generations} generations, with pymoo's constraint handling." if "de" in
+                (s["weighted"][0] if s["weighted"] else {}) else "") + "\n")
+    solvers = [k for k in ("gwo", "de") if s["weighted"] and k in s["weighted"][0]]
+    L.append("| weights | paper fitness | paper durations | " + " | ".join(f"{k.upper()} T / jerk / energy | "
+                                                                        f"{k.upper()} feasible" for k in solvers) + " |")
+    L.append("|---|---:|---|" + "---|:-:|" * len(solvers))
     for row in s["weighted"]:
-        g, d = row["gwo"], row["de"]
-        L.append(f"| {row['weights']} | {row['paper_fitness']} | {row['paper_durations_printed']} | "
-                 f"{_f(g['time_s'])} / {_f(g['jerk_deg_s3'])} / {_f(g['energy_j'], 1)} | {'yes' if g['feasible'] else 'no'} | "
-                 f"{_f(d['time_s'])} / {_f(d['jerk_deg_s3'])} / {_f(d['energy_j'], 1)} | {'yes' if d['feasible'] else 'no'} |")
+        L.append(f"| {row['weights']} | {row['paper_fitness']} | {row['paper_durations_printed']} | " + " | ".join(
+            f"{_f(g['time_s'])} / {_f(g['jerk_deg_s3'])} / {_f(g['energy_j'], 1)} | {'yes' if g['feasible'] else 'no'}"
+            for g in (row[k] for k in solvers)) + " |")
     L.append("\nThe paper's fitness values are not comparable (its normalisation is not stated).\n")
     L.append("## Verification\n")
     L.append("Every candidate was re-checked by `cell/motion/verify.py` (scipy B-spline, `pinocchio.rnea`) at 1 ms "
