@@ -34,12 +34,12 @@ from scancell.service.planning import selection
 from scancell.service.planning.plan import plan, resolve_limits, task_cell
 from scancell.service.planning.reuse import plan_key, reuse
 from scancell.service.planning.termination import Termination
+from scancell.service.adapters.arm_monitor import ArmMonitor
 from scancell.service.tasks import TaskRecord, TaskRegistry, TaskState
 
 PROGRESS_PERIOD_S = 0.2      # generations are reported at most this often (the first and last always)
 RESULT = json_encoding(PlanResult.NAME)
 ACK = json_encoding(SelectionAck.NAME)
-ARM_REST_RAD_S = 1e-6      # a joint state with every velocity below this is the arm at rest
 ERROR = json_encoding(ErrorReply.NAME)
 MAX_FRONT_REPLIES = 64       # a late joiner's query is answered with at most this many fronts (the newest)
 
@@ -73,15 +73,11 @@ class PlannerService:
             raise ValueError(f"start_from is 'arm' or 'task', not {start_from!r}")
         self.cell, self.session, self.log = cell, session, log
         self.start_from = start_from
-        self._arm: tuple[np.ndarray, float] | None = None      # (q, monotonic receipt time)
-        self._arm_seen = threading.Event()
-        self._arm_moving = False                                # the latest joint state has a velocity
-        self._arm_changed = threading.Condition()
-        self._started = time.monotonic()
         self._life_sent: dict[str, float] = {}                # task id -> when executing progress was last published
         self.signer = planner_key(cell, signer)
         self.trust = TrustStore.of(cell.config.trust)
         self.k = CellKeys(cell.cell_id)
+        self.arm = ArmMonitor(cell.joint_names, cell.config.planning, self.k.joint_states)
         self.pool = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="planner")
         self.slots = threading.BoundedSemaphore(workers + queue)
         self.capacity = workers + queue
@@ -228,61 +224,21 @@ class PlannerService:
         elapsed = (time.perf_counter() - rec.received_s) * 1e3
         self._progress(rec.task_id, stage, max(elapsed, 0.0), **info)
 
-    # --- where the arm is -------------------------------------------------------------------
+    # --- where the arm is (adapters/arm_monitor.py) ----------------------------------------
     def _on_joint_state(self, sample) -> None:
         try:
-            js = JointState.from_wire(sample.payload.to_bytes(), check=False)
-            q = np.asarray(js.position, float)
+            self.arm.on_state(JointState.from_wire(sample.payload.to_bytes(), check=False))
         except (PlanError, TypeError, ValueError):
             return
-        if list(js.name) == list(self.cell.joint_names) and q.shape == (len(js.name),) and np.isfinite(q).all():
-            qd = np.asarray(js.velocity, float)
-            with self._arm_changed:
-                self._arm = (q, time.monotonic())
-                self._arm_moving = bool(qd.shape == q.shape and np.abs(qd).max() > ARM_REST_RAD_S)
-                self._arm_changed.notify_all()
-            self._arm_seen.set()
 
     def arm_q(self) -> np.ndarray:
-        """The arm's configuration from its latest joint state, at rest: while the arm moves (the end
-        of a trajectory may still be on its way to this planner) up to ``planning.arm_rest_wait_s``
-        for a state at rest; NO_ARM_STATE when there is no state as recent as
-        ``planning.arm_state_max_age_s``."""
-        p = self.cell.config.planning
-        max_age = p.arm_state_max_age_s
-        if self._arm is None:
-            # a planner that just started may not have heard the arm yet; later, no state is an answer
-            self._arm_seen.wait(max(0.0, self._started + max_age - time.monotonic()))
-        with self._arm_changed:
-            self._arm_changed.wait_for(lambda: not self._arm_moving, p.arm_rest_wait_s)
-        arm = self._arm
-        if arm is None:
-            raise PlanError(ErrorCode.NO_ARM_STATE, f"no joint state from the arm of cell '{self.cell.cell_id}' on "
-                            f"{self.k.joint_states}: start the robot, or give the task's start_joints",
-                            {"field": "start_joints", "key": self.k.joint_states})
-        q, t = arm
-        age = time.monotonic() - t
-        if age > max_age:
-            raise PlanError(ErrorCode.NO_ARM_STATE, f"the arm's latest joint state is {age:.1f} s old (more than "
-                            f"{max_age:g} s): where the arm is is unknown; check the robot, or give start_joints",
-                            {"field": "start_joints", "age_s": age, "max_age_s": max_age})
-        return q.copy()
+        """Where the arm is, at rest (:meth:`ArmMonitor.q`)."""
+        return self.arm.q()
 
     def _check_start(self, rec: TaskRecord, result) -> None:
         """Refuse (START_MISMATCH) a plan that does not start where the arm is now."""
-        if self.start_from != "arm":
-            return
-        q = self.arm_q()
-        q0 = np.asarray(result.via_points[0], float)
-        diff = np.abs(q - q0)
-        tol = self.cell.config.planning.start_tolerance_rad
-        if diff.max() > tol:
-            j = int(diff.argmax())
-            raise PlanError(ErrorCode.START_MISMATCH, f"task '{rec.task_id}' was planned from a configuration the arm "
-                            f"is not in ({self.cell.joint_names[j]} differs by {diff[j]:.4f} rad, tolerance "
-                            f"{tol:g} rad): plan it again from where the arm is",
-                            {"arm_q": q.tolist(), "plan_start_q": q0.tolist(), "joint": self.cell.joint_names[j],
-                             "max_difference_rad": float(diff[j]), "tolerance_rad": tol})
+        if self.start_from == "arm":
+            self.arm.check_start(rec.task_id, result.via_points[0])
 
     def _run(self, query, rec: TaskRecord) -> None:
         t0 = time.perf_counter()

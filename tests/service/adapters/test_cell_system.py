@@ -35,7 +35,7 @@ class Cell:
         self.client = PlannerClient(zenoh.open(zenoh_config(connect=[self.ep])), "cell1")
         wait_alive(self.client.session, "cell1", {"planner", "robot"} if robot else {"planner"}, 60)
         if robot:
-            eventually(lambda: self.planner._arm is not None, 60, "the arm's joint state at the planner")
+            eventually(lambda: self.planner.arm.latest is not None, 60, "the arm's joint state at the planner")
 
     def close(self):
         self.planner.close(1.0)
@@ -134,7 +134,7 @@ def test_a_task_sent_while_the_arm_still_moves_is_planned_from_where_it_comes_to
     names = list(cell.joint_names)
     try:
         arm.put(JointState(time.time_ns(), names, q_moving.tolist(), [0.1] * 6, [0.0] * 6).to_wire())
-        eventually(lambda: c.planner._arm is not None and c.planner._arm_moving, 60, "the moving arm at the planner")
+        eventually(lambda: c.planner.arm.latest is not None and c.planner.arm.moving, 60, "the moving arm at the planner")
         n0 = c.planner.counts["plan_requests"]
         out: dict = {}
         t = threading.Thread(target=lambda: out.update(zip(("ok", "doc"), c.client.plan(_task("after-motion"), 120))))
@@ -159,7 +159,7 @@ def test_a_retry_after_a_restart_gets_its_stored_answer_before_any_arm_check(cel
     try:
         c.planner.close(1.0)
         c.planner = PlannerService(cell, c.a, store=TaskStore(tmp_path / "state.sqlite3"))
-        eventually(lambda: c.planner._arm is not None, 60, "the arm's joint state at the planner")
+        eventually(lambda: c.planner.arm.latest is not None, 60, "the arm's joint state at the planner")
         ok, first = c.client.plan(_task("retried"), 120)
         assert ok, first
     finally:

@@ -76,7 +76,7 @@ def test_a_viewer_watches_a_selection_it_cannot_make(cell, tmp_path):
     client = PlannerClient(c, "cell1")
     try:
         wait_alive(c, "cell1", {"planner", "robot", "scanner", "assembler"}, 60)
-        eventually(lambda: planner._arm is not None, 60, "the arm's state at the planner")
+        eventually(lambda: planner.arm.latest is not None, 60, "the arm's state at the planner")
         # a strip of the door panel: enough passes for a front, a run and a cloud (the whole example is
         # scanned in tests/scanner_sim/test_scanner.py)
         task = {"task_id": "fox-1", "end": "start", "optimizer": SMALL, "selection": {"mode": "operator"},
