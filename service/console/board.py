@@ -193,7 +193,9 @@ class Board:
         with self.lock:
             t = self._task(r["task_id"])
             req = r.get("request") if isinstance(r.get("request"), dict) else {}
-            sig = req.get("signature") if isinstance(req.get("signature"), dict) else {}
+            # who, by the key the planner saw (a refusal carries no signature, only what it found of it)
+            seen = r.get("signature_seen") if isinstance(r.get("signature_seen"), dict) else None
+            sig = seen or (req.get("signature") if isinstance(req.get("signature"), dict) else {})
             who = req.get("operator") or str(sig.get("key_id", "")).removeprefix("operator:") or None
             entry = {"stamp_ns": r["stamp_ns"], "code": r["code"], "message": r["message"], "operator": who,
                      "candidate": req.get("candidate"), "policy": req.get("policy")}

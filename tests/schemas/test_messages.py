@@ -149,3 +149,16 @@ def test_every_schema_has_exactly_its_class_s_fields():
     assert len(classes) >= 15
     for cls in [*classes, PlanResult]:
         assert set(schema(cls.SCHEMA)["properties"]) == {f.name for f in dataclasses.fields(cls)}, cls.__name__
+
+
+def test_every_schema_that_names_error_codes_names_them_all():
+    """A code added to ErrorCode is a code every message that carries one may carry (a refusal with a
+    code its schema does not list would not be recorded)."""
+    from scancell.cell.config import schema
+    from scancell.schemas.errors import ErrorCode
+
+    codes = {c.value for c in ErrorCode}
+    for name in ("error", "selection_refusal", "plan_progress"):
+        prop = schema(name)["properties"]["code"]
+        if "enum" in prop:
+            assert set(prop["enum"]) == codes, name
