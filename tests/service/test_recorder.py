@@ -4,6 +4,8 @@ recording (the URDF)."""
 import json
 import time
 
+import zenoh
+
 from mcap.reader import make_reader
 
 from scancell.service import audit
@@ -52,9 +54,11 @@ def test_a_stop_is_logged_when_it_came_and_bounded_in_size(cell, tmp_path):
         n0 = rec.mcap.count
         claimed = time.time_ns() - 300 * 10**9
         sent = time.time_ns()
-        net.client.put(key, json.dumps({"operator": "alice", "stamp_ns": claimed}).encode())
+        # blocking, as every sender of stops puts them (the default, DROP, may drop a megabyte on a busy machine)
+        block = zenoh.CongestionControl.BLOCK
+        net.client.put(key, json.dumps({"operator": "alice", "stamp_ns": claimed}).encode(), congestion_control=block)
         big = b'{"operator": "x", "pad": "' + b"a" * 1_000_000 + b'"}'
-        net.client.put(key, big)
+        net.client.put(key, big, congestion_control=block)
         eventually(lambda: len(seen) == 2, 60, "both stops on the network")
         eventually(lambda: rec.mcap.count >= n0 + 4, 60, "the two stops and their notes recorded")
         sub.undeclare()

@@ -7,6 +7,7 @@ import time
 
 import numpy as np
 import pytest
+import zenoh
 
 from scancell.service import audit
 from scancell.schemas.transport.client import PlannerClient
@@ -159,7 +160,7 @@ def test_every_stop_is_obeyed_and_recorded_with_its_sender(cell):
                 (StopRequest(time.time_ns(), "mallory").to_wire(signer=SigningKey.generate("operator:mallory")),
                  "unknown_key")]
     for payload, _ in payloads:
-        session.put(K.robot_stop, payload)
+        session.put(K.robot_stop, payload, congestion_control=zenoh.CongestionControl.BLOCK)
     eventually(lambda: cell.robot.counts["stops"] >= stops0 + len(payloads), 60, "every stop obeyed")
     assert [s["verdict"] for s in cell.robot.stops[-4:]] == [v for _, v in payloads]
     def recorded_notes():
