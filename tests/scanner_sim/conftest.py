@@ -22,7 +22,9 @@ class Rig:
                                             lambda s: self.states.append(json.loads(s.payload.to_bytes())))
         self.s2 = self.b.declare_subscriber("scancell/cell1/robot/status",
                                             lambda s: self.status.append(json.loads(s.payload.to_bytes())))
-        self.pub = self.b.declare_publisher("scancell/cell1/robot/trajectory")
+        # blocking, as the planner publishes trajectories (the default, DROP, loses one on a busy machine)
+        self.pub = self.b.declare_publisher("scancell/cell1/robot/trajectory",
+                                            congestion_control=zenoh.CongestionControl.BLOCK)
         wait_alive(self.b, "cell1", {"robot"}, 60)
         eventually(lambda: self.pub.matching_status.matching, 60, "the robot's trajectory subscription")
         wait_subscribed(self.a, "scancell/cell1/robot/joint_states")

@@ -241,7 +241,7 @@ def test_a_restarted_robot_still_refuses_what_it_ran(cell, tmp_path):
     b = zenoh.open(zenoh_config(connect=[ep]))
     status: list = []
     b.declare_subscriber("scancell/cell1/robot/status", lambda s: status.append(json.loads(s.payload.to_bytes())))
-    pub = b.declare_publisher("scancell/cell1/robot/trajectory")
+    pub = b.declare_publisher("scancell/cell1/robot/trajectory", congestion_control=zenoh.CongestionControl.BLOCK)
     wire = move(cell, e(0, 0.05), 1.0).to_message("durable-traj", "t", cell.joint_names, 0.05).to_wire()
     try:
         for life in range(2):

@@ -117,13 +117,13 @@ def test_wrong_roles_cannot_plan_select_move_stop_or_impersonate(secure):
     counts0 = dict(secure.robot.counts)
     traj = Trajectory.through(PAPER_VIA_POINTS[:2], [2.0]).to_message("acl-traj", "acl", secure.cell.joint_names, 0.05)
     for r in OTHERS["planner"]:
-        askers[r].session.put(K.trajectory, traj.to_wire())
+        askers[r].session.put(K.trajectory, traj.to_wire(), congestion_control=zenoh.CongestionControl.BLOCK)
     for r in ("planner", "robot", "scanner", "assembler", "recorder"):
         askers[r].session.put(K.robot_stop, b"{}")
     # the controls, sent after the probes through the same router: the planner's account reaches the robot
     # (and is refused: it is unsigned); the operator can stop. Once they have landed, a probe that got
     # through would have landed too: exactly one refusal and one stop, nothing accepted.
-    askers["planner"].session.put(K.trajectory, traj.to_wire())
+    askers["planner"].session.put(K.trajectory, traj.to_wire(), congestion_control=zenoh.CongestionControl.BLOCK)
     askers["operator"].session.put(K.robot_stop, b"{}")
     eventually(lambda: secure.robot.counts["refused"] >= counts0["refused"] + 1, 60, "the control's refusal")
     eventually(lambda: secure.robot.counts["stops"] >= counts0["stops"] + 1, 60, "the operator's stop")
@@ -169,7 +169,7 @@ def test_the_legitimate_flow_works_and_forgeries_are_refused_and_flagged(secure,
     counts0 = dict(secure.robot.counts)
     forged = Trajectory.through(PAPER_VIA_POINTS[-2:], [3.0]).to_message(
         "forged-traj", "sec-1", secure.cell.joint_names, 0.05)
-    thief.put(K.trajectory, forged.to_wire(signer=SigningKey.generate("planner")))
+    thief.put(K.trajectory, forged.to_wire(signer=SigningKey.generate("planner")), congestion_control=zenoh.CongestionControl.BLOCK)
     eventually(lambda: secure.robot.counts["refused"] == counts0["refused"] + 1, 60, "the forged trajectory refused")
     fault = eventually(lambda: [s for s in secure.status if s["state"] == "fault" and s.get("reason") and
                                 s["reason"].get("claimed_trajectory_id") == "forged-traj"], 60, "its fault")[-1]
@@ -178,7 +178,7 @@ def test_the_legitimate_flow_works_and_forgeries_are_refused_and_flagged(secure,
     # the genuine trajectory sent again (a replay, taken from the recording) does not run twice
     genuine = eventually(lambda: [d for t, _, d in _recorded(secure) if t == K.trajectory and tid.encode() in d], 60,
                          "the genuine trajectory in the recording")[-1]
-    thief.put(K.trajectory, genuine)
+    thief.put(K.trajectory, genuine, congestion_control=zenoh.CongestionControl.BLOCK)
     eventually(lambda: [s for s in secure.status if s.get("reason") and s["reason"].get("check") == "replay" and
                         s["reason"].get("claimed_trajectory_id") == tid], 60, "the replay refused")
     assert secure.robot.counts["accepted"] == counts0["accepted"]

@@ -124,7 +124,8 @@ def test_the_planner_s_key_alone_does_not_move_the_arm(cell):
         msg = Trajectory.through(np.stack([q_arm, q_arm + 0.01]), np.array([2.0])) \
             .to_message(tid, task_id, cell.cell.joint_names, 0.05, stamp_ns=now_ns())
         doc = {**msg.to_doc(), "selection": selection, "expires_ns": now_ns() + 60 * 10**9, **extra}
-        thief.put(K.trajectory, json.dumps(planner_key.sign({k: v for k, v in doc.items() if v is not None})).encode())
+        thief.put(K.trajectory, json.dumps(planner_key.sign({k: v for k, v in doc.items() if v is not None})).encode(),
+                  congestion_control=zenoh.CongestionControl.BLOCK)
         return eventually(lambda: [s for s in cell.status if s["state"] == "fault" and
                                    (s.get("reason") or {}).get("claimed_trajectory_id") == tid], 60,
                           f"attempt {n} refused")[-1]["reason"]

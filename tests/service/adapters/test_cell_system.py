@@ -129,7 +129,7 @@ def test_a_task_sent_while_the_arm_still_moves_is_planned_from_where_it_comes_to
     from scancell.schemas.messages import JointState
 
     c = Cell(cell, robot=False)
-    arm = c.b.declare_publisher("scancell/cell1/robot/joint_states")
+    arm = c.b.declare_publisher("scancell/cell1/robot/joint_states", congestion_control=zenoh.CongestionControl.BLOCK)
     q_moving, q_rest = np.asarray(cell.robot.home_q), np.asarray(PAPER_VIA_POINTS[0])
     names = list(cell.joint_names)
     try:
@@ -190,7 +190,8 @@ def test_the_sender_hears_the_robot_s_refusal(cell):
         home = np.array(cell.robot.home_q)
         # 60 s of wall time at x2: still moving when the task's trajectory arrives, however long planning takes
         busy = Trajectory.through(np.stack([home, home + 0.3, home]), [60.0, 60.0])
-        pub = c.client.session.declare_publisher("scancell/cell1/robot/trajectory")
+        pub = c.client.session.declare_publisher("scancell/cell1/robot/trajectory",
+                                                 congestion_control=zenoh.CongestionControl.BLOCK)
         eventually(lambda: pub.matching_status.matching, 60, "the robot's subscription")
         pub.put(busy.to_message("busy-motion", "other", cell.joint_names, 0.05).to_wire())
         eventually(lambda: c.robot.counts["accepted"] == 1, 60, "the other motion")
