@@ -59,6 +59,10 @@ class Viewer:
             subs.append({"id": i, "channelId": self.channels[t]["id"]})
         await self.ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
 
+    async def unsubscribe(self, topics):
+        ids = [i for i, t in self.sub_ids.items() if t in topics]
+        await self.ws.send(json.dumps({"op": "unsubscribe", "subscriptionIds": ids}))
+
 
 @pytest.mark.slow
 def test_a_viewer_watches_a_selection_it_cannot_make(cell, tmp_path):
@@ -114,12 +118,16 @@ def test_a_viewer_watches_a_selection_it_cannot_make(cell, tmp_path):
                 n0 = len(v.messages[k + "robot/joint_states"])
                 await v.pump(lambda: any(json.loads(m).get("trajectory_id") == ack["trajectory_id"]
                                          for m in v.messages[k + "robot/joint_states"][n0:]))
-                await v.pump(lambda: k + "foxglove/cloud" in v.channels, 120)
+                # the cloud grows profile by profile; then the viewer stops the floods (joint states at
+                # the robot's rate, a message per profile) so that the bridge's per-client backlog
+                # (1024 messages, oldest dropped first) cannot drop the cloud for a slow viewer
+                await v.pump(lambda: len(v.messages.get(k + "foxglove/profiles", [])) > 10, 300)
+                await v.unsubscribe([k + "robot/joint_states", k + "foxglove/profiles"])
                 assert v.channels[k + "foxglove/cloud"]["schemaName"] == "foxglove.PointCloud"
-                await v.subscribe([k + "foxglove/cloud", k + "foxglove/path"])
                 assert v.channels[k + "foxglove/profiles"]["schemaName"] == "foxglove.PointCloud"
-                await v.pump(lambda: v.messages.get(k + "foxglove/cloud") and v.messages.get(k + "foxglove/path"))
-                assert len(v.messages.get(k + "foxglove/profiles", [])) > 10      # the cloud grew profile by profile
+                await v.subscribe([k + "foxglove/cloud", k + "foxglove/path"])
+                # the cloud comes when the robot is done and every profile is in (latched if it came first)
+                await v.pump(lambda: v.messages.get(k + "foxglove/cloud") and v.messages.get(k + "foxglove/path"), 300)
                 assert len(v.messages[k + "foxglove/cloud"][-1]) > 12 * 1000      # protobuf with the points
                 return ack
 
