@@ -130,13 +130,13 @@ class SceneSpec:
     pairs_self: tuple[tuple[int, int], ...]   # (robot body index, robot body index)
     X_WB: np.ndarray
     pin_model: Any
-    axis_reach: np.ndarray = None   # (6,) R_j: no robot-body point is farther than R_j from joint j's axis
-    pair_weights: np.ndarray = None  # (pairs, 6): a pair's distance changes by at most W @ |dq|
-    pair_mover: np.ndarray = None    # (pairs,) body index whose motion changes the pair's distance
-    pair_joints: np.ndarray = None   # (pairs, 2) joints [lo, hi) that move it
-    body_reach: np.ndarray = None    # (bodies, 6) chain bound of each body's distance from each joint axis
-    body_points: tuple = ()          # per body: (points (m, 3) in its link frame, radius)
-    coal: Any = None                 # CoalScene: the same bodies and pairs for coal
+    axis_reach: np.ndarray   # (6,) R_j: no robot-body point is farther than R_j from joint j's axis
+    pair_weights: np.ndarray  # (pairs, 6): a pair's distance changes by at most W @ |dq|
+    pair_mover: np.ndarray    # (pairs,) body index whose motion changes the pair's distance
+    pair_joints: np.ndarray   # (pairs, 2) joints [lo, hi) that move it
+    body_reach: np.ndarray    # (bodies, 6) chain bound of each body's distance from each joint axis
+    body_points: tuple               # per body: (points (m, 3) in its link frame, radius)
+    coal: Any                        # CoalScene: the same bodies and pairs for coal
 
     @staticmethod
     def from_cell(cell) -> "SceneSpec":
@@ -262,7 +262,8 @@ class CollisionWorkspace:
         self.data = spec.pin_model.createData()
         self.robot = [fcl.CollisionObject(b.make(), fcl.Transform()) for b in spec.robot]
         self.env = [fcl.CollisionObject(e.geometry, _fcl_tf(e.X_WG)) for e in spec.env]
-        self.env_bound = [None if e.bound is None else fcl.CollisionObject(e.bound, _fcl_tf(e.X_WBound))
+        self.env_bound = [None if e.bound is None or e.X_WBound is None else
+                          fcl.CollisionObject(e.bound, _fcl_tf(e.X_WBound))
                           for e in spec.env]
         self._creq = fcl.CollisionRequest()
         self._dreq = fcl.DistanceRequest()

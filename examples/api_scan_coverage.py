@@ -17,6 +17,8 @@ task = {"task_id": "api-scan",
         "end": "start", "optimizer": {"population": 12, "generations": args.generations}}
 result = plan(task, cell)
 scan = result.scan
+if scan is None:
+    raise SystemExit("a scan task's result has a scan summary; this one has none")
 print(f"{scan.pass_count} passes at {scan.standoff_m * 1e3:.0f} mm standoff cover {scan.coverage:.1%} of "
       f"{scan.region_area_m2 * 1e4:.0f} cm² (required {scan.required_coverage:.0%})")
 for cause, share in scan.uncovered.items():

@@ -92,7 +92,7 @@ def _auto_chain(msg: JointTrajectory, sel: dict, trust: TrustStore) -> dict | No
     if task.get("task_id") != msg.task_id:
         return {"check": "selection", "message": f"the trajectory is for task {msg.task_id!r} but carries the "
                 f"controller's task {task.get('task_id')!r}"}
-    asked = task.get("selection") if isinstance(task.get("selection"), dict) else {}
+    asked: dict = task["selection"] if isinstance(task.get("selection"), dict) else {}
     if asked.get("mode") != "auto":
         return {"check": "selection", "message": f"task {msg.task_id!r} asked for an operator's selection, not an "
                 "automatic one: an operator must sign it"}
@@ -377,8 +377,9 @@ class RobotSimulator:
               idle_every: int) -> tuple[int, float, float]:
         """One control period: the next state of the trajectory (or the idle state), its status."""
         with self.lock:
-            executing = self.state == "executing"
-            if executing:
+            traj = self.traj
+            executing = self.state == "executing" and traj is not None
+            if executing and traj is not None:
                 i = self.tick
                 self.tick += 1
                 t = float(self.plan_t[i])
@@ -386,11 +387,11 @@ class RobotSimulator:
                 q, qd, qdd, tau = self.plan
                 self.q, self.qd, self.qdd = q[i], qd[i], qdd[i]
                 done = i == len(self.plan_t) - 1
-                traj_id, progress = self.traj_id, t / self.traj.duration_s
+                traj_id, progress = self.traj_id, t / traj.duration_s
                 if done or i % self.state_every == 0:
                     self._publish_state(time.time_ns(), t, tau[i])  # the wall clock: one time base for all
                 if done:
-                    self.q = np.asarray(self.traj.evaluate([self.traj.duration_s])[0])
+                    self.q = np.asarray(traj.evaluate([traj.duration_s])[0])
                     self.qd = np.zeros(6)
                     self.qdd = np.zeros(6)
                     self.state = "done"

@@ -17,6 +17,7 @@ import numpy as np
 
 from scancell.cell.config import schema
 from scancell.schemas.errors import ErrorCode, PlanError
+from scancell.schemas.task import SelectionMode  # noqa: F401 - part of the message vocabulary
 from scancell.schemas.wire import MAX_PAYLOAD_BYTES, checked, dumps, loads, now_ns, plain, validate_message
 
 OBJECTIVES = ("time_s", "jerk_deg_s3", "energy_j")
@@ -50,11 +51,6 @@ class RobotState(str, Enum):
     EXECUTING = "executing"
     DONE = "done"
     FAULT = "fault"
-
-
-class SelectionMode(str, Enum):
-    OPERATOR = "operator"
-    AUTO = "auto"
 
 
 _PLAIN = (str, int, float, bool, type(None))

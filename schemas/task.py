@@ -14,7 +14,8 @@ from scancell.cell import transforms as tf
 from scancell.schemas.errors import ErrorCode, PlanError
 from scancell.schemas.wire import MAX_PAYLOAD_BYTES, loads, validate_message
 
-__all__ = ["MAX_PAYLOAD_BYTES", "ScanSpec", "ScanTask", "TaskKind", "loads", "parse", "parse_payload", "validate_message"]
+__all__ = ["MAX_PAYLOAD_BYTES", "JointWaypoints", "LimitsSpec", "PoseWaypoints", "ScanSpec", "ScanTask",
+           "SelectionMode", "SelectionSpec", "TaskKind", "Waypoints", "loads", "parse", "parse_payload", "validate_message"]
 
 
 class TaskKind(str, Enum):
@@ -74,23 +75,83 @@ class ScanSpec:
 
 
 @dataclass(frozen=True)
+class JointWaypoints:
+    """Via-points given in joint space (the paper's task)."""
+
+    joints: np.ndarray                     # (n, 6) rad
+
+
+@dataclass(frozen=True)
+class PoseWaypoints:
+    """Tcp via-poses, reached through the IK."""
+
+    X_FT: np.ndarray                       # (K, 4, 4) tcp poses in ``frame``
+    frame: str = "world"                   # "world" or "workpiece"
+
+    def X_WT(self, X_WP: np.ndarray) -> np.ndarray:
+        """The poses in the world frame (``X_WP``: the workpiece in the world)."""
+        return self.X_FT if self.frame == "world" else X_WP @ self.X_FT
+
+
+Waypoints = JointWaypoints | PoseWaypoints | ScanSpec
+"""A task's waypoints: one of three kinds, told apart by type."""
+
+
+class SelectionMode(str, Enum):
+    OPERATOR = "operator"
+    AUTO = "auto"
+
+
+@dataclass(frozen=True)
+class SelectionSpec:
+    """Who chooses the candidate: an operator, or the planner by ``policy`` (an operator is shown the
+    knee as the recommendation)."""
+
+    mode: SelectionMode = SelectionMode.OPERATOR
+    policy: str = "knee"                   # "knee", "min_time", "min_jerk" or "min_energy"
+
+    @staticmethod
+    def from_dict(d: dict) -> "SelectionSpec":
+        mode = SelectionMode(d.get("mode", "operator"))
+        return SelectionSpec(mode, str(d.get("policy", "knee")) if mode is SelectionMode.AUTO else "knee")
+
+    def to_dict(self) -> dict:
+        return {"mode": self.mode.value} | ({"policy": self.policy} if self.mode is SelectionMode.AUTO else {})
+
+
+@dataclass(frozen=True)
+class LimitsSpec:
+    """A task's limits: a named profile of the cell (None: the cell's default) and per-joint
+    overrides by limit name (``velocity_rad_s``: six values)."""
+
+    profile: str | None = None
+    overrides: dict[str, tuple[float, ...]] = field(default_factory=dict)
+
+    @staticmethod
+    def from_dict(d: dict) -> "LimitsSpec":
+        return LimitsSpec(d.get("profile"), {k: tuple(float(x) for x in v) for k, v in d.items() if k != "profile"})
+
+
+@dataclass(frozen=True)
 class ScanTask:
     task_id: str
-    kind: TaskKind
-    joints: np.ndarray | None = None       # (n, 6)
-    tool_poses: np.ndarray | None = None   # (K, 4, 4) tcp poses in world (converted from the task's frame)
-    pose_frame: str = "world"
-    scan: ScanSpec | None = None
+    waypoints: Waypoints
     start_joints: np.ndarray | None = None
     end: str = "last"
     workpiece: dict | None = None
-    limits: dict = field(default_factory=dict)
+    limits: LimitsSpec = field(default_factory=LimitsSpec)
     energy_model: str = "rigid"            # scan tasks default to "motor" (see :func:`default_energy_model`)
-    optimizer: dict = field(default_factory=dict)
-    selection: dict = field(default_factory=lambda: {"mode": "operator"})
+    optimizer: dict[str, object] = field(default_factory=dict)   # overrides of the cell's optimiser settings
+    selection: SelectionSpec = field(default_factory=SelectionSpec)
     deadline_s: float | None = None
     operator: str | None = None
     raw: dict = field(default_factory=dict)
+
+    @property
+    def kind(self) -> TaskKind:
+        w = self.waypoints
+        return (TaskKind.JOINTS if isinstance(w, JointWaypoints) else
+                TaskKind.TOOL_POSES if isinstance(w, PoseWaypoints) else TaskKind.SCAN)
 
 
 def default_energy_model(kind: TaskKind) -> str:
@@ -108,15 +169,10 @@ def parse(doc: object) -> ScanTask:
     wp = doc["waypoints"]
     kind = next(iter(k for k in TaskKind if k.value in wp))
     start = np.asarray(doc["start_joints"], float) if "start_joints" in doc else None
-    common = dict(task_id=doc["task_id"], kind=kind, start_joints=start, workpiece=doc.get("workpiece"),
-                  limits=dict(doc.get("limits", {})),
-                  energy_model=doc.get("objectives", {}).get("energy_model", default_energy_model(kind)),
-                  optimizer=dict(doc.get("optimizer", {})), selection=dict(doc.get("selection", {"mode": "operator"})),
-                  deadline_s=doc.get("deadline_s"), operator=doc.get("operator"), raw=doc,
-                  end=doc.get("end", "last" if kind == "joints" else "start"))
-    if kind == "joints":
-        return ScanTask(joints=np.asarray(wp["joints"], float), **common)
-    if kind == "tool_poses":
+    waypoints: Waypoints
+    if kind is TaskKind.JOINTS:
+        waypoints = JointWaypoints(np.asarray(wp["joints"], float))
+    elif kind is TaskKind.TOOL_POSES:
         poses = []
         for i, p in enumerate(wp["tool_poses"]):
             try:
@@ -124,13 +180,20 @@ def parse(doc: object) -> ScanTask:
             except ValueError as exc:
                 raise PlanError(ErrorCode.INVALID_REQUEST, f"waypoints.tool_poses[{i}].quaternion: {exc}",
                                 {"field": f"waypoints.tool_poses[{i}].quaternion"}) from exc
-        return ScanTask(tool_poses=np.array(poses), pose_frame=wp.get("frame", "world"), **common)
-    spec = ScanSpec.from_dict(wp["scan"])
-    b = spec.bounds_m
-    if b is not None and not (b[0][0] < b[1][0] and b[0][1] < b[1][1]):
-        raise PlanError(ErrorCode.INVALID_REQUEST, "waypoints.scan.region.bounds_m must be [[xmin, ymin], [xmax, ymax]] "
-                        "with min < max", {"field": "waypoints.scan.region.bounds_m"})
-    return ScanTask(scan=spec, **common)
+        waypoints = PoseWaypoints(np.array(poses), wp.get("frame", "world"))
+    else:
+        waypoints = ScanSpec.from_dict(wp["scan"])
+        b = waypoints.bounds_m
+        if b is not None and not (b[0][0] < b[1][0] and b[0][1] < b[1][1]):
+            raise PlanError(ErrorCode.INVALID_REQUEST, "waypoints.scan.region.bounds_m must be [[xmin, ymin], "
+                            "[xmax, ymax]] with min < max", {"field": "waypoints.scan.region.bounds_m"})
+    return ScanTask(task_id=doc["task_id"], waypoints=waypoints, start_joints=start, workpiece=doc.get("workpiece"),
+                    limits=LimitsSpec.from_dict(doc.get("limits", {})),
+                    energy_model=doc.get("objectives", {}).get("energy_model", default_energy_model(kind)),
+                    optimizer=dict(doc.get("optimizer", {})),
+                    selection=SelectionSpec.from_dict(doc.get("selection", {})),
+                    deadline_s=doc.get("deadline_s"), operator=doc.get("operator"), raw=doc,
+                    end=doc.get("end", "last" if kind is TaskKind.JOINTS else "start"))
 
 
 def parse_payload(payload: bytes | str) -> ScanTask:

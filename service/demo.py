@@ -256,7 +256,8 @@ def _drive(cell, ep: str, bundle, operator: bool, population, generations, out: 
             how = f"--connect {ep}" if bundle is None else (
                 f"--zenoh {bundle.config(cell.cell_id, 'operator')} --cell {bundle.cell_file(cell.cell_id)} "
                 f"--signing-key {bundle.operator_key(cell.cell_id, 'operator')}")
-            log(f"[{cell.cell_id}] waiting for the operator to select on {console.url} (or: scancell select "
+            url = "the console" if console is None else console.url
+            log(f"[{cell.cell_id}] waiting for the operator to select on {url} (or: scancell select "
                 f"{task['task_id']} --candidate N {how})")
         t2 = time.perf_counter()
         if not cloud_arrived.wait(3600 if operator else 240):

@@ -20,7 +20,7 @@ import time
 from collections import OrderedDict
 from dataclasses import dataclass, field
 from enum import Enum
-from typing import Protocol
+from typing import Any, Protocol
 
 from scancell.cell.limits import JointLimits
 from scancell.schemas.errors import ErrorCode, PlanError
@@ -73,7 +73,7 @@ class TaskRecord:
 
     task: ScanTask
     digest: str
-    cell: object = None                       # the cell the task is planned in (its workpiece)
+    cell: Any = None                          # the cell the task is planned in (its workpiece)
     limits: JointLimits | None = None
     state: TaskState = TaskState.RECEIVED
     result: PlanResult | None = None
@@ -128,6 +128,8 @@ class TaskRegistry:
     def _restore(self, task_id: str) -> TaskRecord | None:
         from scancell.schemas.results import PlanResult
 
+        if self.store is None:
+            return None
         row = self.store.get(task_id)
         if row is None:
             return None

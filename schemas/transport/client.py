@@ -70,6 +70,8 @@ class PlannerClient:
                     return True, doc
                 refused = err
                 continue
+            if reply.err is None:
+                continue
             text = reply.err.payload.to_bytes()
             try:
                 doc = json.loads(text)

@@ -16,10 +16,12 @@ import hashlib
 import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
+from typing import Any
 
 import numpy as np
 import zenoh
 
+from scancell.cell.limits import JointLimits
 from scancell.schemas.transport.session import encoding_for, json_encoding, undeclare
 from scancell.schemas.errors import ErrorCode, PlanError
 from scancell.schemas.keys import CellKeys, Component
@@ -50,7 +52,7 @@ def planner_key(cell, signer: SigningKey | None) -> SigningKey | None:
     trust = TrustStore.of(cell.config.trust)
     if not trust.enabled:
         return signer
-    want = (cell.config.trust or {}).get("planner")
+    want = str((cell.config.trust or {}).get("planner"))
     if signer is None:
         raise PlanError(ErrorCode.INVALID_REQUEST, f"cell '{cell.cell_id}' lists a planner key in its trust "
                         "section: start the planner with that key (--signing-key FILE, from `scancell secure init`)",
@@ -163,7 +165,7 @@ class PlannerService:
     def _check_sender(self, task, doc: object) -> None:
         """In a cell whose trust section has the controller's key, a task must carry the controller's
         signature (UNAUTHORIZED otherwise); an automatic selection needs one, as the robot checks it."""
-        mode = (task.selection or {}).get("mode", "operator")
+        mode = task.selection.mode
         if self.trust.has_controller:
             check = self.trust.verify(doc, Role.CONTROLLER)
             if not check.ok:
@@ -180,7 +182,9 @@ class PlannerService:
     def _reused(self, task, rec: TaskRecord, key: str | None, progress) -> PlanResult | None:
         """The stored plan of the same task content (another task id: the same part again), verified
         again for this task; None when there is none or it no longer verifies."""
-        raw = None if key is None else self.store.plan_get(key)
+        if key is None:
+            return None
+        raw = self.store.plan_get(key)
         if raw is None:
             return None
         try:
@@ -189,7 +193,7 @@ class PlannerService:
             self.log(f"stored plan {key[:12]} does not read ({exc.message}); planning {task.task_id} afresh")
             return None
         progress(Stage.VERIFY, {})
-        result = reuse(stored, task, rec.cell, rec.limits)
+        result = reuse(stored, task, *self._task_context(rec))
         if result is None:
             self.log(f"stored plan of {stored.task_id} does not verify for {task.task_id}; planning it afresh")
             return None
@@ -267,7 +271,7 @@ class PlannerService:
             wire = result.to_wire(signer=self.signer)
             self.tasks.planned(rec, result)
             self._count("planned")
-            mode = SelectionMode(task.selection.get("mode", "operator"))
+            mode = task.selection.mode
             if mode is SelectionMode.AUTO:
                 # reserved before anyone hears of the result: a selection racing it gets the auto one
                 self.tasks.reserve(rec)
@@ -279,8 +283,8 @@ class PlannerService:
             query.drop()
             self.log(f"planned {task.task_id}: {len(result.candidates)} candidates in {(time.perf_counter() - t0):.2f} s")
             if mode is SelectionMode.AUTO:
-                policy = task.selection.get("policy", "knee")
-                origin = {"task_id": task.task_id, "policy": policy, "operator": f"auto:{policy}"}
+                policy = task.selection.policy
+                origin: dict[str, object] = {"task_id": task.task_id, "policy": policy, "operator": f"auto:{policy}"}
                 if self.trust.enabled:
                     origin["task"] = task.raw     # the controller-signed task that asked for it: the robot checks it
                 self.select_and_publish(rec, None, policy, f"auto:{policy}", origin, reserved=True, planned_here=True)
@@ -331,6 +335,9 @@ class PlannerService:
         if rec.result_digest is None:
             import json
 
+            if rec.result is None:
+                raise PlanError(ErrorCode.STILL_PLANNING, f"task {rec.task_id!r} has no result yet",
+                                {"task_id": rec.task_id})
             rec.result_digest = signed_digest(json.loads(rec.result.to_wire(check=False)))
         return rec.result_digest
 
@@ -346,6 +353,7 @@ class PlannerService:
                             f"{', '.join(missing)}); select with `scancell select` or the console, which bind it",
                             {"field": missing[0]})
         now, p = now_ns(), self.cell.config.planning
+        assert req.expires_ns is not None and req.nonce is not None      # checked just above
         if req.expires_ns <= now:
             raise PlanError(ErrorCode.UNAUTHORIZED, f"selection refused: it expired {(now - req.expires_ns) / 1e9:.1f} s "
                             "ago; select again", {"field": "expires_ns", "now_ns": now})
@@ -392,6 +400,13 @@ class PlannerService:
                             f"'{check.signer}'", {"field": "operator", "signer": check.signer})
         return check.signer
 
+    def _task_context(self, rec: TaskRecord) -> tuple[Any, JointLimits]:
+        """The task's own cell (its workpiece) and limits; rebuilt for a record restored from the store."""
+        if rec.cell is None or rec.limits is None:
+            rec.cell = task_cell(rec.task, self.cell)
+            rec.limits = resolve_limits(rec.task, rec.cell)
+        return rec.cell, rec.limits
+
     def select_and_publish(self, rec: TaskRecord, candidate: int | None, policy: str | None,
                            operator: str | None, origin: dict | None = None, reserved: bool = False,
                            planned_here: bool = False) -> bytes:
@@ -401,11 +416,11 @@ class PlannerService:
         the task (its verification of the recommended candidate stands: :func:`selection.select`)."""
         result = rec.result if reserved else self.tasks.reserve(rec)
         try:
+            if result is None:
+                raise PlanError(ErrorCode.STILL_PLANNING, f"task {rec.task_id!r} is still being planned",
+                                {"task_id": rec.task_id})
             self._check_start(rec, result)
-            if rec.cell is None:                      # restored from the store: rebuild the task's cell
-                rec.cell = task_cell(rec.task, self.cell)
-                rec.limits = resolve_limits(rec.task, rec.cell)
-            chosen = selection.select(result, rec.cell, rec.limits, candidate, policy, operator, origin=origin,
+            chosen = selection.select(result, *self._task_context(rec), candidate, policy, operator, origin=origin,
                                       planned_here=planned_here)
         except Exception:
             self.tasks.release(rec)
@@ -513,7 +528,7 @@ class PlannerService:
             hits = [r for r in self.tasks.records()
                     if r.result is not None and zenoh.KeyExpr(self.k.pareto(r.task_id)).intersects(sel)]
             for r in hits[-MAX_FRONT_REPLIES:]:
-                mode = SelectionMode(r.task.selection.get("mode", "operator"))
+                mode = r.task.selection.mode
                 query.reply(self.k.pareto(r.task_id), ParetoFront.of(r.result, mode).to_wire(signer=self.signer),
                             encoding=encoding_for(self.k.pareto(r.task_id)))
         finally:

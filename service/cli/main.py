@@ -729,7 +729,7 @@ def cmd_secure_init(args) -> int:
     from scancell.service import security
 
     files = [Path(c) for c in (args.cell or [str(DEFAULT_CELL)])]
-    cells = []
+    cells: list[tuple[dict, Path | None]] = []
     for f in files:
         _load_cell(str(f))                     # a cell file that does not load is refused before anything is written
         cells.append((read_yaml(f), f.parent))

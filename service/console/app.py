@@ -562,9 +562,9 @@ class Console:
         try:
             done, _ = await asyncio.wait(tasks, return_when=asyncio.FIRST_COMPLETED)
             for t in done:
-                if not t.cancelled() and t.exception() is not None and \
-                        not isinstance(t.exception(), (WebSocketDisconnect, RuntimeError, ConnectionError)):
-                    raise t.exception()
+                exc = None if t.cancelled() else t.exception()
+                if exc is not None and not isinstance(exc, (WebSocketDisconnect, RuntimeError, ConnectionError)):
+                    raise exc
         finally:
             for t in tasks:
                 t.cancel()

@@ -192,10 +192,10 @@ class Board:
     def on_refusal(self, r: dict) -> None:
         with self.lock:
             t = self._task(r["task_id"])
-            req = r.get("request") if isinstance(r.get("request"), dict) else {}
+            req: dict = r["request"] if isinstance(r.get("request"), dict) else {}
             # who, by the key the planner saw (a refusal carries no signature, only what it found of it)
-            seen = r.get("signature_seen") if isinstance(r.get("signature_seen"), dict) else None
-            sig = seen or (req.get("signature") if isinstance(req.get("signature"), dict) else {})
+            sig: dict = r["signature_seen"] if isinstance(r.get("signature_seen"), dict) else \
+                req["signature"] if isinstance(req.get("signature"), dict) else {}
             who = req.get("operator") or str(sig.get("key_id", "")).removeprefix("operator:") or None
             entry = {"stamp_ns": r["stamp_ns"], "code": r["code"], "message": r["message"], "operator": who,
                      "candidate": req.get("candidate"), "policy": req.get("policy")}

@@ -120,16 +120,16 @@ def coverage_cloud(cell, task_doc: dict, result, stamp_ns: int) -> fm.PointCloud
     """The planned coverage map of a scan task: the region's area samples (as the planner sampled
     them) in ``world``, each coloured by its state (covered, or why not); None for other tasks."""
     from scancell.cell.raycast import CellScene
-    from scancell.schemas.task import parse
+    from scancell.schemas.task import ScanSpec, parse
     from scancell.cell.geometry import coverage as cov
     from scancell.service.planning.plan import task_cell
 
     scan = result.scan
     task = parse(task_doc)
-    if scan is None or task.kind != "scan":
+    if scan is None or not isinstance(task.waypoints, ScanSpec):
         return None
     tc = task_cell(task, cell)
-    region = cov.sample_region(tc, task.scan, CellScene(tc), np.random.default_rng(0))   # as planned
+    region = cov.sample_region(tc, task.waypoints, CellScene(tc), np.random.default_rng(0))   # as planned
     state = scan.state
     if len(state) != region.n:
         return None

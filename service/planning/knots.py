@@ -179,10 +179,10 @@ def refine(problem: TimingProblem, anchor_h: np.ndarray, settings: KnotSettings 
                              callback=lambda zk: termination.check("knots"))
         iterations += int(res.nit)
         x = np.concatenate([res.x[:n1], np.clip(res.x[n1:], np.tile(lo, F), np.tile(hi, F))])
-        x = _feasible(run, x, n1)
-        if x is None or total(x) >= total(z) * (1.0 - 1e-4):
+        stretched = _feasible(run, x, n1)
+        if stretched is None or total(stretched) >= total(z) * (1.0 - 1e-4):
             break
-        z = x
+        z = stretched
     timings = {"knots": (time.perf_counter() - t0) * 1e3}
     if total(z) >= h.sum() * (1.0 - 1e-9) or not run(z[None]).feasible[0]:
         return FreeKnotResult(KnotStatus.NO_GAIN, Q, h, np.ones(n + 1, bool), float(h.sum()), ev0,

@@ -28,7 +28,7 @@ from scancell.service.planning.path_planning import PlannerSettings, certify_pat
 from scancell.service.planning.termination import NEVER, Termination
 from scancell.cell.geometry import coverage as cov
 from scancell.service.planning.scan_path import ScanPlan, cause_text, generate, main_cause, restate
-from scancell.schemas.task import ScanTask, parse
+from scancell.schemas.task import JointWaypoints, ScanSpec, ScanTask, parse
 from scancell.service.planning.timing import (ClearanceTube, Evaluation, PassSpeedCeiling, PassTracking, TimingProblem,
                                              VariableMap)
 from scancell.cell.motion.trajectory import Trajectory
@@ -126,14 +126,14 @@ class _Timer:
 
 
 def resolve_limits(task: ScanTask, cell) -> JointLimits:
-    profile = task.limits.get("profile", cell.config.default_limits)
+    profile = task.limits.profile or cell.config.default_limits
     base = cell.limits_paper if profile == "paper" else cell.limits_vendor
-    over = {k: v for k, v in task.limits.items() if k != "profile"}
+    over = task.limits.overrides
     vendor = cell.limits_vendor
     caps = {"velocity_rad_s": vendor.velocity_rad_s, "acceleration_rad_s2": vendor.acceleration_rad_s2,
             "jerk_rad_s3": vendor.jerk_rad_s3, "torque_nm": vendor.torque_nm}
-    for k, v in over.items():
-        v = np.asarray(v, float)
+    for k, values in over.items():
+        v = np.asarray(values, float)
         if np.any(v > caps[k] * (1 + 1e-9)):
             j = int(np.argmax(v - caps[k]))
             raise PlanError(ErrorCode.INVALID_REQUEST, f"limits.{k}[{j}] = {v[j]:g} exceeds the arm's limit "
@@ -224,7 +224,7 @@ def _given_legs(cell, ws, route: Route, Q: np.ndarray, settings, ranges, counter
                              termination=termination)
 
 
-def _scan_route(cell, ws, task: ScanTask, start: np.ndarray, ranges, settings, counters,
+def _scan_route(cell, ws, spec: ScanSpec, start: np.ndarray, ranges, settings, counters,
                 termination: Termination = NEVER) -> tuple[Route, ScanPlan]:
     """Scan passes chosen for the region, each an IK chain on one branch, joined by certified
     connections; a pass whose chain or certificate fails is dropped and its area reported."""
@@ -257,11 +257,11 @@ def _scan_route(cell, ws, task: ScanTask, start: np.ndarray, ranges, settings, c
         chains[np.ascontiguousarray(X_WT[::-1]).tobytes()] = replace(chain, Q=chain.Q[::-1].copy(),
                                                                      clearance_m=chain.clearance_m[::-1].copy())
         a = p.measured[0]
-        for j in np.flatnonzero(_tracking_failures(cell, chain.Q, p, task.scan)):
+        for j in np.flatnonzero(_tracking_failures(cell, chain.Q, p, spec)):
             codes[a + j] = codes[a + j + 1] = cov.TRACKING
         return codes
 
-    plan0 = generate(cell, task.scan, X_WT0, check, termination=termination)
+    plan0 = generate(cell, spec, X_WT0, check, termination=termination)
     route = Route()
     route.Q.append(np.asarray(start, float))
     route.labels.append("start")
@@ -278,18 +278,18 @@ def _scan_route(cell, ws, task: ScanTask, start: np.ndarray, ranges, settings, c
         if not ok:
             reasons[k] = cov.COLLISION
             continue
-        if _tracking_failures(cell, chain.Q, p, task.scan).any():
+        if _tracking_failures(cell, chain.Q, p, spec).any():
             reasons[k] = cov.TRACKING
             continue
         keep.append(k)
         legs.append((chain.Q, lbs, p))
         q = chain.Q[-1]
     plan = restate(cell, plan0, keep, reasons)
-    if plan.coverage < task.scan.coverage or not plan.passes:
+    if plan.coverage < spec.coverage or not plan.passes:
         short = plan.shortfall(cell)
         cause = main_cause(short)
         raise PlanError(ErrorCode.UNREACHABLE, f"the scan passes cover {plan.coverage:.1%} of the region, below the "
-                        f"required {task.scan.coverage:.0%}; the largest uncovered part "
+                        f"required {spec.coverage:.0%}; the largest uncovered part "
                         f"({short.get(cause, {}).get('fraction', 0.0):.1%}) is {cause}: {cause_text(cause)}",
                         {"field": "waypoints.scan.coverage", "coverage": plan.coverage, "uncovered": short})
     q = np.asarray(start, float)
@@ -401,10 +401,10 @@ def plan(task: ScanTask | dict, cell, progress: Progress | None = None, terminat
     route, scan_plan = _route(req, start)
     req.lap("path_planning")
     _check_duration_floor(req, route)
-    problem, vmax = _timing_problem(req, route, scan_plan)
+    problem = _timing_problem(req, route, scan_plan)
     req.say(Stage.OPTIMISE, {"via_points": len(route.Q)})
     X, ev, fastest, algorithm = _optimise(req, problem)
-    return _result(req, route, scan_plan, problem, X, ev, fastest, algorithm, start, vmax)
+    return _result(req, route, scan_plan, problem, X, ev, fastest, algorithm, start)
 
 
 def _check_duration_floor(req: _Request, route: Route) -> None:
@@ -424,11 +424,11 @@ def _check_duration_floor(req: _Request, route: Route) -> None:
 
 def _start(req: _Request) -> np.ndarray:
     """The start configuration (the task's, the first via-point of a joints task, or home), checked."""
-    task, ranges = req.task, req.ranges
-    if task.kind == "joints":
-        _check_joints(task.joints, ranges, "waypoints.joints")
-    home = np.asarray(req.cell.robot.home_q, float)
-    start = task.start_joints if task.start_joints is not None else (task.joints[0] if task.kind == "joints" else home)
+    task, ranges, wp = req.task, req.ranges, req.task.waypoints
+    if isinstance(wp, JointWaypoints):
+        _check_joints(wp.joints, ranges, "waypoints.joints")
+    start = task.start_joints if task.start_joints is not None else \
+        wp.joints[0] if isinstance(wp, JointWaypoints) else np.asarray(req.cell.robot.home_q, float)
     _check_joints(start[None], ranges, "start_joints")
     contact = req.ws.collision.first_contact(start)
     if contact is not None:
@@ -441,16 +441,16 @@ def _route(req: _Request, start: np.ndarray) -> tuple[Route, ScanPlan | None]:
     """Waypoints (given joints, tool poses through the IK, or scan passes) joined by certified
     connections, from the start to the task's end."""
     task, cell, ws, settings, ranges, counters = req.task, req.cell, req.ws, req.settings, req.ranges, req.counters
-    scan_plan = None
-    if task.kind == "scan":
-        route, scan_plan = _scan_route(cell, ws, task, start, ranges, settings, counters, req.termination)
+    scan_plan, wp = None, task.waypoints
+    if isinstance(wp, ScanSpec):
+        route, scan_plan = _scan_route(cell, ws, wp, start, ranges, settings, counters, req.termination)
         req.timer.lap("waypoints")
     else:
-        if task.kind == "joints":
-            Q, label = task.joints, "via-point"
+        if isinstance(wp, JointWaypoints):
+            Q, label = wp.joints, "via-point"
         else:
-            X = task.tool_poses if task.pose_frame == "world" else cell.X_WP @ task.tool_poses
-            Q = solve_chain(cell, ws, X, start, ranges, req.margin, max_step_rad=np.pi, label="tool pose").Q
+            Q = solve_chain(cell, ws, wp.X_WT(cell.X_WP), start, ranges, req.margin, max_step_rad=np.pi,
+                            label="tool pose").Q
             label = "tool pose"
         req.timer.lap("waypoints")
         route = Route()
@@ -470,13 +470,12 @@ def _route(req: _Request, start: np.ndarray) -> tuple[Route, ScanPlan | None]:
     return route, scan_plan
 
 
-def _timing_problem(req: _Request, route: Route, scan_plan: ScanPlan | None) -> tuple[TimingProblem, float | None]:
+def _timing_problem(req: _Request, route: Route, scan_plan: ScanPlan | None) -> TimingProblem:
     """The timing problem of the route with its collision tube and, for scan tasks, the pass
     constraints; transition segments whose rest-to-rest shape strays too far from their certified
     chords are split first (the spline's shape, not its speed, decides how far it strays)."""
     task, cell, ws, margin = req.task, req.cell, req.ws, req.margin
     energy = energy_model(task.energy_model, cell.robot)
-    vmax = cell.config.scanner.profile_rate_hz * task.scan.profile_spacing_m if task.kind == "scan" else None
     weights_cache: dict = {}
     for _ in range(8):
         Q, _scan, clear = route.arrays()
@@ -487,20 +486,26 @@ def _timing_problem(req: _Request, route: Route, scan_plan: ScanPlan | None) -> 
                 weights_cache[key] = ws.collision.segment_weights(a, b)
             W.append(weights_cache[key][0])
         U = weights_cache[key][1]
-        variables = route.variables() if scan_plan is not None else None
+        variables = None
         constraints: list = [ClearanceTube(clear, np.array(W), U, margin)]
         if scan_plan is not None:
-            constraints += _pass_constraints(cell, route, scan_plan, variables, vmax)
+            variables = route.variables()
+            constraints += _pass_constraints(cell, route, scan_plan, variables, _max_tcp_speed(cell, scan_plan))
         m = len(Q) - 1 if variables is None else variables.n
         problem = TimingProblem(Q, req.limits, np.full(m, 1e-3), np.full(m, np.inf), cell.rnea, energy,
                                 name=task.task_id, constraints=tuple(constraints), variables=variables,
                                 samples_per_segment=8 if variables is None else 4)
         ev = problem.evaluate(problem.variables_from(rest_to_rest_estimate(problem))[None] * 4.0)
-        bad = [i for i in np.flatnonzero(ev.clearance_bound_m[0] < margin) if route.pass_id[i] < 0]
+        bad = [i for i in np.flatnonzero(ev.clearance_m()[0] < margin) if route.pass_id[i] < 0]
         if not bad:
             break
         route.split(bad)
-    return problem, vmax
+    return problem
+
+
+def _max_tcp_speed(cell, scan_plan: ScanPlan) -> float:
+    """The fastest a pass may go: one profile per ``profile_spacing_m`` at the scanner's rate."""
+    return cell.config.scanner.profile_rate_hz * scan_plan.spec.profile_spacing_m
 
 
 def _optimise(req: _Request, problem: TimingProblem):
@@ -522,22 +527,22 @@ def _optimise(req: _Request, problem: TimingProblem):
 
 
 def _result(req: _Request, route: Route, scan_plan: ScanPlan | None, problem: TimingProblem, X, ev_all, fastest,
-            algorithm: Algorithm, start: np.ndarray, vmax: float | None) -> PlanResult:
+            algorithm: Algorithm, start: np.ndarray) -> PlanResult:
     """The candidates, the recommended one (the task's auto policy, else the knee) verified
     independently, and the result with its route, coverage and timings."""
     task, cell, limits = req.task, req.cell, req.limits
     Q, scan, clear = route.arrays()
     windows = route.windows()
     H = ev_all.H
-    policy = task.selection.get("policy", "knee") if task.selection.get("mode") == "auto" else "knee"
+    policy = task.selection.policy
     rec = decision.select(ev_all.F, policy) if len(X) > 1 else 0
     speeds = None
     summary = None
-    if scan_plan is not None:
+    if scan_plan is not None and problem.variables is not None:
         pace_vars = [int(problem.variables.var[a]) for a, _ in windows]
         speeds = 1.0 / X[:, pace_vars]
-        summary = _scan_summary(cell, scan_plan, windows, vmax)
-    clearances = np.maximum(ev_all.clearance_bound_m, 0.0).min(axis=1)
+        summary = _scan_summary(cell, scan_plan, windows, _max_tcp_speed(cell, scan_plan))
+    clearances = np.maximum(ev_all.clearance_m(), 0.0).min(axis=1)
     cands = candidates_from(H, ev_all, clearances, decision.pseudo_weights(ev_all.F), speeds)
     result = PlanResult(task.task_id, cands, rec, Q, {}, algorithm=algorithm.value,
                         energy_model=problem.energy.name, limits=limits,

@@ -45,8 +45,6 @@ def _sha(*arrays) -> str:
 
 def plan_key(task: ScanTask, cell, limits: JointLimits) -> str:
     """The content address of ``task``'s plan in ``cell`` (its own workpiece) under ``limits``."""
-    mode = (task.selection or {}).get("mode", "operator")
-    policy = (task.selection or {}).get("policy", "knee") if mode == "auto" else "knee"
     start = None if task.start_joints is None else np.asarray(task.start_joints, float)
     doc = {"software": _software(),
            "cell": {k: v for k, v in cell.config.raw.items() if k != "trust"},
@@ -54,7 +52,7 @@ def plan_key(task: ScanTask, cell, limits: JointLimits) -> str:
            "mesh": _sha(cell.workpiece.vertices, cell.workpiece.triangles),
            "limits": limits.as_dict(),
            "start": None if start is None else start.tolist(),
-           "policy": policy,
+           "policy": task.selection.policy,
            "task": {k: v for k, v in task.raw.items() if k not in VOLATILE}}
     body = json.dumps(doc, sort_keys=True, separators=(",", ":"), default=str, allow_nan=False)
     return hashlib.sha256(body.encode()).hexdigest()

@@ -315,7 +315,10 @@ class _Builder:
         every = 5
         sub = np.r_[np.arange(0, len(pts), every), len(pts) - 1]
         foot_sub = np.empty((len(sub), 3))
-        for i, nb in enumerate(self.tree.query_ball_point(pts[sub], self.width / 4.0)):
+        tree = self.tree
+        if tree is None:
+            raise ValueError("the region has no sampled points to follow")
+        for i, nb in enumerate(tree.query_ball_point(pts[sub], self.width / 4.0)):
             v = self.normals[nb].sum(axis=0) if nb else self.R_n @ local[sub[i]]
             foot_sub[i] = v / np.linalg.norm(v)
         foot = _interp(sub.astype(float), foot_sub, np.arange(len(pts), dtype=float))

@@ -40,11 +40,12 @@ def choose(result: PlanResult, candidate: int | None, policy: str | None) -> int
     return int(candidate)
 
 
-def select(result: PlanResult, cell, limits: JointLimits, candidate: int | None = None, policy: str | None = None,
+def select(result: PlanResult, cell, limits: JointLimits | None, candidate: int | None = None, policy: str | None = None,
            operator: str | None = None, trajectory_id: str | None = None, origin: dict | None = None,
            planned_here: bool = False) -> Selection:
     """Choose, verify and build the trajectory of a candidate of ``result`` (planned in ``cell`` under
-    ``limits``); a candidate that fails verification is INTERNAL, with the first violations.
+    ``limits``, None: the result's own); a candidate that fails verification is INTERNAL, with the first
+    violations.
 
     ``origin`` is the selection the trajectory is made for, carried in it verbatim (the operator's
     signed Selection document); without it the trajectory refers to this call's own choice.
@@ -54,6 +55,10 @@ def select(result: PlanResult, cell, limits: JointLimits, candidate: int | None 
     (:func:`~scancell.service.planning.plan.verify_candidate`, the same verifier on the same trajectory)
     and stands for it; any other candidate, or a result read back from a store or the wire, is
     verified here."""
+    limits = limits if limits is not None else result.limits
+    if limits is None:
+        raise PlanError(ErrorCode.INVALID_REQUEST, "the result names no limits: pass the limits it was planned under",
+                        {"field": "limits"})
     k = choose(result, candidate, policy)
     v = result.verification
     if planned_here and v is not None and v.ok and v.candidate == k == result.recommended:

@@ -381,19 +381,25 @@ class Evaluation:
 
     F: np.ndarray
     G: np.ndarray
-    peaks: dict = field(default_factory=dict)
-    min_position: np.ndarray | None = None
-    max_position: np.ndarray | None = None
-    G_segments: np.ndarray | None = None   # (P, n, 5, J): the same constraints per segment
-    G_extra_segments: np.ndarray | None = None  # (P, n, k): the problem's SegmentConstraints per segment
-    clearance_bound_m: np.ndarray | None = None  # (P, n) certified lower bound of the clearance per segment
-    tcp_speed_m_s: np.ndarray | None = None  # (P,) peak sampled tcp speed on scan segments
-    H: np.ndarray | None = None  # (P, n) segment durations
+    peaks: dict[str, np.ndarray]           # limit name -> (P, J) peak over the trajectory
+    min_position: np.ndarray               # (P, J)
+    max_position: np.ndarray               # (P, J)
+    G_segments: np.ndarray                 # (P, n, 5, J): the same constraints per segment
+    G_extra_segments: np.ndarray           # (P, n, k): the problem's SegmentConstraints per segment
+    clearance_bound_m: np.ndarray | None   # (P, n) certified lower bound of the clearance per segment
+    tcp_speed_m_s: np.ndarray | None       # (P,) peak sampled tcp speed on scan segments
+    H: np.ndarray                          # (P, n) segment durations
     info: dict = field(default_factory=dict)  # what the constraints report (e.g. pass tracking deviations)
 
     @property
     def feasible(self) -> np.ndarray:
         return np.all(self.G <= 0.0, axis=1)
+
+    def clearance_m(self) -> np.ndarray:
+        """(P, n) the certified clearance bound per segment; only a problem with a ClearanceTube has it."""
+        if self.clearance_bound_m is None:
+            raise ValueError("the problem has no ClearanceTube: no clearance bound was evaluated")
+        return self.clearance_bound_m
 
     def take(self, idx: np.ndarray) -> "Evaluation":
         """The evaluation of individuals ``idx`` (k,) only, in that order."""

@@ -8,7 +8,7 @@ import numpy as np
 
 from scancell.cell.raycast import CellScene
 from scancell.schemas.results import PlanResult
-from scancell.schemas.task import ScanTask
+from scancell.schemas.task import ScanSpec, ScanTask
 from scancell.cell.geometry import coverage as cov
 from scancell.service.planning.plan import chosen_trajectory, resolve_limits, task_cell
 from scancell.service.reports import plots
@@ -22,7 +22,8 @@ def write_figures(result: PlanResult, cell, out, task: ScanTask | None = None) -
     c = result.candidates[result.recommended]
     title = f"{result.task_id}: candidate {c.index}, T = {c.time_s:.2f} s, jerk {c.jerk_deg_s3:.2f} deg/s³, " \
             f"energy {c.energy_j:.1f} J"
-    limits = result.limits if result.limits is not None else resolve_limits(task, cell)
+    limits = result.limits if result.limits is not None else \
+        resolve_limits(task, cell) if task is not None else cell.limits_vendor
     plots.joint_profiles(out / "joints.png", traj, limits, title, traj.knots[5:-5])
     vmax = None if result.scan is None else result.scan.max_tcp_speed_m_s
     plots.tcp_profile(out / "tcp.png", traj, cell, windows, vmax, title, specs)
@@ -30,9 +31,9 @@ def write_figures(result: PlanResult, cell, out, task: ScanTask | None = None) -
     plots.pareto(out / "pareto.png", result.F, {"recommended": result.recommended}, None, f"{result.task_id}: Pareto front")
     names = ["joints.png", "tcp.png", "path3d.png", "pareto.png"]
     scan = result.scan
-    if task is not None and task.kind == "scan" and scan is not None:
+    if task is not None and isinstance(task.waypoints, ScanSpec) and scan is not None:
         tc = task_cell(task, cell)
-        region = cov.sample_region(tc, task.scan, CellScene(tc), np.random.default_rng(0))   # as planned
+        region = cov.sample_region(tc, task.waypoints, CellScene(tc), np.random.default_rng(0))   # as planned
         state = scan.state
         if len(state) == region.n:
             plots.coverage_map(out / "coverage.png", tc, region, state,

@@ -55,8 +55,9 @@ def joint_profiles(path: Path, traj: Trajectory, limits, title: str = "", knots:
         y = np.degrees(traj.evaluate(t, r))
         for j in range(y.shape[1]):
             ax.plot(t, y[:, j], label=f"joint{j + 1}", lw=1.2)
-        if lims[r] is not None:
-            m = np.degrees(np.max(lims[r]))
+        lim = lims[r]
+        if lim is not None:
+            m = np.degrees(np.max(lim))
             ax.axhline(m, ls="--", color="grey", lw=0.8)
             ax.axhline(-m, ls="--", color="grey", lw=0.8)
         if knots is not None:

@@ -110,7 +110,7 @@ def test_tool_pose_task(cell):
     traj, _, _ = chosen_trajectory(res)
     assert verify(traj, res_limits(cell, res), cell, certify_collision=True).ok
     # every tool pose is reached: the via-points include the IK of each pose
-    X = cell.X_WP @ parse(task).tool_poses
+    X = cell.X_WP @ parse(task).waypoints.X_FT
     from scancell.cell.kinematics import fk_batch
 
     _, X_WT = fk_batch(cell, np.asarray(res.via_points))
