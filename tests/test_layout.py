@@ -48,3 +48,11 @@ def test_the_readme_layout_table_is_the_tree_on_disk():
                 if p.parts[len(ROOT.parts)] in ("cell", "service", "scanner_sim", "schemas")
                 and "static" not in p.parts and "__pycache__" not in p.parts}
     assert packages <= named, sorted(packages - named)
+
+
+def test_the_readme_planning_table_names_every_stage_module():
+    text = (ROOT / "README.md").read_text()
+    table = text[text.index("## The planning core"):text.index("The Python API in a few lines")]
+    named = set(re.findall(r"^\| `([a-z_]+\.py)`", table, re.M))
+    on_disk = {p.name for p in (ROOT / "service" / "planning").glob("*.py") if p.name != "__init__.py"}
+    assert named == on_disk, (sorted(named - on_disk), sorted(on_disk - named))

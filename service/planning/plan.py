@@ -29,8 +29,8 @@ from scancell.service.planning.termination import NEVER, Termination
 from scancell.cell.geometry import coverage as cov
 from scancell.service.planning.scan_path import ScanPlan, cause_text, generate, main_cause, restate
 from scancell.schemas.task import JointWaypoints, ScanSpec, ScanTask, parse
-from scancell.service.planning.timing import (ClearanceTube, Evaluation, PassSpeedCeiling, PassTracking, TimingProblem,
-                                             VariableMap)
+from scancell.service.planning.constraints import ClearanceTube, PassSpeedCeiling, PassTracking
+from scancell.service.planning.timing import Evaluation, TimingProblem, VariableMap
 from scancell.cell.motion.trajectory import Trajectory
 from scancell.cell.motion.verify import MAX_DURATION_S, PassSpec, VerificationReport, simplify_path, verify
 from scancell.service.planning.waypoints import pose_codes, solve_chain

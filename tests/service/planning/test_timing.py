@@ -94,7 +94,7 @@ def test_the_clearance_tube_kernel_is_the_bound_it_documents(rng):
     then the least over pairs of clearance - W dev - dev U dev."""
     from types import SimpleNamespace
 
-    from scancell.service.planning.timing import ClearanceTube
+    from scancell.service.planning.constraints import ClearanceTube
 
     P, n, S1, J, K = 5, 7, 9, 6, 11
     Q = rng.normal(size=(n + 1, J))
@@ -118,7 +118,7 @@ def test_the_clearance_tube_skips_only_pairs_that_cannot_be_the_least(rng):
     the least is the one over every pair, exactly."""
     from types import SimpleNamespace
 
-    from scancell.service.planning.timing import ClearanceTube
+    from scancell.service.planning.constraints import ClearanceTube
 
     P, n, S1, J, K = 30, 9, 5, 6, 60
     Q = rng.normal(size=(n + 1, J))
