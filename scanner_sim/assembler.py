@@ -233,7 +233,13 @@ class Assembler:
         except PlanError:
             return
         if st.state is RobotState.DONE and st.trajectory_id:
-            threading.Thread(target=self.finish, args=(st.trajectory_id,), daemon=True).start()
+            threading.Thread(target=self._finish_logged, args=(st.trajectory_id,), daemon=True).start()
+
+    def _finish_logged(self, trajectory_id: str) -> None:
+        try:
+            self.finish(trajectory_id)
+        except Exception as exc:  # noqa: BLE001 - a failed assembly is said, and the next scan still runs
+            self.log(f"assembler: the cloud of {trajectory_id} failed: {exc!r}")
 
     def finish(self, trajectory_id: str, quiet_s: float = 0.5, max_wait_s: float = 180.0,
                stall_s: float = 20.0) -> dict | None:
@@ -256,7 +262,11 @@ class Assembler:
         with self.lock:
             a = self.acc.pop(trajectory_id, None)
         if a is None or not a.points:
+            self.log(f"assembler: no profiles of {trajectory_id} (expected {expected}): no cloud")
             return None
+        if expected is not None and a.n_profiles < expected:
+            self.log(f"assembler: {trajectory_id}: {a.n_profiles} of {expected} profiles in after "
+                     f"{max_wait_s - max(0.0, t_end - time.monotonic()):.0f} s; assembling what came")
         t0 = time.perf_counter()
         P = np.vstack(a.points)
         with self.lock:

@@ -27,7 +27,7 @@ class Viewer:
         self.sub_ids: dict[int, str] = {}
         self.failures: dict[int, str] = {}
 
-    async def pump(self, until, timeout=60.0):
+    async def pump(self, until, timeout=60.0, why=lambda: ""):
         loop = asyncio.get_running_loop()
         end = loop.time() + timeout
         while not until():
@@ -35,7 +35,7 @@ class Viewer:
                 m = await asyncio.wait_for(self.ws.recv(), max(0.1, end - loop.time()))
             except asyncio.TimeoutError:
                 raise AssertionError(f"the viewer waited {timeout:g} s; it has messages on "
-                                     f"{ {t: len(v) for t, v in self.messages.items()} }") from None
+                                     f"{ {t: len(v) for t, v in self.messages.items()} }; {why()}") from None
             if isinstance(m, str):
                 d = json.loads(m)
                 if d["op"] == "advertise":
@@ -74,8 +74,8 @@ def test_a_viewer_watches_a_selection_it_cannot_make(cell, tmp_path):
     b, c, d, e = (zenoh.open(zenoh_config(connect=[ep])) for _ in range(4))
     planner = PlannerService(cell, a)
     robot = RobotSimulator(cell, b, speed=40.0)
-    scanner = ScannerSimulator(cell, d, seed=1)
-    assembler = Assembler(cell, e, tmp_path)
+    scanner = ScannerSimulator(cell, d, seed=1, log=print)
+    assembler = Assembler(cell, e, tmp_path, log=print)
     view = LiveView(cell, c, port=0)
     client = PlannerClient(c, "cell1")
     try:
@@ -127,7 +127,15 @@ def test_a_viewer_watches_a_selection_it_cannot_make(cell, tmp_path):
                 assert v.channels[k + "foxglove/profiles"]["schemaName"] == "foxglove.PointCloud"
                 await v.subscribe([k + "foxglove/cloud", k + "foxglove/path"])
                 # the cloud comes when the robot is done and every profile is in (latched if it came first)
-                await v.pump(lambda: v.messages.get(k + "foxglove/cloud") and v.messages.get(k + "foxglove/path"), 300)
+                def cell_state():
+                    with assembler.lock:
+                        acc = {t: a.n_profiles for t, a in assembler.acc.items()}
+                    return (f"robot {robot.state} {robot.counts}, scanner {scanner.count} sent {scanner.lost} lost "
+                            f"{scanner.backlog} queued, assembler has {acc} expecting {assembler.expected} "
+                            f"done {list(assembler.results)}")
+
+                await v.pump(lambda: v.messages.get(k + "foxglove/cloud") and v.messages.get(k + "foxglove/path"), 300,
+                             cell_state)
                 assert len(v.messages[k + "foxglove/cloud"][-1]) > 12 * 1000      # protobuf with the points
                 return ack
 
