@@ -197,7 +197,7 @@ def test_warmup_fills_numba_s_cache(tmp_path):
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert json.loads(proc.stdout)["warmup_s"] > 0
     cached = {p.name.split(".")[0] for p in tmp_path.rglob("*.nbi")}
-    assert {"timing", "kinematics", "spline"} <= cached, cached
+    assert {"kernels", "constraints", "kinematics", "spline"} <= cached, cached
 
 
 def test_secure_init_encrypts_the_keys_and_stop_signs_with_one(tmp_path):
