@@ -10,10 +10,10 @@ import argparse
 import time
 
 from scancell.cell import model as cell_model
-from scancell.service.planning.knots import KnotSettings, refine
-from scancell.service.planning.optimize import time_optimal
 from scancell.cell.motion.trajectory import Trajectory
 from scancell.cell.motion.verify import verify
+from scancell.service.planning.knots import KnotSettings, refine
+from scancell.service.planning.optimize import time_optimal
 from scancell.service.reports import paper
 
 

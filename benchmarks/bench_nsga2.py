@@ -21,11 +21,11 @@ from pymoo.operators.mutation.pm import PM
 from pymoo.optimize import minimize
 
 from scancell.cell import model as cell_model
-from scancell.service.reports import paper
 from scancell.cell.motion import spline
 from scancell.service.planning.energy import EnergyModel
 from scancell.service.planning.optimize import nsga2, time_optimal
 from scancell.service.planning.timing import TimingProblem
+from scancell.service.reports import paper
 
 
 class NaiveProblem(ElementwiseProblem):

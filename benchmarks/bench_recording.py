@@ -18,9 +18,9 @@ import numpy as np
 from foxglove.channels import FrameTransformsChannel
 
 from scancell.cell import model
+from scancell.schemas.messages import JointState
 from scancell.service.foxglove import scene as fox
 from scancell.service.recorder import McapLog
-from scancell.schemas.messages import JointState
 
 
 def main() -> None:

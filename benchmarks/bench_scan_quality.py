@@ -8,6 +8,7 @@ Run: ``.venv/bin/python benchmarks/bench_scan_quality.py [--parts NAME ...] [--g
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import sys
 import tempfile
@@ -23,17 +24,15 @@ from scancell.cell import model as cell_model  # noqa: E402
 from scancell.scanner_sim.assembler import quality  # noqa: E402
 from scancell.scanner_sim.scanner import simulate_scan  # noqa: E402
 from scancell.schemas.errors import PlanError  # noqa: E402
-from scancell.service.planning.plan import chosen_trajectory, plan, task_cell  # noqa: E402
 from scancell.schemas.task import parse  # noqa: E402
+from scancell.service.planning.plan import chosen_trajectory, plan, task_cell  # noqa: E402
 from tests.parts import case_cells  # noqa: E402
 from tests.service.planning.test_scan_quality import scan_task  # noqa: E402
 
 
 def run(name: str, cell, doc: dict) -> str:
-    try:
+    with contextlib.suppress(PlanError):
         plan(doc, cell)                                     # warm: numba, open3d, caches
-    except PlanError:
-        pass
     t = time.perf_counter()
     try:
         res = plan(doc, cell)

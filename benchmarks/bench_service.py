@@ -20,8 +20,8 @@ import zenoh
 
 from scancell.cell import model as cell_model
 from scancell.schemas.transport.client import PlannerClient
-from scancell.service.adapters.zenoh_service import PlannerService
 from scancell.schemas.transport.session import free_port, wait_alive, zenoh_config
+from scancell.service.adapters.zenoh_service import PlannerService
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 

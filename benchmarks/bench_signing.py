@@ -9,6 +9,7 @@ times, and signing plus verifying as a share of encoding.
 from __future__ import annotations
 
 import argparse
+import functools
 import statistics
 import time
 
@@ -16,10 +17,10 @@ import numpy as np
 
 from scancell.cell import model
 from scancell.cell.config import CELL_DIR, read_yaml
+from scancell.cell.motion.trajectory import Trajectory
 from scancell.schemas.messages import FrontCandidate, ParetoFront, Selection
 from scancell.schemas.signing import Role, SigningKey, TrustStore
 from scancell.schemas.wire import loads, plain
-from scancell.cell.motion.trajectory import Trajectory
 
 
 def _median_ms(fn, repeat: int) -> float:
@@ -59,9 +60,9 @@ def main() -> None:
         doc = loads(wire, 1 << 30)
         assert trust.verify(doc, role).ok
         body = plain(msg.to_doc())
-        enc = _median_ms(lambda: msg.to_wire(), args.repeat)
-        sign = _median_ms(lambda: key.sign(body), args.repeat)
-        ver = _median_ms(lambda: trust.verify(doc, role), args.repeat)
+        enc = _median_ms(msg.to_wire, args.repeat)
+        sign = _median_ms(functools.partial(key.sign, body), args.repeat)
+        ver = _median_ms(functools.partial(trust.verify, doc, role), args.repeat)
         print(f"| {name} | {len(wire) / 1024:.1f} KiB | {enc:.2f} ms | {sign:.2f} ms | {ver:.2f} ms | "
               f"{(sign + ver) / enc:.2f} |")
 

@@ -21,8 +21,8 @@ from scancell.scanner_sim.assembler import Assembler
 from scancell.scanner_sim.robot import RobotSimulator
 from scancell.scanner_sim.scanner import LaserModel, ScannerSimulator
 from scancell.schemas.transport.client import PlannerClient
-from scancell.service.adapters.zenoh_service import PlannerService
 from scancell.schemas.transport.session import free_port, wait_alive, zenoh_config
+from scancell.service.adapters.zenoh_service import PlannerService
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 

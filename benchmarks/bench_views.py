@@ -19,11 +19,11 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from scancell.cell import model as cell_model  # noqa: E402
+from scancell.cell.geometry import coverage as cov  # noqa: E402
 from scancell.cell.raycast import CellScene  # noqa: E402
 from scancell.scanner_sim.assembler import quality  # noqa: E402
 from scancell.scanner_sim.scanner import simulate_scan  # noqa: E402
 from scancell.schemas.task import parse  # noqa: E402
-from scancell.cell.geometry import coverage as cov  # noqa: E402
 from scancell.service.planning.plan import chosen_trajectory, plan, task_cell  # noqa: E402
 from scancell.service.reports import plots  # noqa: E402
 from tests.parts import cell_with, pose  # noqa: E402

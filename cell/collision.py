@@ -10,9 +10,8 @@ come from Pinocchio frame placements of the payload model.
 """
 from __future__ import annotations
 
-from typing import Any
-
 from dataclasses import dataclass
+from typing import Any
 
 import coal
 import fcl
@@ -139,7 +138,7 @@ class SceneSpec:
     coal: Any                        # CoalScene: the same bodies and pairs for coal
 
     @staticmethod
-    def from_cell(cell) -> "SceneSpec":
+    def from_cell(cell) -> SceneSpec:
         model = cell.pin_model
         bodies: list[RobotBody] = []
         counts: dict[str, int] = {}
@@ -214,7 +213,7 @@ class CoalScene:
     bound_pairs: tuple[int, ...]  # for each, its (body, bounding box) pair
 
     @staticmethod
-    def build(model, bodies, env, pairs_env, pairs_self, X_WB, workpiece) -> "CoalScene":
+    def build(model, bodies, env, pairs_env, pairs_self, X_WB, workpiece) -> CoalScene:
         gm = pin.GeometryModel()
         X_BW = tf.inverse(X_WB)
         robot = []
@@ -329,7 +328,7 @@ class CollisionWorkspace:
         """True if every checked pair is at least ``required_m`` apart at q; stops at the first pair
         that is closer, and skips a mesh when its bounding box is already far enough."""
         self.set_configuration(q)
-        for a, b, i, kj in self._pairs():
+        for a, b, _, kj in self._pairs():
             bound = self.env_bound[kj[1]] if kj[0] == "env" else None
             if bound is not None and fcl.distance(a, bound, self._dreq, fcl.DistanceResult()) >= required_m:
                 continue
@@ -362,7 +361,7 @@ class CollisionWorkspace:
         model, data = spec.pin_model, self.data
         nj = model.njoints - 1
         out = np.zeros((len(spec.robot), nj))
-        O = np.array([data.oMi[j].translation for j in range(1, model.njoints)])     # (6, 3)
+        O = np.array([data.oMi[j].translation for j in range(1, model.njoints)])  # noqa: E741 - joint origins (6, 3)
         Z = np.array([data.oMi[j].rotation[:, 2] for j in range(1, model.njoints)])  # (6, 3)
         for b, body in enumerate(spec.robot):
             pts, radius = spec.body_points[b]
@@ -407,7 +406,7 @@ class CollisionWorkspace:
         ``cap_m``; a mesh pair whose bounding box is already ``cap_m`` away reports the box distance."""
         self.set_configuration(q)
         out = np.empty(len(self.spec.pairs_env) + len(self.spec.pairs_self))
-        for k, (a, b, i, kj) in enumerate(self._pairs()):
+        for k, (a, b, _, kj) in enumerate(self._pairs()):
             bound = self.env_bound[kj[1]] if kj[0] == "env" else None
             if bound is not None:
                 d = fcl.distance(a, bound, self._dreq, fcl.DistanceResult())

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import json
 from dataclasses import dataclass, replace
-from functools import lru_cache
+from functools import cache
 from importlib import resources
 from pathlib import Path
 
@@ -23,7 +23,7 @@ DEFAULT_CELL = CELL_DIR / "cells" / "default.yaml"
 ROBOT_DIR = CELL_DIR / "robots"
 
 
-@lru_cache(maxsize=None)
+@cache
 def schema(name: str) -> dict:
     """A JSON Schema shipped in the ``schemas`` package (read once; do not modify it)."""
     return json.loads(resources.files("scancell.schemas").joinpath(f"{name}.schema.json").read_text())
@@ -95,7 +95,7 @@ class OptimizerConfig:
     seed: int = 1
     weights: tuple[float, float, float] = (0.2, 0.3, 0.5)   # the weighted method's (time, jerk, energy)
 
-    def merged(self, overrides: dict | None) -> "OptimizerConfig":
+    def merged(self, overrides: dict | None) -> OptimizerConfig:
         """These settings with a task's ``optimizer`` section applied."""
         if not overrides:
             return self
@@ -129,7 +129,7 @@ class PlanningConfig:
     optimizer: OptimizerConfig = OptimizerConfig()
 
     @staticmethod
-    def from_doc(doc: dict | None) -> "PlanningConfig":
+    def from_doc(doc: dict | None) -> PlanningConfig:
         d = dict(doc or {})
         opt = OptimizerConfig().merged(d.pop("optimizer", None))
         if "rrt_box_pads_rad" in d:

@@ -30,7 +30,7 @@ class RneaParams:
     gravity: np.ndarray     # (3,) in the base frame
 
     @staticmethod
-    def from_pinocchio(model: pin.Model) -> "RneaParams":
+    def from_pinocchio(model: pin.Model) -> RneaParams:
         for i in range(1, model.njoints):
             if model.joints[i].shortname() != "JointModelRZ" or model.parents[i] != i - 1:
                 raise ValueError(f"joint {model.names[i]} is not a revolute-z joint of a serial chain")
@@ -99,7 +99,7 @@ def rnea_point(R_parent, p_parent, mass, com, inertia_c, armature, gravity, cq, 
         F[i, 0] = m * (pa0 + (pd1 * gz - pd2 * gy) + (pw1 * cz - pw2 * cy))
         F[i, 1] = m * (pa1 + (pd2 * gx - pd0 * gz) + (pw2 * cx - pw0 * cz))
         F[i, 2] = m * (pa2 + (pd0 * gy - pd1 * gx) + (pw0 * cy - pw1 * cx))
-        I = inertia_c[i]
+        I = inertia_c[i]  # noqa: E741 - the link's inertia tensor, as in the RNEA's equations
         Iw0 = I[0, 0] * pw0 + I[0, 1] * pw1 + I[0, 2] * pw2
         Iw1 = I[1, 0] * pw0 + I[1, 1] * pw1 + I[1, 2] * pw2
         Iw2 = I[2, 0] * pw0 + I[2, 1] * pw1 + I[2, 2] * pw2

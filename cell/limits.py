@@ -21,13 +21,13 @@ class JointLimits:
     name: str = "custom"
 
     @staticmethod
-    def vendor(robot: RobotDescription) -> "JointLimits":
+    def vendor(robot: RobotDescription) -> JointLimits:
         """The real arm's ranges, speeds and (unverified) efforts; acceleration/jerk from the robot YAML."""
         return JointLimits(robot.position_rad, robot.velocity_rad_s, robot.acceleration_rad_s2,
                            robot.jerk_rad_s3, robot.effort_nm, "vendor")
 
     @staticmethod
-    def paper(robot: RobotDescription) -> "JointLimits":
+    def paper(robot: RobotDescription) -> JointLimits:
         """Table 1 of the seed paper: ranges are symmetric (the 'displacement limit' is the width)."""
         p = robot.paper_limits
         half = np.radians(np.asarray(p["position_range_deg"], float)) / 2.0
@@ -35,7 +35,7 @@ class JointLimits:
                            tf.frozen(np.radians(p["acceleration_deg_s2"])), tf.frozen(np.radians(p["jerk_deg_s3"])),
                            robot.effort_nm, "paper")
 
-    def with_overrides(self, overrides: dict | None) -> "JointLimits":
+    def with_overrides(self, overrides: dict | None) -> JointLimits:
         """A copy with any of ``velocity_rad_s``, ``acceleration_rad_s2``, ``jerk_rad_s3``, ``torque_nm`` replaced.
 
         Values must be 6 positive finite numbers (the caller validates the request first).

@@ -6,20 +6,19 @@ the FCL objects that queries mutate; make one per thread or request with :meth:`
 """
 from __future__ import annotations
 
-from typing import Any
-
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pinocchio as pin
 
+from scancell.cell import workpiece as workpieces
 from scancell.cell.config import CellConfig, RobotDescription, load_cell, load_robot, parse_cell
 from scancell.cell.description import build_urdf
 from scancell.cell.errors import CellConfigError
 from scancell.cell.limits import JointLimits
 from scancell.cell.workpiece import Workpiece
-from scancell.cell import workpiece as workpieces
 
 JOINT_NAMES = ("joint1", "joint2", "joint3", "joint4", "joint5", "joint6")
 
@@ -72,7 +71,7 @@ class CellModel:
         """The static collision scene description (robot capsules, scanner, environment)."""
         return self._scene
 
-    def workspace(self) -> "Workspace":
+    def workspace(self) -> Workspace:
         return Workspace(self)
 
 

@@ -4,9 +4,9 @@ A workpiece is a closed triangle mesh in its own frame P (bottom face at z = 0),
 """
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 

@@ -9,31 +9,29 @@ from __future__ import annotations
 
 import base64
 import hashlib
-import re
 import json
+import re
 import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from scipy.spatial import cKDTree
 import zenoh
+from scipy.spatial import cKDTree
 
 from scancell.cell import transforms as tf
+from scancell.cell.geometry import coverage as cov
+from scancell.cell.geometry.coverage import COVERAGE_RADIUS_M
 from scancell.cell.raycast import CellScene, tensor
 from scancell.scanner_sim.cell_state import SimCells
 from scancell.scanner_sim.scanner import decode_profile
-from scancell.cell.geometry import coverage as cov
-from scancell.schemas.task import ScanSpec
-from scancell.cell.geometry.coverage import COVERAGE_RADIUS_M
-from scancell.schemas.transport.session import encoding_for, undeclare
 from scancell.schemas.errors import PlanError
 from scancell.schemas.keys import CellKeys, Component
+from scancell.schemas.messages import JointTrajectory, LaserProfile, PointCloud, RobotState, RobotStatus, ScanQuality
 from scancell.schemas.signing import Role, TrustStore
-from scancell.schemas.messages import (JointTrajectory, LaserProfile, PointCloud, RobotState, RobotStatus,
-                                                ScanQuality)
-
+from scancell.schemas.task import ScanSpec
+from scancell.schemas.transport.session import encoding_for, undeclare
 
 ACCURACY_SAMPLES = 200_000   # points drawn (seeded) for the accuracy figures
 TABLE_CROP_M = 0.001         # points this close above the table top are the table's, not the part's
@@ -53,6 +51,7 @@ class Accumulator:
     n_profiles: int = 0
     n_points: int = 0
     dropped_profiles: int = 0                      # beyond MAX_POINTS
+    last_profile: float = 0.0                      # time.monotonic() of its latest profile
 
 
 def quality(cell, points: np.ndarray, pass_ids: np.ndarray, profile_ids: np.ndarray, spec=None,
@@ -167,7 +166,6 @@ class Assembler:
         self.k = k = CellKeys(cell.cell_id)
         self.acc: dict[str, Accumulator] = {}
         self.lock = threading.Lock()
-        self.last_profile = time.monotonic()
         self.results: dict[str, dict] = {}
         self.done = threading.Condition(self.lock)
         self.sub_p = session.declare_subscriber(k.profile, self._on_profile)
@@ -188,7 +186,6 @@ class Assembler:
             return
         W = pts[valid] @ X[:3, :3].T + X[:3, 3]
         with self.lock:
-            self.last_profile = time.monotonic()
             key = str(msg.trajectory_id)
             a = self.acc.get(key)
             if a is None:
@@ -206,6 +203,7 @@ class Assembler:
             a.pass_ids.append(np.full(len(W), msg.pass_index or 0))
             a.n_profiles += 1
             a.n_points += len(W)
+            a.last_profile = time.monotonic()
 
     def _on_trajectory(self, sample) -> None:
         try:
@@ -244,19 +242,24 @@ class Assembler:
     def finish(self, trajectory_id: str, quiet_s: float = 0.5, max_wait_s: float = 180.0,
                stall_s: float = 20.0) -> dict | None:
         """Assemble once the trajectory's profiles are in: as many as its scan windows give, or none
-        for ``stall_s`` (``quiet_s`` when the count is unknown), at most ``max_wait_s``. Profiles are
-        sent without loss (congestion control BLOCK), so a scanner that lags (a loaded host casts
-        slower than the simulated clock) is waited for; the report says how many were expected."""
-        t_end = time.monotonic() + max_wait_s
+        of them for ``stall_s`` (``quiet_s`` when the count is unknown), at most ``max_wait_s``.
+        Profiles are sent without loss (congestion control BLOCK), so a scanner that lags (a loaded
+        host casts slower than the simulated clock, its first cast builds the scene) is waited for;
+        the stall counts from this trajectory's latest profile; none yet of a trajectory that has
+        scan windows is waited for up to ``max_wait_s``. The report says how many were expected."""
+        t_start = time.monotonic()
+        t_end = t_start + max_wait_s
         while time.monotonic() < t_end:          # profiles still in flight: wait until they are all in
             with self.lock:
-                idle = time.monotonic() - self.last_profile
                 expected = self.expected.get(trajectory_id)
                 a = self.acc.get(trajectory_id)
                 got = 0 if a is None else a.n_profiles
+                idle = time.monotonic() - (t_start if a is None else max(a.last_profile, t_start))
             if expected is not None and got >= expected:
                 break
-            if idle >= (quiet_s if expected is None else stall_s):
+            if a is None and expected:
+                pass                             # the scanner has not begun (it builds its scene): wait on
+            elif idle >= (quiet_s if expected is None else stall_s):
                 break
             time.sleep(0.05)
         with self.lock:

@@ -13,22 +13,21 @@ import threading
 import time
 
 import numpy as np
-import zenoh
 import pinocchio as pin
+import zenoh
 
 from scancell.cell.dynamics import inverse_dynamics
-
-from scancell.schemas.transport.session import encoding_for, undeclare
+from scancell.cell.errors import CellConfigError
+from scancell.cell.motion.trajectory import Trajectory
+from scancell.cell.motion.verify import PassSpec, verify
+from scancell.scanner_sim.cell_state import SimCells
+from scancell.scanner_sim.replay import ReplayMemory
 from scancell.schemas.errors import ErrorCode, PlanError
 from scancell.schemas.keys import CellKeys, Component
 from scancell.schemas.messages import JointState, JointTrajectory, RobotState, RobotStatus, StopRequest
 from scancell.schemas.signing import Role, TrustStore
+from scancell.schemas.transport.session import encoding_for, undeclare
 from scancell.schemas.wire import loads, now_ns
-from scancell.cell.motion.trajectory import Trajectory
-from scancell.cell.motion.verify import PassSpec, verify
-from scancell.cell.errors import CellConfigError
-from scancell.scanner_sim.cell_state import SimCells
-from scancell.scanner_sim.replay import ReplayMemory
 
 
 def _plain(obj):

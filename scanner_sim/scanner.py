@@ -20,15 +20,14 @@ import zenoh
 
 from scancell.cell import transforms as tf
 from scancell.cell.kinematics import fk_batch
+from scancell.cell.motion.trajectory import Trajectory
 from scancell.cell.raycast import CellScene, LaserOptics
 from scancell.scanner_sim.cell_state import SimCells
-from scancell.cell.motion.trajectory import Trajectory
-from scancell.schemas.transport.session import encoding_for, undeclare
 from scancell.schemas.errors import PlanError
 from scancell.schemas.keys import CellKeys, Component
-from scancell.schemas.signing import Role, TrustStore
 from scancell.schemas.messages import JointState, JointTrajectory, LaserProfile
-
+from scancell.schemas.signing import Role, TrustStore
+from scancell.schemas.transport.session import encoding_for, undeclare
 
 BATCH = 64   # exposures cast and published per round
 PUT_ATTEMPTS = 50   # a profile whose put keeps failing this many times (0.1 s apart) is counted as lost

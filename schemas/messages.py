@@ -10,7 +10,7 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass
 from enum import Enum
-from functools import lru_cache
+from functools import cache
 from typing import Any, ClassVar, TypeVar
 
 import numpy as np
@@ -101,7 +101,7 @@ def _field_names(cls: type) -> tuple[str, ...]:
     return names
 
 
-@lru_cache(maxsize=None)
+@cache
 def _required(schema_name: str) -> frozenset[str]:
     return frozenset(schema(schema_name).get("required", ()))
 
@@ -183,7 +183,7 @@ class ErrorReply(Message):
     signature: dict | None = None        # the planner's, in a cell with keys
 
     @staticmethod
-    def of(exc: PlanError, task_id: str | None = None) -> "ErrorReply":
+    def of(exc: PlanError, task_id: str | None = None) -> ErrorReply:
         return ErrorReply(exc.task_id or task_id, exc.code.value, exc.message, plain(exc.details))
 
     def error(self) -> PlanError:
@@ -242,7 +242,7 @@ class ParetoFront(Message):
     signature: dict | None = None
 
     @staticmethod
-    def of(result, mode: SelectionMode | str, stamp_ns: int | None = None) -> "ParetoFront":
+    def of(result, mode: SelectionMode | str, stamp_ns: int | None = None) -> ParetoFront:
         """The front of a PlanResult."""
         cands = tuple(FrontCandidate(c.index, c.time_s, c.jerk_deg_s3, c.energy_j, c.min_clearance_m,
                                      None if c.pseudo_weights is None else [float(x) for x in c.pseudo_weights])
@@ -290,7 +290,7 @@ class Selection(Message):
 
     @staticmethod
     def bound(task_id: str, result_doc: dict | None, candidate: int | None = None, policy: str | None = None,
-              operator: str | None = None, lifetime_s: float = 60.0, now: int | None = None) -> "Selection":
+              operator: str | None = None, lifetime_s: float = 60.0, now: int | None = None) -> Selection:
         """A selection of ``result_doc`` (the signed PlanResult as received; None when there is none to
         choose from) with a fresh 128-bit nonce, valid for ``lifetime_s`` from ``now`` (ns since the
         epoch, the wall clock by default)."""
@@ -466,7 +466,7 @@ class FrameTransform(Message):
     rotation: dict
 
     @staticmethod
-    def of(stamp_ns: int, parent: str, child: str, position, quaternion) -> "FrameTransform":
+    def of(stamp_ns: int, parent: str, child: str, position, quaternion) -> FrameTransform:
         return FrameTransform({"sec": int(stamp_ns) // 1_000_000_000, "nsec": int(stamp_ns) % 1_000_000_000},
                               parent, child, dict(zip("xyz", map(float, position))),
                               dict(zip("xyzw", map(float, quaternion))))

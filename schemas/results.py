@@ -53,7 +53,7 @@ class Candidate:
         return d
 
     @staticmethod
-    def from_dict(d: dict) -> "Candidate":
+    def from_dict(d: dict) -> Candidate:
         return Candidate(int(d["index"]), np.asarray(d["durations_s"], float), float(d["time_s"]),
                          float(d["jerk_deg_s3"]), float(d["energy_j"]),
                          {k: np.asarray(v, float) for k, v in d["peaks"].items()}, d.get("min_clearance_m"),
@@ -117,7 +117,7 @@ class PassPlan:
                 "face_group": self.face_group}
 
     @staticmethod
-    def from_dict(d: dict) -> "PassPlan":
+    def from_dict(d: dict) -> PassPlan:
         return PassPlan(int(d["index"]), tuple(int(v) for v in d["via_window"]), float(d["length_m"]),
                         np.asarray(d["path_m"], float), float(d["standoff_m"]), float(d["path_tolerance_m"]),
                         float(d["speed_tolerance"]), float(d["standoff_tolerance_m"]),
@@ -168,7 +168,7 @@ class ScanSummary:
                 "report": _wire_value(list(self.report)), "groups": _wire_value(list(self.groups))}
 
     @staticmethod
-    def from_dict(d: dict) -> "ScanSummary":
+    def from_dict(d: dict) -> ScanSummary:
         return ScanSummary(tuple(PassPlan.from_dict(p) for p in d["passes"]), float(d["coverage"]),
                            float(d["required_coverage"]), dict(d["uncovered"]), dict(d["region"]),
                            float(d["region_area_m2"]), float(d["line_width_m"]), float(d["standoff_m"]),
@@ -229,7 +229,7 @@ class PlanResult(Message):
     to_dict = to_doc
 
     @classmethod
-    def _build(cls, values: dict) -> "PlanResult":
+    def _build(cls, values: dict) -> PlanResult:
         v = dict(values)
         v["candidates"] = [Candidate.from_dict(c) for c in v["candidates"]]
         v["recommended"] = int(v["recommended"])
@@ -250,6 +250,6 @@ class PlanResult(Message):
         return cls(**v)
 
     @staticmethod
-    def from_dict(doc: dict) -> "PlanResult":
+    def from_dict(doc: dict) -> PlanResult:
         """A PlanResult from its wire form (as read from ``plan.json`` or a reply)."""
         return PlanResult.from_doc(doc)

@@ -13,8 +13,8 @@ transport; the consumers (robot, planner, client, audit) decide what a verdict m
 from __future__ import annotations
 
 import base64
-import json
 import hashlib
+import json
 import os
 from dataclasses import dataclass
 from enum import Enum
@@ -90,11 +90,11 @@ class SigningKey:
     private: Ed25519PrivateKey
 
     @staticmethod
-    def generate(key_id: str) -> "SigningKey":
+    def generate(key_id: str) -> SigningKey:
         return SigningKey(key_id, Ed25519PrivateKey.generate())
 
     @staticmethod
-    def load(path: str | Path, passphrase: bytes | None = None) -> "SigningKey":
+    def load(path: str | Path, passphrase: bytes | None = None) -> SigningKey:
         """A PEM private key (PKCS#8, plain or passphrase-encrypted); its key id is in the file's first
         line (``# key_id: ...``). An encrypted key without ``passphrase`` takes the one in
         ``SCANCELL_KEY_PASSPHRASE``."""
@@ -174,7 +174,7 @@ class TrustStore:
             self._keys[OPERATOR_PREFIX + name] = (Role.OPERATOR, name, public_key(text))
 
     @staticmethod
-    def of(trust: dict | None) -> "TrustStore":
+    def of(trust: dict | None) -> TrustStore:
         """From a cell file's ``trust`` section (``{planner: b64, controller: b64, operators: {name: b64}}``)
         or None."""
         trust = trust or {}

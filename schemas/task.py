@@ -45,7 +45,7 @@ class ScanSpec:
     run_in_m: float = 0.03                 # run-in and run-out length outside the measured section
 
     @staticmethod
-    def from_dict(d: dict) -> "ScanSpec":
+    def from_dict(d: dict) -> ScanSpec:
         region = d.get("region", {})
         b = region.get("bounds_m")
         keys = ("standoff_m", "line_width_m", "overlap", "direction_deg", "max_tilt_deg", "profile_spacing_m",
@@ -111,7 +111,7 @@ class SelectionSpec:
     policy: str = "knee"                   # "knee", "min_time", "min_jerk" or "min_energy"
 
     @staticmethod
-    def from_dict(d: dict) -> "SelectionSpec":
+    def from_dict(d: dict) -> SelectionSpec:
         mode = SelectionMode(d.get("mode", "operator"))
         return SelectionSpec(mode, str(d.get("policy", "knee")) if mode is SelectionMode.AUTO else "knee")
 
@@ -128,7 +128,7 @@ class LimitsSpec:
     overrides: dict[str, tuple[float, ...]] = field(default_factory=dict)
 
     @staticmethod
-    def from_dict(d: dict) -> "LimitsSpec":
+    def from_dict(d: dict) -> LimitsSpec:
         return LimitsSpec(d.get("profile"), {k: tuple(float(x) for x in v) for k, v in d.items() if k != "profile"})
 
 

@@ -10,7 +10,7 @@ import json
 import math
 import re
 import time
-from functools import lru_cache
+from functools import cache
 
 import jsonschema
 import numpy as np
@@ -110,7 +110,7 @@ def _check_finite(obj, path="") -> None:
             _check_finite(v, f"{path}[{i}]")
 
 
-@lru_cache(maxsize=None)
+@cache
 def _validator(schema_name: str) -> jsonschema.Draft202012Validator:
     return jsonschema.Draft202012Validator(schema(schema_name))
 

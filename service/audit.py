@@ -7,20 +7,30 @@ reported as truncated, and a modified one is reported as corrupt.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import TypeVar
 from pathlib import Path
+from typing import TypeVar
 
 import numpy as np
 from mcap import records as R
 from mcap.stream_reader import CRCValidationError, StreamReader
 from zstandard import ZstdError
 
-from scancell.schemas.errors import PlanError
-from scancell.schemas.signing import Check, Role, TrustStore
-from scancell.schemas.messages import (JointState, JointTrajectory, Message, ParetoFront, PlanRequest,
-                                                PointCloud, RobotStatus, SelectionAck, SelectionRefusal, for_key)
-from scancell.schemas.results import PlanResult
 from scancell.cell.motion.trajectory import Trajectory
+from scancell.schemas.errors import PlanError
+from scancell.schemas.messages import (
+    JointState,
+    JointTrajectory,
+    Message,
+    ParetoFront,
+    PlanRequest,
+    PointCloud,
+    RobotStatus,
+    SelectionAck,
+    SelectionRefusal,
+    for_key,
+)
+from scancell.schemas.results import PlanResult
+from scancell.schemas.signing import Check, Role, TrustStore
 
 M = TypeVar("M", bound=Message)
 SIGNED = (PlanResult, ParetoFront, SelectionAck, JointTrajectory, SelectionRefusal)   # the planner signs these

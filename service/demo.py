@@ -2,26 +2,27 @@
 scan task sent as a cell controller would, executed, scanned, assembled, recorded and reported."""
 from __future__ import annotations
 
+import contextlib
 import json
 import shutil
-from importlib import resources
-import threading
 import signal
 import subprocess
 import sys
+import threading
 import time
+from importlib import resources
 from pathlib import Path
 
 import zenoh
 
 from scancell.cell.config import CELL_DIR
-from scancell.schemas.transport.client import PlannerClient
-from scancell.service.security import Bundle
-from scancell.schemas.transport.session import free_port, wait_alive, wait_port, zenoh_config
 from scancell.schemas.keys import CellKeys, Component
 from scancell.schemas.messages import PointCloud, SelectionAck
 from scancell.schemas.results import PlanResult
+from scancell.schemas.transport.client import PlannerClient
+from scancell.schemas.transport.session import free_port, wait_alive, wait_port, zenoh_config
 from scancell.service.reports import tables
+from scancell.service.security import Bundle
 
 EXAMPLE = "scan_door_panel.json"          # the embedded default task (package data of scancell.examples)
 LAYOUT = CELL_DIR / "foxglove" / "layout.json"         # the committed Foxglove layout for cell1
@@ -48,7 +49,7 @@ def cell_dir(out: Path, cell_id: str, multi: bool) -> Path:
 
 
 def start_cell(out: Path, speed: float, log, secure: bool = True, cell_files: list[Path] | None = None,
-               operators=("operator",)) -> tuple[str, list, "Bundle | None"]:
+               operators=("operator",)) -> tuple[str, list, Bundle | None]:
     """One router plus, for each cell file, its planner, simulators and recorder as processes;
     returns (endpoint, processes, the secure bundle or None). Secure: every process has its role's
     account and the router enforces the allow-list of every cell; each planner signs with its key."""
@@ -87,7 +88,7 @@ def start_cell(out: Path, speed: float, log, secure: bool = True, cell_files: li
                      (f"{tag}recorder", [exe, "record", *cell, *rec])]
     procs = []
     for name, cmd in cmds:
-        logf = open(logs / f"{name}.log", "w")
+        logf = open(logs / f"{name}.log", "w")  # noqa: SIM115 - the process writes it until the demo ends
         procs.append((name, subprocess.Popen(cmd, stdout=logf, stderr=subprocess.STDOUT)))
         if name == "router":
             wait_port(int(ep.rsplit(":", 1)[1]))
@@ -305,17 +306,15 @@ def open_console(cell, ep: str, bundle, out: Path, log):
         raise
     who = ", ".join(f"'{name}' with password {pw}" for name, pw in passwords.items())
     log(f"[{cell.cell_id}] operator console on {console.url}: log in as {who}")
-    try:
+    with contextlib.suppress(Exception):     # a machine without a browser: the URL is printed
         webbrowser.open(console.url)
-    except Exception:  # noqa: BLE001 - a machine without a browser: the URL is printed
-        pass
     return console
 
 
 def _finish(out: Path, cell, drive: dict, t0: float, log) -> dict:
     """The cell's report after it stopped: figures, cloud, audit, report.md."""
-    from scancell.service import audit
     from scancell.schemas.task import parse
+    from scancell.service import audit
     from scancell.service.reports.figures import write_figures
 
     task, stages = drive["task"], drive["stages"]

@@ -25,12 +25,12 @@ import numpy as np
 from mcap.writer import CompressionType, Writer
 
 from scancell.cell.config import schema as load_schema
-from scancell.service.foxglove import scene as fox
 from scancell.schemas.errors import PlanError
 from scancell.schemas.keys import CellKeys, Component
 from scancell.schemas.messages import JointState, JointTrajectory, PlanRequest, PointCloud, StopRequest, for_key
-from scancell.schemas.signing import TrustStore
 from scancell.schemas.results import PlanResult
+from scancell.schemas.signing import TrustStore
+from scancell.service.foxglove import scene as fox
 
 
 def software_version() -> str:
@@ -59,7 +59,7 @@ class McapLog:
     def _open(self) -> None:
         name = f"{self.cell.cell_id}_{time.strftime('%Y%m%dT%H%M%S')}_{len(self.files):03d}.mcap"
         self.path = self.out_dir / name
-        self.stream = open(self.path, "wb")
+        self.stream = open(self.path, "wb")  # noqa: SIM115 - open until the chunk is rotated or closed
         self.writer = Writer(self.stream, chunk_size=self.chunk_bytes, compression=CompressionType.ZSTD,
                              enable_crcs=True, enable_data_crcs=True)
         self.writer.start(profile="", library=f"scancell {software_version()}")

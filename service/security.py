@@ -138,7 +138,7 @@ class _CA:
         os.chmod(folder, 0o700)
         self.key = ec.generate_private_key(ec.SECP256R1())
         name = x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, "scancell cell CA")])
-        now = dt.datetime.now(dt.timezone.utc)
+        now = dt.datetime.now(dt.UTC)
         self.cert = (x509.CertificateBuilder().subject_name(name).issuer_name(name)
                      .public_key(self.key.public_key()).serial_number(x509.random_serial_number())
                      .not_valid_before(now - dt.timedelta(minutes=5)).not_valid_after(now + dt.timedelta(days=days))
@@ -151,7 +151,7 @@ class _CA:
         """(certificate, key) files for ``name`` (its common name), valid for ``hosts`` if a server."""
         x509 = self.x509
         key = self.ec.generate_private_key(self.ec.SECP256R1())
-        now = dt.datetime.now(dt.timezone.utc)
+        now = dt.datetime.now(dt.UTC)
         b = (x509.CertificateBuilder()
              .subject_name(x509.Name([x509.NameAttribute(self.oid.COMMON_NAME, name)]))
              .issuer_name(self.cert.subject).public_key(key.public_key()).serial_number(x509.random_serial_number())

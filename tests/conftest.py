@@ -2,7 +2,6 @@ import numpy as np
 import pytest
 
 from scancell.cell import model as cell_model
-
 from scancell.cell.config import CELL_DIR, read_yaml
 
 PAPER = read_yaml(CELL_DIR / "reference" / "paper.yaml")

@@ -140,7 +140,7 @@ class PiecewiseQuintic:
                        np.asarray(orders, dtype=np.int64), out)
         return list(out)
 
-    def segments(self, idx: np.ndarray) -> "PiecewiseQuintic":
+    def segments(self, idx: np.ndarray) -> PiecewiseQuintic:
         """The same population restricted to segments ``idx`` (k,)."""
         return PiecewiseQuintic(self.coeffs[:, idx], self.durations[:, idx], self.knot_velocity[:, idx],
                                 self.knot_acceleration[:, idx])

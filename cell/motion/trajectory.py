@@ -7,8 +7,8 @@ import numpy as np
 import numpy.typing as npt
 from scipy.interpolate import BSpline
 
-from scancell.schemas.messages import JointTrajectory
 from scancell.cell.motion import spline
+from scancell.schemas.messages import JointTrajectory
 
 
 @dataclass(frozen=True)
@@ -20,13 +20,13 @@ class Trajectory:
     degree: int = spline.DEGREE
 
     @staticmethod
-    def through(via_points: np.ndarray, durations: np.ndarray) -> "Trajectory":
+    def through(via_points: np.ndarray, durations: np.ndarray) -> Trajectory:
         """The rest-to-rest quintic through via_points (n+1, J) with segment durations (n,)."""
         bs = spline.bspline(via_points, durations)
         return Trajectory(np.asarray(bs.t, dtype=float), np.asarray(bs.c, dtype=float), int(bs.k))
 
     @staticmethod
-    def from_message(msg: "JointTrajectory | dict") -> "Trajectory":
+    def from_message(msg: JointTrajectory | dict) -> Trajectory:
         if isinstance(msg, JointTrajectory):
             return Trajectory(np.asarray(msg.knots, float), np.asarray(msg.control_points, float), int(msg.degree))
         return Trajectory(np.asarray(msg["knots"], dtype=float), np.asarray(msg["control_points"], dtype=float),

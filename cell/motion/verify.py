@@ -21,7 +21,6 @@ import pinocchio as pin
 from scancell.cell.limits import JointLimits
 from scancell.cell.motion.trajectory import Trajectory
 
-
 MIN_KNOT_INTERVAL_S = 1e-3     # interior knots at least this far apart: no degenerate (NaN-derivative) spans
 MAX_DURATION_S = 3600.0         # a trajectory longer than this is refused before it is sampled
 
@@ -198,7 +197,7 @@ def verify(traj: Trajectory, limits: JointLimits, cell=None, period_s: float = 1
         bound = np.abs(d[r]) + dt2 * np.abs(d[r + 2]).max(axis=0)
         peaks[f"{kind}"] = bound.max(axis=0)
         viol += _first_exceed(bound, np.asarray(lim) * (1 + 1e-9), t, kind, names, lim)
-    for end, idx in (("start", 0), ("end", -1)):
+    for _end, idx in (("start", 0), ("end", -1)):
         for r in (1, 2):
             v = np.abs(d[r][idx])
             if v.max() > rest_tol:
@@ -282,7 +281,7 @@ class PassSpec:
                 "max_normal_angle_deg": float(self.max_normal_angle_deg)}
 
     @staticmethod
-    def from_dict(d: dict) -> "PassSpec":
+    def from_dict(d: dict) -> PassSpec:
         a, b = d["window_s"]
         return PassSpec((float(a), float(b)), np.asarray(d["path_m"], float), float(d["speed_m_s"]),
                         float(d["standoff_m"]), float(d["path_tolerance_m"]), float(d["speed_tolerance"]),

@@ -7,8 +7,8 @@ import time
 
 import zenoh
 
-from scancell.schemas.keys import CellKeys
 from scancell.schemas.errors import PlanError
+from scancell.schemas.keys import CellKeys
 from scancell.schemas.messages import ErrorReply, ParetoFront, PlanProgress, Selection, Stage
 from scancell.schemas.signing import CONTROLLER_KEY_ID, Role, SigningKey, TrustStore
 from scancell.schemas.wire import plain

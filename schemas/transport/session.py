@@ -2,11 +2,12 @@
 waiting for a peer's entities instead of sleeping."""
 from __future__ import annotations
 
+import contextlib
 import json
-from functools import lru_cache
 import socket
 import threading
 import time
+from functools import cache
 
 import zenoh
 
@@ -29,7 +30,7 @@ def zenoh_config(listen: list[str] | None = None, connect: list[str] | None = No
     return conf
 
 
-@lru_cache(maxsize=None)
+@cache
 def json_encoding(message_name: str) -> zenoh.Encoding:
     """The content type of a contract message on the wire: ``application/json;<schema name>``."""
     return zenoh.Encoding.APPLICATION_JSON.with_schema(message_name)
@@ -117,7 +118,5 @@ def wait_subscribed(session: zenoh.Session, key: str, timeout: float = 10.0) -> 
 def undeclare(*entities) -> None:
     """Undeclare Zenoh entities on shutdown; an entity already gone with its session is fine."""
     for ent in entities:
-        try:
+        with contextlib.suppress(Exception):
             ent.undeclare()
-        except Exception:  # noqa: BLE001
-            pass

@@ -22,21 +22,33 @@ import numpy as np
 import zenoh
 
 from scancell.cell.limits import JointLimits
-from scancell.schemas.transport.session import encoding_for, json_encoding, undeclare
 from scancell.schemas.errors import ErrorCode, PlanError
 from scancell.schemas.keys import CellKeys, Component
-from scancell.schemas.messages import (ErrorReply, JointState, ParetoFront, PlanProgress, PlanRequest,
-                                                RobotStatus, ScanQuality, Selection, SelectionAck, SelectionMode, SelectionRefusal,
-                                                Stage)
+from scancell.schemas.messages import (
+    ErrorReply,
+    JointState,
+    ParetoFront,
+    PlanProgress,
+    PlanRequest,
+    RobotStatus,
+    ScanQuality,
+    Selection,
+    SelectionAck,
+    SelectionMode,
+    SelectionRefusal,
+    Stage,
+)
 from scancell.schemas.results import PlanResult
-from scancell.schemas.signing import PLANNER_KEY_ID, Role, SigningKey, TrustStore, digest as signed_digest
-from scancell.schemas.wire import dumps, loads, now_ns
+from scancell.schemas.signing import PLANNER_KEY_ID, Role, SigningKey, TrustStore
+from scancell.schemas.signing import digest as signed_digest
 from scancell.schemas.task import parse
+from scancell.schemas.transport.session import encoding_for, json_encoding, undeclare
+from scancell.schemas.wire import dumps, loads, now_ns
+from scancell.service.adapters.arm_monitor import ArmMonitor
 from scancell.service.planning import selection
 from scancell.service.planning.plan import plan, resolve_limits, task_cell
 from scancell.service.planning.reuse import plan_key, reuse
 from scancell.service.planning.termination import Termination
-from scancell.service.adapters.arm_monitor import ArmMonitor
 from scancell.service.tasks import TaskRecord, TaskRegistry, TaskState
 
 PROGRESS_PERIOD_S = 0.2      # generations are reported at most this often (the first and last always)

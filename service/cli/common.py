@@ -94,9 +94,7 @@ def trust_of(args):
 
 
 def signing_key_of(args):
-    from scancell.schemas.signing import SigningKey
-
-    from scancell.schemas.signing import passphrase_from
+    from scancell.schemas.signing import SigningKey, passphrase_from
 
     if not getattr(args, "signing_key", None):
         return None

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from scancell.schemas.errors import ErrorCode, PlanError
-from scancell.service.cli.common import emit, finite, say, load_cell
+from scancell.service.cli.common import emit, finite, load_cell, say
 
 
 def cmd_fk(args) -> int:

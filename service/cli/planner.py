@@ -5,10 +5,19 @@ import json
 import os
 from pathlib import Path
 
-
 from scancell.schemas.errors import ErrorCode, PlanError
 from scancell.schemas.keys import CellKeys
-from scancell.service.cli.common import cell_id_of, emit, say, key_args, load_cell, open_session, signing_key_of, trust_of, zenoh_args
+from scancell.service.cli.common import (
+    cell_id_of,
+    emit,
+    key_args,
+    load_cell,
+    open_session,
+    say,
+    signing_key_of,
+    trust_of,
+    zenoh_args,
+)
 
 
 def cmd_serve(args) -> int:
@@ -126,8 +135,8 @@ def cmd_watch(args) -> int:
 
 
 def cmd_plan(args) -> int:
-    from scancell.service.planning import plan as planner
     from scancell.schemas.task import loads, parse
+    from scancell.service.planning import plan as planner
 
     try:
         payload = Path(args.task).read_bytes()

@@ -7,10 +7,19 @@ import os
 import sys
 from pathlib import Path
 
-
 from scancell.schemas.errors import ErrorCode, PlanError
 from scancell.schemas.keys import CellKeys
-from scancell.service.cli.common import cell_id_of, emit, say, key_args, load_cell, open_session, trust_of, wait_signal, zenoh_args
+from scancell.service.cli.common import (
+    cell_id_of,
+    emit,
+    key_args,
+    load_cell,
+    open_session,
+    say,
+    trust_of,
+    wait_signal,
+    zenoh_args,
+)
 from scancell.service.cli.planner import cmd_select, cmd_serve, cmd_watch
 
 
@@ -19,7 +28,7 @@ def cmd_sim(args) -> int:
     import threading
 
     cell = load_cell(args.cell)
-    session = open_session(args, server=False if args.connect else True)
+    session = open_session(args, server=not args.connect)
     parts: list = []
     which = ("robot", "scanner", "assembler") if args.component == "all" else (args.component,)
     if "robot" in which:
@@ -75,7 +84,7 @@ def cmd_record(args) -> int:
     from scancell.service.recorder import Recorder
 
     cell = load_cell(args.cell)
-    session = open_session(args, server=False if args.connect else True)
+    session = open_session(args, server=not args.connect)
     rec = Recorder(cell, session, Path(args.out), log=say, chunk_s=args.chunk_s, cell_id=args.cell_id)
     say(f"recording {CellKeys(cell.cell_id).all} to {rec.mcap.path}")
     wait_signal()

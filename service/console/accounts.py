@@ -78,7 +78,7 @@ class Accounts:
         self._lock = threading.Lock()
 
     @staticmethod
-    def load(path: Path | str, trust: TrustStore | None = None) -> "Accounts":
+    def load(path: Path | str, trust: TrustStore | None = None) -> Accounts:
         """Read and check the file: every account has a password hash; in a cell with keys each has
         the signing key of the operator of its name, listed in the cell's trust section."""
         path = Path(path)

@@ -34,11 +34,11 @@ from starlette.routing import Mount, Route, WebSocketRoute
 from starlette.staticfiles import StaticFiles
 from starlette.websockets import WebSocket, WebSocketDisconnect
 
-from scancell.service.console.accounts import Accounts
-from scancell.service.security import SECRETS_MARKER
-from scancell.service.console.board import Board, CellLink, TaskView
 from scancell.schemas.errors import ErrorCode, PlanError
 from scancell.schemas.wire import loads, plain
+from scancell.service.console.accounts import Accounts
+from scancell.service.console.board import Board, CellLink, TaskView
+from scancell.service.security import SECRETS_MARKER
 
 COOKIE = "scancell_console"
 SESSION_S = 12 * 3600.0          # a login lasts a shift
@@ -423,9 +423,9 @@ class Console:
     def _coverage_map(self, task_id: str) -> dict:
         """The region's area samples (workpiece frame x, y) with what the plan predicts for each and,
         once the cloud is in, whether the scan saw it."""
+        from scancell.cell.geometry import coverage as cov
         from scancell.cell.raycast import CellScene
         from scancell.schemas.task import ScanSpec
-        from scancell.cell.geometry import coverage as cov
 
         t = self._view(task_id)
         res = t.result

@@ -19,15 +19,24 @@ from dataclasses import dataclass, field
 import numpy as np
 import zenoh
 
-from scancell.schemas.transport.client import PlannerClient
-from scancell.schemas.transport.session import undeclare
 from scancell.schemas.errors import PlanError
 from scancell.schemas.keys import CellKeys
-from scancell.schemas.messages import (ParetoFront, PlanProgress, PointCloud, RobotStatus, ScanQuality,
-                                                StopRequest,
-                                                SelectionAck, SelectionRefusal, Stage, for_key)
+from scancell.schemas.messages import (
+    ParetoFront,
+    PlanProgress,
+    PointCloud,
+    RobotStatus,
+    ScanQuality,
+    SelectionAck,
+    SelectionRefusal,
+    Stage,
+    StopRequest,
+    for_key,
+)
 from scancell.schemas.results import PlanResult
 from scancell.schemas.signing import Role, TrustStore
+from scancell.schemas.transport.client import PlannerClient
+from scancell.schemas.transport.session import undeclare
 from scancell.schemas.wire import plain
 
 MAX_TASKS = 64                 # tasks kept (the oldest finished ones are dropped first)
@@ -216,8 +225,8 @@ class Board:
                 return
             self._status_sent = now
             for t in self.tasks.values():
-                if st.trajectory_id and t.trajectory_id == st.trajectory_id and st.state.value == "executing":
-                    if t.state in ("selected", "executing"):
+                if st.trajectory_id and t.trajectory_id == st.trajectory_id and st.state.value == "executing" \
+                        and t.state in ("selected", "executing"):
                         t.state, t.progress = "executing", st.progress
                         self._changed(t, st.stamp_ns)
         self._emit({"type": "robot", "robot": self.robot})

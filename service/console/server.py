@@ -7,10 +7,10 @@ from pathlib import Path
 
 import uvicorn
 
+from scancell.schemas.signing import TrustStore
 from scancell.service.console.accounts import Accounts
 from scancell.service.console.app import Console
 from scancell.service.console.board import Board, CellLink
-from scancell.schemas.signing import TrustStore
 
 
 class HttpThread:

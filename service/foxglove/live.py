@@ -23,11 +23,11 @@ import numpy as np
 from foxglove.channels import FrameTransformsChannel, PointCloudChannel, SceneUpdateChannel
 
 from scancell.cell.config import schema as load_schema
-from scancell.service.foxglove import scene as fox
-from scancell.service.recorder import log_stamp
 from scancell.schemas.errors import PlanError
 from scancell.schemas.keys import CellKeys
 from scancell.schemas.messages import JointState, JointTrajectory, LaserProfile, PointCloud, for_key
+from scancell.service.foxglove import scene as fox
+from scancell.service.recorder import log_stamp
 
 TF_RATE_HZ = 30.0
 SCENE_PERIOD_S = 2.0         # the static scene is sent again this often, for viewers that join late
@@ -46,7 +46,7 @@ class _Latch(foxglove.ServerListener):
     """Sends a viewer that subscribes the latest message of a latched channel (fronts, results,
     status, the scene, paths, clouds), so one that joins late sees the cell as it is."""
 
-    def __init__(self, view: "LiveView"):
+    def __init__(self, view: LiveView):
         self.view = view
 
     def on_subscribe(self, client, channel) -> None:

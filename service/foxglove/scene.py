@@ -10,8 +10,8 @@ from __future__ import annotations
 
 import base64
 
-import numpy as np
 import foxglove.messages as fm
+import numpy as np
 
 from scancell.cell import transforms as tf
 from scancell.cell.kinematics import fk_batch, link_transforms
@@ -119,9 +119,9 @@ def point_cloud(msg: PointCloud) -> fm.PointCloud:
 def coverage_cloud(cell, task_doc: dict, result, stamp_ns: int) -> fm.PointCloud | None:
     """The planned coverage map of a scan task: the region's area samples (as the planner sampled
     them) in ``world``, each coloured by its state (covered, or why not); None for other tasks."""
+    from scancell.cell.geometry import coverage as cov
     from scancell.cell.raycast import CellScene
     from scancell.schemas.task import ScanSpec, parse
-    from scancell.cell.geometry import coverage as cov
     from scancell.service.planning.plan import task_cell
 
     scan = result.scan

@@ -2,15 +2,14 @@
 verification and its wire form (the JointTrajectory the robot executes)."""
 from __future__ import annotations
 
-
 import numpy as np
 
 from scancell.cell.limits import JointLimits
-from scancell.schemas.messages import JointTrajectory
-from scancell.schemas.results import (Candidate, PlanResult, ScanSummary)
-from scancell.service.planning.timing import Evaluation
 from scancell.cell.motion.trajectory import Trajectory
 from scancell.cell.motion.verify import PassSpec, VerificationReport, verify
+from scancell.schemas.messages import JointTrajectory
+from scancell.schemas.results import Candidate, PlanResult, ScanSummary
+from scancell.service.planning.timing import Evaluation
 
 
 def candidates_from(H: np.ndarray, ev: Evaluation, clearances=None, weights=None, speeds=None) -> list[Candidate]:

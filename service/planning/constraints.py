@@ -38,7 +38,7 @@ class JointConstraint:
     kind: str = "joint"
     order: float = 0.0
 
-    def evaluate(self, problem: "TimingProblem", peaks: SegmentPeaks) -> np.ndarray:
+    def evaluate(self, problem: TimingProblem, peaks: SegmentPeaks) -> np.ndarray:
         raise NotImplementedError
 
 

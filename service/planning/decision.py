@@ -6,8 +6,8 @@ objective first so that trade-offs between seconds, degrees and joules are compa
 from __future__ import annotations
 
 import warnings
+from collections.abc import Callable
 from enum import Enum
-from typing import Callable
 
 import numpy as np
 

@@ -17,9 +17,10 @@ its power integrated with the trapezoidal rule over its S+1 uniform samples. New
 """
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from enum import Enum
-from typing import Callable, ClassVar
+from typing import ClassVar
 
 import numpy as np
 from numba import njit
@@ -45,11 +46,11 @@ class EnergyModel:
         return ((self.power(tau, qd) * w).sum(axis=2) * H).sum(axis=1)
 
     @staticmethod
-    def rigid() -> "EnergyModel":
+    def rigid() -> EnergyModel:
         return RigidEnergy()
 
     @staticmethod
-    def motor(robot) -> "EnergyModel":
+    def motor(robot) -> EnergyModel:
         return MotorEnergy.of(robot)
 
 
@@ -70,7 +71,7 @@ class MotorEnergy(EnergyModel):
     regeneration: float = 0.0     # share of negative mechanical power returned to the supply
 
     @staticmethod
-    def of(robot) -> "MotorEnergy":
+    def of(robot) -> MotorEnergy:
         m = robot.motor_model
         if m is None:
             raise ValueError(f"robot '{robot.name}' has no motor_model in its YAML")

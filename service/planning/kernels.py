@@ -8,6 +8,7 @@ from numba import njit, prange
 
 from scancell.cell.dynamics import rnea_point
 
+
 @njit(cache=True, nogil=True, inline="always")
 def _cubic_roots(a3, a2, a1, a0, roots):  # pragma: no cover
     """Real roots of a3 s^3 + a2 s^2 + a1 s + a0 into roots (3,); returns their count. Closed form

@@ -31,8 +31,8 @@ from enum import Enum
 import numpy as np
 from scipy.optimize import minimize as scipy_minimize
 
-from scancell.service.planning import timing
 from scancell.cell.motion import spline
+from scancell.service.planning import timing
 from scancell.service.planning.termination import NEVER, Termination
 from scancell.service.planning.timing import Evaluation, TimingProblem
 
@@ -159,20 +159,13 @@ def refine(problem: TimingProblem, anchor_h: np.ndarray, settings: KnotSettings 
         return np.concatenate([np.exp(z[:n1]), np.zeros(F * J)])
 
     bounds = [(np.log(1e-3), None)] * n1 + [(float(lo[j]), float(hi[j])) for _ in range(F) for j in range(J)]
+    value = _last_value(smooth)
+
+    def jacobian(x: np.ndarray) -> np.ndarray:
+        return (smooth(x[None] + np.diag(steps)) - value(x)[None]) / steps[:, None]
+
     z, iterations = z0, 0
     for _ in range(settings.rounds):
-        values: dict = {}
-
-        def value(x: np.ndarray) -> np.ndarray:
-            key = x.tobytes()
-            if key not in values:
-                values.clear()
-                values[key] = smooth(x[None])[0]
-            return values[key]
-
-        def jacobian(x: np.ndarray) -> np.ndarray:
-            return (smooth(x[None] + np.diag(steps)) - value(x)[None]) / steps[:, None]
-
         res = scipy_minimize(total, z, jac=total_grad, method="SLSQP", bounds=bounds,
                              constraints=[{"type": "ineq", "fun": lambda x: -value(x), "jac": lambda x: -jacobian(x).T}],
                              options={"maxiter": settings.max_iterations, "ftol": 1e-10},
@@ -190,6 +183,21 @@ def refine(problem: TimingProblem, anchor_h: np.ndarray, settings: KnotSettings 
     H, Qp = unpack(z[None])
     return FreeKnotResult(KnotStatus.IMPROVED, Qp[0], H[0], given_mask, float(h.sum()), run(z[None]),
                           iterations, timings)
+
+
+def _last_value(f):
+    """``x -> f(x[None])[0]``, remembering the last x only (SLSQP asks for the value and the jacobian
+    at the same point in turn)."""
+    last: dict = {}
+
+    def value(x: np.ndarray) -> np.ndarray:
+        key = x.tobytes()
+        if key not in last:
+            last.clear()
+            last[key] = f(x[None])[0]
+        return last[key]
+
+    return value
 
 
 def _feasible(run, z: np.ndarray, n1: int) -> np.ndarray | None:

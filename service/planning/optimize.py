@@ -7,9 +7,9 @@ termination (generations) and result (:class:`TimingResult`) are kept apart, as 
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from enum import Enum
-from typing import Callable
 
 import numpy as np
 from pymoo.core.callback import Callback
@@ -48,7 +48,7 @@ class OptimizerSettings:
     de_generations: int = 100
 
     @staticmethod
-    def of(config) -> "OptimizerSettings":
+    def of(config) -> OptimizerSettings:
         """From a :class:`scancell.cell.config.OptimizerConfig`."""
         return OptimizerSettings(int(config.population), int(config.generations), int(config.seed),
                                  Algorithm(config.algorithm), weights=tuple(config.weights))

@@ -20,8 +20,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from scancell.service.planning.termination import NEVER, Termination
 from scancell.schemas.errors import ErrorCode, PlanError
+from scancell.service.planning.termination import NEVER, Termination
 
 
 @dataclass(frozen=True)
@@ -40,7 +40,7 @@ class PlannerSettings:
     converge_ratio: float = 0.02
 
     @staticmethod
-    def from_cell(cell) -> "PlannerSettings":
+    def from_cell(cell) -> PlannerSettings:
         d = cell.config.planning
         return PlannerSettings(d.rrt_time_budget_s, d.rrt_range_rad, d.motion_resolution_rad,
                                cell.config.collision_margin_m + d.planning_slack_m, d.max_via_step_rad,

@@ -9,32 +9,42 @@ from __future__ import annotations
 
 import base64
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 
+from scancell.cell.geometry import coverage as cov
 from scancell.cell.limits import JointLimits
-from scancell.service.planning import decision
-from scancell.service.planning.energy import energy_model
+from scancell.cell.motion.verify import MAX_DURATION_S, simplify_path
 from scancell.schemas.errors import ErrorCode, PlanError
 from scancell.schemas.messages import Stage
 from scancell.schemas.results import PassPlan, PlanResult, ScanSummary, Segments, Verification
-from scancell.service.planning.optimize import (Algorithm, OptimizerSettings, optimise, rest_to_rest_estimate,
-                                                time_optimal)
-from scancell.service.planning.path_planning import PlannerSettings
-from scancell.service.planning.termination import NEVER, Termination
-from scancell.cell.geometry import coverage as cov
-from scancell.service.planning.scan_path import ScanPlan
 from scancell.schemas.task import JointWaypoints, ScanSpec, ScanTask, parse
+from scancell.service.planning import decision
+from scancell.service.planning.candidate import (
+    candidates_from,
+    chosen_trajectory,
+    pass_specs,
+    trajectory_message,
+    verify_candidate,
+)
 from scancell.service.planning.constraints import ClearanceTube, PassSpeedCeiling, PassTracking
+from scancell.service.planning.energy import energy_model
+from scancell.service.planning.optimize import (
+    Algorithm,
+    OptimizerSettings,
+    optimise,
+    rest_to_rest_estimate,
+    time_optimal,
+)
+from scancell.service.planning.path_planning import PlannerSettings
+from scancell.service.planning.route import PLANNED_SHARE, Route, check_joints, free_or_connect, given_legs, scan_route
+from scancell.service.planning.scan_path import ScanPlan
+from scancell.service.planning.termination import NEVER, Termination
 from scancell.service.planning.timing import TimingProblem, VariableMap
-from scancell.cell.motion.verify import MAX_DURATION_S, simplify_path
 from scancell.service.planning.waypoints import solve_chain
-from scancell.service.planning.candidate import (candidates_from, chosen_trajectory, pass_specs,
-                                                trajectory_message, verify_candidate)
-from scancell.service.planning.route import (PLANNED_SHARE, Route, check_joints, free_or_connect, given_legs,
-                                            scan_route)
 
 Progress = Callable[[Stage, dict], None]      # the stage (a Stage member) and what it reports
 

@@ -8,16 +8,16 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from scancell.cell.kinematics import fk
-from scancell.service.planning.energy import EnergyModel
-from scancell.schemas.errors import ErrorCode, PlanError
-from scancell.schemas.results import (Transition)
-from scancell.service.planning.path_planning import certify_path, connect
-from scancell.service.planning.termination import NEVER, Termination
 from scancell.cell.geometry import coverage as cov
-from scancell.service.planning.scan_path import ScanPlan, cause_text, generate, main_cause, restate
+from scancell.cell.kinematics import fk
+from scancell.schemas.errors import ErrorCode, PlanError
+from scancell.schemas.results import Transition
 from scancell.schemas.task import ScanSpec
 from scancell.service.planning.constraints import PassTracking
+from scancell.service.planning.energy import EnergyModel
+from scancell.service.planning.path_planning import certify_path, connect
+from scancell.service.planning.scan_path import ScanPlan, cause_text, generate, main_cause, restate
+from scancell.service.planning.termination import NEVER, Termination
 from scancell.service.planning.timing import TimingProblem, VariableMap
 from scancell.service.planning.waypoints import pose_codes, solve_chain
 
@@ -101,7 +101,7 @@ class Route:
 
 def check_joints(Q: np.ndarray, ranges: np.ndarray, field_name: str) -> None:
     lo, hi = ranges[:, 0], ranges[:, 1]
-    bad = np.argwhere((Q < lo - 1e-9) | (Q > hi + 1e-9))
+    bad = np.argwhere((lo - 1e-9 > Q) | (hi + 1e-9 < Q))
     if len(bad):
         i, j = bad[0]
         raise PlanError(ErrorCode.INVALID_REQUEST, f"{field_name}[{i}][{j}] = {Q[i, j]:.4f} rad is outside joint{j + 1}'s "

@@ -17,17 +17,17 @@ speed) per pass is the optimiser's variable (see :mod:`scancell.service.planning
 """
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
-from typing import Callable
 
 import numpy as np
 from scipy.ndimage import gaussian_filter1d, maximum_filter1d
 from scipy.spatial import cKDTree
 
-from scancell.cell.raycast import CellScene, LaserOptics
 from scancell.cell.geometry import coverage as cov
-from scancell.schemas.task import ScanSpec
 from scancell.cell.geometry.views import View
+from scancell.cell.raycast import CellScene, LaserOptics
+from scancell.schemas.task import ScanSpec
 
 TRACE_STEP_M = 0.001        # ray spacing of a pass trace
 RUN_SEGMENTS = 5            # segments of a run-in (and of a run-out)
@@ -79,7 +79,7 @@ class ScanPass:
             out.append(np.vstack([ends[:1], self.path_W[inner], ends[1:]]))
         return out
 
-    def reversed(self) -> "ScanPass":
+    def reversed(self) -> ScanPass:
         K = len(self.X_WT)
         a, b = self.measured
         return replace(self, X_WT=self.X_WT[::-1], measured=(K - 1 - b, K - 1 - a), pace_coeff_m=self.pace_coeff_m[::-1],
@@ -133,7 +133,7 @@ class _Run:
     def n(self) -> int:
         return self.i1 - self.i0
 
-    def cut(self, a: int, b: int) -> "_Run":
+    def cut(self, a: int, b: int) -> _Run:
         """The same stretch measuring only its measured samples a:b (relative to i0)."""
         return _Run(self.surface, self.axis, self.tcp, self.offset, self.i0 + a, self.i0 + b)
 

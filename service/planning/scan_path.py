@@ -9,14 +9,14 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from scancell.cell.raycast import CellScene
 from scancell.cell.geometry import coverage as cov
 from scancell.cell.geometry.coverage import COVERAGE_RADIUS_M
+from scancell.cell.geometry.views import View
+from scancell.cell.raycast import CellScene
 from scancell.schemas.errors import ErrorCode, PlanError
 from scancell.schemas.task import ScanSpec
-from scancell.service.planning.termination import NEVER, Termination
-from scancell.cell.geometry.views import View
 from scancell.service.planning.scan_pass import PassBuilder, PassCheck, ScanPass, pass_pieces, pass_poses, run_of
+from scancell.service.planning.termination import NEVER, Termination
 
 MAX_PASS_LINES = 200        # raster lines of one region: beyond it the task is refused up front
 SNAP_DEG = 3.0              # a long axis this close to the view frame's x or y is taken as it

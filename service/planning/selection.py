@@ -11,12 +11,12 @@ import uuid
 from dataclasses import dataclass
 
 from scancell.cell.limits import JointLimits
+from scancell.cell.motion.verify import VerificationReport
 from scancell.schemas.errors import ErrorCode, PlanError
 from scancell.schemas.messages import JointTrajectory, SelectionAck, now_ns
 from scancell.schemas.results import PlanResult
 from scancell.service.planning import decision
 from scancell.service.planning.plan import trajectory_message, verify_candidate
-from scancell.cell.motion.verify import VerificationReport
 
 
 @dataclass(frozen=True)

@@ -20,7 +20,7 @@ class Termination:
     cancel: threading.Event | None = None
     started: float = field(default_factory=time.perf_counter)
 
-    def __deepcopy__(self, memo) -> "Termination":
+    def __deepcopy__(self, memo) -> Termination:
         return self            # a shared stop signal: copies (pymoo copies its termination) must see it
 
     def remaining_s(self) -> float:

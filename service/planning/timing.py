@@ -28,8 +28,14 @@ import numpy as np
 from scancell.cell import threads
 from scancell.cell.limits import JointLimits
 from scancell.cell.motion import spline
-from scancell.service.planning.constraints import (JOINT_LIMITS, KINDS, JointConstraint, Samples,
-                                                   SegmentConstraint, SegmentPeaks)
+from scancell.service.planning.constraints import (
+    JOINT_LIMITS,
+    KINDS,
+    JointConstraint,
+    Samples,
+    SegmentConstraint,
+    SegmentPeaks,
+)
 from scancell.service.planning.energy import EnergyModel
 from scancell.service.planning.kernels import _sampled_kernel, _segment_kernel
 
@@ -59,7 +65,7 @@ class TimingProblem:
                                        # inter-sample bound at 1 ms never flips a tight constraint
     name: str = "timing"
     constraints: tuple = ()
-    variables: "VariableMap | None" = None
+    variables: VariableMap | None = None
 
     @property
     def n_segments(self) -> int:
@@ -93,7 +99,7 @@ class TimingProblem:
         """The decision vector (m,) whose segments last at least h (n,) each."""
         return np.asarray(h, float) if self.variables is None else self.variables.covering(h)
 
-    def evaluate(self, x: np.ndarray, samples_per_segment: int | None = None) -> "Evaluation":
+    def evaluate(self, x: np.ndarray, samples_per_segment: int | None = None) -> Evaluation:
         return evaluate(self, np.atleast_2d(np.asarray(x, dtype=float)),
                         samples_per_segment or self.samples_per_segment)
 
@@ -151,7 +157,7 @@ class Evaluation:
             raise ValueError("the problem has no ClearanceTube: no clearance bound was evaluated")
         return self.clearance_bound_m
 
-    def take(self, idx: np.ndarray) -> "Evaluation":
+    def take(self, idx: np.ndarray) -> Evaluation:
         """The evaluation of individuals ``idx`` (k,) only, in that order."""
         idx = np.asarray(idx, dtype=np.int64)
 

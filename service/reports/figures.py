@@ -6,10 +6,10 @@ from pathlib import Path
 
 import numpy as np
 
+from scancell.cell.geometry import coverage as cov
 from scancell.cell.raycast import CellScene
 from scancell.schemas.results import PlanResult
 from scancell.schemas.task import ScanSpec, ScanTask
-from scancell.cell.geometry import coverage as cov
 from scancell.service.planning.plan import chosen_trajectory, resolve_limits, task_cell
 from scancell.service.reports import plots
 

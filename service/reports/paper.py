@@ -4,23 +4,22 @@ from __future__ import annotations
 
 import json
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
 from scancell.cell.config import CELL_DIR, read_yaml
-from scancell.service.planning import decision
 from scancell.cell.motion import spline
-from scancell.service.reports import tables
-from scancell.service.reports import plots
-from scancell.service.planning.energy import energy_model
-from scancell.service.planning.optimize import OptimizerSettings, nsga2, weighted
-from scancell.schemas.results import PlanResult
-from scancell.service.planning.plan import candidates_from
-from scancell.service.planning.timing import TimingProblem
 from scancell.cell.motion.trajectory import Trajectory
 from scancell.cell.motion.verify import verify
+from scancell.schemas.results import PlanResult
+from scancell.service.planning import decision
+from scancell.service.planning.energy import energy_model
+from scancell.service.planning.optimize import OptimizerSettings, nsga2, weighted
+from scancell.service.planning.plan import candidates_from
+from scancell.service.planning.timing import TimingProblem
+from scancell.service.reports import plots, tables
 
 REFERENCE = CELL_DIR / "reference" / "paper.yaml"
 
@@ -173,9 +172,9 @@ def run(cell, out_dir: Path, settings: OptimizerSettings | None = None, energy: 
     hv = {"ours": _hypervolume(F, ideal, nadir),
           "paper_points_reevaluated_feasible": _hypervolume(paper_feasible.reshape(-1, 3), ideal, nadir),
           "normalisation": {"ideal": ideal.tolist(), "nadir": nadir.tolist(), "reference_point": 1.1}}
-    for name, v in paper_eval.items():
+    for v in paper_eval.values():
         p = np.array([v["time_s"], v["jerk_deg_s3"], v["energy_j"]])
-        dom = np.all(F <= p, axis=1) & np.any(F < p, axis=1)
+        dom = np.all(p >= F, axis=1) & np.any(p > F, axis=1)
         v["dominated_by"] = int(dom.sum())
     result = PlanResult(
         task_id="paper-table2", candidates=cands, recommended=chosen["knee"], via_points=prob.via_points,

@@ -34,7 +34,7 @@ def pareto(path: Path, F: np.ndarray, marks: dict, others: dict | None = None, t
     ax = fig.add_subplot(1, 4, 4, projection="3d")
     ax.scatter(F[:, 0], F[:, 1], F[:, 2], c=F[:, 0], cmap="viridis", s=12)
     for name, p in (others or {}).items():
-        ax.scatter(*p, marker="x", s=40, color="black")
+        ax.scatter(*p, marker="x", s=40, color="black", label=name)
     ax.set_xlabel("time [s]")
     ax.set_ylabel("jerk [deg/s³]")
     ax.set_zlabel("energy [J]")

@@ -1,3 +1,4 @@
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -80,7 +81,7 @@ def test_mesh_in_millimetres_is_refused(tmp_path):
 
 
 def test_model_is_immutable(cell):
-    with pytest.raises(Exception):
+    with pytest.raises(dataclasses.FrozenInstanceError):
         cell.config = None
     with pytest.raises(ValueError):
         cell.X_WB[0, 0] = 2.0

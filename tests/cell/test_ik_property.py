@@ -124,7 +124,7 @@ def test_the_reference_and_the_compiled_ik_agree_on_1e5_random_poses(cell):
             for S in (S_a, S_b):
                 dp, dr = tf.pose_errors(cell.X_WB @ dh_fk(cell.robot.dh_ik, S), X[pose])
                 assert np.max(np.maximum(dp, dr)) <= pose_tol, kind
-                assert np.all(S >= ranges[:, 0] - 1e-12) and np.all(S <= ranges[:, 1] + 1e-12)
+                assert np.all(ranges[:, 0] - 1e-12 <= S) and np.all(ranges[:, 1] + 1e-12 >= S)
     assert sum(seen.values()) >= N_POSES
     # every family was exercised on both sides of the answer
     assert n_ok > 0.4 * N_POSES and n_unreachable > 0.1 * N_POSES and n_solutions > 2 * n_ok

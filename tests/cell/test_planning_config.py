@@ -1,7 +1,7 @@
 """One source of the planning configuration: the documented defaults, the cell file, a task's overrides."""
 import pytest
 
-from scancell.cell.config import OptimizerConfig, PlanningConfig, load_cell, read_yaml, DEFAULT_CELL, parse_cell
+from scancell.cell.config import DEFAULT_CELL, OptimizerConfig, PlanningConfig, load_cell, parse_cell, read_yaml
 from scancell.service.planning.optimize import Algorithm, OptimizerSettings
 from scancell.service.planning.path_planning import PlannerSettings
 

@@ -16,15 +16,23 @@ from pathlib import Path
 import numpy as np
 
 from scancell.cell import model as cell_model
-from scancell.service.recorder import McapLog
+from scancell.cell.motion.trajectory import Trajectory
 from scancell.schemas.keys import CellKeys
-from scancell.schemas.messages import (JointState, ParetoFront, PlanProgress, PlanRequest, RobotState,
-                                                RobotStatus, SelectionMode, Stage)
-from scancell.schemas.wire import dumps
+from scancell.schemas.messages import (
+    JointState,
+    ParetoFront,
+    PlanProgress,
+    PlanRequest,
+    RobotState,
+    RobotStatus,
+    SelectionMode,
+    Stage,
+)
 from scancell.schemas.task import parse
+from scancell.schemas.wire import dumps
 from scancell.service.planning.plan import plan, task_cell
 from scancell.service.planning.selection import select
-from scancell.cell.motion.trajectory import Trajectory
+from scancell.service.recorder import McapLog
 
 OUT = Path(__file__).resolve().parent / "golden.mcap"
 T0 = 1_797_000_000_000_000_000          # fixed stamps: the file's content does not depend on when it was made

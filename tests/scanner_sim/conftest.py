@@ -5,9 +5,9 @@ import numpy as np
 import pytest
 import zenoh
 
+from scancell.cell.motion.trajectory import Trajectory
 from scancell.scanner_sim.robot import RobotSimulator
 from scancell.schemas.transport.session import wait_alive, wait_subscribed, zenoh_config
-from scancell.cell.motion.trajectory import Trajectory
 from tests.helpers import eventually, free_port
 
 

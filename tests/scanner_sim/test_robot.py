@@ -1,20 +1,17 @@
 """The simulated controller on real loopback Zenoh sessions."""
 import json
-
 import time
 
 import numpy as np
 import pytest
 import zenoh
 
-from scancell.schemas.wire import dumps
-from scancell.schemas.task import validate_message
 from scancell.cell.motion.trajectory import Trajectory
+from scancell.schemas.task import validate_message
 from scancell.schemas.transport.session import wait_alive, zenoh_config
+from scancell.schemas.wire import dumps
 from tests.helpers import eventually, free_port
 from tests.scanner_sim.conftest import Rig, home
-
-
 
 
 def move(cell, dq, T):
@@ -252,10 +249,11 @@ def test_a_restarted_robot_still_refuses_what_it_ran(cell, tmp_path):
                 n0 = len(status)
                 pub.put(wire)
                 if life == 0:
-                    eventually(lambda: [s for s in status[n0:] if s.get("trajectory_id") == "durable-traj" and
-                                        s["state"] == "done"], 60, "the first run done")
+                    eventually(lambda n0=n0: [s for s in status[n0:] if s.get("trajectory_id") == "durable-traj"
+                                              and s["state"] == "done"], 60, "the first run done")
                 else:
-                    st = eventually(lambda: [s for s in status[n0:] if s["state"] == "fault"], 60, "the refusal")[-1]
+                    st = eventually(lambda n0=n0: [s for s in status[n0:] if s["state"] == "fault"], 60,
+                                    "the refusal")[-1]
                     assert st["reason"]["check"] == "replay" and st["reason"]["claimed_trajectory_id"] == "durable-traj"
                     assert robot.counts["accepted"] == 0 and np.allclose(robot.q, home(cell))
             finally:

@@ -192,7 +192,7 @@ def test_the_assembler_stays_bounded_under_a_flood_of_fake_scans(cell, tmp_path)
     from scancell.schemas.messages import LaserProfile
 
     a = asm.Assembler.__new__(asm.Assembler)              # the component without its Zenoh session
-    a.acc, a.lock, a.last_profile, a.log = {}, __import__("threading").Lock(), 0.0, lambda m: None
+    a.acc, a.lock, a.log = {}, __import__("threading").Lock(), lambda m: None
     pts = np.zeros((640, 3))
     p64, v64 = encode_profile(pts, np.ones(640, bool))
     X = tf.to_pose(np.eye(4))

@@ -8,20 +8,18 @@ import numpy as np
 import pytest
 import zenoh
 
-from tests.helpers import free_port
-
 from scancell.cell import model as cell_model
 from scancell.cell import transforms as tf
 from scancell.cell.config import load_cell
 from scancell.scanner_sim.assembler import Assembler
 from scancell.scanner_sim.robot import RobotSimulator
 from scancell.scanner_sim.scanner import LaserModel, ScannerSimulator, decode_profile, encode_profile
-from scancell.schemas.task import validate_message
 from scancell.schemas.messages import LaserProfile
+from scancell.schemas.task import validate_message
 from scancell.schemas.transport.client import PlannerClient
-from scancell.service.adapters.zenoh_service import PlannerService
 from scancell.schemas.transport.session import wait_alive, wait_subscribed, zenoh_config
-from tests.helpers import eventually
+from scancell.service.adapters.zenoh_service import PlannerService
+from tests.helpers import eventually, free_port
 
 EXAMPLES = Path(__file__).resolve().parents[2] / "examples"
 

@@ -9,8 +9,19 @@ from hypothesis import strategies as st
 
 from scancell.schemas.errors import ErrorCode, PlanError
 from scancell.schemas.keys import CellKeys, Component
-from scancell.schemas.messages import (ErrorReply, FrameTransform, JointState, ParetoFront, PlanProgress,
-                                                RobotState, RobotStatus, Selection, SelectionAck, Stage, for_key)
+from scancell.schemas.messages import (
+    ErrorReply,
+    FrameTransform,
+    JointState,
+    ParetoFront,
+    PlanProgress,
+    RobotState,
+    RobotStatus,
+    Selection,
+    SelectionAck,
+    Stage,
+    for_key,
+)
 from scancell.schemas.results import PlanResult
 
 DERANDOMIZE = True        # CI is reproducible; set False locally to search new examples
@@ -117,7 +128,7 @@ def test_every_contract_key_names_its_message():
              k.cloud("t"): "point_cloud", k.tf: "frame_transform"}
     for key, schema in cases.items():
         assert key.startswith("scancell/c7/")
-        assert for_key(k.relative(key)).SCHEMA == schema, key
+        assert schema == for_key(k.relative(key)).SCHEMA, key
     assert for_key("planner/plan") is None and for_key("robot/trajectory/extra") is None
     assert k.alive(Component.ROBOT) == "scancell/c7/alive/robot"
     with pytest.raises(ValueError):

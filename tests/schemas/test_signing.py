@@ -2,10 +2,11 @@
 import json
 
 import pytest
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from scancell.schemas.messages import FrontCandidate, ParetoFront, Selection
-from scancell.schemas.signing import SigningKey, TrustStore, Verdict, Role, canonical
+from scancell.schemas.signing import Role, SigningKey, TrustStore, Verdict, canonical
 from scancell.schemas.wire import loads
 
 PLANNER = SigningKey.generate("planner")

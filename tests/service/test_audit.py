@@ -4,9 +4,9 @@ from pathlib import Path
 
 import pytest
 
-from scancell.service import audit
 from scancell.schemas.messages import JointState, PlanRequest, SelectionAck
 from scancell.schemas.results import PlanResult
+from scancell.service import audit
 
 GOLDEN = Path(__file__).resolve().parents[1] / "data" / "golden.mcap"
 
@@ -68,8 +68,8 @@ def test_a_run_without_done_and_a_second_selection_are_reported(tmp_path):
     """A copy of the golden chain cut before the robot's 'done', with a forged second selection: the
     audit says the run is incomplete and shows both selectors."""
     from scancell.cell import model
-    from scancell.service.recorder import McapLog
     from scancell.schemas.keys import CellKeys
+    from scancell.service.recorder import McapLog
 
     k = CellKeys("cell1")
     rec = audit.read(GOLDEN)

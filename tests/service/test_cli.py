@@ -209,9 +209,9 @@ def test_secure_init_encrypts_the_keys_and_stop_signs_with_one(tmp_path):
     import zenoh
 
     from scancell.cell.config import load_cell
-    from scancell.schemas.transport.session import zenoh_config
     from scancell.schemas.messages import StopRequest
     from scancell.schemas.signing import TrustStore
+    from scancell.schemas.transport.session import zenoh_config
     from tests.helpers import eventually, free_port
 
     out = tmp_path / "sec"

@@ -5,13 +5,12 @@ import json
 import time
 
 import zenoh
-
 from mcap.reader import make_reader
 
+from scancell.schemas.messages import JointState
+from scancell.schemas.transport.session import encoding_for, wait_subscribed
 from scancell.service import audit
 from scancell.service.recorder import Recorder
-from scancell.schemas.transport.session import encoding_for, wait_subscribed
-from scancell.schemas.messages import JointState
 from tests.helpers import LoopbackPair, eventually
 
 

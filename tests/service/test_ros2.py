@@ -2,12 +2,13 @@
 import time
 
 import numpy as np
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
-from scancell.service import ros2
-from scancell.schemas.transport.session import wait_subscribed
-from scancell.schemas.messages import JointState
 from scancell.cell.motion.trajectory import Trajectory
+from scancell.schemas.messages import JointState
+from scancell.schemas.transport.session import wait_subscribed
+from scancell.service import ros2
 from tests.conftest import PAPER_VIA_POINTS
 from tests.helpers import LoopbackPair, eventually
 

@@ -11,16 +11,16 @@ import zenoh
 
 from scancell.cell import model as cell_model
 from scancell.cell.config import DEFAULT_CELL, read_yaml
+from scancell.cell.motion.trajectory import Trajectory
 from scancell.scanner_sim.robot import RobotSimulator
-from scancell.service import audit, security
-from scancell.schemas.transport.client import PlannerClient
-from scancell.service.recorder import Recorder
-from scancell.service.adapters.zenoh_service import PlannerService
-from scancell.schemas.transport.session import wait_alive
 from scancell.schemas.keys import CellKeys
 from scancell.schemas.messages import FrontCandidate, ParetoFront
 from scancell.schemas.signing import SigningKey, TrustStore
-from scancell.cell.motion.trajectory import Trajectory
+from scancell.schemas.transport.client import PlannerClient
+from scancell.schemas.transport.session import wait_alive
+from scancell.service import audit, security
+from scancell.service.adapters.zenoh_service import PlannerService
+from scancell.service.recorder import Recorder
 from tests.conftest import PAPER_VIA_POINTS
 from tests.helpers import eventually, free_port, paper_task
 
@@ -97,7 +97,7 @@ def test_the_bundle_is_private_and_the_acl_is_an_allow_list(secure):
     for path in [secure.b.root / "users.txt", secure.b.router, secure.b.config("cell1", "planner"),
                  secure.b.planner_key("cell1"), secure.b.controller_key("cell1"), secure.b.operator_key("cell1", "alice")]:
         assert path.stat().st_mode & 0o077 == 0, path
-    acl = json.loads((secure.b.router.read_text().split("\n", 1)[1]))["access_control"]
+    acl = json.loads(secure.b.router.read_text().split("\n", 1)[1])["access_control"]
     assert acl["default_permission"] == "deny" and {r["permission"] for r in acl["rules"]} == {"allow"}
     assert all(k.startswith(("scancell/cell1/", "scancell/cell2/")) for r in acl["rules"] for k in r["key_exprs"])
 

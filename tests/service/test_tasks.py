@@ -141,9 +141,9 @@ def test_a_selection_racing_one_in_flight_gets_the_real_one():
 
 
 def test_state_survives_a_restart_through_the_store(tmp_path):
+    from scancell.cell import model
     from scancell.service.adapters.task_store import TaskStore
     from tests.helpers import small_joint_result
-    from scancell.cell import model
 
     cell = model.load()
     result = small_joint_result(cell)

@@ -9,13 +9,13 @@ import numpy as np
 import pytest
 import zenoh
 
-from scancell.service import audit
-from scancell.schemas.transport.client import PlannerClient
+from scancell.cell.motion.trajectory import Trajectory
 from scancell.schemas.keys import CellKeys
 from scancell.schemas.messages import Selection, StopRequest
 from scancell.schemas.signing import SigningKey, digest
+from scancell.schemas.transport.client import PlannerClient
 from scancell.schemas.wire import now_ns
-from scancell.cell.motion.trajectory import Trajectory
+from scancell.service import audit
 from tests.helpers import eventually, paper_task
 from tests.service.test_security import SecureCell
 

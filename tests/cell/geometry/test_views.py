@@ -8,16 +8,16 @@ a structured UNREACHABLE naming what is missing and why.
 import numpy as np
 import pytest
 
+from scancell.cell.geometry import coverage as cov
+from scancell.cell.geometry.views import face_groups
+from scancell.cell.motion.trajectory import Trajectory
+from scancell.cell.motion.verify import PassSpec, verify_passes
 from scancell.cell.raycast import CellScene
 from scancell.scanner_sim.assembler import build_cloud, quality
 from scancell.scanner_sim.scanner import simulate_scan
 from scancell.schemas.errors import ErrorCode, PlanError
 from scancell.schemas.task import ScanSpec, parse
-from scancell.cell.geometry import coverage as cov
 from scancell.service.planning.plan import plan, task_cell, trajectory_message
-from scancell.cell.motion.trajectory import Trajectory
-from scancell.cell.motion.verify import PassSpec, verify_passes
-from scancell.cell.geometry.views import face_groups
 from tests.parts import cell_with, pose
 
 
@@ -49,7 +49,7 @@ def test_all_visible_cuts_the_part_by_nearest_axis_and_leaves_out_the_bottom():
         assert v.R_W @ plus_x.normal_W == pytest.approx(v.z_W)
     # "top" is the workpiece frame itself, as single-view tasks always were
     top = _groups(cell, "top").groups[0]
-    assert top.views[0].R_WV == pytest.approx(cell.X_WP[:3, :3])
+    assert pytest.approx(cell.X_WP[:3, :3]) == top.views[0].R_WV
 
 
 def test_named_groups_are_clustered_by_normal_and_claim_each_triangle_once():

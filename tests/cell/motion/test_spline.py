@@ -2,8 +2,8 @@ import numpy as np
 import pytest
 
 from scancell.cell.motion import spline
-from scancell.schemas.messages import JointTrajectory
 from scancell.cell.motion.trajectory import Trajectory
+from scancell.schemas.messages import JointTrajectory
 from tests.conftest import PAPER, PAPER_VIA_POINTS
 
 A = np.array(PAPER["points"]["A"]["durations_s"])

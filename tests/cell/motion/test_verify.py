@@ -1,6 +1,7 @@
+from dataclasses import replace
+
 import numpy as np
 import pytest
-from dataclasses import replace
 
 from scancell.cell.motion.trajectory import Trajectory
 from scancell.cell.motion.verify import verify
@@ -85,6 +86,7 @@ def test_sampling_coarser_than_1ms_is_refused(cell):
 def test_joint_torques_equal_pinocchio_rnea_sample_by_sample(cell):
     """The verifier's batched RNEA gives what ``pinocchio.rnea`` gives one sample at a time."""
     import pinocchio as pin
+
     from scancell.cell.motion.verify import joint_torques
 
     rng = np.random.default_rng(11)

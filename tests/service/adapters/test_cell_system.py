@@ -12,11 +12,11 @@ import numpy as np
 import pytest
 import zenoh
 
+from scancell.cell.motion.trajectory import Trajectory
 from scancell.scanner_sim.robot import RobotSimulator
 from scancell.schemas.transport.client import PlannerClient
-from scancell.service.adapters.zenoh_service import PlannerService
 from scancell.schemas.transport.session import wait_alive, zenoh_config
-from scancell.cell.motion.trajectory import Trajectory
+from scancell.service.adapters.zenoh_service import PlannerService
 from tests.conftest import PAPER_VIA_POINTS
 from tests.helpers import SMALL, eventually, example, free_port
 

@@ -1,4 +1,3 @@
-import pytest
 """Deployment: the compose topology checked statically, and the same topology run as separate OS
 processes connected only through a Zenoh router; MCAP crash tolerance and audit integrity."""
 import json
@@ -8,22 +7,18 @@ import sys
 import time
 from pathlib import Path
 
+import pytest
 import yaml
 import zenoh
 
-from tests.helpers import eventually, free_port
-
-from scancell.service import audit
 from scancell.schemas.transport.client import PlannerClient
 from scancell.schemas.transport.session import wait_alive, wait_subscribed, zenoh_config
+from scancell.service import audit
+from tests.helpers import eventually, free_port, wait_port
 
 ROOT = Path(__file__).resolve().parents[3]
 EXE = str(Path(sys.executable).parent / "scancell")
 
-
-
-
-from tests.helpers import wait_port
 
 
 def subcommands():
@@ -100,7 +95,7 @@ def test_two_cells_in_the_shipped_secure_configuration_through_one_router(tmp_pa
     assert out.returncode == 0, out.stderr
     doc = json.loads(out.stdout)
     assert doc["tls"] and set(doc["cells"]) == set(files)
-    log = open(tmp_path / "log.txt", "w")
+    log = open(tmp_path / "log.txt", "w")  # noqa: SIM115 - the processes write it until the test ends
     router = start(["router", "--zenoh", str(sec / "router.json5")], log)
     wait_port(port)
     procs = []
@@ -117,9 +112,9 @@ def test_two_cells_in_the_shipped_secure_configuration_through_one_router(tmp_pa
                                           ["sim", "assembler", *role("assembler"), "--out", str(d / "clouds")],
                                           ["record", *role("recorder"), "--out", str(d / "rec"), "--chunk-s", "0.5"])]
     from scancell.cell.config import load_cell
-    from scancell.service.demo import wait_recorded
     from scancell.schemas.messages import PointCloud
     from scancell.schemas.signing import SigningKey, TrustStore
+    from scancell.service.demo import wait_recorded
 
     sessions = {cid: zenoh.open(zenoh.Config.from_file(b["roles"]["controller"])) for cid, b in doc["cells"].items()}
     outcomes: dict = {}
@@ -181,7 +176,7 @@ def test_two_cells_in_the_shipped_secure_configuration_through_one_router(tmp_pa
 def test_recorder_survives_kill_9(tmp_path):
     port = free_port()
     ep = f"tcp/127.0.0.1:{port}"
-    log = open(tmp_path / "log.txt", "w")
+    log = open(tmp_path / "log.txt", "w")  # noqa: SIM115 - the processes write it until the test ends
     router = start(["router", "--listen", ep], log)
     wait_port(port)
     rec = start(["record", "--connect", ep, "--out", str(tmp_path), "--chunk-s", "0.3"], log)
@@ -251,7 +246,6 @@ def every_channel_opens_in_foxglove(mcap_path):
     from mcap.reader import make_reader
 
     from tests.helpers import protobuf_class
-
     from tests.schemas.test_foxglove_loader import problems
 
     checked, decoders = set(), {}
@@ -281,8 +275,8 @@ def test_idle_connections_do_not_keep_the_cell_s_sessions_out(tmp_path):
     finish within 2 s, and thousands may be pending). With Zenoh's defaults (100 pending) none open."""
     import socket
 
-    from scancell.service import security
     from scancell.cell.config import CELL_DIR, read_yaml
+    from scancell.service import security
 
     port = free_port()
     ep = f"tcp/127.0.0.1:{port}"
@@ -290,7 +284,7 @@ def test_idle_connections_do_not_keep_the_cell_s_sessions_out(tmp_path):
                       [ep], [ep], ["operator"])
     unicast = json.loads(b.router.read_text().split("\n", 1)[1])["transport"]["unicast"]
     assert unicast == security.ROUTER_ACCEPT
-    log = open(tmp_path / "log.txt", "w")
+    log = open(tmp_path / "log.txt", "w")  # noqa: SIM115 - the processes write it until the test ends
     router = start(["router", "--zenoh", str(b.router)], log)
     idle = []
     try:

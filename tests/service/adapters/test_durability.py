@@ -1,12 +1,12 @@
 """Durable task state through real processes: kill -9 of the planner after a selection, restart on the
 same state file, resend the task and the selection: the stored answer comes back, no second execution."""
-import pytest
 import json
 import signal
 import subprocess
 import sys
 from pathlib import Path
 
+import pytest
 import zenoh
 
 from scancell.schemas.transport.client import PlannerClient

@@ -9,8 +9,8 @@ import pytest
 import zenoh
 
 from scancell.schemas.transport.client import PlannerClient
-from scancell.service.adapters.zenoh_service import PlannerService
 from scancell.schemas.transport.session import wait_alive, zenoh_config
+from scancell.service.adapters.zenoh_service import PlannerService
 from tests.helpers import free_port, paper_task
 
 N_PAYLOADS = 2000

@@ -12,15 +12,13 @@ import numpy as np
 import pytest
 import zenoh
 
-from tests.helpers import free_port
-
-from scancell.schemas.task import validate_message
 from scancell.cell.motion.trajectory import Trajectory
 from scancell.cell.motion.verify import verify
+from scancell.schemas.task import validate_message
 from scancell.schemas.transport.client import PlannerClient
-from scancell.service.adapters.zenoh_service import PlannerService
 from scancell.schemas.transport.session import wait_alive, wait_subscribed, zenoh_config
-from tests.helpers import eventually
+from scancell.service.adapters.zenoh_service import PlannerService
+from tests.helpers import eventually, free_port
 
 EXAMPLES = Path(__file__).resolve().parents[3] / "examples"
 SMALL = {"population": 14, "generations": 8, "seed": 5}
@@ -313,10 +311,10 @@ def test_serve_exits_cleanly_on_sigterm(tmp_path):
 def test_a_moved_workpiece_is_verified_at_selection_where_the_task_put_it(cell, net):
     """Selection verifies in the task's own cell (its workpiece pose), not the service's default cell;
     the trajectory names that workpiece, and the controller-side checks hold there."""
-    from scancell.service.planning.plan import task_cell
-    from scancell.schemas.task import parse
     from scancell.cell.motion.trajectory import Trajectory
     from scancell.cell.motion.verify import PassSpec, verify
+    from scancell.schemas.task import parse
+    from scancell.service.planning.plan import task_cell
 
     pose = {"position": [0.45, -0.15, 0.0], "quaternion": [0.0, 0.0, 0.0, 1.0]}
     task = {"task_id": "moved-part", "workpiece": {"name": "plate", "pose": pose},

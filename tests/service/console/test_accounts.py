@@ -4,9 +4,9 @@ import stat
 
 import pytest
 
-from scancell.service.console import accounts as acc
 from scancell.schemas.errors import PlanError
 from scancell.schemas.signing import SigningKey, TrustStore
+from scancell.service.console import accounts as acc
 
 
 def test_hash_is_salted_and_checks(tmp_path):

@@ -11,14 +11,13 @@ import numpy as np
 import pytest
 import websockets
 
-from tests.helpers import small_joint_result
-
+from scancell.schemas.messages import ParetoFront, PlanProgress, SelectionMode, SelectionRefusal, Stage
+from scancell.schemas.wire import now_ns
 from scancell.service.console.accounts import Accounts, set_password
 from scancell.service.console.app import Console
 from scancell.service.console.board import Board
 from scancell.service.console.server import HttpThread
-from scancell.schemas.messages import ParetoFront, PlanProgress, SelectionMode, SelectionRefusal, Stage
-from scancell.schemas.wire import now_ns
+from tests.helpers import small_joint_result
 
 
 class Browser:
@@ -220,11 +219,10 @@ def test_stop_goes_to_the_robot_key_and_https_sends_a_secure_cookie(cell, tmp_pa
     import ssl
     import threading
 
-    from tests.helpers import LoopbackPair
-
+    from scancell.schemas.keys import CellKeys
     from scancell.service.console.board import CellLink
     from scancell.service.security import _CA
-    from scancell.schemas.keys import CellKeys
+    from tests.helpers import LoopbackPair
 
     ca = _CA(tmp_path / "tls", 1)
     cert, key = ca.issue("console", ["127.0.0.1"])

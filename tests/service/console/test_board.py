@@ -6,16 +6,15 @@ import json
 import numpy as np
 import zenoh
 
-from tests.helpers import eventually, free_port, paper_task
-
-from scancell.schemas.transport.client import PlannerClient
-from scancell.service.console.board import Board, CellLink, cloud_points
-from scancell.service.adapters.zenoh_service import PlannerService
-from scancell.schemas.transport.session import wait_alive, zenoh_config
+from scancell.scanner_sim.assembler import foxglove_cloud
 from scancell.schemas.messages import PlanProgress, RobotState, RobotStatus, Stage
 from scancell.schemas.signing import SigningKey, TrustStore
+from scancell.schemas.transport.client import PlannerClient
+from scancell.schemas.transport.session import wait_alive, zenoh_config
 from scancell.schemas.wire import now_ns
-from scancell.scanner_sim.assembler import foxglove_cloud
+from scancell.service.adapters.zenoh_service import PlannerService
+from scancell.service.console.board import Board, CellLink, cloud_points
+from tests.helpers import eventually, free_port, paper_task
 
 
 def _p(task_id, stage, stamp, **kw):

@@ -9,6 +9,7 @@ restarts the console's Zenoh router under an open page. Screenshots of each view
 output folder ($SCANCELL_TEST_OUT/console, default the test's tmp folder)."""
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import re
@@ -140,11 +141,9 @@ def test_demo_with_an_operator_in_the_console_then_its_outputs(tmp_path, out_dir
 
         card = page.locator(f'[data-task-id="{task_id}"]')
         expect(card).to_be_visible(timeout=60_000)
-        try:                                           # the picture is best taken while it optimises
+        with contextlib.suppress(PlaywrightTimeout):   # the picture is best taken while it optimises
             page.wait_for_function("document.querySelector('#plan-text').textContent.includes('generation')",
                                    timeout=60_000)
-        except PlaywrightTimeout:
-            pass
         a.shot("02-tasks-planning")
         expect(card).to_have_attribute("data-state", "front_ready", timeout=240_000)
         expect(page.get_by_test_id("front-view")).to_be_visible()
@@ -239,7 +238,6 @@ def test_demo_with_an_operator_in_the_console_then_its_outputs(tmp_path, out_dir
 def _demo_outputs(out: Path, summary: dict, cell, candidate: int) -> None:
     """What `scancell demo` writes, with the operator's candidate as the executed one."""
     from scancell.service import audit
-
     from tests.service.adapters.test_deployment import every_channel_opens_in_foxglove
 
     for f in summary["files"]:
@@ -273,12 +271,12 @@ def _demo_outputs(out: Path, summary: dict, cell, candidate: int) -> None:
 def test_the_page_reconnects_after_the_consoles_router_restarts(tmp_path, out_dir, browser, cell):
     from playwright.sync_api import expect
 
-    from scancell.service.console.accounts import set_password
-    from scancell.service.console.server import ConsoleServer
-    from scancell.schemas.transport.session import zenoh_config
     from scancell.schemas.keys import CellKeys
     from scancell.schemas.messages import PlanProgress, Stage
+    from scancell.schemas.transport.session import zenoh_config
     from scancell.schemas.wire import now_ns
+    from scancell.service.console.accounts import set_password
+    from scancell.service.console.server import ConsoleServer
 
     ep = f"tcp/127.0.0.1:{free_port()}"
     port = int(ep.rsplit(":", 1)[1])

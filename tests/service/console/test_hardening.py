@@ -13,14 +13,14 @@ import pytest
 import websockets
 
 from scancell.cell.config import CELL_DIR, read_yaml
+from scancell.schemas.keys import CellKeys
+from scancell.schemas.transport.session import wait_subscribed
 from scancell.service import security
 from scancell.service.console import accounts as acc
 from scancell.service.console.accounts import Accounts, set_password
 from scancell.service.console.app import Console, servable
 from scancell.service.console.board import Board, CellLink
 from scancell.service.console.server import HttpThread
-from scancell.schemas.transport.session import wait_subscribed
-from scancell.schemas.keys import CellKeys
 from tests.helpers import LoopbackPair
 
 SECRET_MARKS = (b"PRIVATE KEY", b"usrpwd", b"scrypt:", b"password", b"key_id:")
@@ -196,7 +196,7 @@ def test_back_off_doubles_per_failure_and_a_success_clears_the_source(tmp_path, 
     clock = [1000.0]
     monkeypatch.setattr(acc.time, "monotonic", lambda: clock[0])
     waits = []
-    for i in range(acc.THROTTLE_FREE + 8):
+    for _ in range(acc.THROTTLE_FREE + 8):
         with pytest.raises(acc.PlanError) as e:
             a.login("alice", "wrong", "10.1.1.1")
         assert "wrong operator name or password" in e.value.message
@@ -299,8 +299,8 @@ def test_a_foreign_page_in_chromium_cannot_stop_the_robot_or_read_the_cell(conso
                 try:
                     results = eventually(lambda: (lambda r: r if len(r) == 4 else None)(page.evaluate("window.results")),
                                          20, f"the foreign page's four attempts from {origin}")
-                except AssertionError:
-                    raise AssertionError(page.evaluate("window.results"))
+                except AssertionError as exc:
+                    raise AssertionError(page.evaluate("window.results")) from exc
                 assert not str(results["ws"]).startswith("message"), (origin, results)
                 assert results["json"] in ("blocked", 403), (origin, results)
             assert len(console["stops"]) == n0, console["stops"][n0:]

@@ -13,9 +13,9 @@ from scancell.scanner_sim.assembler import Assembler
 from scancell.scanner_sim.robot import RobotSimulator
 from scancell.scanner_sim.scanner import ScannerSimulator
 from scancell.schemas.transport.client import PlannerClient
-from scancell.service.foxglove.live import LiveView
-from scancell.service.adapters.zenoh_service import PlannerService
 from scancell.schemas.transport.session import wait_alive, zenoh_config
+from scancell.service.adapters.zenoh_service import PlannerService
+from scancell.service.foxglove.live import LiveView
 from tests.helpers import SMALL, eventually, free_port
 
 
@@ -33,7 +33,7 @@ class Viewer:
         while not until():
             try:
                 m = await asyncio.wait_for(self.ws.recv(), max(0.1, end - loop.time()))
-            except asyncio.TimeoutError:
+            except TimeoutError:
                 raise AssertionError(f"the viewer waited {timeout:g} s; it has messages on "
                                      f"{ {t: len(v) for t, v in self.messages.items()} }; {why()}") from None
             if isinstance(m, str):

@@ -9,10 +9,10 @@ from mcap.reader import make_reader
 
 from scancell.cell import transforms as tf
 from scancell.cell.kinematics import fk
+from scancell.cell.motion.trajectory import Trajectory
 from scancell.scanner_sim.assembler import foxglove_cloud
 from scancell.service.foxglove import scene as fox
 from scancell.service.recorder import McapLog
-from scancell.cell.motion.trajectory import Trajectory
 from tests.conftest import PAPER_VIA_POINTS
 from tests.helpers import protobuf_class
 

@@ -5,11 +5,11 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from scancell.service.planning.knots import KnotSettings, KnotStatus, refine
-from scancell.service.planning.optimize import time_optimal
-from scancell.service.planning.constraints import ClearanceTube
 from scancell.cell.motion.trajectory import Trajectory
 from scancell.cell.motion.verify import verify
+from scancell.service.planning.constraints import ClearanceTube
+from scancell.service.planning.knots import KnotSettings, KnotStatus, refine
+from scancell.service.planning.optimize import time_optimal
 
 
 @pytest.fixture(scope="module")

@@ -1,14 +1,15 @@
-import numpy as np
-import pytest
 from dataclasses import replace
 
+import numpy as np
+import pytest
+
 from scancell.cell.limits import JointLimits
-from scancell.service.planning.energy import EnergyModel
-from scancell.schemas.errors import ErrorCode, PlanError
-from scancell.service.planning.optimize import OptimizerSettings, nsga2, time_optimal, weighted
-from scancell.service.planning.timing import TimingProblem
 from scancell.cell.motion.trajectory import Trajectory
 from scancell.cell.motion.verify import verify
+from scancell.schemas.errors import ErrorCode, PlanError
+from scancell.service.planning.energy import EnergyModel
+from scancell.service.planning.optimize import OptimizerSettings, nsga2, time_optimal, weighted
+from scancell.service.planning.timing import TimingProblem
 
 SMALL = OptimizerSettings(population=24, generations=40, seed=7)
 
@@ -26,7 +27,7 @@ def test_front_is_feasible_verified_and_non_dominated(cell, paper_run):
     F = res.F
     assert len(F) >= 5
     for i in range(len(F)):
-        dominated = np.all(F <= F[i], axis=1) & np.any(F < F[i], axis=1)
+        dominated = np.all(F[i] >= F, axis=1) & np.any(F[i] > F, axis=1)
         assert not dominated.any()
     for x in res.X:
         rep = verify(Trajectory.through(prob.via_points, x), prob.limits, cell)

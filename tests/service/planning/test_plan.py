@@ -9,10 +9,10 @@ from scancell.cell import model as cell_model
 from scancell.cell import transforms as tf
 from scancell.cell.config import load_cell
 from scancell.cell.kinematics import ik
-from scancell.schemas.errors import ErrorCode, PlanError
-from scancell.service.planning.plan import chosen_trajectory, plan
-from scancell.schemas.task import parse
 from scancell.cell.motion.verify import verify
+from scancell.schemas.errors import ErrorCode, PlanError
+from scancell.schemas.task import parse
+from scancell.service.planning.plan import chosen_trajectory, plan
 
 EXAMPLES = Path(__file__).resolve().parents[3] / "examples"
 SMALL = {"population": 16, "generations": 12, "seed": 3}

@@ -6,9 +6,9 @@ from hypothesis import strategies as st
 
 from scancell.cell import transforms as tf
 from scancell.cell.kinematics import fk_batch, ik
+from scancell.cell.motion.trajectory import Trajectory
 from scancell.service.planning.energy import RigidEnergy
 from scancell.service.planning.timing import TimingProblem
-from scancell.cell.motion.trajectory import Trajectory
 
 SETTINGS = settings(max_examples=60, deadline=None, derandomize=True,
                     suppress_health_check=[HealthCheck.function_scoped_fixture])

@@ -1,8 +1,8 @@
 import numpy as np
 import pytest
 
-from scancell.cell.raycast import CellScene
 from scancell.cell.geometry import coverage as cov
+from scancell.cell.raycast import CellScene
 from scancell.schemas.errors import ErrorCode, PlanError
 from scancell.schemas.task import ScanSpec
 from scancell.service.planning.scan_path import generate

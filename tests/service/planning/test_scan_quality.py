@@ -8,13 +8,13 @@ the standoff within 1 mm and the speed within 2 %, checked at 1 ms by the verifi
 import numpy as np
 import pytest
 
+from scancell.cell.motion.trajectory import Trajectory
+from scancell.cell.motion.verify import PassSpec, verify_passes
 from scancell.scanner_sim.assembler import quality
 from scancell.scanner_sim.scanner import simulate_scan
 from scancell.schemas.errors import ErrorCode, PlanError
-from scancell.service.planning.plan import plan, task_cell, trajectory_message
 from scancell.schemas.task import parse
-from scancell.cell.motion.trajectory import Trajectory
-from scancell.cell.motion.verify import PassSpec, verify_passes
+from scancell.service.planning.plan import plan, task_cell, trajectory_message
 from tests.parts import case_cells
 
 NAMES = ["sloped_plate", "rotated_plate", "stepped_bracket", "pipe_along", "pipe_across", "concave_trough",

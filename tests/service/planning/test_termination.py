@@ -7,8 +7,8 @@ import pytest
 from scancell.schemas.errors import ErrorCode, PlanError
 from scancell.service.planning.optimize import nsga2, time_optimal
 from scancell.service.planning.termination import Termination
-from tests.conftest import PAPER
 from scancell.service.reports.paper import paper_settings
+from tests.conftest import PAPER
 
 
 def test_check_names_the_cause_and_the_stage():

@@ -2,9 +2,9 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
+from scancell.cell.motion.trajectory import Trajectory
 from scancell.service.planning.energy import EnergyModel
 from scancell.service.planning.timing import TimingProblem
-from scancell.cell.motion.trajectory import Trajectory
 from tests.conftest import PAPER, PAPER_VIA_POINTS
 
 ABC = np.array([PAPER["points"][k]["durations_s"] for k in "ABC"])
@@ -161,7 +161,7 @@ def test_a_large_population_evaluated_in_chunks_is_the_same_as_in_one(paper_prob
 
     H = rng.uniform(0.5, 4.0, (401, 12))
     monkeypatch.setenv("SCANCELL_COMPUTE_THREADS", "3")
-    assert 401 * 12 >= timing.SPLIT_MIN_SEGMENTS
+    assert timing.SPLIT_MIN_SEGMENTS <= 401 * 12
     _assert_same_evaluation(timing._evaluate(paper_problem, H, 8), paper_problem.evaluate(H))
 
 
