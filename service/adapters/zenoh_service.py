@@ -45,6 +45,8 @@ from scancell.schemas.task import parse
 from scancell.schemas.transport.session import encoding_for, json_encoding, undeclare
 from scancell.schemas.wire import dumps, loads, now_ns
 from scancell.service.adapters.arm_monitor import ArmMonitor
+from scancell.service.adapters.late_joiners import LateJoiners
+from scancell.service.adapters.progress_throttle import ProgressThrottle
 from scancell.service.planning import selection
 from scancell.service.planning.plan import plan, resolve_limits, task_cell
 from scancell.service.planning.reuse import plan_key, reuse
@@ -55,7 +57,6 @@ PROGRESS_PERIOD_S = 0.2      # generations are reported at most this often (the 
 RESULT = json_encoding(PlanResult.NAME)
 ACK = json_encoding(SelectionAck.NAME)
 ERROR = json_encoding(ErrorReply.NAME)
-MAX_FRONT_REPLIES = 64       # a late joiner's query is answered with at most this many fronts (the newest)
 
 
 def planner_key(cell, signer: SigningKey | None) -> SigningKey | None:
@@ -103,15 +104,12 @@ class PlannerService:
         self.counts = {"plan_requests": 0, "busy": 0, "errors": 0, "planned": 0, "selected": 0, "reused": 0}
         self._q_plan = session.declare_queryable(self.k.plan, self._on_plan)
         self._q_select = session.declare_queryable(self.k.select, self._on_select)
-        self._q_pareto = session.declare_queryable(self.k.pareto_all, self._on_pareto_query)
         self._pub_traj = session.declare_publisher(self.k.trajectory, congestion_control=zenoh.CongestionControl.BLOCK,
                                                    encoding=encoding_for(self.k.trajectory))
         self._sub_status = session.declare_subscriber(self.k.robot_status, self._on_robot_status)
         self._sub_joints = session.declare_subscriber(self.k.joint_states, self._on_joint_state)
         self._sub_quality = session.declare_subscriber(self.k.quality(), self._on_quality)
-        self._q_progress = session.declare_queryable(self.k.progress(), self._on_progress_query)
-        self._q_result = session.declare_queryable(self.k.result(), self._on_result_query)
-        self._q_selection = session.declare_queryable(self.k.selection(), self._on_selection_query)
+        self.late_joiners = LateJoiners(session, self.k, self.tasks, self.signer)
         self._robot_alive = False
         self._sub_robot = session.liveliness().declare_subscriber(self.k.alive(Component.ROBOT), self._on_robot_token,
                                                                   history=True)
@@ -260,15 +258,11 @@ class PlannerService:
         t0 = time.perf_counter()
         task = rec.task
         termination = Termination(task.deadline_s, self.cancel, rec.received_s)   # queued time counts
-        last = [0.0]
+        throttle = ProgressThrottle(PROGRESS_PERIOD_S)
 
         def progress(stage: Stage, info: dict) -> None:
-            now = time.perf_counter()
-            if stage is Stage.OPTIMISE and "generation" in info and now - last[0] < PROGRESS_PERIOD_S and \
-                    info["generation"] != info.get("generations"):
-                return
-            last[0] = now
-            self._progress(task.task_id, Stage(stage), (now - t0) * 1e3, **info)
+            if throttle.admit(stage, info):
+                self._progress(task.task_id, Stage(stage), (time.perf_counter() - t0) * 1e3, **info)
 
         try:
             self.tasks.move(rec, TaskState.PLANNING)
@@ -491,61 +485,6 @@ class PlannerService:
                        quality={k: v for k, v in q.quality.items() if isinstance(v, (int, float, str, bool))})
 
     # --- late joiners ---------------------------------------------------------------------
-    def _on_progress_query(self, query) -> None:
-        """The latest step of each task's life the query's key matches (at most MAX_FRONT_REPLIES)."""
-        try:
-            sel = zenoh.KeyExpr(str(query.key_expr))
-            hits = [(r.task_id, r.progress) for r in self.tasks.records()
-                    if r.progress is not None and zenoh.KeyExpr(self.k.progress(r.task_id)).intersects(sel)]
-            for task_id, wire in hits[-MAX_FRONT_REPLIES:]:
-                query.reply(self.k.progress(task_id), wire, encoding=encoding_for(self.k.progress(task_id)))
-        finally:
-            query.drop()
-
-    def _stored(self, query, key_of, wire_of) -> None:
-        """Answer a late joiner with ``wire_of(record)`` for each task whose ``key_of(task_id)`` the
-        query matches (the newest MAX_FRONT_REPLIES; records without an answer are skipped)."""
-        try:
-            sel = zenoh.KeyExpr(str(query.key_expr))
-            hits = [r for r in self.tasks.records() if zenoh.KeyExpr(key_of(r.task_id)).intersects(sel)]
-            sent = 0
-            for r in reversed(hits):
-                wire = wire_of(r)
-                if wire is None:
-                    continue
-                query.reply(key_of(r.task_id), wire, encoding=encoding_for(key_of(r.task_id)))
-                sent += 1
-                if sent >= MAX_FRONT_REPLIES:
-                    break
-        finally:
-            query.drop()
-
-    def _on_result_query(self, query) -> None:
-        """The PlanResult of each planned task (operator screens that start late preview candidates;
-        a selecting client binds its selection to it). One task asked by name is found in the store too."""
-        tail = str(query.key_expr)[len(self.k.result("")):]
-        if tail and "*" not in tail and "$" not in tail:
-            self.tasks.find(tail)                    # restored into memory if the store has it
-        self._stored(query, self.k.result,
-                     lambda r: None if r.result is None else r.result.to_wire(check=False, signer=self.signer))
-
-    def _on_selection_query(self, query) -> None:
-        """The SelectionAck of each selected task (who selected what, for screens that start late)."""
-        self._stored(query, self.k.selection,
-                     lambda r: None if r.selection is None else r.selection.to_wire(signer=self.signer))
-
-    def _on_pareto_query(self, query) -> None:
-        try:
-            sel = zenoh.KeyExpr(str(query.key_expr))
-            hits = [r for r in self.tasks.records()
-                    if r.result is not None and zenoh.KeyExpr(self.k.pareto(r.task_id)).intersects(sel)]
-            for r in hits[-MAX_FRONT_REPLIES:]:
-                mode = r.task.selection.mode
-                query.reply(self.k.pareto(r.task_id), ParetoFront.of(r.result, mode).to_wire(signer=self.signer),
-                            encoding=encoding_for(self.k.pareto(r.task_id)))
-        finally:
-            query.drop()
-
     # --- lifecycle ------------------------------------------------------------------------
     def close(self, drain_s: float = 30.0) -> None:
         """Stop accepting, let running work finish for up to ``drain_s``, cancel the rest, undeclare."""
@@ -555,5 +494,6 @@ class PlannerService:
             time.sleep(0.05)
         self.cancel.set()
         self.pool.shutdown(wait=True, cancel_futures=False)
-        undeclare(self._q_plan, self._q_select, self._q_pareto, self._q_progress, self._q_result, self._q_selection, self._pub_traj, self._sub_status,
-                  self._sub_joints, self._sub_quality, self._sub_robot, self._token)
+        self.late_joiners.close()
+        undeclare(self._q_plan, self._q_select, self._pub_traj, self._sub_status, self._sub_joints, self._sub_quality,
+                  self._sub_robot, self._token)
