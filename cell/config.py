@@ -29,7 +29,8 @@ def schema(name: str) -> dict:
     return json.loads(resources.files("scancell.schemas").joinpath(f"{name}.schema.json").read_text())
 
 
-def _field(path) -> str:
+def field_path(path) -> str:
+    """A JSON Schema error's path as a dotted field name (``waypoints.joints[2]``; ``(root)``)."""
     out = ""
     for part in path:
         out += f"[{part}]" if isinstance(part, int) else (f".{part}" if out else str(part))
@@ -42,7 +43,7 @@ def validate(document: object, schema_name: str, source: str = "") -> None:
     errors = sorted(validator.iter_errors(document), key=lambda e: list(map(str, e.absolute_path)))
     if errors:
         e = errors[0]
-        raise CellConfigError(_field(e.absolute_path), e.message, source)
+        raise CellConfigError(field_path(e.absolute_path), e.message, source)
 
 
 def read_yaml(path: Path) -> dict:

@@ -15,7 +15,7 @@ from functools import cache
 import jsonschema
 import numpy as np
 
-from scancell.cell.config import schema
+from scancell.cell.config import field_path, schema
 from scancell.schemas.errors import ErrorCode, PlanError
 
 MAX_PAYLOAD_BYTES = 1 << 20
@@ -45,13 +45,6 @@ def dumps(doc: dict) -> bytes:
 def plain(doc: dict) -> dict:
     """The document as plain JSON types (numpy arrays and scalars converted)."""
     return json.loads(dumps(doc))
-
-
-def _path(p) -> str:
-    out = ""
-    for part in p:
-        out += f"[{part}]" if isinstance(part, int) else (f".{part}" if out else str(part))
-    return out or "(root)"
 
 
 def nesting_depth(raw: bytes) -> int:
@@ -126,7 +119,7 @@ def validate_message(doc: object, schema_name: str) -> None:
         raise PlanError(ErrorCode.INVALID_REQUEST, "payload is nested too deeply", {"field": "(payload)"}) from exc
     err = jsonschema.exceptions.best_match(_validator(schema_name).iter_errors(doc))
     if err is not None:
-        where = _path(err.absolute_path)
+        where = field_path(err.absolute_path)
         raise PlanError(ErrorCode.INVALID_REQUEST, f"{where}: {err.message}",
                         {"field": where, "schema": f"{schema_name}.schema.json", "rule": err.validator})
 

@@ -271,7 +271,7 @@ class PassSpec:
     path_tolerance_m: float
     speed_tolerance: float
     standoff_tolerance_m: float
-    max_normal_angle_deg: float = 89.0
+    max_normal_angle_deg: float            # the pass spec carries the task's; the verifier holds it
 
     def to_dict(self) -> dict:
         return {"window_s": [float(v) for v in self.window_s], "path_m": np.round(self.path_m, 7).tolist(),
@@ -285,7 +285,7 @@ class PassSpec:
         a, b = d["window_s"]
         return PassSpec((float(a), float(b)), np.asarray(d["path_m"], float), float(d["speed_m_s"]),
                         float(d["standoff_m"]), float(d["path_tolerance_m"]), float(d["speed_tolerance"]),
-                        float(d["standoff_tolerance_m"]), float(d.get("max_normal_angle_deg", 89.0)))
+                        float(d["standoff_tolerance_m"]), float(d["max_normal_angle_deg"]))
 
 
 def simplify_path(path: np.ndarray, tol_m: float = 1e-5) -> np.ndarray:

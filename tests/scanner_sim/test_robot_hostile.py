@@ -220,7 +220,7 @@ def test_a_pass_window_outside_the_trajectory_is_refused_without_sampling_it(cel
     from scancell.cell.motion.verify import PassSpec
 
     traj = valid(cell)                                     # 3 s long
-    spec = PassSpec(window, np.array([[0.4, 0.0, 0.3], [0.5, 0.0, 0.3]]), 0.05, 0.1, 5e-4, 0.02, 1e-3)
+    spec = PassSpec(window, np.array([[0.4, 0.0, 0.3], [0.5, 0.0, 0.3]]), 0.05, 0.1, 5e-4, 0.02, 1e-3, 40.0)
     t0 = time.perf_counter()
     rep = verify(traj, cell.limits_vendor, cell, start_q=home(cell), passes=[spec])
     assert time.perf_counter() - t0 < 30.0
