@@ -22,8 +22,9 @@ from pymoo.optimize import minimize
 
 from scancell.cell import model as cell_model
 from scancell.cell.motion import spline
+from scancell.service.planning import nsga2_loop
 from scancell.service.planning.energy import EnergyModel
-from scancell.service.planning.optimize import nsga2, time_optimal
+from scancell.service.planning.optimize import nsga2, nsga2_pymoo, time_optimal
 from scancell.service.planning.timing import TimingProblem
 from scancell.service.reports import paper
 
@@ -79,6 +80,51 @@ def run_pymoo_alone(prob, settings, duplicates: str = "hash") -> float:
     return time.perf_counter() - t
 
 
+def run_loop_alone(prob, settings) -> float:
+    """The vectorised loop (pymoo's operators on arrays) on the same trivial problem."""
+    trivial = TrivialProblem(prob)
+
+    def evaluate(X):
+        out: dict = {}
+        trivial._evaluate(X, out)
+        return out["F"], out["G"]
+
+    rng = np.random.default_rng(settings.seed)
+    X0 = prob.lower_s + (prob.upper_s - prob.lower_s) * rng.random((settings.population, prob.n_segments))
+    t = time.perf_counter()
+    nsga2_loop.run(evaluate, X0, prob.lower_s, prob.upper_s, settings.generations, settings.crossover,
+                   settings.mutation, rng)
+    return time.perf_counter() - t
+
+
+def loop_against_pymoo(prob, settings, repeat: int) -> None:
+    """The product's NSGA-II (the vectorised loop) against the same algorithm through pymoo's
+    ``minimize``, same anchor, same seeds; hypervolume over one normalisation of every front."""
+    from pymoo.indicators.hv import HV
+
+    fastest = time_optimal(prob)
+    runs: dict = {"loop": [], "pymoo": []}
+    for seed in range(1, repeat + 1):
+        for name, f in (("loop", nsga2), ("pymoo", nsga2_pymoo)):
+            runs[name].append(f(prob, replace(settings, seed=seed), fastest=fastest))
+    F_all = np.vstack([r.F for rs in runs.values() for r in rs])
+    lo, hi = F_all.min(axis=0), F_all.max(axis=0)
+    hv = HV(ref_point=np.full(3, 1.1))
+    print("## The vectorised loop against pymoo's minimize (same operators, anchor and seeds)\n")
+    print("| NSGA-II | time [s] (median) | evaluations | hypervolume (median, min) | "
+          "front size | fastest [s] |")
+    print("|---|---:|---:|---:|---:|---:|")
+    med = {}
+    for name, rs in runs.items():
+        t = statistics.median(r.timings_ms["nsga2"] / 1e3 for r in rs)
+        med[name] = t
+        hvs = [float(hv((r.F - lo) / (hi - lo))) for r in rs]
+        print(f"| {name} | {t:.3f} | {statistics.median(r.n_evaluations for r in rs) / 1e4:.1f} x 10^4 evaluations | "
+              f"{statistics.median(hvs):.4f}, {min(hvs):.4f} | {statistics.median(len(r.X) for r in rs):.0f} | "
+              f"{min(r.F[:, 0].min() for r in rs):.3f} |")
+    print(f"\nloop / pymoo time: {med['loop'] / med['pymoo']:.2f}\n")
+
+
 def run_naive(prob, cell, settings):
     algo = NSGA2(pop_size=settings.population, crossover=SBX(prob=settings.crossover, eta=15),
                  mutation=PM(prob=1.0, prob_var=settings.mutation, eta=20))
@@ -119,6 +165,9 @@ def main() -> None:
     print(f"| ours: time-optimal anchor before it (median) | {statistics.median(anchors):.3f} | |")
     print(f"| pymoo's NSGA-II alone: the same run on a trivial problem of the same shape (median) | {alone:.3f} | "
           f"{alone / ours_med:.2f} |")
+    loop_alone = statistics.median(run_loop_alone(prob, settings) for _ in range(args.repeat))
+    print(f"| the vectorised loop alone on that trivial problem (median) | {loop_alone:.3f} | "
+          f"{loop_alone / ours_med:.2f} |")
     for how in ("none", "default"):
         t_how = statistics.median(run_pymoo_alone(prob, settings, how) for _ in range(args.repeat))
         print(f"| pymoo's NSGA-II alone, duplicate elimination {how} (median) | {t_how:.3f} | {t_how / ours_med:.2f} |")
@@ -127,6 +176,8 @@ def main() -> None:
     r = runs[0]
     print(f"\nfront: {len(r.X)} candidates; fastest {r.F[:, 0].min():.3f} s "
           f"(time-optimal {r.fastest.durations_s.sum():.3f} s); smoothest {r.F[:, 1].min():.3f} deg/s³\n")
+
+    loop_against_pymoo(prob, settings, args.repeat)
 
     print("## Scaling with the number of via-points (population 50, 200 generations)\n")
     print("| via-points | NSGA-II [s] | per segment [ms] | per segment vs 13 |")

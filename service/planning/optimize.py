@@ -291,8 +291,58 @@ class _Generations(PymooTermination):
 
 def nsga2(problem: TimingProblem, settings: OptimizerSettings, progress: ProgressFn | None = None,
           fastest: Anchor | None = None, termination: Termination = NEVER) -> TimingResult:
-    """NSGA-II (pymoo's own, with its constraint handling) seeded with the time-optimal and slowest
-    anchors; stops early (TIMEOUT, or BUSY when cancelled) if ``termination`` expires."""
+    """NSGA-II (pymoo's operators and rules in a vectorised loop, :mod:`nsga2_loop`) seeded with the
+    time-optimal and slowest anchors; stops (TIMEOUT, or BUSY when cancelled) if ``termination`` expires."""
+    from scancell.service.planning import nsga2_loop
+
+    timings = {}
+    t0 = time.perf_counter()
+    fastest = fastest or time_optimal(problem, termination=termination)
+    xl, xu = bounds(problem, fastest)
+    slowest = Anchor(xu.copy(), problem.evaluate(xu[None]))
+    timings["anchors"] = (time.perf_counter() - t0) * 1e3
+    rng = np.random.default_rng(settings.seed)
+    X0 = seeded_population(fastest.x, xu, settings.population, rng)
+    calls = [0]
+
+    def evaluate(X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        ev = problem.evaluate(X)
+        calls[0] += len(X)
+        return np.where(np.isfinite(ev.F), ev.F, 1e12), np.where(np.isfinite(ev.G), ev.G, 1e12)
+
+    history: list = []
+    every = max(1, settings.generations // 10)
+
+    def on_generation(gen: int, pop) -> None:
+        termination.check("optimise")
+        if gen % every and gen != settings.generations:
+            if progress is not None:
+                progress("optimise", gen, settings.generations, None)      # a tick: deadlines, cancellation
+            return
+        front = (pop.rank == 0) & (pop.CV <= 0.0)
+        best = pop.F[front].min(axis=0) if front.any() else None
+        history.append((gen, int(front.sum()), best))
+        if progress is not None:
+            progress("optimise", gen, settings.generations, best)
+
+    t1 = time.perf_counter()
+    pop = nsga2_loop.run(evaluate, X0, xl, xu, settings.generations, settings.crossover, settings.mutation, rng,
+                         on_generation)
+    timings["nsga2"] = (time.perf_counter() - t1) * 1e3
+    feasible = pop.CV <= 0.0
+    if not feasible.any():
+        ev = fastest.evaluation
+        kind, joint, ratio = ev.binding(0, _joint_names(problem), problem.extra_kinds)
+        raise PlanError(ErrorCode.INFEASIBLE, f"NSGA-II found no feasible timing; binding: {kind} of {joint}",
+                        {"limit": kind, "joint": joint, "ratio": ratio})
+    X, ev = _front(problem, np.vstack([pop.X[feasible & (pop.rank == 0)], fastest.x[None]]))
+    return TimingResult(X, ev.F, ev, fastest, slowest, "nsga2", calls[0], timings, history)
+
+
+def nsga2_pymoo(problem: TimingProblem, settings: OptimizerSettings, progress: ProgressFn | None = None,
+          fastest: Anchor | None = None, termination: Termination = NEVER) -> TimingResult:
+    """NSGA-II through pymoo's ``minimize`` (its algorithm object, population and callbacks), seeded
+    as :func:`nsga2` is: the reference the vectorised loop is benchmarked against."""
     from pymoo.algorithms.moo.nsga2 import NSGA2
     from pymoo.core.duplicate import HashDuplicateElimination
     from pymoo.operators.crossover.sbx import SBX
