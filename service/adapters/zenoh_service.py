@@ -48,7 +48,7 @@ from scancell.service.adapters.arm_monitor import ArmMonitor
 from scancell.service.adapters.late_joiners import LateJoiners
 from scancell.service.adapters.progress_throttle import ProgressThrottle
 from scancell.service.planning import selection
-from scancell.service.planning.plan import plan, resolve_limits, task_cell
+from scancell.service.planning.plan import TaskContext, plan, resolve_limits, task_cell
 from scancell.service.planning.reuse import plan_key, reuse
 from scancell.service.planning.termination import Termination
 from scancell.service.tasks import TaskRecord, TaskRegistry, TaskState
@@ -266,12 +266,12 @@ class PlannerService:
 
         try:
             self.tasks.move(rec, TaskState.PLANNING)
-            rec.cell = task_cell(task, self.cell)
-            rec.limits = resolve_limits(task, rec.cell)
+            ctx = TaskContext.of(task, self.cell)           # the task's cell and limits, made once
+            rec.cell, rec.limits = ctx.cell, ctx.limits
             key = plan_key(task, rec.cell, rec.limits) if self.store is not None else None
             result = self._reused(task, rec, key, progress)
             if result is None:
-                result = plan(task, rec.cell, progress, termination)
+                result = plan(ctx, self.cell, progress, termination)
                 if key is not None:
                     self.store.plan_put(key, task.task_id, result.to_wire(check=False))
             wire = result.to_wire(signer=self.signer)

@@ -48,7 +48,7 @@ from scancell.service.planning.waypoints import solve_chain
 
 Progress = Callable[[Stage, dict], None]      # the stage (a Stage member) and what it reports
 
-__all__ = ["Progress", "candidates_from", "chosen_trajectory", "pass_specs", "plan", "resolve_limits", "task_cell",
+__all__ = ["Progress", "TaskContext", "candidates_from", "chosen_trajectory", "pass_specs", "plan", "resolve_limits", "task_cell",
            "trajectory_message", "verify_candidate"]
 
 
@@ -155,13 +155,31 @@ class _Request:
         self.termination.check(stage)
 
 
-def plan(task: ScanTask | dict, cell, progress: Progress | None = None, termination: Termination = NEVER) -> PlanResult:
-    """Plan a scan task in the given cell; raises PlanError with the contract code on failure (TIMEOUT
-    or BUSY when ``termination`` expires: it is checked between stages and inside the optimiser)."""
+@dataclass(frozen=True)
+class TaskContext:
+    """What a task is planned in, made once per task: its own cell (the task's workpiece) and its
+    limits. The service keeps it on the task's record and selects in it too."""
+
+    task: ScanTask
+    cell: Any
+    limits: JointLimits
+
+    @staticmethod
+    def of(task: ScanTask | dict, cell) -> TaskContext:
+        task = task if isinstance(task, ScanTask) else parse(task)
+        tc = task_cell(task, cell)
+        return TaskContext(task, tc, resolve_limits(task, tc))
+
+
+def plan(task: ScanTask | dict | TaskContext, cell, progress: Progress | None = None,
+         termination: Termination = NEVER) -> PlanResult:
+    """Plan a scan task in the given cell (a :class:`TaskContext`: in its own cell and limits, made
+    once); raises PlanError with the contract code on failure (TIMEOUT or BUSY when ``termination``
+    expires: it is checked between stages and inside the optimiser)."""
     timer = _Timer()
-    task = task if isinstance(task, ScanTask) else parse(task)
-    cell = task_cell(task, cell)
-    req = _Request(task, cell, resolve_limits(task, cell), cell.workspace(), PlannerSettings.from_cell(cell), timer,
+    ctx = task if isinstance(task, TaskContext) else TaskContext.of(task, cell)
+    task, cell = ctx.task, ctx.cell
+    req = _Request(task, cell, ctx.limits, cell.workspace(), PlannerSettings.from_cell(cell), timer,
                    progress or (lambda stage, info: None), termination)
     start = _start(req)
     req.lap("validate")

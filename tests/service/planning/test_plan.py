@@ -186,3 +186,18 @@ def test_tolerances_no_pass_can_keep_give_a_structured_shortfall(cell, field, va
         plan(task, cell)
     assert exc.value.code is ErrorCode.UNREACHABLE
     assert "tracking" in exc.value.details["uncovered"] and "tolerances" in exc.value.message
+
+
+def test_a_task_context_is_made_once_and_planned_in(cell, monkeypatch):
+    """plan() given a TaskContext plans in its cell and limits without building them again (a task
+    with its own workpiece loads its mesh once per task, not once per stage that needs it)."""
+    from scancell.service.planning import plan as plan_mod
+    from tests.helpers import paper_task
+
+    ctx = plan_mod.TaskContext.of(paper_task("ctx-once"), cell)
+    calls = []
+    real = plan_mod.task_cell
+    monkeypatch.setattr(plan_mod, "task_cell", lambda *a, **k: calls.append(a) or real(*a, **k))
+    result = plan_mod.plan(ctx, cell)
+    assert calls == [] and result.task_id == "ctx-once"
+    assert result.limits is not None and result.limits.as_dict() == ctx.limits.as_dict()
