@@ -1,7 +1,12 @@
 """The key expressions of the wire contract (DESIGN §5), built in one place from the cell id.
 
-Every component (planner, clients, simulators, recorder, audit, demo) takes its keys from
-:class:`CellKeys`, so a key is spelled once. Per-task keys take the task id; the ``*_all``
+:data:`CHANNELS` is the registry of what the cell publishes: each key (relative to
+``scancell/{cell_id}/``; a trailing ``/`` is a family, one key per task or cloud), the schema of its
+messages, whether its latest message stands for the state (``latched``: late joiners are sent it)
+and whether an operator's screen follows it. The message classes (``schemas.messages.for_key``),
+the Foxglove bridge's latched channels, the console's subscriptions and ``scancell watch`` read it;
+``cell/zenoh/roles.yaml`` names only its keys (a test holds it). Every component takes its keys
+from :class:`CellKeys`, so a key is spelled once. Per-task keys take the task id; the ``*_all``
 properties are the wildcard selectors a subscriber or a late-joiner query uses.
 """
 from __future__ import annotations
@@ -10,6 +15,50 @@ from dataclasses import dataclass
 from enum import Enum
 
 PREFIX = "scancell"
+
+
+@dataclass(frozen=True)
+class Channel:
+    """A key of the contract and what travels on it."""
+
+    key: str              # relative to scancell/{cell_id}/; a trailing "/" is a family (one key per name)
+    schema: str           # the messages' schema: schemas/<schema>.schema.json
+    latched: bool = False  # its latest message stands for the state (sent to late joiners)
+    screen: bool = False   # an operator's screen follows it
+    stored: bool = False   # the planner keeps it per task and answers late joiners' queries for it
+
+    @property
+    def selector(self) -> str:
+        """The relative key expression a subscriber of the channel declares."""
+        if not self.key.endswith("/"):
+            return self.key
+        return self.key + ("**" if self.schema == "point_cloud" else "*")
+
+    def matches(self, relative_key: str) -> bool:
+        return relative_key == self.key or (self.key.endswith("/") and relative_key.startswith(self.key))
+
+
+CHANNELS: tuple[Channel, ...] = (
+    Channel("planner/request/", "plan_request"),
+    Channel("planner/result/", "plan_result", latched=True, screen=True, stored=True),
+    Channel("planner/selection/", "selection_ack", latched=True, screen=True, stored=True),
+    Channel("planner/refused/", "selection_refusal", screen=True),
+    Channel("planner/progress/", "plan_progress", latched=True, screen=True, stored=True),
+    Channel("pareto/", "pareto_front", latched=True, screen=True, stored=True),
+    Channel("robot/trajectory", "joint_trajectory", latched=True),
+    Channel("robot/stop", "stop_request"),
+    Channel("robot/joint_states", "joint_state"),
+    Channel("robot/status", "robot_status", latched=True, screen=True),
+    Channel("scanner/profile", "laser_profile"),
+    Channel("scanner/cloud/", "point_cloud", latched=True, screen=True),
+    Channel("scanner/quality/", "scan_quality", latched=True, screen=True),
+    Channel("tf", "frame_transform"),
+)
+
+
+def channel(relative_key: str) -> Channel | None:
+    """The channel of a key relative to ``scancell/{cell_id}/``; None if it is not in the contract."""
+    return next((c for c in CHANNELS if c.matches(relative_key)), None)
 
 
 class Component(str, Enum):

@@ -17,6 +17,7 @@ import numpy as np
 
 from scancell.cell.config import schema
 from scancell.schemas.errors import ErrorCode, PlanError
+from scancell.schemas.keys import channel
 from scancell.schemas.task import SelectionMode  # noqa: F401 - part of the message vocabulary
 from scancell.schemas.wire import MAX_PAYLOAD_BYTES, checked, dumps, loads, now_ns, plain, validate_message
 
@@ -505,30 +506,17 @@ class StopRequest(Message):
                 "operator": msg.operator, "detail": check.detail}
 
 
-def _channels() -> tuple:
+@cache
+def _by_schema() -> dict[str, type[Message]]:
+    """Every message class of the contract by its schema name."""
     from scancell.schemas.results import PlanResult
 
-    return (  # (key relative to the cell root, or its prefix ending in '/', message class)
-        ("planner/request/", PlanRequest),
-        ("planner/result/", PlanResult),
-        ("planner/selection/", SelectionAck),
-        ("planner/refused/", SelectionRefusal),
-        ("planner/progress/", PlanProgress),
-        ("pareto/", ParetoFront),
-        ("robot/trajectory", JointTrajectory),
-        ("robot/stop", StopRequest),
-        ("robot/joint_states", JointState),
-        ("robot/status", RobotStatus),
-        ("scanner/profile", LaserProfile),
-        ("scanner/cloud/", PointCloud),
-        ("scanner/quality/", ScanQuality),
-        ("tf", FrameTransform),
-    )
+    classes = (PlanRequest, PlanResult, SelectionAck, SelectionRefusal, PlanProgress, ParetoFront, JointTrajectory,
+               StopRequest, JointState, RobotStatus, LaserProfile, PointCloud, ScanQuality, FrameTransform)
+    return {c.SCHEMA: c for c in classes}
 
 
 def for_key(relative_key: str) -> type[Message] | None:
     """The message class a key carries (relative to ``scancell/{cell_id}/``), None if not in the contract."""
-    for prefix, cls in _channels():
-        if relative_key == prefix or (prefix.endswith("/") and relative_key.startswith(prefix)):
-            return cls
-    return None
+    ch = channel(relative_key)
+    return None if ch is None else _by_schema()[ch.schema]

@@ -6,7 +6,7 @@ import os
 from pathlib import Path
 
 from scancell.schemas.errors import ErrorCode, PlanError
-from scancell.schemas.keys import CellKeys
+from scancell.schemas.keys import CellKeys, channel
 from scancell.service.cli.common import (
     cell_id_of,
     emit,
@@ -94,7 +94,9 @@ def cmd_watch(args) -> int:
         except ValueError:
             d = {}
         what = ""
-        if key.startswith("planner/progress/"):
+        ch = channel(key)
+        kind = None if ch is None else ch.schema
+        if kind == "plan_progress":
             best = d.get("best")
             what = f"{d.get('task_id')}: {d.get('stage')}"
             if d.get("generation") is not None:
@@ -103,19 +105,19 @@ def cmd_watch(args) -> int:
                 what += f"  T {best[0]:.2f} s  jerk {best[1]:.1f}  E {best[2]:.1f} J"
             if d.get("code"):
                 what += f"  {d['code']}: {d.get('message', '')[:60]}"
-        elif key.startswith("pareto/"):
+        elif kind == "pareto_front":
             c = d.get("candidates", [])
             r = d.get("recommended", 0)
             what = f"{d.get('task_id')}: {len(c)} candidates, recommended {r}"
             if c:
                 what += f" (T {c[r]['time_s']:.2f} s)"
-        elif key == "robot/trajectory":
+        elif kind == "joint_trajectory":
             what = f"{d.get('trajectory_id')}: {d['knots'][-1]:.2f} s" if d.get("knots") else "trajectory"
-        elif key == "robot/status":
+        elif kind == "robot_status":
             what = f"{d.get('state')} {d.get('trajectory_id') or ''} {100 * d.get('progress', 0):.0f}%"
             if d.get("reason"):
                 what += f" {d['reason']}"
-        elif key == "robot/joint_states":
+        elif kind == "joint_state":
             return
         else:
             what = f"{len(sample.payload.to_bytes())} bytes"

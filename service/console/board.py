@@ -20,7 +20,7 @@ import numpy as np
 import zenoh
 
 from scancell.schemas.errors import PlanError
-from scancell.schemas.keys import CellKeys
+from scancell.schemas.keys import CHANNELS, CellKeys
 from scancell.schemas.messages import (
     ParetoFront,
     PlanProgress,
@@ -297,8 +297,7 @@ def cloud_points(msg: PointCloud) -> np.ndarray:
 class CellLink:
     """The console's Zenoh side for one cell (the operator role's reads, and its selections)."""
 
-    SUBSCRIBE = ("planner/progress/*", "pareto/*", "planner/result/*", "planner/selection/*", "planner/refused/*",
-                 "robot/status", "scanner/cloud/**", "scanner/quality/*")
+    SUBSCRIBE = tuple(c.selector for c in CHANNELS if c.screen)     # what an operator's screen follows
 
     def __init__(self, board: Board, session: zenoh.Session, trust: TrustStore | None = None, log=lambda m: None,
                  rng: np.random.Generator | None = None):
@@ -366,8 +365,7 @@ class CellLink:
         """Ask the planner's late-joiner queryables for the fronts, results, selections and the
         latest step of every task; returns how many replies came."""
         n = 0
-        for sel in (self.k.pareto_all, f"{self.k.root}/planner/result/**", f"{self.k.root}/planner/selection/**",
-                    f"{self.k.root}/planner/progress/**"):
+        for sel in (f"{self.k.root}/{c.key}**" for c in CHANNELS if c.stored):
             try:
                 for reply in self.session.get(sel, timeout=timeout, consolidation=zenoh.ConsolidationMode.NONE):
                     if reply.ok is not None:

@@ -24,7 +24,7 @@ from foxglove.channels import FrameTransformsChannel, PointCloudChannel, SceneUp
 
 from scancell.cell.config import schema as load_schema
 from scancell.schemas.errors import PlanError
-from scancell.schemas.keys import CellKeys
+from scancell.schemas.keys import CHANNELS, CellKeys
 from scancell.schemas.messages import JointState, JointTrajectory, LaserProfile, PointCloud, for_key
 from scancell.service.foxglove import scene as fox
 from scancell.service.recorder import log_stamp
@@ -38,8 +38,8 @@ def _json_schema(name: str, schema_file: str) -> foxglove.Schema:
     return foxglove.Schema(name=name, encoding="jsonschema", data=json.dumps(load_schema(schema_file)).encode())
 
 
-LATCHED = ("pareto/", "planner/result/", "planner/progress/", "planner/selection/", "robot/status", "scanner/cloud/",
-           "scanner/quality/", "robot/trajectory", fox.SCENE, fox.PATH, fox.CLOUD)
+# the contract's latched channels (schemas.keys.CHANNELS) and the bridge's own scene, path and cloud
+LATCHED = tuple(c.key for c in CHANNELS if c.latched) + (fox.SCENE, fox.PATH, fox.CLOUD)
 
 
 class _Latch(foxglove.ServerListener):

@@ -7,10 +7,10 @@ from pathlib import Path
 import jsonschema
 import pytest
 
-from scancell.schemas.messages import _channels
+from scancell.schemas.keys import CHANNELS
 
 SCHEMAS = Path(__file__).resolve().parents[2] / "schemas"
-RECORDED = sorted({cls.SCHEMA for _, cls in _channels()})
+RECORDED = sorted({c.schema for c in CHANNELS})
 ALL = sorted(p.name.removesuffix(".schema.json") for p in SCHEMAS.glob("*.schema.json"))
 
 
