@@ -95,6 +95,14 @@ class OptimizerConfig:
     generations: int = 50
     seed: int = 1
     weights: tuple[float, float, float] = (0.2, 0.3, 0.5)   # the weighted method's (time, jerk, energy)
+    # the operators: the paper's (crossover 0.8 per mating, mutation 0.05 per variable; GWO 10 x 10)
+    crossover: float = 0.8
+    mutation: float = 0.05
+    weighted_solver: str = "gwo"                   # gwo | de (pymoo's differential evolution)
+    gwo_agents: int = 10
+    gwo_iterations: int = 10
+    de_population: int = 50
+    de_generations: int = 100
 
     def merged(self, overrides: dict | None) -> OptimizerConfig:
         """These settings with a task's ``optimizer`` section applied."""

@@ -18,9 +18,12 @@ from pymoo.core.termination import Termination as PymooTermination
 from pymoo.termination.max_gen import MaximumGenerationTermination
 from scipy.optimize import minimize as scipy_minimize
 
+from scancell.cell.config import OptimizerConfig
 from scancell.schemas.errors import ErrorCode, PlanError
 from scancell.service.planning.termination import NEVER, Termination
 from scancell.service.planning.timing import JOINT_LIMITS, Evaluation, TimingProblem
+
+_DEFAULT = OptimizerConfig()     # the defaults of every operator setting: written once, in cell.config
 
 
 class Algorithm(str, Enum):
@@ -37,21 +40,23 @@ class OptimizerSettings:
     population: int
     generations: int
     seed: int
-    algorithm: Algorithm = Algorithm.NSGA2
-    crossover: float = 0.8
-    mutation: float = 0.05
-    weights: tuple[float, float, float] = (0.2, 0.3, 0.5)
-    weighted_solver: str = "gwo"        # gwo | de
-    gwo_agents: int = 10
-    gwo_iterations: int = 10
-    de_population: int = 50
-    de_generations: int = 100
+    algorithm: Algorithm = Algorithm(_DEFAULT.algorithm)
+    crossover: float = _DEFAULT.crossover
+    mutation: float = _DEFAULT.mutation
+    weights: tuple[float, float, float] = _DEFAULT.weights
+    weighted_solver: str = _DEFAULT.weighted_solver        # gwo | de
+    gwo_agents: int = _DEFAULT.gwo_agents
+    gwo_iterations: int = _DEFAULT.gwo_iterations
+    de_population: int = _DEFAULT.de_population
+    de_generations: int = _DEFAULT.de_generations
 
     @staticmethod
-    def of(config) -> OptimizerSettings:
-        """From a :class:`scancell.cell.config.OptimizerConfig`."""
+    def of(config: OptimizerConfig) -> OptimizerSettings:
+        """From a :class:`scancell.cell.config.OptimizerConfig` (a cell's, with a task's overrides)."""
         return OptimizerSettings(int(config.population), int(config.generations), int(config.seed),
-                                 Algorithm(config.algorithm), weights=tuple(config.weights))
+                                 Algorithm(config.algorithm), float(config.crossover), float(config.mutation),
+                                 config.weights, config.weighted_solver, int(config.gwo_agents),
+                                 int(config.gwo_iterations), int(config.de_population), int(config.de_generations))
 
 
 @dataclass(frozen=True)

@@ -34,10 +34,10 @@ class PlannerSettings:
     clearance_m: float            # the cell's margin plus the planning slack
     max_step_rad: float
     box_pads_rad: tuple
-    seed: int = 1
-    max_iterations: int = 500     # per sampling box
-    converge_iterations: int = 200
-    converge_ratio: float = 0.02
+    seed: int
+    max_iterations: int           # per sampling box
+    converge_iterations: int
+    converge_ratio: float
 
     @staticmethod
     def from_cell(cell) -> PlannerSettings:
