@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import json
 import queue
+import threading
 import time
 
 import zenoh
@@ -137,17 +138,36 @@ class PlannerClient:
             sub.undeclare()
 
     def plan(self, payload: bytes, timeout: float = 300.0, on_progress=None) -> tuple[bool, dict]:
-        """Send a ScanTask; ``on_progress`` gets each PlanProgress of that task as a plain document."""
+        """Send a ScanTask; ``on_progress`` gets each PlanProgress of that task as a plain document, up
+        to its ``planned`` step (which the reply may overtake: it is then read from the planner)."""
         sub = None
+        seen: list[dict] = []
+        lock = threading.Lock()
+        task_id = "*"
+
+        def deliver(doc: dict) -> None:
+            with lock:
+                if doc in seen:
+                    return
+                seen.append(doc)
+            on_progress(doc)
+
         if on_progress is not None:
             try:
                 task_id = json.loads(payload).get("task_id", "*")
             except (ValueError, AttributeError):
                 task_id = "*"
             sub = self.session.declare_subscriber(self.k.progress(task_id),
-                                                  lambda s: on_progress(json.loads(s.payload.to_bytes())))
+                                                  lambda s: deliver(json.loads(s.payload.to_bytes())))
         try:
-            return self._get(self.k.plan, self.signed_task(payload), timeout)
+            ok, result = self._get(self.k.plan, self.signed_task(payload), timeout)
+            if ok and on_progress is not None and task_id != "*" and \
+                    not any(d.get("stage") == Stage.PLANNED.value for d in seen):
+                # the planner stores the planned step before it replies: its late-joiner answer has it
+                for reply in self.session.get(self.k.progress(task_id), timeout=min(timeout, 10.0)):
+                    if reply.ok is not None:
+                        deliver(json.loads(reply.ok.payload.to_bytes()))
+            return ok, result
         finally:
             if sub is not None:
                 sub.undeclare()
