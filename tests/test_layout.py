@@ -53,6 +53,6 @@ def test_the_readme_layout_table_is_the_tree_on_disk():
 def test_the_readme_planning_table_names_every_stage_module():
     text = (ROOT / "README.md").read_text()
     table = text[text.index("## The planning core"):text.index("The Python API in a few lines")]
-    named = set(re.findall(r"^\| `([a-z_]+\.py)`", table, re.M))
+    named = set(re.findall(r"^\| `([a-z0-9_]+\.py)`", table, re.M))
     on_disk = {p.name for p in (ROOT / "service" / "planning").glob("*.py") if p.name != "__init__.py"}
     assert named == on_disk, (sorted(named - on_disk), sorted(on_disk - named))
