@@ -11,7 +11,7 @@ come from Pinocchio frame placements of the payload model.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import coal
 import fcl
@@ -20,6 +20,10 @@ import pinocchio as pin
 from scipy.spatial.transform import Rotation
 
 from scancell.cell import transforms as tf
+
+if TYPE_CHECKING:
+    from scancell.cell.model import CellModel
+
 
 
 @dataclass(frozen=True)
@@ -47,7 +51,7 @@ def _capsule_pose(p0: np.ndarray, p1: np.ndarray) -> tuple[np.ndarray, float]:
     return tf.make(R, (p0 + p1) / 2.0), length
 
 
-def _body_extent(body: RobotBody, cell) -> float:
+def _body_extent(body: RobotBody, cell: CellModel) -> float:
     """Largest distance of a point of the body from its link frame origin."""
     if body.link == "scanner":
         half = np.asarray(cell.config.scanner.body_size) / 2.0
@@ -58,7 +62,7 @@ def _body_extent(body: RobotBody, cell) -> float:
     return float(max(np.linalg.norm(cap.p0), np.linalg.norm(cap.p1)) + cap.radius)
 
 
-def _body_reach(model, body: RobotBody, cell) -> tuple[int, np.ndarray]:
+def _body_reach(model, body: RobotBody, cell: CellModel) -> tuple[int, np.ndarray]:
     """(k, r): the body rides on joint k (1-based, 0 for the base) and r[j] (6,) bounds its points'
     distance from joint j+1's axis, by the triangle inequality along the chain."""
     n = model.njoints - 1
@@ -72,7 +76,7 @@ def _body_reach(model, body: RobotBody, cell) -> tuple[int, np.ndarray]:
     return k, r
 
 
-def _pair_weights(model, bodies, cell, pairs_env, pairs_self) -> np.ndarray:
+def _pair_weights(model, bodies, cell: CellModel, pairs_env, pairs_self) -> np.ndarray:
     """W (pairs, 6): for a joint displacement dq, the distance of a checked pair changes by at most
     W @ |dq|. A body against the environment moves with every joint up to its own; two robot bodies
     move relative to each other only through the joints between them."""
@@ -100,7 +104,7 @@ def _pair_movers(model, bodies, pairs_env, pairs_self):
     return np.array(mover), np.array(lo), np.array(hi)
 
 
-def _body_points(body: RobotBody, cell) -> tuple[np.ndarray, float]:
+def _body_points(body: RobotBody, cell: CellModel) -> tuple[np.ndarray, float]:
     """Points (m, 3) in the link frame whose spheres of the returned radius cover the body."""
     if body.link == "scanner":
         half = np.asarray(cell.config.scanner.body_size) / 2.0
@@ -138,7 +142,7 @@ class SceneSpec:
     coal: Any                        # CoalScene: the same bodies and pairs for coal
 
     @staticmethod
-    def from_cell(cell) -> SceneSpec:
+    def from_cell(cell: CellModel) -> SceneSpec:
         model = cell.pin_model
         bodies: list[RobotBody] = []
         counts: dict[str, int] = {}

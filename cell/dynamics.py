@@ -9,12 +9,17 @@ Only serial chains of revolute-z joints are supported, as in the URDF.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pinocchio as pin
 from numba import njit
 
 from scancell.cell import transforms as tf
+
+if TYPE_CHECKING:
+    from scancell.cell.model import CellModel
+
 
 
 @dataclass(frozen=True)
@@ -165,6 +170,6 @@ def rnea(params: RneaParams, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> 
     return tau.reshape(shape)
 
 
-def inverse_dynamics(cell, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray, payload: bool = True) -> np.ndarray:
+def inverse_dynamics(cell: CellModel, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray, payload: bool = True) -> np.ndarray:
     """Joint torques (..., 6) of the cell's arm, with or without the scanner payload."""
     return rnea(cell.rnea if payload else cell.rnea_bare, q, qd, qdd)

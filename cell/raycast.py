@@ -5,7 +5,13 @@ laser, so what the plan predicts and what the simulated scanner sees come from t
 """
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
+
+if TYPE_CHECKING:
+    from scancell.cell.model import CellModel
+
 
 
 def tensor(o3d, a, dtype):
@@ -22,7 +28,7 @@ def _box(o3d, size, center) -> tuple:
 class CellScene:
     """Ray casting against the cell; ``wp_id`` is the workpiece's geometry id."""
 
-    def __init__(self, cell, table: bool = True) -> None:
+    def __init__(self, cell: CellModel, table: bool = True) -> None:
         import open3d as o3d
 
         self.o3d = o3d

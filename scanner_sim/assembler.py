@@ -15,6 +15,7 @@ import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import zenoh
@@ -32,6 +33,10 @@ from scancell.schemas.messages import JointTrajectory, LaserProfile, PointCloud,
 from scancell.schemas.signing import Role, TrustStore
 from scancell.schemas.task import ScanSpec
 from scancell.schemas.transport.session import encoding_for, undeclare
+
+if TYPE_CHECKING:
+    from scancell.cell.model import CellModel
+
 
 ACCURACY_SAMPLES = 200_000   # points drawn (seeded) for the accuracy figures
 TABLE_CROP_M = 0.001         # points this close above the table top are the table's, not the part's
@@ -54,7 +59,7 @@ class Accumulator:
     last_profile: float = 0.0                      # time.monotonic() of its latest profile
 
 
-def quality(cell, points: np.ndarray, pass_ids: np.ndarray, profile_ids: np.ndarray, spec=None,
+def quality(cell: CellModel, points: np.ndarray, pass_ids: np.ndarray, profile_ids: np.ndarray, spec=None,
             coverage_radius_m: float = COVERAGE_RADIUS_M) -> dict:
     """Scan quality over the task's region (``spec``: its ScanSpec; default the top faces).
 
@@ -159,7 +164,7 @@ def safe_stem(identifier: str) -> str:
 
 
 class Assembler:
-    def __init__(self, cell, session, out_dir: Path, log=lambda m: None):
+    def __init__(self, cell: CellModel, session, out_dir: Path, log=lambda m: None):
         self.cell, self.session, self.log = cell, session, log
         self.out = Path(out_dir)
         self.out.mkdir(parents=True, exist_ok=True)

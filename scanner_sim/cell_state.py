@@ -8,15 +8,20 @@ from __future__ import annotations
 
 import json
 import threading
+from typing import TYPE_CHECKING
 
 from scancell.cell import transforms as tf
 from scancell.cell.model import with_workpiece
+
+if TYPE_CHECKING:
+    from scancell.cell.model import CellModel
+
 
 
 class SimCells:
     """The base cell and its variants with other workpieces, built once each."""
 
-    def __init__(self, cell, capacity: int = 8) -> None:
+    def __init__(self, cell: CellModel, capacity: int = 8) -> None:
         self.cell, self.capacity = cell, capacity
         self._cache: dict[str, object] = {}
         self._lock = threading.Lock()

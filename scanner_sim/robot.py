@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import threading
 import time
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pinocchio as pin
@@ -28,6 +29,10 @@ from scancell.schemas.messages import JointState, JointTrajectory, RobotState, R
 from scancell.schemas.signing import Role, TrustStore
 from scancell.schemas.transport.session import encoding_for, undeclare
 from scancell.schemas.wire import loads, now_ns
+
+if TYPE_CHECKING:
+    from scancell.cell.model import CellModel
+
 
 
 def _plain(obj):
@@ -55,7 +60,7 @@ def _claimed_id(payload: bytes) -> str | None:
     return tid[:128] if isinstance(tid, str) else None
 
 
-def stop_trajectory(q: np.ndarray, qd: np.ndarray, qdd: np.ndarray, limits, cell) -> Trajectory:
+def stop_trajectory(q: np.ndarray, qd: np.ndarray, qdd: np.ndarray, limits, cell: CellModel) -> Trajectory:
     """The shortest rest-to-rest-at-the-end quintic from the state (q, qd, qdd) to a stop that the
     verifier accepts: a degree-5 Bezier segment with the current state at the start."""
     for T in np.geomspace(0.05, 20.0, 60):
@@ -152,7 +157,7 @@ def freshness(msg: JointTrajectory, now: int, skew_s: float, required: bool) -> 
 
 
 class RobotSimulator:
-    def __init__(self, cell, session, rate_hz: float = 250.0, speed: float = 1.0, idle_rate_hz: float = 10.0,
+    def __init__(self, cell: CellModel, session, rate_hz: float = 250.0, speed: float = 1.0, idle_rate_hz: float = 10.0,
                  q0: np.ndarray | None = None, log=lambda m: None, max_state_hz: float | None = None,
                  replay_db: str | None = None):
         """``max_state_hz`` caps the joint-state stream in wall-clock time when the simulation runs

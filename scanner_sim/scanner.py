@@ -14,6 +14,7 @@ from __future__ import annotations
 import base64
 import threading
 import time
+from typing import TYPE_CHECKING
 
 import numpy as np
 import zenoh
@@ -29,6 +30,10 @@ from scancell.schemas.messages import JointState, JointTrajectory, LaserProfile
 from scancell.schemas.signing import Role, TrustStore
 from scancell.schemas.transport.session import encoding_for, undeclare
 
+if TYPE_CHECKING:
+    from scancell.cell.model import CellModel
+
+
 BATCH = 64   # exposures cast and published per round
 PUT_ATTEMPTS = 50   # a profile whose put keeps failing this many times (0.1 s apart) is counted as lost
 
@@ -37,7 +42,7 @@ class LaserModel:
     """The optics (cell.raycast.LaserOptics, shared with the planner's coverage prediction) and the
     noise of the profiler (pure; no transport)."""
 
-    def __init__(self, cell):
+    def __init__(self, cell: CellModel):
         sc = cell.config.scanner
         self.cell = cell
         self.optics = LaserOptics(sc)
@@ -69,7 +74,7 @@ class LaserModel:
         return pts, valid
 
 
-def simulate_scan(cell, traj, windows, rng: np.random.Generator, model: LaserModel | None = None) -> dict:
+def simulate_scan(cell: CellModel, traj, windows, rng: np.random.Generator, model: LaserModel | None = None) -> dict:
     """The scanner on an ideal controller: exposures at the profile rate inside each window
     [(t0, t1), ...] of the trajectory, in world. Returns ``points`` (M, 3), ``pass_ids`` (M,),
     ``profile_ids`` (M,), ``origins`` (profiles, 3) where each profile was exposed from, and the
@@ -111,7 +116,7 @@ def decode_profile(msg: LaserProfile) -> tuple[np.ndarray, np.ndarray]:
 class ScannerSimulator:
     """Zenoh component: joint states in, LaserProfile out during scan passes."""
 
-    def __init__(self, cell, session, seed: int = 0, log=lambda m: None):
+    def __init__(self, cell: CellModel, session, seed: int = 0, log=lambda m: None):
         self.cell, self.session, self.log = cell, session, log
         self.model = LaserModel(cell)
         self.cells = SimCells(cell)

@@ -12,6 +12,7 @@ import threading
 import time
 from importlib import resources
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import zenoh
 
@@ -23,6 +24,10 @@ from scancell.schemas.transport.client import PlannerClient
 from scancell.schemas.transport.session import free_port, wait_alive, wait_port, zenoh_config
 from scancell.service.reports import tables
 from scancell.service.security import Bundle
+
+if TYPE_CHECKING:
+    from scancell.cell.model import CellModel
+
 
 EXAMPLE = "scan_door_panel.json"          # the embedded default task (package data of scancell.examples)
 LAYOUT = CELL_DIR / "foxglove" / "layout.json"         # the committed Foxglove layout for cell1
@@ -163,7 +168,7 @@ def run(out: Path, operator: bool = False, population: int | None = None, genera
     drives: dict = {}
     errors: list = []
     try:
-        def one(cell):
+        def one(cell: CellModel):
             try:
                 drives[cell.cell_id] = _drive(cell, ep, bundle, operator, population, generations,
                                               cell_dir(out, cell.cell_id, multi), t0, log, task_path)
@@ -194,7 +199,7 @@ def run(out: Path, operator: bool = False, population: int | None = None, genera
     return {"cells": summaries, "total_s": time.perf_counter() - t0, "secure": bundle is not None}
 
 
-def _drive(cell, ep: str, bundle, operator: bool, population, generations, out: Path, t0: float, log,
+def _drive(cell: CellModel, ep: str, bundle, operator: bool, population, generations, out: Path, t0: float, log,
            task_path: Path | None = None) -> dict:
     """One cell's task while the cell runs: sent as its controller would, followed to the cloud."""
     from scancell.schemas.signing import SigningKey, TrustStore
@@ -277,7 +282,7 @@ def _drive(cell, ep: str, bundle, operator: bool, population, generations, out: 
             "console": console}
 
 
-def open_console(cell, ep: str, bundle, out: Path, log):
+def open_console(cell: CellModel, ep: str, bundle, out: Path, log):
     """The operator console of the cell (``--operator``): on 127.0.0.1:8080 if free, else any port,
     with an account per operator and the passwords generated for the run; opened in the browser
     when the machine has one."""
@@ -311,7 +316,7 @@ def open_console(cell, ep: str, bundle, out: Path, log):
     return console
 
 
-def _finish(out: Path, cell, drive: dict, t0: float, log) -> dict:
+def _finish(out: Path, cell: CellModel, drive: dict, t0: float, log) -> dict:
     """The cell's report after it stopped: figures, cloud, audit, report.md."""
     from scancell.schemas.task import parse
     from scancell.service import audit

@@ -20,6 +20,7 @@ import re
 import threading
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 from mcap.writer import CompressionType, Writer
@@ -31,6 +32,10 @@ from scancell.schemas.messages import JointState, JointTrajectory, PlanRequest, 
 from scancell.schemas.results import PlanResult
 from scancell.schemas.signing import TrustStore
 from scancell.service.foxglove import scene as fox
+
+if TYPE_CHECKING:
+    from scancell.cell.model import CellModel
+
 
 
 def software_version() -> str:
@@ -45,7 +50,7 @@ def software_version() -> str:
 class McapLog:
     """The MCAP side (no transport): channels by topic, bounded chunks, attachments, rolling."""
 
-    def __init__(self, out_dir: Path, cell, chunk_bytes: int = 256 << 10, chunk_s: float = 1.0,
+    def __init__(self, out_dir: Path, cell: CellModel, chunk_bytes: int = 256 << 10, chunk_s: float = 1.0,
                  max_bytes: int = 1 << 30):
         self.out_dir = Path(out_dir)
         self.out_dir.mkdir(parents=True, exist_ok=True)
@@ -212,7 +217,7 @@ def stop_check(data: bytes, received_ns: int, trust) -> dict:
 class Recorder:
     """Zenoh component: subscribes to the cell's keys and writes them through an McapLog."""
 
-    def __init__(self, cell, session, out_dir: Path, tf_rate_hz: float = 50.0, log=lambda m: None,
+    def __init__(self, cell: CellModel, session, out_dir: Path, tf_rate_hz: float = 50.0, log=lambda m: None,
                  cell_id: str | None = None, **mcap_opts):
         self.cell, self.session, self.log = cell, session, log
         self.k = CellKeys(cell_id or cell.cell_id)

@@ -18,9 +18,14 @@ the path, speed and standoff tolerances, e.g. right next to a crease) and ``gap`
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 from scipy.spatial import cKDTree
+
+if TYPE_CHECKING:
+    from scancell.cell.model import CellModel
+
 
 COVERAGE_RADIUS_M = 0.002   # a sample is covered by a return within this distance
 REASONS = ("covered", "occluded", "fixture", "reach", "collision", "incidence", "range", "tracking", "gap")
@@ -63,7 +68,7 @@ def triangle_frame(V: np.ndarray, T: np.ndarray) -> tuple[np.ndarray, np.ndarray
     return area, cr / np.maximum(2.0 * area, 1e-300)[:, None]
 
 
-def in_bounds(cell, points: np.ndarray, bounds_m) -> np.ndarray:
+def in_bounds(cell: CellModel, points: np.ndarray, bounds_m) -> np.ndarray:
     """(N,) points (N, 3) world inside the workpiece-frame xy rectangle ``((x0, y0), (x1, y1))``."""
     if bounds_m is None:
         return np.ones(len(points), bool)
@@ -72,7 +77,7 @@ def in_bounds(cell, points: np.ndarray, bounds_m) -> np.ndarray:
     return (P[:, 0] >= x0) & (P[:, 0] <= x1) & (P[:, 1] >= y0) & (P[:, 1] <= y1)
 
 
-def sample_region(cell, spec, scene, rng: np.random.Generator, spacing_m: float = 0.0025,
+def sample_region(cell: CellModel, spec, scene, rng: np.random.Generator, spacing_m: float = 0.0025,
                   max_samples: int = 60000) -> Region:
     """Uniform area samples of the face groups of ``spec.faces`` (:func:`views.face_groups`), inside
     ``spec.bounds_m`` (tested per sample, not per triangle); a sample is visible when a ray from it
@@ -158,7 +163,7 @@ def group_fractions(region: Region, state: np.ndarray) -> dict:
     return out
 
 
-def where(cell, region: Region, mask: np.ndarray) -> dict | None:
+def where(cell: CellModel, region: Region, mask: np.ndarray) -> dict | None:
     """Workpiece-frame bounding box and centroid of the samples in ``mask``, for a message."""
     if not mask.any():
         return None

@@ -23,10 +23,15 @@ body and the wrist off the table; the set cover over all candidate passes decide
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from scancell.schemas.errors import ErrorCode, PlanError
+
+if TYPE_CHECKING:
+    from scancell.cell.model import CellModel
+
 
 AXES = {"+z": (0.0, 0.0, 1.0), "+x": (1.0, 0.0, 0.0), "-x": (-1.0, 0.0, 0.0), "+y": (0.0, 1.0, 0.0),
         "-y": (0.0, -1.0, 0.0), "-z": (0.0, 0.0, -1.0)}
@@ -102,7 +107,7 @@ def _field(i: int | None = None) -> str:
     return "waypoints.scan.region.faces" + ("" if i is None else f"[{i}]")
 
 
-def face_groups(cell, spec, V_W: np.ndarray, T: np.ndarray, normals_W: np.ndarray, area: np.ndarray) -> list:
+def face_groups(cell: CellModel, spec, V_W: np.ndarray, T: np.ndarray, normals_W: np.ndarray, area: np.ndarray) -> list:
     """The face groups of ``spec.faces`` over the workpiece mesh (vertices ``V_W`` (V, 3) in world,
     triangles ``T`` (F, 3), their unit ``normals_W`` (F, 3) and ``area`` (F,)); groups without area
     are left out. Raises INVALID_REQUEST for an unknown group name."""

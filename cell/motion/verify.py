@@ -14,12 +14,17 @@ clearance at ``clearance_period_s`` must be at least ``clearance_margin_m``.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pinocchio as pin
 
 from scancell.cell.limits import JointLimits
 from scancell.cell.motion.trajectory import Trajectory
+
+if TYPE_CHECKING:
+    from scancell.cell.model import CellModel
+
 
 MIN_KNOT_INTERVAL_S = 1e-3     # interior knots at least this far apart: no degenerate (NaN-derivative) spans
 MAX_DURATION_S = 3600.0         # a trajectory longer than this is refused before it is sampled
@@ -159,7 +164,7 @@ def certify_clearance(traj: Trajectory, ws, required_m: float, period_s: float =
     return bool(lower >= required_m), float(max(lower, 0.0)), float(t_low)
 
 
-def verify(traj: Trajectory, limits: JointLimits, cell=None, period_s: float = 1e-3, start_q=None,
+def verify(traj: Trajectory, limits: JointLimits, cell: CellModel | None = None, period_s: float = 1e-3, start_q=None,
            check_collision: bool = False, clearance_margin_m: float | None = None,
            clearance_period_s: float = 0.01, rest_tol: float = 1e-6, start_tol: float = 1e-6,
            certify_collision: bool = False, scan_windows=None, max_tcp_speed_m_s: float | None = None,
@@ -324,7 +329,7 @@ def distance_to_polyline(points: np.ndarray, line: np.ndarray) -> np.ndarray:
     return out
 
 
-def verify_passes(traj: Trajectory, cell, passes, period_s: float = 1e-3, scene=None) -> tuple[list, list[dict]]:
+def verify_passes(traj: Trajectory, cell: CellModel, passes, period_s: float = 1e-3, scene=None) -> tuple[list, list[dict]]:
     """Check every pass's measured section at ``period_s`` (<= 1 ms) with Pinocchio kinematics and
     open3d ray casting: (violations, per-pass figures).
 

@@ -16,7 +16,7 @@ import hashlib
 import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import zenoh
@@ -53,13 +53,17 @@ from scancell.service.planning.reuse import plan_key, reuse
 from scancell.service.planning.termination import Termination
 from scancell.service.tasks import TaskRecord, TaskRegistry, TaskState
 
+if TYPE_CHECKING:
+    from scancell.cell.model import CellModel
+
+
 PROGRESS_PERIOD_S = 0.2      # generations are reported at most this often (the first and last always)
 RESULT = json_encoding(PlanResult.NAME)
 ACK = json_encoding(SelectionAck.NAME)
 ERROR = json_encoding(ErrorReply.NAME)
 
 
-def planner_key(cell, signer: SigningKey | None) -> SigningKey | None:
+def planner_key(cell: CellModel, signer: SigningKey | None) -> SigningKey | None:
     """The planner's signing key, checked against the cell's trust section: a cell that lists a
     planner key gets its messages signed by exactly that key, or the planner does not start."""
     trust = TrustStore.of(cell.config.trust)
@@ -79,7 +83,7 @@ def planner_key(cell, signer: SigningKey | None) -> SigningKey | None:
 class PlannerService:
     """One cell's planner on a Zenoh session. Thread-safe; ``close()`` drains or cancels work."""
 
-    def __init__(self, cell, session: zenoh.Session, workers: int = 2, queue: int = 2, max_tasks: int = 256,
+    def __init__(self, cell: CellModel, session: zenoh.Session, workers: int = 2, queue: int = 2, max_tasks: int = 256,
                  log=lambda msg: None, store=None, signer: SigningKey | None = None, start_from: str = "arm"):
         """``start_from``: ``arm`` plans a task without ``start_joints`` from the robot's latest joint
         state and refuses a selection whose plan does not start where the arm is; ``task`` plans from

@@ -24,6 +24,7 @@ import threading
 import time
 from importlib import resources
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 from starlette.applications import Starlette
@@ -39,6 +40,10 @@ from scancell.schemas.wire import loads, plain
 from scancell.service.console.accounts import Accounts
 from scancell.service.console.board import Board, CellLink, TaskView
 from scancell.service.security import SECRETS_MARKER
+
+if TYPE_CHECKING:
+    from scancell.cell.model import CellModel
+
 
 COOKIE = "scancell_console"
 SESSION_S = 12 * 3600.0          # a login lasts a shift
@@ -157,7 +162,7 @@ class Guard:
 class Console:
     """The application's state: the board, the link to the cell, the accounts and the logins."""
 
-    def __init__(self, cell, board: Board, link: CellLink | None, accounts: Accounts, data_dirs=(),
+    def __init__(self, cell: CellModel, board: Board, link: CellLink | None, accounts: Accounts, data_dirs=(),
                  recordings: Path | None = None, log=lambda m: None, secure_cookie: bool = False):
         """``secure_cookie``: the page is served over HTTPS, so the login cookie is sent only there."""
         self.secure_cookie = secure_cookie

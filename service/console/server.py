@@ -4,6 +4,7 @@ from __future__ import annotations
 import threading
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import uvicorn
 
@@ -11,6 +12,10 @@ from scancell.schemas.signing import TrustStore
 from scancell.service.console.accounts import Accounts
 from scancell.service.console.app import Console
 from scancell.service.console.board import Board, CellLink
+
+if TYPE_CHECKING:
+    from scancell.cell.model import CellModel
+
 
 
 class HttpThread:
@@ -51,7 +56,7 @@ class ConsoleServer:
     """The console of one cell on ``host:port`` (port 0: any free port, read ``.port``), serving in
     a background thread until ``close()``."""
 
-    def __init__(self, cell, session, accounts: Accounts | Path | str, host: str = "127.0.0.1", port: int = 8080,
+    def __init__(self, cell: CellModel, session, accounts: Accounts | Path | str, host: str = "127.0.0.1", port: int = 8080,
                  data_dirs=(), recordings: Path | None = None, log=lambda m: None, owns_session: bool = False,
                  tls: tuple[str, str] | None = None):
         """``owns_session``: ``close()`` closes the Zenoh session too."""

@@ -17,6 +17,7 @@ from __future__ import annotations
 import json
 import threading
 import time
+from typing import TYPE_CHECKING
 
 import foxglove
 import numpy as np
@@ -28,6 +29,10 @@ from scancell.schemas.keys import CHANNELS, CellKeys
 from scancell.schemas.messages import JointState, JointTrajectory, LaserProfile, PointCloud, for_key
 from scancell.service.foxglove import scene as fox
 from scancell.service.recorder import log_stamp
+
+if TYPE_CHECKING:
+    from scancell.cell.model import CellModel
+
 
 TF_RATE_HZ = 30.0
 SCENE_PERIOD_S = 2.0         # the static scene is sent again this often, for viewers that join late
@@ -59,7 +64,7 @@ class _Latch(foxglove.ServerListener):
 class LiveView:
     """The bridge: a Zenoh subscriber on ``scancell/{cell}/**`` feeding a Foxglove WebSocket server."""
 
-    def __init__(self, cell, session, host: str = "127.0.0.1", port: int = 8765, log=lambda m: None):
+    def __init__(self, cell: CellModel, session, host: str = "127.0.0.1", port: int = 8765, log=lambda m: None):
         self.cell, self.session, self.log = cell, session, log
         self.k = CellKeys(cell.cell_id)
         self.ctx = foxglove.Context()

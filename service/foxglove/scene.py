@@ -9,6 +9,7 @@ schemas, and ``scancell foxglove`` streams them live. No transport here.
 from __future__ import annotations
 
 import base64
+from typing import TYPE_CHECKING
 
 import foxglove.messages as fm
 import numpy as np
@@ -16,6 +17,10 @@ import numpy as np
 from scancell.cell import transforms as tf
 from scancell.cell.kinematics import fk_batch, link_transforms
 from scancell.schemas.messages import JointTrajectory, LaserProfile, PointCloud
+
+if TYPE_CHECKING:
+    from scancell.cell.model import CellModel
+
 
 # derived channels (relative to scancell/{cell}/), each with its Foxglove message type
 TF, SCENE, PATH, CLOUD = "foxglove/tf", "foxglove/scene", "foxglove/path", "foxglove/cloud"
@@ -44,7 +49,7 @@ def _color(r: float, g: float, b: float, a: float = 1.0) -> fm.Color:
     return fm.Color(r=r, g=g, b=b, a=a)
 
 
-def frame_transforms(cell, q: np.ndarray, stamp_ns: int) -> fm.FrameTransforms:
+def frame_transforms(cell: CellModel, q: np.ndarray, stamp_ns: int) -> fm.FrameTransforms:
     """Every link frame at joint configuration ``q`` (rad, (6,)), world to tcp."""
     out = []
     for parent, child, X in link_transforms(cell, q):
@@ -57,7 +62,7 @@ def frame_transforms(cell, q: np.ndarray, stamp_ns: int) -> fm.FrameTransforms:
     return fm.FrameTransforms(transforms=out)
 
 
-def cell_scene(cell, stamp_ns: int) -> fm.SceneUpdate:
+def cell_scene(cell: CellModel, stamp_ns: int) -> fm.SceneUpdate:
     """The static cell in ``world``: the workpiece mesh, the table and the fixtures."""
     c = cell.config
     wp = cell.workpiece
@@ -79,7 +84,7 @@ def cell_scene(cell, stamp_ns: int) -> fm.SceneUpdate:
         fm.SceneEntity(timestamp=ts, frame_id="world", id="fixtures", cubes=fixtures)])
 
 
-def path_scene(cell, msg: JointTrajectory, stamp_ns: int) -> fm.SceneUpdate:
+def path_scene(cell: CellModel, msg: JointTrajectory, stamp_ns: int) -> fm.SceneUpdate:
     """The planned tcp path of a trajectory (grey) and its measured scan sections (green), in ``world``."""
     from scancell.cell.motion.trajectory import Trajectory
 
@@ -116,7 +121,7 @@ def point_cloud(msg: PointCloud) -> fm.PointCloud:
                          point_stride=int(msg.point_stride), fields=fields, data=base64.b64decode(msg.data))
 
 
-def coverage_cloud(cell, task_doc: dict, result, stamp_ns: int) -> fm.PointCloud | None:
+def coverage_cloud(cell: CellModel, task_doc: dict, result, stamp_ns: int) -> fm.PointCloud | None:
     """The planned coverage map of a scan task: the region's area samples (as the planner sampled
     them) in ``world``, each coloured by its state (covered, or why not); None for other tasks."""
     from scancell.cell.geometry import coverage as cov

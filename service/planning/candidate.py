@@ -2,6 +2,8 @@
 verification and its wire form (the JointTrajectory the robot executes)."""
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 
 from scancell.cell.limits import JointLimits
@@ -10,6 +12,10 @@ from scancell.cell.motion.verify import PassSpec, VerificationReport, verify
 from scancell.schemas.messages import JointTrajectory
 from scancell.schemas.results import Candidate, PlanResult, ScanSummary
 from scancell.service.planning.timing import Evaluation
+
+if TYPE_CHECKING:
+    from scancell.cell.model import CellModel
+
 
 
 def candidates_from(H: np.ndarray, ev: Evaluation, clearances=None, weights=None, speeds=None) -> list[Candidate]:
@@ -47,7 +53,7 @@ def chosen_trajectory(result: PlanResult, index: int | None = None) -> tuple[Tra
     return traj, [s.window_s for s in specs], specs
 
 
-def verify_candidate(result: PlanResult, k: int, cell, limits: JointLimits) -> VerificationReport:
+def verify_candidate(result: PlanResult, k: int, cell: CellModel, limits: JointLimits) -> VerificationReport:
     """The independent verification of candidate k of ``result``: limits at 1 ms, start and end,
     clearance certified for all t, the scan speed and every pass's tracking (what plan() reports on
     its recommended candidate and what a selection checks)."""
@@ -57,7 +63,7 @@ def verify_candidate(result: PlanResult, k: int, cell, limits: JointLimits) -> V
                   certify_collision=True, scan_windows=windows, max_tcp_speed_m_s=vmax, passes=specs)
 
 
-def trajectory_message(result: PlanResult, candidate: int, trajectory_id: str, cell,
+def trajectory_message(result: PlanResult, candidate: int, trajectory_id: str, cell: CellModel,
                        stamp_ns: int | None = None) -> JointTrajectory:
     """The wire JointTrajectory of a candidate: the spline, streaming samples, the scan windows and,
     for scan tasks, what each measured section must do and the workpiece it was planned for."""

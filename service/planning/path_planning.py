@@ -16,12 +16,18 @@ from __future__ import annotations
 
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from scancell.schemas.errors import ErrorCode, PlanError
 from scancell.service.planning.termination import NEVER, Termination
+
+if TYPE_CHECKING:
+    from scancell.cell.model import CellModel
+
 
 
 @dataclass(frozen=True)
@@ -40,7 +46,7 @@ class PlannerSettings:
     converge_ratio: float
 
     @staticmethod
-    def from_cell(cell) -> PlannerSettings:
+    def from_cell(cell: CellModel) -> PlannerSettings:
         d = cell.config.planning
         return PlannerSettings(d.rrt_time_budget_s, d.rrt_range_rad, d.motion_resolution_rad,
                                cell.config.collision_margin_m + d.planning_slack_m, d.max_via_step_rad,
@@ -125,7 +131,7 @@ class _Converged:
         return cost <= self.lower * (1.0 + self.ratio) or it - self.at >= self.window
 
 
-def rrt_star(cell, ws, qa: np.ndarray, qb: np.ndarray, settings: PlannerSettings, ranges: np.ndarray,
+def rrt_star(cell: CellModel, ws, qa: np.ndarray, qb: np.ndarray, settings: PlannerSettings, ranges: np.ndarray,
              label: str, planners: tuple[str, ...] = ("RRTstar", "RRTConnect"),
              termination: Termination = NEVER) -> tuple[np.ndarray, int, str]:
     """OMPL RRT* in joint space; returns the shortcut path (k, 6), the number of validity checks and
@@ -143,7 +149,7 @@ def rrt_star(cell, ws, qa: np.ndarray, qb: np.ndarray, settings: PlannerSettings
                       planners, termination)
 
 
-def _solve(cell, ws, qa, qb, settings, ranges, label, planners, termination):
+def _solve(cell: CellModel, ws, qa, qb, settings, ranges, label, planners, termination):
     from ompl import base as ob
     from ompl import geometric as og
 
@@ -192,13 +198,16 @@ def _solve(cell, ws, qa, qb, settings, ranges, label, planners, termination):
             planner.setProblemDefinition(pdef)
             planner.setup()
             checks0 = counter[0]
+            rule: Callable[[], bool]
             if name == "RRTstar":
                 rule = _Converged(planner, lower, settings, termination)
             else:
                 cap = checks0 + max(work[0], 1000)
 
-                def rule(cap=cap) -> bool:
+                def checks_spent(cap=cap) -> bool:
                     return counter[0] >= cap or termination.expired
+
+                rule = checks_spent
             until = ob.plannerOrTerminationCondition(ob.timedPlannerTerminationCondition(share),
                                                      ob.PlannerTerminationCondition(rule))
             if name != "RRTstar":        # a feasibility planner: its first path
@@ -221,7 +230,7 @@ def _solve(cell, ws, qa, qb, settings, ranges, label, planners, termination):
                      "max_iterations": settings.max_iterations})
 
 
-def connect(cell, ws, qa: np.ndarray, qb: np.ndarray, settings: PlannerSettings, ranges: np.ndarray,
+def connect(cell: CellModel, ws, qa: np.ndarray, qb: np.ndarray, settings: PlannerSettings, ranges: np.ndarray,
             label: str, termination: Termination = NEVER) -> Connection:
     """Connect two configurations collision-free; straight joint motion when it is certified free."""
     t0 = time.perf_counter()

@@ -11,7 +11,7 @@ import base64
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -46,6 +46,10 @@ from scancell.service.planning.termination import NEVER, Termination
 from scancell.service.planning.timing import TimingProblem, VariableMap
 from scancell.service.planning.waypoints import solve_chain
 
+if TYPE_CHECKING:
+    from scancell.cell.model import CellModel
+
+
 Progress = Callable[[Stage, dict], None]      # the stage (a Stage member) and what it reports
 
 __all__ = ["Progress", "TaskContext", "candidates_from", "chosen_trajectory", "pass_specs", "plan", "resolve_limits", "task_cell",
@@ -63,7 +67,7 @@ class _Timer:
         self._t = now
 
 
-def resolve_limits(task: ScanTask, cell) -> JointLimits:
+def resolve_limits(task: ScanTask, cell: CellModel) -> JointLimits:
     profile = task.limits.profile or cell.config.default_limits
     base = cell.limits_paper if profile == "paper" else cell.limits_vendor
     over = task.limits.overrides
@@ -79,7 +83,7 @@ def resolve_limits(task: ScanTask, cell) -> JointLimits:
     return base.with_overrides(over)
 
 
-def task_cell(task: ScanTask, cell):
+def task_cell(task: ScanTask, cell: CellModel):
     """The cell with the task's workpiece (source or name, units, scale, pose) when it differs."""
     if not task.workpiece:
         return cell
@@ -102,7 +106,7 @@ def task_cell(task: ScanTask, cell):
         raise PlanError(ErrorCode.INVALID_REQUEST, f"workpiece: {exc.problem}", {"field": "workpiece"}) from exc
 
 
-def _pass_constraints(cell, route: Route, plan: ScanPlan, variables: VariableMap, vmax: float) -> tuple:
+def _pass_constraints(cell: CellModel, route: Route, plan: ScanPlan, variables: VariableMap, vmax: float) -> tuple:
     """The tracking and speed-ceiling constraints of every pass's measured section."""
     spec = plan.spec
     seg, lines = [], []
@@ -165,13 +169,13 @@ class TaskContext:
     limits: JointLimits
 
     @staticmethod
-    def of(task: ScanTask | dict, cell) -> TaskContext:
+    def of(task: ScanTask | dict, cell: CellModel) -> TaskContext:
         task = task if isinstance(task, ScanTask) else parse(task)
         tc = task_cell(task, cell)
         return TaskContext(task, tc, resolve_limits(task, tc))
 
 
-def plan(task: ScanTask | dict | TaskContext, cell, progress: Progress | None = None,
+def plan(task: ScanTask | dict | TaskContext, cell: CellModel, progress: Progress | None = None,
          termination: Termination = NEVER) -> PlanResult:
     """Plan a scan task in the given cell (a :class:`TaskContext`: in its own cell and limits, made
     once); raises PlanError with the contract code on failure (TIMEOUT or BUSY when ``termination``
@@ -289,7 +293,7 @@ def _timing_problem(req: _Request, route: Route, scan_plan: ScanPlan | None) -> 
     return problem
 
 
-def _max_tcp_speed(cell, scan_plan: ScanPlan) -> float:
+def _max_tcp_speed(cell: CellModel, scan_plan: ScanPlan) -> float:
     """The fastest a pass may go: one profile per ``profile_spacing_m`` at the scanner's rate."""
     return cell.config.scanner.profile_rate_hz * scan_plan.spec.profile_spacing_m
 
@@ -351,7 +355,7 @@ def _result(req: _Request, route: Route, scan_plan: ScanPlan | None, problem: Ti
     return result           # PLANNED is the adapter's to say, once the result is stored
 
 
-def _scan_summary(cell, plan: ScanPlan, windows, vmax: float) -> ScanSummary:
+def _scan_summary(cell: CellModel, plan: ScanPlan, windows, vmax: float) -> ScanSummary:
     """The scan part of a PlanResult: the passes (planned path, tolerances, via-point window), the
     region's coverage and, for what is not covered, how much, where and why."""
     spec = plan.spec

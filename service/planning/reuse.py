@@ -16,12 +16,17 @@ import hashlib
 import json
 import time
 from importlib.metadata import PackageNotFoundError, version
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from scancell.cell.limits import JointLimits
 from scancell.schemas.results import PlanResult, Verification
 from scancell.schemas.task import ScanTask
+
+if TYPE_CHECKING:
+    from scancell.cell.model import CellModel
+
 
 # the task's fields that do not change the plan (who sent it, when it must be done, how it is signed)
 VOLATILE = ("task_id", "operator", "deadline_s", "selection", "signature", "start_joints")
@@ -43,7 +48,7 @@ def _sha(*arrays) -> str:
     return h.hexdigest()
 
 
-def plan_key(task: ScanTask, cell, limits: JointLimits) -> str:
+def plan_key(task: ScanTask, cell: CellModel, limits: JointLimits) -> str:
     """The content address of ``task``'s plan in ``cell`` (its own workpiece) under ``limits``."""
     start = None if task.start_joints is None else np.asarray(task.start_joints, float)
     doc = {"software": _software(),
@@ -58,7 +63,7 @@ def plan_key(task: ScanTask, cell, limits: JointLimits) -> str:
     return hashlib.sha256(body.encode()).hexdigest()
 
 
-def reuse(stored: PlanResult, task: ScanTask, cell, limits: JointLimits) -> PlanResult | None:
+def reuse(stored: PlanResult, task: ScanTask, cell: CellModel, limits: JointLimits) -> PlanResult | None:
     """``stored`` as the answer to ``task``, verified again here (its recommended candidate: limits at
     1 ms, start and end, clearance certified, the scan passes); None when it does not verify."""
     from scancell.service.planning.plan import verify_candidate

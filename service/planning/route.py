@@ -5,6 +5,7 @@ is built on."""
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -20,6 +21,10 @@ from scancell.service.planning.scan_path import ScanPlan, cause_text, generate, 
 from scancell.service.planning.termination import NEVER, Termination
 from scancell.service.planning.timing import TimingProblem, VariableMap
 from scancell.service.planning.waypoints import pose_codes, solve_chain
+
+if TYPE_CHECKING:
+    from scancell.cell.model import CellModel
+
 
 PLANNED_SHARE = 0.85  # the optimiser keeps pass tracking within this share of the task's tolerances
 
@@ -132,7 +137,7 @@ def rest_to_rest_stations(Q: np.ndarray, clearance: np.ndarray, stations: int = 
     return Q2, clearance[seg_of], np.diff(tau)
 
 
-def free_or_connect(cell, ws, route: Route, qa, qb, settings, ranges, label, counters, leg=None,
+def free_or_connect(cell: CellModel, ws, route: Route, qa, qb, settings, ranges, label, counters, leg=None,
                      termination: Termination = NEVER) -> None:
     """Connect to qb; with ``leg`` (a group key) the connection is one rest-to-rest motion."""
     termination.check("path_planning")
@@ -146,7 +151,7 @@ def free_or_connect(cell, ws, route: Route, qa, qb, settings, ranges, label, cou
                                               int(c.states_checked), float(c.clearance_m.min())))
 
 
-def given_legs(cell, ws, route: Route, Q: np.ndarray, settings, ranges, counters, label: str,
+def given_legs(cell: CellModel, ws, route: Route, Q: np.ndarray, settings, ranges, counters, label: str,
                 termination: Termination = NEVER) -> None:
     """Given via-points, kept; a segment that is not certified free gets an RRT* detour."""
     margin = cell.config.collision_margin_m
@@ -159,7 +164,7 @@ def given_legs(cell, ws, route: Route, Q: np.ndarray, settings, ranges, counters
                              termination=termination)
 
 
-def scan_route(cell, ws, spec: ScanSpec, start: np.ndarray, ranges, settings, counters,
+def scan_route(cell: CellModel, ws, spec: ScanSpec, start: np.ndarray, ranges, settings, counters,
                 termination: Termination = NEVER) -> tuple[Route, ScanPlan]:
     """Scan passes chosen for the region, each an IK chain on one branch, joined by certified
     connections; a pass whose chain or certificate fails is dropped and its area reported."""
@@ -236,7 +241,7 @@ def scan_route(cell, ws, spec: ScanSpec, start: np.ndarray, ranges, settings, co
     return route, plan
 
 
-def tracking_failures(cell, Q: np.ndarray, p, spec) -> np.ndarray:
+def tracking_failures(cell: CellModel, Q: np.ndarray, p, spec) -> np.ndarray:
     """(measured segments,) which of the pass's measured segments cannot be kept: the spline through
     its joint chain leaves the path or speed tolerance at any pace (the error is geometric; evaluated
     on the pass alone, from rest to rest), or the planned path itself misses the standoff tolerance

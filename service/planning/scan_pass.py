@@ -19,6 +19,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
+from typing import TYPE_CHECKING
 
 import numpy as np
 from scipy.ndimage import gaussian_filter1d, maximum_filter1d
@@ -28,6 +29,10 @@ from scancell.cell.geometry import coverage as cov
 from scancell.cell.geometry.views import View
 from scancell.cell.raycast import CellScene, LaserOptics
 from scancell.schemas.task import ScanSpec
+
+if TYPE_CHECKING:
+    from scancell.cell.model import CellModel
+
 
 TRACE_STEP_M = 0.001        # ray spacing of a pass trace
 RUN_SEGMENTS = 5            # segments of a run-in (and of a run-out)
@@ -192,7 +197,7 @@ def _interp(arc: np.ndarray, values: np.ndarray, at: np.ndarray) -> np.ndarray:
 class PassBuilder:
     """Pass construction for one task: the scene, the region and the settings."""
 
-    def __init__(self, cell, spec: ScanSpec, scene: CellScene, region: cov.Region, standoff: float, width: float,
+    def __init__(self, cell: CellModel, spec: ScanSpec, scene: CellScene, region: cov.Region, standoff: float, width: float,
                  d_W: np.ndarray, group: int, view: View):
         self.cell, self.spec, self.scene, self.region, self.d_W = cell, spec, scene, region, d_W
         self.standoff, self.width = standoff, width

@@ -6,6 +6,7 @@ chosen by a greedy set cover of the region's area samples that the laser is pred
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -17,6 +18,10 @@ from scancell.schemas.errors import ErrorCode, PlanError
 from scancell.schemas.task import ScanSpec
 from scancell.service.planning.scan_pass import PassBuilder, PassCheck, ScanPass, pass_pieces, pass_poses, run_of
 from scancell.service.planning.termination import NEVER, Termination
+
+if TYPE_CHECKING:
+    from scancell.cell.model import CellModel
+
 
 MAX_PASS_LINES = 200        # raster lines of one region: beyond it the task is refused up front
 SNAP_DEG = 3.0              # a long axis this close to the view frame's x or y is taken as it
@@ -44,7 +49,7 @@ class ScanPlan:
     def coverage(self) -> float:
         return cov.fractions(self.region, self.state)["covered"]
 
-    def shortfall(self, cell) -> dict:
+    def shortfall(self, cell: CellModel) -> dict:
         """Uncovered area fractions per cause, with where each lies (workpiece frame)."""
         fr = cov.fractions(self.region, self.state)
         out = {}
@@ -68,7 +73,7 @@ class ScanPlan:
         return out
 
 
-def _directions(cell, spec: ScanSpec, region: cov.Region, group: int, view: View) -> list[float]:
+def _directions(cell: CellModel, spec: ScanSpec, region: cov.Region, group: int, view: View) -> list[float]:
     """Candidate raster directions of a view (degrees in its frame): the task's ``direction_deg``
     for a view from the workpiece +z, else the group's long axis and its normal."""
     R_WV = view.R_WV
@@ -96,7 +101,7 @@ class _Setup:
     direction_deg: float
 
 
-def _setup(cell, spec, scene, region, standoff, width, group: int, view: View, direction: float,
+def _setup(cell: CellModel, spec, scene, region, standoff, width, group: int, view: View, direction: float,
            start_tcp) -> _Setup:
     th = np.radians(direction)
     d_P, c_P = np.array([np.cos(th), np.sin(th), 0.0]), np.array([-np.sin(th), np.cos(th), 0.0])
@@ -106,7 +111,7 @@ def _setup(cell, spec, scene, region, standoff, width, group: int, view: View, d
     return _Setup(PassBuilder(cell, spec, scene, region, standoff, width, d_W, group, view), d_P, c_P, float(direction))
 
 
-def generate(cell, spec: ScanSpec, start_tcp: np.ndarray | None = None, check: PassCheck | None = None,
+def generate(cell: CellModel, spec: ScanSpec, start_tcp: np.ndarray | None = None, check: PassCheck | None = None,
              rng: np.random.Generator | None = None, termination: Termination = NEVER) -> ScanPlan:
     """Passes over the region's face groups that the laser is predicted to cover, ordered from
     ``start_tcp`` (a position (3,) or the start's tcp pose (4, 4), whose y axis then decides which
@@ -202,7 +207,7 @@ def _offsets(su: _Setup) -> list[float]:
     return sorted(set(np.round(base + extra, 6)))
 
 
-def _cover(cell, spec, region: cov.Region, setups: list, check, start_tcp, causes: bool = True,
+def _cover(cell: CellModel, spec, region: cov.Region, setups: list, check, start_tcp, causes: bool = True,
            termination: Termination = NEVER) -> ScanPlan:
     """A greedy set cover of the region's samples over the candidate passes of ``setups``; with
     ``check``, every chosen pass is checked and replaced by its feasible pieces until the cover
@@ -282,7 +287,7 @@ def _states(builders: list, region: cov.Region, covered: np.ndarray, returns: li
     return state
 
 
-def restate(cell, plan: ScanPlan, keep: list[int], reasons: dict[int, int]) -> ScanPlan:
+def restate(cell: CellModel, plan: ScanPlan, keep: list[int], reasons: dict[int, int]) -> ScanPlan:
     """The plan with only passes ``keep`` (indices into plan.passes); samples only the others covered
     take the reason given for their pass."""
     passes = [plan.passes[i] for i in keep]

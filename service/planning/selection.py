@@ -9,6 +9,7 @@ from __future__ import annotations
 import dataclasses
 import uuid
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 from scancell.cell.limits import JointLimits
 from scancell.cell.motion.verify import VerificationReport
@@ -17,6 +18,10 @@ from scancell.schemas.messages import JointTrajectory, SelectionAck, now_ns
 from scancell.schemas.results import PlanResult
 from scancell.service.planning import decision
 from scancell.service.planning.plan import trajectory_message, verify_candidate
+
+if TYPE_CHECKING:
+    from scancell.cell.model import CellModel
+
 
 
 @dataclass(frozen=True)
@@ -40,7 +45,7 @@ def choose(result: PlanResult, candidate: int | None, policy: str | None) -> int
     return int(candidate)
 
 
-def select(result: PlanResult, cell, limits: JointLimits | None, candidate: int | None = None, policy: str | None = None,
+def select(result: PlanResult, cell: CellModel, limits: JointLimits | None, candidate: int | None = None, policy: str | None = None,
            operator: str | None = None, trajectory_id: str | None = None, origin: dict | None = None,
            planned_here: bool = False) -> Selection:
     """Choose, verify and build the trajectory of a candidate of ``result`` (planned in ``cell`` under

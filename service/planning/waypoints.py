@@ -9,11 +9,16 @@ previous configuration wins. Failures name the pose index and the reason.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from scancell.cell.kinematics import ik_many
 from scancell.schemas.errors import ErrorCode, PlanError
+
+if TYPE_CHECKING:
+    from scancell.cell.model import CellModel
+
 
 _TWO_PI = 2 * np.pi
 
@@ -36,7 +41,7 @@ def _unwrap(q: np.ndarray, ref: np.ndarray, ranges: np.ndarray) -> np.ndarray | 
     return out
 
 
-def solve_chain(cell, ws, X_WT: np.ndarray, q_prev: np.ndarray, ranges: np.ndarray, margin_m: float,
+def solve_chain(cell: CellModel, ws, X_WT: np.ndarray, q_prev: np.ndarray, ranges: np.ndarray, margin_m: float,
                 max_step_rad: float = 0.6, label: str = "pose", frame: str = "tcp",
                 index_offset: int = 0) -> JointChain:
     """Joint configurations (K, 6) for poses X_WT (K, 4, 4), one branch throughout."""
@@ -86,7 +91,7 @@ def solve_chain(cell, ws, X_WT: np.ndarray, q_prev: np.ndarray, ranges: np.ndarr
     return best[1]
 
 
-def pose_codes(cell, ws, X_WT: np.ndarray, q_near: np.ndarray, ranges: np.ndarray, margin_m: float) -> np.ndarray:
+def pose_codes(cell: CellModel, ws, X_WT: np.ndarray, q_near: np.ndarray, ranges: np.ndarray, margin_m: float) -> np.ndarray:
     """(K,) per tcp pose (K, 4, 4): 0 when some IK branch within the joint ranges keeps ``margin_m``
     clearance, ``coverage.REACH`` when no branch reaches it, ``coverage.COLLISION`` when every one collides."""
     from scancell.cell.geometry.coverage import COLLISION, REACH

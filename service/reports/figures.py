@@ -3,6 +3,7 @@ and, for scan tasks, the coverage map of the region."""
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -13,8 +14,12 @@ from scancell.schemas.task import ScanSpec, ScanTask
 from scancell.service.planning.plan import chosen_trajectory, resolve_limits, task_cell
 from scancell.service.reports import plots
 
+if TYPE_CHECKING:
+    from scancell.cell.model import CellModel
 
-def write_figures(result: PlanResult, cell, out, task: ScanTask | None = None) -> list[str]:
+
+
+def write_figures(result: PlanResult, cell: CellModel, out, task: ScanTask | None = None) -> list[str]:
     """Joint, TCP and 3-D path plots of the recommended candidate, the Pareto front and, for scan
     tasks (given the task), the coverage map of the region."""
     out = Path(out)

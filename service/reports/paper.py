@@ -6,6 +6,7 @@ import json
 import time
 from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -21,6 +22,10 @@ from scancell.service.planning.plan import candidates_from
 from scancell.service.planning.timing import TimingProblem
 from scancell.service.reports import plots, tables
 
+if TYPE_CHECKING:
+    from scancell.cell.model import CellModel
+
+
 REFERENCE = CELL_DIR / "reference" / "paper.yaml"
 
 
@@ -28,7 +33,7 @@ def reference() -> dict:
     return read_yaml(REFERENCE)
 
 
-def problem(cell, energy: str = "rigid", ref: dict | None = None) -> TimingProblem:
+def problem(cell: CellModel, energy: str = "rigid", ref: dict | None = None) -> TimingProblem:
     ref = ref or reference()
     Q = np.array(ref["via_points_rad"], dtype=float)
     n = len(Q) - 1
@@ -67,7 +72,7 @@ def _plot_all(out_dir: Path, F, marks: dict, others: dict, title: str, profiles:
     return [p.name for p, *_ in profiles]
 
 
-def run(cell, out_dir: Path, settings: OptimizerSettings | None = None, energy: str = "rigid",
+def run(cell: CellModel, out_dir: Path, settings: OptimizerSettings | None = None, energy: str = "rigid",
         progress: Callable[[str], None] = lambda s: None, free_knots: int | None = None,
         weighted_solvers: tuple[str, ...] = ("gwo",)) -> dict:
     """Run the experiment and write pareto.json, report.md, pareto.png and joint plots into out_dir.
@@ -202,7 +207,7 @@ def run(cell, out_dir: Path, settings: OptimizerSettings | None = None, energy: 
     return summary
 
 
-def _free_knots(cell, prob: TimingProblem, anchor_h: np.ndarray, ref: dict, per_segment: int, out_dir: Path,
+def _free_knots(cell: CellModel, prob: TimingProblem, anchor_h: np.ndarray, ref: dict, per_segment: int, out_dir: Path,
                 progress: Callable[[str], None]) -> dict:
     """The fastest trajectory with free knots, verified (limits at 1 ms, clearance for all t), its
     joint profiles plotted; what the report and the CLI say of it."""

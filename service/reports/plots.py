@@ -3,6 +3,7 @@ part and the coverage map (PNG, matplotlib Agg)."""
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import matplotlib
 
@@ -11,6 +12,10 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from scancell.cell.motion.trajectory import Trajectory  # noqa: E402
+
+if TYPE_CHECKING:
+    from scancell.cell.model import CellModel
+
 
 
 def pareto(path: Path, F: np.ndarray, marks: dict, others: dict | None = None, title: str = "") -> Path:
@@ -74,7 +79,7 @@ def joint_profiles(path: Path, traj: Trajectory, limits, title: str = "", knots:
     return path
 
 
-def tcp_profile(path: Path, traj: Trajectory, cell, windows_s=(), max_speed_m_s: float | None = None,
+def tcp_profile(path: Path, traj: Trajectory, cell: CellModel, windows_s=(), max_speed_m_s: float | None = None,
                 title: str = "", passes=()) -> Path:
     """TCP position and speed over time; scan passes shaded, the scan-speed limit dashed and, for each
     pass (service.verify.PassSpec), its speed plateau with the tolerance band."""
@@ -118,7 +123,7 @@ COVERAGE_COLOURS = {"covered": "tab:green", "occluded": "dimgrey", "fixture": "t
                     "gap": "tab:blue"}
 
 
-def coverage_map(path: Path, cell, region, state: np.ndarray, title: str = "") -> Path:
+def coverage_map(path: Path, cell: CellModel, region, state: np.ndarray, title: str = "") -> Path:
     """The scan region seen from above in the workpiece frame, each area sample coloured by whether it
     is covered and, if not, why (service.coverage.REASONS). A region of several face groups gets
     :func:`coverage_views`: the part in 3-D and each group seen along its own normal."""
@@ -146,7 +151,7 @@ def coverage_map(path: Path, cell, region, state: np.ndarray, title: str = "") -
     return path
 
 
-def path_3d(path: Path, traj: Trajectory, cell, windows_s=(), title: str = "") -> Path:
+def path_3d(path: Path, traj: Trajectory, cell: CellModel, windows_s=(), title: str = "") -> Path:
     """The tcp path in 3-D over the workpiece and fixtures; scan passes in green, transitions grey."""
     from scancell.cell.kinematics import fk_batch
 
@@ -193,7 +198,7 @@ def path_3d(path: Path, traj: Trajectory, cell, windows_s=(), title: str = "") -
     return path
 
 
-def coverage_views(path: Path, cell, region, state: np.ndarray, title: str = "") -> Path:
+def coverage_views(path: Path, cell: CellModel, region, state: np.ndarray, title: str = "") -> Path:
     """Coverage of a region of several face groups: the part in 3-D (workpiece frame), then one panel
     per face group seen along its own normal (its view frame), samples coloured by state with the
     group's covered fraction and its largest uncovered cause."""
