@@ -63,7 +63,8 @@ def main() -> None:
         robot = RobotSimulator(cell, S[1], speed=args.speed)
         scanner = ScannerSimulator(cell, S[2])
     status = []
-    S[4].declare_subscriber("scancell/cell1/robot/status", lambda x: status.append((time.perf_counter(), json.loads(x.payload.to_bytes()))))
+    S[4].declare_subscriber("scancell/cell1/robot/status",
+                            lambda x: status.append((time.perf_counter(), json.loads(x.payload.to_bytes()))))
     time.sleep(0.5)
     task = json.loads((EXAMPLES / "scan_door_panel.json").read_text())
     ok, result = PlannerClient(S[4]).plan(json.dumps(task).encode(), 300)

@@ -213,7 +213,8 @@ def parse_cell(doc: dict, source: str = "<memory>", base_dir: Path | None = None
         if not path.is_absolute() and base_dir is not None:
             path = base_dir / path
         if path.suffix.lower() not in (".stl", ".ply", ".obj"):
-            raise CellConfigError("workpiece.source", f"'{src}' is neither builtin:<name> nor an .stl/.ply/.obj mesh", source)
+            raise CellConfigError("workpiece.source", f"'{src}' is neither builtin:<name> nor an .stl/.ply/.obj mesh",
+                                  source)
         if not path.is_file():
             raise CellConfigError("workpiece.source", f"mesh file '{path}' does not exist", source)
         src = str(path)

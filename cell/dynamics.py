@@ -50,7 +50,8 @@ class RneaParams:
 
 
 @njit(cache=True, nogil=True, fastmath=True, inline="always")
-def rnea_point(R_parent, p_parent, mass, com, inertia_c, armature, gravity, cq, sq, qd, qdd, F, M, tau):  # pragma: no cover
+def rnea_point(R_parent, p_parent, mass, com, inertia_c, armature, gravity, cq, sq, qd, qdd, F, M,
+               tau):  # pragma: no cover
     """One sample of the recursion: cq, sq = cos, sin of q (n,); qd, qdd (n,); F, M (n, 3) scratch; tau (n,) out."""
     n = cq.shape[0]
     pw0 = 0.0
@@ -170,6 +171,7 @@ def rnea(params: RneaParams, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> 
     return tau.reshape(shape)
 
 
-def inverse_dynamics(cell: CellModel, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray, payload: bool = True) -> np.ndarray:
+def inverse_dynamics(cell: CellModel, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray,
+                     payload: bool = True) -> np.ndarray:
     """Joint torques (..., 6) of the cell's arm, with or without the scanner payload."""
     return rnea(cell.rnea if payload else cell.rnea_bare, q, qd, qdd)

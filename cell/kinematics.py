@@ -227,7 +227,8 @@ def _rigid_inverse(X):  # pragma: no cover
 
 
 @njit(cache=True, nogil=True)
-def _ik_kernel(rows, offset, sign, X_0F, q6_free, singular_sin, boundary, sols, valid, cause, measure):  # pragma: no cover
+def _ik_kernel(rows, offset, sign, X_0F, q6_free, singular_sin, boundary, sols, valid, cause,
+               measure):  # pragma: no cover
     """:func:`ik_dh` compiled, one pose at a time: the same rules, slots and causes."""
     K = X_0F.shape[0]
     a2, a3, d4, d6 = rows[1, 1], rows[2, 1], rows[3, 2], rows[5, 2]
@@ -360,7 +361,8 @@ def _solve(model, X_W: np.ndarray, frame: str, q_near, position_rad, tol, compil
             out.append(IKResult(IKStatus.UNREACHABLE, np.zeros((0, 6)), (),
                                 f"all {int(n_valid[k])} IK branches violate the joint ranges"))
         elif not counts[k]:
-            out.append(IKResult(IKStatus.UNREACHABLE, np.zeros((0, 6)), (), "no branch reproduces the pose (numerical)"))
+            out.append(IKResult(IKStatus.UNREACHABLE, np.zeros((0, 6)), (),
+                                "no branch reproduces the pose (numerical)"))
         else:
             keep = order[k][kept[k]]
             out.append(IKResult(IKStatus.OK, tf.frozen(best[k, keep]),

@@ -291,7 +291,8 @@ class RobotSimulator:
                                              "was used for another trajectory before: one selection, one run"})
                 return
             if not self.executed.add(traj_id):        # written (durably) before the arm moves
-                self._refuse_claim(traj_id, {"check": "replay", "message": f"trajectory {traj_id!r} was accepted before"})
+                self._refuse_claim(traj_id,
+                                   {"check": "replay", "message": f"trajectory {traj_id!r} was accepted before"})
                 return
             if grant is not None:
                 self.executed.add(grant)
@@ -354,7 +355,8 @@ class RobotSimulator:
         period = 1.0 / self.rate_hz
         next_wall = time.monotonic()
         last_status = 0.0
-        idle_every = max(1, int(self.rate_hz * self.speed / self.idle_rate_hz))   # idle states at idle_rate_hz of wall time
+        # idle states at idle_rate_hz of wall time
+        idle_every = max(1, int(self.rate_hz * self.speed / self.idle_rate_hz))
         k = 0
         while not self.stop_flag.is_set():
             try:

@@ -54,7 +54,8 @@ OPERATIONS = {
     "serve": {"ingress": ["declare_queryable", "reply"], "egress": ["query"]},
     "query": {"ingress": ["query"], "egress": ["reply", "declare_queryable"]},
     "token": {"ingress": ["liveliness_token"], "egress": []},
-    "watch": {"ingress": ["declare_liveliness_subscriber", "liveliness_query"], "egress": ["liveliness_token", "reply"]},
+    "watch": {"ingress": ["declare_liveliness_subscriber", "liveliness_query"],
+              "egress": ["liveliness_token", "reply"]},
 }
 
 

@@ -8,7 +8,8 @@ import zenoh
 
 from scancell.schemas.transport.session import free_port, wait_port, zenoh_config
 
-__all__ = ["free_port", "wait_port", "eventually", "protobuf_class", "example", "paper_task", "small_joint_result", "LoopbackPair"]
+__all__ = ["free_port", "wait_port", "eventually", "protobuf_class", "example", "paper_task", "small_joint_result",
+           "LoopbackPair"]
 
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLES = ROOT / "examples"

@@ -128,7 +128,8 @@ def case_cells(folder: Path) -> dict:
     _write(folder / "bracket.stl", *heightfield(lambda x, y: np.where(x > 0.03, 0.07, 0.03), 0.3, 0.22, 60, 4))
     cases["stepped_bracket"] = (cell_with("bracket.stl", pose((0.5, 0.25, 0.0)), folder=folder), {}, {})
     _write(folder / "pipe.stl", *cylinder_x(0.06, 0.36))
-    cases["pipe_along"] = (cell_with("pipe.stl", pose((0.5, 0.25, 0.0)), folder=folder), {"max_normal_angle_deg": 45}, {})
+    cases["pipe_along"] = (cell_with("pipe.stl", pose((0.5, 0.25, 0.0)), folder=folder), {"max_normal_angle_deg": 45},
+                           {})
     cases["pipe_across"] = (cell_with("pipe.stl", pose((0.5, 0.25, 0.0), yaw_deg=90.0), folder=folder),
                             {"max_normal_angle_deg": 45}, {})
     _write(folder / "trough.stl", *heightfield(lambda x, y: 0.03 + 0.05 * (2 * y / 0.24) ** 2, 0.3, 0.24, 60, 48))

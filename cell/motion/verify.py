@@ -329,7 +329,8 @@ def distance_to_polyline(points: np.ndarray, line: np.ndarray) -> np.ndarray:
     return out
 
 
-def verify_passes(traj: Trajectory, cell: CellModel, passes, period_s: float = 1e-3, scene=None) -> tuple[list, list[dict]]:
+def verify_passes(traj: Trajectory, cell: CellModel, passes, period_s: float = 1e-3,
+                  scene=None) -> tuple[list, list[dict]]:
     """Check every pass's measured section at ``period_s`` (<= 1 ms) with Pinocchio kinematics and
     open3d ray casting: (violations, per-pass figures).
 

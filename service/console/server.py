@@ -66,7 +66,8 @@ class ConsoleServer:
             accounts = Accounts.load(accounts, trust)
         self.board = Board(cell.cell_id)
         self.link = CellLink(self.board, session, trust, log)
-        self.console = Console(cell, self.board, self.link, accounts, data_dirs, recordings, log, secure_cookie=bool(tls))
+        self.console = Console(cell, self.board, self.link, accounts, data_dirs, recordings, log,
+                               secure_cookie=bool(tls))
         threading.Thread(target=self.console.part_mesh, name="console-part", daemon=True).start()   # ready when asked
         try:
             self.http = HttpThread(self.console.app, host, port, tls)

@@ -167,7 +167,8 @@ def refine(problem: TimingProblem, anchor_h: np.ndarray, settings: KnotSettings 
     z, iterations = z0, 0
     for _ in range(settings.rounds):
         res = scipy_minimize(total, z, jac=total_grad, method="SLSQP", bounds=bounds,
-                             constraints=[{"type": "ineq", "fun": lambda x: -value(x), "jac": lambda x: -jacobian(x).T}],
+                             constraints=[{"type": "ineq", "fun": lambda x: -value(x),
+                                           "jac": lambda x: -jacobian(x).T}],
                              options={"maxiter": settings.max_iterations, "ftol": 1e-10},
                              callback=lambda zk: termination.check("knots"))
         iterations += int(res.nit)

@@ -366,7 +366,8 @@ class PassBuilder:
         return cov.laser_returns(self.optics, self.scene, X)
 
 
-def pass_pieces(b: PassBuilder, run: _Run, d_W: np.ndarray, check: PassCheck | None, dropped: list, depth: int = 0) -> list:
+def pass_pieces(b: PassBuilder, run: _Run, d_W: np.ndarray, check: PassCheck | None, dropped: list,
+                depth: int = 0) -> list:
     """Feasible passes over a run: fixture-blocked stretches are cut out, then the pass is checked
     (IK and clearance of its poses, its joint chain, its tracking); failing measured poses split the
     run around them, a failing run-in or run-out trims the run at that end. What is cut away is

@@ -107,7 +107,8 @@ def _setup(cell: CellModel, spec, scene, region, standoff, width, group: int, vi
     d_P, c_P = np.array([np.cos(th), np.sin(th), 0.0]), np.array([-np.sin(th), np.cos(th), 0.0])
     d_W = view.R_WV @ d_P
     if start_tcp is not None and np.shape(start_tcp) == (4, 4) and start_tcp[:3, 1] @ d_W < 0:
-        d_W = -d_W        # the laser line is symmetric: keep the tool's y on the start's side (no half-turn of the wrist)
+        # the laser line is symmetric: keep the tool's y on the start's side (no half-turn of the wrist)
+        d_W = -d_W
     return _Setup(PassBuilder(cell, spec, scene, region, standoff, width, d_W, group, view), d_P, c_P, float(direction))
 
 

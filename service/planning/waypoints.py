@@ -91,7 +91,8 @@ def solve_chain(cell: CellModel, ws, X_WT: np.ndarray, q_prev: np.ndarray, range
     return best[1]
 
 
-def pose_codes(cell: CellModel, ws, X_WT: np.ndarray, q_near: np.ndarray, ranges: np.ndarray, margin_m: float) -> np.ndarray:
+def pose_codes(cell: CellModel, ws, X_WT: np.ndarray, q_near: np.ndarray, ranges: np.ndarray,
+               margin_m: float) -> np.ndarray:
     """(K,) per tcp pose (K, 4, 4): 0 when some IK branch within the joint ranges keeps ``margin_m``
     clearance, ``coverage.REACH`` when no branch reaches it, ``coverage.COLLISION`` when every one collides."""
     from scancell.cell.geometry.coverage import COLLISION, REACH

@@ -33,7 +33,8 @@ def write_figures(result: PlanResult, cell: CellModel, out, task: ScanTask | Non
     vmax = None if result.scan is None else result.scan.max_tcp_speed_m_s
     plots.tcp_profile(out / "tcp.png", traj, cell, windows, vmax, title, specs)
     plots.path_3d(out / "path3d.png", traj, cell, windows, title)
-    plots.pareto(out / "pareto.png", result.F, {"recommended": result.recommended}, None, f"{result.task_id}: Pareto front")
+    plots.pareto(out / "pareto.png", result.F, {"recommended": result.recommended}, None,
+                 f"{result.task_id}: Pareto front")
     names = ["joints.png", "tcp.png", "path3d.png", "pareto.png"]
     scan = result.scan
     if task is not None and isinstance(task.waypoints, ScanSpec) and scan is not None:

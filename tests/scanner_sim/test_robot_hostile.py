@@ -48,7 +48,8 @@ MUTATIONS = ["degenerate", "tiny_interval", "first_interval", "scale_time", "hug
              "drop_point", "reversed_knots", "unclamped", "degree"]
 
 
-@settings(max_examples=300, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(max_examples=300, deadline=None, derandomize=True,
+          suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(st.sampled_from(MUTATIONS), st.floats(0.0, 0.99), st.integers(0, 1000))
 def test_a_mutated_spline_is_refused_and_the_refusal_can_be_sent(cell, kind, x, i):
     bad = _mutate(valid(cell), kind, x, i)

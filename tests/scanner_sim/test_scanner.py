@@ -81,8 +81,10 @@ def run_chain(cell, task, out_dir):
     scanner = ScannerSimulator(cell, sessions[2], seed=3)
     asm = Assembler(cell, sessions[3], out_dir)
     profiles, clouds = [], []
-    sessions[4].declare_subscriber("scancell/cell1/scanner/profile", lambda s: profiles.append(len(s.payload.to_bytes())))
-    sessions[4].declare_subscriber("scancell/cell1/scanner/cloud/**", lambda s: clouds.append(json.loads(s.payload.to_bytes())))
+    sessions[4].declare_subscriber("scancell/cell1/scanner/profile",
+                                   lambda s: profiles.append(len(s.payload.to_bytes())))
+    sessions[4].declare_subscriber("scancell/cell1/scanner/cloud/**",
+                                   lambda s: clouds.append(json.loads(s.payload.to_bytes())))
     wait_alive(sessions[4], "cell1", {"planner", "robot", "scanner", "assembler"}, 60)
     eventually(lambda: svc.arm.latest is not None, 60, "the arm's joint state at the planner")
     wait_subscribed(sessions[3], "scancell/cell1/scanner/cloud/any")

@@ -16,7 +16,8 @@ TRUST = TrustStore.of({"planner": PLANNER.public_b64, "operators": {"alice": ALI
 
 
 def front(**kw):
-    return ParetoFront("t1", 1, ("time_s", "jerk_deg_s3", "energy_j"), 0, (FrontCandidate(0, 12.0, 30.0, 40.0, 0.02),), **kw)
+    return ParetoFront("t1", 1, ("time_s", "jerk_deg_s3", "energy_j"), 0, (FrontCandidate(0, 12.0, 30.0, 40.0, 0.02),),
+                       **kw)
 
 
 def test_a_signed_message_verifies_after_the_wire_and_names_its_signer():
@@ -129,7 +130,8 @@ def test_a_bound_selection_names_its_result_and_expires():
     result = {"task_id": "t1", "candidates": [1, 2], "signature": {"alg": "ed25519", "key_id": "planner", "value": "x"}}
     a = Selection.bound("t1", result, candidate=1, operator="alice", lifetime_s=30, now=10**18)
     b = Selection.bound("t1", {**result, "signature": None}, candidate=1, operator="alice", lifetime_s=30, now=10**18)
-    assert a.result_digest == b.result_digest == digest(result) and a.nonce != b.nonce   # the signature is no part of it
+    # the signature is no part of it
+    assert a.result_digest == b.result_digest == digest(result) and a.nonce != b.nonce
     assert a.expires_ns == 10**18 + 30 * 10**9 and len(a.nonce) >= 16
     Selection.from_wire(a.to_wire(signer=ALICE))
     assert Selection.bound("t1", None, policy="knee").result_digest is None

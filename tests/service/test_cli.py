@@ -159,7 +159,8 @@ def test_serve_plan_select_watch_through_the_entry_point(tmp_path):
         me.declare_subscriber("scancell/cell1/robot/trajectory", lambda x: seen.append(1))
         watch = subprocess.Popen([str(SCRIPT), "watch", "--connect", ep, "--duration", "25"], stdout=subprocess.PIPE,
                                  stderr=subprocess.PIPE, text=True)
-        wait_subscribed(me, "scancell/cell1/planner/progress/cli-remote", 30)   # matched by the watcher (and nothing else)
+        # matched by the watcher (and nothing else)
+        wait_subscribed(me, "scancell/cell1/planner/progress/cli-remote", 30)
         examples = Path(__file__).resolve().parents[2] / "examples"
         task = json.loads((examples / "paper_joints.json").read_text())
         task.update(task_id="cli-remote", optimizer={"population": 12, "generations": 6},

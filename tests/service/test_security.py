@@ -169,7 +169,8 @@ def test_the_legitimate_flow_works_and_forgeries_are_refused_and_flagged(secure,
     counts0 = dict(secure.robot.counts)
     forged = Trajectory.through(PAPER_VIA_POINTS[-2:], [3.0]).to_message(
         "forged-traj", "sec-1", secure.cell.joint_names, 0.05)
-    thief.put(K.trajectory, forged.to_wire(signer=SigningKey.generate("planner")), congestion_control=zenoh.CongestionControl.BLOCK)
+    thief.put(K.trajectory, forged.to_wire(signer=SigningKey.generate("planner")),
+              congestion_control=zenoh.CongestionControl.BLOCK)
     eventually(lambda: secure.robot.counts["refused"] == counts0["refused"] + 1, 60, "the forged trajectory refused")
     fault = eventually(lambda: [s for s in secure.status if s["state"] == "fault" and s.get("reason") and
                                 s["reason"].get("claimed_trajectory_id") == "forged-traj"], 60, "its fault")[-1]

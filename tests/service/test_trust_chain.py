@@ -168,7 +168,8 @@ def test_every_stop_is_obeyed_and_recorded_with_its_sender(cell):
         got = [json.loads(d) for _, d in _recorded(cell, lambda t, d: t.endswith("recorder/stops"))]
         return got[-4:] if len(got) >= 4 else None
 
-    notes = eventually(recorded_notes, 60, "the recorder's notes on the stops", poll_s=0.3)   # a whole file read per poll
+    # a whole file read per poll
+    notes = eventually(recorded_notes, 60, "the recorder's notes on the stops", poll_s=0.3)
     assert [n["verdict"] for n in notes] == [v for _, v in payloads]
     assert notes[2]["key_id"] == "operator:alice" and notes[2]["signer"] == "alice"
     assert all(abs(n["received_ns"] - time.time_ns()) < 120e9 for n in notes)

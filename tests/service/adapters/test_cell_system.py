@@ -134,7 +134,8 @@ def test_a_task_sent_while_the_arm_still_moves_is_planned_from_where_it_comes_to
     names = list(cell.joint_names)
     try:
         arm.put(JointState(time.time_ns(), names, q_moving.tolist(), [0.1] * 6, [0.0] * 6).to_wire())
-        eventually(lambda: c.planner.arm.latest is not None and c.planner.arm.moving, 60, "the moving arm at the planner")
+        eventually(lambda: c.planner.arm.latest is not None and c.planner.arm.moving, 60,
+                   "the moving arm at the planner")
         n0 = c.planner.counts["plan_requests"]
         out: dict = {}
         t = threading.Thread(target=lambda: out.update(zip(("ok", "doc"), c.client.plan(_task("after-motion"), 120))))

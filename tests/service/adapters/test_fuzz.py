@@ -35,7 +35,8 @@ def _value(rng, depth=0):
     if kind == 5:
         return [_value(rng, depth + 1) for _ in range(rng.integers(0, 8))]
     if kind == 6:
-        return {TEXTS[rng.integers(0, len(TEXTS))][:20] or "k": _value(rng, depth + 1) for _ in range(rng.integers(0, 5))}
+        return {TEXTS[rng.integers(0, len(TEXTS))][:20] or "k": _value(rng, depth + 1)
+                for _ in range(rng.integers(0, 5))}
     return [[_value(rng, depth + 1)] * 6 for _ in range(rng.integers(1, 14))]
 
 

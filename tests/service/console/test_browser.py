@@ -218,7 +218,8 @@ def test_demo_with_an_operator_in_the_console_then_its_outputs(tmp_path, out_dir
                                         "by_state": {}}
         for ms, state in seen:
             timings["update_latency_ms"]["by_state"].setdefault(state, []).append(round(ms, 1))
-        timings["board_lag_ms"] = page.request.get(f"{url}/api/state").json()["lag_ms"]   # at the console, before the page
+        # at the console, before the page
+        timings["board_lag_ms"] = page.request.get(f"{url}/api/state").json()["lag_ms"]
         assert a.own_errors() == [] and b.own_errors() == []
         demo.wait_for("Ctrl-C stops the cell", 60)
     finally:

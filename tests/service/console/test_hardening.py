@@ -210,7 +210,8 @@ def test_back_off_doubles_per_failure_and_a_success_clears_the_source(tmp_path, 
     free = acc.THROTTLE_FREE - 1
     assert waits[:free] == [0.0] * free
     grown = waits[free:]
-    assert grown[0] == acc.THROTTLE_BASE_S and all(b == min(2 * x, acc.THROTTLE_MAX_S) for x, b in zip(grown, grown[1:]))
+    assert grown[0] == acc.THROTTLE_BASE_S and all(b == min(2 * x, acc.THROTTLE_MAX_S) for x, b in zip(grown,
+                                                                                                       grown[1:]))
     assert a.login("alice", "alice-password", "10.1.1.1").name == "alice"
     assert "10.1.1.1" not in a._failures
 

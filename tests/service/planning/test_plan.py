@@ -119,7 +119,8 @@ def test_tool_pose_task(cell):
 
 
 def test_unreachable_pose_names_its_index(cell):
-    poses = [{"position": [0.4, 0.2, 0.3], "quaternion": [1, 0, 0, 0]}, {"position": [2.0, 0, 0.3], "quaternion": [1, 0, 0, 0]}]
+    poses = [{"position": [0.4, 0.2, 0.3], "quaternion": [1, 0, 0, 0]},
+             {"position": [2.0, 0, 0.3], "quaternion": [1, 0, 0, 0]}]
     with pytest.raises(PlanError) as exc:
         plan({"task_id": "far", "waypoints": {"tool_poses": poses}}, cell)
     assert exc.value.code is ErrorCode.UNREACHABLE and exc.value.details["pose_index"] == 1
