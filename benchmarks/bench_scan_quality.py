@@ -48,8 +48,8 @@ def run(name: str, cell, doc: dict) -> str:
     rep = sc.report
     short = ", ".join(f"{k} {v['fraction']:.1%}" for k, v in sc.uncovered.items() if v["fraction"] >= 0.001)
     return (f"| {name} | {dt:.2f} | {sc.pass_count} | {sc.coverage:.1%} / {q['coverage']:.1%} "
-            f"| {max(f['path_deviation_m'] for f in rep) * 1e3:.3f} | {max(f['standoff_error_m'] for f in rep) * 1e3:.3f} "
-            f"| ±{max(f['speed_variation'] for f in rep):.2%} | {min(c.time_s for c in res.candidates):.1f} "
+            f"| {max(f.path_deviation_m for f in rep) * 1e3:.3f} | {max(f.standoff_error_m for f in rep) * 1e3:.3f} "
+            f"| ±{max(f.speed_variation for f in rep):.2%} | {min(c.time_s for c in res.candidates):.1f} "
             f"| {short or '–'} |")
 
 

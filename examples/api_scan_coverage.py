@@ -26,4 +26,4 @@ for cause, share in scan.uncovered.items():
 best = result.candidates[result.recommended]
 for p, v, fig in zip(scan.passes, best.pass_speeds_m_s, scan.report):
     print(f"  pass {p.index}: {p.length_m * 1e3:.0f} mm at {v * 1e3:.1f} mm/s, path within "
-          f"{fig['path_deviation_m'] * 1e3:.3f} mm, speed within ±{fig['speed_variation']:.2%}")
+          f"{fig.path_deviation_m * 1e3:.3f} mm, speed within ±{fig.speed_variation:.2%}")

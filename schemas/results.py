@@ -13,6 +13,7 @@ from typing import ClassVar
 import numpy as np
 
 from scancell.cell.limits import JointLimits
+from scancell.cell.motion.verify import PassFigures, VerificationReport
 from scancell.schemas.messages import Message, _wire_value
 
 PEAK_KINDS = ("velocity_rad_s", "acceleration_rad_s2", "jerk_rad_s3", "torque_nm")
@@ -90,8 +91,21 @@ class Verification:
     violations: list
     min_clearance_m: float | None
     peaks: dict
-    passes: list                 # per scan pass: its tracking figures
+    passes: tuple[PassFigures, ...]  # per scan pass: its tracking figures
     candidate: int
+
+    @staticmethod
+    def of(report: VerificationReport, candidate: int) -> Verification:
+        """The wire form of the verifier's report on ``candidate``."""
+        d = report.to_dict()
+        return Verification(report.ok, report.period_s, report.n_samples, d["violations"], report.min_clearance_m,
+                            d["peaks"], tuple(report.passes), int(candidate))
+
+    @staticmethod
+    def from_dict(d: dict) -> Verification:
+        return Verification(bool(d["ok"]), float(d["period_s"]), int(d["n_samples"]), list(d["violations"]),
+                            d.get("min_clearance_m"), dict(d["peaks"]),
+                            tuple(PassFigures.from_dict(p) for p in d.get("passes", ())), int(d["candidate"]))
 
 
 @dataclass(frozen=True)
@@ -142,7 +156,7 @@ class ScanSummary:
     max_tcp_speed_m_s: float
     state_b64: str
     state_reasons: tuple
-    report: tuple = ()           # per pass: the verifier's figures for the recommended candidate
+    report: tuple[PassFigures, ...] = ()   # per pass: the verifier's figures for the recommended candidate
     groups: tuple = ()           # per face group: name, area, coverage, uncovered per cause, passes, views
 
     @property
@@ -173,7 +187,8 @@ class ScanSummary:
                            float(d["required_coverage"]), dict(d["uncovered"]), dict(d["region"]),
                            float(d["region_area_m2"]), float(d["line_width_m"]), float(d["standoff_m"]),
                            float(d["direction_deg"]), float(d["max_tcp_speed_m_s"]), d["state_b64"],
-                           tuple(d["state_reasons"]), tuple(d.get("report", ())), tuple(d.get("groups", ())))
+                           tuple(d["state_reasons"]), tuple(PassFigures.from_dict(f) for f in d.get("report", ())),
+                           tuple(d.get("groups", ())))
 
 
 @dataclass(frozen=True)
@@ -244,7 +259,7 @@ class PlanResult(Message):
         if v.get("transitions") is not None:
             v["transitions"] = tuple(Transition(**t) for t in v["transitions"])
         if v.get("verification") is not None:
-            v["verification"] = Verification(**v["verification"])
+            v["verification"] = Verification.from_dict(v["verification"])
         if v.get("scan") is not None:
             v["scan"] = ScanSummary.from_dict(v["scan"])
         return cls(**v)

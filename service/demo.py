@@ -396,8 +396,8 @@ def _report(out, task, res: PlanResult, q, stages, chain, mcap_path, figures, ra
               "|---:|---:|---:|---:|---:|---:|---:|"]
         speeds = c.pass_speeds_m_s if c.pass_speeds_m_s is not None else []
         for f, v in zip(scan.report, speeds):
-            L.append(f"| {f['index']} | {f['length_m'] * 1e3:.0f} mm | {v * 1e3:.1f} mm/s | ±{f['speed_variation']:.2%} "
-                     f"| {f['path_deviation_m'] * 1e3:.3f} mm | {f['standoff_error_m'] * 1e3:.3f} mm "
+            L.append(f"| {f.index} | {(f.length_m or 0.0) * 1e3:.0f} mm | {v * 1e3:.1f} mm/s | ±{f.speed_variation:.2%} "
+                     f"| {f.path_deviation_m * 1e3:.3f} mm | {f.standoff_error_m * 1e3:.3f} mm "
                      f"| {v / rate_hz * 1e3:.2f} mm |")
         L += ["", "The pass figures in the plan's report are for its recommended candidate; speeds above are "
               "the executed candidate's.", ""]

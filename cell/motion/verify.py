@@ -90,6 +90,38 @@ def shape_problem(traj: Trajectory, n_joints: int, max_duration_s: float = MAX_D
     return None
 
 
+@dataclass(frozen=True)
+class PassFigures:
+    """What the verifier measured on one scan pass's measured section at 1 ms (the bounds between
+    samples included); ``length_m`` and ``profile_spacing_m`` are the planner's, added to its report."""
+
+    index: int
+    window_s: tuple[float, float]
+    samples: int
+    path_deviation_m: float           # tcp from the planned path, at most
+    speed_m_s: float                  # the pass speed
+    speed_mean_m_s: float
+    speed_variation: float            # |speed / pass speed - 1|, at most
+    speed_cv: float
+    standoff_error_m: float           # |range - standoff| where the laser centre meets the part; NaN if nowhere
+    standoff_checked: float           # the share of samples where it does
+    length_m: float | None = None
+    profile_spacing_m: float | None = None
+
+    def to_dict(self) -> dict:
+        d = {k: getattr(self, k) for k in self.__dataclass_fields__ if getattr(self, k) is not None}
+        d["window_s"] = [float(v) for v in self.window_s]
+        return d
+
+    @staticmethod
+    def from_dict(d: dict) -> PassFigures:
+        return PassFigures(int(d["index"]), (float(d["window_s"][0]), float(d["window_s"][1])), int(d["samples"]),
+                           float(d["path_deviation_m"]), float(d["speed_m_s"]), float(d["speed_mean_m_s"]),
+                           float(d["speed_variation"]), float(d["speed_cv"]),
+                           float("nan") if d.get("standoff_error_m") is None else float(d["standoff_error_m"]),
+                           float(d["standoff_checked"]), d.get("length_m"), d.get("profile_spacing_m"))
+
+
 @dataclass
 class VerificationReport:
     ok: bool
@@ -98,7 +130,7 @@ class VerificationReport:
     violations: list = field(default_factory=list)
     peaks: dict = field(default_factory=dict)
     min_clearance_m: float | None = None
-    passes: list = field(default_factory=list)     # per scan pass: its tracking figures
+    passes: list[PassFigures] = field(default_factory=list)     # per scan pass: its tracking figures
 
     def summary(self) -> str:
         if self.ok:
@@ -108,7 +140,8 @@ class VerificationReport:
     def to_dict(self) -> dict:
         return {"ok": self.ok, "period_s": self.period_s, "n_samples": self.n_samples,
                 "violations": [v.to_dict() for v in self.violations], "min_clearance_m": self.min_clearance_m,
-                "peaks": {k: np.asarray(v).tolist() for k, v in self.peaks.items()}, "passes": self.passes}
+                "peaks": {k: np.asarray(v).tolist() for k, v in self.peaks.items()},
+                "passes": [p.to_dict() for p in self.passes]}
 
 
 def _first_exceed(values: np.ndarray, bound: np.ndarray, t: np.ndarray, kind: str, names, limits) -> list[Violation]:
@@ -255,7 +288,7 @@ def verify(traj: Trajectory, limits: JointLimits, cell: CellModel | None = None,
             if float(clear.min()) < margin:
                 w = int(np.argmin(clear))
                 viol.append(Violation("clearance", None, float(tc[w]), min_clear, margin))
-    figures: list = []
+    figures: list[PassFigures] = []
     if passes and cell is not None:
         more, figures = verify_passes(traj, cell, passes, period_s)
         viol += more
@@ -330,7 +363,7 @@ def distance_to_polyline(points: np.ndarray, line: np.ndarray) -> np.ndarray:
 
 
 def verify_passes(traj: Trajectory, cell: CellModel, passes, period_s: float = 1e-3,
-                  scene=None) -> tuple[list, list[dict]]:
+                  scene=None) -> tuple[list, list[PassFigures]]:
     """Check every pass's measured section at ``period_s`` (<= 1 ms) with Pinocchio kinematics and
     open3d ray casting: (violations, per-pass figures).
 
@@ -346,13 +379,14 @@ def verify_passes(traj: Trajectory, cell: CellModel, passes, period_s: float = 1
     data = model.createData()
     scene = scene or CellScene(cell)
     viol: list[Violation] = []
-    figures = []
+    figures: list[PassFigures] = []
     for k, ps in enumerate(passes):
         t0, t1 = ps.window_s
         if not 0.0 <= t0 < t1 <= traj.duration_s + 1e-9:
             viol.append(Violation("shape", None, float(t0), 0.0, 0.0, detail=f"pass {k}'s window [{t0:.6g}, "
                                   f"{t1:.6g}] s is not an interval inside the trajectory's {traj.duration_s:.6g} s"))
-            figures.append({"index": k, "window_s": [float(t0), float(t1)], "samples": 0})
+            nan = float("nan")            # nothing measured: the window is not the trajectory's
+            figures.append(PassFigures(k, (float(t0), float(t1)), 0, nan, float(ps.speed_m_s), nan, nan, nan, nan, 0.0))
             continue
         t = np.arange(t0, t1 + 1e-12, period_s)
         if len(t) < 2:
@@ -378,11 +412,9 @@ def verify_passes(traj: Trajectory, cell: CellModel, passes, period_s: float = 1
             (-(n * z).sum(axis=1) >= np.cos(np.radians(ps.max_normal_angle_deg)))
         stand = np.abs(r - ps.standoff_m)
         stand_max = float(stand[on].max()) if on.any() else float("nan")
-        fig = {"index": k, "window_s": [float(t0), float(t1)], "samples": int(len(t)),
-               "path_deviation_m": float(dev.max()), "speed_m_s": float(ps.speed_m_s),
-               "speed_mean_m_s": float(speed.mean()), "speed_variation": float(rel.max()),
-               "speed_cv": float(speed.std() / max(speed.mean(), 1e-12)), "standoff_error_m": stand_max,
-               "standoff_checked": float(on.mean())}
+        fig = PassFigures(k, (float(t0), float(t1)), int(len(t)), float(dev.max()), float(ps.speed_m_s),
+                          float(speed.mean()), float(rel.max()), float(speed.std() / max(speed.mean(), 1e-12)),
+                          stand_max, float(on.mean()))
         figures.append(fig)
         if not np.all(np.isfinite(dev)) or dev.max() > ps.path_tolerance_m:
             i = int(np.nanargmax(np.where(np.isfinite(dev), dev, np.inf)))

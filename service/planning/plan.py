@@ -347,11 +347,12 @@ def _result(req: _Request, route: Route, scan_plan: ScanPlan | None, problem: Ti
     req.timer.lap("verify")
     if summary is not None:
         rate = cell.config.scanner.profile_rate_hz
-        for fig, p in zip(report.passes, summary.passes):
-            fig.update(length_m=p.length_m, profile_spacing_m=fig["speed_m_s"] / rate)
+        figs = list(report.passes)
+        for i, p in enumerate(summary.passes[:len(figs)]):
+            figs[i] = replace(figs[i], length_m=p.length_m, profile_spacing_m=figs[i].speed_m_s / rate)
+        report.passes = figs
         summary = replace(summary, report=tuple(report.passes))
-    result = replace(result, timings_ms=req.timer.ms, scan=summary,
-                     verification=Verification(**report.to_dict(), candidate=int(rec)))
+    result = replace(result, timings_ms=req.timer.ms, scan=summary, verification=Verification.of(report, int(rec)))
     return result           # PLANNED is the adapter's to say, once the result is stored
 
 

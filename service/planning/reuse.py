@@ -77,4 +77,4 @@ def reuse(stored: PlanResult, task: ScanTask, cell: CellModel, limits: JointLimi
         return None
     return dataclasses.replace(stored, task_id=task.task_id, reused_from=stored.task_id, signature=None,
                                timings_ms={"reuse_verify": (time.perf_counter() - t0) * 1e3},
-                               verification=Verification(**report.to_dict(), candidate=k))
+                               verification=Verification.of(report, k))

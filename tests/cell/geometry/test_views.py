@@ -99,8 +99,8 @@ def _scan(doc, cell):
     violations, figures = verify_passes(traj, tc, specs, 1e-3)
     assert not violations, [v.describe() for v in violations]
     for f in figures:
-        assert f["path_deviation_m"] <= 5e-4 and f["speed_variation"] <= 0.02
-        assert not f["standoff_checked"] or f["standoff_error_m"] <= 1e-3
+        assert f.path_deviation_m <= 5e-4 and f.speed_variation <= 0.02
+        assert not f.standoff_checked or f.standoff_error_m <= 1e-3
     sim = simulate_scan(tc, traj, [s.window_s for s in specs], np.random.default_rng(7))
     q = quality(tc, sim["points"], sim["pass_ids"], sim["profile_ids"], task.waypoints)
     cloud = build_cloud(sim["points"], viewpoints=sim["origins"][sim["profile_ids"]])

@@ -78,10 +78,10 @@ def test_scan_task_plans_collision_free_and_within_scan_speed(cell, scan_result)
         assert rep.peaks["tcp_speed"][0] <= scan.max_tcp_speed_m_s
         assert len(rep.passes) == scan.pass_count
         for f, v in zip(rep.passes, res.candidates[i].pass_speeds_m_s):
-            assert f["path_deviation_m"] <= 5e-4 and f["standoff_error_m"] <= 1e-3 and f["speed_variation"] <= 0.02
-            assert f["speed_m_s"] == pytest.approx(v) and v <= scan.max_tcp_speed_m_s
+            assert f.path_deviation_m <= 5e-4 and f.standoff_error_m <= 1e-3 and f.speed_variation <= 0.02
+            assert f.speed_m_s == pytest.approx(v) and v <= scan.max_tcp_speed_m_s
     for f in scan.report:
-        assert f["profile_spacing_m"] <= 0.001 + 1e-12
+        assert f.profile_spacing_m <= 0.001 + 1e-12
     assert set(res.timings_ms) >= {"validate", "waypoints", "path_planning", "anchor", "optimise", "verify"}
 
 

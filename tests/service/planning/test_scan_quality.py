@@ -59,8 +59,8 @@ def test_part_is_planned_and_scanned_as_promised(cases, name):
     violations, figures = verify_passes(traj, tc, specs, 1e-3)
     assert not violations, [v.describe() for v in violations]
     for f in figures:
-        assert f["path_deviation_m"] <= 5e-4 and f["speed_variation"] <= 0.02
-        assert not f["standoff_checked"] or f["standoff_error_m"] <= 1e-3
+        assert f.path_deviation_m <= 5e-4 and f.speed_variation <= 0.02
+        assert not f.standoff_checked or f.standoff_error_m <= 1e-3
     sim = simulate_scan(tc, traj, [s.window_s for s in specs], np.random.default_rng(7))
     q = quality(tc, sim["points"], sim["pass_ids"], sim["profile_ids"], task.waypoints)
     assert abs(q["coverage"] - scan.coverage) <= 0.02, (q["coverage"], scan.coverage)

@@ -59,7 +59,7 @@ def test_an_auto_selection_right_after_planning_keeps_the_plan_s_own_verificatio
     fresh = plan_module.verify_candidate(res, res.recommended, cell, res.limits)
     v = res.verification
     assert v.candidate == res.recommended and v.ok and fresh.ok
-    assert (v.n_samples, v.min_clearance_m, v.passes) == (fresh.n_samples, fresh.min_clearance_m, fresh.passes)
+    assert (v.n_samples, v.min_clearance_m, v.passes) == (fresh.n_samples, fresh.min_clearance_m, tuple(fresh.passes))
     assert {k: np.asarray(x).tolist() for k, x in v.peaks.items()} == \
         {k: np.asarray(x).tolist() for k, x in fresh.peaks.items()}
 
