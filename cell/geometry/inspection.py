@@ -1,0 +1,275 @@
+"""From a measured cloud to a verdict on the part: the cloud registered to the nominal part, a
+signed deviation for every point, the points beyond the tolerance grouped into defects, and a
+pass/fail per face group with what was not inspected said as such (never "passed").
+
+Registration is open3d's point-to-plane ICP with a robust (Tukey) loss, so a defect does not pull
+the part towards itself; when the cloud starts too far from the part for ICP (the part lies more
+than a few millimetres off), a coarse FPFH + RANSAC alignment comes first. Deviations are signed
+distances to the nominal surface along its outward normal at the closest point (open3d's
+``RaycastingScene.compute_closest_points``; positive: material where there should be none, a bump).
+Defects are DBSCAN clusters (open3d) of out-of-tolerance points.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
+
+import numpy as np
+from scipy.spatial import ConvexHull, cKDTree
+
+from scancell.cell.geometry import coverage as cov
+
+if TYPE_CHECKING:
+    from scancell.cell.model import CellModel
+
+
+@dataclass(frozen=True)
+class InspectionSpec:
+    """The task's inspection section: the tolerance (per face group if given) and what makes a defect."""
+
+    tolerance_m: float = 3e-4                      # |deviation| beyond this is out of tolerance
+    group_tolerance_m: dict[str, float] = field(default_factory=dict)
+    min_defect_points: int = 12                     # fewer out-of-tolerance points are noise, not a defect
+    cluster_eps_m: float = 0.002                    # neighbours within this belong to one defect
+    max_registration_rmse_m: float = 5e-4           # a registration worse than this is a finding, not a pass
+    min_registration_fitness: float = 0.8           # the share of points that found the part
+
+    def tolerance_of(self, group: str) -> float:
+        return float(self.group_tolerance_m.get(group, self.tolerance_m))
+
+    @staticmethod
+    def from_dict(d: dict | None) -> InspectionSpec:
+        d = dict(d or {})
+        tol = {k: float(v) * 1e-3 for k, v in (d.get("group_tolerance_mm") or {}).items()}
+        return InspectionSpec(float(d.get("tolerance_mm", 0.3)) * 1e-3, tol)
+
+
+@dataclass(frozen=True)
+class Registration:
+    """The cloud's alignment to the nominal part: ``X_NC`` maps the measured cloud onto it."""
+
+    X_NC: np.ndarray
+    fitness: float                                   # share of points within the gate of the nominal surface
+    rmse_m: float                                    # their distance to it, root mean square
+    coarse: bool                                     # a global alignment came first
+    ok: bool
+
+
+@dataclass(frozen=True)
+class FoundDefect:
+    """A defect found: ``kind`` dent or bump, where (world, after registration), how large and how deep."""
+
+    kind: str
+    center_W: np.ndarray
+    extent_m: np.ndarray                             # (2,) its extents along its two principal directions
+    area_m2: float
+    peak_deviation_m: float                          # signed: negative for a dent
+    face_group: str
+    points: int
+
+
+@dataclass(frozen=True)
+class GroupVerdict:
+    """One face group: its deviation statistics over the inspected area, its defects, the share of
+    its area that was not inspected, and its verdict (``pass`` holds for the inspected area only)."""
+
+    name: str
+    verdict: str                                     # pass | fail
+    tolerance_m: float
+    points: int
+    mean_m: float
+    std_m: float
+    min_m: float
+    max_m: float
+    p05_m: float
+    p95_m: float
+    out_of_tolerance: float                          # share of its points
+    inspected: float                                 # share of its area with measured points
+    not_inspected_m2: float
+    defects: int
+
+
+@dataclass(frozen=True)
+class Inspection:
+    """The verdict on the part: ``fail`` (a defect or a face group out of tolerance), ``pass`` (none
+    in the inspected area; ``inspected`` says how much that is) or ``undetermined`` (the cloud could
+    not be registered to the part: nothing is concluded), with the figures behind it."""
+
+    verdict: str
+    registration: Registration
+    groups: tuple[GroupVerdict, ...]
+    defects: tuple[FoundDefect, ...]
+    inspected: float                                 # share of the region's area with measured points
+    not_inspected: tuple[dict, ...]                  # uncovered areas: group, centre, extent, area
+    deviation_m: np.ndarray                          # (N,) per registered point (NaN off the region)
+    points_W: np.ndarray                             # (N, 3) the registered cloud
+    findings: tuple[str, ...] = ()
+
+    def summary(self) -> str:
+        d = ", ".join(f"{x.kind} {abs(x.peak_deviation_m) * 1e3:.2f} mm on {x.face_group}" for x in self.defects)
+        return (f"{self.verdict}: {len(self.defects)} defect(s){': ' + d if d else ''}; "
+                f"{self.inspected:.1%} of the region inspected; registration fitness "
+                f"{self.registration.fitness:.3f}, rmse {self.registration.rmse_m * 1e6:.0f} µm")
+
+
+def _o3d():
+    import open3d as o3d
+
+    return o3d
+
+
+def _nominal_cloud(V: np.ndarray, T: np.ndarray, n: int, seed: int):
+    o3d = _o3d()
+    mesh = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(np.array(V, float)),
+                                     o3d.utility.Vector3iVector(np.array(T, np.int32)))
+    mesh.compute_triangle_normals()
+    mesh.compute_vertex_normals()
+    o3d.utility.random.seed(seed)
+    return mesh.sample_points_uniformly(number_of_points=n, use_triangle_normal=True)
+
+
+def register(points_W: np.ndarray, V_W: np.ndarray, T: np.ndarray, spec: InspectionSpec,
+             gate_m: float = 0.005) -> Registration:
+    """The rigid motion that lays the measured cloud onto the nominal surface (see the module)."""
+    o3d = _o3d()
+    reg = o3d.pipelines.registration
+    target = _nominal_cloud(V_W, T, 200_000, 0)
+    source = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points_W)).voxel_down_sample(0.001)
+    init = np.eye(4)
+    first = reg.evaluate_registration(source, target, gate_m, init)
+    coarse = first.fitness < 0.5
+    if coarse:                                        # too far for ICP: a global alignment first
+        voxel = 0.004
+        s, t = source.voxel_down_sample(voxel), target.voxel_down_sample(voxel)
+        for pc in (s, t):
+            pc.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=2 * voxel, max_nn=30))
+        feat = [reg.compute_fpfh_feature(pc, o3d.geometry.KDTreeSearchParamHybrid(radius=5 * voxel, max_nn=100))
+                for pc in (s, t)]
+        ransac = reg.registration_ransac_based_on_feature_matching(
+            s, t, feat[0], feat[1], True, 1.5 * voxel, reg.TransformationEstimationPointToPoint(False), 3,
+            [reg.CorrespondenceCheckerBasedOnEdgeLength(0.9), reg.CorrespondenceCheckerBasedOnDistance(1.5 * voxel)],
+            reg.RANSACConvergenceCriteria(100_000, 0.999))
+        init = np.asarray(ransac.transformation)
+    loss = reg.TukeyLoss(k=max(3.0 * spec.tolerance_m, 5e-4))
+    icp = reg.registration_icp(source, target, gate_m, init, reg.TransformationEstimationPointToPlane(loss),
+                               reg.ICPConvergenceCriteria(relative_fitness=1e-7, relative_rmse=1e-7, max_iteration=60))
+    fine = reg.registration_icp(source, target, min(gate_m, 0.002), np.asarray(icp.transformation),
+                                reg.TransformationEstimationPointToPlane(loss),
+                                reg.ICPConvergenceCriteria(relative_fitness=1e-8, relative_rmse=1e-8, max_iteration=40))
+    # the residual to the surface itself (open3d's is to the nearest of the sampled nominal points)
+    X = np.asarray(fine.transformation).copy()
+    dev = signed_deviation(points_W @ X[:3, :3].T + X[:3, 3], V_W, T)
+    inlier = np.abs(dev) < gate_m
+    fitness = float(inlier.mean()) if len(dev) else 0.0
+    rmse = float(np.sqrt(np.mean(dev[inlier] ** 2))) if inlier.any() else float("inf")
+    ok = fitness >= spec.min_registration_fitness and rmse <= spec.max_registration_rmse_m
+    return Registration(X, fitness, rmse, coarse, bool(ok))
+
+
+def signed_deviation(points_W: np.ndarray, V_W: np.ndarray, T: np.ndarray) -> np.ndarray:
+    """(N,) signed distance of each point to the nominal surface: along the outward normal of its
+    closest triangle (positive outside the part)."""
+    o3d = _o3d()
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(o3d.core.Tensor(np.asarray(V_W, np.float32)), o3d.core.Tensor(np.asarray(T, np.uint32)))
+    ans = scene.compute_closest_points(o3d.core.Tensor(np.asarray(points_W, np.float32)))
+    closest = ans["points"].numpy().astype(float)
+    tri = ans["primitive_ids"].numpy().astype(np.int64)
+    a, b, c = (V_W[T[tri, k]] for k in range(3))
+    n = np.cross(b - a, c - a)
+    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-15)
+    return np.einsum("ij,ij->i", points_W - closest, n)
+
+
+def _defects(P: np.ndarray, dev: np.ndarray, group_names: list[str], gid: np.ndarray, tol: np.ndarray,
+             spec: InspectionSpec) -> list[FoundDefect]:
+    o3d = _o3d()
+    out_idx = np.flatnonzero(np.abs(dev) > tol)
+    if len(out_idx) < spec.min_defect_points:
+        return []
+    pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(P[out_idx]))
+    labels = np.asarray(pc.cluster_dbscan(eps=spec.cluster_eps_m, min_points=4))
+    found = []
+    for lab in range(labels.max(initial=-1) + 1):
+        idx = out_idx[labels == lab]
+        if len(idx) < spec.min_defect_points:
+            continue
+        d = dev[idx]
+        kind = "dent" if np.median(d) < 0 else "bump"
+        top = idx[np.argsort(-np.abs(d))[:3]]          # the deepest three: the noise averages, the depth stays
+        peak = float(np.mean(dev[top]))
+        Q = P[idx] - P[idx].mean(axis=0)
+        _, _, Vt = np.linalg.svd(Q, full_matrices=False)
+        uv = Q @ Vt[:2].T
+        extent = uv.max(axis=0) - uv.min(axis=0)
+        try:
+            area = float(ConvexHull(uv).volume)
+        except Exception:  # noqa: BLE001 - a degenerate (collinear) cluster has no area
+            area = 0.0
+        g = np.bincount(gid[idx][gid[idx] >= 0], minlength=len(group_names))
+        found.append(FoundDefect(kind, P[top].mean(axis=0), extent, area, peak,
+                                 group_names[int(np.argmax(g))] if g.sum() else "", int(len(idx))))
+    return sorted(found, key=lambda x: -abs(x.peak_deviation_m))
+
+
+def _uncovered_areas(region: cov.Region, covered: np.ndarray, eps_m: float) -> list[dict]:
+    o3d = _o3d()
+    miss = np.flatnonzero(~covered)
+    if not len(miss):
+        return []
+    pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(region.points[miss]))
+    labels = np.asarray(pc.cluster_dbscan(eps=eps_m, min_points=1))
+    per = region.area_m2 / max(region.n, 1)
+    areas = []
+    for lab in range(labels.max(initial=-1) + 1):
+        idx = miss[labels == lab]
+        g = np.bincount(region.group[idx], minlength=len(region.groups))
+        P = region.points[idx]
+        areas.append({"group": region.groups[int(np.argmax(g))].name, "center_W": P.mean(axis=0).tolist(),
+                      "extent_m": (P.max(axis=0) - P.min(axis=0)).tolist(), "area_m2": float(len(idx) * per)})
+    return sorted(areas, key=lambda a: -a["area_m2"])
+
+
+def inspect(cell: CellModel, points_W: np.ndarray, region: cov.Region, spec: InspectionSpec,
+            coverage_radius_m: float = cov.COVERAGE_RADIUS_M) -> Inspection:
+    """The inspection of the measured cloud ``points_W`` (N, 3, world) of ``cell``'s nominal part over
+    the task's ``region`` (its area samples, as the planner sampled them)."""
+    wp = cell.workpiece
+    V_W, T = wp.transformed(cell.X_WP), np.asarray(wp.triangles)
+    P = np.asarray(points_W, float)
+    P = P[P[:, 2] > cell.config.table_top_z + 0.002]              # the table plane is not the part
+    registration = register(P, V_W, T, spec)
+    findings: list[str] = []
+    if not registration.ok:
+        findings.append(f"the cloud does not register to the nominal part (fitness {registration.fitness:.3f}, "
+                        f"rmse {registration.rmse_m * 1e6:.0f} µm; needs >= {spec.min_registration_fitness:g} and "
+                        f"<= {spec.max_registration_rmse_m * 1e6:.0f} µm): no verdict on this part")
+    X = registration.X_NC
+    P = P @ X[:3, :3].T + X[:3, 3]
+    dev = signed_deviation(P, V_W, T)
+    # each point's face group: its nearest area sample of the region (points off the region have none)
+    d, i = cKDTree(region.points).query(P, distance_upper_bound=max(2.0 * region.spacing_m, coverage_radius_m))
+    on = np.isfinite(d) & (np.abs(dev) < 0.01)
+    gid = np.where(on, region.group[np.minimum(i, region.n - 1)], -1)
+    dev = np.where(on, dev, np.nan)
+    names = [g.name for g in region.groups]
+    tol = np.array([spec.tolerance_of(names[g]) if g >= 0 else np.inf for g in gid])
+    covered = cov.covered_by(region, P[on], coverage_radius_m)
+    defects = _defects(P, np.nan_to_num(dev, nan=0.0), names, gid, tol, spec) if registration.ok else []
+    per = region.area_m2 / max(region.n, 1)
+    groups = []
+    for g, name in enumerate(names):
+        m = gid == g
+        x = dev[m]
+        samples = region.of_group(g)
+        insp = float(covered[samples].mean()) if samples.any() else 0.0
+        n_def = sum(1 for f in defects if f.face_group == name)
+        out = float(np.mean(np.abs(x) > spec.tolerance_of(name))) if len(x) else 0.0
+        stats = [float(v) for v in (x.mean(), x.std(), x.min(), x.max(), *np.percentile(x, [5, 95]))] if len(x) \
+            else [float("nan")] * 6
+        groups.append(GroupVerdict(name, "fail" if n_def else "pass", spec.tolerance_of(name), int(m.sum()),
+                                   *stats, out, insp, float((~covered[samples]).sum() * per), n_def))
+    verdict = "undetermined" if not registration.ok else \
+        "fail" if any(g.verdict == "fail" for g in groups) else "pass"
+    return Inspection(verdict, registration, tuple(groups), tuple(defects), float(covered.mean()) if region.n else 0.0,
+                      tuple(_uncovered_areas(region, covered, 2.0 * region.spacing_m)), dev, P, tuple(findings))

@@ -1,0 +1,119 @@
+"""As-built parts: the nominal workpiece as it came out of production, for the simulated scanner to
+scan (the planner never sees it). Seeded defects on the surface (dents and bumps of a given depth
+and diameter, a smooth cosine profile), a warp of the whole part, and the part's placement error
+in its fixture (a few mm and degrees), so that what is measured differs from the nominal as a real
+part's would and registration matters.
+
+The mesh is refined around each defect (midpoint subdivision of the triangles it touches until
+their edges are shorter than a tenth of its diameter) so the shape is resolved at the scanner's
+point spacing; elsewhere it is the nominal mesh."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from scancell.cell import transforms as tf
+from scancell.cell.workpiece import Workpiece
+
+
+@dataclass(frozen=True)
+class Defect:
+    """A defect in the workpiece frame: ``kind`` dent (into the part) or bump, its centre on the
+    surface, its diameter and depth (> 0)."""
+
+    kind: str
+    center_P: np.ndarray
+    diameter_m: float
+    depth_m: float
+
+    def to_dict(self) -> dict:
+        return {"kind": self.kind, "center_P": [float(v) for v in self.center_P],
+                "diameter_m": float(self.diameter_m), "depth_m": float(self.depth_m)}
+
+
+@dataclass(frozen=True)
+class AsBuilt:
+    """The part as built (in its own frame) and where it lies: ``X_PA`` maps the as-built frame into
+    the nominal workpiece frame (the placement error)."""
+
+    workpiece: Workpiece
+    defects: tuple[Defect, ...]
+    X_PA: np.ndarray
+    warp_m: float = 0.0
+
+
+def _normals(V: np.ndarray, T: np.ndarray) -> np.ndarray:
+    """(V, 3) area-weighted vertex normals."""
+    n = np.cross(V[T[:, 1]] - V[T[:, 0]], V[T[:, 2]] - V[T[:, 0]])
+    out = np.zeros_like(V)
+    for k in range(3):
+        np.add.at(out, T[:, k], n)
+    return out / np.maximum(np.linalg.norm(out, axis=1, keepdims=True), 1e-15)
+
+
+def _refine(V: np.ndarray, T: np.ndarray, center: np.ndarray, radius: float, edge_m: float) -> tuple:
+    """Midpoint-subdivide the triangles within ``radius`` of ``center`` until their edges are below
+    ``edge_m`` (the midpoint of a shared edge is one vertex)."""
+    verts = [np.asarray(v, float) for v in V]
+    mid: dict[tuple[int, int], int] = {}
+
+    def midpoint(a: int, b: int) -> int:
+        key = (min(a, b), max(a, b))
+        if key not in mid:
+            mid[key] = len(verts)
+            verts.append((verts[a] + verts[b]) / 2.0)
+        return mid[key]
+
+    for _ in range(12):
+        tri = np.asarray(verts)[T]
+        edges = np.linalg.norm(tri - np.roll(tri, 1, axis=1), axis=2)
+        near = np.linalg.norm(tri.mean(axis=1) - center, axis=1) <= radius + edges.max(axis=1)
+        split = near & (edges.max(axis=1) > edge_m)
+        if not split.any():
+            break
+        out = [T[~split]]
+        for a, b, c in T[split]:
+            ab, bc, ca = midpoint(a, b), midpoint(b, c), midpoint(c, a)
+            out.append(np.array([[a, ab, ca], [ab, b, bc], [ca, bc, c], [ab, bc, ca]]))
+        T = np.vstack(out).astype(np.int64)
+    return np.asarray(verts), T
+
+
+def build(nominal: Workpiece, defects: tuple[Defect, ...] = (), X_PA: np.ndarray | None = None,
+          warp_m: float = 0.0) -> AsBuilt:
+    """The as-built part: ``defects`` pressed into (or raised from) the surface along its normal with
+    a cosine profile, the part bent by ``warp_m`` at its corners (a twist about its long axis), and
+    placed at ``X_PA`` (identity: exactly where the nominal lies)."""
+    V = np.asarray(nominal.vertices, float).copy()
+    T = np.asarray(nominal.triangles, np.int64).copy()
+    for d in defects:
+        if d.kind not in ("dent", "bump") or not d.depth_m > 0 or not d.diameter_m > 0:
+            raise ValueError(f"a defect is a dent or a bump of positive depth and diameter, not {d}")
+        V, T = _refine(V, T, np.asarray(d.center_P, float), d.diameter_m / 2.0, d.diameter_m / 10.0)
+    N = _normals(V, T)
+    for d in defects:
+        R = d.diameter_m / 2.0
+        c = np.asarray(d.center_P, float)
+        r = np.linalg.norm(V - c, axis=1)
+        inside = r < R
+        facing = N[inside] @ N[np.argmin(r)] > 0.7            # the face the defect is on, not the one behind it
+        idx = np.flatnonzero(inside)[facing]
+        shape = 0.5 * (1.0 + np.cos(np.pi * r[idx] / R))
+        sign = -1.0 if d.kind == "dent" else 1.0
+        V[idx] += sign * d.depth_m * shape[:, None] * N[np.argmin(r)][None]
+    if warp_m:
+        lo, hi = V.min(axis=0), V.max(axis=0)
+        u = (V[:, 0] - (lo[0] + hi[0]) / 2) / max((hi[0] - lo[0]) / 2, 1e-9)
+        v = (V[:, 1] - (lo[1] + hi[1]) / 2) / max((hi[1] - lo[1]) / 2, 1e-9)
+        V[:, 2] += warp_m * u * v                            # a twist: opposite corners up and down
+    wp = Workpiece(f"{nominal.name} as built", tf.frozen(V), tf.frozen(T.astype(np.int32)), nominal.groups)
+    return AsBuilt(wp, tuple(defects), tf.frozen(np.eye(4) if X_PA is None else np.asarray(X_PA, float)), warp_m)
+
+
+def placement(rng: np.random.Generator, shift_m: float = 0.003, tilt_deg: float = 1.0) -> np.ndarray:
+    """A seeded placement error: a shift of up to ``shift_m`` in the table plane and a rotation of up
+    to ``tilt_deg`` about the vertical."""
+    a = np.radians(rng.uniform(-tilt_deg, tilt_deg))
+    R = np.array([[np.cos(a), -np.sin(a), 0.0], [np.sin(a), np.cos(a), 0.0], [0.0, 0.0, 1.0]])
+    return tf.make(R, [*rng.uniform(-shift_m, shift_m, 2), 0.0])

@@ -1,0 +1,98 @@
+"""Inspection of as-built parts against the nominal, on clouds made by real open3d ray casting of
+the as-built mesh (vertical rays 0.8 mm apart, 20 µm of range noise): a defect-free part passes
+though it lies a few mm off; a 0.5 mm deep, 10 mm wide dent is found where it is with its depth
+within 0.1 mm; a bump is a bump; a dent where nothing was measured is not found and its area is
+reported not inspected; a cloud that is not the part gives no verdict."""
+import numpy as np
+import open3d as o3d
+import pytest
+
+from scancell.cell.geometry import coverage as cov
+from scancell.cell.geometry import inspection as ins
+from scancell.cell.raycast import CellScene
+from scancell.scanner_sim import as_built as ab
+from scancell.schemas.task import ScanSpec
+
+
+def _scene(V, T):
+    s = o3d.t.geometry.RaycastingScene()
+    s.add_triangles(o3d.core.Tensor(np.asarray(V, np.float32)), o3d.core.Tensor(np.asarray(T, np.uint32)))
+    return s
+
+
+def on_top(cell, x: float, y: float) -> np.ndarray:
+    """The point of the nominal part's top surface above (x, y) of the workpiece frame."""
+    wp = cell.workpiece
+    hit = _scene(wp.vertices, wp.triangles).cast_rays(o3d.core.Tensor(np.array([[x, y, 1.0, 0, 0, -1]], np.float32)))
+    return np.array([x, y, 1.0 - float(hit["t_hit"].numpy()[0])])
+
+
+def scan(cell, built: ab.AsBuilt, rng: np.random.Generator, x_max_W: float = np.inf) -> np.ndarray:
+    """A cloud of the as-built part where it lies, from above, up to ``x_max_W`` in world x."""
+    V = built.workpiece.transformed(cell.X_WP @ built.X_PA)
+    lo, hi = V.min(axis=0), V.max(axis=0)
+    xs, ys = np.meshgrid(np.arange(lo[0], min(hi[0], x_max_W), 8e-4), np.arange(lo[1], hi[1], 8e-4))
+    rays = np.zeros((xs.size, 6), np.float32)
+    rays[:, 0], rays[:, 1], rays[:, 2], rays[:, 5] = xs.ravel(), ys.ravel(), hi[2] + 0.2, -1.0
+    t = _scene(V, built.workpiece.triangles).cast_rays(o3d.core.Tensor(rays))["t_hit"].numpy()
+    ok = np.isfinite(t)
+    r = t[ok] + rng.normal(0.0, 2e-5, ok.sum())
+    return (rays[ok, :3] + r[:, None] * rays[ok, 3:]).astype(float)
+
+
+@pytest.fixture(scope="module")
+def region(cell):
+    return cov.sample_region(cell, ScanSpec(), CellScene(cell), np.random.default_rng(0))
+
+
+def test_a_defect_free_part_placed_off_passes(cell, region):
+    rng = np.random.default_rng(1)
+    built = ab.build(cell.workpiece, (), ab.placement(rng, 0.003, 1.0))
+    r = ins.inspect(cell, scan(cell, built, rng), region, ins.InspectionSpec())
+    assert r.verdict == "pass" and not r.defects, r.summary()
+    assert r.registration.ok and r.registration.rmse_m < 4e-5
+    assert r.inspected > 0.99 and r.groups[0].out_of_tolerance < 1e-3
+    # registration undid the placement: the registered cloud lies on the nominal within the noise
+    assert np.nanpercentile(np.abs(r.deviation_m), 99) < 1e-4
+
+
+@pytest.mark.parametrize("kind", ["dent", "bump"])
+def test_a_half_millimetre_defect_is_found_where_it_is_with_its_depth(cell, region, kind):
+    rng = np.random.default_rng(2)
+    c = on_top(cell, 0.05, 0.03)
+    built = ab.build(cell.workpiece, (ab.Defect(kind, c, 0.010, 0.0005),), ab.placement(rng, 0.003, 1.0))
+    r = ins.inspect(cell, scan(cell, built, rng), region, ins.InspectionSpec(tolerance_m=3e-4))
+    assert r.verdict == "fail" and len(r.defects) == 1, r.summary()
+    d = r.defects[0]
+    assert d.kind == kind and d.face_group == "top"
+    assert abs(abs(d.peak_deviation_m) - 0.0005) <= 1e-4
+    assert np.sign(d.peak_deviation_m) == (-1 if kind == "dent" else 1)
+    c_W = (cell.X_WP @ np.r_[c, 1.0])[:3]
+    assert np.linalg.norm(d.center_W[:2] - c_W[:2]) < 0.002
+    assert 0.002 < d.extent_m.max() < 0.010                    # the part of it beyond the tolerance
+
+
+def test_a_defect_where_nothing_was_measured_is_not_inspected_never_passed(cell, region):
+    rng = np.random.default_rng(3)
+    c = on_top(cell, 0.12, 0.0)                                 # in the half the scan leaves out
+    built = ab.build(cell.workpiece, (ab.Defect("dent", c, 0.010, 0.0005),))
+    x_cut = (cell.X_WP @ np.r_[0.05, 0.0, 0.0, 1.0])[0]
+    r = ins.inspect(cell, scan(cell, built, rng, x_max_W=x_cut), region, ins.InspectionSpec())
+    assert not r.defects
+    assert 0.3 < r.inspected < 0.8 and r.groups[0].inspected < 0.8 and r.groups[0].not_inspected_m2 > 0.02
+    c_W = (cell.X_WP @ np.r_[c, 1.0])[:3]
+    biggest = r.not_inspected[0]
+    lo = np.asarray(biggest["center_W"]) - np.asarray(biggest["extent_m"]) / 2
+    hi = np.asarray(biggest["center_W"]) + np.asarray(biggest["extent_m"]) / 2
+    assert np.all(c_W[:2] >= lo[:2]) and np.all(c_W[:2] <= hi[:2])   # the dent lies in what was not inspected
+
+
+def test_a_cloud_that_is_not_the_part_gives_no_verdict(cell, region):
+    rng = np.random.default_rng(4)
+    built = ab.build(cell.workpiece, (), ab.placement(rng, 0.0, 0.0))
+    P = scan(cell, built, rng)
+    P[:, 2] += 0.004 * np.sin(P[:, 0] * 200.0)                  # a part of another shape: ripples of 4 mm
+    r = ins.inspect(cell, P, region, ins.InspectionSpec())
+    assert r.verdict == "undetermined" and not r.registration.ok and r.findings
+    assert "does not register" in r.findings[0]
+

@@ -1,0 +1,52 @@
+"""The as-built generator: a defect has its depth at its centre, nothing beyond its rim, and only
+on the face it is on; a warp bends the corners; what is not a defect is refused."""
+import numpy as np
+import open3d as o3d
+import pytest
+
+from scancell.scanner_sim import as_built as ab
+
+
+def _height(wp, x: float, y: float) -> float:
+    s = o3d.t.geometry.RaycastingScene()
+    s.add_triangles(o3d.core.Tensor(np.asarray(wp.vertices, np.float32)),
+                    o3d.core.Tensor(np.asarray(wp.triangles, np.uint32)))
+    hit = s.cast_rays(o3d.core.Tensor(np.array([[x, y, 1.0, 0, 0, -1]], np.float32)))
+    return 1.0 - float(hit["t_hit"].numpy()[0])
+
+
+def test_a_dent_has_its_depth_at_its_centre_and_none_beyond_its_rim(cell):
+    wp = cell.workpiece
+    c = np.array([0.05, 0.03, _height(wp, 0.05, 0.03)])
+    built = ab.build(wp, (ab.Defect("dent", c, 0.010, 0.0005),))
+    # 0.5 mm along the surface's normal: seen from above, 0.5 mm / n_z on this sloped spot
+    n = ab._normals(np.asarray(built.workpiece.vertices), np.asarray(built.workpiece.triangles, np.int64))[
+        int(np.argmin(np.linalg.norm(np.asarray(wp.vertices) - c, axis=1)))]
+    assert _height(built.workpiece, 0.05, 0.03) == pytest.approx(c[2] - 0.0005 / n[2], abs=2e-5)
+    assert _height(built.workpiece, 0.05 + 0.006, 0.03) == pytest.approx(_height(wp, 0.056, 0.03), abs=1e-6)
+    bottom = built.workpiece.vertices[:, 2].min()
+    assert bottom == pytest.approx(wp.vertices[:, 2].min(), abs=1e-9)        # the face behind is untouched
+    assert len(built.workpiece.vertices) > len(wp.vertices)                   # refined where the dent is
+
+
+def test_a_warp_lifts_opposite_corners_and_keeps_the_middle(cell):
+    wp = cell.workpiece
+    built = ab.build(wp, (), warp_m=0.001)
+    lo, hi = wp.vertices.min(axis=0), wp.vertices.max(axis=0)
+    x, y = hi[0] - 0.02, hi[1] - 0.02
+    assert _height(built.workpiece, x, y) - _height(wp, x, y) > 0.0005
+    assert _height(built.workpiece, lo[0] + 0.02, hi[1] - 0.02) - _height(wp, lo[0] + 0.02, hi[1] - 0.02) < -0.0005
+    assert _height(built.workpiece, 0.0, 0.0) == pytest.approx(_height(wp, 0.0, 0.0), abs=1e-6)
+
+
+def test_what_is_not_a_defect_is_refused(cell):
+    with pytest.raises(ValueError, match="positive depth"):
+        ab.build(cell.workpiece, (ab.Defect("dent", np.zeros(3), 0.01, -1e-3),))
+    with pytest.raises(ValueError, match="dent or a bump"):
+        ab.build(cell.workpiece, (ab.Defect("crack", np.zeros(3), 0.01, 1e-3),))
+
+
+def test_a_placement_error_is_seeded_and_within_its_bounds():
+    a, b = ab.placement(np.random.default_rng(7)), ab.placement(np.random.default_rng(7))
+    assert np.array_equal(a, b)
+    assert np.abs(a[:2, 3]).max() <= 0.003 and abs(np.degrees(np.arctan2(a[1, 0], a[0, 0]))) <= 1.0
