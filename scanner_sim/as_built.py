@@ -116,4 +116,4 @@ def placement(rng: np.random.Generator, shift_m: float = 0.003, tilt_deg: float 
     to ``tilt_deg`` about the vertical."""
     a = np.radians(rng.uniform(-tilt_deg, tilt_deg))
     R = np.array([[np.cos(a), -np.sin(a), 0.0], [np.sin(a), np.cos(a), 0.0], [0.0, 0.0, 1.0]])
-    return tf.make(R, [*rng.uniform(-shift_m, shift_m, 2), 0.0])
+    return tf.make(R, np.array([*rng.uniform(-shift_m, shift_m, 2), 0.0]))

@@ -267,8 +267,10 @@ def inspect(cell: CellModel, points_W: np.ndarray, region: cov.Region, spec: Ins
         out = float(np.mean(np.abs(x) > spec.tolerance_of(name))) if len(x) else 0.0
         stats = [float(v) for v in (x.mean(), x.std(), x.min(), x.max(), *np.percentile(x, [5, 95]))] if len(x) \
             else [float("nan")] * 6
+        mean, std, lo, hi, p05, p95 = stats
         groups.append(GroupVerdict(name, "fail" if n_def else "pass", spec.tolerance_of(name), int(m.sum()),
-                                   *stats, out, insp, float((~covered[samples]).sum() * per), n_def))
+                                   mean, std, lo, hi, p05, p95, out, insp, float((~covered[samples]).sum() * per),
+                                   n_def))
     verdict = "undetermined" if not registration.ok else \
         "fail" if any(g.verdict == "fail" for g in groups) else "pass"
     return Inspection(verdict, registration, tuple(groups), tuple(defects), float(covered.mean()) if region.n else 0.0,
