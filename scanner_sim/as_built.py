@@ -117,3 +117,44 @@ def placement(rng: np.random.Generator, shift_m: float = 0.003, tilt_deg: float 
     a = np.radians(rng.uniform(-tilt_deg, tilt_deg))
     R = np.array([[np.cos(a), -np.sin(a), 0.0], [np.sin(a), np.cos(a), 0.0], [0.0, 0.0, 1.0]])
     return tf.make(R, np.array([*rng.uniform(-shift_m, shift_m, 2), 0.0]))
+
+
+def as_built_cell(cell, built: AsBuilt):
+    """``cell`` with its workpiece as built and where it lies (for the simulated scanner only: the
+    planner and the inspection keep the nominal)."""
+    import dataclasses
+
+    V = built.workpiece.transformed(built.X_PA)               # into the nominal workpiece frame
+    wp = Workpiece(built.workpiece.name, tf.frozen(V), built.workpiece.triangles, built.workpiece.groups)
+    return dataclasses.replace(cell, workpiece=wp)
+
+
+def seeded(cell, seed: int, defects: int = 2) -> AsBuilt:
+    """A seeded as-built part of ``cell``'s workpiece: ``defects`` dents and bumps (0.3-0.8 mm deep,
+    8-16 mm across) on its upward faces away from the edges, and a placement error of up to 3 mm
+    and 1 degree."""
+    import open3d as o3d
+
+    from scancell.cell.raycast import tensor
+
+    rng = np.random.default_rng(seed)
+    wp = cell.workpiece
+    V, T = np.asarray(wp.vertices, float), np.asarray(wp.triangles)
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(tensor(o3d, V, np.float32), tensor(o3d, T, np.uint32))
+    lo, hi = V.min(axis=0), V.max(axis=0)
+    out: list[Defect] = []
+    for _ in range(200):
+        if len(out) == defects:
+            break
+        x, y = rng.uniform(lo[:2] + 0.03, hi[:2] - 0.03)
+        hit = scene.cast_rays(tensor(o3d, np.array([[x, y, hi[2] + 1.0, 0, 0, -1]]), np.float32))
+        t, n = float(hit["t_hit"].numpy()[0]), hit["primitive_normals"].numpy()[0]
+        if not np.isfinite(t) or n[2] < 0.9:
+            continue
+        c = np.array([x, y, hi[2] + 1.0 - t])
+        if any(np.linalg.norm(c - d.center_P) < 0.04 for d in out):
+            continue
+        out.append(Defect(str(rng.choice(["dent", "bump"])), c, float(rng.uniform(0.008, 0.016)),
+                          float(rng.uniform(3e-4, 8e-4))))
+    return build(wp, tuple(out), placement(rng))

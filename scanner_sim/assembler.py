@@ -125,6 +125,27 @@ def quality(cell: CellModel, points: np.ndarray, pass_ids: np.ndarray, profile_i
             "points_cropped_at_table": int((~above).sum()), "groups": groups}
 
 
+def inspection_doc(r) -> dict:
+    """The inspection (cell.geometry.inspection.Inspection) as plain JSON for the quality report."""
+    def num(v):
+        return None if v is None or not np.isfinite(v) else float(v)
+
+    reg = r.registration
+    return {"verdict": r.verdict, "inspected": float(r.inspected), "findings": list(r.findings),
+            "registration": {"fitness": reg.fitness, "rmse_m": num(reg.rmse_m), "coarse": reg.coarse, "ok": reg.ok,
+                             "X_NC": np.round(reg.X_NC, 9).tolist()},
+            "groups": [{"name": g.name, "verdict": g.verdict, "tolerance_m": g.tolerance_m, "points": g.points,
+                        "mean_m": num(g.mean_m), "std_m": num(g.std_m), "min_m": num(g.min_m),
+                        "max_m": num(g.max_m), "p05_m": num(g.p05_m), "p95_m": num(g.p95_m),
+                        "out_of_tolerance": g.out_of_tolerance, "inspected": g.inspected,
+                        "not_inspected_m2": g.not_inspected_m2, "defects": g.defects} for g in r.groups],
+            "defects": [{"kind": d.kind, "center_W": [float(v) for v in d.center_W],
+                         "extent_m": [float(v) for v in d.extent_m], "area_m2": d.area_m2,
+                         "peak_deviation_m": d.peak_deviation_m, "face_group": d.face_group, "points": d.points}
+                        for d in r.defects],
+            "not_inspected": list(r.not_inspected[:20])}
+
+
 def build_cloud(points: np.ndarray, voxel_m: float = 0.0005, viewpoints: np.ndarray | None = None):
     """open3d cloud: voxel down-sampled, statistical outliers removed, normals estimated. With
     ``viewpoints`` (M, 3), where the scanner stood for each point, every normal is turned towards
@@ -295,6 +316,10 @@ class Assembler:
         o3d.io.write_point_cloud(ply, pc)
         q["cloud_points"] = int(len(pc.points))
         q["ply"] = str(ply)
+        try:
+            q["inspection"] = self._inspect(cell, spec, np.asarray(pc.points), name)
+        except Exception as exc:  # noqa: BLE001 - the cloud and its quality still go out; the finding says why
+            q["inspection"] = {"verdict": "undetermined", "findings": [f"the inspection failed: {exc!r}"]}
         q["assembly_s"] = time.perf_counter() - t0
         (self.out / f"{name}.quality.json").write_text(json.dumps(q, indent=1))
         msg = foxglove_cloud(np.asarray(pc.points), time.time_ns(), a.task_id, trajectory_id, q)
@@ -309,6 +334,28 @@ class Assembler:
             self.results[trajectory_id] = q
             self.done.notify_all()
         return q
+
+    def _inspect(self, cell: CellModel, spec, points_W: np.ndarray, name: str) -> dict:
+        """The verdict on the part (cell.geometry.inspection) over the task's region; writes the cloud
+        coloured by deviation (``<name>.deviation.ply``: blue below, red above the nominal, white
+        within the tolerance, saturated at three tolerances) and the deviations (``.deviation.npy``:
+        x, y, z, deviation per point, m)."""
+        import open3d as o3d
+
+        from scancell.cell.geometry import inspection as ins
+
+        region = cov.sample_region(cell, spec or ScanSpec(), CellScene(cell), np.random.default_rng(0))
+        ispec = ins.InspectionSpec()
+        r = ins.inspect(cell, points_W, region, ispec)
+        dev = np.nan_to_num(r.deviation_m, nan=0.0)
+        u = np.clip(dev / (3.0 * ispec.tolerance_m), -1.0, 1.0)[:, None]
+        white, red, blue = np.ones(3), np.array([0.85, 0.1, 0.1]), np.array([0.1, 0.2, 0.85])
+        colours = np.where(u > 0, white + u * (red - white), white - u * (blue - white))
+        pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(r.points_W))
+        pc.colors = o3d.utility.Vector3dVector(colours)
+        o3d.io.write_point_cloud(self.out / f"{name}.deviation.ply", pc)
+        np.save(self.out / f"{name}.deviation.npy", np.column_stack([r.points_W, r.deviation_m]).astype(np.float32))
+        return inspection_doc(r)
 
     def wait(self, trajectory_id: str, timeout: float) -> dict | None:
         with self.done:

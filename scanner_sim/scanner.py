@@ -116,9 +116,16 @@ def decode_profile(msg: LaserProfile) -> tuple[np.ndarray, np.ndarray]:
 class ScannerSimulator:
     """Zenoh component: joint states in, LaserProfile out during scan passes."""
 
-    def __init__(self, cell: CellModel, session, seed: int = 0, log=lambda m: None):
+    def __init__(self, cell: CellModel, session, seed: int = 0, log=lambda m: None, as_built=None):
+        """``as_built`` (:class:`scanner_sim.as_built.AsBuilt`): scan that part, as built and where it
+        lies, in place of the cell's nominal workpiece (tasks with their own workpiece stay nominal)."""
         self.cell, self.session, self.log = cell, session, log
-        self.model = LaserModel(cell)
+        if as_built is not None:
+            from scancell.scanner_sim.as_built import as_built_cell
+
+            self.model = LaserModel(as_built_cell(cell, as_built))
+        else:
+            self.model = LaserModel(cell)
         self.cells = SimCells(cell)
         self.trust = TrustStore.of(cell.config.trust)
         self.models: dict[int, LaserModel] = {id(cell): self.model}

@@ -14,6 +14,7 @@ from importlib import resources
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+import numpy as np
 import zenoh
 
 from scancell.cell.config import CELL_DIR
@@ -54,7 +55,7 @@ def cell_dir(out: Path, cell_id: str, multi: bool) -> Path:
 
 
 def start_cell(out: Path, speed: float, log, secure: bool = True, cell_files: list[Path] | None = None,
-               operators=("operator",)) -> tuple[str, list, Bundle | None]:
+               operators=("operator",), as_built: int | None = None) -> tuple[str, list, Bundle | None]:
     """One router plus, for each cell file, its planner, simulators and recorder as processes;
     returns (endpoint, processes, the secure bundle or None). Secure: every process has its role's
     account and the router enforces the allow-list of every cell; each planner signs with its key."""
@@ -73,6 +74,7 @@ def start_cell(out: Path, speed: float, log, secure: bool = True, cell_files: li
         d = cell_dir(out, cid, len(files) > 1)
         state = ["--state", str(d / "state.sqlite3")]
         sims = ["--speed", str(speed), "--out", str(d / "clouds")]
+        built = [] if as_built is None else ["--as-built", str(as_built)]
         rec = ["--out", str(d / "recording"), "--chunk-s", "0.5"]
         tag = "" if len(files) == 1 else f"{cid}-"
         if bundle is not None:
@@ -83,13 +85,14 @@ def start_cell(out: Path, speed: float, log, secure: bool = True, cell_files: li
                                         str(bundle.planner_key(cid))]),
                      (f"{tag}robot", [exe, "sim", "robot", *z("robot"), *sims, "--replay-db",
                                       str(d / "robot.sqlite3")]),
-                     (f"{tag}scanner", [exe, "sim", "scanner", *z("scanner"), *sims]),
+                     (f"{tag}scanner", [exe, "sim", "scanner", *z("scanner"), *sims, *built]),
                      (f"{tag}assembler", [exe, "sim", "assembler", *z("assembler"), *sims]),
                      (f"{tag}recorder", [exe, "record", *z("recorder"), *rec])]
         else:
             cell = ["--cell", str(f), "--connect", ep]
             cmds += [(f"{tag}planner", [exe, "serve", *cell, *state]),
-                     (f"{tag}sim", [exe, "sim", "all", *cell, *sims, "--replay-db", str(d / "robot.sqlite3")]),
+                     (f"{tag}sim", [exe, "sim", "all", *cell, *sims, *built, "--replay-db",
+                                    str(d / "robot.sqlite3")]),
                      (f"{tag}recorder", [exe, "record", *cell, *rec])]
     procs = []
     for name, cmd in cmds:
@@ -140,7 +143,7 @@ CELL_FILES = ("default.yaml", "cell2.yaml")      # the demo's cells, in cell/cel
 
 def run(out: Path, operator: bool = False, population: int | None = None, generations: int | None = None,
         speed: float = 20.0, log=print, secure: bool = True, cells: int = 1, hold=None,
-        task_path: Path | None = None) -> dict:
+        task_path: Path | None = None, as_built: int | None = None) -> dict:
     """The demo on ``cells`` cells (1 or 2) sharing one router; with two, each cell's files go to
     ``out/<cell_id>`` and the summary has one entry per cell. With ``operator`` an operator selects
     on the console; once scanned, the cell and its console keep running until ``hold()`` returns
@@ -162,7 +165,7 @@ def run(out: Path, operator: bool = False, population: int | None = None, genera
         for sub in ("recording", "clouds"):
             shutil.rmtree(d / sub, ignore_errors=True)
         d.mkdir(parents=True, exist_ok=True)
-    ep, procs, bundle = start_cell(out, speed, log, secure, files)
+    ep, procs, bundle = start_cell(out, speed, log, secure, files, as_built=as_built)
     if bundle is not None:
         models = [cell_model.load(bundle.cell_file(m.cell_id)) for m in models]
     drives: dict = {}
@@ -329,6 +332,17 @@ def _finish(out: Path, cell: CellModel, drive: dict, t0: float, log) -> dict:
     shutil.copy(q["ply"], ply)
     res = _executed(PlanResult.from_doc(drive["result"]), drive["selections"], task["task_id"])
     figures = write_figures(res, cell, out, parse(task))
+    insp = q.get("inspection")
+    if insp and insp.get("groups"):
+        from scancell.service.reports import plots
+
+        dev = np.load(Path(q["ply"]).with_suffix(".deviation.npy"))
+        tol = insp["groups"][0]["tolerance_m"]
+        plots.deviation_map(out / "deviation.png", dev[:, :3].astype(float), dev[:, 3].astype(float), tol,
+                            insp["defects"], insp["not_inspected"],
+                            f"{task['task_id']}: {insp['verdict']}, {len(insp['defects'])} defect(s), "
+                            f"{insp['inspected']:.1%} of the region inspected")
+        figures.append("deviation.png")
     text, chain = audit.report(mcaps[-1], task["task_id"])
     (out / "audit.txt").write_text(text + "\n")
     stages["total_s"] = time.perf_counter() - t0
@@ -337,6 +351,7 @@ def _finish(out: Path, cell: CellModel, drive: dict, t0: float, log) -> dict:
     files = [str(out / f) for f in ("report.md", *figures, "cloud.ply", "audit.txt")] + [str(mcaps[-1])]
     log(f"[{cell.cell_id}] wrote:\n  " + "\n  ".join(files))
     return {"task_id": task["task_id"], "candidate": res.recommended, "coverage": q["coverage"],
+            "verdict": (insp or {}).get("verdict"), "defects": len((insp or {}).get("defects", [])),
             "accuracy_rms_m": q["accuracy_rms_m"], "total_s": stages["total_s"], "files": files,
             "audit_integrity": chain["integrity"], "audit_authentic": chain["authenticity"]["ok"]}
 
@@ -401,6 +416,7 @@ def _report(out, task, res: PlanResult, q, stages, chain, mcap_path, figures, ra
                      f"| {v / rate_hz * 1e3:.2f} mm |")
         L += ["", "The pass figures in the plan's report are for its recommended candidate; speeds above are "
               "the executed candidate's.", ""]
+    L += _inspection_section(q.get("inspection") or {})
     L += ["## Timings", "", "| stage | time |", "|---|---:|"]
     for k, v in res.timings_ms.items():
         L.append(f"| planner: {k} | {v / 1e3:.2f} s |")
@@ -414,3 +430,38 @@ def _report(out, task, res: PlanResult, q, stages, chain, mcap_path, figures, ra
                                           "status; the URDF is `robot.urdf` beside the recording)",
                                           "- `audit.txt`"]
     (out / "report.md").write_text("\n".join(L) + "\n")
+
+
+def _inspection_section(insp: dict) -> list[str]:
+    """The report's inspection: the verdict, the registration, each face group and each defect."""
+    if not insp:
+        return []
+    def mm(v):
+        return "-" if v is None else f"{v * 1e3:+.3f}"
+
+    reg = insp.get("registration") or {}
+    L = ["## Inspection: the part against its nominal", "",
+         f"**Verdict: {insp['verdict']}** ({insp.get('inspected', 0.0):.1%} of the region inspected; what was not "
+         "measured is listed as not inspected, never as passed).", ""]
+    L += [f"- {x}" for x in insp.get("findings", [])]
+    if reg:
+        off = 1e3 * float(np.linalg.norm(np.asarray(reg["X_NC"])[:2, 3]))
+        L += [f"Registration (point-to-plane ICP{', after a coarse alignment' if reg.get('coarse') else ''}): "
+              f"fitness {reg['fitness']:.3f}, residual {1e6 * (reg.get('rmse_m') or 0.0):.0f} µm; the part lay "
+              f"{off:.2f} mm off its nominal place.", ""]
+    L += ["| face group | verdict | tolerance | points | mean | σ | min / max | out of tolerance | inspected |",
+          "|---|---|---:|---:|---:|---:|---:|---:|---:|"]
+    for g in insp.get("groups", []):
+        L.append(f"| {g['name']} | {g['verdict']} | ±{g['tolerance_m'] * 1e3:.2f} mm | {g['points']:,} | "
+                 f"{mm(g['mean_m'])} | {0.0 if g['std_m'] is None else g['std_m'] * 1e3:.3f} | "
+                 f"{mm(g['min_m'])} / {mm(g['max_m'])} mm | {g['out_of_tolerance']:.2%} | {g['inspected']:.1%} |")
+    if insp.get("defects"):
+        L += ["", "| defect | kind | face group | depth / height | extent beyond tolerance | area | centre (world, m) |",
+              "|---:|---|---|---:|---:|---:|---|"]
+        for k, f in enumerate(insp["defects"]):
+            L.append(f"| {k + 1} | {f['kind']} | {f['face_group']} | {abs(f['peak_deviation_m']) * 1e3:.2f} mm | "
+                     f"{max(f['extent_m']) * 1e3:.1f} mm | {f['area_m2'] * 1e6:.0f} mm² | "
+                     f"{[round(v, 4) for v in f['center_W']]} |")
+    L += ["", "`deviation.png`: the cloud coloured by deviation, defects circled, areas not inspected dashed; "
+          "`clouds/*.deviation.ply`: the same cloud coloured for a 3-D viewer.", ""]
+    return L

@@ -7,6 +7,8 @@ import os
 import sys
 from pathlib import Path
 
+import numpy as np
+
 from scancell.schemas.errors import ErrorCode, PlanError
 from scancell.schemas.keys import CellKeys
 from scancell.service.cli.common import (
@@ -42,7 +44,16 @@ def cmd_sim(args) -> int:
     if "scanner" in which:
         from scancell.scanner_sim.scanner import ScannerSimulator
 
-        parts.append(ScannerSimulator(cell, session, seed=args.seed, log=say))
+        built = None
+        if args.as_built is not None:
+            from scancell.scanner_sim import as_built
+
+            built = as_built.seeded(cell, args.as_built)
+            say(f"scanner: the part as built (seed {args.as_built}): "
+                + ", ".join(f"{d.kind} {d.depth_m * 1e3:.2f} mm deep, {d.diameter_m * 1e3:.0f} mm across at "
+                            f"{np.round(d.center_P * 1e3, 1).tolist()} mm" for d in built.defects)
+                + f"; placed {np.round(built.X_PA[:2, 3] * 1e3, 2).tolist()} mm off")
+        parts.append(ScannerSimulator(cell, session, seed=args.seed, log=say, as_built=built))
     if "assembler" in which:
         from scancell.scanner_sim.assembler import Assembler
 
@@ -113,7 +124,8 @@ def cmd_demo(args) -> int:
 
     summary = demo.run(Path(args.out), operator=args.operator, population=args.population,
                        generations=args.generations, speed=args.speed, log=say, secure=not args.insecure,
-                       cells=args.cells, hold=wait_signal, task_path=Path(args.task) if args.task else None)
+                       cells=args.cells, hold=wait_signal, task_path=Path(args.task) if args.task else None,
+                       as_built=args.as_built)
     emit(summary)
     return 0
 
@@ -156,6 +168,8 @@ def add_service(add):
                    help="cap on the joint-state stream in wall-clock time when --speed makes the controller "
                         "faster (0: every tick); the scanner poses exposures from the trajectory, not the stream")
     p.add_argument("--seed", type=int, default=0, help="scanner noise seed")
+    p.add_argument("--as-built", type=int, metavar="SEED", help="scan the part as built: seeded dents and bumps and "
+                   "a placement error (scanner_sim/as_built.py); the planner never sees it")
     p.add_argument("--out", default="out/clouds", help="where the assembler writes PLY and quality files")
     p.add_argument("--replay-db", metavar="FILE", help="the robot's memory of accepted trajectories, kept across "
                    "restarts (default: $XDG_STATE_HOME/scancell/robot-<cell_id>.sqlite3)")
@@ -195,6 +209,8 @@ def add_service(add):
                    "each cell's files in OUT/<cell_id>")
     p.add_argument("--insecure", action="store_true", help="run the cell open (no accounts, access control or "
                    "signatures) instead of with generated credentials")
+    p.add_argument("--as-built", type=int, metavar="SEED", help="the scanner scans the part as built (seeded dents "
+                   "and bumps, a placement error): the report gives the deviation map, the defects and the verdict")
     p = add("watch", "Live view of planning progress, Pareto fronts, trajectories and robot status.", cmd_watch)
     p.add_argument("--duration", type=float, help="stop after this many seconds (default: until Ctrl-C)")
     p.add_argument("--cell", help="cell YAML, for its cell_id")

@@ -244,3 +244,38 @@ def coverage_views(path: Path, cell: CellModel, region, state: np.ndarray, title
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
+
+
+def deviation_map(path: Path, points_W: np.ndarray, deviation_m: np.ndarray, tolerance_m: float,
+                  defects: list[dict], not_inspected: list[dict], title: str = "") -> Path:
+    """The inspected cloud from above coloured by its signed deviation from the nominal part (mm, a
+    diverging scale saturated at three tolerances, the tolerance band marked on the colour bar),
+    each defect circled and labelled with its kind and depth, the largest areas not inspected
+    outlined."""
+    from matplotlib.patches import Circle, Rectangle
+
+    ok = np.isfinite(deviation_m)
+    P, d = points_W[ok], deviation_m[ok] * 1e3
+    lim = 3.0 * tolerance_m * 1e3
+    fig, ax = plt.subplots(figsize=(10, 7.5))
+    sc = ax.scatter(P[:, 0], P[:, 1], c=d, cmap="RdBu_r", vmin=-lim, vmax=lim, s=0.4, linewidths=0)
+    bar = fig.colorbar(sc, ax=ax, label="deviation from nominal [mm] (+: material above the surface)")
+    for v in (-tolerance_m * 1e3, tolerance_m * 1e3):
+        bar.ax.axhline(v, color="black", lw=0.8)
+    for k, f in enumerate(defects):
+        c = f["center_W"]
+        r = max(max(f["extent_m"]) * 0.75, 0.004)
+        ax.add_patch(Circle((c[0], c[1]), r, fill=False, color="black", lw=1.4))
+        ax.annotate(f"{k + 1}: {f['kind']} {abs(f['peak_deviation_m']) * 1e3:.2f} mm", (c[0] + r, c[1] + r),
+                    fontsize=9)
+    for a in not_inspected[:5]:
+        c, e = a["center_W"], a["extent_m"]
+        ax.add_patch(Rectangle((c[0] - e[0] / 2, c[1] - e[1] / 2), e[0], e[1], fill=False, ls="--", color="grey"))
+    ax.set_aspect("equal")
+    ax.set_xlabel("x [m] (world)")
+    ax.set_ylabel("y [m]")
+    ax.set_title(title or "deviation map (dashed: not inspected)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=130)
+    plt.close(fig)
+    return path

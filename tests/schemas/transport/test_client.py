@@ -9,7 +9,7 @@ from scancell.schemas.task import parse
 from scancell.schemas.transport.client import PlannerClient
 from scancell.service.adapters.late_joiners import LateJoiners
 from scancell.service.tasks import TaskRegistry, TaskState
-from tests.helpers import LoopbackPair, paper_task, small_joint_result
+from tests.helpers import LoopbackPair, eventually, paper_task, small_joint_result
 
 
 def test_the_planned_step_reaches_on_progress_though_only_the_reply_came(cell):
@@ -33,6 +33,9 @@ def test_the_planned_step_reaches_on_progress_though_only_the_reply_came(cell):
     plan_q = net.server.declare_queryable(k.plan, answer)
     late = LateJoiners(net.server, k, reg, None)
     try:
+        # both queryables are known at the client before it asks (routing is asynchronous)
+        eventually(lambda: list(net.client.get(k.progress("quiet-1"), timeout=5.0)) and
+                   list(net.client.get(k.plan, payload=b"{}", timeout=5.0)), 60, "the planner's queryables")
         steps: list = []
         ok, doc = PlannerClient(net.client, cell.cell_id).plan(json.dumps(paper_task("quiet-1")).encode(), 30,
                                                                steps.append)

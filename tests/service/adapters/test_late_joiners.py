@@ -12,7 +12,7 @@ from scancell.schemas.task import parse
 from scancell.service.adapters import late_joiners
 from scancell.service.adapters.late_joiners import LateJoiners
 from scancell.service.tasks import TaskRegistry, TaskState
-from tests.helpers import LoopbackPair, paper_task, small_joint_result
+from tests.helpers import LoopbackPair, eventually, paper_task, small_joint_result
 
 
 def _registry(cell):
@@ -42,7 +42,9 @@ def test_each_query_is_answered_for_the_tasks_that_have_its_answer(cell, monkeyp
     net = LoopbackPair()
     lj = LateJoiners(net.server, k, _registry(cell), None)
     try:
-        results = _ask(net.client, k.result("*"))
+        # the queryables' declarations reach the client first (routing is asynchronous)
+        results = eventually(lambda: len(r := _ask(net.client, k.result("*"))) == 2 and r, 60,
+                             "both results from the late-joiner queryable")
         assert [key for key, _ in results] == [k.result("t2"), k.result("t1")]         # newest first, not t3
         assert {d["task_id"] for _, d in results} == {"t1", "t2"}
         fronts = _ask(net.client, k.pareto("t1"))
