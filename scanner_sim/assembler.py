@@ -131,9 +131,13 @@ def inspection_doc(r) -> dict:
         return None if v is None or not np.isfinite(v) else float(v)
 
     reg = r.registration
+    c = r.points_W.mean(axis=0) if len(r.points_W) else np.zeros(3)       # the part's middle, registered
+    X_CN = np.linalg.inv(reg.X_NC)
+    offset = float(np.linalg.norm(X_CN[:3, :3] @ c + X_CN[:3, 3] - c))      # how far the part lay off there
+    turn = float(np.degrees(np.arccos(np.clip((np.trace(reg.X_NC[:3, :3]) - 1.0) / 2.0, -1.0, 1.0))))
     return {"verdict": r.verdict, "inspected": float(r.inspected), "findings": list(r.findings),
             "registration": {"fitness": reg.fitness, "rmse_m": num(reg.rmse_m), "coarse": reg.coarse, "ok": reg.ok,
-                             "X_NC": np.round(reg.X_NC, 9).tolist()},
+                             "X_NC": np.round(reg.X_NC, 9).tolist(), "offset_m": offset, "rotation_deg": turn},
             "groups": [{"name": g.name, "verdict": g.verdict, "tolerance_m": g.tolerance_m, "points": g.points,
                         "mean_m": num(g.mean_m), "std_m": num(g.std_m), "min_m": num(g.min_m),
                         "max_m": num(g.max_m), "p05_m": num(g.p05_m), "p95_m": num(g.p95_m),

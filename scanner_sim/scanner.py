@@ -120,12 +120,8 @@ class ScannerSimulator:
         """``as_built`` (:class:`scanner_sim.as_built.AsBuilt`): scan that part, as built and where it
         lies, in place of the cell's nominal workpiece (tasks with their own workpiece stay nominal)."""
         self.cell, self.session, self.log = cell, session, log
-        if as_built is not None:
-            from scancell.scanner_sim.as_built import as_built_cell
-
-            self.model = LaserModel(as_built_cell(cell, as_built))
-        else:
-            self.model = LaserModel(cell)
+        self.as_built = as_built
+        self.model = LaserModel(self._scanned(cell))
         self.cells = SimCells(cell)
         self.trust = TrustStore.of(cell.config.trust)
         self.models: dict[int, LaserModel] = {id(cell): self.model}
@@ -152,13 +148,25 @@ class ScannerSimulator:
         self.sub_js = session.declare_subscriber(k.joint_states, self._on_state)
         self.token = session.liveliness().declare_token(k.alive(Component.SCANNER))
 
+    def _scanned(self, cell: CellModel) -> CellModel:
+        """What the scanner sees of ``cell``: its part as built when one is set and the cell's part is
+        the one it was built from (a task may name the cell's own part again, in its own pose)."""
+        if self.as_built is None:
+            return cell
+        nominal = self.cell.workpiece
+        if cell.workpiece.name != nominal.name or len(cell.workpiece.vertices) != len(nominal.vertices):
+            return cell
+        from scancell.scanner_sim.as_built import as_built_cell
+
+        return as_built_cell(cell, self.as_built)
+
     def _on_trajectory(self, sample) -> None:
         try:
             msg, check = JointTrajectory.from_wire_signed(sample.payload.to_bytes(), self.trust, Role.PLANNER)
             if self.trust.enabled and not check.ok:
                 return                        # not the planner's: the robot refuses it too
             cell = self.cells.for_message(msg)
-            model = self.models.get(id(cell)) or self.models.setdefault(id(cell), LaserModel(cell))
+            model = self.models.get(id(cell)) or self.models.setdefault(id(cell), LaserModel(self._scanned(cell)))
             traj = Trajectory.from_message(msg)
             tid = msg.trajectory_id
             with self.lock:

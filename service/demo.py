@@ -445,10 +445,10 @@ def _inspection_section(insp: dict) -> list[str]:
          "measured is listed as not inspected, never as passed).", ""]
     L += [f"- {x}" for x in insp.get("findings", [])]
     if reg:
-        off = 1e3 * float(np.linalg.norm(np.asarray(reg["X_NC"])[:2, 3]))
         L += [f"Registration (point-to-plane ICP{', after a coarse alignment' if reg.get('coarse') else ''}): "
               f"fitness {reg['fitness']:.3f}, residual {1e6 * (reg.get('rmse_m') or 0.0):.0f} µm; the part lay "
-              f"{off:.2f} mm off its nominal place.", ""]
+              f"{1e3 * reg.get('offset_m', 0.0):.2f} mm and {reg.get('rotation_deg', 0.0):.2f}° off its nominal "
+              "place (at its middle).", ""]
     L += ["| face group | verdict | tolerance | points | mean | σ | min / max | out of tolerance | inspected |",
           "|---|---|---:|---:|---:|---:|---:|---:|---:|"]
     for g in insp.get("groups", []):

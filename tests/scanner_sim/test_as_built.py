@@ -50,3 +50,25 @@ def test_a_placement_error_is_seeded_and_within_its_bounds():
     a, b = ab.placement(np.random.default_rng(7)), ab.placement(np.random.default_rng(7))
     assert np.array_equal(a, b)
     assert np.abs(a[:2, 3]).max() <= 0.003 and abs(np.degrees(np.arctan2(a[1, 0], a[0, 0]))) <= 1.0
+
+
+def test_the_scanner_sees_the_part_as_built_and_other_parts_as_they_are(cell):
+    from scancell.cell.model import with_workpiece
+    from scancell.scanner_sim.scanner import ScannerSimulator
+    from tests.helpers import LoopbackPair
+
+    built = ab.seeded(cell, 3)
+    assert len(built.defects) == 2 and np.abs(built.X_PA[:2, 3]).max() <= 0.003
+    net = LoopbackPair()
+    sim = ScannerSimulator(cell, net.client, as_built=built)
+    try:
+        seen = sim._scanned(cell)
+        assert seen.workpiece is not cell.workpiece
+        assert np.allclose(seen.workpiece.vertices, built.workpiece.transformed(built.X_PA))
+        moved = with_workpiece(cell, None, {"position": [0.55, 0.3, 0.0], "quaternion": [0, 0, 0.0872, 0.9962]})
+        assert sim._scanned(moved).workpiece.vertices.shape == built.workpiece.vertices.shape   # the same part
+        plate = with_workpiece(cell, "builtin:plate")
+        assert sim._scanned(plate) is plate                                                       # another part
+    finally:
+        sim.close()
+        net.close()
