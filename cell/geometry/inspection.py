@@ -196,8 +196,13 @@ def _defects(P: np.ndarray, dev: np.ndarray, group_names: list[str], gid: np.nda
             continue
         d = dev[idx]
         kind = "dent" if np.median(d) < 0 else "bump"
-        top = idx[np.argsort(-np.abs(d))[:3]]          # the deepest three: the noise averages, the depth stays
-        peak = float(np.mean(dev[top]))
+        # the depth: the deviation averaged over 1 mm around each point, at its deepest (a single
+        # point's is biased by the noise, a wider average by the defect's own curvature)
+        tree = cKDTree(P[idx])
+        local = np.array([dev[idx][nb].mean() for nb in tree.query_ball_point(P[idx], 0.001)])
+        deepest = int(np.argmax(np.abs(local)))
+        peak = float(local[deepest])
+        top = idx[[deepest]]
         Q = P[idx] - P[idx].mean(axis=0)
         _, _, Vt = np.linalg.svd(Q, full_matrices=False)
         uv = Q @ Vt[:2].T
