@@ -242,7 +242,8 @@ class Assembler:
                 return                        # not the planner's: the robot refuses it too
             scan = msg.scan or {}
             spec = ScanSpec.from_dict({"region": scan["region"]}) if isinstance(scan.get("region"), dict) else None
-            entry = (self.cells.for_message(msg), spec)
+            inspection = scan.get("inspection") if isinstance(scan.get("inspection"), dict) else None
+            entry = (self.cells.for_message(msg), spec, inspection)
             period = 1.0 / self.cell.config.scanner.profile_rate_hz
             expected = sum(int(np.floor((b - a) / period + 1e-9)) + 1 for a, b in msg.scan_windows_s or [])
         except Exception:  # noqa: BLE001 - the robot refuses malformed trajectories; quality falls back
@@ -303,7 +304,7 @@ class Assembler:
         t0 = time.perf_counter()
         P = np.vstack(a.points)
         with self.lock:
-            cell, spec = self.scan_of.get(trajectory_id, (self.cell, None))
+            cell, spec, inspection = self.scan_of.get(trajectory_id, (self.cell, None, None))
         q = quality(cell, P, np.concatenate(a.pass_ids), np.concatenate(a.profile_ids), spec)
         q["profiles"] = a.n_profiles
         q["profiles_dropped"] = a.dropped_profiles
@@ -321,7 +322,7 @@ class Assembler:
         q["cloud_points"] = int(len(pc.points))
         q["ply"] = str(ply)
         try:
-            q["inspection"] = self._inspect(cell, spec, np.asarray(pc.points), name)
+            q["inspection"] = self._inspect(cell, spec, inspection, np.asarray(pc.points), name)
         except Exception as exc:  # noqa: BLE001 - the cloud and its quality still go out; the finding says why
             q["inspection"] = {"verdict": "undetermined", "findings": [f"the inspection failed: {exc!r}"]}
         q["assembly_s"] = time.perf_counter() - t0
@@ -339,7 +340,7 @@ class Assembler:
             self.done.notify_all()
         return q
 
-    def _inspect(self, cell: CellModel, spec, points_W: np.ndarray, name: str) -> dict:
+    def _inspect(self, cell: CellModel, spec, inspection: dict | None, points_W: np.ndarray, name: str) -> dict:
         """The verdict on the part (cell.geometry.inspection) over the task's region; writes the cloud
         coloured by deviation (``<name>.deviation.ply``: blue below, red above the nominal, white
         within the tolerance, saturated at three tolerances) and the deviations (``.deviation.npy``:
@@ -349,7 +350,7 @@ class Assembler:
         from scancell.cell.geometry import inspection as ins
 
         region = cov.sample_region(cell, spec or ScanSpec(), CellScene(cell), np.random.default_rng(0))
-        ispec = ins.InspectionSpec()
+        ispec = ins.InspectionSpec.from_dict(inspection)        # the task's tolerances, or 0.3 mm
         r = ins.inspect(cell, points_W, region, ispec)
         dev = np.nan_to_num(r.deviation_m, nan=0.0)
         u = np.clip(dev / (3.0 * ispec.tolerance_m), -1.0, 1.0)[:, None]

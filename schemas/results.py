@@ -158,6 +158,7 @@ class ScanSummary:
     state_reasons: tuple
     report: tuple[PassFigures, ...] = ()   # per pass: the verifier's figures for the recommended candidate
     groups: tuple = ()           # per face group: name, area, coverage, uncovered per cause, passes, views
+    inspection: dict | None = None  # the task's inspection section (tolerances), carried to the assembler
 
     @property
     def pass_count(self) -> int:
@@ -179,7 +180,8 @@ class ScanSummary:
                 "standoff_m": self.standoff_m, "direction_deg": self.direction_deg,
                 "max_tcp_speed_m_s": self.max_tcp_speed_m_s, "pass_windows": self.pass_windows,
                 "state_b64": self.state_b64, "state_reasons": list(self.state_reasons),
-                "report": _wire_value(list(self.report)), "groups": _wire_value(list(self.groups))}
+                "report": _wire_value(list(self.report)), "groups": _wire_value(list(self.groups))} \
+            | ({} if self.inspection is None else {"inspection": dict(self.inspection)})
 
     @staticmethod
     def from_dict(d: dict) -> ScanSummary:
@@ -188,7 +190,7 @@ class ScanSummary:
                            float(d["region_area_m2"]), float(d["line_width_m"]), float(d["standoff_m"]),
                            float(d["direction_deg"]), float(d["max_tcp_speed_m_s"]), d["state_b64"],
                            tuple(d["state_reasons"]), tuple(PassFigures.from_dict(f) for f in d.get("report", ())),
-                           tuple(d.get("groups", ())))
+                           tuple(d.get("groups", ())), d.get("inspection"))
 
 
 @dataclass(frozen=True)

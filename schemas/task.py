@@ -145,6 +145,7 @@ class ScanTask:
     selection: SelectionSpec = field(default_factory=SelectionSpec)
     deadline_s: float | None = None
     operator: str | None = None
+    inspection: dict | None = None         # the inspection section (tolerance_mm, group_tolerance_mm), as sent
     raw: dict = field(default_factory=dict)
 
     @property
@@ -192,7 +193,8 @@ def parse(doc: object) -> ScanTask:
                     energy_model=doc.get("objectives", {}).get("energy_model", default_energy_model(kind)),
                     optimizer=dict(doc.get("optimizer", {})),
                     selection=SelectionSpec.from_dict(doc.get("selection", {})),
-                    deadline_s=doc.get("deadline_s"), operator=doc.get("operator"), raw=doc,
+                    deadline_s=doc.get("deadline_s"), operator=doc.get("operator"),
+                    inspection=dict(doc["inspection"]) if "inspection" in doc else None, raw=doc,
                     end=doc.get("end", "last" if kind is TaskKind.JOINTS else "start"))
 
 

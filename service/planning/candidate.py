@@ -74,6 +74,7 @@ def trajectory_message(result: PlanResult, candidate: int, trajectory_id: str, c
         scan = {"passes": [s.to_dict() for s in specs], "region": result.scan.region,
                 "coverage": result.scan.coverage,
                 "workpiece": {"source": cell.config.workpiece_source, "scale": cell.config.workpiece_scale,
-                              "X_WP": wp["X_WP"]}}
+                              "X_WP": wp["X_WP"]}} | \
+            ({} if result.scan.inspection is None else {"inspection": dict(result.scan.inspection)})
     return traj.to_message(trajectory_id, result.task_id, cell.joint_names, stamp_ns=stamp_ns,
                            scan_windows_s=[[float(a), float(b)] for a, b in windows], scan=scan)

@@ -189,6 +189,8 @@ def plan(task: ScanTask | dict | TaskContext, cell: CellModel, progress: Progres
     req.lap("validate")
     req.say(Stage.WAYPOINTS, {})
     route, scan_plan = _route(req, start)
+    if scan_plan is not None:
+        _inspection_section(task, scan_plan)        # a bad section is refused before the optimiser runs
     req.lap("path_planning")
     _check_duration_floor(req, route)
     problem = _timing_problem(req, route, scan_plan)
@@ -331,7 +333,8 @@ def _result(req: _Request, route: Route, scan_plan: ScanPlan | None, problem: Ti
     if scan_plan is not None and problem.variables is not None:
         pace_vars = [int(problem.variables.var[a]) for a, _ in windows]
         speeds = 1.0 / X[:, pace_vars]
-        summary = _scan_summary(cell, scan_plan, windows, _max_tcp_speed(cell, scan_plan))
+        summary = replace(_scan_summary(cell, scan_plan, windows, _max_tcp_speed(cell, scan_plan)),
+                          inspection=_inspection_section(task, scan_plan))
     clearances = np.maximum(ev_all.clearance_m(), 0.0).min(axis=1)
     cands = candidates_from(H, ev_all, clearances, decision.pseudo_weights(ev_all.F), speeds)
     result = PlanResult(task.task_id, cands, rec, Q, {}, algorithm=algorithm.value,
@@ -354,6 +357,20 @@ def _result(req: _Request, route: Route, scan_plan: ScanPlan | None, problem: Ti
         summary = replace(summary, report=tuple(report.passes))
     result = replace(result, timings_ms=req.timer.ms, scan=summary, verification=Verification.of(report, int(rec)))
     return result           # PLANNED is the adapter's to say, once the result is stored
+
+
+def _inspection_section(task: ScanTask, plan: ScanPlan) -> dict | None:
+    """The task's inspection section, its face groups checked against the region's (INVALID_REQUEST
+    naming the field for one the region does not have)."""
+    if task.inspection is None:
+        return None
+    names = [g.name for g in plan.region.groups]
+    for name in (task.inspection.get("group_tolerance_mm") or {}):
+        if name not in names:
+            raise PlanError(ErrorCode.INVALID_REQUEST, f"inspection.group_tolerance_mm names the face group "
+                            f"{name!r}, which the scan region does not have; its groups are {names}",
+                            {"field": f"inspection.group_tolerance_mm.{name}", "groups": names})
+    return dict(task.inspection)
 
 
 def _scan_summary(cell: CellModel, plan: ScanPlan, windows, vmax: float) -> ScanSummary:

@@ -162,6 +162,13 @@ def test_infeasible_names_the_binding_limit(cell, across_bridge):
      "limits.velocity_rad_s[0]"),
     ({"task_id": "x", "waypoints": {"scan": {"overlap": 2}}}, "waypoints.scan.overlap"),
     ({"task_id": "x", "waypoints": {"joints": [[float("nan")] * 6, [0] * 6]}}, "waypoints.joints[0][0]"),
+    ({"task_id": "x", "waypoints": {"scan": {}}, "inspection": {"tolerance_mm": -0.1}}, "inspection.tolerance_mm"),
+    ({"task_id": "x", "waypoints": {"scan": {}}, "inspection": {"tolerance_mm": 0}}, "inspection.tolerance_mm"),
+    ({"task_id": "x", "waypoints": {"scan": {}}, "inspection": {"tolerance_mm": "0.3"}}, "inspection.tolerance_mm"),
+    ({"task_id": "x", "waypoints": {"scan": {}}, "inspection": {"tolerance_mm": 1e6}}, "inspection.tolerance_mm"),
+    ({"task_id": "x", "waypoints": {"scan": {}}, "inspection": {"group_tolerance_mm": {"top": -1}}},
+     "inspection.group_tolerance_mm.top"),
+    ({"task_id": "x", "waypoints": {"scan": {}}, "inspection": {"tolerance": 0.3}}, "inspection"),
 ])
 def test_invalid_tasks_name_the_field(cell, task, field):
     with pytest.raises(PlanError) as exc:
@@ -202,3 +209,25 @@ def test_a_task_context_is_made_once_and_planned_in(cell, monkeypatch):
     result = plan_mod.plan(ctx, cell)
     assert calls == [] and result.task_id == "ctx-once"
     assert result.limits is not None and result.limits.as_dict() == ctx.limits.as_dict()
+
+
+def test_the_inspection_section_travels_to_the_trajectory_and_names_only_the_region_s_groups(cell):
+    """A task's tolerances reach the assembler on the trajectory; a face group the region does not
+    have is INVALID_REQUEST naming it."""
+    from scancell.cell.geometry.inspection import InspectionSpec
+    from scancell.service.planning.candidate import trajectory_message
+
+    strip = {"region": {"bounds_m": [[0.1, -0.1], [0.2, 0.1]]}, "coverage": 0.5}
+    section = {"tolerance_mm": 0.2, "group_tolerance_mm": {"top": 0.25}}
+    result = plan({"task_id": "insp-1", "end": "start", "optimizer": SMALL, "waypoints": {"scan": strip},
+                   "inspection": section}, cell)
+    assert result.scan.inspection == section
+    msg = trajectory_message(result, result.recommended, "insp-1-t", cell)
+    assert msg.scan["inspection"] == section
+    spec = InspectionSpec.from_dict(msg.scan["inspection"])
+    assert spec.tolerance_of("top") == pytest.approx(2.5e-4) and spec.tolerance_of("walls") == pytest.approx(2e-4)
+    with pytest.raises(PlanError) as exc:
+        plan({"task_id": "insp-2", "end": "start", "optimizer": SMALL, "waypoints": {"scan": strip},
+              "inspection": {"group_tolerance_mm": {"flange": 0.2}}}, cell)
+    assert exc.value.code is ErrorCode.INVALID_REQUEST
+    assert exc.value.details["field"] == "inspection.group_tolerance_mm.flange"
