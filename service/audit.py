@@ -327,6 +327,15 @@ def report(path: str | Path, task_id: str | None = None, trust: TrustStore | Non
         lines.append(f"  scan quality: coverage {q['coverage']:.1%} (within {q['coverage_radius_m'] * 1e3:g} mm), "
                      f"accuracy RMS {q['accuracy_rms_m'] * 1e6:.0f} µm / p95 {q['accuracy_p95_m'] * 1e6:.0f} µm, "
                      f"{q.get('cloud_points', 0)} cloud points")
+        insp = q.get("inspection")
+        if isinstance(insp, dict) and insp.get("verdict"):
+            defects = insp.get("defects") or []
+            what = "; ".join(f"{d.get('kind')} {abs(float(d.get('peak_deviation_m', 0.0))) * 1e3:.2f} mm on "
+                             f"{_p(d.get('face_group'))}" for d in defects[:5])
+            lines.append(f"  inspection: {_p(str(insp['verdict']).upper())}, {len(defects)} defect(s)"
+                         f"{': ' + what if what else ''}; {float(insp.get('inspected', 0.0)):.1%} of the region "
+                         "inspected (the rest not inspected, not passed)"
+                         + "".join(f"; {_p(x)}" for x in insp.get("findings", [])[:3]))
     invalid: dict = {}
     for topic, _, _ in rec.messages:
         if "/_invalid/" in topic:

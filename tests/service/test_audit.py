@@ -1,7 +1,9 @@
 """The audit against a committed recording (tests/data/golden.mcap, written by make_golden_mcap.py):
 the chain of its task with its figures, and what a damaged copy of it is reported as."""
+import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from scancell.schemas.messages import JointState, PlanRequest, SelectionAck
@@ -94,3 +96,31 @@ def test_the_log_time_is_the_message_s_own_stamp_unless_its_clock_is_far_off():
     assert log_stamp(b'{"timestamp": {"sec": 1800000001, "nsec": 5}, "frame_id": "world"}', now) == now + 10**9 + 5
     assert log_stamp(b'{"stamp_ns": 5}', now) == now                   # an epoch-zero clock
     assert log_stamp(b'{"task_id": "t"}', now) == now                  # no stamp: when it arrived
+
+
+def test_the_audit_states_the_recorded_verdict_and_escapes_what_it_quotes(tmp_path):
+    """A recording whose scan quality carries an inspection: the audit gives the verdict and its
+    defects, says what was not inspected is not passed, and a hostile recorded text cannot forge a line."""
+    from scancell.cell import model
+    from scancell.scanner_sim.assembler import foxglove_cloud
+    from scancell.schemas.keys import CellKeys
+    from scancell.service.recorder import McapLog
+
+    k = CellKeys("cell1")
+    rec = audit.read(GOLDEN)
+    log = McapLog(tmp_path, model.load())
+    inspection = {"verdict": "fail", "inspected": 0.776, "findings": ["forged\nline"],
+                  "defects": [{"kind": "dent", "peak_deviation_m": -4.3e-4, "face_group": "top\nOK"}]}
+    for topic, t, data in rec.messages:
+        log.write(topic, k.relative(topic), data, t)
+    traj = next(json.loads(d) for topic, _, d in rec.messages if topic == k.trajectory)
+    q = {"coverage": 0.8, "coverage_radius_m": 0.002, "accuracy_rms_m": 5e-5, "accuracy_p95_m": 9e-5,
+         "cloud_points": 3, "inspection": inspection}
+    stamp = rec.messages[-1][1] + 1
+    cloud = foxglove_cloud(np.zeros((3, 3)), stamp, "golden", traj["trajectory_id"], q)   # as the assembler sends it
+    log.write(k.cloud("golden"), k.relative(k.cloud("golden")), cloud.to_wire(), stamp)
+    log.close()
+    text, _ = audit.report(log.path, "golden")
+    line = next(x for x in text.splitlines() if "inspection:" in x)
+    assert "FAIL, 1 defect(s): dent 0.43 mm on top\\nOK" in line and "77.6% of the region inspected" in line
+    assert "not passed" in line and "forged\\nline" in line and "forged\nline" not in text
