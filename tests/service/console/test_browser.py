@@ -96,8 +96,11 @@ class Demo:
         threading.Thread(target=self._read, daemon=True).start()
 
     def _read(self) -> None:
-        for line in self.proc.stderr:
-            self.lines.append(line)
+        try:
+            for line in self.proc.stderr:
+                self.lines.append(line)
+        except ValueError:                     # the stream closed under the reader at the end of the run
+            pass
 
     def wait_for(self, pattern: str, timeout: float) -> re.Match:
         deadline = time.monotonic() + timeout
