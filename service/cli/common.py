@@ -29,6 +29,14 @@ def finite(values, name: str, n: int) -> np.ndarray:
     return arr
 
 
+def host_port(value: str, flag: str) -> tuple[str, int]:
+    """``HOST:PORT`` of a command-line address (INVALID_REQUEST naming the flag otherwise)."""
+    host, _, port = value.rpartition(":")
+    if not host or not port.isdigit():
+        raise PlanError(ErrorCode.INVALID_REQUEST, f"{flag} {value!r} is not HOST:PORT", {"field": flag})
+    return host, int(port)
+
+
 def load_cell(path: str | None):
     from scancell.cell import model as cell_model
     from scancell.cell.errors import CellConfigError

@@ -21,7 +21,7 @@ def cmd_fk(args) -> int:
     X_WF, X_WT = fk(cell, cell.workspace(), q)
     lo, hi = cell.robot.position_rad[:, 0], cell.robot.position_rad[:, 1]
     emit({"frame": "world", "flange": tf.to_pose(X_WF), "tcp": tf.to_pose(X_WT),
-           "in_range": bool(np.all((q >= lo) & (q <= hi)))})
+          "in_range": bool(np.all((q >= lo) & (q <= hi)))})
     return 0
 
 
@@ -58,12 +58,12 @@ def cmd_cell(args) -> int:
     cell = load_cell(args.cell)
     lo, hi = cell.workpiece.bounds
     emit({"cell_id": cell.cell_id, "source": cell.config.source, "robot": cell.robot.name,
-           "X_WB": tf.to_pose(cell.X_WB), "workpiece": {"name": cell.workpiece.name,
-           "triangles": int(len(cell.workpiece.triangles)), "bounds_m": [lo.tolist(), hi.tolist()],
-           "X_WP": tf.to_pose(cell.X_WP)},
-           "collision_bodies": [b.name for b in cell.scene.robot] + [e.name for e in cell.scene.env],
-           "checked_pairs": len(cell.scene.pairs_env) + len(cell.scene.pairs_self),
-           "default_limits": cell.default_limits.as_dict()})
+          "X_WB": tf.to_pose(cell.X_WB), "workpiece": {"name": cell.workpiece.name,
+          "triangles": int(len(cell.workpiece.triangles)), "bounds_m": [lo.tolist(), hi.tolist()],
+          "X_WP": tf.to_pose(cell.X_WP)},
+          "collision_bodies": [b.name for b in cell.scene.robot] + [e.name for e in cell.scene.env],
+          "checked_pairs": len(cell.scene.pairs_env) + len(cell.scene.pairs_self),
+          "default_limits": cell.default_limits.as_dict()})
     return 0
 
 
@@ -98,10 +98,10 @@ def cmd_paper(args) -> int:
     summary = paper.run(cell, Path(args.out), settings, args.energy, say, free_knots=args.free_knots,
                         weighted_solvers=("gwo", "de") if args.with_de else ("gwo",))
     emit({"free_knots": summary.get("free_knots"), "out": str(Path(args.out).resolve()), "front_size": summary["front_size"],
-           "time_optimal_s": summary["time_optimal_s"], "fastest_on_front_s": summary["fastest_on_front_s"],
-           "nsga2_ms": summary["nsga2_ms"], "verified": summary["verified"],
-           "hypervolume": summary["hypervolume"]["ours"], "files": ["pareto.json", "report.md", "pareto.png",
-                                                                    *summary["figures"].values()]})
+          "time_optimal_s": summary["time_optimal_s"], "fastest_on_front_s": summary["fastest_on_front_s"],
+          "nsga2_ms": summary["nsga2_ms"], "verified": summary["verified"],
+          "hypervolume": summary["hypervolume"]["ours"], "files": ["pareto.json", "report.md", "pareto.png",
+                                                                   *summary["figures"].values()]})
     return 0
 
 
@@ -152,7 +152,7 @@ def cmd_secure_init(args) -> int:
     if args.if_missing and (Path(args.out) / "router.json5").is_file():
         say(f"{args.out} already holds a secure configuration; left as it is")
         emit({"root": str(Path(args.out).resolve()), "router": str(Path(args.out).resolve() / "router.json5"),
-               "kept": True})
+              "kept": True})
         return 0
     bad = [n for n in (args.operator or []) if not re.fullmatch(r"[A-Za-z0-9_.@-]{1,64}", n)]
     if bad:
@@ -171,12 +171,12 @@ def cmd_secure_init(args) -> int:
                       tls=args.tls, hosts=args.host or [], days=args.days, passphrase=passphrase)
     say(f"wrote the secure configuration of {', '.join(ids)} to {b.root} (keep it private)")
     emit({"root": str(b.root), "router": str(b.router), "tls": b.tls, "listen": list(b.listen),
-           "connect": list(b.connect),
-           "cells": {c: {"cell_file": str(b.cell_file(c)), "planner_key": str(b.planner_key(c)),
-                         "controller_key": str(b.controller_key(c)),
-                         "roles": {r: str(b.config(c, r)) for r in security.ROLES},
-                         "operator_keys": {n: str(b.operator_key(c, n)) for n in (args.operator or ["operator"])}}
-                     for c in ids}})
+          "connect": list(b.connect),
+          "cells": {c: {"cell_file": str(b.cell_file(c)), "planner_key": str(b.planner_key(c)),
+                        "controller_key": str(b.controller_key(c)),
+                        "roles": {r: str(b.config(c, r)) for r in security.ROLES},
+                        "operator_keys": {n: str(b.operator_key(c, n)) for n in (args.operator or ["operator"])}}
+                    for c in ids}})
     return 0
 
 

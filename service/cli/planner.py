@@ -51,10 +51,10 @@ def cmd_serve(args) -> int:
         session.close()
         raise
     say("trust: " + (f"signing as the planner; operators {service.trust.operators}" if service.trust.enabled
-                       else "open cell (no trust section): nothing is signed or verified"))
+                     else "open cell (no trust section): nothing is signed or verified"))
     say(f"task state in {state} ({store.count()} tasks)")
     say(f"scancell planner for cell '{cell.cell_id}' ready on {CellKeys(cell.cell_id).root}/planner/** "
-          f"(workers {args.workers}, queue {args.queue})")
+        f"(workers {args.workers}, queue {args.queue})")
     while not stop.wait(0.2):
         pass
     say(f"shutting down: draining for up to {args.drain_s:g} s")
@@ -156,7 +156,7 @@ def cmd_plan(args) -> int:
         if stage == "optimise" and "generation" in info and info.get("best"):
             b = info["best"]
             say(f"  optimise: generation {info['generation']}/{info['generations']}: fastest {b[0]:.2f} s, "
-                  f"smoothest {b[1]:.2f} deg/s³, least energy {b[2]:.1f} J")
+                f"smoothest {b[1]:.2f} deg/s³, least energy {b[2]:.1f} J")
         elif stage != "optimise" or "via_points" in info:
             say(f"{stage.value}: {info}" if info else stage.value)
 
@@ -195,7 +195,7 @@ def _plan_remote(args, payload: bytes, task) -> int:
         if d.get("best"):
             b = d["best"]
             say(f"  {stage}: generation {d.get('generation')}/{d.get('generations')}: fastest {b[0]:.2f} s, "
-                  f"smoothest {b[1]:.2f} deg/s³, least energy {b[2]:.1f} J")
+                f"smoothest {b[1]:.2f} deg/s³, least energy {b[2]:.1f} J")
         elif stage == "executing":
             pct = int(100 * (d.get("progress") or 0.0))
             if pct // 10 != last_pct[0] // 10:
@@ -236,7 +236,7 @@ def _plan_remote(args, payload: bytes, task) -> int:
         return 0
     if final is None:
         say(f"scancell plan: TIMEOUT: task {task.task_id} did not end within {args.timeout:g} s (planned; its "
-              "selection or execution is still outstanding): follow it with `scancell watch`")
+            "selection or execution is still outstanding): follow it with `scancell watch`")
         return 3
     stage = final["stage"]
     if stage == "failed":

@@ -14,6 +14,7 @@ from scancell.schemas.keys import CellKeys
 from scancell.service.cli.common import (
     cell_id_of,
     emit,
+    host_port,
     key_args,
     load_cell,
     open_session,
@@ -221,13 +222,11 @@ def cmd_foxglove(args) -> int:
     from scancell.service.foxglove.live import LiveView
 
     cell = load_cell(args.cell)
-    host, _, port = args.ws.rpartition(":")
-    if not host or not port.isdigit():
-        raise PlanError(ErrorCode.INVALID_REQUEST, f"--ws {args.ws!r} is not HOST:PORT", {"field": "--ws"})
+    host, port = host_port(args.ws, "--ws")
     session = open_session(args, server=False)
-    view = LiveView(cell, session, host, int(port), log=say)
+    view = LiveView(cell, session, host, port, log=say)
     say(f"Foxglove live view of cell '{cell.cell_id}' on ws://{host}:{view.port} (open it in Foxglove: "
-          "Open connection, Foxglove WebSocket); read-only: select in the console or with `scancell select`")
+        "Open connection, Foxglove WebSocket); read-only: select in the console or with `scancell select`")
     wait_signal()
     view.close()
     session.close()
@@ -247,9 +246,7 @@ def cmd_console(args) -> int:
     from scancell.service.console.server import ConsoleServer
 
     cell = load_cell(args.cell)
-    host, _, port = args.listen.rpartition(":")
-    if not host or not port.isdigit():
-        raise PlanError(ErrorCode.INVALID_REQUEST, f"--listen {args.listen!r} is not HOST:PORT", {"field": "--listen"})
+    host, port = host_port(args.listen, "--listen")
     accounts = Path(args.accounts) if args.accounts else (Path(args.cell).parent / "console_accounts.yaml"
                                                           if args.cell else None)
     if accounts is None or not accounts.exists():
@@ -261,7 +258,7 @@ def cmd_console(args) -> int:
     try:
         if bool(args.tls_cert) != bool(args.tls_key):
             raise PlanError(ErrorCode.INVALID_REQUEST, "give both --tls-cert and --tls-key", {"field": "--tls-key"})
-        server = ConsoleServer(cell, session, accounts, host, int(port), args.data or (), args.recordings, log=say,
+        server = ConsoleServer(cell, session, accounts, host, port, args.data or (), args.recordings, log=say,
                                tls=(args.tls_cert, args.tls_key) if args.tls_cert else None)
     except OSError as exc:
         session.close()
@@ -270,8 +267,8 @@ def cmd_console(args) -> int:
         session.close()
         raise
     say(f"operator console of cell '{cell.cell_id}' on {server.url} (accounts {accounts}; "
-          + ("selections are signed by the logged-in operator's key)" if server.link.trust.enabled
-             else "an open cell: selections name the logged-in operator)"))
+        + ("selections are signed by the logged-in operator's key)" if server.link.trust.enabled
+           else "an open cell: selections name the logged-in operator)"))
     emit({"url": server.url, "cell_id": cell.cell_id})
     wait_signal()
     server.close()

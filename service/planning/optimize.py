@@ -235,10 +235,45 @@ class _PymooTiming(Problem):
         self.n_calls = 0
 
     def _evaluate(self, X, out, *args, **kwargs):
-        ev = self.timing.evaluate(X)
         self.n_calls += len(X)
-        out["F"] = np.where(np.isfinite(ev.F), ev.F, 1e12)
-        out["G"] = np.where(np.isfinite(ev.G), ev.G, 1e12)
+        out["F"], out["G"] = _finite_FG(self.timing.evaluate(X))
+
+
+def _finite_FG(ev: Evaluation) -> tuple[np.ndarray, np.ndarray]:
+    """Objectives and constraints with non-finite values (a failed evaluation) made merely very bad."""
+    return np.where(np.isfinite(ev.F), ev.F, 1e12), np.where(np.isfinite(ev.G), ev.G, 1e12)
+
+
+@dataclass(frozen=True)
+class _Start:
+    """Where NSGA-II starts: the anchors, the decision box and the seeded first population."""
+
+    fastest: Anchor
+    slowest: Anchor
+    xl: np.ndarray
+    xu: np.ndarray
+    rng: np.random.Generator
+    X0: np.ndarray
+    anchors_ms: float
+
+
+def _start(problem: TimingProblem, settings: OptimizerSettings, fastest: Anchor | None,
+           termination: Termination) -> _Start:
+    t0 = time.perf_counter()
+    fastest = fastest or time_optimal(problem, termination=termination)
+    xl, xu = bounds(problem, fastest)
+    slowest = Anchor(xu.copy(), problem.evaluate(xu[None]))
+    anchors_ms = (time.perf_counter() - t0) * 1e3
+    rng = np.random.default_rng(settings.seed)
+    return _Start(fastest, slowest, xl, xu, rng, seeded_population(fastest.x, xu, settings.population, rng),
+                  anchors_ms)
+
+
+def _no_feasible(problem: TimingProblem, fastest: Anchor) -> PlanError:
+    """INFEASIBLE naming what binds the time-optimal anchor."""
+    kind, joint, ratio = fastest.evaluation.binding(0, _joint_names(problem), problem.extra_kinds)
+    return PlanError(ErrorCode.INFEASIBLE, f"NSGA-II found no feasible timing; binding: {kind} of {joint}",
+                     {"limit": kind, "joint": joint, "ratio": ratio})
 
 
 class _Progress(Callback):
@@ -300,20 +335,13 @@ def nsga2(problem: TimingProblem, settings: OptimizerSettings, progress: Progres
     time-optimal and slowest anchors; stops (TIMEOUT, or BUSY when cancelled) if ``termination`` expires."""
     from scancell.service.planning import nsga2_loop
 
-    timings = {}
-    t0 = time.perf_counter()
-    fastest = fastest or time_optimal(problem, termination=termination)
-    xl, xu = bounds(problem, fastest)
-    slowest = Anchor(xu.copy(), problem.evaluate(xu[None]))
-    timings["anchors"] = (time.perf_counter() - t0) * 1e3
-    rng = np.random.default_rng(settings.seed)
-    X0 = seeded_population(fastest.x, xu, settings.population, rng)
+    st = _start(problem, settings, fastest, termination)
+    timings = {"anchors": st.anchors_ms}
     calls = [0]
 
     def evaluate(X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        ev = problem.evaluate(X)
         calls[0] += len(X)
-        return np.where(np.isfinite(ev.F), ev.F, 1e12), np.where(np.isfinite(ev.G), ev.G, 1e12)
+        return _finite_FG(problem.evaluate(X))
 
     history: list = []
     every = max(1, settings.generations // 10)
@@ -331,21 +359,18 @@ def nsga2(problem: TimingProblem, settings: OptimizerSettings, progress: Progres
             progress("optimise", gen, settings.generations, best)
 
     t1 = time.perf_counter()
-    pop = nsga2_loop.run(evaluate, X0, xl, xu, settings.generations, settings.crossover, settings.mutation, rng,
-                         on_generation)
+    pop = nsga2_loop.run(evaluate, st.X0, st.xl, st.xu, settings.generations, settings.crossover,
+                         settings.mutation, st.rng, on_generation)
     timings["nsga2"] = (time.perf_counter() - t1) * 1e3
     feasible = pop.CV <= 0.0
     if not feasible.any():
-        ev = fastest.evaluation
-        kind, joint, ratio = ev.binding(0, _joint_names(problem), problem.extra_kinds)
-        raise PlanError(ErrorCode.INFEASIBLE, f"NSGA-II found no feasible timing; binding: {kind} of {joint}",
-                        {"limit": kind, "joint": joint, "ratio": ratio})
-    X, ev = _front(problem, np.vstack([pop.X[feasible & (pop.rank == 0)], fastest.x[None]]))
-    return TimingResult(X, ev.F, ev, fastest, slowest, "nsga2", calls[0], timings, history)
+        raise _no_feasible(problem, st.fastest)
+    X, ev = _front(problem, np.vstack([pop.X[feasible & (pop.rank == 0)], st.fastest.x[None]]))
+    return TimingResult(X, ev.F, ev, st.fastest, st.slowest, "nsga2", calls[0], timings, history)
 
 
 def nsga2_pymoo(problem: TimingProblem, settings: OptimizerSettings, progress: ProgressFn | None = None,
-          fastest: Anchor | None = None, termination: Termination = NEVER) -> TimingResult:
+                fastest: Anchor | None = None, termination: Termination = NEVER) -> TimingResult:
     """NSGA-II through pymoo's ``minimize`` (its algorithm object, population and callbacks), seeded
     as :func:`nsga2` is: the reference the vectorised loop is benchmarked against."""
     from pymoo.algorithms.moo.nsga2 import NSGA2
@@ -354,16 +379,10 @@ def nsga2_pymoo(problem: TimingProblem, settings: OptimizerSettings, progress: P
     from pymoo.operators.mutation.pm import PM
     from pymoo.optimize import minimize
 
-    timings = {}
-    t0 = time.perf_counter()
-    fastest = fastest or time_optimal(problem, termination=termination)
-    xl, xu = bounds(problem, fastest)
-    slowest = Anchor(xu.copy(), problem.evaluate(xu[None]))
-    timings["anchors"] = (time.perf_counter() - t0) * 1e3
-    rng = np.random.default_rng(settings.seed)
-    X0 = seeded_population(fastest.x, xu, settings.population, rng)
-    pm_problem = _PymooTiming(problem, xl, xu)
-    algorithm = NSGA2(pop_size=settings.population, sampling=X0,
+    st = _start(problem, settings, fastest, termination)
+    timings = {"anchors": st.anchors_ms}
+    pm_problem = _PymooTiming(problem, st.xl, st.xu)
+    algorithm = NSGA2(pop_size=settings.population, sampling=st.X0,
                       crossover=SBX(prob=settings.crossover, eta=15),
                       mutation=PM(prob=1.0, prob_var=settings.mutation, eta=20),
                       eliminate_duplicates=HashDuplicateElimination())
@@ -374,13 +393,9 @@ def nsga2_pymoo(problem: TimingProblem, settings: OptimizerSettings, progress: P
     timings["nsga2"] = (time.perf_counter() - t1) * 1e3
     termination.check("optimise")
     if res.X is None:
-        ev = fastest.evaluation
-        kind, joint, ratio = ev.binding(0, _joint_names(problem), problem.extra_kinds)
-        raise PlanError(ErrorCode.INFEASIBLE, f"NSGA-II found no feasible timing; binding: {kind} of {joint}",
-                        {"limit": kind, "joint": joint, "ratio": ratio})
-    X = np.atleast_2d(res.X)
-    X, ev = _front(problem, np.vstack([X, fastest.x[None]]))
-    return TimingResult(X, ev.F, ev, fastest, slowest, "nsga2", pm_problem.n_calls, timings, history)
+        raise _no_feasible(problem, st.fastest)
+    X, ev = _front(problem, np.vstack([np.atleast_2d(res.X), st.fastest.x[None]]))
+    return TimingResult(X, ev.F, ev, st.fastest, st.slowest, "nsga2", pm_problem.n_calls, timings, history)
 
 
 def _front(problem: TimingProblem, X: np.ndarray) -> tuple[np.ndarray, Evaluation]:
