@@ -60,7 +60,7 @@ class Accumulator:
 
 
 def quality(cell: CellModel, points: np.ndarray, pass_ids: np.ndarray, profile_ids: np.ndarray, spec=None,
-            coverage_radius_m: float = COVERAGE_RADIUS_M) -> dict:
+            coverage_radius_m: float = COVERAGE_RADIUS_M, region: cov.Region | None = None) -> dict:
     """Scan quality over the task's region (``spec``: its ScanSpec; default the top faces).
 
     Coverage is the planner's measure (:mod:`service.coverage`): the area fraction of the region's
@@ -73,7 +73,7 @@ def quality(cell: CellModel, points: np.ndarray, pass_ids: np.ndarray, profile_i
     import open3d as o3d
 
     scene = CellScene(cell)
-    region = cov.sample_region(cell, spec or ScanSpec(), scene, np.random.default_rng(0))
+    region = region or task_region(cell, spec, scene)
     base = {"coverage_radius_m": coverage_radius_m, "region_area_m2": region.area_m2}
     above = points[:, 2] > cell.config.table_top_z + TABLE_CROP_M
     points, pass_ids, profile_ids = points[above], pass_ids[above], profile_ids[above]
@@ -123,6 +123,11 @@ def quality(cell: CellModel, points: np.ndarray, pass_ids: np.ndarray, profile_i
             "spacing_along_pass_m": float(np.median(along)) if along else None,
             "spacing_across_pass_m": float(np.median(across)) if across else None,
             "points_cropped_at_table": int((~above).sum()), "groups": groups}
+
+
+def task_region(cell: CellModel, spec, scene: CellScene | None = None) -> cov.Region:
+    """The task's region as the planner sampled it (its ScanSpec; default the top faces)."""
+    return cov.sample_region(cell, spec or ScanSpec(), scene or CellScene(cell), np.random.default_rng(0))
 
 
 def inspection_doc(r) -> dict:
@@ -305,7 +310,8 @@ class Assembler:
         P = np.vstack(a.points)
         with self.lock:
             cell, spec, inspection = self.scan_of.get(trajectory_id, (self.cell, None, None))
-        q = quality(cell, P, np.concatenate(a.pass_ids), np.concatenate(a.profile_ids), spec)
+        region = task_region(cell, spec)                    # once, for the quality and the inspection
+        q = quality(cell, P, np.concatenate(a.pass_ids), np.concatenate(a.profile_ids), spec, region=region)
         q["profiles"] = a.n_profiles
         q["profiles_dropped"] = a.dropped_profiles
         with self.lock:
@@ -322,7 +328,7 @@ class Assembler:
         q["cloud_points"] = int(len(pc.points))
         q["ply"] = str(ply)
         try:
-            q["inspection"] = self._inspect(cell, spec, inspection, np.asarray(pc.points), name)
+            q["inspection"] = self._inspect(cell, region, inspection, np.asarray(pc.points), name)
         except Exception as exc:  # noqa: BLE001 - the cloud and its quality still go out; the finding says why
             q["inspection"] = {"verdict": "undetermined", "findings": [f"the inspection failed: {exc!r}"]}
         q["assembly_s"] = time.perf_counter() - t0
@@ -340,7 +346,8 @@ class Assembler:
             self.done.notify_all()
         return q
 
-    def _inspect(self, cell: CellModel, spec, inspection: dict | None, points_W: np.ndarray, name: str) -> dict:
+    def _inspect(self, cell: CellModel, region: cov.Region, inspection: dict | None, points_W: np.ndarray,
+                 name: str) -> dict:
         """The verdict on the part (cell.geometry.inspection) over the task's region; writes the cloud
         coloured by deviation (``<name>.deviation.ply``: blue below, red above the nominal, white
         within the tolerance, saturated at three tolerances) and the deviations (``.deviation.npy``:
@@ -349,7 +356,6 @@ class Assembler:
 
         from scancell.cell.geometry import inspection as ins
 
-        region = cov.sample_region(cell, spec or ScanSpec(), CellScene(cell), np.random.default_rng(0))
         ispec = ins.InspectionSpec.from_dict(inspection)        # the task's tolerances, or 0.3 mm
         r = ins.inspect(cell, points_W, region, ispec)
         dev = np.nan_to_num(r.deviation_m, nan=0.0)

@@ -39,9 +39,16 @@ class InspectionSpec:
 
     @staticmethod
     def from_dict(d: dict | None) -> InspectionSpec:
+        """From a task's ``inspection`` section (mm); ValueError for a tolerance that is not a finite
+        positive number (the task schema refuses those; a trajectory from elsewhere may carry one)."""
         d = dict(d or {})
+        mm = {"tolerance_mm": d.get("tolerance_mm", 0.3), **{f"group_tolerance_mm.{k}": v for k, v in
+                                                             (d.get("group_tolerance_mm") or {}).items()}}
+        for name, v in mm.items():
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0.0 < float(v) <= 10.0:
+                raise ValueError(f"inspection.{name} = {v!r} is not a tolerance in (0, 10] mm")
         tol = {k: float(v) * 1e-3 for k, v in (d.get("group_tolerance_mm") or {}).items()}
-        return InspectionSpec(float(d.get("tolerance_mm", 0.3)) * 1e-3, tol)
+        return InspectionSpec(float(mm["tolerance_mm"]) * 1e-3, tol)
 
 
 @dataclass(frozen=True)
@@ -129,8 +136,10 @@ def _nominal_cloud(V: np.ndarray, T: np.ndarray, n: int, seed: int):
 
 
 def register(points_W: np.ndarray, V_W: np.ndarray, T: np.ndarray, spec: InspectionSpec,
-             gate_m: float = 0.005) -> Registration:
-    """The rigid motion that lays the measured cloud onto the nominal surface (see the module)."""
+             gate_m: float = 0.005) -> tuple[Registration, np.ndarray, np.ndarray, np.ndarray]:
+    """The rigid motion that lays the measured cloud onto the nominal surface (see the module), with
+    the registered points, their signed deviations (which its fitness and residual are of) and the
+    normals of the nominal surface they are measured along."""
     o3d = _o3d()
     reg = o3d.pipelines.registration
     target = _nominal_cloud(V_W, T, 200_000, 0)
@@ -158,17 +167,18 @@ def register(points_W: np.ndarray, V_W: np.ndarray, T: np.ndarray, spec: Inspect
                                 reg.ICPConvergenceCriteria(relative_fitness=1e-8, relative_rmse=1e-8, max_iteration=40))
     # the residual to the surface itself (open3d's is to the nearest of the sampled nominal points)
     X = np.asarray(fine.transformation).copy()
-    dev = signed_deviation(points_W @ X[:3, :3].T + X[:3, 3], V_W, T)
+    P = points_W @ X[:3, :3].T + X[:3, 3]
+    dev, normals = signed_deviation(P, V_W, T)
     inlier = np.abs(dev) < gate_m
     fitness = float(inlier.mean()) if len(dev) else 0.0
     rmse = float(np.sqrt(np.mean(dev[inlier] ** 2))) if inlier.any() else float("inf")
     ok = fitness >= spec.min_registration_fitness and rmse <= spec.max_registration_rmse_m
-    return Registration(X, fitness, rmse, coarse, bool(ok))
+    return Registration(X, fitness, rmse, coarse, bool(ok)), P, dev, normals
 
 
-def signed_deviation(points_W: np.ndarray, V_W: np.ndarray, T: np.ndarray) -> np.ndarray:
-    """(N,) signed distance of each point to the nominal surface: along the outward normal of its
-    closest triangle (positive outside the part)."""
+def signed_deviation(points_W: np.ndarray, V_W: np.ndarray, T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(N,) signed distance of each point to the nominal surface along the outward normal of its
+    closest triangle (positive outside the part), and (N, 3) that normal."""
     o3d = _o3d()
     scene = o3d.t.geometry.RaycastingScene()
     scene.add_triangles(o3d.core.Tensor(np.asarray(V_W, np.float32)), o3d.core.Tensor(np.asarray(T, np.uint32)))
@@ -178,7 +188,7 @@ def signed_deviation(points_W: np.ndarray, V_W: np.ndarray, T: np.ndarray) -> np
     a, b, c = (V_W[T[tri, k]] for k in range(3))
     n = np.cross(b - a, c - a)
     n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-15)
-    return np.einsum("ij,ij->i", points_W - closest, n)
+    return np.einsum("ij,ij->i", points_W - closest, n), n
 
 
 def _defects(P: np.ndarray, dev: np.ndarray, group_names: list[str], gid: np.ndarray, tol: np.ndarray,
@@ -243,19 +253,20 @@ def inspect(cell: CellModel, points_W: np.ndarray, region: cov.Region, spec: Ins
     V_W, T = wp.transformed(cell.X_WP), np.asarray(wp.triangles)
     P = np.asarray(points_W, float)
     P = P[P[:, 2] > cell.config.table_top_z + 0.002]              # the table plane is not the part
-    registration = register(P, V_W, T, spec)
+    registration, P, dev, normals = register(P, V_W, T, spec)
     findings: list[str] = []
     if not registration.ok:
         findings.append(f"the cloud does not register to the nominal part (fitness {registration.fitness:.3f}, "
                         f"rmse {registration.rmse_m * 1e6:.0f} µm; needs >= {spec.min_registration_fitness:g} and "
                         f"<= {spec.max_registration_rmse_m * 1e6:.0f} µm): no verdict on this part")
-    X = registration.X_NC
-    P = P @ X[:3, :3].T + X[:3, 3]
-    dev = signed_deviation(P, V_W, T)
-    # each point's face group: its nearest area sample of the region (points off the region have none)
+    # each point's face group: its nearest area sample of the region (points off the region have none),
+    # if its deviation is measured along that surface: a point that registration leaves just beyond an
+    # edge of the region is nearest to the face round the edge, and its distance there is no deviation
     d, i = cKDTree(region.points).query(P, distance_upper_bound=max(2.0 * region.spacing_m, coverage_radius_m))
-    on = np.isfinite(d) & (np.abs(dev) < 0.01)
-    gid = np.where(on, region.group[np.minimum(i, region.n - 1)], -1)
+    i = np.minimum(i, region.n - 1)
+    along = np.einsum("ij,ij->i", normals, region.normals[i]) > 0.7
+    on = np.isfinite(d) & (np.abs(dev) < 0.01) & along
+    gid = np.where(on, region.group[i], -1)
     dev = np.where(on, dev, np.nan)
     names = [g.name for g in region.groups]
     tol = np.array([spec.tolerance_of(names[g]) if g >= 0 else np.inf for g in gid])

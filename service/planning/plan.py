@@ -189,14 +189,14 @@ def plan(task: ScanTask | dict | TaskContext, cell: CellModel, progress: Progres
     req.lap("validate")
     req.say(Stage.WAYPOINTS, {})
     route, scan_plan = _route(req, start)
-    if scan_plan is not None:
-        _inspection_section(task, scan_plan)        # a bad section is refused before the optimiser runs
+    # a bad inspection section is refused before the optimiser runs
+    inspection = None if scan_plan is None else _inspection_section(task, scan_plan)
     req.lap("path_planning")
     _check_duration_floor(req, route)
     problem = _timing_problem(req, route, scan_plan)
     req.say(Stage.OPTIMISE, {"via_points": len(route.Q)})
     X, ev, fastest, algorithm = _optimise(req, problem)
-    return _result(req, route, scan_plan, problem, X, ev, fastest, algorithm, start)
+    return _result(req, route, scan_plan, problem, X, ev, fastest, algorithm, start, inspection)
 
 
 def _check_duration_floor(req: _Request, route: Route) -> None:
@@ -319,7 +319,7 @@ def _optimise(req: _Request, problem: TimingProblem):
 
 
 def _result(req: _Request, route: Route, scan_plan: ScanPlan | None, problem: TimingProblem, X, ev_all, fastest,
-            algorithm: Algorithm, start: np.ndarray) -> PlanResult:
+            algorithm: Algorithm, start: np.ndarray, inspection: dict | None = None) -> PlanResult:
     """The candidates, the recommended one (the task's auto policy, else the knee) verified
     independently, and the result with its route, coverage and timings."""
     task, cell, limits = req.task, req.cell, req.limits
@@ -334,7 +334,7 @@ def _result(req: _Request, route: Route, scan_plan: ScanPlan | None, problem: Ti
         pace_vars = [int(problem.variables.var[a]) for a, _ in windows]
         speeds = 1.0 / X[:, pace_vars]
         summary = replace(_scan_summary(cell, scan_plan, windows, _max_tcp_speed(cell, scan_plan)),
-                          inspection=_inspection_section(task, scan_plan))
+                          inspection=inspection)
     clearances = np.maximum(ev_all.clearance_m(), 0.0).min(axis=1)
     cands = candidates_from(H, ev_all, clearances, decision.pseudo_weights(ev_all.F), speeds)
     result = PlanResult(task.task_id, cands, rec, Q, {}, algorithm=algorithm.value,

@@ -56,10 +56,18 @@ def test_a_defect_free_part_placed_off_passes(cell, region):
     assert np.nanpercentile(np.abs(r.deviation_m), 99) < 1e-4
 
 
-@pytest.mark.parametrize("kind", ["dent", "bump"])
-def test_a_half_millimetre_defect_is_found_where_it_is_with_its_depth(cell, region, kind):
+@pytest.mark.parametrize("part, xy, kind", [("door_panel", (0.05, 0.03), "dent"), ("door_panel", (0.05, 0.03), "bump"),
+                                           ("plate", (0.06, -0.05), "dent"), ("box", (0.03, 0.02), "bump")])
+def test_a_half_millimetre_defect_is_found_where_it_is_with_its_depth(cell, region, part, xy, kind):
+    """On the door panel and on parts the method was not tuned on (a plate and a box: flat tops whose
+    registration seen from above is barely held in the plane, so points end up beyond their edges)."""
+    if part != "door_panel":
+        from scancell.cell.model import with_workpiece
+
+        cell = with_workpiece(cell, f"builtin:{part}")
+        region = cov.sample_region(cell, ScanSpec(), CellScene(cell), np.random.default_rng(0))
     rng = np.random.default_rng(2)
-    c = on_top(cell, 0.05, 0.03)
+    c = on_top(cell, *xy)
     built = ab.build(cell.workpiece, (ab.Defect(kind, c, 0.010, 0.0005),), ab.placement(rng, 0.003, 1.0))
     r = ins.inspect(cell, scan(cell, built, rng), region, ins.InspectionSpec(tolerance_m=3e-4))
     assert r.verdict == "fail" and len(r.defects) == 1, r.summary()
@@ -96,3 +104,12 @@ def test_a_cloud_that_is_not_the_part_gives_no_verdict(cell, region):
     assert r.verdict == "undetermined" and not r.registration.ok and r.findings
     assert "does not register" in r.findings[0]
 
+
+
+@pytest.mark.parametrize("section", [{"tolerance_mm": -0.1}, {"tolerance_mm": float("nan")}, {"tolerance_mm": True},
+                                     {"tolerance_mm": "0.3"}, {"group_tolerance_mm": {"top": 0}}])
+def test_a_tolerance_that_is_no_tolerance_is_refused(section):
+    """What a trajectory from outside the planner may carry: never a silent zero or NaN tolerance."""
+    with pytest.raises(ValueError, match="is not a tolerance"):
+        ins.InspectionSpec.from_dict(section)
+    assert ins.InspectionSpec.from_dict(None).tolerance_m == pytest.approx(3e-4)
