@@ -110,8 +110,7 @@ def _pass_constraints(cell: CellModel, route: Route, plan: ScanPlan, variables: 
     """The tracking and speed-ceiling constraints of every pass's measured section."""
     spec = plan.spec
     seg, lines = [], []
-    pass_id = np.array(route.pass_id)
-    meas = np.array(route.measured, bool)
+    pass_id, meas = route.pass_id, route.measured
     for k, p in enumerate(plan.passes):
         idx = np.flatnonzero((pass_id == k) & meas)
         seg += idx.tolist()
@@ -245,18 +244,16 @@ def _route(req: _Request, start: np.ndarray) -> tuple[Route, ScanPlan | None]:
                             label="tool pose").Q
             label = "tool pose"
         req.timer.lap("waypoints")
-        route = Route()
-        route.Q.append(start)
-        route.labels.append("start")
+        route = Route(start)
         if np.abs(Q[0] - start).max() > 1e-9:
             free_or_connect(cell, ws, route, start, Q[0], settings, ranges, f"start -> {label} 0", counters,
                              termination=req.termination)
         given_legs(cell, ws, route, Q, settings, ranges, counters, label, req.termination)
     end_q = {"start": start, "home": np.asarray(cell.robot.home_q, float)}.get(task.end)
-    if end_q is not None and np.abs(np.asarray(route.Q[-1]) - end_q).max() > 1e-9:
-        free_or_connect(cell, ws, route, route.Q[-1], end_q, settings, ranges, f"to {task.end}", counters,
+    if end_q is not None and np.abs(route.end - end_q).max() > 1e-9:
+        free_or_connect(cell, ws, route, route.end, end_q, settings, ranges, f"to {task.end}", counters,
                          leg=("leg", "end") if task.kind == "scan" else None, termination=req.termination)
-    if len(route.Q) < 2:
+    if not route.legs:
         raise PlanError(ErrorCode.INVALID_REQUEST, "the task has a single configuration: nothing to move",
                         {"field": "waypoints"})
     return route, scan_plan

@@ -4,6 +4,7 @@ via-points, per-segment clearances, pass membership and shared timing variables 
 is built on."""
 from __future__ import annotations
 
+from collections.abc import Hashable
 from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING
 
@@ -29,75 +30,130 @@ if TYPE_CHECKING:
 PLANNED_SHARE = 0.85  # the optimiser keeps pass tracking within this share of the task's tolerances
 
 
+@dataclass(frozen=True)
+class Leg:
+    """One piece of the route: via-points ``Q`` (k, 6) whose first is the previous piece's last, the
+    certified clearance of each segment and checked pair (k-1, pairs), and what the segments are: a
+    scan pass's (``pass_id`` >= 0, ``measured`` the (first, end) segments of its measured section) or
+    a transition's. Segments of one ``group`` share a decision variable, segment i lasting
+    ``coeff[i]`` times it; without a group each segment is its own variable (``coeff`` NaN)."""
+
+    Q: np.ndarray
+    clearance: np.ndarray
+    label: str
+    scan: bool = False
+    pass_id: int = -1
+    coeff: np.ndarray | None = None
+    measured: tuple[int, int] | None = None
+    group: Hashable | None = None
+
+    def __post_init__(self) -> None:
+        Q = np.asarray(self.Q, float)
+        n = len(Q) - 1
+        coeff = np.full(n, np.nan) if self.coeff is None else np.asarray(self.coeff, float)
+        clearance = np.asarray(self.clearance, float)
+        if n < 1 or len(clearance) != n or len(coeff) != n:
+            raise ValueError(f"leg {self.label!r}: {len(Q)} via-points need {n} clearances and coefficients, "
+                             f"got {len(clearance)} and {len(coeff)}")
+        object.__setattr__(self, "Q", Q)
+        object.__setattr__(self, "clearance", clearance)
+        object.__setattr__(self, "coeff", coeff)
+
+    @property
+    def segments(self) -> int:
+        return len(self.Q) - 1
+
+    def measured_mask(self) -> np.ndarray:
+        i = np.arange(self.segments)
+        return np.zeros(self.segments, bool) if self.measured is None else \
+            (self.measured[0] <= i) & (i < self.measured[1])
+
+    def halved(self, local: np.ndarray) -> Leg:
+        """The leg with the chord midpoint inserted into each given segment; the halves keep the
+        segment's certified clearance (they lie on its chord) and half its time coefficient."""
+        local = np.unique(np.asarray(local, int))
+        mids = (self.Q[local] + self.Q[local + 1]) / 2.0
+        Q = np.insert(self.Q, local + 1, mids, axis=0)
+        coeff = self.coeff.copy()
+        coeff[local] /= 2.0
+        return replace(self, Q=Q, clearance=np.insert(self.clearance, local + 1, self.clearance[local], axis=0),
+                       coeff=np.insert(coeff, local + 1, coeff[local]))
+
+
 @dataclass
 class Route:
-    """Joint via-points with, per segment, whether it belongs to a scan pass, its certified chord
-    clearance, its pass (-1 for a transition), its pace coefficient (a pass segment lasts pace x
-    coefficient) and whether it is in the pass's measured section."""
+    """The start and the legs after it, each joining the last; per segment (in route order) whether it
+    belongs to a scan pass, its certified chord clearance, its pass (-1 for a transition), its pace
+    coefficient and whether it is in the pass's measured section."""
 
-    Q: list = field(default_factory=list)
-    scan: list = field(default_factory=list)
-    clearance: list = field(default_factory=list)
-    labels: list = field(default_factory=list)
-    pass_id: list = field(default_factory=list)
-    coeff: list = field(default_factory=list)
-    measured: list = field(default_factory=list)
-    group: list = field(default_factory=list)
+    start: np.ndarray
+    legs: list[Leg] = field(default_factory=list)
 
     def add(self, Q: np.ndarray, scan: bool, clearance: np.ndarray, label: str, pass_id: int = -1,
-            coeff: np.ndarray | None = None, measured: tuple[int, int] | None = None, group=None) -> None:
-        """Append a leg; ``clearance`` (k-1, pairs) per segment and checked pair. Segments of one
-        ``group`` share a decision variable (segment i lasts coeff[i] x it); without a group each
-        segment is its own."""
-        first = 0 if not self.Q else 1
-        if self.Q and np.abs(np.asarray(self.Q[-1]) - Q[0]).max() > 1e-9:
-            raise AssertionError("route legs must join")
-        for k in range(first, len(Q)):
-            self.Q.append(np.asarray(Q[k], float))
-            self.labels.append(label)
-        n = len(Q) - 1
-        self.scan += [scan] * n
-        self.pass_id += [pass_id] * n
-        self.coeff += list(np.full(n, np.nan) if coeff is None else np.asarray(coeff, float))
-        self.measured += [measured is not None and measured[0] <= i < measured[1] for i in range(n)]
-        self.group += [group] * n
-        self.clearance += [np.asarray(c, float) for c in clearance]
+            coeff: np.ndarray | None = None, measured: tuple[int, int] | None = None,
+            group: Hashable | None = None) -> None:
+        """Append a leg that starts where the route ends."""
+        leg = Leg(Q, clearance, label, scan, pass_id, coeff, measured, group)
+        if np.abs(self.end - leg.Q[0]).max() > 1e-9:
+            raise AssertionError(f"route legs must join: {label!r} starts away from the route's end")
+        self.legs.append(leg)
 
-    def arrays(self):
-        return np.array(self.Q), np.array(self.scan, bool), np.array(self.clearance)
+    @property
+    def end(self) -> np.ndarray:
+        return self.legs[-1].Q[-1] if self.legs else np.asarray(self.start, float)
+
+    @property
+    def Q(self) -> np.ndarray:
+        """(n, 6) via-points: the start, then each leg's after its first."""
+        return np.vstack([np.asarray(self.start, float)[None]] + [leg.Q[1:] for leg in self.legs])
+
+    @property
+    def pass_id(self) -> np.ndarray:
+        return np.concatenate([np.full(leg.segments, leg.pass_id, int) for leg in self.legs] or [np.zeros(0, int)])
+
+    @property
+    def measured(self) -> np.ndarray:
+        return np.concatenate([leg.measured_mask() for leg in self.legs] or [np.zeros(0, bool)])
+
+    def arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Via-points (n, 6), per segment whether it scans (n-1,) and its clearance (n-1, pairs)."""
+        return (self.Q, np.concatenate([np.full(leg.segments, leg.scan, bool) for leg in self.legs]),
+                np.concatenate([leg.clearance for leg in self.legs]))
 
     def split(self, segments) -> None:
-        """Insert the chord midpoint into each given transition segment; the halves keep the segment's
-        certified clearance (they lie on its chord). Pass segments are never split: their via poses
-        are the planned path."""
-        for i in sorted(set(int(k) for k in segments if self.pass_id[int(k)] < 0), reverse=True):
-            mid = (self.Q[i] + self.Q[i + 1]) / 2.0
-            self.Q.insert(i + 1, mid)
-            self.labels.insert(i + 1, self.labels[i + 1])
-            self.coeff[i] /= 2.0
-            for lst in (self.scan, self.pass_id, self.clearance, self.coeff, self.measured, self.group):
-                lst.insert(i + 1, lst[i])
+        """Insert the chord midpoint into each given transition segment (route indices). Pass
+        segments are never split: their via poses are the planned path."""
+        segments = {int(k) for k in segments}
+        a = 0
+        for j, leg in enumerate(self.legs):
+            local = np.array([k - a for k in segments if a <= k < a + leg.segments], int)
+            if len(local) and leg.pass_id < 0:
+                self.legs[j] = leg.halved(local)
+            a += leg.segments
 
     def variables(self) -> VariableMap:
         """One variable per group (a pass's pace, a transition's duration), one per other segment."""
-        var, coeff, k, of = [], [], 0, {}
-        for g, c in zip(self.group, self.coeff):
-            if g is None:
-                var.append(k)
-                coeff.append(1.0)
-                k += 1
+        var: list[int] = []
+        coeff: list[float] = []
+        of: dict[Hashable, int] = {}
+        k = 0
+        for leg in self.legs:
+            if leg.group is None:
+                var += range(k, k + leg.segments)
+                coeff += [1.0] * leg.segments
+                k += leg.segments
             else:
-                if g not in of:
-                    of[g] = k
+                if leg.group not in of:
+                    of[leg.group] = k
                     k += 1
-                var.append(of[g])
-                coeff.append(c)
+                var += [of[leg.group]] * leg.segments
+                coeff += leg.coeff.tolist()
         return VariableMap(np.array(var, int), np.array(coeff, float), k)
 
     def windows(self) -> list[tuple[int, int]]:
         """(first, last) via-point index of the measured section of every scan pass."""
         out = []
-        ids, meas = np.array(self.pass_id), np.array(self.measured, bool)
+        ids, meas = self.pass_id, self.measured
         for p in sorted(set(ids[ids >= 0].tolist())):
             seg = np.flatnonzero((ids == p) & meas)
             out.append((int(seg[0]), int(seg[-1] + 1)))
@@ -202,9 +258,7 @@ def scan_route(cell: CellModel, ws, spec: ScanSpec, start: np.ndarray, ranges, s
         return codes
 
     plan0 = generate(cell, spec, X_WT0, check, termination=termination)
-    route = Route()
-    route.Q.append(np.asarray(start, float))
-    route.labels.append("start")
+    route = Route(np.asarray(start, float))
     q = np.asarray(start, float)
     keep, reasons, legs = [], {}, []
     for k, p in enumerate(plan0.passes):
