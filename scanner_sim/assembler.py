@@ -245,9 +245,10 @@ class Assembler:
             msg, check = JointTrajectory.from_wire_signed(sample.payload.to_bytes(), self.trust, Role.PLANNER)
             if self.trust.enabled and not check.ok:
                 return                        # not the planner's: the robot refuses it too
-            scan = msg.scan or {}
-            spec = ScanSpec.from_dict({"region": scan["region"]}) if isinstance(scan.get("region"), dict) else None
-            inspection = scan.get("inspection") if isinstance(scan.get("inspection"), dict) else None
+            region = msg.scan.region if msg.scan is not None else None
+            spec = ScanSpec.from_dict({"region": region}) if isinstance(region, dict) else None
+            inspection = msg.scan.inspection if msg.scan is not None and isinstance(msg.scan.inspection, dict) \
+                else None
             entry = (self.cells.for_message(msg), spec, inspection)
             period = 1.0 / self.cell.config.scanner.profile_rate_hz
             expected = sum(int(np.floor((b - a) / period + 1e-9)) + 1 for a, b in msg.scan_windows_s or [])

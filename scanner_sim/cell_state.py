@@ -28,9 +28,10 @@ class SimCells:
 
     def for_message(self, msg):
         """The cell a JointTrajectory was planned in (its scan section names the workpiece)."""
-        wp = (msg.scan or {}).get("workpiece")
-        if not isinstance(wp, dict) or "X_WP" not in wp:
+        ref = msg.scan.workpiece if msg.scan is not None else None
+        if ref is None:
             return self.cell
+        wp = ref.to_dict()
         key = json.dumps(wp, sort_keys=True)
         with self._lock:
             if key not in self._cache:

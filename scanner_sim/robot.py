@@ -20,7 +20,7 @@ import zenoh
 from scancell.cell.dynamics import inverse_dynamics
 from scancell.cell.errors import CellConfigError
 from scancell.cell.motion.trajectory import Trajectory
-from scancell.cell.motion.verify import PassSpec, verify
+from scancell.cell.motion.verify import verify
 from scancell.scanner_sim.cell_state import SimCells
 from scancell.scanner_sim.replay import ReplayMemory
 from scancell.schemas.errors import ErrorCode, PlanError
@@ -271,7 +271,7 @@ class RobotSimulator:
             return
         try:
             cell = self.cells.for_message(msg)
-            passes = [PassSpec.from_dict(p) for p in (msg.scan or {}).get("passes", [])]
+            passes = list(msg.scan.passes) if msg.scan is not None else []
         except (CellConfigError, ValueError, KeyError) as exc:
             self._fault(traj_id, {"check": "message", "message": f"scan section: {exc}"})
             return

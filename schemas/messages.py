@@ -19,6 +19,7 @@ from scancell.cell.config import schema
 from scancell.schemas.errors import ErrorCode, PlanError
 from scancell.schemas.keys import channel
 from scancell.schemas.task import SelectionMode  # noqa: F401 - part of the message vocabulary
+from scancell.schemas.trajectory_scan import TrajectoryScan
 from scancell.schemas.wire import MAX_PAYLOAD_BYTES, checked, dumps, loads, now_ns, plain, validate_message
 
 OBJECTIVES = ("time_s", "jerk_deg_s3", "energy_j")
@@ -65,6 +66,8 @@ def _wire_value(v: Any) -> Any:
         return v.value
     if isinstance(v, Message):
         return v.to_doc()
+    if isinstance(v, TrajectoryScan):
+        return v.to_dict()
     if dataclasses.is_dataclass(v) and not isinstance(v, type):
         return {f.name: _wire_value(getattr(v, f.name)) for f in dataclasses.fields(v)
                 if getattr(v, f.name) is not None}
@@ -368,10 +371,21 @@ class JointTrajectory(Message):
     samples: list
     scan_windows_s: list | None = None
     stamp_ns: int | None = None
-    scan: dict | None = None
+    scan: TrajectoryScan | None = None
     selection: dict | None = None
     expires_ns: int | None = None
     signature: dict | None = None
+
+    @classmethod
+    def _build(cls, values):
+        scan = values.get("scan")
+        if isinstance(scan, dict):
+            try:
+                values = {**values, "scan": TrajectoryScan.from_dict(scan)}
+            except (KeyError, TypeError, ValueError) as exc:     # only an unvalidated form gets here
+                raise PlanError(ErrorCode.INVALID_REQUEST, f"joint_trajectory: scan: {exc}",
+                                {"field": "scan"}) from exc
+        return cls(**values)
 
 
 @dataclass(frozen=True)

@@ -9,6 +9,7 @@ from scipy.interpolate import BSpline
 
 from scancell.cell.motion import spline
 from scancell.schemas.messages import JointTrajectory
+from scancell.schemas.trajectory_scan import TrajectoryScan
 
 
 @dataclass(frozen=True)
@@ -62,7 +63,7 @@ class Trajectory:
 
     def to_message(self, trajectory_id: str, task_id: str, joint_names, sample_period_s: float = 0.004,
                    stamp_ns: int | None = None, scan_windows_s: list | None = None,
-                   scan: dict | None = None) -> JointTrajectory:
+                   scan: TrajectoryScan | None = None) -> JointTrajectory:
         """The wire ``JointTrajectory``."""
         return JointTrajectory(trajectory_id, task_id, list(joint_names), self.degree, self.knots.tolist(),
                                self.control_points.tolist(), sample_period_s, self.samples(sample_period_s),

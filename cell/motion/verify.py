@@ -295,37 +295,6 @@ def verify(traj: Trajectory, limits: JointLimits, cell: CellModel | None = None,
     return VerificationReport(not viol, period_s, len(t), viol, peaks, min_clear, figures)
 
 
-@dataclass(frozen=True)
-class PassSpec:
-    """What a scan pass's measured section must do: from ``window_s[0]`` to ``window_s[1]`` the tcp
-    follows ``path_m`` (M, 3, world) within ``path_tolerance_m`` at ``speed_m_s`` within
-    ``speed_tolerance`` (a fraction), and the laser centre meets the workpiece at ``standoff_m``
-    within ``standoff_tolerance_m``."""
-
-    window_s: tuple[float, float]
-    path_m: np.ndarray
-    speed_m_s: float
-    standoff_m: float
-    path_tolerance_m: float
-    speed_tolerance: float
-    standoff_tolerance_m: float
-    max_normal_angle_deg: float            # the pass spec carries the task's; the verifier holds it
-
-    def to_dict(self) -> dict:
-        return {"window_s": [float(v) for v in self.window_s], "path_m": np.round(self.path_m, 7).tolist(),
-                "speed_m_s": float(self.speed_m_s), "standoff_m": float(self.standoff_m),
-                "path_tolerance_m": float(self.path_tolerance_m), "speed_tolerance": float(self.speed_tolerance),
-                "standoff_tolerance_m": float(self.standoff_tolerance_m),
-                "max_normal_angle_deg": float(self.max_normal_angle_deg)}
-
-    @staticmethod
-    def from_dict(d: dict) -> PassSpec:
-        a, b = d["window_s"]
-        return PassSpec((float(a), float(b)), np.asarray(d["path_m"], float), float(d["speed_m_s"]),
-                        float(d["standoff_m"]), float(d["path_tolerance_m"]), float(d["speed_tolerance"]),
-                        float(d["standoff_tolerance_m"]), float(d["max_normal_angle_deg"]))
-
-
 def simplify_path(path: np.ndarray, tol_m: float = 1e-5) -> np.ndarray:
     """Ramer-Douglas-Peucker: the fewest points of ``path`` (M, 3) whose polyline stays within
     ``tol_m`` of it (for the wire: straight passes keep two points)."""

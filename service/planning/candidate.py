@@ -8,9 +8,10 @@ import numpy as np
 
 from scancell.cell.limits import JointLimits
 from scancell.cell.motion.trajectory import Trajectory
-from scancell.cell.motion.verify import PassSpec, VerificationReport, verify
+from scancell.cell.motion.verify import VerificationReport, verify
 from scancell.schemas.messages import JointTrajectory
 from scancell.schemas.results import Candidate, PlanResult, ScanSummary
+from scancell.schemas.trajectory_scan import PassSpec, TrajectoryScan, WorkpieceRef
 from scancell.service.planning.timing import Evaluation
 
 if TYPE_CHECKING:
@@ -70,11 +71,9 @@ def trajectory_message(result: PlanResult, candidate: int, trajectory_id: str, c
     traj, windows, specs = chosen_trajectory(result, candidate)
     scan = None
     if result.scan is not None:
-        wp = cell.config.raw["workpiece"]
-        scan = {"passes": [s.to_dict() for s in specs], "region": result.scan.region,
-                "coverage": result.scan.coverage,
-                "workpiece": {"source": cell.config.workpiece_source, "scale": cell.config.workpiece_scale,
-                              "X_WP": wp["X_WP"]}} | \
-            ({} if result.scan.inspection is None else {"inspection": dict(result.scan.inspection)})
+        wp = WorkpieceRef(cell.config.workpiece_source, cell.config.workpiece_scale,
+                          cell.config.raw["workpiece"]["X_WP"])
+        scan = TrajectoryScan(tuple(specs), result.scan.region, result.scan.coverage, wp,
+                              None if result.scan.inspection is None else dict(result.scan.inspection))
     return traj.to_message(trajectory_id, result.task_id, cell.joint_names, stamp_ns=stamp_ns,
                            scan_windows_s=[[float(a), float(b)] for a, b in windows], scan=scan)

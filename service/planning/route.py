@@ -41,16 +41,16 @@ class Leg:
     Q: np.ndarray
     clearance: np.ndarray
     label: str
-    scan: bool = False
-    pass_id: int = -1
-    coeff: np.ndarray | None = None
-    measured: tuple[int, int] | None = None
-    group: Hashable | None = None
+    scan: bool
+    pass_id: int
+    coeff: np.ndarray
+    measured: tuple[int, int] | None
+    group: Hashable | None
 
     def __post_init__(self) -> None:
         Q = np.asarray(self.Q, float)
         n = len(Q) - 1
-        coeff = np.full(n, np.nan) if self.coeff is None else np.asarray(self.coeff, float)
+        coeff = np.asarray(self.coeff, float)
         clearance = np.asarray(self.clearance, float)
         if n < 1 or len(clearance) != n or len(coeff) != n:
             raise ValueError(f"leg {self.label!r}: {len(Q)} via-points need {n} clearances and coefficients, "
@@ -93,7 +93,8 @@ class Route:
             coeff: np.ndarray | None = None, measured: tuple[int, int] | None = None,
             group: Hashable | None = None) -> None:
         """Append a leg that starts where the route ends."""
-        leg = Leg(Q, clearance, label, scan, pass_id, coeff, measured, group)
+        n = len(Q) - 1
+        leg = Leg(Q, clearance, label, scan, pass_id, np.full(n, np.nan) if coeff is None else coeff, measured, group)
         if np.abs(self.end - leg.Q[0]).max() > 1e-9:
             raise AssertionError(f"route legs must join: {label!r} starts away from the route's end")
         self.legs.append(leg)

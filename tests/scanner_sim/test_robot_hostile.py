@@ -218,7 +218,7 @@ def test_a_pass_window_outside_the_trajectory_is_refused_without_sampling_it(cel
     before the verifier samples anything (an endless window must not be sampled at 1 ms)."""
     import time
 
-    from scancell.cell.motion.verify import PassSpec
+    from scancell.schemas.trajectory_scan import PassSpec
 
     traj = valid(cell)                                     # 3 s long
     spec = PassSpec(window, np.array([[0.4, 0.0, 0.3], [0.5, 0.0, 0.3]]), 0.05, 0.1, 5e-4, 0.02, 1e-3, 40.0)

@@ -11,7 +11,7 @@ import pytest
 from scancell.cell.geometry import coverage as cov
 from scancell.cell.geometry.views import face_groups
 from scancell.cell.motion.trajectory import Trajectory
-from scancell.cell.motion.verify import PassSpec, verify_passes
+from scancell.cell.motion.verify import verify_passes
 from scancell.cell.raycast import CellScene
 from scancell.scanner_sim.assembler import build_cloud, quality
 from scancell.scanner_sim.scanner import simulate_scan
@@ -95,7 +95,7 @@ def _scan(doc, cell):
     tc = task_cell(task, cell)
     msg = trajectory_message(result, result.recommended, "t", tc)
     traj = Trajectory.from_message(msg)
-    specs = [PassSpec.from_dict(p) for p in msg.scan["passes"]]
+    specs = list(msg.scan.passes)
     violations, figures = verify_passes(traj, tc, specs, 1e-3)
     assert not violations, [v.describe() for v in violations]
     for f in figures:

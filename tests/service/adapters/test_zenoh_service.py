@@ -331,8 +331,9 @@ def test_a_moved_workpiece_is_verified_at_selection_where_the_task_put_it(cell, 
     """Selection verifies in the task's own cell (its workpiece pose), not the service's default cell;
     the trajectory names that workpiece, and the controller-side checks hold there."""
     from scancell.cell.motion.trajectory import Trajectory
-    from scancell.cell.motion.verify import PassSpec, verify
+    from scancell.cell.motion.verify import verify
     from scancell.schemas.task import parse
+    from scancell.schemas.trajectory_scan import PassSpec
     from scancell.service.planning.plan import task_cell
 
     pose = {"position": [0.45, -0.15, 0.0], "quaternion": [0.0, 0.0, 0.0, 1.0]}

@@ -223,8 +223,8 @@ def test_the_inspection_section_travels_to_the_trajectory_and_names_only_the_reg
                    "inspection": section}, cell)
     assert result.scan.inspection == section
     msg = trajectory_message(result, result.recommended, "insp-1-t", cell)
-    assert msg.scan["inspection"] == section
-    spec = InspectionSpec.from_dict(msg.scan["inspection"])
+    assert msg.scan.inspection == section
+    spec = InspectionSpec.from_dict(msg.scan.inspection)
     assert spec.tolerance_of("top") == pytest.approx(2.5e-4) and spec.tolerance_of("walls") == pytest.approx(2e-4)
     with pytest.raises(PlanError) as exc:
         plan({"task_id": "insp-2", "end": "start", "optimizer": SMALL, "waypoints": {"scan": strip},

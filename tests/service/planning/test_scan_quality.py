@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from scancell.cell.motion.trajectory import Trajectory
-from scancell.cell.motion.verify import PassSpec, verify_passes
+from scancell.cell.motion.verify import verify_passes
 from scancell.scanner_sim.assembler import quality
 from scancell.scanner_sim.scanner import simulate_scan
 from scancell.schemas.errors import ErrorCode, PlanError
@@ -55,7 +55,7 @@ def test_part_is_planned_and_scanned_as_promised(cases, name):
     tc = task_cell(task, cell)
     msg = trajectory_message(result, result.recommended, "t", tc)
     traj = Trajectory.from_message(msg)
-    specs = [PassSpec.from_dict(p) for p in msg.scan["passes"]]
+    specs = list(msg.scan.passes)
     violations, figures = verify_passes(traj, tc, specs, 1e-3)
     assert not violations, [v.describe() for v in violations]
     for f in figures:
