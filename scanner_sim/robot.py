@@ -278,8 +278,9 @@ class RobotSimulator:
         rep = verify(traj, self.limits, cell, start_q=q_now, start_tol=1e-3, certify_collision=True, passes=passes)
         if not rep.ok:
             v = rep.violations[0]
-            reason = {"check": v.kind, "joint": v.joint, "t_s": v.t_s, "value": v.value, "limit": v.limit,
-                      "message": v.describe(), "violations": [x.to_dict() for x in rep.violations]}
+            reason: dict[str, object] = {
+                "check": v.kind, "joint": v.joint, "t_s": v.t_s, "value": v.value, "limit": v.limit,
+                "message": v.describe(), "violations": [x.to_dict() for x in rep.violations]}
             if v.bodies:
                 reason["bodies"] = list(v.bodies)
             self._fault(traj_id, reason)

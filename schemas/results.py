@@ -13,7 +13,7 @@ from typing import ClassVar
 import numpy as np
 
 from scancell.cell.limits import JointLimits
-from scancell.cell.motion.verify import PassFigures, VerificationReport
+from scancell.cell.motion.verify import PassFigures, Peaks, VerificationReport, Violation
 from scancell.schemas.messages import Message, _wire_value
 
 PEAK_KINDS = ("velocity_rad_s", "acceleration_rad_s2", "jerk_rad_s3", "torque_nm")
@@ -32,7 +32,7 @@ class Candidate:
     time_s: float
     jerk_deg_s3: float
     energy_j: float
-    peaks: dict                                   # kind -> (J,)
+    peaks: Peaks                                  # kind -> (J,)
     min_clearance_m: float | None
     pseudo_weights: np.ndarray | None = None      # (3,)
     pass_speeds_m_s: np.ndarray | None = None     # scan tasks: the tcp speed of each pass's measured section
@@ -88,9 +88,9 @@ class Verification:
     ok: bool
     period_s: float
     n_samples: int
-    violations: list
+    violations: list[Violation]
     min_clearance_m: float | None
-    peaks: dict
+    peaks: Peaks
     passes: tuple[PassFigures, ...]  # per scan pass: its tracking figures
     candidate: int
 

@@ -30,6 +30,10 @@ MIN_KNOT_INTERVAL_S = 1e-3     # interior knots at least this far apart: no dege
 MAX_DURATION_S = 3600.0         # a trajectory longer than this is refused before it is sampled
 
 
+Peaks = dict[str, np.ndarray]
+"""A limit kind (velocity, acceleration, jerk, torque, tcp_speed) to its peak per joint, (J,) SI."""
+
+
 @dataclass(frozen=True)
 class Violation:
     kind: str          # position | velocity | acceleration | jerk | torque | rest | start | end | collision
@@ -127,8 +131,8 @@ class VerificationReport:
     ok: bool
     period_s: float
     n_samples: int
-    violations: list = field(default_factory=list)
-    peaks: dict = field(default_factory=dict)
+    violations: list[Violation] = field(default_factory=list)
+    peaks: Peaks = field(default_factory=dict)
     min_clearance_m: float | None = None
     passes: list[PassFigures] = field(default_factory=list)     # per scan pass: its tracking figures
 
