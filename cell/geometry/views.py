@@ -9,7 +9,7 @@ together, each with its outward mean normal. ``faces`` in a task chooses them:
   ``+y``, ``-y`` by nearest axis (each triangle in exactly one; ``-z`` faces the table and is left
   out);
 - a list of groups: an axis name (``"+x"``: that axis's cell of the same partition), a named mesh
-  group of the workpiece, or ``{"name", "normal": [x, y, z] (workpiece frame), "max_normal_angle_deg"}``.
+  group of the workpiece, ``"top"`` (as above, unless the mesh names a group of its own so), or ``{"name", "normal": [x, y, z] (workpiece frame), "max_normal_angle_deg"}``.
   A triangle belongs to the first group that claims it. A named group facing all round (a
   housing's ``walls``) is clustered by normal into one group per axis (``walls+x``, ...).
 
@@ -19,7 +19,8 @@ group's footprint normals into that view (identity when the view is the group's 
 side group (its normal more than 60 degrees from +z) is offered its own normal and that normal
 raised towards +z by ``SIDE_ELEVATIONS_DEG``: looking slightly down at a wall keeps the scanner
 body and the wrist off the table; the set cover over all candidate passes decides which is used.
-"""
+A group facing straight down (a bottom on the table) has only its own normal, which looks into the
+table: its samples are not visible, and it is reported ``occluded``."""
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -92,8 +93,8 @@ def _views(normal_W: np.ndarray, R_WP: np.ndarray, own_frame: bool) -> tuple:
         return (View(z_P.copy(), np.eye(3), R_WP.copy()),)
     out = [View(normal_W, np.eye(3), view_frame(normal_W, R_WP))]
     tilt = np.degrees(np.arccos(np.clip(normal_W @ z_P, -1.0, 1.0)))
-    if tilt > SIDE_ANGLE_DEG:
-        horiz = normal_W - (normal_W @ z_P) * z_P
+    horiz = normal_W - (normal_W @ z_P) * z_P
+    if tilt > SIDE_ANGLE_DEG and np.linalg.norm(horiz) > 1e-6:   # a group facing straight down has no side to rise from
         horiz /= np.linalg.norm(horiz)
         for e in SIDE_ELEVATIONS_DEG:
             z = np.cos(np.radians(e)) * horiz + np.sin(np.radians(e)) * z_P
@@ -135,6 +136,9 @@ def face_groups(cell: CellModel, spec, V_W: np.ndarray, T: np.ndarray, normals_W
                 ang = float(e.get("max_normal_angle_deg", spec.max_normal_angle_deg))
                 member = n_P @ n >= np.cos(np.radians(ang))
                 items.append((str(e.get("name") or f"normal_{i}"), member, None, False))
+            elif e == "top" and "top" not in named:
+                member = n_P[:, 2] >= np.cos(np.radians(spec.max_normal_angle_deg))
+                items.append(("top", member, float(spec.max_normal_angle_deg), True))
             elif e in AXES:
                 items.append((e, nearest == axis_index[e], None, False))
             elif e in named:
@@ -142,7 +146,7 @@ def face_groups(cell: CellModel, spec, V_W: np.ndarray, T: np.ndarray, normals_W
                 member[np.asarray(named[e], int)] = True
                 items.append((e, member, None, False))
             else:
-                known = sorted(AXES) + sorted(named)
+                known = ["top", *sorted(AXES), *sorted(named)]
                 raise PlanError(ErrorCode.INVALID_REQUEST, f"{field}: '{e}' is neither an axis group nor a face group "
                                 f"of the workpiece; known: {known}, or give {{'normal': [x, y, z]}}",
                                 {"field": field, "known": known})

@@ -81,6 +81,27 @@ def test_an_unknown_face_group_is_refused_with_the_names_that_exist():
     assert exc.value.code is ErrorCode.INVALID_REQUEST
 
 
+@pytest.mark.parametrize("bottom", ["-z", {"name": "underside", "normal": [0, 0, -1]}])
+def test_a_face_on_the_table_is_reported_occluded_and_the_rest_is_planned(bottom):
+    # the bottom has no side to rise from: its only view looks into the table, so none of it is visible
+    cell = cell_with("builtin:box", pose((0.4, 0.3, 0.0), yaw_deg=30.0), fixtures=[])
+    result = plan(_task("table", ["+z", bottom], 0.45), cell)
+    groups = {g["name"]: g for g in result.scan.groups}
+    under = groups["-z" if bottom == "-z" else "underside"]
+    assert under["coverage"] == 0.0 and under["uncovered"] == {"occluded": pytest.approx(1.0)}
+    assert under["passes"] == [] and groups["+z"]["coverage"] >= 0.95
+    assert result.scan.uncovered["occluded"]["fraction"] == pytest.approx(0.5, abs=0.03)
+
+
+def test_top_inside_a_list_is_the_top_as_alone():
+    # on a mesh without a group of its own called "top" (a named one is used where the mesh has it)
+    cell = cell_with("builtin:box", pose((0.4, 0.3, 0.0), yaw_deg=20.0), fixtures=[])
+    alone, listed = _groups(cell, "top"), _groups(cell, ["top", "+x"])
+    assert listed.group_names == ("top", "+x")
+    assert np.array_equal(alone.groups[0].triangles, listed.groups[0].triangles)
+    assert pytest.approx(alone.groups[0].views[0].R_WV) == listed.groups[0].views[0].R_WV
+
+
 def test_a_group_the_part_does_not_have_is_unreachable_with_no_visible_surface():
     cell = cell_with("builtin:housing", pose((0.4, 0.3, 0.0)), fixtures=[])
     with pytest.raises(PlanError) as exc:
