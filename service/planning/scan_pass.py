@@ -194,6 +194,14 @@ def _interp(arc: np.ndarray, values: np.ndarray, at: np.ndarray) -> np.ndarray:
     return np.stack([np.interp(at, arc, values[:, k]) for k in range(values.shape[1])], axis=1)
 
 
+@dataclass(frozen=True)
+class EndsBlocked:
+    """Why a run gave no pass: its run-in (``head``) or run-out (``tail``) meets a fixture."""
+
+    head: bool
+    tail: bool
+
+
 class PassBuilder:
     """Pass construction for one task: the scene, the region and the settings."""
 
@@ -308,9 +316,11 @@ class PassBuilder:
         return out
 
     # --- passes ----------------------------------------------------------------------------
-    def make_pass(self, run: _Run, d_W: np.ndarray) -> ScanPass | None:
+    def make_pass(self, run: _Run, d_W: np.ndarray) -> ScanPass | EndsBlocked | None:
         """The pass over a run's measured samples: curvature-spaced poses, and run-in and run-out
-        along the surface beyond them (continued along the path's end where the part ends or steps)."""
+        along the surface beyond them (continued along the path's end where the part ends or steps);
+        ``EndsBlocked`` when the run-in or run-out would take the scanner into a fixture's way,
+        None when the measured section is too short to scan."""
         full = run.arc
         A0, A1 = full[run.i0], full[run.i1 - 1]
         L = A1 - A0
@@ -346,9 +356,9 @@ class PassBuilder:
         stations = np.r_[s_in[:-1], at, s_out[1:]] + A0
         P, A = _along(full, run.tcp, run.axis, stations)
         coeff = np.r_[np.full(n_in, 2.0 * Lr / n_in), np.diff(at), np.full(n_out, 2.0 * Lr / n_out)]
-        ends = np.vstack([P[:n_in], P[n_in + k + 1:]])
-        if self.fixture_blocked(ends, d_W).any():
-            return None
+        head, tail = self.fixture_blocked(P[:n_in], d_W).any(), self.fixture_blocked(P[n_in + k + 1:], d_W).any()
+        if head or tail:
+            return EndsBlocked(bool(head), bool(tail))
         sl = slice(run.i0, run.i1)
         path, axis = run.tcp[sl].copy(), run.axis[sl].copy()
         hit = self.scene.cast(path, -axis)
@@ -389,13 +399,18 @@ def pass_pieces(b: PassBuilder, run: _Run, d_W: np.ndarray, check: PassCheck | N
     code = cov.GAP
     while run.n * TRACE_STEP_M >= MIN_PASS_M:
         p = b.make_pass(run, d_W)
-        if p is None:                                        # run-in or run-out in a fixture's way
-            if run.n <= 2 * trim:
-                break
+        if p is None:
+            break
+        if isinstance(p, EndsBlocked):                       # only the end whose run-in or run-out meets a fixture
             code = cov.FIXTURE
-            dropped.append((run.cut(0, trim), code))
-            dropped.append((run.cut(run.n - trim, run.n), code))
-            run = run.cut(trim, run.n - trim)
+            if run.n <= trim * (p.head + p.tail):
+                break
+            n = run.n
+            if p.head:
+                dropped.append((run.cut(0, trim), code))
+            if p.tail:
+                dropped.append((run.cut(n - trim, n), code))
+            run = run.cut(trim if p.head else 0, n - trim if p.tail else n)
             continue
         if check is None:
             return [p]

@@ -67,6 +67,20 @@ def test_passes_keep_the_scanner_away_from_fixtures(cell, door):
         assert np.linalg.norm(gap, axis=1).min() >= half
 
 
+def test_passes_across_a_fixture_are_trimmed_only_at_the_end_that_meets_it(cell):
+    """Raster lines across the clamp bridge: each piece either side keeps its free end (only the
+    run-in or run-out towards the bridge is shortened), so no "fixture" strip lies at the panel's ends."""
+    sp = generate(cell, ScanSpec(direction_deg=0.0))
+    P = (sp.region.points - cell.X_WP[:3, 3]) @ cell.X_WP[:3, :3]
+    f = cell.config.fixtures[0]
+    x_bridge = float(((np.asarray(f.center) - cell.X_WP[:3, 3]) @ cell.X_WP[:3, :3])[0])
+    fixture = sp.state == cov.FIXTURE
+    assert fixture.any()
+    far = np.abs(P[:, 0] - x_bridge) > 0.12                 # the bridge is 4 cm wide; a run-in, the body and room
+    assert far.sum() > 0.3 * len(P) and not fixture[far].any()
+    assert (sp.state[far] == cov.COVERED).mean() > 0.97
+
+
 def test_region_bounds_and_given_direction(cell):
     spec = ScanSpec(bounds_m=((-0.2, -0.14), (-0.04, 0.14)), direction_deg=90.0)
     sp = generate(cell, spec)
