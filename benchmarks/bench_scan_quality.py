@@ -43,7 +43,7 @@ def run(name: str, cell, doc: dict) -> str:
     tc = task_cell(task, cell)
     traj, windows, _ = chosen_trajectory(res)
     sim = simulate_scan(tc, traj, windows, np.random.default_rng(1))
-    q = quality(tc, sim["points"], sim["pass_ids"], sim["profile_ids"], task.scan)
+    q = quality(tc, sim["points"], sim["pass_ids"], sim["profile_ids"], task.waypoints)
     sc = res.scan
     rep = sc.report
     short = ", ".join(f"{k} {v['fraction']:.1%}" for k, v in sc.uncovered.items() if v["fraction"] >= 0.001)

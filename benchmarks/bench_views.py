@@ -61,7 +61,7 @@ def main() -> None:
         tc = task_cell(task, cell)
         traj, windows, specs = chosen_trajectory(res)
         sim = simulate_scan(tc, traj, windows, np.random.default_rng(7))
-        q = quality(tc, sim["points"], sim["pass_ids"], sim["profile_ids"], task.scan)
+        q = quality(tc, sim["points"], sim["pass_ids"], sim["profile_ids"], task.waypoints)
         fastest = min(c.time_s for c in res.candidates)
         stage = {k: v / 1e3 for k, v in res.timings_ms.items()}
         rows.append(f"| {name} | {t_plan:.1f} | {stage.get('waypoints', 0):.1f} | {res.scan.pass_count} | "
@@ -73,7 +73,7 @@ def main() -> None:
             groups.append(f"| {name} | {g['name']} | {g['area_m2'] * 1e4:.0f} | {len(g['passes'])} | "
                           f"{g['coverage']:.1%} | {sg['coverage']:.1%} | "
                           f"{(sg['accuracy_rms_m'] or 0) * 1e6:.0f} | {why or '-'} |")
-        region = cov.sample_region(tc, task.scan, CellScene(tc), np.random.default_rng(0))
+        region = cov.sample_region(tc, task.waypoints, CellScene(tc), np.random.default_rng(0))
         plots.coverage_map(out / f"{name.split()[0]}_coverage.png", tc, region, res.scan.state,
                            f"{name}: {res.scan.coverage:.1%} covered")
         print(f"{name}: planned in {t_plan:.1f} s", file=sys.stderr, flush=True)

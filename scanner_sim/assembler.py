@@ -173,13 +173,19 @@ def build_cloud(points: np.ndarray, voxel_m: float = 0.0005, viewpoints: np.ndar
     return pc
 
 
-def foxglove_cloud(points: np.ndarray, stamp_ns: int, task_id, trajectory_id, quality_doc: dict) -> PointCloud:
+def foxglove_cloud(points: np.ndarray, stamp_ns: int, task_id, trajectory_id, quality_doc: dict,
+                   deviation_m: np.ndarray | None = None) -> PointCloud:
+    """The cloud in the foxglove.PointCloud layout: FLOAT32 x, y, z and, with ``deviation_m`` (N,),
+    each point's signed deviation from the nominal part in m (NaN where it was not inspected), so a
+    viewer can colour the cloud by it."""
+    names = "xyz" if deviation_m is None else ("x", "y", "z", "deviation")
+    cols = [np.asarray(points, float)] + ([] if deviation_m is None else [np.asarray(deviation_m, float)[:, None]])
+    rows = np.ascontiguousarray(np.hstack(cols), dtype="<f4")
     return PointCloud({"sec": stamp_ns // 1_000_000_000, "nsec": stamp_ns % 1_000_000_000}, "world",
                       {"position": {"x": 0.0, "y": 0.0, "z": 0.0},
-                       "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}}, 12,
-                      [{"name": n, "offset": 4 * i, "type": 7} for i, n in enumerate("xyz")],
-                      base64.b64encode(np.ascontiguousarray(points, dtype="<f4").tobytes()).decode(),
-                      task_id, trajectory_id, quality_doc)
+                       "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}}, 4 * len(names),
+                      [{"name": n, "offset": 4 * i, "type": 7} for i, n in enumerate(names)],
+                      base64.b64encode(rows.tobytes()).decode(), task_id, trajectory_id, quality_doc)
 
 
 def safe_stem(identifier: str) -> str:
@@ -328,13 +334,15 @@ class Assembler:
         o3d.io.write_point_cloud(ply, pc)
         q["cloud_points"] = int(len(pc.points))
         q["ply"] = str(ply)
+        cloud_W = np.asarray(pc.points)
+        deviation = None
         try:
-            q["inspection"] = self._inspect(cell, region, inspection, np.asarray(pc.points), name)
+            q["inspection"], deviation = self._inspect(cell, region, inspection, cloud_W, name)
         except Exception as exc:  # noqa: BLE001 - the cloud and its quality still go out; the finding says why
             q["inspection"] = {"verdict": "undetermined", "findings": [f"the inspection failed: {exc!r}"]}
         q["assembly_s"] = time.perf_counter() - t0
         (self.out / f"{name}.quality.json").write_text(json.dumps(q, indent=1))
-        msg = foxglove_cloud(np.asarray(pc.points), time.time_ns(), a.task_id, trajectory_id, q)
+        msg = foxglove_cloud(cloud_W, time.time_ns(), a.task_id, trajectory_id, q, deviation)
         self.session.put(self.k.cloud(name), msg.to_wire(), congestion_control=zenoh.CongestionControl.BLOCK,
                          encoding=encoding_for(self.k.cloud(name)))
         report = ScanQuality(time.time_ns(), trajectory_id, q, a.task_id, self.k.cloud(name))
@@ -348,26 +356,25 @@ class Assembler:
         return q
 
     def _inspect(self, cell: CellModel, region: cov.Region, inspection: dict | None, points_W: np.ndarray,
-                 name: str) -> dict:
-        """The verdict on the part (cell.geometry.inspection) over the task's region; writes the cloud
-        coloured by deviation (``<name>.deviation.ply``: blue below, red above the nominal, white
-        within the tolerance, saturated at three tolerances) and the deviations (``.deviation.npy``:
-        x, y, z, deviation per point, m)."""
+                 name: str) -> tuple[dict, np.ndarray]:
+        """The verdict on the part (cell.geometry.inspection) over the task's region, and each point's
+        deviation (N,) m (NaN where not inspected); writes the cloud coloured by deviation
+        (``<name>.deviation.ply``: ``inspection.deviation_colours``) and the deviations (``.deviation.npy``: x, y, z, deviation
+        per registered point, m)."""
         import open3d as o3d
 
         from scancell.cell.geometry import inspection as ins
 
         ispec = ins.InspectionSpec.from_dict(inspection)        # the task's tolerances, or 0.3 mm
         r = ins.inspect(cell, points_W, region, ispec)
-        dev = np.nan_to_num(r.deviation_m, nan=0.0)
-        u = np.clip(dev / (3.0 * ispec.tolerance_m), -1.0, 1.0)[:, None]
-        white, red, blue = np.ones(3), np.array([0.85, 0.1, 0.1]), np.array([0.1, 0.2, 0.85])
-        colours = np.where(u > 0, white + u * (red - white), white - u * (blue - white))
         pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(r.points_W))
-        pc.colors = o3d.utility.Vector3dVector(colours)
+        pc.colors = o3d.utility.Vector3dVector(ins.deviation_colours(r.deviation_m, ispec.tolerance_m))
         o3d.io.write_point_cloud(self.out / f"{name}.deviation.ply", pc)
         np.save(self.out / f"{name}.deviation.npy", np.column_stack([r.points_W, r.deviation_m]).astype(np.float32))
-        return inspection_doc(r)
+        per_point = np.full(len(points_W), np.nan)
+        if r.source_index is not None:
+            per_point[r.source_index] = r.deviation_m
+        return {**inspection_doc(r), "tolerance_m": ispec.tolerance_m}, per_point
 
     def wait(self, trajectory_id: str, timeout: float) -> dict | None:
         with self.done:

@@ -279,6 +279,9 @@ class Recorder:
                 self.mcap.write_foxglove(self.k.root + "/" + fox.PATH, fox.path_scene(self.cell, msg, stamp), stamp)
             elif isinstance(msg, PointCloud):
                 self.mcap.write_foxglove(self.k.root + "/" + fox.CLOUD, fox.point_cloud(msg), stamp)
+                deviation = fox.deviation_cloud(msg)
+                if deviation is not None:
+                    self.mcap.write_foxglove(self.k.root + "/" + fox.DEVIATION, deviation, stamp)
         except PlanError as exc:
             self.log(f"recorder: {topic}: recorded, but it does not parse: {exc.message!r}")
         except Exception as exc:  # noqa: BLE001 - a bad sample must not stop the recording

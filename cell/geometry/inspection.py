@@ -111,12 +111,28 @@ class Inspection:
     deviation_m: np.ndarray                          # (N,) per registered point (NaN off the region)
     points_W: np.ndarray                             # (N, 3) the registered cloud
     findings: tuple[str, ...] = ()
+    source_index: np.ndarray | None = None           # (N,) each registered point's index in the measured cloud
 
     def summary(self) -> str:
         d = ", ".join(f"{x.kind} {abs(x.peak_deviation_m) * 1e3:.2f} mm on {x.face_group}" for x in self.defects)
         return (f"{self.verdict}: {len(self.defects)} defect(s){': ' + d if d else ''}; "
                 f"{self.inspected:.1%} of the region inspected; registration fitness "
                 f"{self.registration.fitness:.3f}, rmse {self.registration.rmse_m * 1e6:.0f} µm")
+
+
+DEVIATION_SATURATION = 3.0   # the deviation colour map saturates at this many tolerances
+
+
+def deviation_colours(deviation_m: np.ndarray, tolerance_m: float) -> np.ndarray:
+    """(N, 3) RGB in [0, 1] of deviations (N,) m: white on the nominal, red above it, blue below,
+    saturated at ``DEVIATION_SATURATION`` tolerances; grey where a point was not inspected (NaN).
+    One colour map for the PLY, the report's map, Foxglove and the console."""
+    d = np.asarray(deviation_m, float)
+    u = np.clip(np.nan_to_num(d, nan=0.0) / (DEVIATION_SATURATION * tolerance_m), -1.0, 1.0)[:, None]
+    white, red, blue = np.ones(3), np.array([0.85, 0.1, 0.1]), np.array([0.1, 0.2, 0.85])
+    rgb = np.where(u > 0, white + u * (red - white), white - u * (blue - white))
+    rgb[~np.isfinite(d)] = 0.55
+    return rgb
 
 
 def _o3d():
@@ -252,7 +268,8 @@ def inspect(cell: CellModel, points_W: np.ndarray, region: cov.Region, spec: Ins
     wp = cell.workpiece
     V_W, T = wp.transformed(cell.X_WP), np.asarray(wp.triangles)
     P = np.asarray(points_W, float)
-    P = P[P[:, 2] > cell.config.table_top_z + 0.002]              # the table plane is not the part
+    source = np.flatnonzero(P[:, 2] > cell.config.table_top_z + 0.002)   # the table plane is not the part
+    P = P[source]
     registration, P, dev, normals = register(P, V_W, T, spec)
     findings: list[str] = []
     if not registration.ok:
@@ -290,4 +307,5 @@ def inspect(cell: CellModel, points_W: np.ndarray, region: cov.Region, spec: Ins
     verdict = "undetermined" if not registration.ok else \
         "fail" if any(g.verdict == "fail" for g in groups) else "pass"
     return Inspection(verdict, registration, tuple(groups), tuple(defects), float(covered.mean()) if region.n else 0.0,
-                      tuple(_uncovered_areas(region, covered, 2.0 * region.spacing_m)), dev, P, tuple(findings))
+                      tuple(_uncovered_areas(region, covered, 2.0 * region.spacing_m)), dev, P, tuple(findings),
+                      source)

@@ -394,8 +394,11 @@ class Console:
             if t.cloud is None:
                 raise PlanError(ErrorCode.INVALID_REQUEST, f"no point cloud of task '{t.task_id}' has reached the "
                                 "console yet", {"field": "task_id"})
+            dev = None if t.deviation is None else [None if not np.isfinite(v) else round(float(v) * 1e3, 4)
+                                                    for v in t.deviation]
             return {"task_id": t.task_id, "points": np.round(t.cloud, 5).T.tolist(), "shown": int(len(t.cloud)),
-                    "total": t.cloud_points, "quality": t.quality, "links": self._links(t)}
+                    "total": t.cloud_points, "quality": t.quality, "deviation_mm": dev, "inspection": t.inspection,
+                    "links": self._links(t)}
         return await asyncio.to_thread(self._guard, request, fn)
 
     def _served(self, path: str | None) -> str | None:

@@ -82,6 +82,8 @@ class TaskView:
     cloud: np.ndarray | None = None          # (N, 3) down-sampled for the point view, world
     cloud_full: np.ndarray | None = None     # (M, 3) float32, the whole cloud (scanned coverage; newest few tasks)
     cloud_points: int | None = None
+    deviation: np.ndarray | None = None      # (N,) m per point of ``cloud`` from the nominal part (NaN: not inspected)
+    inspection: dict | None = None           # the verdict on the part (the quality report's inspection)
 
     def summary(self) -> dict:
         """The task card: its state and figures (no arrays)."""
@@ -93,6 +95,7 @@ class TaskView:
         d["has_result"] = self.result is not None
         d["has_cloud"] = self.cloud is not None
         d["cloud_points"] = self.cloud_points
+        d["verdict"] = (self.inspection or {}).get("verdict")
         if self.result is not None:
             d["candidates"], d["recommended"] = len(self.result.candidates), self.result.recommended
         elif self.front is not None:
@@ -236,19 +239,24 @@ class Board:
             for t in self.tasks.values():
                 if t.trajectory_id == q.trajectory_id or (q.task_id and t.task_id == q.task_id):
                     t.quality = {k: v for k, v in q.quality.items() if isinstance(v, (int, float, str, bool))}
+                    t.inspection = inspection_view(q.quality.get("inspection"))
                     t.state = "done"
                     self._changed(t, q.stamp_ns)
 
     def on_cloud(self, msg: PointCloud, rng: np.random.Generator) -> None:
         full = cloud_points(msg).astype(np.float32)
+        dev = cloud_deviation(msg)
         pts = full
         if len(pts) > MAX_CLOUD_POINTS:
-            pts = pts[np.sort(rng.choice(len(pts), MAX_CLOUD_POINTS, replace=False))]
+            pick = np.sort(rng.choice(len(pts), MAX_CLOUD_POINTS, replace=False))
+            pts, dev = pts[pick], None if dev is None else dev[pick]
         with self.lock:
             for t in self.tasks.values():
                 if (msg.trajectory_id and t.trajectory_id == msg.trajectory_id) or \
                         (msg.task_id and t.task_id == msg.task_id):
-                    t.cloud, t.cloud_full, t.cloud_points = pts, full, int(len(full))
+                    t.cloud, t.cloud_full, t.cloud_points, t.deviation = pts, full, int(len(full)), dev
+                    if msg.quality and msg.quality.get("inspection"):
+                        t.inspection = inspection_view(msg.quality["inspection"])
                     if msg.quality:
                         t.quality = {**(t.quality or {}), **{k: v for k, v in msg.quality.items()
                                                             if isinstance(v, (int, float, str, bool))}}
@@ -283,6 +291,34 @@ class Board:
     def get(self, task_id: str) -> TaskView | None:
         with self.lock:
             return self.tasks.get(task_id)
+
+
+def cloud_deviation(msg: PointCloud) -> np.ndarray | None:
+    """(N,) float deviation per point (m, NaN where not inspected) of a cloud with a ``deviation``
+    field, else None."""
+    offset = {f["name"]: int(f["offset"]) for f in msg.fields}.get("deviation")
+    if offset is None:
+        return None
+    raw = np.frombuffer(base64.b64decode(msg.data), dtype=np.uint8)
+    stride = int(msg.point_stride)
+    rows = raw[:len(raw) // stride * stride].reshape(-1, stride)
+    return np.ascontiguousarray(rows[:, offset:offset + 4]).view("<f4").ravel().astype(float)
+
+
+def inspection_view(doc) -> dict | None:
+    """What the page shows of the verdict on the part: verdict, share inspected, tolerance, findings,
+    per face group its verdict, and the defects (at most 50)."""
+    if not isinstance(doc, dict):
+        return None
+    groups = [{k: g.get(k) for k in ("name", "verdict", "inspected", "defects", "out_of_tolerance", "tolerance_m")}
+              for g in doc.get("groups") or [] if isinstance(g, dict)]
+    defects = [{k: d.get(k) for k in ("kind", "center_W", "extent_m", "peak_deviation_m", "face_group", "area_m2")}
+               for d in (doc.get("defects") or [])[:50] if isinstance(d, dict)]
+    reg = doc.get("registration")
+    reg = reg if isinstance(reg, dict) else {}
+    return {"verdict": doc.get("verdict"), "inspected": doc.get("inspected"), "tolerance_m": doc.get("tolerance_m"),
+            "findings": [str(f) for f in doc.get("findings") or []], "groups": groups, "defects": defects,
+            "registration": {k: reg.get(k) for k in ("fitness", "rmse_m", "ok")}}
 
 
 def cloud_points(msg: PointCloud) -> np.ndarray:

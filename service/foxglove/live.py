@@ -44,7 +44,7 @@ def _json_schema(name: str, schema_file: str) -> foxglove.Schema:
 
 
 # the contract's latched channels (schemas.keys.CHANNELS) and the bridge's own scene, path and cloud
-LATCHED = tuple(c.key for c in CHANNELS if c.latched) + (fox.SCENE, fox.PATH, fox.CLOUD)
+LATCHED = tuple(c.key for c in CHANNELS if c.latched) + (fox.SCENE, fox.PATH, fox.CLOUD, fox.DEVIATION)
 
 
 class _Latch(foxglove.ServerListener):
@@ -75,6 +75,7 @@ class LiveView:
         self.scene = SceneUpdateChannel(self.k.root + "/" + fox.SCENE, context=self.ctx)
         self.path = SceneUpdateChannel(self.k.root + "/" + fox.PATH, context=self.ctx)
         self.cloud = PointCloudChannel(self.k.root + "/" + fox.CLOUD, context=self.ctx)
+        self.deviation = PointCloudChannel(self.k.root + "/" + fox.DEVIATION, context=self.ctx)
         self.profiles = PointCloudChannel(self.k.root + "/" + fox.PROFILES, context=self.ctx)
         self.server = foxglove.start_server(name=f"scancell {cell.cell_id}", host=host, port=port, context=self.ctx,
                                             supported_encodings=["json"], server_listener=_Latch(self),
@@ -138,7 +139,11 @@ class LiveView:
             elif cls is JointTrajectory:
                 self._log(self.path, fox.path_scene(self.cell, JointTrajectory.from_wire(data), stamp), stamp)
             elif cls is PointCloud:
-                self._log(self.cloud, fox.point_cloud(PointCloud.from_wire(data)), stamp)
+                cloud = PointCloud.from_wire(data)
+                self._log(self.cloud, fox.point_cloud(cloud), stamp)
+                deviation = fox.deviation_cloud(cloud)
+                if deviation is not None:
+                    self._log(self.deviation, deviation, stamp)
             elif cls is LaserProfile and self.profiles.has_sinks():
                 self.profiles.log(fox.profile_points(LaserProfile.from_wire(data, check=False)), log_time=stamp)
         except (PlanError, ValueError, KeyError, TypeError) as exc:

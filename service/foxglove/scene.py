@@ -3,7 +3,8 @@
 From the contract's messages and the cell model it builds ``foxglove.FrameTransforms`` (every link
 frame from a joint state, so the URDF moves), ``foxglove.SceneUpdate`` (the workpiece mesh, the
 table and the fixtures; the planned tcp path and scan passes of a trajectory as lines) and
-``foxglove.PointCloud`` (the assembled cloud). The recorder writes them into MCAP with the SDK's
+``foxglove.PointCloud`` (the assembled cloud, and the same cloud coloured by its deviation from the
+nominal part). The recorder writes them into MCAP with the SDK's
 schemas, and ``scancell foxglove`` streams them live. No transport here.
 """
 from __future__ import annotations
@@ -24,9 +25,9 @@ if TYPE_CHECKING:
 
 # derived channels (relative to scancell/{cell}/), each with its Foxglove message type
 TF, SCENE, PATH, CLOUD = "foxglove/tf", "foxglove/scene", "foxglove/path", "foxglove/cloud"
-COVERAGE, PROFILES = "foxglove/coverage", "foxglove/profiles"
+COVERAGE, PROFILES, DEVIATION = "foxglove/coverage", "foxglove/profiles", "foxglove/deviation"
 CHANNELS = {TF: fm.FrameTransforms, SCENE: fm.SceneUpdate, PATH: fm.SceneUpdate, CLOUD: fm.PointCloud,
-            COVERAGE: fm.PointCloud, PROFILES: fm.PointCloud}
+            COVERAGE: fm.PointCloud, PROFILES: fm.PointCloud, DEVIATION: fm.PointCloud}
 # the coverage map's colours (RGBA, 0-255) per state of an area sample, as in the report's coverage.png
 STATE_RGBA = {"covered": (44, 160, 44), "occluded": (105, 105, 105), "fixture": (140, 86, 75), "reach": (214, 39, 40),
               "collision": (148, 103, 189), "incidence": (255, 127, 14), "range": (255, 215, 0),
@@ -121,6 +122,41 @@ def point_cloud(msg: PointCloud) -> fm.PointCloud:
                          point_stride=int(msg.point_stride), fields=fields, data=base64.b64decode(msg.data))
 
 
+def _rgba_cloud(points_W: np.ndarray, rgba: np.ndarray, stamp_ns: int) -> fm.PointCloud:
+    """Points (N, 3) in ``world`` with one colour each (N, 4) uint8."""
+    pts = np.ascontiguousarray(points_W, "<f4")
+    data = np.empty(len(pts), dtype=[("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("rgba", "u1", 4)])
+    data["x"], data["y"], data["z"], data["rgba"] = pts[:, 0], pts[:, 1], pts[:, 2], rgba
+    u8 = fm.PackedElementFieldNumericType.Uint8
+    fields = [fm.PackedElementField(name=n, offset=4 * i, type=fm.PackedElementFieldNumericType.Float32)
+              for i, n in enumerate("xyz")]
+    fields += [fm.PackedElementField(name=n, offset=12 + i, type=u8) for i, n in enumerate(("red", "green", "blue",
+                                                                                          "alpha"))]
+    return fm.PointCloud(timestamp=timestamp(stamp_ns), frame_id="world", pose=_pose(np.eye(4)), point_stride=16,
+                         fields=fields, data=data.tobytes())
+
+
+def deviation_cloud(msg: PointCloud) -> fm.PointCloud | None:
+    """The assembled cloud coloured by each point's deviation from the nominal part (the cloud's
+    ``deviation`` field, the inspection's tolerance for the scale); None for a cloud not inspected."""
+    names = {f["name"]: int(f["offset"]) for f in msg.fields}
+    insp = (msg.quality or {}).get("inspection") or {}
+    tol = insp.get("tolerance_m")
+    if "deviation" not in names or not isinstance(tol, (int, float)) or not tol > 0:
+        return None
+    raw = np.frombuffer(base64.b64decode(msg.data), dtype=np.uint8)
+    stride = int(msg.point_stride)
+    rows = raw[:len(raw) // stride * stride].reshape(-1, stride)
+    xyz = np.ascontiguousarray(rows[:, :12]).view("<f4").reshape(-1, 3)
+    o = names["deviation"]
+    dev = np.ascontiguousarray(rows[:, o:o + 4]).view("<f4").ravel()
+    from scancell.cell.geometry.inspection import deviation_colours
+
+    rgb = np.round(deviation_colours(dev, float(tol)) * 255).astype(np.uint8)
+    rgba = np.column_stack([rgb, np.full(len(rgb), 255, np.uint8)])
+    return _rgba_cloud(xyz, rgba, int(msg.timestamp["sec"]) * 1_000_000_000 + int(msg.timestamp["nsec"]))
+
+
 def coverage_cloud(cell: CellModel, task_doc: dict, result, stamp_ns: int) -> fm.PointCloud | None:
     """The planned coverage map of a scan task: the region's area samples (as the planner sampled
     them) in ``world``, each coloured by its state (covered, or why not); None for other tasks."""
@@ -141,16 +177,7 @@ def coverage_cloud(cell: CellModel, task_doc: dict, result, stamp_ns: int) -> fm
     names = list(scan.state_reasons)
     rgba = np.array([STATE_RGBA.get(names[k] if 0 <= k < len(names) else "", (0, 0, 0)) + (255,) for k in state],
                     np.uint8)
-    pts = np.ascontiguousarray(region.points, "<f4")
-    data = np.empty(len(pts), dtype=[("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("rgba", "u1", 4)])
-    data["x"], data["y"], data["z"], data["rgba"] = pts[:, 0], pts[:, 1], pts[:, 2], rgba
-    u8 = fm.PackedElementFieldNumericType.Uint8
-    fields = [fm.PackedElementField(name=n, offset=4 * i, type=fm.PackedElementFieldNumericType.Float32)
-              for i, n in enumerate("xyz")]
-    fields += [fm.PackedElementField(name=n, offset=12 + i, type=u8) for i, n in enumerate(("red", "green", "blue",
-                                                                                          "alpha"))]
-    return fm.PointCloud(timestamp=timestamp(stamp_ns), frame_id="world", pose=_pose(np.eye(4)), point_stride=16,
-                         fields=fields, data=data.tobytes())
+    return _rgba_cloud(region.points, rgba, stamp_ns)
 
 
 def profile_points(msg: LaserProfile) -> fm.PointCloud:

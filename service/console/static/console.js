@@ -409,6 +409,7 @@ async function showAfter(t) {
     return tr;
   }));
   const id = encodeURIComponent(t.task_id);
+  showVerdict(null);
   try {
     const cov = await api(`/api/tasks/${id}/coverage`);
     const traces = [];
@@ -430,10 +431,11 @@ async function showAfter(t) {
   } catch (e) { showError(e); }
   try {
     const cl = await api(`/api/tasks/${id}/cloud`);
-    Plotly.react("cloud-plot", [{ type: "scatter3d", mode: "markers", x: cl.points[0], y: cl.points[1], z: cl.points[2],
-      marker: { size: 1.2, color: cl.points[2], colorscale: "Viridis" }, hoverinfo: "skip", name: "cloud" }],
-      { margin: { t: 30, l: 0, r: 0, b: 0 }, title: { text: `point cloud: ${cl.shown.toLocaleString()} of ` +
-        `${(cl.total || 0).toLocaleString()} points shown`, font: { size: 13 } }, scene: { aspectmode: "data" } },
+    showVerdict(cl.inspection);
+    Plotly.react("cloud-plot", cloudTraces(cl),
+      { margin: { t: 30, l: 0, r: 0, b: 0 }, title: { text: (cl.deviation_mm ? "deviation from the nominal part: " :
+        "point cloud: ") + `${cl.shown.toLocaleString()} of ${(cl.total || 0).toLocaleString()} points shown`,
+        font: { size: 13 } }, scene: { aspectmode: "data" }, legend: { orientation: "h", y: -0.05 } },
       { responsive: true, displaylogo: false });
     const L = cl.links || {};
     const links = $("links");
@@ -459,6 +461,61 @@ async function showAfter(t) {
       links.append(a);
     }
   } catch (e) { if (t.has_cloud) showError(e); }
+}
+
+// --- the verdict on the part ------------------------------------------------------------------
+// the cloud coloured by deviation (mm, blue below the nominal, red above, saturated at three
+// tolerances, as the report's deviation.png; grey: not inspected) and each defect circled
+function cloudTraces(cl) {
+  const dev = cl.deviation_mm;
+  if (!dev) {
+    return [{ type: "scatter3d", mode: "markers", x: cl.points[0], y: cl.points[1], z: cl.points[2],
+      marker: { size: 1.2, color: cl.points[2], colorscale: "Viridis" }, hoverinfo: "skip", name: "cloud" }];
+  }
+  const insp = cl.inspection || {};
+  const lim = 3 * 1000 * (insp.tolerance_m || 0.0003);
+  const pick = (ok) => dev.map((v, i) => (ok(v) ? i : -1)).filter((i) => i >= 0);
+  const seen = pick((v) => v !== null), unseen = pick((v) => v === null);
+  const at = (idx, k) => idx.map((i) => cl.points[k][i]);
+  const traces = [{ type: "scatter3d", mode: "markers", x: at(seen, 0), y: at(seen, 1), z: at(seen, 2),
+    marker: { size: 1.2, color: seen.map((i) => dev[i]), colorscale: "RdBu", reversescale: true, cmin: -lim, cmax: lim,
+      colorbar: { title: { text: "deviation [mm]" }, thickness: 12 } }, hoverinfo: "skip", name: "inspected" }];
+  if (unseen.length) {
+    traces.push({ type: "scatter3d", mode: "markers", x: at(unseen, 0), y: at(unseen, 1), z: at(unseen, 2),
+      marker: { size: 1, color: "#8c8c8c" }, hoverinfo: "skip", name: "not inspected" });
+  }
+  const defects = insp.defects || [];
+  if (defects.length) {
+    traces.push({ type: "scatter3d", mode: "markers+text", x: defects.map((d) => d.center_W[0]),
+      y: defects.map((d) => d.center_W[1]), z: defects.map((d) => d.center_W[2]),
+      text: defects.map((d, k) => `${k + 1}: ${d.kind} ${fmt(Math.abs(d.peak_deviation_m) * 1000, 2, "mm")}`),
+      marker: { size: 14, symbol: "circle-open", color: "black", line: { width: 2 } }, name: "defects" });
+  }
+  return traces;
+}
+
+function showVerdict(insp) {
+  const p = $("verdict"), table = $("inspection");
+  p.hidden = table.hidden = !insp;
+  if (!insp) return;
+  const n = (insp.defects || []).length;
+  p.dataset.verdict = insp.verdict || "";
+  p.textContent = `verdict: ${insp.verdict}` + (insp.verdict === "fail" ? ` (${n} defect${n === 1 ? "" : "s"})` : "") +
+    ` · ${pct(insp.inspected)} of the region inspected, the rest not inspected (never passed)` +
+    (insp.tolerance_m ? ` · tolerance ±${fmt(insp.tolerance_m * 1000, 2, "mm")}` : "") +
+    ((insp.findings || []).length ? ` · ${insp.findings.join("; ")}` : "");
+  const head = document.createElement("tr");
+  head.innerHTML = "<th>face group</th><th>verdict</th><th>inspected</th><th>defects</th><th>out of tolerance</th>";
+  const rows = (insp.groups || []).map((g) => {
+    const tr = document.createElement("tr");
+    [g.name, g.verdict, pct(g.inspected), g.defects ?? "–", pct(g.out_of_tolerance)].forEach((v) => {
+      const td = document.createElement("td");
+      td.textContent = v;
+      tr.append(td);
+    });
+    return tr;
+  });
+  table.replaceChildren(head, ...rows);
 }
 
 // --- boot ------------------------------------------------------------------------------------

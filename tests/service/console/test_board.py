@@ -66,6 +66,30 @@ def test_the_cloud_is_decoded_and_thinned(rng):
     b.on_cloud(msg, np.random.default_rng(1))
     t = b.get("c")
     assert len(t.cloud) == 20_000 and t.cloud_points == 50_000 and t.quality["coverage"] == 0.5
+    assert t.deviation is None and t.inspection is None and t.summary()["verdict"] is None
+
+
+def test_an_inspected_cloud_brings_its_deviations_and_the_verdict(rng):
+    pts = rng.uniform(-1, 1, (30_000, 3))
+    dev = np.where(pts[:, 0] > 0.5, np.nan, pts[:, 2] * 1e-3)      # the deviation follows z; x > 0.5 not inspected
+    insp = {"verdict": "fail", "inspected": 0.75, "tolerance_m": 3e-4, "findings": [],
+            "groups": [{"name": "top", "verdict": "fail", "inspected": 0.75, "defects": 1, "out_of_tolerance": 0.1,
+                        "tolerance_m": 3e-4, "mean_m": None}],
+            "defects": [{"kind": "dent", "center_W": [0.1, 0.2, 0.3], "extent_m": [0.01, 0.01, 0.0],
+                         "peak_deviation_m": -5e-4, "face_group": "top", "area_m2": 1e-4, "points": 40}],
+            "registration": {"fitness": 1.0, "rmse_m": 2e-5, "ok": True}}
+    b = Board("cell1")
+    b.on_progress(_p("c", Stage.SELECTED, now_ns(), candidate=0, trajectory_id="tr"))
+    b.on_cloud(foxglove_cloud(pts, now_ns(), "c", "tr", {"coverage": 0.5, "inspection": insp}, dev),
+               np.random.default_rng(1))
+    t = b.get("c")
+    assert len(t.deviation) == len(t.cloud) == 20_000
+    inspected = np.isfinite(t.deviation)
+    assert np.allclose(t.deviation[inspected], t.cloud[inspected, 2] * 1e-3, atol=1e-6)
+    assert np.all(t.cloud[~inspected, 0] > 0.5) and (~inspected).any()
+    assert t.summary()["verdict"] == "fail" and t.inspection["defects"][0]["kind"] == "dent"
+    assert t.inspection["groups"] == [{"name": "top", "verdict": "fail", "inspected": 0.75, "defects": 1,
+                                       "out_of_tolerance": 0.1, "tolerance_m": 3e-4}]
 
 
 def test_a_late_console_catches_up_and_a_cell_with_keys_drops_unsigned_messages(cell):

@@ -81,6 +81,37 @@ def test_the_recording_s_foxglove_channels_decode_as_foxglove_types(cell, ws, tm
     assert base64.b64encode(cloud.data).decode() == foxglove_cloud(pts, now, "t", "t", {}).data
 
 
+def test_an_inspected_cloud_carries_each_point_s_deviation_and_is_recorded_coloured_by_it(cell, tmp_path):
+    from scancell.schemas.messages import PointCloud
+
+    now = time.time_ns()
+    pts = np.random.default_rng(1).random((5, 3))
+    dev = np.array([0.0, 9e-4, -9e-4, np.nan, 1e-4])              # on, 3 tol above, 3 tol below, not inspected, in
+    q = {"inspection": {"verdict": "fail", "tolerance_m": 3e-4}}
+    msg = PointCloud.from_wire(foxglove_cloud(pts, now, "task", "t-1", q, dev).to_wire())   # schema-checked
+    assert msg.point_stride == 16 and [f["name"] for f in msg.fields] == ["x", "y", "z", "deviation"]
+    log = McapLog(tmp_path, cell)
+    log.write_foxglove("scancell/cell1/" + fox.CLOUD, fox.point_cloud(msg), now)
+    log.write_foxglove("scancell/cell1/" + fox.DEVIATION, fox.deviation_cloud(msg), now)
+    log.close()
+    got = _decoders(log.files[0])
+    (_, cloud), = got["scancell/cell1/" + fox.CLOUD]              # the field passes through to Foxglove
+    assert [f.name for f in cloud.fields] == ["x", "y", "z", "deviation"]
+    rows = np.frombuffer(cloud.data, "<f4").reshape(-1, 4)
+    assert np.allclose(rows[:, :3], pts, atol=1e-6) and np.allclose(rows[:, 3], dev, equal_nan=True)
+    (name, coloured), = got["scancell/cell1/" + fox.DEVIATION]
+    assert name == "foxglove.PointCloud" and coloured.point_stride == 16
+    rgba = np.frombuffer(coloured.data, np.uint8).reshape(-1, 16)[:, 12:16]
+    assert rgba[0, :3].tolist() == [255, 255, 255]                # on the nominal: white
+    assert rgba[1, 0] > 200 and rgba[1, 2] < 40                   # above, saturated: red
+    assert rgba[2, 2] > 200 and rgba[2, 0] < 40                   # below, saturated: blue
+    assert rgba[3, 0] == rgba[3, 1] == rgba[3, 2] == 140          # not inspected: grey
+    assert 240 < rgba[4, 0] < 255 and 200 < rgba[4, 1] < rgba[4, 0]   # a little above: near white, reddish
+    # a cloud that was not inspected (no deviation field, or no tolerance) has no deviation view
+    assert fox.deviation_cloud(foxglove_cloud(pts, now, "task", "t-1", q)) is None
+    assert fox.deviation_cloud(foxglove_cloud(pts, now, "task", "t-1", {}, dev)) is None
+
+
 def test_the_committed_layout_shows_channels_the_recorder_writes():
     import json
     import re

@@ -1,0 +1,212 @@
+"""Defect detection on seeded as-built parts: the whole chain as the cell runs it.
+
+Per part the nominal task is planned once; then each seeded as-built part (dents and bumps of known
+depth and diameter placed where the plan covers the region, a placement error of up to 3 mm and 1
+degree) is scanned by the simulated scanner along the planned trajectory (open3d ray casting, the
+scanner's range noise), and the cloud is inspected against the nominal (registration, signed
+deviation, DBSCAN defects). A true defect is *found* when a reported defect of its kind lies within
+max(3 mm, its radius) of its centre; a reported defect matching none is a *false alarm*. Each part
+type also gets defect-free parts.
+
+The tables: detection rate by depth and diameter, the depth error of the defects found (peak
+deviation against the true depth), their size error (the reported extent against the width of the
+cosine profile beyond the tolerance), false alarms, and per diameter the smallest depth found on
+every trial (with n trials, the empirical rate; the 95 % claim needs n >= 20 per cell).
+
+Run: ``.venv/bin/python benchmarks/bench_detection.py [--parts door housing sloped_plate ...]
+[--seeds N] [--tolerance-mm 0.2]``.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from scancell.cell import model as cell_model  # noqa: E402
+from scancell.cell.geometry import coverage as cov  # noqa: E402
+from scancell.cell.geometry import inspection as ins  # noqa: E402
+from scancell.scanner_sim import as_built as ab  # noqa: E402
+from scancell.scanner_sim.assembler import task_region  # noqa: E402
+from scancell.scanner_sim.scanner import simulate_scan  # noqa: E402
+from scancell.schemas.task import parse  # noqa: E402
+from scancell.service.planning.plan import chosen_trajectory, plan, task_cell  # noqa: E402
+from tests.parts import case_cells  # noqa: E402
+from tests.service.planning.test_scan_quality import scan_task  # noqa: E402
+
+DEPTHS_MM = (0.15, 0.25, 0.35, 0.5, 0.8)
+DIAMETERS_MM = (5.0, 10.0, 15.0)
+PER_PART = 3                     # defects per as-built part
+
+
+def _task(name: str, cases: dict):
+    if name in ("door", "housing"):
+        doc = json.loads((ROOT / "examples" / f"scan_{'door_panel' if name == 'door' else 'housing'}.json").read_text())
+        return cell_model.load(), doc
+    cell, region, over = cases[name]
+    return cell, scan_task(name, region, over)
+
+
+def _eligible(region: cov.Region, covered: np.ndarray, normals_up: bool) -> np.ndarray:
+    """Region samples a defect of 15 mm can be centred on: covered all round (within 12 mm)."""
+    from scipy.spatial import cKDTree
+
+    tree = cKDTree(region.points)
+    ok = covered.copy()
+    if normals_up:
+        ok &= region.normals[:, 2] > 0.5
+    for i in np.flatnonzero(ok):
+        nb = tree.query_ball_point(region.points[i], 0.012)
+        ok[i] = covered[nb].all() and (region.group[nb] == region.group[i]).all()
+    return np.flatnonzero(ok)
+
+
+def _defects(rng, cell, region, pick: np.ndarray, combos: list) -> list[ab.Defect]:
+    X_PW = np.linalg.inv(cell.X_WP)
+    out: list[ab.Defect] = []
+    for _ in range(400):
+        if len(out) == PER_PART or not combos:
+            break
+        i = int(rng.choice(pick))
+        c_W = region.points[i]
+        if any(np.linalg.norm(c_W - (cell.X_WP @ np.r_[d.center_P, 1.0])[:3]) < 0.05 for d in out):
+            continue
+        depth_mm, dia_mm = combos.pop()
+        out.append(ab.Defect(str(rng.choice(["dent", "bump"])), (X_PW @ np.r_[c_W, 1.0])[:3], dia_mm * 1e-3,
+                             depth_mm * 1e-3))
+    return out
+
+
+def _expected_extent(d: ab.Defect, tol: float) -> float:
+    """The width of the cosine profile's part beyond the tolerance (0 when it never leaves it)."""
+    if d.depth_m <= tol:
+        return 0.0
+    R = d.diameter_m / 2.0
+    return 2.0 * R / np.pi * float(np.arccos(2.0 * tol / d.depth_m - 1.0))
+
+
+def run_part(name: str, cell, doc: dict, seeds: int, tol: float, rng_seed: int, log) -> dict:
+    doc = {**doc, "optimizer": {"population": 16, "generations": 8, "seed": 3}}
+    task = parse(doc)
+    tc = task_cell(task, cell)
+    t0 = time.perf_counter()
+    res = plan(doc, cell)
+    traj, windows, _ = chosen_trajectory(res)
+    region = task_region(tc, task.waypoints)
+    nominal = simulate_scan(tc, traj, windows, np.random.default_rng(0))
+    covered = cov.covered_by(region, nominal["points"], cov.COVERAGE_RADIUS_M)
+    pick = _eligible(region, covered, normals_up=False)
+    log(f"[{name}] planned in {time.perf_counter() - t0:.1f} s; {len(pick)} of {region.n} samples can take a defect")
+    rng = np.random.default_rng(rng_seed)
+    grid = [(a, b) for a in DEPTHS_MM for b in DIAMETERS_MM]
+    rows, alarms, clean_alarms, parts, clean = [], 0, 0, 0, 0
+    spec = ins.InspectionSpec(tolerance_m=tol)
+    for s in range(seeds + 1):
+        combos = [] if s == 0 else [grid[k % len(grid)] for k in rng.permutation(len(grid))[:PER_PART]]
+        defects = _defects(rng, tc, region, pick, combos) if combos else []
+        built = ab.build(tc.workpiece, tuple(defects), ab.placement(rng))
+        t = time.perf_counter()
+        sim = simulate_scan(ab.as_built_cell(tc, built), traj, windows, rng)
+        r = ins.inspect(tc, sim["points"], region, spec)
+        matched: set[int] = set()
+        for d in defects:
+            c_W = (tc.X_WP @ np.r_[d.center_P, 1.0])[:3]
+            found = [k for k, f in enumerate(r.defects) if f.kind == d.kind and k not in matched
+                     and np.linalg.norm(f.center_W - c_W) < max(0.003, d.diameter_m / 2)]
+            f = r.defects[found[0]] if found else None
+            if found:
+                matched.add(found[0])
+            rows.append({"depth_mm": d.depth_m * 1e3, "diameter_mm": d.diameter_m * 1e3, "found": f is not None,
+                         "depth_err_mm": (abs(f.peak_deviation_m) - d.depth_m) * 1e3 if f else None,
+                         "size_err_mm": (float(np.max(f.extent_m[:2])) - _expected_extent(d, tol)) * 1e3 if f else None,
+                         "registered": r.registration.ok})
+        extra = len(r.defects) - len(matched)
+        if s == 0:
+            clean += 1
+            clean_alarms += extra
+        else:
+            parts += 1
+            alarms += extra
+        log(f"[{name}] part {s}: {len(defects)} defects, {len(matched)} found, {extra} false alarms, verdict "
+            f"{r.verdict}, rmse {r.registration.rmse_m * 1e6:.0f} µm, inspected {r.inspected:.1%} "
+            f"({time.perf_counter() - t:.1f} s)")
+    return {"rows": rows, "alarms": alarms, "parts": parts, "clean": clean, "clean_alarms": clean_alarms,
+            "inspected": float(covered.mean())}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--parts", nargs="*", default=["door", "housing", "sloped_plate", "stepped_bracket",
+                                                    "convex_shell", "dome", "pipe_along"])
+    ap.add_argument("--seeds", type=int, default=5, help="defective parts per part type (plus one defect-free)")
+    ap.add_argument("--tolerance-mm", type=float, default=0.2)
+    args = ap.parse_args()
+    tol = args.tolerance_mm * 1e-3
+    log = lambda m: print(m, file=sys.stderr, flush=True)  # noqa: E731
+    results = {}
+    t0 = time.perf_counter()
+    with tempfile.TemporaryDirectory() as d:
+        cases = case_cells(Path(d))
+        for k, name in enumerate(args.parts):
+            cell, doc = _task(name, cases)
+            results[name] = run_part(name, cell, doc, args.seeds, tol, 1000 + k, log)
+    rows = [r for v in results.values() for r in v["rows"]]
+    cell = cell_model.load()
+    sc = cell.config.scanner
+    n_parts = sum(v["parts"] + v["clean"] for v in results.values())
+    print(f"## Defect detection on {n_parts} seeded as-built parts ({len(rows)} defects; tolerance "
+          f"{args.tolerance_mm:g} mm; scanner noise σ {sc.sigma_at_near_m * 1e6:.0f}-{sc.sigma_at_far_m * 1e6:.0f} µm "
+          f"over the range; "
+          f"{time.perf_counter() - t0:.0f} s)\n")
+    print("Detection rate (found / defects) by depth and diameter:\n")
+    print("| depth [mm] | " + " | ".join(f"Ø {d:g} mm" for d in DIAMETERS_MM) + " |")
+    print("|---:|" + "---:|" * len(DIAMETERS_MM))
+    for depth in DEPTHS_MM:
+        cells = []
+        for dia in DIAMETERS_MM:
+            sel = [r for r in rows if r["depth_mm"] == depth and r["diameter_mm"] == dia]
+            cells.append(f"{sum(r['found'] for r in sel)}/{len(sel)}" if sel else "–")
+        note = " (within tolerance: not a defect)" if depth * 1e-3 <= tol else ""
+        print(f"| {depth:g}{note} | " + " | ".join(cells) + " |")
+    print("\nError of the defects found (reported − true; size: reported extent against the width of the "
+          "profile beyond the tolerance):\n")
+    print("| depth [mm] | found | depth error mean ± sd [mm] | worst [mm] | size error mean ± sd [mm] |")
+    print("|---:|---:|---:|---:|---:|")
+    for depth in DEPTHS_MM:
+        f = [r for r in rows if r["depth_mm"] == depth and r["found"]]
+        if not f:
+            print(f"| {depth:g} | 0 | – | – | – |")
+            continue
+        de = np.array([r["depth_err_mm"] for r in f])
+        se = np.array([r["size_err_mm"] for r in f])
+        print(f"| {depth:g} | {len(f)} | {de.mean():+.3f} ± {de.std():.3f} | {de[np.argmax(np.abs(de))]:+.3f} "
+              f"| {se.mean():+.2f} ± {se.std():.2f} |")
+    print("\nFalse alarms and coverage per part type:\n")
+    print("| part | defect-free parts | false alarms on them | defective parts | false alarms on them "
+          "| region covered |")
+    print("|---|---:|---:|---:|---:|---:|")
+    for name, v in results.items():
+        print(f"| {name} | {v['clean']} | {v['clean_alarms']} | {v['parts']} | {v['alarms']} | {v['inspected']:.1%} |")
+    print("\nSmallest depth found on every trial, per diameter (n trials at that depth and all deeper):\n")
+    print("| diameter [mm] | smallest depth always found [mm] | trials | rate at it and deeper |")
+    print("|---:|---:|---:|---:|")
+    for dia in DIAMETERS_MM:
+        best = None
+        for depth in sorted(DEPTHS_MM, reverse=True):
+            sel = [r for r in rows if r["diameter_mm"] == dia and r["depth_mm"] >= depth]
+            if sel and np.mean([r["found"] for r in sel]) >= 0.95 and depth * 1e-3 > tol:
+                best = (depth, len(sel), np.mean([r["found"] for r in sel]))
+            else:
+                break
+        print(f"| {dia:g} | " + (f"{best[0]:g} | {best[1]} | {best[2]:.0%} |" if best else "– | | |"))
+
+
+if __name__ == "__main__":
+    main()
