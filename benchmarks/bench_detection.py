@@ -123,6 +123,11 @@ def run_part(name: str, cell, doc: dict, seeds: int, tol: float, rng_seed: int, 
             f = r.defects[found[0]] if found else None
             if found:
                 matched.add(found[0])
+            elif d.depth_m > tol:
+                near = min(r.defects, key=lambda x: float(np.linalg.norm(x.center_W - c_W)), default=None)
+                log(f"[{name}]   missed: {d.kind} {d.depth_m * 1e3:.2f} mm deep, Ø {d.diameter_m * 1e3:.0f} mm; nearest "
+                    + ("none" if near is None else f"{near.kind} {abs(near.peak_deviation_m) * 1e3:.2f} mm at "
+                       f"{np.linalg.norm(near.center_W - c_W) * 1e3:.1f} mm"))
             rows.append({"depth_mm": d.depth_m * 1e3, "diameter_mm": d.diameter_m * 1e3, "found": f is not None,
                          "depth_err_mm": (abs(f.peak_deviation_m) - d.depth_m) * 1e3 if f else None,
                          "size_err_mm": (float(np.max(f.extent_m[:2])) - _expected_extent(d, tol)) * 1e3 if f else None,

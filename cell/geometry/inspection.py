@@ -175,12 +175,17 @@ def register(points_W: np.ndarray, V_W: np.ndarray, T: np.ndarray, spec: Inspect
             [reg.CorrespondenceCheckerBasedOnEdgeLength(0.9), reg.CorrespondenceCheckerBasedOnDistance(1.5 * voxel)],
             reg.RANSACConvergenceCriteria(100_000, 0.999))
         init = np.asarray(ransac.transformation)
-    loss = reg.TukeyLoss(k=max(3.0 * spec.tolerance_m, 5e-4))
-    icp = reg.registration_icp(source, target, gate_m, init, reg.TransformationEstimationPointToPlane(loss),
-                               reg.ICPConvergenceCriteria(relative_fitness=1e-7, relative_rmse=1e-7, max_iteration=60))
-    fine = reg.registration_icp(source, target, min(gate_m, 0.002), np.asarray(icp.transformation),
-                                reg.TransformationEstimationPointToPlane(loss),
-                                reg.ICPConvergenceCriteria(relative_fitness=1e-8, relative_rmse=1e-8, max_iteration=40))
+    # robust point-to-plane ICP, its kernel narrowed in stages: a wide kernel first lets a part that
+    # lies mm off slide into place (a narrow one would count a wall seen 2 mm off as an outlier and
+    # hold the part where it was), then the tolerance's kernel keeps defects from pulling on the fit
+    X = init
+    for k_m, gate in ((gate_m, gate_m), (max(0.5 * gate_m, 1e-3), gate_m), (max(3.0 * spec.tolerance_m, 5e-4), gate_m),
+                      (max(3.0 * spec.tolerance_m, 5e-4), min(gate_m, 0.002))):
+        fine = reg.registration_icp(source, target, gate, X,
+                                    reg.TransformationEstimationPointToPlane(reg.TukeyLoss(k=k_m)),
+                                    reg.ICPConvergenceCriteria(relative_fitness=1e-8, relative_rmse=1e-8,
+                                                               max_iteration=40))
+        X = np.asarray(fine.transformation)
     # the residual to the surface itself (open3d's is to the nearest of the sampled nominal points)
     X = np.asarray(fine.transformation).copy()
     P = points_W @ X[:3, :3].T + X[:3, 3]

@@ -78,6 +78,13 @@ def test_a_half_millimetre_defect_is_found_where_it_is_with_its_depth(cell, regi
     c_W = (cell.X_WP @ np.r_[c, 1.0])[:3]
     assert np.linalg.norm(d.center_W[:2] - c_W[:2]) < 0.002
     assert 0.002 < d.extent_m.max() < 0.010                    # the part of it beyond the tolerance
+    # the verdict travels in ScanQuality, checked against its schema both ways
+    from scancell.scanner_sim.assembler import inspection_doc
+    from scancell.schemas.messages import ScanQuality
+
+    doc = {**inspection_doc(r), "tolerance_m": 3e-4}
+    back = ScanQuality.from_wire(ScanQuality(1, "t", {"coverage": 1.0, "inspection": doc}, "task").to_wire())
+    assert back.quality["inspection"]["defects"][0]["kind"] == kind and back.quality["inspection"]["verdict"] == "fail"
 
 
 def test_a_defect_where_nothing_was_measured_is_not_inspected_never_passed(cell, region):
@@ -104,6 +111,44 @@ def test_a_cloud_that_is_not_the_part_gives_no_verdict(cell, region):
     assert r.verdict == "undetermined" and not r.registration.ok and r.findings
     assert "does not register" in r.findings[0]
 
+
+@pytest.fixture(scope="module")
+def housing_scan(cell):
+    """The housing example planned once, its trajectory and its region (the simulated scanner scans
+    each as-built part along it)."""
+    import json
+
+    from scancell.scanner_sim.assembler import task_region
+    from scancell.schemas.task import parse
+    from scancell.service.planning.plan import chosen_trajectory, plan, task_cell
+    from tests.helpers import SMALL, example
+
+    doc = example("scan_housing.json", task_id="housing-reg", optimizer=SMALL)
+    task = parse(json.loads(json.dumps(doc)))
+    tc = task_cell(task, cell)
+    traj, windows, _ = chosen_trajectory(plan(doc, cell))
+    return tc, traj, windows, task_region(tc, task.waypoints)
+
+
+@pytest.mark.parametrize("seed, shift_mm", [(3, (-1.65, -1.91)), (5, (2.95, -2.42))])
+def test_a_part_with_walls_that_lies_mm_off_registers(housing_scan, seed, shift_mm):
+    """The housing's walls see a 2-3 mm shift in the table plane along their normals: a kernel as
+    narrow as the tolerance from the start counted them outliers and held the part where it lay
+    (residual 1.0-1.4 mm, no verdict, on 3 of 6 seeded placements in bench_detection.py)."""
+    from scancell.scanner_sim.scanner import simulate_scan
+
+    tc, traj, windows, region = housing_scan
+    rng = np.random.default_rng(seed)
+    X_PA = ab.placement(rng)
+    X_PA[:2, 3] = np.asarray(shift_mm) * 1e-3
+    built = ab.build(tc.workpiece, (), X_PA)
+    sim = simulate_scan(ab.as_built_cell(tc, built), traj, windows, rng)
+    r = ins.inspect(tc, sim["points"], region, ins.InspectionSpec(tolerance_m=2e-4))
+    assert r.registration.ok and r.registration.rmse_m < 6e-5, r.summary()
+    assert r.verdict == "pass" and not r.defects, r.summary()
+    # the registration undid the placement (measured -> nominal is the placement's inverse, in world)
+    expected = tc.X_WP @ np.linalg.inv(X_PA) @ np.linalg.inv(tc.X_WP)
+    assert np.allclose(r.registration.X_NC[:3, 3], expected[:3, 3], atol=2e-4)
 
 
 @pytest.mark.parametrize("section", [{"tolerance_mm": -0.1}, {"tolerance_mm": float("nan")}, {"tolerance_mm": True},

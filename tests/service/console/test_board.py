@@ -75,7 +75,7 @@ def test_an_inspected_cloud_brings_its_deviations_and_the_verdict(rng):
     insp = {"verdict": "fail", "inspected": 0.75, "tolerance_m": 3e-4, "findings": [],
             "groups": [{"name": "top", "verdict": "fail", "inspected": 0.75, "defects": 1, "out_of_tolerance": 0.1,
                         "tolerance_m": 3e-4, "mean_m": None}],
-            "defects": [{"kind": "dent", "center_W": [0.1, 0.2, 0.3], "extent_m": [0.01, 0.01, 0.0],
+            "defects": [{"kind": "dent", "center_W": [0.1, 0.2, 0.3], "extent_m": [0.01, 0.01],
                          "peak_deviation_m": -5e-4, "face_group": "top", "area_m2": 1e-4, "points": 40}],
             "registration": {"fitness": 1.0, "rmse_m": 2e-5, "ok": True}}
     b = Board("cell1")
