@@ -140,7 +140,7 @@ def run_part(name: str, cell, doc: dict, seeds: int, tol: float, rng_seed: int, 
             parts += 1
             alarms += extra
         log(f"[{name}] part {s}: {len(defects)} defects, {len(matched)} found, {extra} false alarms, verdict "
-            f"{r.verdict}, rmse {r.registration.rmse_m * 1e6:.0f} µm, inspected {r.inspected:.1%} "
+            f"{r.verdict}, rmse {r.registration.rmse_m * 1e6:.0f} µm, held {r.registration.held:.4f}, inspected {r.inspected:.1%} "
             f"({time.perf_counter() - t:.1f} s)")
     return {"rows": rows, "alarms": alarms, "parts": parts, "clean": clean, "clean_alarms": clean_alarms,
             "inspected": float(covered.mean())}

@@ -142,6 +142,7 @@ def inspection_doc(r) -> dict:
     turn = float(np.degrees(np.arccos(np.clip((np.trace(reg.X_NC[:3, :3]) - 1.0) / 2.0, -1.0, 1.0))))
     return {"verdict": r.verdict, "inspected": float(r.inspected), "findings": list(r.findings),
             "registration": {"fitness": reg.fitness, "rmse_m": num(reg.rmse_m), "coarse": reg.coarse, "ok": reg.ok,
+                             "held": reg.held,
                              "X_NC": np.round(reg.X_NC, 9).tolist(), "offset_m": offset, "rotation_deg": turn},
             "groups": [{"name": g.name, "verdict": g.verdict, "tolerance_m": g.tolerance_m, "points": g.points,
                         "mean_m": num(g.mean_m), "std_m": num(g.std_m), "min_m": num(g.min_m),

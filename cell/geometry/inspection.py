@@ -33,6 +33,7 @@ class InspectionSpec:
     cluster_eps_m: float = 0.002                    # neighbours within this belong to one defect
     max_registration_rmse_m: float = 5e-4           # a registration worse than this is a finding, not a pass
     min_registration_fitness: float = 0.8           # the share of points that found the part
+    min_registration_held: float = 0.01             # below: a finding that the fit is weakly held along a direction
 
     def tolerance_of(self, group: str) -> float:
         return float(self.group_tolerance_m.get(group, self.tolerance_m))
@@ -60,6 +61,8 @@ class Registration:
     rmse_m: float                                    # their distance to it, root mean square
     coarse: bool                                     # a global alignment came first
     ok: bool
+    held: float = 1.0                                # smallest over largest eigenvalue of the fit's translation
+    weak_axis_W: np.ndarray | None = None            # information (sum of n n^T of its points), and its direction
 
 
 @dataclass(frozen=True)
@@ -194,7 +197,12 @@ def register(points_W: np.ndarray, V_W: np.ndarray, T: np.ndarray, spec: Inspect
     fitness = float(inlier.mean()) if len(dev) else 0.0
     rmse = float(np.sqrt(np.mean(dev[inlier] ** 2))) if inlier.any() else float("inf")
     ok = fitness >= spec.min_registration_fitness and rmse <= spec.max_registration_rmse_m
-    return Registration(X, fitness, rmse, coarse, bool(ok)), P, dev, normals
+    # how well the measured surface holds the part in place: point-to-plane ICP fixes a translation
+    # only along the normals it sees (a flat top seen from above fixes z, not x or y)
+    n_in = normals[inlier]
+    w, v = np.linalg.eigh(n_in.T @ n_in / max(len(n_in), 1)) if len(n_in) else (np.ones(3), np.eye(3))
+    held = float(w[0] / max(w[-1], 1e-12))
+    return Registration(X, fitness, rmse, coarse, bool(ok), held, v[:, 0].copy()), P, dev, normals
 
 
 def signed_deviation(points_W: np.ndarray, V_W: np.ndarray, T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -281,6 +289,12 @@ def inspect(cell: CellModel, points_W: np.ndarray, region: cov.Region, spec: Ins
         findings.append(f"the cloud does not register to the nominal part (fitness {registration.fitness:.3f}, "
                         f"rmse {registration.rmse_m * 1e6:.0f} µm; needs >= {spec.min_registration_fitness:g} and "
                         f"<= {spec.max_registration_rmse_m * 1e6:.0f} µm): no verdict on this part")
+    elif registration.held < spec.min_registration_held and registration.weak_axis_W is not None:
+        a = registration.weak_axis_W * np.sign(registration.weak_axis_W[np.argmax(np.abs(registration.weak_axis_W))])
+        findings.append(f"the measured surface holds the part only weakly along ({a[0]:.2f}, {a[1]:.2f}, {a[2]:.2f}) "
+                        f"in world (held {registration.held:.4f} < {spec.min_registration_held:g}: it sees little that "
+                        "faces that way): where a defect lies along it is uncertain by up to the part's placement "
+                        "error; depths and the verdict are not affected")
     # each point's face group: its nearest area sample of the region (points off the region have none),
     # if its deviation is measured along that surface: a point that registration leaves just beyond an
     # edge of the region is nearest to the face round the edge, and its distance there is no deviation

@@ -78,6 +78,9 @@ def test_a_half_millimetre_defect_is_found_where_it_is_with_its_depth(cell, regi
     c_W = (cell.X_WP @ np.r_[c, 1.0])[:3]
     assert np.linalg.norm(d.center_W[:2] - c_W[:2]) < 0.002
     assert 0.002 < d.extent_m.max() < 0.010                    # the part of it beyond the tolerance
+    if part in ("plate", "box"):                               # a flat top seen from above holds only z: said so
+        weak = [f for f in r.findings if "holds the part only weakly" in f]
+        assert len(weak) == 1 and r.registration.held < 0.01 and abs(r.registration.weak_axis_W[2]) < 0.1, r.findings
     # the verdict travels in ScanQuality, checked against its schema both ways
     from scancell.scanner_sim.assembler import inspection_doc
     from scancell.schemas.messages import ScanQuality
@@ -146,6 +149,7 @@ def test_a_part_with_walls_that_lies_mm_off_registers(housing_scan, seed, shift_
     r = ins.inspect(tc, sim["points"], region, ins.InspectionSpec(tolerance_m=2e-4))
     assert r.registration.ok and r.registration.rmse_m < 6e-5, r.summary()
     assert r.verdict == "pass" and not r.defects, r.summary()
+    assert r.registration.held > 0.05 and not r.findings      # walls all round hold it in every direction
     # the registration undid the placement (measured -> nominal is the placement's inverse, in world)
     expected = tc.X_WP @ np.linalg.inv(X_PA) @ np.linalg.inv(tc.X_WP)
     assert np.allclose(r.registration.X_NC[:3, 3], expected[:3, 3], atol=2e-4)
