@@ -95,7 +95,8 @@ def quality(cell: CellModel, points: np.ndarray, pass_ids: np.ndarray, profile_i
     for g, fg in enumerate(region.groups):
         m = region.of_group(g)
         dg = dist[near][region.group[i_reg[near]] == g]
-        groups[fg.name] = {"area_m2": float(region.area_m2 * m.mean()), "coverage": float(covered[m].mean()),
+        groups[fg.name] = {"area_m2": float(region.weights[m].sum()), "coverage": float(covered[m].mean()),
+                           "coverage_se": cov.coverage_error(region, covered, m),
                            "accuracy_rms_m": float(np.sqrt(np.mean(dg ** 2))) if len(dg) else None,
                            "accuracy_p95_m": float(np.percentile(dg, 95)) if len(dg) else None,
                            "accuracy_points": int(len(dg))}
@@ -116,7 +117,7 @@ def quality(cell: CellModel, points: np.ndarray, pass_ids: np.ndarray, profile_i
             along.append(np.median(np.linalg.norm(np.diff(c, axis=0), axis=1)))
     d = dist[near]
     return {"points": int(len(points)), "points_on_part_sampled": float((dist < 0.01).mean()),
-            "coverage": float(covered.mean()), **base,
+            "coverage": cov.share(region, covered), "coverage_se": cov.coverage_error(region, covered), **base,
             "accuracy_rms_m": float(np.sqrt(np.mean(d ** 2))) if len(d) else None,
             "accuracy_p95_m": float(np.percentile(d, 95)) if len(d) else None,
             "accuracy_points": int(len(d)),

@@ -159,6 +159,7 @@ class ScanSummary:
     report: tuple[PassFigures, ...] = ()   # per pass: the verifier's figures for the recommended candidate
     groups: tuple = ()           # per face group: name, area, coverage, uncovered per cause, passes, views
     inspection: dict | None = None  # the task's inspection section (tolerances), carried to the assembler
+    coverage_se: float = 0.0     # the sampling error of ``coverage`` (one standard deviation)
 
     @property
     def pass_count(self) -> int:
@@ -174,7 +175,7 @@ class ScanSummary:
 
     def to_dict(self) -> dict:
         return {"pass_count": self.pass_count, "passes": [p.to_dict() for p in self.passes],
-                "coverage": self.coverage, "required_coverage": self.required_coverage,
+                "coverage": self.coverage, "coverage_se": self.coverage_se, "required_coverage": self.required_coverage,
                 "uncovered": _wire_value(self.uncovered), "region": self.region,
                 "region_area_m2": self.region_area_m2, "line_width_m": self.line_width_m,
                 "standoff_m": self.standoff_m, "direction_deg": self.direction_deg,
@@ -190,7 +191,7 @@ class ScanSummary:
                            float(d["region_area_m2"]), float(d["line_width_m"]), float(d["standoff_m"]),
                            float(d["direction_deg"]), float(d["max_tcp_speed_m_s"]), d["state_b64"],
                            tuple(d["state_reasons"]), tuple(PassFigures.from_dict(f) for f in d.get("report", ())),
-                           tuple(d.get("groups", ())), d.get("inspection"))
+                           tuple(d.get("groups", ())), d.get("inspection"), float(d.get("coverage_se", 0.0)))
 
 
 @dataclass(frozen=True)

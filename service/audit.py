@@ -324,7 +324,9 @@ def report(path: str | Path, task_id: str | None = None, trust: TrustStore | Non
         lines.append(f"  stop at {_t(int(x.get('received_ns', 0)))} ({x.get('bytes')} bytes): {_p(who)}; obeyed")
     q = chain.get("scan_quality")
     if q:
-        lines.append(f"  scan quality: coverage {q['coverage']:.1%} (within {q['coverage_radius_m'] * 1e3:g} mm), "
+        se = q.get("coverage_se")
+        pm = f" ± {se * 100:.1f}" if isinstance(se, (int, float)) else ""
+        lines.append(f"  scan quality: coverage {q['coverage']:.1%}{pm} (within {q['coverage_radius_m'] * 1e3:g} mm), "
                      f"accuracy RMS {q['accuracy_rms_m'] * 1e6:.0f} µm / p95 {q['accuracy_p95_m'] * 1e6:.0f} µm, "
                      f"{q.get('cloud_points', 0)} cloud points")
         insp = q.get("inspection")

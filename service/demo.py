@@ -35,6 +35,15 @@ LAYOUT = CELL_DIR / "foxglove" / "layout.json"         # the committed Foxglove 
 COMPONENTS = (Component.PLANNER, Component.ROBOT, Component.SCANNER, Component.ASSEMBLER, Component.RECORDER)
 
 
+def _se(scan) -> float | None:
+    return None if scan is None else scan.coverage_se
+
+
+def _pm(share: float, se: float | None) -> str:
+    """A coverage share with its sampling error, in points (e.g. ``82.2 % ± 0.6``)."""
+    return f"{share:.1%}" + ("" if se is None else f" ± {se * 100:.1f}")
+
+
 def _exe() -> str:
     here = Path(sys.executable).parent / "scancell"
     return str(here) if here.exists() else "scancell"
@@ -384,8 +393,9 @@ def _report(out, task, res: PlanResult, q, stages, chain, mcap_path, figures, ra
          f"| energy ({_ENERGY_NAMES.get(res.energy_model or 'rigid', res.energy_model)}) | {c.energy_j:.1f} J |",
          f"| certified minimum clearance | {c.min_clearance_m * 1e3:.1f} mm |",
          f"| scan passes | {None if res.scan is None else res.scan.pass_count} |",
-         f"| coverage of the region: planned / scanned (within {q['coverage_radius_m'] * 1e3:g} mm) | "
-         f"{0.0 if res.scan is None else res.scan.coverage:.1%} / {q['coverage']:.1%} |",
+         f"| coverage of the region: planned / scanned (within {q['coverage_radius_m'] * 1e3:g} mm; ± one "
+         f"standard deviation of the area sampling) | {_pm(res.scan.coverage if res.scan else 0.0, _se(res.scan))}"
+         f" / {_pm(q['coverage'], q.get('coverage_se'))} |",
          f"| accuracy RMS / 95th percentile | {q['accuracy_rms_m'] * 1e6:.0f} µm / {q['accuracy_p95_m'] * 1e6:.0f} µm |",
          f"| cloud points | {q['cloud_points']:,} |", ""]
     L += ["## The front: how much each objective varies across its candidates", "",
@@ -404,8 +414,9 @@ def _report(out, task, res: PlanResult, q, stages, chain, mcap_path, figures, ra
                 sg = scanned.get(g["name"], {})
                 rms = sg.get("accuracy_rms_m")
                 why = ", ".join(f"{k}: {v:.1%}" for k, v in sorted(g["uncovered"].items(), key=lambda kv: -kv[1]))
-                L.append(f"| {g['name']} | {g['area_m2'] * 1e4:.0f} cm² | {len(g['passes'])} | {g['coverage']:.1%} | "
-                         f"{sg.get('coverage', 0.0):.1%} | {'-' if rms is None else f'{rms * 1e6:.0f} µm'} | {why or '-'} |")
+                L.append(f"| {g['name']} | {g['area_m2'] * 1e4:.0f} cm² | {len(g['passes'])} | "
+                         f"{_pm(g['coverage'], g.get('coverage_se'))} | {_pm(sg.get('coverage', 0.0), sg.get('coverage_se'))}"
+                         f" | {'-' if rms is None else f'{rms * 1e6:.0f} µm'} | {why or '-'} |")
         L += ["", "## Scan passes (the executed candidate, checked at 1 ms)", "",
               "| pass | length | speed | speed variation | path deviation | standoff error | profile spacing |",
               "|---:|---:|---:|---:|---:|---:|---:|"]

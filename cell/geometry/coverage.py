@@ -28,6 +28,7 @@ if TYPE_CHECKING:
 
 
 COVERAGE_RADIUS_M = 0.002   # a sample is covered by a return within this distance
+MIN_GROUP_SAMPLES = 4_000   # a thinner face group is topped up to this: coverage to +-0.5 point (1 sd) outside 10-90 %, +-0.8 at worst
 REASONS = ("covered", "occluded", "fixture", "reach", "collision", "incidence", "range", "tracking", "gap")
 COVERED, OCCLUDED, FIXTURE, REACH, COLLISION, INCIDENCE, RANGE, TRACKING, GAP = range(len(REASONS))
 
@@ -36,8 +37,10 @@ COVERED, OCCLUDED, FIXTURE, REACH, COLLISION, INCIDENCE, RANGE, TRACKING, GAP = 
 class Region:
     """Area samples of the requested surface, in world: ``points`` (N, 3), outward ``normals`` (N, 3),
     ``visible`` (N,) seen along one of its face group's views (not hidden by the part itself, the
-    table or a fixture); ``area_m2`` is the region's area, so each sample stands for ``area_m2 / N``.
-    ``group`` (N,) is each sample's index into ``groups`` (:class:`cell.geometry.views.FaceGroup`)."""
+    table or a fixture); ``area_m2`` is the region's area. ``group`` (N,) is each sample's index into
+    ``groups`` (:class:`cell.geometry.views.FaceGroup`). ``weight`` (N,) is the area each sample
+    stands for (m2): its group's area over its group's samples (smaller in a small group sampled
+    more densely); None for a region of one group (every sample ``area_m2 / N``)."""
 
     points: np.ndarray
     normals: np.ndarray
@@ -46,6 +49,14 @@ class Region:
     spacing_m: float
     group: np.ndarray
     groups: tuple
+    weight: np.ndarray | None = None
+
+    @property
+    def weights(self) -> np.ndarray:
+        """(N,) the area each sample stands for (m2)."""
+        if self.weight is not None:
+            return self.weight
+        return np.full(self.n, self.area_m2 / max(self.n, 1))
 
     @property
     def n(self) -> int:
@@ -78,10 +89,13 @@ def in_bounds(cell: CellModel, points: np.ndarray, bounds_m) -> np.ndarray:
 
 
 def sample_region(cell: CellModel, spec, scene, rng: np.random.Generator, spacing_m: float = 0.0025,
-                  max_samples: int = 60000) -> Region:
+                  max_samples: int = 60000, min_group_samples: int = MIN_GROUP_SAMPLES) -> Region:
     """Uniform area samples of the face groups of ``spec.faces`` (:func:`views.face_groups`), inside
     ``spec.bounds_m`` (tested per sample, not per triangle); a sample is visible when a ray from it
-    along one of its group's views leaves the cell unobstructed."""
+    along one of its group's views leaves the cell unobstructed. About one sample per
+    ``spacing_m``²; a group that gets fewer than ``min_group_samples`` is topped up to that many
+    (within ``max_samples`` in all), so a small group's coverage is measured as closely as a large
+    one's (see :func:`coverage_error`)."""
     from scancell.cell.geometry.views import face_groups
 
     V, T = scene.V, scene.T
@@ -98,12 +112,29 @@ def sample_region(cell: CellModel, spec, scene, rng: np.random.Generator, spacin
     n = int(np.clip(total / spacing_m ** 2, 1, max_samples))
     pick = rng.choice(tri, size=n, p=area[tri] / total)
     r1, r2 = rng.random(n), rng.random(n)
+    base = np.bincount(tri_group[pick], minlength=len(groups))
+    budget = max_samples - n
+    for g in range(len(groups)):                  # top up the groups the even density leaves thin
+        k = min(max(0, min_group_samples - int(base[g])), budget)
+        if k <= 0:
+            continue
+        budget -= k
+        tri_g = np.flatnonzero(tri_group == g)
+        extra = rng.choice(tri_g, size=k, p=area[tri_g] / area[tri_g].sum())
+        pick, r1, r2 = np.r_[pick, extra], np.r_[r1, rng.random(k)], np.r_[r2, rng.random(k)]
+    # the area each sample stands for: its group's area over its group's samples (stratified: each
+    # group's area is exact, not a count of where the even draw happened to fall)
+    label_all = tri_group[pick]
+    per = np.bincount(label_all, minlength=len(groups)).astype(float)
+    group_area = np.bincount(tri_group[tri], weights=area[tri], minlength=len(groups))
+    w = (group_area / np.maximum(per, 1.0))[label_all]
     s = np.sqrt(r1)
     a, b, c = V[T[pick, 0]], V[T[pick, 1]], V[T[pick, 2]]
     pts = (1 - s)[:, None] * a + (s * (1 - r2))[:, None] * b + (s * r2)[:, None] * c
     keep = in_bounds(cell, pts, spec.bounds_m)
-    pts, nn, label = pts[keep], nrm[pick][keep], tri_group[pick][keep]
-    area_in = total * keep.mean() if n else 0.0
+    weighted = len(groups) > 1                    # one group: every sample stands for area / N, as always
+    pts, nn, label, w = pts[keep], nrm[pick][keep], label_all[keep], w[keep]
+    area_in = float(w.sum()) if weighted else (total * keep.mean() if n else 0.0)
     visible = np.zeros(len(pts), bool)
     for g, fg in enumerate(groups):
         sel = np.flatnonzero(label == g)
@@ -112,7 +143,7 @@ def sample_region(cell: CellModel, spec, scene, rng: np.random.Generator, spacin
             if len(todo):
                 hit = scene.cast(pts[todo] + 1e-4 * nn[todo], np.broadcast_to(view.z_W, (len(todo), 3)))
                 visible[todo] = ~np.isfinite(hit["t_hit"])
-    return Region(pts, nn, visible, float(area_in), float(np.sqrt(total / n)), label, groups)
+    return Region(pts, nn, visible, float(area_in), float(np.sqrt(total / n)), label, groups, w if weighted else None)
 
 
 def covered_by(region: Region, points: np.ndarray, radius_m: float) -> np.ndarray:
@@ -149,17 +180,46 @@ def fractions(region: Region, state: np.ndarray, mask: np.ndarray | None = None)
     st = state if mask is None else state[mask]
     if len(st) == 0:
         return {r: 0.0 for r in REASONS}
-    counts = np.bincount(st, minlength=len(REASONS))
-    return {r: float(counts[k] / len(st)) for k, r in enumerate(REASONS)}
+    if region.weight is None:
+        counts = np.bincount(st, minlength=len(REASONS))
+        return {r: float(counts[k] / len(st)) for k, r in enumerate(REASONS)}
+    w = region.weight if mask is None else region.weight[mask]
+    area = np.bincount(st, weights=w, minlength=len(REASONS))
+    return {r: float(area[k] / w.sum()) for k, r in enumerate(REASONS)}
+
+
+def share(region: Region, hit: np.ndarray) -> float:
+    """The area fraction of the region whose samples are in ``hit`` (N,) bool."""
+    if region.n == 0:
+        return 0.0
+    return float(hit.mean()) if region.weight is None else float(region.weight[hit].sum() / region.weight.sum())
+
+
+def coverage_error(region: Region, hit: np.ndarray, mask: np.ndarray | None = None) -> float:
+    """The sampling error (one standard deviation) of the area fraction ``hit`` (N,) bool over the
+    region (or its samples in ``mask``): each group's share is a binomial count of its samples
+    (Agresti-Coull, so a group seen whole still has an error), combined by area."""
+    var, total = 0.0, 0.0
+    for g in range(len(region.groups)):
+        m = region.of_group(g) if mask is None else region.of_group(g) & mask
+        k = int(m.sum())
+        if k == 0:
+            continue
+        a = float(region.weights[m].sum())
+        p = (float(hit[m].sum()) + 2.0) / (k + 4.0)
+        var += a * a * p * (1.0 - p) / (k + 4.0)
+        total += a
+    return float(np.sqrt(var) / total) if total > 0 else 0.0
 
 
 def group_fractions(region: Region, state: np.ndarray) -> dict:
-    """Per face group name: its area (m2) and area fraction per state in REASONS."""
+    """Per face group name: its area (m2), area fraction per state in REASONS, and the sampling error
+    of its covered fraction (``covered_se``, one standard deviation)."""
     out = {}
     for g, fg in enumerate(region.groups):
         m = region.of_group(g)
-        out[fg.name] = {"area_m2": float(region.area_m2 * m.mean()) if region.n else 0.0,
-                        **fractions(region, state, m)}
+        out[fg.name] = {"area_m2": float(region.weights[m].sum()) if region.n else 0.0,
+                        **fractions(region, state, m), "covered_se": coverage_error(region, state == COVERED, m)}
     return out
 
 

@@ -263,14 +263,14 @@ def _uncovered_areas(region: cov.Region, covered: np.ndarray, eps_m: float) -> l
         return []
     pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(region.points[miss]))
     labels = np.asarray(pc.cluster_dbscan(eps=eps_m, min_points=1))
-    per = region.area_m2 / max(region.n, 1)
+    w = region.weights
     areas = []
     for lab in range(labels.max(initial=-1) + 1):
         idx = miss[labels == lab]
         g = np.bincount(region.group[idx], minlength=len(region.groups))
         P = region.points[idx]
         areas.append({"group": region.groups[int(np.argmax(g))].name, "center_W": P.mean(axis=0).tolist(),
-                      "extent_m": (P.max(axis=0) - P.min(axis=0)).tolist(), "area_m2": float(len(idx) * per)})
+                      "extent_m": (P.max(axis=0) - P.min(axis=0)).tolist(), "area_m2": float(w[idx].sum())})
     return sorted(areas, key=lambda a: -a["area_m2"])
 
 
@@ -308,7 +308,7 @@ def inspect(cell: CellModel, points_W: np.ndarray, region: cov.Region, spec: Ins
     tol = np.array([spec.tolerance_of(names[g]) if g >= 0 else np.inf for g in gid])
     covered = cov.covered_by(region, P[on], coverage_radius_m)
     defects = _defects(P, np.nan_to_num(dev, nan=0.0), names, gid, tol, spec) if registration.ok else []
-    per = region.area_m2 / max(region.n, 1)
+    w = region.weights
     groups = []
     for g, name in enumerate(names):
         m = gid == g
@@ -321,10 +321,10 @@ def inspect(cell: CellModel, points_W: np.ndarray, region: cov.Region, spec: Ins
             else [float("nan")] * 6
         mean, std, lo, hi, p05, p95 = stats
         groups.append(GroupVerdict(name, "fail" if n_def else "pass", spec.tolerance_of(name), int(m.sum()),
-                                   mean, std, lo, hi, p05, p95, out, insp, float((~covered[samples]).sum() * per),
+                                   mean, std, lo, hi, p05, p95, out, insp, float(w[samples & ~covered].sum()),
                                    n_def))
     verdict = "undetermined" if not registration.ok else \
         "fail" if any(g.verdict == "fail" for g in groups) else "pass"
-    return Inspection(verdict, registration, tuple(groups), tuple(defects), float(covered.mean()) if region.n else 0.0,
+    return Inspection(verdict, registration, tuple(groups), tuple(defects), cov.share(region, covered),
                       tuple(_uncovered_areas(region, covered, 2.0 * region.spacing_m)), dev, P, tuple(findings),
                       source)

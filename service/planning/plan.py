@@ -383,4 +383,4 @@ def _scan_summary(cell: CellModel, plan: ScanPlan, windows, vmax: float) -> Scan
                        float(plan.region_area_m2), float(plan.line_width_m), float(plan.standoff_m),
                        float(plan.direction_deg), float(vmax),
                        base64.b64encode(plan.state.astype(np.int8).tobytes()).decode(), tuple(cov.REASONS),
-                       groups=tuple(plan.group_summary()))
+                       groups=tuple(plan.group_summary()), coverage_se=float(plan.coverage_se))

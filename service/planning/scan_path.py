@@ -49,6 +49,11 @@ class ScanPlan:
     def coverage(self) -> float:
         return cov.fractions(self.region, self.state)["covered"]
 
+    @property
+    def coverage_se(self) -> float:
+        """The sampling error of ``coverage`` (one standard deviation)."""
+        return cov.coverage_error(self.region, self.state == cov.COVERED)
+
     def shortfall(self, cell: CellModel) -> dict:
         """Uncovered area fractions per cause, with where each lies (workpiece frame)."""
         fr = cov.fractions(self.region, self.state)
@@ -65,7 +70,7 @@ class ScanPlan:
         out = []
         for g, fg in enumerate(self.region.groups):
             f = fr[fg.name]
-            out.append({"name": fg.name, "area_m2": f["area_m2"], "coverage": f["covered"],
+            out.append({"name": fg.name, "area_m2": f["area_m2"], "coverage": f["covered"], "coverage_se": f["covered_se"],
                         "uncovered": {r: f[r] for r in cov.REASONS[1:] if f[r] > 0},
                         "normal_W": np.round(fg.normal_W, 6).tolist(),
                         "passes": [i for i, p in enumerate(self.passes) if p.group == g],
@@ -222,7 +227,14 @@ def _cover(cell: CellModel, spec, region: cov.Region, setups: list, check, start
                 pool += [[p, None if check is None else run, check is None, None, None, su]
                          for p in pass_pieces(b, run, b.d_W, None, b.dropped)]
     N = region.n
-    need = {g: max(1, 0.005 * int(region.of_group(g).sum())) for g in range(len(region.groups))}
+    w = region.weights                   # gains in area: a densely sampled small group counts as its area
+    w0 = float(w[0]) if N else 0.0
+
+    def gain(m: np.ndarray) -> float:
+        return np.count_nonzero(m) * w0 if region.weight is None else float(w[m].sum())
+
+    need = {g: max(float(w[region.of_group(g)].max(initial=0.0)), 0.005 * float(w[region.of_group(g)].sum()))
+            for g in range(len(region.groups))}
     while True:
         for e in pool:
             if e[3] is None:
@@ -232,7 +244,7 @@ def _cover(cell: CellModel, spec, region: cov.Region, setups: list, check, start
         chosen: list[int] = []
         got = np.zeros(N, bool)
         while True:
-            gains = [int((e[3] & ~got).sum()) if i not in chosen else -1 for i, e in enumerate(pool)]
+            gains = [gain(e[3] & ~got) if i not in chosen else -1.0 for i, e in enumerate(pool)]
             ok = [i for i, gn in enumerate(gains) if gn >= need[pool[i][0].group]]
             if not ok:
                 break

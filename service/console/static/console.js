@@ -398,7 +398,7 @@ async function showAfter(t) {
   const q = t.quality || {};
   const mm = (v) => (v == null ? "–" : fmt(v * 1000, 2, "mm"));
   const um = (v) => (v == null ? "–" : fmt(v * 1e6, 0, "µm"));
-  const rows = [["coverage (scanned)", pct(q.coverage)], ["accuracy RMS", um(q.accuracy_rms_m)],
+  const rows = [["coverage (scanned)", pct(q.coverage) + (q.coverage_se != null ? ` ± ${(100 * q.coverage_se).toFixed(1)}` : "")], ["accuracy RMS", um(q.accuracy_rms_m)],
                 ["accuracy 95th percentile", um(q.accuracy_p95_m)], ["spacing along a pass", mm(q.spacing_along_pass_m)],
                 ["spacing across a pass", mm(q.spacing_across_pass_m)], ["measured points", q.points ?? "–"],
                 ["assembled cloud points", t.cloud_points ?? "–"]];

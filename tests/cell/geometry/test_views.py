@@ -35,7 +35,7 @@ def test_all_visible_cuts_the_part_by_nearest_axis_and_leaves_out_the_bottom():
     cell = cell_with("builtin:box", pose((0.4, 0.3, 0.0), yaw_deg=30.0), fixtures=[])
     region = _groups(cell, "all_visible")
     assert region.group_names == ("+z", "+x", "-x", "+y", "-y")
-    area = {g: region.area_m2 * region.of_group(i).mean() for i, g in enumerate(region.group_names)}
+    area = {g: region.weights[region.of_group(i)].sum() for i, g in enumerate(region.group_names)}
     assert area["+z"] == pytest.approx(0.22 * 0.16, rel=0.05)
     assert area["+x"] == pytest.approx(0.16 * 0.12, rel=0.05) and area["-y"] == pytest.approx(0.22 * 0.12, rel=0.05)
     assert region.area_m2 == pytest.approx(0.22 * 0.16 + 2 * 0.12 * (0.22 + 0.16), rel=0.03)
@@ -57,8 +57,8 @@ def test_named_groups_are_clustered_by_normal_and_claim_each_triangle_once():
     region = _groups(cell, ["walls", "+z"])
     names = region.group_names
     assert set(names) == {"walls+x", "walls-x", "walls+y", "walls-y", "+z"}
-    walls = sum(region.of_group(i).sum() for i, n in enumerate(names) if n.startswith("walls"))
-    assert walls / region.n == pytest.approx(2 * 0.085 * (0.20 + 0.14) / region.area_m2, rel=0.06)
+    walls = sum(region.weights[region.of_group(i)].sum() for i, n in enumerate(names) if n.startswith("walls"))
+    assert walls == pytest.approx(2 * 0.085 * (0.20 + 0.14), rel=0.06)
     scene = CellScene(cell)
     area, normals = cov.triangle_frame(scene.V, scene.T)
     groups = face_groups(cell, ScanSpec(faces=("walls", "+z")), scene.V, scene.T, normals, area)
