@@ -5,8 +5,9 @@ depth and diameter placed where the plan covers the region, a placement error of
 degree) is scanned by the simulated scanner along the planned trajectory (open3d ray casting, the
 scanner's range noise), and the cloud is inspected against the nominal (registration, signed
 deviation, DBSCAN defects). A true defect is *found* when a reported defect of its kind lies within
-max(3 mm, its radius) of its centre; a reported defect matching none is a *false alarm*. Each part
-type also gets defect-free parts.
+max(5 mm, its radius) of its centre (5 mm: the placement error a weakly held registration may leave
+in place, which the inspection reports as a finding; the localisation error is tabled); a reported
+defect matching none is a *false alarm*. Each part type also gets defect-free parts.
 
 The tables: detection rate by depth and diameter, the depth error of the defects found (peak
 deviation against the true depth), their size error (the reported extent against the width of the
@@ -119,7 +120,7 @@ def run_part(name: str, cell, doc: dict, seeds: int, tol: float, rng_seed: int, 
         for d in defects:
             c_W = (tc.X_WP @ np.r_[d.center_P, 1.0])[:3]
             found = [k for k, f in enumerate(r.defects) if f.kind == d.kind and k not in matched
-                     and np.linalg.norm(f.center_W - c_W) < max(0.003, d.diameter_m / 2)]
+                     and np.linalg.norm(f.center_W - c_W) < max(0.005, d.diameter_m / 2)]
             f = r.defects[found[0]] if found else None
             if found:
                 matched.add(found[0])
@@ -131,6 +132,8 @@ def run_part(name: str, cell, doc: dict, seeds: int, tol: float, rng_seed: int, 
             rows.append({"depth_mm": d.depth_m * 1e3, "diameter_mm": d.diameter_m * 1e3, "found": f is not None,
                          "depth_err_mm": (abs(f.peak_deviation_m) - d.depth_m) * 1e3 if f else None,
                          "size_err_mm": (float(np.max(f.extent_m[:2])) - _expected_extent(d, tol)) * 1e3 if f else None,
+                         "loc_err_mm": float(np.linalg.norm(f.center_W - c_W)) * 1e3 if f else None,
+                         "weakly_held": r.registration.held < spec.min_registration_held,
                          "registered": r.registration.ok})
         extra = len(r.defects) - len(matched)
         if s == 0:
@@ -182,17 +185,23 @@ def main() -> None:
         print(f"| {depth:g}{note} | " + " | ".join(cells) + " |")
     print("\nError of the defects found (reported − true; size: reported extent against the width of the "
           "profile beyond the tolerance):\n")
-    print("| depth [mm] | found | depth error mean ± sd [mm] | worst [mm] | size error mean ± sd [mm] |")
-    print("|---:|---:|---:|---:|---:|")
+    print("| depth [mm] | found | depth error mean ± sd [mm] | worst [mm] | size error mean ± sd [mm] "
+          "| position error median / max [mm]: held / weakly held |")
+    print("|---:|---:|---:|---:|---:|---:|")
     for depth in DEPTHS_MM:
         f = [r for r in rows if r["depth_mm"] == depth and r["found"]]
         if not f:
-            print(f"| {depth:g} | 0 | – | – | – |")
+            print(f"| {depth:g} | 0 | – | – | – | – |")
             continue
         de = np.array([r["depth_err_mm"] for r in f])
         se = np.array([r["size_err_mm"] for r in f])
+
+        def loc(sel: list) -> str:
+            x = np.array([r["loc_err_mm"] for r in sel])
+            return f"{np.median(x):.1f} / {x.max():.1f}" if len(x) else "–"
         print(f"| {depth:g} | {len(f)} | {de.mean():+.3f} ± {de.std():.3f} | {de[np.argmax(np.abs(de))]:+.3f} "
-              f"| {se.mean():+.2f} ± {se.std():.2f} |")
+              f"| {se.mean():+.2f} ± {se.std():.2f} | {loc([r for r in f if not r['weakly_held']])} : "
+              f"{loc([r for r in f if r['weakly_held']])} |")
     print("\nFalse alarms and coverage per part type:\n")
     print("| part | defect-free parts | false alarms on them | defective parts | false alarms on them "
           "| region covered |")

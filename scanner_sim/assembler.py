@@ -40,6 +40,7 @@ if TYPE_CHECKING:
 
 ACCURACY_SAMPLES = 200_000   # points drawn (seeded) for the accuracy figures
 TABLE_CROP_M = 0.001         # points this close above the table top are the table's, not the part's
+FIXTURE_CROP_M = 0.002       # points this close to a fixture's box (or in it) are the fixture's
 
 
 MAX_SCANS = 8                 # trajectories accumulated at once (the oldest is dropped beyond)
@@ -124,6 +125,16 @@ def quality(cell: CellModel, points: np.ndarray, pass_ids: np.ndarray, profile_i
             "spacing_along_pass_m": float(np.median(along)) if along else None,
             "spacing_across_pass_m": float(np.median(across)) if across else None,
             "points_cropped_at_table": int((~above).sum()), "groups": groups}
+
+
+def on_fixtures(cell: CellModel, points_W: np.ndarray, margin_m: float = FIXTURE_CROP_M) -> np.ndarray:
+    """(N,) points within ``margin_m`` of one of the cell's fixtures (boxes in world): what a scanner
+    leaning past a clamp sees of it is cropped, as the table plane is."""
+    out = np.zeros(len(points_W), bool)
+    for f in cell.config.fixtures:
+        h = np.asarray(f.size, float) / 2.0 + margin_m
+        out |= np.all(np.abs(points_W - np.asarray(f.center, float)) <= h, axis=1)
+    return out
 
 
 def task_region(cell: CellModel, spec, scene: CellScene | None = None) -> cov.Region:
@@ -319,15 +330,19 @@ class Assembler:
         P = np.vstack(a.points)
         with self.lock:
             cell, spec, inspection = self.scan_of.get(trajectory_id, (self.cell, None, None))
+        table = P[:, 2] <= cell.config.table_top_z + TABLE_CROP_M    # the table plane and the cell's own
+        fixture = on_fixtures(cell, P) & ~table                     # fixtures are not the part: cropped
+        keep = ~table & ~fixture
+        P, pass_ids, prof = P[keep], np.concatenate(a.pass_ids)[keep], np.concatenate(a.profile_ids)[keep]
         region = task_region(cell, spec)                    # once, for the quality and the inspection
-        q = quality(cell, P, np.concatenate(a.pass_ids), np.concatenate(a.profile_ids), spec, region=region)
+        q = quality(cell, P, pass_ids, prof, spec, region=region)
+        q["points_cropped_at_table"], q["points_cropped_at_fixtures"] = int(table.sum()), int(fixture.sum())
         q["profiles"] = a.n_profiles
         q["profiles_dropped"] = a.dropped_profiles
         with self.lock:
             expected = self.expected.get(trajectory_id)
         if expected is not None:
             q["profiles_expected"] = expected
-        prof = np.concatenate(a.profile_ids)
         pc = build_cloud(P, viewpoints=np.asarray(a.origins)[prof])
         import open3d as o3d
 

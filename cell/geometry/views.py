@@ -40,6 +40,8 @@ ALL_VISIBLE = ("+z", "+x", "-x", "+y", "-y")
 SIDE_ANGLE_DEG = 60.0          # a group whose normal is farther than this from +z is a side group
 SPLIT_ANGLE_DEG = 75.0         # a named group whose normals spread wider is split by nearest axis
 SIDE_ELEVATIONS_DEG = (30.0, 55.0)  # extra views of a side group: its normal raised towards +z by these
+AWAY_TILT_DEG = 20.0           # extra views of a group beside a fixture: its normal leant away from the fixture
+AWAY_REACH_M = 0.12            # ... over the part of the group within this of the fixture (in the table plane)
 
 
 @dataclass(frozen=True)
@@ -52,6 +54,9 @@ class View:
     R_W: np.ndarray
     R_WV: np.ndarray
     elevation_deg: float = 0.0
+    away_from: str = ""                              # a fixture this view leans away from ...
+    near_xy_W: tuple | None = None                   # ... scanning only what lies in ((x0, y0), (x1, y1)) world
+    raster_W: np.ndarray | None = None               # ... along this direction (the fixture's long axis)
 
 
 @dataclass(frozen=True)
@@ -102,6 +107,40 @@ def _views(normal_W: np.ndarray, R_WP: np.ndarray, own_frame: bool) -> tuple:
                 continue
             out.append(View(z, _rotation(normal_W, z), view_frame(z, R_WP), float(e)))
     return tuple(out)
+
+
+def _away_views(cell: CellModel, normal_W: np.ndarray, R_WP: np.ndarray, points_W: np.ndarray) -> list[View]:
+    """Views of an upward group beside a fixture that rises above it: its normal leant by
+    ``AWAY_TILT_DEG`` to either side of the fixture, about the fixture's long horizontal axis, each
+    for the group's part within ``AWAY_REACH_M`` of it. Leaning away keeps the scanner body clear of
+    the fixture while the laser still reaches the surface next to it (a vertical view loses a strip
+    the width of the body's half there)."""
+    out: list[View] = []
+    if not len(points_W):
+        return out
+    lo_g, hi_g = points_W.min(axis=0), points_W.max(axis=0)
+    for f in cell.config.fixtures:
+        c, h = np.asarray(f.center, float), np.asarray(f.size, float) / 2.0
+        if c[2] + h[2] <= hi_g[2]:
+            continue                                   # it does not rise above the group
+        if np.any(c[:2] + h[:2] + AWAY_REACH_M < lo_g[:2]) or np.any(c[:2] - h[:2] - AWAY_REACH_M > hi_g[:2]):
+            continue                                   # too far from the group to be in its way
+        axis = np.array([1.0, 0.0, 0.0]) if h[0] >= h[1] else np.array([0.0, 1.0, 0.0])
+        across = np.cross([0.0, 0.0, 1.0], axis)
+        for side in (-1.0, 1.0):
+            t = np.radians(AWAY_TILT_DEG)
+            z = np.cos(t) * normal_W + side * np.sin(t) * across
+            z /= np.linalg.norm(z)
+            # what lies on this side of the fixture, within the reach: from its middle outwards
+            k = int(np.argmax(np.abs(across[:2])))
+            j = 1 - k
+            edge = c[k] + side * np.sign(across[k]) * (h[k] + AWAY_REACH_M)
+            box_lo, box_hi = np.zeros(2), np.zeros(2)
+            box_lo[k], box_hi[k] = min(c[k], edge), max(c[k], edge)
+            box_lo[j], box_hi[j] = c[j] - h[j] - AWAY_REACH_M, c[j] + h[j] + AWAY_REACH_M
+            out.append(View(z, _rotation(normal_W, z), view_frame(z, R_WP), 0.0, f.name,
+                            (tuple(float(v) for v in box_lo), tuple(float(v) for v in box_hi)), axis.copy()))
+    return out
 
 
 def _field(i: int | None = None) -> str:
@@ -170,8 +209,10 @@ def face_groups(cell: CellModel, spec, V_W: np.ndarray, T: np.ndarray, normals_W
                 if n_sub is not None:
                     groups.append(FaceGroup(f"{name}{axis}", sub, n_sub, spread_sub, _views(n_sub, R_WP, False)))
             continue
-        groups.append(FaceGroup(name, member, normal, spread if max_angle is None else max_angle,
-                                _views(normal, R_WP, own)))
+        views = _views(normal, R_WP, own)
+        if AWAY_TILT_DEG > 0 and np.degrees(np.arccos(np.clip(normal @ R_WP[:, 2], -1.0, 1.0))) <= SIDE_ANGLE_DEG:
+            views += tuple(_away_views(cell, normal, R_WP, V_W[T[member]].reshape(-1, 3)))
+        groups.append(FaceGroup(name, member, normal, spread if max_angle is None else max_angle, views))
     return groups
 
 

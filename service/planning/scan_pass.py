@@ -216,7 +216,12 @@ class PassBuilder:
         self.R_WP = view.R_WV                     # the view frame (the workpiece frame for faces "top")
         self.o_P = cell.X_WP[:3, 3]
         self.z_W = self.R_WP[:, 2]
-        self.sel = np.flatnonzero(region.of_group(group))
+        mine = region.of_group(group)
+        if view.near_xy_W is not None:            # a view leant away from a fixture scans only beside it
+            (x0, y0), (x1, y1) = view.near_xy_W
+            P = region.points
+            mine = mine & (P[:, 0] >= x0) & (P[:, 0] <= x1) & (P[:, 1] >= y0) & (P[:, 1] <= y1)
+        self.sel = np.flatnonzero(mine)
         self.R_n = view.R_W
         self.normals = region.normals[self.sel] @ view.R_W.T         # footprint normals, turned into the view
         self.tree = cKDTree(region.points[self.sel]) if len(self.sel) else None
@@ -300,19 +305,33 @@ class PassBuilder:
         return _Run(surf, axis, surf + self.standoff * axis, offset, i0, i1)
 
     def fixture_blocked(self, tcp: np.ndarray, d_W: np.ndarray) -> np.ndarray:
-        """(M,) tcp positions where the scanner body (with margin and room) would overlap a fixture
-        that rises above the tcp, seen in the pass frame (along, across)."""
-        c_W = np.cross(self.z_W, d_W)
+        """(M,) tcp positions where the scanner body would overlap a fixture: the body is the prism
+        of the footprint ``half_body`` (with margin and room) across and along the pass, rising from
+        ``margin`` below the tcp along the view axis without end (what rises above it is the body and
+        the arm); the overlap is exact (separating axes), so a body leant away from a tall fixture is
+        not counted against it."""
+        z_W = self.z_W
+        c_W = np.cross(z_W, d_W)
         out = np.zeros(len(tcp), bool)
         m = self.cell.config.collision_margin_m + BODY_ROOM_M
+        hx, hy = self.half_body
+        prism = (c_W, d_W, z_W)
+        axes = [np.eye(3)[k] for k in range(3)] + list(prism)
+        axes += [np.cross(np.eye(3)[k], e) for k in range(3) for e in prism]
+        axes = [u / np.linalg.norm(u) for u in axes if np.linalg.norm(u) > 1e-9]
         for f in self.cell.config.fixtures:
             corners = np.asarray(f.center) + (np.array(np.meshgrid([-1, 1], [-1, 1], [-1, 1])).T.reshape(-1, 3)
                                               * np.asarray(f.size) / 2.0)
-            ad, ac = corners @ d_W, corners @ c_W
-            td, tc = tcp @ d_W, tcp @ c_W
-            out |= ((td >= ad.min() - self.half_body[1]) & (td <= ad.max() + self.half_body[1])
-                    & (tc >= ac.min() - self.half_body[0]) & (tc <= ac.max() + self.half_body[0])
-                    & ((corners @ self.z_W).max() > tcp @ self.z_W - m))
+            apart = np.zeros(len(tcp), bool)
+            for u in axes:
+                b = corners @ u
+                t = tcp @ u
+                r = hx * abs(c_W @ u) + hy * abs(d_W @ u)
+                zu = float(z_W @ u)
+                lo = t - r - m * max(zu, 0.0) if zu > -1e-12 else np.full(len(tcp), -np.inf)
+                hi = t + r + m * max(-zu, 0.0) if zu < 1e-12 else np.full(len(tcp), np.inf)
+                apart |= (hi < b.min()) | (lo > b.max())
+            out |= ~apart
         return out
 
     # --- passes ----------------------------------------------------------------------------

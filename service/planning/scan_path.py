@@ -82,6 +82,9 @@ def _directions(cell: CellModel, spec: ScanSpec, region: cov.Region, group: int,
     """Candidate raster directions of a view (degrees in its frame): the task's ``direction_deg``
     for a view from the workpiece +z, else the group's long axis and its normal."""
     R_WV = view.R_WV
+    if view.raster_W is not None:                 # a view leant away from a fixture: lines along the fixture
+        d_V = R_WV.T @ view.raster_W
+        return [round(float(np.degrees(np.arctan2(d_V[1], d_V[0]))), 6)]
     from_top = abs(R_WV[:, 2] @ cell.X_WP[:3, 2]) > 0.9
     if spec.direction_deg is not None and from_top:
         return [float(spec.direction_deg)]
@@ -152,7 +155,9 @@ def generate(cell: CellModel, spec: ScanSpec, start_tcp: np.ndarray | None = Non
         for view in fg.views:     # choose each view's direction on geometry alone, then check the arm
             directions = _directions(cell, spec, region, g, view)
             if len(directions) == 1:
-                setups.append(_setup(cell, spec, scene, region, standoff, width, g, view, directions[0], start_tcp))
+                su = _setup(cell, spec, scene, region, standoff, width, g, view, directions[0], start_tcp)
+                if region.visible[su.builder.sel].any():     # a view leant away may have nothing beside its fixture
+                    setups.append(su)
                 continue
             best: tuple | None = None          # (coverage of the group, passes, direction)
             for direction in directions:
@@ -275,6 +280,7 @@ def _cover(cell: CellModel, spec, region: cov.Region, setups: list, check, start
         if np.shape(start_tcp) == (4, 4) else start_tcp
     ordered = order_passes(passes, start) if passes else []
     views = tuple({"group": su.builder.group, "elevation_deg": su.builder.view.elevation_deg,
+                   **({"away_from": su.builder.view.away_from} if su.builder.view.away_from else {}),
                    "direction_deg": su.direction_deg, "view_W": np.round(su.builder.z_W, 6).tolist()} for su in setups)
     return ScanPlan(tuple(ordered), spec, setups[0].builder.standoff if setups else 0.0,
                     setups[0].builder.width if setups else 0.0, region, state,

@@ -33,7 +33,8 @@ class _Clock:
 def _profile(cell, k: int, trajectory_id: str) -> SimpleNamespace:
     """A sample carrying profile ``k``: 640 points across the part's top at the tcp (identity pose)."""
     x = np.linspace(-0.1, 0.1, 640)
-    pts = np.stack([x, np.full(640, 0.002 * k), np.zeros(640)], axis=1) + cell.X_WP[:3, 3]
+    top = float(cell.workpiece.transformed(cell.X_WP)[:, 2].max())      # above the table, which is cropped
+    pts = np.stack([x, np.full(640, 0.002 * k), np.zeros(640)], axis=1) + [*cell.X_WP[:2, 3], top]
     p64, v64 = encode_profile(pts, np.ones(640, bool))
     msg = LaserProfile(k, trajectory_id, 640, p64, v64, tf.to_pose(np.eye(4)), "late-task", 0)
     return SimpleNamespace(payload=SimpleNamespace(to_bytes=msg.to_wire))
@@ -87,3 +88,14 @@ def test_a_scanner_that_stalls_part_way_is_assembled_with_what_came_and_says_so(
         assert asm.time.monotonic() - 1000.0 < 2.0 + 1.2 + 20.0 + 1.0
     finally:
         net.close()
+
+
+def test_what_the_scanner_sees_of_a_fixture_is_cropped_from_the_cloud(cell):
+    """A scanner leant past the clamp bridge sees its side: those points are the cell's, not the part's."""
+    f = cell.config.fixtures[0]
+    c, h = np.asarray(f.center), np.asarray(f.size) / 2
+    P = np.array([c + [h[0] + 0.001, 0.0, 0.0],                # on its side, within the crop margin
+                  c + [0.0, 0.0, h[2]],                        # on its top
+                  c + [h[0] + 0.01, 0.0, 0.0],                 # a centimetre off: not the fixture
+                  [*cell.X_WP[:2, 3], 0.05]])                  # the part
+    assert asm.on_fixtures(cell, P).tolist() == [True, True, False, False]

@@ -20,8 +20,12 @@ def test_passes_cover_what_they_say_and_name_the_rest(cell, door):
     assert sum(fr.values()) == pytest.approx(1.0)
     assert door.coverage == pytest.approx(fr["covered"]) and door.coverage > 0.7
     short = door.shortfall(cell)
-    # the clamp bridge hides the panel under it and keeps the scanner away from its sides
-    assert short["occluded"]["fraction"] > 0.05 and short["fixture"]["fraction"] > 0.02
+    # the clamp bridge hides the panel under it; beside it, views leant away from the bridge reach
+    # what a vertical view could not (its body would meet the bridge: a 10.7 % strip before)
+    assert short["occluded"]["fraction"] > 0.05 and short.get("fixture", {"fraction": 0.0})["fraction"] < 0.02
+    assert door.coverage > 0.85
+    away = [v for v in door.views if v.get("away_from") == "clamp_bridge"]
+    assert len(away) == 2 and sorted(np.sign(v["view_W"][0]) for v in away) == [-1.0, 1.0]
     lo, hi = np.array(short["occluded"]["bounds_m"])
     assert lo[0] > -0.05 and hi[0] < 0.05          # under the bridge, across the panel's middle
 
