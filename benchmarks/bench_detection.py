@@ -12,7 +12,8 @@ defect matching none is a *false alarm*. Each part type also gets defect-free pa
 The tables: detection rate by depth and diameter, the depth error of the defects found (peak
 deviation against the true depth), their size error (the reported extent against the width of the
 cosine profile beyond the tolerance), false alarms, and per diameter the smallest depth found on
-every trial (with n trials, the empirical rate; the 95 % claim needs n >= 20 per cell).
+at least 95 % of the trials at it and every greater depth (the empirical rate over n trials: with
+n < 20 a single miss decides it).
 
 Run: ``.venv/bin/python benchmarks/bench_detection.py [--parts door housing sloped_plate ...]
 [--seeds N] [--tolerance-mm 0.2]``.
@@ -208,8 +209,8 @@ def main() -> None:
     print("|---|---:|---:|---:|---:|---:|")
     for name, v in results.items():
         print(f"| {name} | {v['clean']} | {v['clean_alarms']} | {v['parts']} | {v['alarms']} | {v['inspected']:.1%} |")
-    print("\nSmallest depth found on every trial, per diameter (n trials at that depth and all deeper):\n")
-    print("| diameter [mm] | smallest depth always found [mm] | trials | rate at it and deeper |")
+    print("\nSmallest depth found in at least 95 % of the trials at it and at every greater depth, per diameter:\n")
+    print("| diameter [mm] | smallest depth [mm] | trials (it and deeper) | found |")
     print("|---:|---:|---:|---:|")
     for dia in DIAMETERS_MM:
         best = None

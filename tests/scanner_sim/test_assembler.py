@@ -97,5 +97,5 @@ def test_what_the_scanner_sees_of_a_fixture_is_cropped_from_the_cloud(cell):
     P = np.array([c + [h[0] + 0.001, 0.0, 0.0],                # on its side, within the crop margin
                   c + [0.0, 0.0, h[2]],                        # on its top
                   c + [h[0] + 0.01, 0.0, 0.0],                 # a centimetre off: not the fixture
-                  [*cell.X_WP[:2, 3], 0.05]])                  # the part
+                  [c[0] + 0.15, c[1], 0.05]])                  # the part, beside the bridge
     assert asm.on_fixtures(cell, P).tolist() == [True, True, False, False]
