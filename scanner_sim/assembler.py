@@ -24,6 +24,7 @@ from scipy.spatial import cKDTree
 from scancell.cell import transforms as tf
 from scancell.cell.geometry import coverage as cov
 from scancell.cell.geometry.coverage import COVERAGE_RADIUS_M
+from scancell.cell.geometry.inspection import on_fixtures
 from scancell.cell.raycast import CellScene, tensor
 from scancell.scanner_sim.cell_state import SimCells
 from scancell.scanner_sim.scanner import decode_profile
@@ -40,7 +41,6 @@ if TYPE_CHECKING:
 
 ACCURACY_SAMPLES = 200_000   # points drawn (seeded) for the accuracy figures
 TABLE_CROP_M = 0.001         # points this close above the table top are the table's, not the part's
-FIXTURE_CROP_M = 0.002       # points this close to a fixture's box (or in it) are the fixture's
 
 
 MAX_SCANS = 8                 # trajectories accumulated at once (the oldest is dropped beyond)
@@ -125,16 +125,6 @@ def quality(cell: CellModel, points: np.ndarray, pass_ids: np.ndarray, profile_i
             "spacing_along_pass_m": float(np.median(along)) if along else None,
             "spacing_across_pass_m": float(np.median(across)) if across else None,
             "points_cropped_at_table": int((~above).sum()), "groups": groups}
-
-
-def on_fixtures(cell: CellModel, points_W: np.ndarray, margin_m: float = FIXTURE_CROP_M) -> np.ndarray:
-    """(N,) points within ``margin_m`` of one of the cell's fixtures (boxes in world): what a scanner
-    leaning past a clamp sees of it is cropped, as the table plane is."""
-    out = np.zeros(len(points_W), bool)
-    for f in cell.config.fixtures:
-        h = np.asarray(f.size, float) / 2.0 + margin_m
-        out |= np.all(np.abs(points_W - np.asarray(f.center, float)) <= h, axis=1)
-    return out
 
 
 def task_region(cell: CellModel, spec, scene: CellScene | None = None) -> cov.Region:

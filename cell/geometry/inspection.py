@@ -123,6 +123,19 @@ class Inspection:
                 f"{self.registration.fitness:.3f}, rmse {self.registration.rmse_m * 1e6:.0f} µm")
 
 
+FIXTURE_CROP_M = 0.002       # points this close to a fixture's box (or in it) are the fixture's
+
+
+def on_fixtures(cell: CellModel, points_W: np.ndarray, margin_m: float = FIXTURE_CROP_M) -> np.ndarray:
+    """(N,) points within ``margin_m`` of one of the cell's fixtures (boxes in world): what a scanner
+    leaning past a clamp sees of it is not the part (cropped, as the table plane is)."""
+    out = np.zeros(len(points_W), bool)
+    for f in cell.config.fixtures:
+        h = np.asarray(f.size, float) / 2.0 + margin_m
+        out |= np.all(np.abs(points_W - np.asarray(f.center, float)) <= h, axis=1)
+    return out
+
+
 DEVIATION_SATURATION = 3.0   # the deviation colour map saturates at this many tolerances
 
 
@@ -281,7 +294,8 @@ def inspect(cell: CellModel, points_W: np.ndarray, region: cov.Region, spec: Ins
     wp = cell.workpiece
     V_W, T = wp.transformed(cell.X_WP), np.asarray(wp.triangles)
     P = np.asarray(points_W, float)
-    source = np.flatnonzero(P[:, 2] > cell.config.table_top_z + 0.002)   # the table plane is not the part
+    # the table plane and the cell's fixtures are not the part
+    source = np.flatnonzero((P[:, 2] > cell.config.table_top_z + 0.002) & ~on_fixtures(cell, P))
     P = P[source]
     registration, P, dev, normals = register(P, V_W, T, spec)
     findings: list[str] = []

@@ -26,7 +26,8 @@ from foxglove.channels import FrameTransformsChannel, PointCloudChannel, SceneUp
 from scancell.cell.config import schema as load_schema
 from scancell.schemas.errors import PlanError
 from scancell.schemas.keys import CHANNELS, CellKeys
-from scancell.schemas.messages import JointState, JointTrajectory, LaserProfile, PointCloud, for_key
+from scancell.schemas.messages import JointState, JointTrajectory, LaserProfile, PlanRequest, PointCloud, for_key
+from scancell.schemas.results import PlanResult
 from scancell.service.foxglove import scene as fox
 from scancell.service.recorder import log_stamp
 
@@ -44,7 +45,8 @@ def _json_schema(name: str, schema_file: str) -> foxglove.Schema:
 
 
 # the contract's latched channels (schemas.keys.CHANNELS) and the bridge's own scene, path and cloud
-LATCHED = tuple(c.key for c in CHANNELS if c.latched) + (fox.SCENE, fox.PATH, fox.CLOUD, fox.DEVIATION)
+LATCHED = tuple(c.key for c in CHANNELS if c.latched) + (fox.SCENE, fox.PATH, fox.CLOUD, fox.DEVIATION,
+                                                           fox.COVERAGE)
 
 
 class _Latch(foxglove.ServerListener):
@@ -76,6 +78,8 @@ class LiveView:
         self.path = SceneUpdateChannel(self.k.root + "/" + fox.PATH, context=self.ctx)
         self.cloud = PointCloudChannel(self.k.root + "/" + fox.CLOUD, context=self.ctx)
         self.deviation = PointCloudChannel(self.k.root + "/" + fox.DEVIATION, context=self.ctx)
+        self.coverage = PointCloudChannel(self.k.root + "/" + fox.COVERAGE, context=self.ctx)
+        self.tasks: dict[str, dict] = {}              # task id -> the task as requested (for its coverage map)
         self.profiles = PointCloudChannel(self.k.root + "/" + fox.PROFILES, context=self.ctx)
         self.server = foxglove.start_server(name=f"scancell {cell.cell_id}", host=host, port=port, context=self.ctx,
                                             supported_encodings=["json"], server_listener=_Latch(self),
@@ -96,10 +100,11 @@ class LiveView:
         """Log on a channel, and keep it as the channel's latest if the channel is latched."""
         topic = ch.topic()
         if self.k.relative(topic).startswith(LATCHED):
-            self.latest.pop(topic, None)
-            self.latest[topic] = (ch, msg, log_time)
-            while len(self.latest) > MAX_LATCHED:
-                self.latest.pop(next(iter(self.latest)))
+            with self.lock:                          # the coverage map is logged from its own thread
+                self.latest.pop(topic, None)
+                self.latest[topic] = (ch, msg, log_time)
+                while len(self.latest) > MAX_LATCHED:
+                    self.latest.pop(next(iter(self.latest)))
         ch.log(msg, log_time=log_time)
 
     def _scene_loop(self) -> None:
@@ -138,6 +143,19 @@ class LiveView:
                                 log_time=stamp)
             elif cls is JointTrajectory:
                 self._log(self.path, fox.path_scene(self.cell, JointTrajectory.from_wire(data), stamp), stamp)
+            elif cls is PlanRequest:
+                req = PlanRequest.from_wire(data, check=False)
+                with self.lock:
+                    self.tasks[req.task_id] = req.task
+                    while len(self.tasks) > 64:
+                        self.tasks.pop(next(iter(self.tasks)))
+            elif cls is PlanResult:
+                res = PlanResult.from_wire(data, check=False)
+                with self.lock:
+                    task = self.tasks.get(res.task_id)
+                if task is not None:                   # the planned coverage map, as the recording has it
+                    threading.Thread(target=self._coverage, args=(task, res, stamp), daemon=True,
+                                     name="foxglove-coverage").start()
             elif cls is PointCloud:
                 cloud = PointCloud.from_wire(data)
                 self._log(self.cloud, fox.point_cloud(cloud), stamp)
@@ -148,6 +166,15 @@ class LiveView:
                 self.profiles.log(fox.profile_points(LaserProfile.from_wire(data, check=False)), log_time=stamp)
         except (PlanError, ValueError, KeyError, TypeError) as exc:
             self.log(f"foxglove: {topic}: not shown ({exc})")
+
+    def _coverage(self, task: dict, result: PlanResult, stamp: int) -> None:
+        """The planned coverage map of a scan task (off the Zenoh callback: it samples the region)."""
+        try:
+            cloud = fox.coverage_cloud(self.cell, task, result, stamp)
+            if cloud is not None and not self.stop.is_set():
+                self._log(self.coverage, cloud, stamp)
+        except Exception as exc:  # noqa: BLE001 - a map that cannot be drawn must not stop the view
+            self.log(f"foxglove: coverage map of {result.task_id}: {exc!r}")
 
     def close(self) -> None:
         self.stop.set()

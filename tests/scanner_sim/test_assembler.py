@@ -89,13 +89,3 @@ def test_a_scanner_that_stalls_part_way_is_assembled_with_what_came_and_says_so(
     finally:
         net.close()
 
-
-def test_what_the_scanner_sees_of_a_fixture_is_cropped_from_the_cloud(cell):
-    """A scanner leant past the clamp bridge sees its side: those points are the cell's, not the part's."""
-    f = cell.config.fixtures[0]
-    c, h = np.asarray(f.center), np.asarray(f.size) / 2
-    P = np.array([c + [h[0] + 0.001, 0.0, 0.0],                # on its side, within the crop margin
-                  c + [0.0, 0.0, h[2]],                        # on its top
-                  c + [h[0] + 0.01, 0.0, 0.0],                 # a centimetre off: not the fixture
-                  [c[0] + 0.15, c[1], 0.05]])                  # the part, beside the bridge
-    assert asm.on_fixtures(cell, P).tolist() == [True, True, False, False]

@@ -45,13 +45,25 @@ def region(cell):
     return cov.sample_region(cell, ScanSpec(), CellScene(cell), np.random.default_rng(0))
 
 
+def _fixture_sides(cell, rng, n: int = 20_000) -> np.ndarray:
+    """Points on the clamp bridge's two long sides from the part's top up: what a scanner leaning
+    past it sees (its foot, a few mm above the panel, would pass for bumps on it)."""
+    f = cell.config.fixtures[0]
+    c, h = np.asarray(f.center), np.asarray(f.size) / 2
+    y = rng.uniform(c[1] - h[1], c[1] + h[1], n)
+    z = rng.uniform(0.05, 0.09, n)
+    x = np.where(rng.random(n) < 0.5, c[0] - h[0], c[0] + h[0])
+    return np.column_stack([x, y, z])
+
+
 def test_a_defect_free_part_placed_off_passes(cell, region):
     rng = np.random.default_rng(1)
     built = ab.build(cell.workpiece, (), ab.placement(rng, 0.003, 1.0))
-    r = ins.inspect(cell, scan(cell, built, rng), region, ins.InspectionSpec())
+    r = ins.inspect(cell, np.vstack([scan(cell, built, rng), _fixture_sides(cell, rng)]), region, ins.InspectionSpec())
     assert r.verdict == "pass" and not r.defects, r.summary()
     assert r.registration.ok and r.registration.rmse_m < 4e-5
-    assert r.inspected > 0.99 and r.groups[0].out_of_tolerance < 1e-3
+    # what lies inside the clamp bridge's box (the strip under it, 9 %) is the fixture's: not inspected
+    assert 0.88 < r.inspected < 0.93 and r.groups[0].out_of_tolerance < 1e-3
     # registration undid the placement: the registered cloud lies on the nominal within the noise
     assert np.nanpercentile(np.abs(r.deviation_m), 99) < 1e-4
 
@@ -162,3 +174,13 @@ def test_a_tolerance_that_is_no_tolerance_is_refused(section):
     with pytest.raises(ValueError, match="is not a tolerance"):
         ins.InspectionSpec.from_dict(section)
     assert ins.InspectionSpec.from_dict(None).tolerance_m == pytest.approx(3e-4)
+
+
+def test_what_the_scanner_sees_of_a_fixture_is_not_the_part(cell):
+    f = cell.config.fixtures[0]
+    c, h = np.asarray(f.center), np.asarray(f.size) / 2
+    P = np.array([c + [h[0] + 0.001, 0.0, 0.0],                # on its side, within the crop margin
+                  c + [0.0, 0.0, h[2]],                        # on its top
+                  c + [h[0] + 0.01, 0.0, 0.0],                 # a centimetre off: not the fixture
+                  [c[0] + 0.15, c[1], 0.05]])                  # the part, beside the bridge
+    assert ins.on_fixtures(cell, P).tolist() == [True, True, False, False]

@@ -125,7 +125,8 @@ def test_a_viewer_watches_a_selection_it_cannot_make(cell, tmp_path):
                 await v.unsubscribe([k + "robot/joint_states", k + "foxglove/profiles"])
                 assert v.channels[k + "foxglove/cloud"]["schemaName"] == "foxglove.PointCloud"
                 assert v.channels[k + "foxglove/profiles"]["schemaName"] == "foxglove.PointCloud"
-                await v.subscribe([k + "foxglove/cloud", k + "foxglove/path"])
+                await v.subscribe([k + "foxglove/cloud", k + "foxglove/path", k + "foxglove/coverage",
+                                   k + "foxglove/deviation"])
                 # the cloud comes when the robot is done and every profile is in (latched if it came first)
                 def cell_state():
                     with assembler.lock:
@@ -134,9 +135,13 @@ def test_a_viewer_watches_a_selection_it_cannot_make(cell, tmp_path):
                             f"{scanner.backlog} queued, assembler has {acc} expecting {assembler.expected} "
                             f"done {list(assembler.results)}")
 
-                await v.pump(lambda: v.messages.get(k + "foxglove/cloud") and v.messages.get(k + "foxglove/path"), 300,
-                             cell_state)
+                # with the recording's channels: the planned coverage map (latched: planned before the
+                # viewer came) and the cloud coloured by its deviation from the nominal part
+                await v.pump(lambda: all(v.messages.get(k + f"foxglove/{t}")
+                                         for t in ("cloud", "path", "coverage", "deviation")), 300, cell_state)
                 assert len(v.messages[k + "foxglove/cloud"][-1]) > 12 * 1000      # protobuf with the points
+                assert len(v.messages[k + "foxglove/coverage"][-1]) > 16 * 1000
+                assert len(v.messages[k + "foxglove/deviation"][-1]) > 16 * 1000
                 return ack
 
         ack = asyncio.run(session())
