@@ -214,7 +214,7 @@ def register(points_W: np.ndarray, V_W: np.ndarray, T: np.ndarray, spec: Inspect
     # only along the normals it sees (a flat top seen from above fixes z, not x or y)
     n_in = normals[inlier]
     w, v = np.linalg.eigh(n_in.T @ n_in / max(len(n_in), 1)) if len(n_in) else (np.ones(3), np.eye(3))
-    held = float(w[0] / max(w[-1], 1e-12))
+    held = float(np.clip(w[0] / max(w[-1], 1e-12), 0.0, 1.0))     # eigh may give -1e-20 for a flat top
     return Registration(X, fitness, rmse, coarse, bool(ok), held, v[:, 0].copy()), P, dev, normals
 
 

@@ -184,3 +184,18 @@ def test_what_the_scanner_sees_of_a_fixture_is_not_the_part(cell):
                   c + [h[0] + 0.01, 0.0, 0.0],                 # a centimetre off: not the fixture
                   [c[0] + 0.15, c[1], 0.05]])                  # the part, beside the bridge
     assert ins.on_fixtures(cell, P).tolist() == [True, True, False, False]
+
+
+def test_a_perfectly_flat_top_is_held_not_at_all_and_its_report_is_still_valid(cell):
+    """Exact normals of a flat top: the in-plane eigenvalues are 0 (eigh can return -1e-20, which
+    the ScanQuality schema refused: the two-cell deployment lost its plate's cloud)."""
+    from scancell.cell.model import with_workpiece
+    from scancell.scanner_sim.assembler import inspection_doc
+    from scancell.schemas.messages import ScanQuality
+
+    cell = with_workpiece(cell, "builtin:box")
+    region = cov.sample_region(cell, ScanSpec(), CellScene(cell), np.random.default_rng(0))
+    top = region.points[region.normals[:, 2] > 0.99]
+    r = ins.inspect(cell, top, region, ins.InspectionSpec())
+    assert 0.0 <= r.registration.held < 0.005 and r.verdict == "pass"
+    ScanQuality(1, "t", {"inspection": {**inspection_doc(r), "tolerance_m": 3e-4}}, "task").to_wire()
