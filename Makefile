@@ -55,6 +55,7 @@ bench: setup
 	.venv/bin/python benchmarks/bench_sim.py
 	.venv/bin/python benchmarks/bench_scan_quality.py
 	.venv/bin/python benchmarks/bench_views.py
+	.venv/bin/python benchmarks/bench_detection.py
 	.venv/bin/python benchmarks/bench_threads.py
 	.venv/bin/python benchmarks/bench_signing.py
 	.venv/bin/python benchmarks/bench_recording.py
