@@ -195,9 +195,11 @@ def register(points_W: np.ndarray, V_W: np.ndarray, T: np.ndarray, spec: Inspect
     # lies mm off slide into place (a narrow one would count a wall seen 2 mm off as an outlier and
     # hold the part where it was), then the tolerance's kernel keeps defects from pulling on the fit
     X = init
-    for k_m, gate in ((gate_m, gate_m), (max(0.5 * gate_m, 1e-3), gate_m), (max(3.0 * spec.tolerance_m, 5e-4), gate_m),
-                      (max(3.0 * spec.tolerance_m, 5e-4), min(gate_m, 0.002))):
-        fine = reg.registration_icp(source, target, gate, X,
+    sparse = source.voxel_down_sample(0.003)          # the wide stages only bring it close: on a 3 mm grid
+    for src, k_m, gate in ((sparse, gate_m, gate_m), (sparse, max(0.5 * gate_m, 1e-3), gate_m),
+                           (source, max(3.0 * spec.tolerance_m, 5e-4), gate_m),
+                           (source, max(3.0 * spec.tolerance_m, 5e-4), min(gate_m, 0.002))):
+        fine = reg.registration_icp(src, target, gate, X,
                                     reg.TransformationEstimationPointToPlane(reg.TukeyLoss(k=k_m)),
                                     reg.ICPConvergenceCriteria(relative_fitness=1e-8, relative_rmse=1e-8,
                                                                max_iteration=40))
