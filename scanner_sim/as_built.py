@@ -1,8 +1,8 @@
 """As-built parts: the nominal workpiece as it came out of production, for the simulated scanner to
 scan (the planner never sees it). Seeded defects on the surface (dents and bumps of a given depth
-and diameter, a smooth cosine profile), a warp of the whole part, and the part's placement error
-in its fixture (a few mm and degrees), so that what is measured differs from the nominal as a real
-part's would and registration matters.
+and diameter, a smooth cosine profile), a step, surface roughness, a warp of the whole part, and the
+part's placement error in its fixture (a few mm and degrees), so that what is measured differs from
+the nominal as a real part's would and registration matters.
 
 The mesh is refined around each defect (midpoint subdivision of the triangles it touches until
 their edges are shorter than a tenth of its diameter) so the shape is resolved at the scanner's
@@ -33,6 +33,17 @@ class Defect:
 
 
 @dataclass(frozen=True)
+class Step:
+    """A step in the surface (workpiece frame): the face through ``origin_P`` raised by ``height_m``
+    along its normal (negative: sunk) on the side of the line through it that ``direction_P``
+    points to. The edge is as sharp as the mesh (one triangle wide)."""
+
+    origin_P: np.ndarray
+    direction_P: np.ndarray
+    height_m: float
+
+
+@dataclass(frozen=True)
 class AsBuilt:
     """The part as built (in its own frame) and where it lies: ``X_PA`` maps the as-built frame into
     the nominal workpiece frame (the placement error)."""
@@ -41,6 +52,8 @@ class AsBuilt:
     defects: tuple[Defect, ...]
     X_PA: np.ndarray
     warp_m: float = 0.0
+    step: Step | None = None
+    roughness_m: float = 0.0
 
 
 def _normals(V: np.ndarray, T: np.ndarray) -> np.ndarray:
@@ -81,10 +94,15 @@ def _refine(V: np.ndarray, T: np.ndarray, center: np.ndarray, radius: float, edg
 
 
 def build(nominal: Workpiece, defects: tuple[Defect, ...] = (), X_PA: np.ndarray | None = None,
-          warp_m: float = 0.0) -> AsBuilt:
+          warp_m: float = 0.0, step: Step | None = None, roughness_m: float = 0.0,
+          rng: np.random.Generator | None = None) -> AsBuilt:
     """The as-built part: ``defects`` pressed into (or raised from) the surface along its normal with
-    a cosine profile, the part bent by ``warp_m`` at its corners (a twist about its long axis), and
-    placed at ``X_PA`` (identity: exactly where the nominal lies)."""
+    a cosine profile, a ``step``, the part bent by ``warp_m`` at its corners (a twist about its long
+    axis), a surface roughness of ``roughness_m`` (one standard deviation along the normal at every
+    vertex, drawn from ``rng``), and placed at ``X_PA`` (identity: exactly where the nominal lies)."""
+    if roughness_m and (rng is None or not roughness_m > 0):
+        raise ValueError(f"a roughness is a positive deviation drawn from a seeded generator, not {roughness_m!r} "
+                         f"with rng {rng!r}")
     V = np.asarray(nominal.vertices, float).copy()
     T = np.asarray(nominal.triangles, np.int64).copy()
     for d in defects:
@@ -102,13 +120,26 @@ def build(nominal: Workpiece, defects: tuple[Defect, ...] = (), X_PA: np.ndarray
         shape = 0.5 * (1.0 + np.cos(np.pi * r[idx] / R))
         sign = -1.0 if d.kind == "dent" else 1.0
         V[idx] += sign * d.depth_m * shape[:, None] * N[np.argmin(r)][None]
+    if step is not None:
+        o = np.asarray(step.origin_P, float)
+        n0 = N[np.argmin(np.linalg.norm(V - o, axis=1))]
+        d_given = np.asarray(step.direction_P, float)
+        d = d_given - (d_given @ n0) * n0
+        if not np.isfinite(step.height_m) or step.height_m == 0 or not np.linalg.norm(d) >= 0.5 * np.linalg.norm(d_given):
+            raise ValueError(f"a step has a non-zero height and a direction along its face, not {step}")
+        side = (N @ n0 > 0.9) & ((V - o) @ d > 0)          # the face the step is on, beyond its line
+        V[side] += step.height_m * n0
+    if roughness_m:
+        assert rng is not None
+        V += rng.normal(0.0, roughness_m, len(V))[:, None] * _normals(V, T)
     if warp_m:
         lo, hi = V.min(axis=0), V.max(axis=0)
         u = (V[:, 0] - (lo[0] + hi[0]) / 2) / max((hi[0] - lo[0]) / 2, 1e-9)
         v = (V[:, 1] - (lo[1] + hi[1]) / 2) / max((hi[1] - lo[1]) / 2, 1e-9)
         V[:, 2] += warp_m * u * v                            # a twist: opposite corners up and down
     wp = Workpiece(f"{nominal.name} as built", tf.frozen(V), tf.frozen(T.astype(np.int32)), nominal.groups)
-    return AsBuilt(wp, tuple(defects), tf.frozen(np.eye(4) if X_PA is None else np.asarray(X_PA, float)), warp_m)
+    return AsBuilt(wp, tuple(defects), tf.frozen(np.eye(4) if X_PA is None else np.asarray(X_PA, float)), warp_m,
+                   step, float(roughness_m))
 
 
 def placement(rng: np.random.Generator, shift_m: float = 0.003, tilt_deg: float = 1.0) -> np.ndarray:

@@ -72,3 +72,27 @@ def test_the_scanner_sees_the_part_as_built_and_other_parts_as_they_are(cell):
     finally:
         sim.close()
         net.close()
+
+
+def test_a_step_raises_its_face_beyond_its_line_only(cell):
+    wp = cell.workpiece
+    o = np.array([0.08, 0.0, _height(wp, 0.08, 0.0)])
+    built = ab.build(wp, step=ab.Step(o, np.array([1.0, 0.0, 0.0]), 4e-4))
+    n = ab._normals(np.asarray(wp.vertices), np.asarray(wp.triangles, np.int64))[
+        int(np.argmin(np.linalg.norm(np.asarray(wp.vertices) - o, axis=1)))]
+    assert _height(built.workpiece, 0.12, 0.0) - _height(wp, 0.12, 0.0) == pytest.approx(4e-4 * n[2], abs=5e-5)
+    assert _height(built.workpiece, 0.04, 0.0) == pytest.approx(_height(wp, 0.04, 0.0), abs=1e-9)
+    assert built.workpiece.vertices[:, 2].min() == pytest.approx(wp.vertices[:, 2].min(), abs=1e-9)
+    with pytest.raises(ValueError, match="non-zero height"):
+        ab.build(wp, step=ab.Step(o, np.array([0.0, 0.0, 1.0]), 4e-4))      # no direction along the face
+
+
+def test_roughness_is_seeded_and_as_large_as_asked(cell):
+    wp = cell.workpiece
+    a = ab.build(wp, roughness_m=2e-5, rng=np.random.default_rng(3))
+    b = ab.build(wp, roughness_m=2e-5, rng=np.random.default_rng(3))
+    assert np.array_equal(a.workpiece.vertices, b.workpiece.vertices)
+    d = np.linalg.norm(np.asarray(a.workpiece.vertices) - np.asarray(wp.vertices), axis=1)
+    assert np.sqrt(np.mean(d ** 2)) == pytest.approx(2e-5, rel=0.1)
+    with pytest.raises(ValueError, match="seeded generator"):
+        ab.build(wp, roughness_m=2e-5)                                          # never an unseeded draw

@@ -199,3 +199,10 @@ def test_a_perfectly_flat_top_is_held_not_at_all_and_its_report_is_still_valid(c
     r = ins.inspect(cell, top, region, ins.InspectionSpec())
     assert 0.0 <= r.registration.held < 0.005 and r.verdict == "pass"
     ScanQuality(1, "t", {"inspection": {**inspection_doc(r), "tolerance_m": 3e-4}}, "task").to_wire()
+
+
+def test_roughness_well_within_the_tolerance_is_no_defect(cell, region):
+    rng = np.random.default_rng(6)
+    rough = ab.build(cell.workpiece, (), ab.placement(rng, 0.002, 0.5), roughness_m=2e-5, rng=rng)
+    r = ins.inspect(cell, scan(cell, rough, rng), region, ins.InspectionSpec(tolerance_m=3e-4))
+    assert r.verdict == "pass" and not r.defects and r.registration.rmse_m < 6e-5, r.summary()
