@@ -455,6 +455,34 @@ class PointCloud(Message):
     trajectory_id: str | None = None
     quality: dict | None = None
 
+    def _rows(self) -> np.ndarray:
+        import base64
+
+        raw = np.frombuffer(base64.b64decode(self.data), dtype=np.uint8)
+        stride = int(self.point_stride)
+        return raw[:len(raw) // stride * stride].reshape(-1, stride)
+
+    def points_W(self) -> np.ndarray:
+        """(N, 3) float32 x, y, z (offsets 0, 4, 8)."""
+        return np.ascontiguousarray(self._rows()[:, :12]).view("<f4").reshape(-1, 3)
+
+    def deviation_offset(self) -> int | None:
+        """The byte offset of the FLOAT32 ``deviation`` field, if there is one that fits the points
+        (after x, y, z, within the stride, 4-aligned); None otherwise."""
+        for f in self.fields:
+            if isinstance(f, dict) and f.get("name") == "deviation":
+                o, t = f.get("offset"), f.get("type")
+                ok = isinstance(o, int) and t == 7 and o >= 12 and o % 4 == 0 and o + 4 <= int(self.point_stride)
+                return o if ok else None
+        return None
+
+    def deviation_m(self) -> np.ndarray | None:
+        """(N,) each point's deviation from the nominal part (m, NaN where not inspected), or None."""
+        o = self.deviation_offset()
+        if o is None:
+            return None
+        return np.ascontiguousarray(self._rows()[:, o:o + 4]).view("<f4").ravel().astype(float)
+
 
 @dataclass(frozen=True)
 class ScanQuality(Message):

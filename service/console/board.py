@@ -9,7 +9,6 @@ and sends selections for a logged-in operator.
 """
 from __future__ import annotations
 
-import base64
 import json
 import threading
 import time
@@ -245,7 +244,7 @@ class Board:
 
     def on_cloud(self, msg: PointCloud, rng: np.random.Generator) -> None:
         full = cloud_points(msg).astype(np.float32)
-        dev = cloud_deviation(msg)
+        dev = msg.deviation_m()
         pts = full
         if len(pts) > MAX_CLOUD_POINTS:
             pick = np.sort(rng.choice(len(pts), MAX_CLOUD_POINTS, replace=False))
@@ -293,18 +292,6 @@ class Board:
             return self.tasks.get(task_id)
 
 
-def cloud_deviation(msg: PointCloud) -> np.ndarray | None:
-    """(N,) float deviation per point (m, NaN where not inspected) of a cloud with a ``deviation``
-    field, else None."""
-    offset = {f["name"]: int(f["offset"]) for f in msg.fields}.get("deviation")
-    if offset is None:
-        return None
-    raw = np.frombuffer(base64.b64decode(msg.data), dtype=np.uint8)
-    stride = int(msg.point_stride)
-    rows = raw[:len(raw) // stride * stride].reshape(-1, stride)
-    return np.ascontiguousarray(rows[:, offset:offset + 4]).view("<f4").ravel().astype(float)
-
-
 def inspection_view(doc) -> dict | None:
     """What the page shows of the verdict on the part: verdict, share inspected, tolerance, findings,
     per face group its verdict, and the defects (at most 50)."""
@@ -323,11 +310,7 @@ def inspection_view(doc) -> dict | None:
 
 def cloud_points(msg: PointCloud) -> np.ndarray:
     """(N, 3) float points of the contract's PointCloud (x, y, z float32 at offsets 0, 4, 8)."""
-    raw = np.frombuffer(base64.b64decode(msg.data), dtype=np.uint8)
-    stride = int(msg.point_stride)
-    n = len(raw) // stride
-    rows = raw[:n * stride].reshape(n, stride)
-    return np.ascontiguousarray(rows[:, :12]).view("<f4").reshape(n, 3)
+    return msg.points_W()
 
 
 class CellLink:

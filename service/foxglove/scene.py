@@ -139,22 +139,16 @@ def _rgba_cloud(points_W: np.ndarray, rgba: np.ndarray, stamp_ns: int) -> fm.Poi
 def deviation_cloud(msg: PointCloud) -> fm.PointCloud | None:
     """The assembled cloud coloured by each point's deviation from the nominal part (the cloud's
     ``deviation`` field, the inspection's tolerance for the scale); None for a cloud not inspected."""
-    names = {f["name"]: int(f["offset"]) for f in msg.fields}
-    insp = (msg.quality or {}).get("inspection") or {}
-    tol = insp.get("tolerance_m")
-    if "deviation" not in names or not isinstance(tol, (int, float)) or not tol > 0:
-        return None
-    raw = np.frombuffer(base64.b64decode(msg.data), dtype=np.uint8)
-    stride = int(msg.point_stride)
-    rows = raw[:len(raw) // stride * stride].reshape(-1, stride)
-    xyz = np.ascontiguousarray(rows[:, :12]).view("<f4").reshape(-1, 3)
-    o = names["deviation"]
-    dev = np.ascontiguousarray(rows[:, o:o + 4]).view("<f4").ravel()
     from scancell.cell.geometry.inspection import deviation_colours
 
+    dev = msg.deviation_m()
+    insp = (msg.quality or {}).get("inspection") or {}
+    tol = insp.get("tolerance_m")
+    if dev is None or isinstance(tol, bool) or not isinstance(tol, (int, float)) or not tol > 0:
+        return None
     rgb = np.round(deviation_colours(dev, float(tol)) * 255).astype(np.uint8)
     rgba = np.column_stack([rgb, np.full(len(rgb), 255, np.uint8)])
-    return _rgba_cloud(xyz, rgba, int(msg.timestamp["sec"]) * 1_000_000_000 + int(msg.timestamp["nsec"]))
+    return _rgba_cloud(msg.points_W(), rgba, int(msg.timestamp["sec"]) * 1_000_000_000 + int(msg.timestamp["nsec"]))
 
 
 def coverage_cloud(cell: CellModel, task_doc: dict, result, stamp_ns: int) -> fm.PointCloud | None:

@@ -173,3 +173,25 @@ def test_every_schema_that_names_error_codes_names_them_all():
         prop = schema(name)["properties"]["code"]
         if "enum" in prop:
             assert set(prop["enum"]) == codes, name
+
+
+def test_a_cloud_s_deviation_is_read_only_from_a_field_that_fits_its_points():
+    """A cloud from elsewhere may name a ``deviation`` field that lies outside its points, overlaps
+    x, y, z or is not FLOAT32: its points are still read and it has no deviation."""
+    import numpy as np
+
+    from scancell.scanner_sim.assembler import foxglove_cloud
+    from scancell.schemas.messages import PointCloud
+
+    pts = np.arange(12, dtype=float).reshape(4, 3)
+    dev = np.array([1e-4, np.nan, -2e-4, 0.0])
+    good = foxglove_cloud(pts, 1, "t", "tr", {}, dev)
+    assert np.allclose(good.points_W(), pts) and np.allclose(good.deviation_m(), dev, atol=1e-9, equal_nan=True)
+    assert foxglove_cloud(pts, 1, "t", "tr", {}).deviation_m() is None
+    for bad in ({"name": "deviation", "offset": 14, "type": 7}, {"name": "deviation", "offset": 8, "type": 7},
+                {"name": "deviation", "offset": 16, "type": 7}, {"name": "deviation", "offset": 12, "type": 8},
+                {"name": "deviation", "offset": "12", "type": 7}):
+        fields = [f for f in good.fields if f["name"] != "deviation"] + [bad]
+        msg = PointCloud(good.timestamp, good.frame_id, good.pose, 16, fields, good.data)
+        assert msg.deviation_m() is None, bad
+        assert np.allclose(msg.points_W(), pts)
