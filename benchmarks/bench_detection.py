@@ -56,14 +56,12 @@ def _task(name: str, cases: dict):
     return cell, scan_task(name, region, over)
 
 
-def _eligible(region: cov.Region, covered: np.ndarray, normals_up: bool) -> np.ndarray:
+def _eligible(region: cov.Region, covered: np.ndarray) -> np.ndarray:
     """Region samples a defect of 15 mm can be centred on: covered all round (within 12 mm)."""
     from scipy.spatial import cKDTree
 
     tree = cKDTree(region.points)
     ok = covered.copy()
-    if normals_up:
-        ok &= region.normals[:, 2] > 0.5
     for i in np.flatnonzero(ok):
         nb = tree.query_ball_point(region.points[i], 0.012)
         ok[i] = covered[nb].all() and (region.group[nb] == region.group[i]).all()
@@ -104,7 +102,7 @@ def run_part(name: str, cell, doc: dict, seeds: int, tol: float, rng_seed: int, 
     region = task_region(tc, task.waypoints)
     nominal = simulate_scan(tc, traj, windows, np.random.default_rng(0))
     covered = cov.covered_by(region, nominal["points"], cov.COVERAGE_RADIUS_M)
-    pick = _eligible(region, covered, normals_up=False)
+    pick = _eligible(region, covered)
     log(f"[{name}] planned in {time.perf_counter() - t0:.1f} s; {len(pick)} of {region.n} samples can take a defect")
     rng = np.random.default_rng(rng_seed)
     grid = [(a, b) for a in DEPTHS_MM for b in DIAMETERS_MM]

@@ -366,8 +366,8 @@ class Assembler:
                  name: str) -> tuple[dict, np.ndarray]:
         """The verdict on the part (cell.geometry.inspection) over the task's region, and each point's
         deviation (N,) m (NaN where not inspected); writes the cloud coloured by deviation
-        (``<name>.deviation.ply``: ``inspection.deviation_colours``) and the deviations (``.deviation.npy``: x, y, z, deviation
-        per registered point, m)."""
+        (``<name>.deviation.ply``, ``inspection.deviation_colours``) and the deviations
+        (``.deviation.npy``: x, y, z, deviation per registered point, m)."""
         import open3d as o3d
 
         from scancell.cell.geometry import inspection as ins

@@ -225,11 +225,12 @@ class Recorder:
         self.mcap = McapLog(out_dir, cell, **mcap_opts)
         self.tf_period_ns = int(1e9 / tf_rate_hz)
         self.invalid = 0
-        self.tasks: dict[str, dict] = {}              # task id -> the task as requested (for its coverage map)
         self.last_tf = 0
+        self.stop = threading.Event()
+        self.coverage = fox.CoverageMaps(cell, lambda cloud, t: self.mcap.write_foxglove(
+            self.k.root + "/" + fox.COVERAGE, cloud, t), self.stop.is_set, log, "recorder")
         self.sub = session.declare_subscriber(self.k.all, self._on_sample)
         self.token = session.liveliness().declare_token(self.k.alive(Component.RECORDER))
-        self.stop = threading.Event()
         self.timer = threading.Thread(target=self._flusher, daemon=True)
         self.timer.start()
 
@@ -262,12 +263,9 @@ class Recorder:
             self.mcap.write(topic, suffix, data, stamp, stamp)
             if isinstance(msg, PlanRequest):
                 self.mcap.attach(f"task_{msg.task_id}.json", "application/json", json.dumps(msg.task).encode())
-                self.tasks[msg.task_id] = msg.task
-                while len(self.tasks) > 64:
-                    self.tasks.pop(next(iter(self.tasks)))
-            elif isinstance(msg, PlanResult) and msg.task_id in self.tasks:
-                threading.Thread(target=self._coverage, args=(self.tasks[msg.task_id], msg, stamp), daemon=True,
-                                 name="recorder-coverage").start()
+                self.coverage.on_request(msg.task_id, msg.task)
+            elif isinstance(msg, PlanResult):
+                self.coverage.on_result(msg, stamp)
             elif isinstance(msg, JointState):
                 js = msg
                 if js.stamp_ns - self.last_tf >= self.tf_period_ns:
@@ -286,16 +284,6 @@ class Recorder:
             self.log(f"recorder: {topic}: recorded, but it does not parse: {exc.message!r}")
         except Exception as exc:  # noqa: BLE001 - a bad sample must not stop the recording
             self.log(f"recorder: {topic}: {exc!r}")
-
-    def _coverage(self, task: dict, result, stamp: int) -> None:
-        """The planned coverage map as a coloured foxglove.PointCloud (off the Zenoh callback: it
-        samples the region again)."""
-        try:
-            cloud = fox.coverage_cloud(self.cell, task, result, stamp)
-            if cloud is not None and not self.stop.is_set():
-                self.mcap.write_foxglove(self.k.root + "/" + fox.COVERAGE, cloud, stamp)
-        except Exception as exc:  # noqa: BLE001 - a map that cannot be drawn must not stop the recording
-            self.log(f"recorder: coverage map of {result.task_id}: {exc!r}")
 
     def close(self) -> None:
         self.stop.set()

@@ -2,8 +2,9 @@
 signed deviation for every point, the points beyond the tolerance grouped into defects, and a
 pass/fail per face group with what was not inspected said as such (never "passed").
 
-Registration is open3d's point-to-plane ICP with a robust (Tukey) loss, so a defect does not pull
-the part towards itself; when the cloud starts too far from the part for ICP (the part lies more
+Registration is open3d's point-to-plane ICP with a robust (Tukey) loss narrowed in stages (wide
+first, so a part that lies mm off slides into place; then three tolerances, so a defect does not
+pull the part towards itself); when the cloud starts too far from the part for ICP (the part lies more
 than a few millimetres off), a coarse FPFH + RANSAC alignment comes first. Deviations are signed
 distances to the nominal surface along its outward normal at the closest point (open3d's
 ``RaycastingScene.compute_closest_points``; positive: material where there should be none, a bump).
@@ -205,7 +206,7 @@ def register(points_W: np.ndarray, V_W: np.ndarray, T: np.ndarray, spec: Inspect
                                                                max_iteration=40))
         X = np.asarray(fine.transformation)
     # the residual to the surface itself (open3d's is to the nearest of the sampled nominal points)
-    X = np.asarray(fine.transformation).copy()
+    X = X.copy()
     P = points_W @ X[:3, :3].T + X[:3, 3]
     dev, normals = signed_deviation(P, V_W, T)
     inlier = np.abs(dev) < gate_m

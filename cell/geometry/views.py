@@ -9,7 +9,8 @@ together, each with its outward mean normal. ``faces`` in a task chooses them:
   ``+y``, ``-y`` by nearest axis (each triangle in exactly one; ``-z`` faces the table and is left
   out);
 - a list of groups: an axis name (``"+x"``: that axis's cell of the same partition), a named mesh
-  group of the workpiece, ``"top"`` (as above, unless the mesh names a group of its own so), or ``{"name", "normal": [x, y, z] (workpiece frame), "max_normal_angle_deg"}``.
+  group of the workpiece, ``"top"`` (as above, unless the mesh names a group of its own so), or
+  ``{"name", "normal": [x, y, z] (workpiece frame), "max_normal_angle_deg"}``.
   A triangle belongs to the first group that claims it. A named group facing all round (a
   housing's ``walls``) is clustered by normal into one group per axis (``walls+x``, ...).
 
@@ -63,13 +64,15 @@ class View:
 class FaceGroup:
     """``triangles`` (F,) bool over the workpiece's triangles; ``normal_W`` (3,) their area-weighted
     outward mean normal; ``max_angle_deg`` the largest angle between a member's normal and it;
-    ``views`` the candidate views."""
+    ``views`` the candidate views; ``own_frame`` for the top (``"top"``), scanned in the workpiece
+    frame and held to the task's ``max_normal_angle_deg``, as single-view tasks always were."""
 
     name: str
     triangles: np.ndarray
     normal_W: np.ndarray
     max_angle_deg: float
     views: tuple
+    own_frame: bool = False
 
 
 def view_frame(z_W: np.ndarray, R_WP: np.ndarray) -> np.ndarray:
@@ -127,13 +130,13 @@ def _away_views(cell: CellModel, normal_W: np.ndarray, R_WP: np.ndarray, points_
             continue                                   # too far from the group to be in its way
         axis = np.array([1.0, 0.0, 0.0]) if h[0] >= h[1] else np.array([0.0, 1.0, 0.0])
         across = np.cross([0.0, 0.0, 1.0], axis)
+        k = int(np.argmax(np.abs(across[:2])))         # the table-plane coordinate across the fixture
+        j = 1 - k
+        t = np.radians(AWAY_TILT_DEG)
         for side in (-1.0, 1.0):
-            t = np.radians(AWAY_TILT_DEG)
             z = np.cos(t) * normal_W + side * np.sin(t) * across
             z /= np.linalg.norm(z)
             # what lies on this side of the fixture, within the reach: from its middle outwards
-            k = int(np.argmax(np.abs(across[:2])))
-            j = 1 - k
             edge = c[k] + side * np.sign(across[k]) * (h[k] + AWAY_REACH_M)
             box_lo, box_hi = np.zeros(2), np.zeros(2)
             box_lo[k], box_hi[k] = min(c[k], edge), max(c[k], edge)
@@ -158,9 +161,9 @@ def face_groups(cell: CellModel, spec, V_W: np.ndarray, T: np.ndarray, normals_W
     axis_index = {k: i for i, k in enumerate(AXES)}
     claimed = np.zeros(len(T), bool)
     items: list = []
+    top = ("top", n_P[:, 2] >= np.cos(np.radians(spec.max_normal_angle_deg)), float(spec.max_normal_angle_deg), True)
     if faces == "top":
-        member = n_P[:, 2] >= np.cos(np.radians(spec.max_normal_angle_deg))
-        items.append(("top", member, float(spec.max_normal_angle_deg), True))
+        items.append(top)
     else:
         entries = ALL_VISIBLE if faces == "all_visible" else tuple(faces)
         named = getattr(cell.workpiece, "groups", None) or {}
@@ -176,8 +179,7 @@ def face_groups(cell: CellModel, spec, V_W: np.ndarray, T: np.ndarray, normals_W
                 member = n_P @ n >= np.cos(np.radians(ang))
                 items.append((str(e.get("name") or f"normal_{i}"), member, None, False))
             elif e == "top" and "top" not in named:
-                member = n_P[:, 2] >= np.cos(np.radians(spec.max_normal_angle_deg))
-                items.append(("top", member, float(spec.max_normal_angle_deg), True))
+                items.append(top)
             elif e in AXES:
                 items.append((e, nearest == axis_index[e], None, False))
             elif e in named:
@@ -210,9 +212,9 @@ def face_groups(cell: CellModel, spec, V_W: np.ndarray, T: np.ndarray, normals_W
                     groups.append(FaceGroup(f"{name}{axis}", sub, n_sub, spread_sub, _views(n_sub, R_WP, False)))
             continue
         views = _views(normal, R_WP, own)
-        if AWAY_TILT_DEG > 0 and np.degrees(np.arccos(np.clip(normal @ R_WP[:, 2], -1.0, 1.0))) <= SIDE_ANGLE_DEG:
+        if np.degrees(np.arccos(np.clip(normal @ R_WP[:, 2], -1.0, 1.0))) <= SIDE_ANGLE_DEG:
             views += tuple(_away_views(cell, normal, R_WP, V_W[T[member]].reshape(-1, 3)))
-        groups.append(FaceGroup(name, member, normal, spread if max_angle is None else max_angle, views))
+        groups.append(FaceGroup(name, member, normal, spread if max_angle is None else max_angle, views, own))
     return groups
 
 

@@ -79,15 +79,16 @@ class LiveView:
         self.cloud = PointCloudChannel(self.k.root + "/" + fox.CLOUD, context=self.ctx)
         self.deviation = PointCloudChannel(self.k.root + "/" + fox.DEVIATION, context=self.ctx)
         self.coverage = PointCloudChannel(self.k.root + "/" + fox.COVERAGE, context=self.ctx)
-        self.tasks: dict[str, dict] = {}              # task id -> the task as requested (for its coverage map)
         self.profiles = PointCloudChannel(self.k.root + "/" + fox.PROFILES, context=self.ctx)
+        self.stop = threading.Event()
+        self.maps = fox.CoverageMaps(cell, lambda cloud, t: self._log(self.coverage, cloud, t), self.stop.is_set,
+                                     log, "foxglove")
         self.server = foxglove.start_server(name=f"scancell {cell.cell_id}", host=host, port=port, context=self.ctx,
                                             supported_encodings=["json"], server_listener=_Latch(self),
                                             asset_handler=self._asset)
         self.port = self.server.port
         self.last_tf = 0
         self.counts = {"messages": 0}
-        self.stop = threading.Event()
         self.sub = session.declare_subscriber(self.k.all, self._on_sample)
         self.timer = threading.Thread(target=self._scene_loop, name="foxglove-scene", daemon=True)
         self.timer.start()
@@ -143,19 +144,11 @@ class LiveView:
                                 log_time=stamp)
             elif cls is JointTrajectory:
                 self._log(self.path, fox.path_scene(self.cell, JointTrajectory.from_wire(data), stamp), stamp)
-            elif cls is PlanRequest:
+            elif cls is PlanRequest:                  # the planned coverage map, as the recording has it
                 req = PlanRequest.from_wire(data, check=False)
-                with self.lock:
-                    self.tasks[req.task_id] = req.task
-                    while len(self.tasks) > 64:
-                        self.tasks.pop(next(iter(self.tasks)))
+                self.maps.on_request(req.task_id, req.task)
             elif cls is PlanResult:
-                res = PlanResult.from_wire(data, check=False)
-                with self.lock:
-                    task = self.tasks.get(res.task_id)
-                if task is not None:                   # the planned coverage map, as the recording has it
-                    threading.Thread(target=self._coverage, args=(task, res, stamp), daemon=True,
-                                     name="foxglove-coverage").start()
+                self.maps.on_result(PlanResult.from_wire(data, check=False), stamp)
             elif cls is PointCloud:
                 cloud = PointCloud.from_wire(data)
                 self._log(self.cloud, fox.point_cloud(cloud), stamp)
@@ -166,15 +159,6 @@ class LiveView:
                 self.profiles.log(fox.profile_points(LaserProfile.from_wire(data, check=False)), log_time=stamp)
         except (PlanError, ValueError, KeyError, TypeError) as exc:
             self.log(f"foxglove: {topic}: not shown ({exc})")
-
-    def _coverage(self, task: dict, result: PlanResult, stamp: int) -> None:
-        """The planned coverage map of a scan task (off the Zenoh callback: it samples the region)."""
-        try:
-            cloud = fox.coverage_cloud(self.cell, task, result, stamp)
-            if cloud is not None and not self.stop.is_set():
-                self._log(self.coverage, cloud, stamp)
-        except Exception as exc:  # noqa: BLE001 - a map that cannot be drawn must not stop the view
-            self.log(f"foxglove: coverage map of {result.task_id}: {exc!r}")
 
     def close(self) -> None:
         self.stop.set()

@@ -10,6 +10,7 @@ schemas, and ``scancell foxglove`` streams them live. No transport here.
 from __future__ import annotations
 
 import base64
+import threading
 from typing import TYPE_CHECKING
 
 import foxglove.messages as fm
@@ -172,6 +173,40 @@ def coverage_cloud(cell: CellModel, task_doc: dict, result, stamp_ns: int) -> fm
     rgba = np.array([STATE_RGBA.get(names[k] if 0 <= k < len(names) else "", (0, 0, 0)) + (255,) for k in state],
                     np.uint8)
     return _rgba_cloud(region.points, rgba, stamp_ns)
+
+
+class CoverageMaps:
+    """The planned coverage map of each scan task as its result arrives, for the recording and the
+    live view alike: the tasks as requested are remembered (the newest 64), and a result's map is
+    drawn off the caller's thread (it samples the region again) and handed to ``emit``."""
+
+    KEEP = 64
+
+    def __init__(self, cell: CellModel, emit, stopped, log, name: str):
+        self.cell, self.emit, self.stopped, self.log, self.name = cell, emit, stopped, log, name
+        self.tasks: dict[str, dict] = {}
+        self.lock = threading.Lock()
+
+    def on_request(self, task_id: str, task: dict) -> None:
+        with self.lock:
+            self.tasks[task_id] = task
+            while len(self.tasks) > self.KEEP:
+                self.tasks.pop(next(iter(self.tasks)))
+
+    def on_result(self, result, stamp_ns: int) -> None:
+        with self.lock:
+            task = self.tasks.get(result.task_id)
+        if task is not None:
+            threading.Thread(target=self._draw, args=(task, result, stamp_ns), daemon=True,
+                             name=f"{self.name}-coverage").start()
+
+    def _draw(self, task: dict, result, stamp_ns: int) -> None:
+        try:
+            cloud = coverage_cloud(self.cell, task, result, stamp_ns)
+            if cloud is not None and not self.stopped():
+                self.emit(cloud, stamp_ns)
+        except Exception as exc:  # noqa: BLE001 - a map that cannot be drawn must not stop the caller
+            self.log(f"{self.name}: coverage map of {result.task_id}: {exc!r}")
 
 
 def profile_points(msg: LaserProfile) -> fm.PointCloud:

@@ -226,7 +226,7 @@ class PassBuilder:
         self.normals = region.normals[self.sel] @ view.R_W.T         # footprint normals, turned into the view
         self.tree = cKDTree(region.points[self.sel]) if len(self.sel) else None
         self.member = fg.triangles
-        if spec.faces == "top":                   # the region's slope limit, as single-view tasks always had it
+        if fg.own_frame:                          # the top: the region's slope limit, as single-view tasks had it
             self.max_angle_deg = self.max_incidence_deg = float(spec.max_normal_angle_deg)
         else:
             n_m = region.normals[self.sel] if len(self.sel) else np.array([self.z_W])
