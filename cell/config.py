@@ -147,6 +147,33 @@ class PlanningConfig:
 
 
 @dataclass(frozen=True)
+class ControllerConfig:
+    """The arm's controller (``robot.controller`` of the cell file). ``sim``: scancell's simulated EC66
+    on Zenoh; ``elite``: an Elite EC controller through its own protocol (JSON-RPC on ``cmd_port``, the
+    monitor stream on ``monitor_port``), driven by ``scancell robot ec66``. The streaming figures are
+    transparent transmission's: a point every ``period_ms``, the controller's ``lookahead_ms`` and
+    ``smoothness``; the adapter keeps ``stream_ahead_s`` of points buffered, calls the link lost after
+    ``monitor_timeout_periods`` monitor periods without a packet, starts a trajectory only within
+    ``start_tol_rad`` of the measured joints and calls it done within ``done_tol_rad`` of its end."""
+
+    kind: str = "sim"
+    host: str = "192.168.1.200"
+    cmd_port: int = 8055
+    monitor_port: int = 8056
+    period_ms: int = 8
+    lookahead_ms: int = 200
+    smoothness: float = 0.1
+    stream_ahead_s: float = 0.5
+    monitor_timeout_periods: int = 3
+    start_tol_rad: float = 1e-3
+    done_tol_rad: float = 1e-3
+
+    @staticmethod
+    def from_doc(doc: dict | None) -> ControllerConfig:
+        return ControllerConfig(**(doc or {}))
+
+
+@dataclass(frozen=True)
 class CellConfig:
     """The validated contents of a cell YAML file."""
 
@@ -166,6 +193,7 @@ class CellConfig:
     source: str
     raw: dict
     planning: PlanningConfig = PlanningConfig()
+    controller: ControllerConfig = ControllerConfig()
     trust: dict | None = None        # public keys ({planner, operators}); None: an open cell
 
 
@@ -240,6 +268,7 @@ def parse_cell(doc: dict, source: str = "<memory>", base_dir: Path | None = None
         source=source,
         raw=doc,
         planning=PlanningConfig.from_doc(doc.get("planning")),
+        controller=ControllerConfig.from_doc(robot.get("controller")),
         trust=doc.get("trust"),
     )
 

@@ -25,8 +25,8 @@ from scancell.cell import transforms as tf
 from scancell.cell.geometry import coverage as cov
 from scancell.cell.geometry.coverage import COVERAGE_RADIUS_M
 from scancell.cell.geometry.inspection import on_fixtures
+from scancell.cell.placements import PlannedCells
 from scancell.cell.raycast import CellScene, tensor
-from scancell.scanner_sim.cell_state import SimCells
 from scancell.scanner_sim.scanner import decode_profile
 from scancell.schemas.errors import PlanError
 from scancell.schemas.keys import CellKeys, Component
@@ -214,7 +214,7 @@ class Assembler:
         self.done = threading.Condition(self.lock)
         self.sub_p = session.declare_subscriber(k.profile, self._on_profile)
         self.sub_s = session.declare_subscriber(k.robot_status, self._on_status)
-        self.cells = SimCells(cell)
+        self.cells = PlannedCells(cell)
         self.trust = TrustStore.of(cell.config.trust)
         self.scan_of: dict[str, tuple] = {}          # trajectory id -> (cell, ScanSpec) of its task
         self.expected: dict[str, int] = {}           # trajectory id -> profiles its scan windows give

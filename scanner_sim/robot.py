@@ -18,142 +18,16 @@ import pinocchio as pin
 import zenoh
 
 from scancell.cell.dynamics import inverse_dynamics
-from scancell.cell.errors import CellConfigError
 from scancell.cell.motion.trajectory import Trajectory
-from scancell.cell.motion.verify import verify
-from scancell.scanner_sim.cell_state import SimCells
-from scancell.scanner_sim.replay import ReplayMemory
-from scancell.schemas.errors import ErrorCode, PlanError
+from scancell.robot.admission import Admission, Admitted, plain, stop_trajectory
+from scancell.schemas.errors import PlanError
 from scancell.schemas.keys import CellKeys, Component
-from scancell.schemas.messages import JointState, JointTrajectory, RobotState, RobotStatus, StopRequest
-from scancell.schemas.signing import Role, TrustStore
+from scancell.schemas.messages import JointState, RobotState, RobotStatus, StopRequest
 from scancell.schemas.transport.session import encoding_for, undeclare
-from scancell.schemas.wire import loads, now_ns
 
 if TYPE_CHECKING:
     from scancell.cell.model import CellModel
 
-
-
-def _plain(obj):
-    """The reason as JSON can carry it: non-finite numbers as text, numpy as Python, tuples as lists."""
-    if isinstance(obj, dict):
-        return {str(k): _plain(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_plain(v) for v in obj]
-    if isinstance(obj, (np.floating, float)):
-        return float(obj) if np.isfinite(obj) else str(float(obj))
-    if isinstance(obj, np.integer):
-        return int(obj)
-    if isinstance(obj, np.ndarray):
-        return _plain(obj.tolist())
-    return obj
-
-
-def _claimed_id(payload: bytes) -> str | None:
-    """The trajectory id a refused message claims, if it is readable (so its sender sees the fault)."""
-    try:
-        doc = loads(payload, JointTrajectory.MAX_BYTES)
-    except PlanError:
-        return None
-    tid = doc.get("trajectory_id") if isinstance(doc, dict) else None
-    return tid[:128] if isinstance(tid, str) else None
-
-
-def stop_trajectory(q: np.ndarray, qd: np.ndarray, qdd: np.ndarray, limits, cell: CellModel) -> Trajectory:
-    """The shortest rest-to-rest-at-the-end quintic from the state (q, qd, qdd) to a stop that the
-    verifier accepts: a degree-5 Bezier segment with the current state at the start."""
-    for T in np.geomspace(0.05, 20.0, 60):
-        q_end = q + qd * T / 2.0
-        # Bezier control points matching position, velocity and acceleration at both ends
-        c0 = q
-        c1 = q + qd * T / 5.0
-        c2 = q + 2 * qd * T / 5.0 + qdd * T * T / 20.0
-        c5 = q_end
-        c4 = c5
-        c3 = c5
-        C = np.stack([c0, c1, c2, c3, c4, c5])
-        knots = np.r_[np.zeros(6), np.full(6, T)]
-        traj = Trajectory(knots, C)
-        rep = verify(traj, limits, cell, rest_tol=np.inf)
-        if rep.ok:
-            return traj
-    raise PlanError(ErrorCode.INTERNAL, "no stopping trajectory within the limits")
-
-
-def _auto_chain(msg: JointTrajectory, sel: dict, trust: TrustStore) -> dict | None:
-    """Why an automatic selection may not run: it must carry the task as the cell controller signed
-    it, for this task, asking for an automatic selection by the policy the planner applied. So the
-    planner's key alone cannot move the arm: it needs a task the controller signed."""
-    task = sel.get("task")
-    if not isinstance(task, dict):
-        return {"check": "selection", "message": "an automatic selection must carry the controller-signed task "
-                "that asked for it; none is in the trajectory"}
-    check = trust.verify(task, Role.CONTROLLER)
-    if not check.ok:
-        return {"check": "selection", "verdict": check.verdict.value, "key_id": check.key_id,
-                "message": f"the task of the automatic selection is not the controller's: {check.detail}"}
-    if task.get("task_id") != msg.task_id:
-        return {"check": "selection", "message": f"the trajectory is for task {msg.task_id!r} but carries the "
-                f"controller's task {task.get('task_id')!r}"}
-    asked: dict = task["selection"] if isinstance(task.get("selection"), dict) else {}
-    if asked.get("mode") != "auto":
-        return {"check": "selection", "message": f"task {msg.task_id!r} asked for an operator's selection, not an "
-                "automatic one: an operator must sign it"}
-    policy = asked.get("policy", "knee")
-    if sel.get("operator") != f"auto:{policy}" or sel.get("policy", policy) != policy:
-        return {"check": "selection", "message": f"the task asked for the '{policy}' policy, the selection says "
-                f"{sel.get('operator')!r}"}
-    return None
-
-
-def provenance(msg: JointTrajectory, trust: TrustStore) -> dict | None:
-    """Why a planner-signed trajectory may still not run: the selection it refers to must be signed
-    by an operator of the cell, or be an automatic selection that a controller-signed task asked
-    for, for this task. None when it may run."""
-    sel = msg.selection
-    if sel is None:
-        return {"check": "selection", "message": "the trajectory refers to no selection"}
-    if sel.get("task_id") != msg.task_id:
-        return {"check": "selection", "message": f"the trajectory is for task {msg.task_id!r} but refers to a "
-                f"selection of {sel.get('task_id')!r}"}
-    if "signature" not in sel and str(sel.get("operator", "")).startswith("auto:"):
-        return _auto_chain(msg, sel, trust)
-    check = trust.verify(sel, Role.OPERATOR)
-    if not check.ok:
-        return {"check": "selection", "verdict": check.verdict.value, "key_id": check.key_id,
-                "message": f"the selection it refers to is not an operator's: {check.detail}"}
-    return None
-
-
-def grant_of(msg: JointTrajectory) -> str:
-    """What a trajectory's selection grants, once: an operator's signed selection (by its signature)
-    or a controller-signed task's automatic selection (by its task). A stolen planner key and a
-    recorded selection or task therefore cannot make the arm run a second trajectory for it."""
-    import hashlib
-
-    sel = msg.selection or {}
-    sig = sel.get("signature")
-    if isinstance(sig, dict) and isinstance(sig.get("value"), str):
-        return "selection:" + hashlib.sha256(sig["value"].encode()).hexdigest()
-    return f"auto:{msg.task_id}"
-
-
-def freshness(msg: JointTrajectory, now: int, skew_s: float, required: bool) -> dict | None:
-    """Why a trajectory is too old or too new to start: past its ``expires_ns``, or issued (``stamp_ns``)
-    further ahead of this clock than the cell's clock skew. ``required``: in a cell with keys a
-    trajectory without an expiry is refused too. None when it may start."""
-    if msg.expires_ns is None:
-        return {"check": "expiry", "message": "the trajectory has no expiry (expires_ns); the cell's planner "
-                "stamps one"} if required else None
-    if now > msg.expires_ns:
-        return {"check": "expiry", "value": (now - msg.expires_ns) / 1e9, "limit": 0.0,
-                "message": f"the trajectory expired {(now - msg.expires_ns) / 1e9:.1f} s ago: select again"}
-    if msg.stamp_ns is not None and msg.stamp_ns > now + skew_s * 1e9:
-        return {"check": "expiry", "value": (msg.stamp_ns - now) / 1e9, "limit": skew_s,
-                "message": f"the trajectory is stamped {(msg.stamp_ns - now) / 1e9:.1f} s in the future (the cell's "
-                f"clocks agree to {skew_s:g} s)"}
-    return None
 
 
 class RobotSimulator:
@@ -167,17 +41,17 @@ class RobotSimulator:
         to keep them in memory."""
         self.cell, self.session, self.log = cell, session, log
         self.state_every = 1 if not max_state_hz else max(1, int(np.ceil(rate_hz * speed / max_state_hz - 1e-9)))
-        self.trust = TrustStore.of(cell.config.trust)
-        self.executed = ReplayMemory(replay_db)      # accepted trajectory ids
+        self.limits = cell.limits_vendor
+        self.admission = Admission(cell, self.limits, replay_db)
+        self.trust = self.admission.trust
+        self.executed = self.admission.executed      # accepted trajectory ids
         self.stops: list[dict] = []                  # who each stop was from (the newest 100)
         self.rate_hz, self.speed, self.idle_rate_hz = rate_hz, speed, idle_rate_hz
         self.keys = k = CellKeys(cell.cell_id)
-        self.limits = cell.limits_vendor
         self.q = np.array(cell.robot.home_q if q0 is None else q0, dtype=float)
         self.qd = np.zeros(6)
         self.qdd = np.zeros(6)
         self.model, self.data = cell.pin_model, cell.pin_model.createData()
-        self.cells = SimCells(cell)
         self.names = list(cell.joint_names)
         self.lock = threading.RLock()
         self.traj: Trajectory | None = None
@@ -201,7 +75,7 @@ class RobotSimulator:
         """Publish a RobotStatus; a reason that cannot be sent as it is (non-finite figures, odd types)
         is sent as text, so a fault is always published."""
         try:
-            payload = RobotStatus(time.time_ns(), RobotState(state), traj_id, float(progress), _plain(reason)).to_wire()
+            payload = RobotStatus(time.time_ns(), RobotState(state), traj_id, float(progress), plain(reason)).to_wire()
         except PlanError:
             payload = RobotStatus(time.time_ns(), RobotState(state), None if traj_id is None else str(traj_id)[:128],
                                   float(progress), None if reason is None else {"message": repr(reason)[:2000]}
@@ -214,11 +88,6 @@ class RobotSimulator:
         self.log(f"refused {traj_id!r}: {reason!r}")
         self._status("fault", traj_id, 0.0, reason)
 
-    def _refuse_claim(self, claimed_id, reason: dict) -> None:
-        """A refusal of a message that is not (or no longer) the planner's to send: the fault names
-        the id it claims in its reason only, so a forgery cannot fail the real task of that id."""
-        self._fault(None, {**reason, "claimed_trajectory_id": claimed_id})
-
     def _on_trajectory(self, sample) -> None:
         try:
             self._consider(sample.payload.to_bytes())
@@ -226,81 +95,23 @@ class RobotSimulator:
             self._fault(None, {"check": "internal", "message": f"could not check the trajectory: {exc!r}"})
 
     def _consider(self, payload: bytes) -> None:
-        """Refuse a trajectory on the first check it fails (message, signature and selection, replay,
-        joints, spline shape, the limits for all t, torque, start, collision, scan passes); execute it
-        otherwise."""
-        traj_id = None
-        try:
-            msg, check = JointTrajectory.from_wire_signed(payload, self.trust, Role.PLANNER)
-            traj_id = msg.trajectory_id
-        except (PlanError, ValueError, TypeError) as exc:
-            self._fault(_claimed_id(payload), {"check": "message", "message": getattr(exc, "message", str(exc))})
-            return
-        if self.trust.enabled:
-            if not check.ok:
-                self._refuse_claim(traj_id, {"check": "signature", "verdict": check.verdict.value, "key_id": check.key_id,
-                                      "message": f"not signed by the cell's planner: {check.detail}"})
-                return
-            why = provenance(msg, self.trust)
-            if why is not None:
-                self._refuse_claim(traj_id, why)
-                return
-        why = freshness(msg, now_ns(), self.cell.config.planning.clock_skew_s, self.trust.enabled)
-        if why is not None:
-            self._refuse_claim(traj_id, why)
-            return
-        replay = traj_id in self.executed
-        if replay:
-            self._refuse_claim(traj_id, {"check": "replay", "message": f"trajectory {traj_id!r} was accepted before; "
-                                  "a trajectory runs once (select again for a new one)"})
-            return
-        try:
-            traj = Trajectory.from_message(msg)
-        except (PlanError, ValueError, TypeError) as exc:
-            self._fault(traj_id, {"check": "message", "message": getattr(exc, "message", str(exc))})
-            return
-        if list(msg.joint_names) != self.names:
-            self._fault(traj_id, {"check": "joints", "message": f"joint names {msg.joint_names} differ from the "
-                                  f"arm's {self.names} (same names, same order)"})
-            return
+        """Refuse a trajectory on the first check it fails (``robot/admission.py``); execute it otherwise."""
         with self.lock:
-            busy = self.state == "executing"
+            busy = self.traj_id if self.state == "executing" else None
             q_now = self.q.copy()
-        if busy:
-            self._fault(traj_id, {"check": "busy", "message": f"executing {self.traj_id}; send a stop request first"})
-            return
-        try:
-            cell = self.cells.for_message(msg)
-            passes = list(msg.scan.passes) if msg.scan is not None else []
-        except (CellConfigError, ValueError, KeyError) as exc:
-            self._fault(traj_id, {"check": "message", "message": f"scan section: {exc}"})
-            return
-        rep = verify(traj, self.limits, cell, start_q=q_now, start_tol=1e-3, certify_collision=True, passes=passes)
-        if not rep.ok:
-            v = rep.violations[0]
-            reason: dict[str, object] = {
-                "check": v.kind, "joint": v.joint, "t_s": v.t_s, "value": v.value, "limit": v.limit,
-                "message": v.describe(), "violations": [x.to_dict() for x in rep.violations]}
-            if v.bodies:
-                reason["bodies"] = list(v.bodies)
-            self._fault(traj_id, reason)
-            return
-        grant = grant_of(msg) if self.trust.enabled else None
-        with self.lock:
-            if grant is not None and grant in self.executed:
-                self._refuse_claim(traj_id, {"check": "replay", "message": "the selection this trajectory refers to "
-                                             "was used for another trajectory before: one selection, one run"})
+        adm = self.admission.check(payload, q_now, busy)
+        if isinstance(adm, Admitted):
+            with self.lock:
+                refused = self.admission.commit(adm)      # written (durably) before the arm moves
+                if refused is None:
+                    self._set(adm.traj, adm.trajectory_id)
+                    self.counts["accepted"] += 1
+            if refused is None:
+                self.log(f"executing {adm.trajectory_id!r} ({adm.traj.duration_s:.2f} s)")
+                self._status("executing", adm.trajectory_id, 0.0, None)
                 return
-            if not self.executed.add(traj_id):        # written (durably) before the arm moves
-                self._refuse_claim(traj_id,
-                                   {"check": "replay", "message": f"trajectory {traj_id!r} was accepted before"})
-                return
-            if grant is not None:
-                self.executed.add(grant)
-            self._set(traj, traj_id)
-            self.counts["accepted"] += 1
-        self.log(f"executing {traj_id!r} ({traj.duration_s:.2f} s)")
-        self._status("executing", traj_id, 0.0, None)
+            adm = refused
+        self._fault(adm.trajectory_id, adm.reason)
 
     def _on_stop(self, sample) -> None:
         """Obey every stop (never blocked by its form or signature); note who it says it is from."""
@@ -424,4 +235,4 @@ class RobotSimulator:
         self.stop_flag.set()
         self.thread.join(5)
         undeclare(self.sub, self.sub_stop, self.pub_js, self.pub_st, self.token)
-        self.executed.close()
+        self.admission.close()

@@ -22,8 +22,8 @@ import zenoh
 from scancell.cell import transforms as tf
 from scancell.cell.kinematics import fk_batch
 from scancell.cell.motion.trajectory import Trajectory
+from scancell.cell.placements import PlannedCells
 from scancell.cell.raycast import CellScene, LaserOptics
-from scancell.scanner_sim.cell_state import SimCells
 from scancell.schemas.errors import PlanError
 from scancell.schemas.keys import CellKeys, Component
 from scancell.schemas.messages import JointState, JointTrajectory, LaserProfile
@@ -122,7 +122,7 @@ class ScannerSimulator:
         self.cell, self.session, self.log = cell, session, log
         self.as_built = as_built
         self.model = LaserModel(self._scanned(cell))
-        self.cells = SimCells(cell)
+        self.cells = PlannedCells(cell)
         self.trust = TrustStore.of(cell.config.trust)
         self.models: dict[int, LaserModel] = {id(cell): self.model}
         self.model_of: dict[str, LaserModel] = {}

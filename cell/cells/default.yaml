@@ -7,6 +7,21 @@ robot:
     position: [0.0, 0.0, 0.0]
     quaternion: [0.0, 0.0, 0.0, 1.0]
   limits: vendor                # vendor | paper: default limits for planning when a task has none
+  # The arm's controller. `scancell sim robot` is the simulated EC66 on Zenoh; `scancell robot ec66`
+  # drives an Elite EC controller through its own protocol (`scancell sim robot --vendor-protocol`
+  # serves that protocol from the simulated arm). Transparent transmission: a point every period_ms,
+  # the controller's lookahead_ms and smoothness; stream_ahead_s of points kept in its buffer; the
+  # link is lost after monitor_timeout_periods monitor periods (8 ms) without a packet.
+  controller:
+    kind: sim                   # sim | elite
+    host: 192.168.1.200         # the controller's address (Elite's factory default)
+    cmd_port: 8055              # JSON-RPC commands
+    monitor_port: 8056          # the state stream, a packet every 8 ms
+    period_ms: 8
+    lookahead_ms: 200
+    smoothness: 0.1
+    stream_ahead_s: 0.5
+    monitor_timeout_periods: 3
 
 table:
   # Box, top face at top_z; the robot base stands on it (base_link vs table never checked).

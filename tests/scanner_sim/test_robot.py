@@ -214,7 +214,7 @@ def test_the_planned_scan_trajectory_is_executed(cell, scan_rig, scan_message):
 
 
 def test_the_replay_memory_is_durable_and_bounded(tmp_path):
-    from scancell.scanner_sim.replay import ReplayMemory
+    from scancell.robot.replay import ReplayMemory
 
     m = ReplayMemory(tmp_path / "r.sqlite3", limit=1500)
     assert m.add("a") and not m.add("a") and "a" in m and "b" not in m

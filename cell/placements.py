@@ -1,4 +1,4 @@
-"""The simulated cell's physical state: the part lies where the trajectory's task put it.
+"""The cell a trajectory was planned in: the part lies where the trajectory's task put it.
 
 A JointTrajectory of a scan task names the workpiece it was planned for (source, scale, X_WP); the
 simulators model that part, so a task that moves the workpiece is executed and scanned against the
@@ -18,7 +18,7 @@ if TYPE_CHECKING:
 
 
 
-class SimCells:
+class PlannedCells:
     """The base cell and its variants with other workpieces, built once each."""
 
     def __init__(self, cell: CellModel, capacity: int = 8) -> None:
