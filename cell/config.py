@@ -273,6 +273,12 @@ def parse_cell(doc: dict, source: str = "<memory>", base_dir: Path | None = None
     )
 
 
+def controller_alarms() -> dict[int, str]:
+    """An Elite controller's alarm codes and their texts (``cell/controllers/elite_alarms.yaml``): what the
+    simulated controller raises and the text the adapter publishes with a code."""
+    return {int(k): str(v) for k, v in read_yaml(CELL_DIR / "controllers" / "elite_alarms.yaml")["alarms"].items()}
+
+
 def load_cell(path: Path | str | None = None) -> CellConfig:
     """Load and validate a cell YAML file (the default cell when ``path`` is None)."""
     path = Path(path) if path is not None else DEFAULT_CELL

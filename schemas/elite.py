@@ -66,13 +66,13 @@ def pack_monitor(values: dict[str, Any], size: int = PACKET_SIZE) -> bytes:
         if name == "MessageSize":
             flat.append(size)
             continue
-        v = values.get(name, 0)
+        v = values.get(name)
         if len(fmt) > 1:
             seq = list(v) if v is not None else []
             seq = (seq + [0] * len(fmt))[: len(fmt)]
             flat.extend(int(x) if fmt[0] in "iIQB" else float(x) for x in seq)
         else:
-            flat.append(int(v) if fmt in "iIQB" else float(v))
+            flat.append(int(v or 0) if fmt in "iIQB" else float(v or 0.0))
     body = struct.pack(MONITOR_FORMAT, *flat)
     if size < len(body):
         raise ValueError(f"a monitor packet holds at least {len(body)} bytes, not {size}")
