@@ -42,6 +42,8 @@ if TYPE_CHECKING:
     from scancell.cell.model import CellModel
 
 IDLE_STATE_PERIOD_S = 0.1
+# alarm codes (cell/controllers/elite_alarms.yaml) that name a fault of their own
+ALARM_KINDS = {1001: "estop", 1002: "collision", 1003: "servo_off", 1004: "underrun", 1008: "link_lost"}
 STATUS_PERIOD_S = 0.1
 
 
@@ -83,6 +85,8 @@ class EC66Robot:
         self.names = list(cell.joint_names)
         self.timeout_s = self.cfg.monitor_timeout_periods * elite.MONITOR_PERIOD_S
         self.lock = threading.RLock()
+        self.pub_lock = threading.Lock()
+        self._undeclared = False
         self.latest: dict[str, Any] | None = None
         self.latest_mono = 0.0
         self.last_idle_state = 0.0
@@ -116,7 +120,13 @@ class EC66Robot:
             payload = RobotStatus(time.time_ns(), state, None if traj_id is None else str(traj_id)[:128],
                                   float(progress), None if reason is None else {"message": repr(reason)[:2000]}
                                   ).to_wire()
-        self.pub_st.put(payload)
+        self._put(self.pub_st, payload)
+
+    def _put(self, pub, payload: bytes) -> None:
+        """One put at a time on the adapter's publishers (a Zenoh publisher is not shared between threads)."""
+        with self.pub_lock:
+            if not self._undeclared:
+                pub.put(payload)
 
     def _fault(self, traj_id, reason: dict) -> None:
         with self.lock:
@@ -151,7 +161,7 @@ class EC66Robot:
             self.last_idle_state = now
             msg = JointState(received_ns, self.names, q.tolist(), qd.tolist(), tau.tolist(),
                              run.trajectory_id if run is not None else None, t_plan)
-            self.pub_js.put(msg.to_wire(check=False))
+            self._put(self.pub_js, msg.to_wire(check=False))
             self.counts["states"] += 1
         if run is not None and not run.cancel.is_set():
             self._check_motion(run, fields)
@@ -170,6 +180,16 @@ class EC66Robot:
         else:
             return
         threading.Thread(target=self._abort, args=(run, kind), name="ec66-abort", daemon=True).start()
+
+    def _cause(self) -> str | None:
+        """The fault the controller is in, if any (asked, not read from the last packet)."""
+        try:
+            state = RobotState(self.client.call("getRobotState"))
+            servo = bool(self.client.call("getServoStatus"))
+        except (ControllerError, LinkLost, ValueError):
+            return None
+        return {RobotState.ESTOP: "estop", RobotState.COLLISION: "collision", RobotState.ERROR: "alarm"}.get(
+            state, None if servo else "servo_off")
 
     def _alarm(self) -> tuple[int | None, str | None]:
         """The controller's newest alarm: its code and the text the alarm table gives it."""
@@ -190,6 +210,7 @@ class EC66Robot:
         self._halt()
         if message is None:
             code, text = self._alarm()
+            kind = ALARM_KINDS.get(code, kind) if code is not None else kind
             message = {"estop": "emergency stop", "collision": "collision detected", "servo_off": "servo power off",
                        "alarm": "controller alarm"}.get(kind, kind)
             message = f"{message}: {text}" if text else message
@@ -361,7 +382,11 @@ class EC66Robot:
                 run.sent = k + 1
                 self._progress(run)
         except ControllerError as exc:
-            self._abort(run, "refused", exc.code, f"the controller refused {exc.method}: {exc.message}")
+            cause = self._cause()        # a point refused because of an alarm is that alarm's fault
+            if cause is not None:
+                self._abort(run, cause)
+            else:
+                self._abort(run, "refused", exc.code, f"the controller refused {exc.method}: {exc.message}")
             return
         except LinkLost as exc:
             self._abort(run, "link_lost", None, str(exc))
@@ -444,9 +469,11 @@ class EC66Robot:
             self._halt()
         self._closing.set()
         self.watchdog.join(2)
-        undeclare(self.sub, self.sub_stop, self.pub_js, self.pub_st, self.token)
         if self.monitor is not None:
             self.monitor.close()
+        with self.pub_lock:
+            self._undeclared = True
+            undeclare(self.sub, self.sub_stop, self.pub_js, self.pub_st, self.token)
         self.client.close()
         self.admission.close()
 

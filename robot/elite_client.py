@@ -93,6 +93,7 @@ class MonitorStream:
         self.sock.settimeout(None)
         self._closing = False
         self.packets = 0
+        self.errors: list[str] = []
         self.thread = threading.Thread(target=self._run, name="ec66-monitor", daemon=True)
         self.thread.start()
 
@@ -116,7 +117,11 @@ class MonitorStream:
                 packet = head + self._read(size - 4)
                 received = time.time_ns()
                 self.packets += 1
-                self.on_packet(elite.unpack_monitor(packet), received)
+                try:
+                    self.on_packet(elite.unpack_monitor(packet), received)
+                except Exception as exc:  # noqa: BLE001 - a packet the caller cannot take ends nothing
+                    self.errors.append(repr(exc))
+                    del self.errors[:-10]
         except (OSError, LinkLost, ValueError, struct.error) as exc:
             reason = str(exc) or type(exc).__name__
         if not self._closing:

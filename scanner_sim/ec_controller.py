@@ -107,6 +107,7 @@ class EliteControllerSim:
         self.tt_response = True
         self.tt_client: object | None = None               # the connection that initialised TT
         self.refusals: dict[str, str] = {}                 # method -> message of an injected refusal
+        self.delays: dict[str, float] = {}                 # method -> seconds its replies are held back
         self.monitor_silent = False
         self.executed_t: collections.deque[float] = collections.deque(maxlen=EXECUTED_KEEP)
         self.executed_q: collections.deque[np.ndarray] = collections.deque(maxlen=EXECUTED_KEEP)
@@ -193,6 +194,11 @@ class EliteControllerSim:
         with self.lock:
             self.refusals[method] = message
 
+    def slow_down(self, method: str, seconds: float) -> None:
+        """From now on ``method`` is answered ``seconds`` late (a congested link, an overloaded controller)."""
+        with self.lock:
+            self.delays[method] = float(seconds)
+
     def go_silent(self) -> None:
         """The monitor stream stops (a cable pulled on the state port, a frozen controller)."""
         self.monitor_silent = True
@@ -264,7 +270,9 @@ class EliteControllerSim:
         if handler is None:
             return elite.error_line(rid, elite.METHOD_NOT_FOUND, f"unknown method {method!r}")
         with self.lock:
-            refused = self.refusals.get(method)
+            refused, delay = self.refusals.get(method), self.delays.get(method, 0.0)
+        if delay:
+            time.sleep(delay)
         if refused is not None:
             return elite.error_line(rid, elite.REFUSED, refused)
         try:

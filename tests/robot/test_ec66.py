@@ -35,3 +35,163 @@ def test_a_verified_trajectory_runs_as_planned_at_1_ms(cell, vendor):
     worst = max(np.max(np.abs(np.array(s["position"]) - traj.evaluate([s["trajectory_time_s"]])[0])) for s in run)
     assert worst < 0.01, worst
     assert [s for s in vendor.status if s.get("trajectory_id") == "good" and s["state"] == "executing"]
+
+
+def _moving(vendor):
+    eventually(lambda: vendor.sim.state == RobotState.PLAY and np.max(np.abs(vendor.sim.qd)) > 0.05, 30,
+               "the arm moving")
+
+
+def _stopped_short(vendor, traj, q_end):
+    """The arm rests before the end of the trajectory, and the controller holds no stream."""
+    vendor.wait_rest()
+    assert np.max(np.abs(vendor.q() - q_end)) > 0.01
+    assert vendor.sim.tt is None or vendor.sim.tt.t0 is None
+
+
+FAULTS = [
+    ("estop", lambda s: s.press_estop(), 1001),
+    ("collision", lambda s: s.bump(), 1002),
+    ("servo_off", lambda s: s.servo_power_off(), 1003),
+    ("alarm", lambda s: s.alarm(2042), 2042),
+    ("underrun", lambda s: s.slow_down("tt_put_servo_joint_to_buf", 0.05), 1004),
+    ("refused", lambda s: s.refuse("tt_put_servo_joint_to_buf", "the buffer is locked by the pendant"), -32000),
+]
+
+
+@pytest.mark.parametrize("fault,inject,code", FAULTS, ids=[f for f, _, _ in FAULTS])
+def test_a_fault_during_motion_reaches_robot_status_with_the_arm_stopped(cell, vendor, fault, inject, code):
+    q0 = vendor.q()
+    traj = move(cell, q0, DQ, 2.5)
+    vendor.send(traj, f"f-{fault}")
+    vendor.wait_status(f"f-{fault}", ("executing",))
+    _moving(vendor)
+    inject(vendor.sim)
+    st = vendor.wait_fault(fault)
+    validate_message(st, "robot_status")
+    r = st["reason"]
+    assert r["check"] == "controller" and r["code"] == code and st["trajectory_id"] == f"f-{fault}", r
+    assert r["message"], r
+    if fault in ("estop", "collision", "servo_off", "underrun"):
+        assert vendor.robot.alarms[code] in r["message"]          # the controller's own text with its code
+    _stopped_short(vendor, traj, q0 + DQ)
+    assert not [s for s in vendor.status if s.get("trajectory_id") == f"f-{fault}" and s["state"] == "done"]
+
+
+def test_a_silent_monitor_is_a_lost_link_and_the_arm_is_stopped(cell):
+    """Three monitor periods without a packet (the cell's default) is a lost link: the adapter stops the arm
+    through the command link, which still works."""
+    rig = VendorRig(cell, timeout_periods=cell.config.controller.monitor_timeout_periods)
+    try:
+        q0 = rig.q()
+        traj = move(cell, q0, DQ, 2.5)
+        rig.send(traj, "silent")
+        rig.wait_status("silent", ("executing",))
+        _moving(rig)
+        rig.sim.go_silent()
+        st = rig.wait_fault("link_lost")
+        assert "no monitor packet" in st["reason"]["message"]
+        _stopped_short(rig, traj, q0 + DQ)
+    finally:
+        rig.close()
+
+
+def test_dropped_links_stop_the_arm_and_the_adapter_reconnects(cell, vendor):
+    q0 = vendor.q()
+    traj = move(cell, q0, DQ, 2.5)
+    vendor.send(traj, "drop")
+    vendor.wait_status("drop", ("executing",))
+    _moving(vendor)
+    vendor.sim.drop_links()
+    st = vendor.wait_fault("link_lost")
+    assert st["trajectory_id"] == "drop"
+    _stopped_short(vendor, traj, q0 + DQ)
+    assert 1008 in vendor.sim.alarms                 # the controller itself stopped the stream it lost
+    vendor.sim._rpc_clearAlarm({}, None)
+    eventually(lambda: vendor.robot.link_down is None and vendor.robot.latest is not None, 30, "the links back")
+    q1 = vendor.q()
+    vendor.send(move(cell, q1, [0.05] * 6, 0.6), "after-drop")
+    assert vendor.wait_status("after-drop", ("done", "fault"))["state"] == "done"
+
+
+def test_a_stop_request_stops_the_arm_through_the_controller(cell, vendor):
+    q0 = vendor.q()
+    traj = move(cell, q0, DQ, 2.5)
+    vendor.send(traj, "to-stop")
+    vendor.wait_status("to-stop", ("executing",))
+    _moving(vendor)
+    vendor.stop()
+    assert vendor.wait_status("to-stop:stop", ("done",))
+    _stopped_short(vendor, traj, q0 + DQ)
+    assert not [s for s in vendor.status if s.get("trajectory_id") == "to-stop" and s["state"] == "done"]
+
+
+def test_closing_the_adapter_while_the_arm_moves_stops_it(cell):
+    rig = VendorRig(cell)
+    try:
+        q0 = rig.q()
+        traj = move(cell, q0, DQ, 2.5)
+        rig.send(traj, "closing")
+        rig.wait_status("closing", ("executing",))
+        _moving(rig)
+        rig.robot.close()
+        _stopped_short(rig, traj, q0 + DQ)
+    finally:
+        rig.robot.close = lambda: None
+        rig.close()
+
+
+NOT_READY = [
+    ("mode", lambda s: setattr(s, "mode", RobotMode.TECH)),
+    ("servo_off", lambda s: setattr(s, "servo", False)),
+    ("alarm", lambda s: s.alarm(2042)),
+    ("estop", lambda s: s.press_estop()),
+    ("collision", lambda s: s.bump()),
+]
+
+
+@pytest.mark.parametrize("fault,make", NOT_READY, ids=[f for f, _ in NOT_READY])
+def test_a_controller_not_ready_refuses_before_any_motion(cell, vendor, fault, make):
+    make(vendor.sim)
+    q0 = vendor.q()
+    vendor.send(move(cell, q0, DQ, 1.0), f"nr-{fault}")
+    st = vendor.wait_status(f"nr-{fault}", ("fault", "executing"))
+    assert st["state"] == "fault" and st["reason"]["check"] == "controller", st
+    assert st["reason"]["fault"] == fault and st["reason"]["message"], st["reason"]
+    assert vendor.sim.counts["points"] == 0 and np.array_equal(vendor.q(), q0)
+
+
+def test_the_adapter_refuses_what_the_simulated_arm_refuses(cell, vendor):
+    """The same admission as the simulated arm: a start away from the measured joints, a limit broken, a
+    garbage payload; no point reaches the controller."""
+    q0 = vendor.q()
+    away = Trajectory.through(np.stack([q0 + 0.05, q0 + 0.1]), np.array([2.0]))
+    vendor.send(away, "away")
+    st = vendor.wait_status("away", ("fault", "executing"))
+    assert st["state"] == "fault" and st["reason"]["check"] == "start", st
+    vendor.send(move(cell, q0, [2.0, 0, 0, 0, 0, 0], 1.3), "too-fast")
+    st = vendor.wait_status("too-fast", ("fault", "executing"))
+    assert st["state"] == "fault" and st["reason"]["check"] == "velocity", st
+    n = len(vendor.status)
+    vendor.pub.put(b'{"trajectory_id": "junk", "knots": [1, 2')
+    eventually(lambda: [s for s in vendor.status[n:] if s["state"] == "fault"], 30, "the refusal of junk")
+    assert vendor.sim.counts["points"] == 0
+
+
+def test_a_dry_run_at_reduced_speed_scales_time(cell):
+    """``speed_scale`` 0.5: the trajectory takes twice as long, re-verified, and the states carry the plan's
+    own time (the scanner poses from the plan)."""
+    rig = VendorRig(cell, speed_scale=0.5)
+    try:
+        q0 = rig.q()
+        traj = move(cell, q0, DQ, 0.8)
+        rig.send(traj, "dry")
+        assert rig.wait_status("dry", ("done", "fault"))["state"] == "done"
+        t, q = rig.sim.executed()
+        assert t[-1] - t[0] > 1.9 * traj.duration_s
+        assert np.max(np.abs(q - traj.evaluate((t - rig.sim.stream_starts[-1]) * 0.5))) < 1e-4
+        ts = [s["trajectory_time_s"] for s in rig.states if s.get("trajectory_id") == "dry"
+              and s.get("trajectory_time_s") is not None]
+        assert max(ts) <= traj.duration_s + 1e-9 and max(ts) > 0.9 * traj.duration_s
+    finally:
+        rig.close()
