@@ -443,10 +443,14 @@ class EliteControllerSim:
                 self._raise(1004)
                 return
             self.tt = _Stream(st.period_s, st.lookahead_s)      # the stream ended at rest: TT stays on
+            self.executed_t.append(t)
+            self.executed_q.append(q)
+            self.q, self.qd, self.qdd = q, np.zeros(6), np.zeros(6)
+            return
         qd = (q - q_prev) / SERVO_DT_S
         self.qdd = (qd - qd_prev) / SERVO_DT_S
         self.q, self.qd = q, qd
-        if moving or dry:
+        if moving:
             self.executed_t.append(t)
             self.executed_q.append(q)
         lim, tol = self.limits, self.tolerance
