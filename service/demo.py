@@ -64,10 +64,16 @@ def cell_dir(out: Path, cell_id: str, multi: bool) -> Path:
 
 
 def start_cell(out: Path, speed: float, log, secure: bool = True, cell_files: list[Path] | None = None,
-               operators=("operator",), as_built: int | None = None) -> tuple[str, list, Bundle | None]:
+               operators=("operator",), as_built: int | None = None,
+               robot: str = "sim") -> tuple[str, list, Bundle | None]:
     """One router plus, for each cell file, its planner, simulators and recorder as processes;
     returns (endpoint, processes, the secure bundle or None). Secure: every process has its role's
-    account and the router enforces the allow-list of every cell; each planner signs with its key."""
+    account and the router enforces the allow-list of every cell; each planner signs with its key.
+    ``robot`` "ec66": the arm is the simulated controller behind Elite's own protocol
+    (``scancell sim robot --vendor-protocol``), driven by the real adapter (``scancell robot ec66``)
+    in real time; "sim": the simulated arm on Zenoh at ``speed``."""
+    if robot not in ("sim", "ec66"):
+        raise ValueError(f"robot must be 'sim' or 'ec66', not {robot!r}")
     from scancell.cell.config import DEFAULT_CELL, load_cell
 
     files = [Path(f) for f in (cell_files or [DEFAULT_CELL])]
@@ -86,29 +92,40 @@ def start_cell(out: Path, speed: float, log, secure: bool = True, cell_files: li
         built = [] if as_built is None else ["--as-built", str(as_built)]
         rec = ["--out", str(d / "recording"), "--chunk-s", "0.5"]
         tag = "" if len(files) == 1 else f"{cid}-"
+        replay = ["--replay-db", str(d / "robot.sqlite3")]
         if bundle is not None:
             def z(role: str, cid=cid) -> list[str]:
                 return ["--zenoh", str(bundle.config(cid, role)), "--cell", str(bundle.cell_file(cid))]
-
-            cmds += [(f"{tag}planner", [exe, "serve", *z("planner"), *state, "--signing-key",
-                                        str(bundle.planner_key(cid))]),
-                     (f"{tag}robot", [exe, "sim", "robot", *z("robot"), *sims, "--replay-db",
-                                      str(d / "robot.sqlite3")]),
-                     (f"{tag}scanner", [exe, "sim", "scanner", *z("scanner"), *sims, *built]),
-                     (f"{tag}assembler", [exe, "sim", "assembler", *z("assembler"), *sims]),
-                     (f"{tag}recorder", [exe, "record", *z("recorder"), *rec])]
         else:
-            cell = ["--cell", str(f), "--connect", ep]
-            cmds += [(f"{tag}planner", [exe, "serve", *cell, *state]),
-                     (f"{tag}sim", [exe, "sim", "all", *cell, *sims, *built, "--replay-db",
-                                    str(d / "robot.sqlite3")]),
-                     (f"{tag}recorder", [exe, "record", *cell, *rec])]
+            def z(role: str, cid=cid, f=f) -> list[str]:
+                return ["--cell", str(f), "--connect", ep]
+        cmds.append((f"{tag}planner", [exe, "serve", *z("planner"), *state,
+                                       *(["--signing-key", str(bundle.planner_key(cid))] if bundle else [])]))
+        if robot == "ec66":
+            ports = [str(free_port()), str(free_port())]
+            vendor = ["--cmd-port", ports[0], "--monitor-port", ports[1]]
+            cmds += [(f"{tag}ec66-controller", [exe, "sim", "robot", "--vendor-protocol", "--cell", str(f),
+                                                "--host", "127.0.0.1", *vendor]),
+                     # the simulated controller shares the machine's cores with the planner: a lost link
+                     # is half a second without state here, not a real controller's 3 periods
+                     (f"{tag}robot", [exe, "robot", "ec66", "--host", "127.0.0.1", *vendor, *z("robot"), *replay,
+                                      "--monitor-timeout-periods", "60"])]
+        elif bundle is not None:
+            cmds.append((f"{tag}robot", [exe, "sim", "robot", *z("robot"), *sims, *replay]))
+        if bundle is not None or robot == "ec66":
+            cmds += [(f"{tag}scanner", [exe, "sim", "scanner", *z("scanner"), *sims, *built]),
+                     (f"{tag}assembler", [exe, "sim", "assembler", *z("assembler"), *sims])]
+        else:
+            cmds.append((f"{tag}sim", [exe, "sim", "all", *z("sim"), *sims, *built, *replay]))
+        cmds.append((f"{tag}recorder", [exe, "record", *z("recorder"), *rec]))
     procs = []
     for name, cmd in cmds:
         logf = open(logs / f"{name}.log", "w")  # noqa: SIM115 - the process writes it until the demo ends
         procs.append((name, subprocess.Popen(cmd, stdout=logf, stderr=subprocess.STDOUT)))
         if name == "router":
             wait_port(int(ep.rsplit(":", 1)[1]))
+        if name.endswith("ec66-controller"):
+            wait_port(int(cmd[cmd.index("--monitor-port") + 1]))     # the adapter connects at its start
     log(f"started router on {ep} ({'accounts, access control and signatures from ' + str(bundle.root) if bundle else 'open'}), "
         f"and for {len(files)} cell(s) the planner, simulators and recorder (logs in {logs})")
     return ep, procs, bundle
@@ -152,13 +169,13 @@ CELL_FILES = ("default.yaml", "cell2.yaml")      # the demo's cells, in cell/cel
 
 def run(out: Path, operator: bool = False, population: int | None = None, generations: int | None = None,
         speed: float = 20.0, log=print, secure: bool = True, cells: int = 1, hold=None,
-        task_path: Path | None = None, as_built: int | None = None) -> dict:
+        task_path: Path | None = None, as_built: int | None = None, robot: str = "sim") -> dict:
     """The demo on ``cells`` cells (1 or 2) sharing one router; with two, each cell's files go to
     ``out/<cell_id>`` and the summary has one entry per cell. With ``operator`` an operator selects
     on the console; once scanned, the cell and its console keep running until ``hold()`` returns
     (the command line: until Ctrl-C), so the operator can look at the result. ``task_path`` is a
     ScanTask JSON file to run instead of the embedded example (its workpiece, if it names one, is
-    used on every cell)."""
+    used on every cell). ``robot`` "ec66": the arm through Elite's own protocol, in real time."""
     from scancell.cell import model as cell_model
     from scancell.cell.config import CELL_DIR
 
@@ -174,7 +191,7 @@ def run(out: Path, operator: bool = False, population: int | None = None, genera
         for sub in ("recording", "clouds"):
             shutil.rmtree(d / sub, ignore_errors=True)
         d.mkdir(parents=True, exist_ok=True)
-    ep, procs, bundle = start_cell(out, speed, log, secure, files, as_built=as_built)
+    ep, procs, bundle = start_cell(out, speed, log, secure, files, as_built=as_built, robot=robot)
     if bundle is not None:
         models = [cell_model.load(bundle.cell_file(m.cell_id)) for m in models]
     drives: dict = {}

@@ -26,22 +26,72 @@ from scancell.service.cli.common import (
 from scancell.service.cli.planner import cmd_select, cmd_serve, cmd_watch
 
 
+def _replay_db(args, cell) -> Path:
+    return Path(args.replay_db) if args.replay_db else \
+        Path(os.environ.get("XDG_STATE_HOME", Path.home() / ".local" / "state")) / "scancell" / \
+        f"robot-{cell.cell_id}.sqlite3"
+
+
+def _sim_vendor(args, cell) -> int:
+    """The simulated EC66 behind Elite's own protocol (no Zenoh: ``scancell robot ec66`` is its robot role)."""
+    from scancell.scanner_sim.ec_controller import EliteControllerSim
+
+    cfg = cell.config.controller
+    sim = EliteControllerSim(cell, host=args.host or "127.0.0.1", cmd_port=args.cmd_port or cfg.cmd_port,
+                             monitor_port=args.monitor_port or cfg.monitor_port, log=say)
+    say(f"simulated EC66 controller (Elite protocol): commands on {sim.host}:{sim.cmd_port}, monitor on "
+        f"{sim.host}:{sim.monitor_port}")
+    wait_signal()
+    sim.close()
+    return 0
+
+
+def cmd_robot(args) -> int:
+    """``scancell robot ec66``: the cell's robot role for an Elite EC66 controller."""
+    from dataclasses import replace
+
+    from scancell.robot.ec66 import EC66Robot, with_endpoint
+    from scancell.robot.elite_client import LinkLost
+
+    cell = load_cell(args.cell)
+    cfg = with_endpoint(cell.config.controller, args.host, args.cmd_port, args.monitor_port)
+    if args.monitor_timeout_periods:
+        cfg = replace(cfg, monitor_timeout_periods=args.monitor_timeout_periods)
+    session = open_session(args, server=not args.connect)
+    try:
+        robot = EC66Robot(cell, session, cfg, speed_scale=args.speed_scale, replay_db=str(_replay_db(args, cell)),
+                          log=say)
+    except LinkLost as exc:
+        session.close()
+        emit({"code": "UNREACHABLE", "message": f"{exc}: check the controller's address (--host), that it is on "
+              "and in remote mode, and that ports 8055/8056 are open", "details": {"host": cfg.host}})
+        return 3
+    say(f"robot role for cell '{cell.cell_id}' on the EC66 at {cfg.host} (period {cfg.period_ms} ms, lookahead "
+        f"{cfg.lookahead_ms} ms" + (f", dry run at x{args.speed_scale:g} speed" if args.speed_scale != 1 else "") + ")")
+    wait_signal()
+    robot.close()
+    session.close()
+    return 0
+
+
 def cmd_sim(args) -> int:
     import signal
     import threading
 
     cell = load_cell(args.cell)
+    if args.vendor_protocol:
+        if args.component != "robot":
+            raise SystemExit("--vendor-protocol simulates the robot's controller: use `scancell sim robot "
+                             "--vendor-protocol`")
+        return _sim_vendor(args, cell)
     session = open_session(args, server=not args.connect)
     parts: list = []
     which = ("robot", "scanner", "assembler") if args.component == "all" else (args.component,)
     if "robot" in which:
         from scancell.scanner_sim.robot import RobotSimulator
 
-        replay_db = Path(args.replay_db) if args.replay_db else \
-            Path(os.environ.get("XDG_STATE_HOME", Path.home() / ".local" / "state")) / "scancell" / \
-            f"robot-{cell.cell_id}.sqlite3"
         parts.append(RobotSimulator(cell, session, rate_hz=args.rate_hz, speed=args.speed, log=say,
-                                    max_state_hz=args.max_state_hz or None, replay_db=str(replay_db)))
+                                    max_state_hz=args.max_state_hz or None, replay_db=str(_replay_db(args, cell))))
     if "scanner" in which:
         from scancell.scanner_sim.scanner import ScannerSimulator
 
@@ -126,7 +176,7 @@ def cmd_demo(args) -> int:
     summary = demo.run(Path(args.out), operator=args.operator, population=args.population,
                        generations=args.generations, speed=args.speed, log=say, secure=not args.insecure,
                        cells=args.cells, hold=wait_signal, task_path=Path(args.task) if args.task else None,
-                       as_built=args.as_built)
+                       as_built=args.as_built, robot=args.robot)
     emit(summary)
     return 0
 
@@ -174,6 +224,26 @@ def add_service(add):
     p.add_argument("--out", default="out/clouds", help="where the assembler writes PLY and quality files")
     p.add_argument("--replay-db", metavar="FILE", help="the robot's memory of accepted trajectories, kept across "
                    "restarts (default: $XDG_STATE_HOME/scancell/robot-<cell_id>.sqlite3)")
+    p.add_argument("--vendor-protocol", action="store_true", help="robot only: the simulated EC66 behind Elite's own "
+                   "protocol (JSON-RPC commands, the 8 ms monitor stream) instead of on Zenoh; drive it with "
+                   "`scancell robot ec66 --host 127.0.0.1`")
+    p.add_argument("--host", help="--vendor-protocol: the address to serve on (default 127.0.0.1)")
+    p.add_argument("--cmd-port", type=int, help="--vendor-protocol: the command port (default: the cell's, 8055)")
+    p.add_argument("--monitor-port", type=int, help="--vendor-protocol: the monitor port (default: the cell's, 8056)")
+    p.add_argument("--cell", help="cell YAML (default: the built-in default cell)")
+    zenoh_args(p)
+    p = add("robot", "The cell's robot role on a real arm controller: `robot ec66` drives an Elite EC66 through its "
+            "own protocol (transparent transmission), after every check the simulated arm applies.", cmd_robot)
+    p.add_argument("controller", choices=("ec66",))
+    p.add_argument("--host", help="the controller's address (default: the cell's robot.controller.host)")
+    p.add_argument("--cmd-port", type=int, help="its JSON-RPC port (default: the cell's, 8055)")
+    p.add_argument("--monitor-port", type=int, help="its monitor port (default: the cell's, 8056)")
+    p.add_argument("--monitor-timeout-periods", type=int, help="monitor periods (8 ms) without a packet that make a "
+                   "lost link (default: the cell's, 3; more when the controller is simulated on a busy machine)")
+    p.add_argument("--speed-scale", type=float, default=1.0, help="a dry run: every trajectory slowed to this "
+                   "fraction of its speed (time scaled by 1/S, verified again), e.g. 0.1 for commissioning")
+    p.add_argument("--replay-db", metavar="FILE", help="the robot's memory of accepted trajectories, kept across "
+                   "restarts (default: $XDG_STATE_HOME/scancell/robot-<cell_id>.sqlite3)")
     p.add_argument("--cell", help="cell YAML (default: the built-in default cell)")
     zenoh_args(p)
     p = add("router", "Run a Zenoh router (the Python binding in router mode) for a multi-process cell.", cmd_router)
@@ -212,6 +282,9 @@ def add_service(add):
                    "signatures) instead of with generated credentials")
     p.add_argument("--as-built", type=int, metavar="SEED", help="the scanner scans the part as built (seeded dents "
                    "and bumps, a placement error): the report gives the deviation map, the defects and the verdict")
+    p.add_argument("--robot", choices=("sim", "ec66"), default="sim", help="ec66: the arm is the simulated EC66 "
+                   "behind Elite's own protocol, driven by the real adapter (`scancell robot ec66`) in real time "
+                   "(--speed then applies to nothing: a controller runs at its own clock)")
     p = add("watch", "Live view of planning progress, Pareto fronts, trajectories and robot status.", cmd_watch)
     p.add_argument("--duration", type=float, help="stop after this many seconds (default: until Ctrl-C)")
     p.add_argument("--cell", help="cell YAML, for its cell_id")
