@@ -53,6 +53,18 @@ services:
       - secure:/secure:ro
       - state:/data/state
 
+  # A real EC66 instead of the simulated arm: `docker compose --profile ec66 up --scale robot=0`, with
+  # EC66_HOST the controller's address (remote mode, transparent transmission allowed; README, "A real EC66").
+  robot-ec66:
+    <<: *scancell
+    profiles: ["ec66"]
+    command: ["robot", "ec66", "--host", "${EC66_HOST:-192.168.1.200}", "--cell", "/secure/${CELL_ID:-cell1}/cell.yaml",
+              "--zenoh", "/secure/${CELL_ID:-cell1}/robot.json5", "--replay-db", "/data/state/robot-${CELL_ID:-cell1}.sqlite3"]
+    network_mode: host                 # the controller is on the cell's network, not the compose one
+    volumes:
+      - secure:/secure:ro
+      - state:/data/state
+
   scanner:
     <<: *scancell
     command: ["sim", "scanner", "--cell", "/secure/${CELL_ID:-cell1}/cell.yaml", "--zenoh", "/secure/${CELL_ID:-cell1}/scanner.json5"]

@@ -156,7 +156,7 @@ class EC66Robot:
                 self.log("monitor stream back")
                 self.link_down = None
             run = self.run
-        t_plan = run.plan_time(now) if run is not None else None
+        t_plan = self._plan_time_at(run, now, q) if run is not None else None
         if run is not None or now - self.last_idle_state >= IDLE_STATE_PERIOD_S:
             self.last_idle_state = now
             msg = JointState(received_ns, self.names, q.tolist(), qd.tolist(), tau.tolist(),
@@ -165,6 +165,25 @@ class EC66Robot:
             self.counts["states"] += 1
         if run is not None and not run.cancel.is_set():
             self._check_motion(run, fields)
+
+    @staticmethod
+    def _plan_time_at(run: _Run, now: float, q: np.ndarray) -> float | None:
+        """The plan's time at the measured joints ``q``: the stream's clock (one lookahead after the first point)
+        refined by Newton steps onto the plan's path, within two periods of the clock; the scanner poses its
+        exposures from the plan at this time, so it is where the arm is, not where a late packet says it was."""
+        t = run.plan_time(now)
+        if t is None:
+            return None
+        T = run.traj.duration_s * run.scale
+        lo, hi = max(0.0, t - 2 * run.period_s * run.scale), min(T, t + 2 * run.period_s * run.scale)
+        tau = t / run.scale
+        for _ in range(3):
+            qp, vp = run.traj.evaluate([tau])[0], run.traj.evaluate([tau], 1)[0]
+            speed2 = float(vp @ vp)
+            if speed2 < 1e-8:
+                break
+            tau = float(np.clip(tau + (q - qp) @ vp / speed2, lo / run.scale, hi / run.scale))
+        return float(tau * run.scale)
 
     def _check_motion(self, run: _Run, fields: dict) -> None:
         """The faults the monitor shows during motion: e-stop, collision, alarm, servo off."""
@@ -481,5 +500,5 @@ class EC66Robot:
 def with_endpoint(cfg: ControllerConfig, host: str | None = None, cmd_port: int | None = None,
                   monitor_port: int | None = None) -> ControllerConfig:
     """The cell's controller section with the command line's host and ports over it."""
-    over = {k: v for k, v in (("host", host), ("cmd_port", cmd_port), ("monitor_port", monitor_port)) if v}
-    return replace(cfg, kind="elite", **over)
+    return replace(cfg, kind="elite", host=host or cfg.host, cmd_port=cmd_port or cfg.cmd_port,
+                   monitor_port=monitor_port or cfg.monitor_port)

@@ -33,6 +33,10 @@ from scancell.schemas.results import PlanResult
 from scancell.schemas.signing import Check, Role, TrustStore
 
 M = TypeVar("M", bound=Message)
+# what ran equals what was chosen: every joint state within this of the trajectory at its stamped time
+# (a simulated arm replays the spline to 1e-9; the EC66 behind its protocol follows it to ~1e-6 at 1 ms,
+# benchmarks/bench_ec66.py; 1e-4 rad is 0.08 mm at the scanner 0.8 m out)
+EXECUTED_TOL_RAD = 1e-4
 SIGNED = (PlanResult, ParetoFront, SelectionAck, JointTrajectory, SelectionRefusal)   # the planner signs these
 
 
@@ -239,7 +243,7 @@ def task_chain(rec: Recording, task_id: str | None = None) -> dict:
                 q = np.array([m.position for m in states])
                 dev = float(np.abs(q - sent.evaluate(tt)).max())
                 out["execution"] = {"joint_states": len(states), "max_deviation_rad": dev,
-                                    "executed_equals_selected": dev < 1e-6}
+                                    "tolerance_rad": EXECUTED_TOL_RAD, "executed_equals_selected": dev < EXECUTED_TOL_RAD}
         status = [m for _, m in rec.of(RobotStatus) if m.trajectory_id == tid]
         final = status[-1].state.value if status else None
         out["robot"] = {"final_state": final, "complete": final == "done",
@@ -313,7 +317,8 @@ def report(path: str | Path, task_id: str | None = None, trust: TrustStore | Non
     ex = chain.get("execution")
     if ex:
         lines.append(f"  executed: {ex['joint_states']} joint states; executed equals selected: "
-                     f"{'yes' if ex['executed_equals_selected'] else 'NO'} (max deviation {ex['max_deviation_rad']:.2e} rad)")
+                     f"{'yes' if ex['executed_equals_selected'] else 'NO'} (max deviation {ex['max_deviation_rad']:.2e} rad, "
+                     f"tolerance {ex.get('tolerance_rad', EXECUTED_TOL_RAD):.0e})")
     rb = chain.get("robot")
     if rb:
         lines.append(f"  robot: final state {rb['final_state']}; faults: {_p(rb['faults']) if rb['faults'] else 'none'}"

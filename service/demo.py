@@ -93,12 +93,10 @@ def start_cell(out: Path, speed: float, log, secure: bool = True, cell_files: li
         rec = ["--out", str(d / "recording"), "--chunk-s", "0.5"]
         tag = "" if len(files) == 1 else f"{cid}-"
         replay = ["--replay-db", str(d / "robot.sqlite3")]
-        if bundle is not None:
-            def z(role: str, cid=cid) -> list[str]:
-                return ["--zenoh", str(bundle.config(cid, role)), "--cell", str(bundle.cell_file(cid))]
-        else:
-            def z(role: str, cid=cid, f=f) -> list[str]:
+        def z(role: str, cid=cid, f=f) -> list[str]:
+            if bundle is None:
                 return ["--cell", str(f), "--connect", ep]
+            return ["--zenoh", str(bundle.config(cid, role)), "--cell", str(bundle.cell_file(cid))]
         cmds.append((f"{tag}planner", [exe, "serve", *z("planner"), *state,
                                        *(["--signing-key", str(bundle.planner_key(cid))] if bundle else [])]))
         if robot == "ec66":

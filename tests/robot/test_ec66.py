@@ -33,7 +33,7 @@ def test_a_verified_trajectory_runs_as_planned_at_1_ms(cell, vendor):
         validate_message(s, "joint_state")
     # each state's trajectory time: the plan at that time is where the arm was (to what 8 ms of travel allow)
     worst = max(np.max(np.abs(np.array(s["position"]) - traj.evaluate([s["trajectory_time_s"]])[0])) for s in run)
-    assert worst < 0.01, worst
+    assert worst < 1e-4, worst
     assert [s for s in vendor.status if s.get("trajectory_id") == "good" and s["state"] == "executing"]
 
 

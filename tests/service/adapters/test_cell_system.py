@@ -14,6 +14,7 @@ import zenoh
 
 from scancell.cell.motion.trajectory import Trajectory
 from scancell.scanner_sim.robot import RobotSimulator
+from scancell.schemas.messages import RobotStatus
 from scancell.schemas.transport.client import PlannerClient
 from scancell.schemas.transport.session import wait_alive, zenoh_config
 from scancell.service.adapters.zenoh_service import PlannerService
@@ -228,10 +229,12 @@ def test_scancell_plan_follows_the_task_to_its_end_with_an_exit_code_per_outcome
 @pytest.mark.slow
 def test_paper_joints_through_the_demo_cell_ends_with_the_robot_done(tmp_path):
     """The example as a cell controller sends it (auto-selected, no start_joints), through the demo's
-    secure cell of processes: planned from where the arm is, executed, and the sender hears it."""
-    from scancell.service import demo
+    secure cell of processes with the arm behind the vendor's protocol (the simulated EC66 controller
+    and the real adapter, `scancell robot ec66`): planned from where the arm is, executed in real time,
+    and the sender hears it; the recording's audit finds what ran equal to what was chosen."""
+    from scancell.service import audit, demo
 
-    ep, procs, bundle = demo.start_cell(tmp_path, 40.0, lambda m: None)
+    ep, procs, bundle = demo.start_cell(tmp_path, 40.0, lambda m: None, robot="ec66")
     try:
         task = example("paper_joints.json", task_id="paper-through-demo", optimizer=SMALL)
         assert "start_joints" not in task and task["selection"]["mode"] == "auto"
@@ -252,5 +255,9 @@ def test_paper_joints_through_the_demo_cell_ends_with_the_robot_done(tmp_path):
         assert proc.returncode == 0, proc.stderr[-3000:]
         outcome = json.loads((tmp_path / "outcome.json").read_text())
         assert outcome["stage"] == "executed" and "executed:" in proc.stderr
+        assert demo.wait_recorded(tmp_path / "recording", RobotStatus)
     finally:
         demo.stop_cell(procs)
+    chain = audit.task_chain(audit.read(sorted((tmp_path / "recording").glob("*.mcap"))[-1]), "paper-through-demo")
+    assert chain["robot"]["final_state"] == "done", chain["robot"]
+    assert chain["execution"]["executed_equals_selected"], chain["execution"]

@@ -34,7 +34,9 @@ def test_compose_names_real_subcommands_and_runs_every_component_with_its_role()
 
     doc = yaml.safe_load((ROOT / "compose.yaml").read_text())
     services = doc["services"]
-    assert set(services) == {"secure", "router", "planner", "robot", "scanner", "assembler", "recorder", "console"}
+    assert set(services) == {"secure", "router", "planner", "robot", "robot-ec66", "scanner", "assembler", "recorder",
+                             "console"}
+    assert services["robot-ec66"]["profiles"] == ["ec66"]          # the real arm's adapter, the alternative
     router = services["router"]
     assert router["image"].startswith("eclipse/zenoh:")
     from importlib.metadata import version
@@ -47,7 +49,7 @@ def test_compose_names_real_subcommands_and_runs_every_component_with_its_role()
 
     def expand(cmd):
         return [c.replace("${CELL_FILE:-default.yaml}", "default.yaml").replace("${CELL_ID:-cell1}", "cell1")
-                for c in cmd]
+                .replace("${EC66_HOST:-192.168.1.200}", "192.168.1.200") for c in cmd]
 
     args = build_parser().parse_args(expand(init))
     assert args.func.__name__ == "cmd_secure_init"
@@ -56,7 +58,7 @@ def test_compose_names_real_subcommands_and_runs_every_component_with_its_role()
             continue
         cmd = expand(svc["command"])
         assert cmd[0] in subcommands(), (name, cmd)
-        role = "operator" if name == "console" else name
+        role = {"console": "operator", "robot-ec66": "robot"}.get(name, name)
         assert role in ROLES and cmd[cmd.index("--zenoh") + 1] == f"/secure/cell1/{role}.json5", (name, cmd)
         assert cmd[cmd.index("--cell") + 1] == "/secure/cell1/cell.yaml"
         build_parser().parse_args(cmd)                # the command line parses with the real CLI
