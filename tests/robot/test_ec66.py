@@ -195,3 +195,31 @@ def test_a_dry_run_at_reduced_speed_scales_time(cell):
         assert max(ts) <= traj.duration_s + 1e-9 and max(ts) > 0.9 * traj.duration_s
     finally:
         rig.close()
+
+
+def test_a_lost_zenoh_session_stops_the_arm(cell):
+    rig = VendorRig(cell)
+    try:
+        q0 = rig.q()
+        traj = move(cell, q0, DQ, 2.5)
+        rig.send(traj, "session")
+        rig.wait_status("session", ("executing",))
+        _moving(rig)
+        rig.a.close()                            # the adapter's own session goes away under it
+        _stopped_short(rig, traj, q0 + DQ)
+        assert any("Zenoh session closed" in m for m in rig.log)
+    finally:
+        rig.close()
+
+
+def test_a_second_trajectory_while_moving_is_refused_and_the_first_runs_on(cell, vendor):
+    q0 = vendor.q()
+    traj = move(cell, q0, DQ, 1.5)
+    vendor.send(traj, "first")
+    vendor.wait_status("first", ("executing",))
+    _moving(vendor)
+    vendor.send(move(cell, vendor.q(), [0.01] * 6, 1.0), "second")
+    st = vendor.wait_status("second", ("fault",))
+    assert st["reason"]["check"] == "busy" and "first" in st["reason"]["message"]
+    assert vendor.wait_status("first", ("done", "fault"))["state"] == "done"
+    assert np.allclose(vendor.q(), q0 + DQ, atol=1e-9)
