@@ -24,7 +24,8 @@ def test_help_on_every_subcommand(capsys):
     parser = build_parser()
     commands = set(next(a for a in parser._actions if a.dest == "command").choices)
     assert {"fk", "ik", "urdf", "cell", "paper", "plan", "serve", "select", "watch", "sim", "router", "record",
-            "audit", "demo", "warmup", "secure", "foxglove", "ros2", "console", "console-account", "stop"} == commands
+            "audit", "demo", "warmup", "secure", "foxglove", "ros2", "console", "console-account", "stop",
+            "robot"} == commands
     top = run("--help").stdout
     assert "usage: scancell " + "serve" in run("serve", "--help").stdout
     for c in commands:
@@ -251,3 +252,30 @@ def test_secure_init_encrypts_the_keys_and_stop_signs_with_one(tmp_path):
         assert err.returncode == 3 and "is encrypted: give its passphrase" in err.stderr
     finally:
         me.close()
+
+
+def test_the_vendor_protocol_simulator_serves_and_the_adapter_says_when_it_cannot_reach_a_controller():
+    """`scancell sim robot --vendor-protocol` answers Elite's protocol on its ports (read with the adapter's
+    own client); `scancell robot ec66` against a port where nothing listens is a clear UNREACHABLE, exit 3."""
+    import signal
+
+    from scancell.robot.elite_client import EliteClient
+    from scancell.schemas.transport.session import free_port, wait_port
+    from tests.helpers import eventually
+
+    cmd, mon = free_port(), free_port()
+    proc = subprocess.Popen([str(SCRIPT), "sim", "robot", "--vendor-protocol", "--cmd-port", str(cmd),
+                             "--monitor-port", str(mon)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        wait_port(cmd, 60)
+        client = EliteClient("127.0.0.1", cmd)
+        assert client.call("getRobotMode") == 2 and client.call("getServoStatus") is True
+        eventually(lambda: len(client.call("get_joint_pos")) == 8, 10, "the joints")
+        client.close()
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(30) == 0
+    out = run("robot", "ec66", "--host", "127.0.0.1", "--cmd-port", str(free_port()), "--listen",
+              f"tcp/127.0.0.1:{free_port()}", check_code=3).stdout
+    err = json.loads(out)
+    assert err["code"] == "UNREACHABLE" and "--host" in err["message"]
