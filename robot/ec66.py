@@ -16,6 +16,7 @@ stops it too when its Zenoh session or either link drops, or when it is closed w
 """
 from __future__ import annotations
 
+import collections
 import threading
 import time
 from dataclasses import dataclass, field, replace
@@ -42,6 +43,7 @@ if TYPE_CHECKING:
     from scancell.cell.model import CellModel
 
 IDLE_STATE_PERIOD_S = 0.1
+OFFSET_WINDOW = 250               # packets (2 s) over which the controller's clock is tied to this one
 # alarm codes (cell/controllers/elite_alarms.yaml) that name a fault of their own
 ALARM_KINDS = {1001: "estop", 1002: "collision", 1003: "servo_off", 1004: "underrun", 1008: "link_lost"}
 STATUS_PERIOD_S = 0.1
@@ -89,6 +91,8 @@ class EC66Robot:
         self._undeclared = False
         self.latest: dict[str, Any] | None = None
         self.latest_mono = 0.0
+        self.offsets: collections.deque[int] = collections.deque(maxlen=OFFSET_WINDOW)
+        self.last_stamp = 0
         self.last_idle_state = 0.0
         self.run: _Run | None = None
         self.link_down: str | None = None        # why the links are down, while they are
@@ -145,13 +149,24 @@ class EC66Robot:
         return reason
 
     # ---- the monitor stream ----------------------------------------------------------------------
+    def _state_time(self, fields: dict, received_ns: int, now: float) -> tuple[int, float]:
+        """(wall ns, monotonic s) of the state a packet carries: the controller's own stamp (ms) on this
+        clock, by the smallest offset between its stamps and their arrival seen lately (the least delayed
+        packet), so a packet that waited in a busy host's queue is not taken for a later state."""
+        offset = received_ns - int(fields["TimeStamp"]) * 1_000_000
+        self.offsets.append(offset)
+        stamp = int(fields["TimeStamp"]) * 1_000_000 + min(self.offsets)
+        stamp = min(max(stamp, self.last_stamp + 1), received_ns)      # increasing, never after its arrival
+        self.last_stamp = stamp
+        return stamp, now - (received_ns - stamp) / 1e9
+
     def _on_packet(self, fields: dict, received_ns: int) -> None:
-        now = time.monotonic()
+        received_ns, now = self._state_time(fields, received_ns, time.monotonic())
         q = np.radians(np.asarray(fields["machinePos"][:6], dtype=float))
         qd = np.radians(np.asarray(fields["joint_speed"][:6], dtype=float))
         tau = np.asarray(fields["torque"][:6], dtype=float)
         with self.lock:
-            self.latest, self.latest_mono = fields, now
+            self.latest, self.latest_mono = fields, time.monotonic()
             if self.link_down is not None:
                 self.log("monitor stream back")
                 self.link_down = None
@@ -169,13 +184,13 @@ class EC66Robot:
     @staticmethod
     def _plan_time_at(run: _Run, now: float, q: np.ndarray) -> float | None:
         """The plan's time at the measured joints ``q``: the stream's clock (one lookahead after the first point)
-        refined by Newton steps onto the plan's path, within two periods of the clock; the scanner poses its
+        refined by Newton steps onto the plan's path, within four periods of the clock; the scanner poses its
         exposures from the plan at this time, so it is where the arm is, not where a late packet says it was."""
         t = run.plan_time(now)
         if t is None:
             return None
         T = run.traj.duration_s * run.scale
-        lo, hi = max(0.0, t - 2 * run.period_s * run.scale), min(T, t + 2 * run.period_s * run.scale)
+        lo, hi = max(0.0, t - 4 * run.period_s * run.scale), min(T, t + 4 * run.period_s * run.scale)
         tau = t / run.scale
         for _ in range(3):
             qp, vp = run.traj.evaluate([tau])[0], run.traj.evaluate([tau], 1)[0]

@@ -96,6 +96,7 @@ class EliteControllerSim:
         self.alarm_text = controller_alarms()
         self.lock = threading.RLock()
         self.q = np.array(cell.robot.home_q if q0 is None else q0, dtype=float)
+        self.t_state = time.monotonic()
         self.qd = np.zeros(6)
         self.qdd = np.zeros(6)
         self.mode, self.servo, self.synced = RobotMode(mode), bool(servo_on), True
@@ -427,6 +428,7 @@ class EliteControllerSim:
 
     def _step(self, t: float) -> None:
         """One 1 ms servo step at monotonic time ``t`` (lock held)."""
+        self.t_state = t
         q_prev, qd_prev = self.q, self.qd
         st = self.tt
         if self.stopping or st is None or st.t0 is None:
@@ -469,6 +471,7 @@ class EliteControllerSim:
             q, qd, qdd = self.q.copy(), self.qd.copy(), self.qdd.copy()
             state, servo, mode = self.state, self.servo, self.mode
             collision, estop = self.collision, self.estop
+            age_s = time.monotonic() - self.t_state         # the packet carries the time of its state
         X_WF, X_WT = fk_batch(self.cell, q[None])
         tau = inverse_dynamics(self.cell, q[None], qd[None], qdd[None])[0]
 
@@ -476,7 +479,7 @@ class EliteControllerSim:
             return np.r_[X[:3, 3] * 1000.0, Rotation.from_matrix(X[:3, :3]).as_euler("xyz")].tolist()
 
         values: dict[str, Any] = {
-            "TimeStamp": time.time_ns() // 1_000_000, "autorun_cycleMode": 1,
+            "TimeStamp": (time.time_ns() - int(age_s * 1e9)) // 1_000_000, "autorun_cycleMode": 1,
             "machinePos": np.degrees(np.r_[q, 0, 0]).tolist(), "machinePose": pose(X_WT[0]),
             "machineUserPose": pose(X_WT[0]), "torque": np.r_[tau, 0, 0].tolist(), "robotState": int(state),
             "servoReady": int(servo), "can_motor_run": int(servo), "robotMode": int(mode),

@@ -227,8 +227,8 @@ class RobotSimulator:
         delay = next_wall - time.monotonic()
         if delay > 0:
             time.sleep(delay)
-        elif delay < -0.05:
-            next_wall = time.monotonic()  # far behind: run slower than commanded rather than burst
+        else:
+            next_wall = time.monotonic()  # behind: run slower than commanded, never burst to catch up
         return k, next_wall, last_status
 
     def close(self) -> None:
