@@ -45,7 +45,8 @@ if TYPE_CHECKING:
 IDLE_STATE_PERIOD_S = 0.1
 OFFSET_WINDOW = 250               # packets (2 s) over which the controller's clock is tied to this one
 # alarm codes (cell/controllers/elite_alarms.yaml) that name a fault of their own
-ALARM_KINDS = {1001: "estop", 1002: "collision", 1003: "servo_off", 1004: "underrun", 1008: "link_lost"}
+ALARM_KINDS = {1001: "estop", 1002: "collision", 1003: "servo_off", 1004: "underrun", 1008: "link_lost",
+               1009: "protective_stop"}
 STATUS_PERIOD_S = 0.1
 
 
@@ -207,6 +208,8 @@ class EC66Robot:
             kind = "estop"
         elif fields["collision"] or state == RobotState.COLLISION:
             kind = "collision"
+        elif state == RobotState.PAUSE:
+            kind = "protective_stop"
         elif state == RobotState.ERROR:
             kind = "alarm"
         elif not fields["servoReady"]:
@@ -222,8 +225,8 @@ class EC66Robot:
             servo = bool(self.client.call("getServoStatus"))
         except (ControllerError, LinkLost, ValueError):
             return None
-        return {RobotState.ESTOP: "estop", RobotState.COLLISION: "collision", RobotState.ERROR: "alarm"}.get(
-            state, None if servo else "servo_off")
+        return {RobotState.ESTOP: "estop", RobotState.COLLISION: "collision", RobotState.ERROR: "alarm",
+                RobotState.PAUSE: "protective_stop"}.get(state, None if servo else "servo_off")
 
     def _alarm(self) -> tuple[int | None, str | None]:
         """The controller's newest alarm: its code and the text the alarm table gives it."""
@@ -246,7 +249,7 @@ class EC66Robot:
             code, text = self._alarm()
             kind = ALARM_KINDS.get(code, kind) if code is not None else kind
             message = {"estop": "emergency stop", "collision": "collision detected", "servo_off": "servo power off",
-                       "alarm": "controller alarm"}.get(kind, kind)
+                       "alarm": "controller alarm", "protective_stop": "protective stop"}.get(kind, kind)
             message = f"{message}: {text}" if text else message
         t_plan = run.plan_time(time.monotonic())
         self._controller_fault(kind, message, code, run.trajectory_id, t_s=t_plan)
@@ -348,7 +351,8 @@ class EC66Robot:
             return {"fault": "servo_off", "code": None, "message": "servo power is off; switch it on (set_servo_status)"}
         if state != RobotState.STOP:
             code, text = self._alarm()
-            return {"fault": "alarm" if state == RobotState.ERROR else "busy", "code": code,
+            fault = {RobotState.ERROR: "alarm", RobotState.PAUSE: "protective_stop"}.get(state, "busy")
+            return {"fault": fault, "code": code,
                     "message": f"the controller is in state {state.name}" + (f": {text}" if text else "")}
         return None
 

@@ -100,7 +100,7 @@ class EliteControllerSim:
         self.qd = np.zeros(6)
         self.qdd = np.zeros(6)
         self.mode, self.servo, self.synced = RobotMode(mode), bool(servo_on), True
-        self.estop = self.collision = False
+        self.estop = self.collision = self.paused = False
         self.alarms: list[int] = []                        # active alarm codes, newest last
         self.history: collections.deque[int] = collections.deque(maxlen=5)
         self.stopping = False                              # decelerating to rest
@@ -144,6 +144,8 @@ class EliteControllerSim:
                 return RobotState.ESTOP
             if self.collision:
                 return RobotState.COLLISION
+            if self.paused:
+                return RobotState.PAUSE
             if self.alarms:
                 return RobotState.ERROR
             moving = bool(np.any(np.abs(self.qd) > 1e-9)) or (self.tt is not None and self.tt.t0 is not None)
@@ -177,6 +179,11 @@ class EliteControllerSim:
         """A collision the arm's own detection reports (a person or a part in the way)."""
         with self.lock:
             self._raise(1002, collision=True)
+
+    def protective_stop(self) -> None:
+        """A safeguard input opened (a light curtain, a door): the arm is paused and the stream dropped."""
+        with self.lock:
+            self._raise(1009, paused=True)
 
     def servo_power_off(self) -> None:
         with self.lock:
@@ -330,7 +337,7 @@ class EliteControllerSim:
             if self.estop:
                 return False
             self.alarms = []
-            self.collision = False
+            self.collision = self.paused = False
         return True
 
     def _rpc_getAlarmNum(self, p, c):
@@ -369,7 +376,7 @@ class EliteControllerSim:
             raise _Refusal(f"the controller is in {self.mode.name.lower()} mode, not remote")
         if not self.servo:
             raise _Refusal("servo power is off")
-        if self.estop or self.collision or self.alarms:
+        if self.estop or self.collision or self.paused or self.alarms:
             raise _Refusal(f"alarm active ({self.alarms}); clear it first")
 
     def _rpc_tt_put_servo_joint_to_buf(self, p, c):

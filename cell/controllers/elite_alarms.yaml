@@ -12,4 +12,4 @@ alarms:
   1006: "joint acceleration over the controller's limit"
   1007: "joint position outside its range"
   1008: "command connection lost during transparent transmission"
-  1009: "stopped: no monitor client and no command connection"
+  1009: "protective stop: a safeguard input opened"

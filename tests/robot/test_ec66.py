@@ -52,6 +52,7 @@ def _stopped_short(vendor, traj, q_end):
 FAULTS = [
     ("estop", lambda s: s.press_estop(), 1001),
     ("collision", lambda s: s.bump(), 1002),
+    ("protective_stop", lambda s: s.protective_stop(), 1009),
     ("servo_off", lambda s: s.servo_power_off(), 1003),
     ("alarm", lambda s: s.alarm(2042), 2042),
     ("underrun", lambda s: s.slow_down("tt_put_servo_joint_to_buf", 0.05), 1004),
@@ -72,7 +73,7 @@ def test_a_fault_during_motion_reaches_robot_status_with_the_arm_stopped(cell, v
     r = st["reason"]
     assert r["check"] == "controller" and r["code"] == code and st["trajectory_id"] == f"f-{fault}", r
     assert r["message"], r
-    if fault in ("estop", "collision", "servo_off", "underrun"):
+    if fault in ("estop", "collision", "protective_stop", "servo_off", "underrun"):
         assert vendor.robot.alarms[code] in r["message"]          # the controller's own text with its code
     _stopped_short(vendor, traj, q0 + DQ)
     assert not [s for s in vendor.status if s.get("trajectory_id") == f"f-{fault}" and s["state"] == "done"]
@@ -147,6 +148,7 @@ NOT_READY = [
     ("alarm", lambda s: s.alarm(2042)),
     ("estop", lambda s: s.press_estop()),
     ("collision", lambda s: s.bump()),
+    ("protective_stop", lambda s: s.protective_stop()),
 ]
 
 
