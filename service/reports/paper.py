@@ -20,7 +20,7 @@ from scancell.service.planning.energy import energy_model
 from scancell.service.planning.optimize import OptimizerSettings, nsga2, weighted
 from scancell.service.planning.plan import candidates_from
 from scancell.service.planning.timing import TimingProblem
-from scancell.service.reports import plots, tables
+from scancell.service.reports import tables
 
 if TYPE_CHECKING:
     from scancell.cell.model import CellModel
@@ -66,6 +66,8 @@ def paper_settings(ref: dict | None = None, population: int | None = None, gener
 
 def _plot_all(out_dir: Path, F, marks: dict, others: dict, title: str, profiles: list) -> list[str]:
     """The figures (in a worker process: matplotlib's import and drawing off the result's path)."""
+    from scancell.service.reports import plots
+
     for path, traj, limits, caption, knots in profiles:
         plots.joint_profiles(path, traj, limits, caption, knots)
     plots.pareto(out_dir / "pareto.png", F, marks, others, title)
@@ -221,6 +223,8 @@ def _free_knots(cell: CellModel, prob: TimingProblem, anchor_h: np.ndarray, ref:
     traj = Trajectory.through(r.via_points, r.durations_s)
     rep = verify(traj, prob.limits, cell, certify_collision=True)
     reference_s = float(ref["free_knots"]["collocation_reference_s"])
+    from scancell.service.reports import plots
+
     plots.joint_profiles(out_dir / "joints_free_knots.png", traj, prob.limits,
                          f"{r.free_knots} free knots: T = {r.time_s:.3f} s", spline.knots_from_durations(r.durations_s))
     (out_dir / "free_knots.json").write_text(json.dumps(
