@@ -84,6 +84,7 @@ class Mirror:
         k = CellKeys(cell_id)
         self.keys = {name: key.format(cell=cell_id) for name, key in KEYS.items()}
         self.counts = {JOINT_STATE: 0, JOINT_TRAJECTORY: 0}
+        self.keys_in = [k.joint_states, k.trajectory]
         self.subs = [session.declare_subscriber(k.joint_states, self._on_state),
                      session.declare_subscriber(k.trajectory, self._on_trajectory)]
 
@@ -102,6 +103,24 @@ class Mirror:
             return
         self.session.put(self.keys[JOINT_TRAJECTORY], to_cdr(joint_trajectory(msg)))
         self.counts[JOINT_TRAJECTORY] += 1
+
+    def watch(self, done, quiet_s: float, say) -> None:
+        """Say when the first message arrives, and whenever nothing has for ``quiet_s`` (a wrong cell id, an
+        account without the ros2 role, a router elsewhere): a mirror that receives nothing says why it may be."""
+        import time
+
+        seen, last, quiet_since = 0, -1, time.monotonic()
+        while not done.wait(min(1.0, quiet_s)):
+            n = sum(self.counts.values())
+            if n != last:
+                if seen == 0 and n > 0:
+                    say(f"receiving: {self.counts}")
+                seen, last, quiet_since = seen + (n > 0), n, time.monotonic()
+            elif time.monotonic() - quiet_since >= quiet_s:
+                say(f"nothing received for {quiet_s:g} s on {self.keys_in}: is the robot running, is this the "
+                    "cell's id (--cell-id), and in a secure cell is this session the ros2 account "
+                    "(--zenoh OUT/<cell>/ros2.json5)?")
+                quiet_since = time.monotonic()
 
     def close(self) -> None:
         for s in self.subs:

@@ -1,5 +1,6 @@
 # What each role of a cell may do on the Zenoh network: the router's allow-list, generated per cell by
-# `scancell secure init` (service/security.py). Keys are relative to scancell/{cell_id}/;
+# `scancell secure init` (service/security.py). Keys are relative to scancell/{cell_id}/, except those
+# that begin with "/": absolute, with {cell} the cell id (the ROS 2 mirror's keys, outside the cell's root);
 # the router denies everything not listed (default_permission: deny; allow rules only, since a
 # deny-list is bypassed by wildcard keys). Operations:
 #   publish    put on the keys (and learn which subscribers match)
@@ -44,3 +45,7 @@ recorder:
   subscribe: ["**"]
   token: [alive/recorder]
   watch: [alive/**]
+ros2:                # `scancell ros2` and the zenoh-bridge-ros2dds beside it (one account): the arm's states and
+                     # trajectories in, their ROS 2 CDR out on the keys the bridge maps to ROS 2 topics
+  subscribe: [robot/joint_states, robot/trajectory, "/{cell}/joint_states", "/{cell}/joint_trajectory"]
+  publish: ["/{cell}/joint_states", "/{cell}/joint_trajectory"]

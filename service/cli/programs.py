@@ -288,6 +288,7 @@ def add_service(add):
     p = add("watch", "Live view of planning progress, Pareto fronts, trajectories and robot status.", cmd_watch)
     p.add_argument("--duration", type=float, help="stop after this many seconds (default: until Ctrl-C)")
     p.add_argument("--cell", help="cell YAML, for its cell_id")
+    p.add_argument("--quiet-s", type=float, default=10.0, help="say so when nothing arrives for this long")
     zenoh_args(p)
 
 
@@ -391,6 +392,8 @@ def add_console(add):
 
 
 def cmd_ros2(args) -> int:
+    import threading
+
     from scancell.service.ros2 import KEYS, Mirror
 
     cell_id = cell_id_of(args)
@@ -399,7 +402,10 @@ def cmd_ros2(args) -> int:
     say(f"mirroring cell '{cell_id}' for ROS 2: " + ", ".join(f"{t} on {k.format(cell=cell_id)}"
                                                               for t, k in KEYS.items())
           + " (run zenoh-bridge-ros2dds on the same Zenoh network to see them as ROS 2 topics)")
+    done = threading.Event()
+    threading.Thread(target=mirror.watch, args=(done, args.quiet_s, say), daemon=True).start()
     wait_signal()
+    done.set()
     mirror.close()
     session.close()
     say(f"mirrored {mirror.counts}")

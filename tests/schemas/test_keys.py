@@ -29,6 +29,10 @@ def test_the_allow_list_names_only_registry_keys():
             for key in keys:
                 if key == "**" or key.startswith("alive/") or key in QUERYABLES:
                     continue
+                if key.startswith("/"):               # outside the cell's root: the ROS 2 mirror's keys only
+                    from scancell.service.ros2 import KEYS
+                    assert key[1:] in KEYS.values(), (role, op, key)
+                    continue
                 stem = key.rstrip("*")
                 assert channel(stem if stem.endswith("/") or not key.endswith("*") else stem) is not None, \
                     f"roles.yaml {role}.{op}: {key!r} is not a key of schemas.keys.CHANNELS"

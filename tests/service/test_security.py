@@ -99,7 +99,13 @@ def test_the_bundle_is_private_and_the_acl_is_an_allow_list(secure):
         assert path.stat().st_mode & 0o077 == 0, path
     acl = json.loads(secure.b.router.read_text().split("\n", 1)[1])["access_control"]
     assert acl["default_permission"] == "deny" and {r["permission"] for r in acl["rules"]} == {"allow"}
-    assert all(k.startswith(("scancell/cell1/", "scancell/cell2/")) for r in acl["rules"] for k in r["key_exprs"])
+    # every key in a cell's root, but the ROS 2 mirror's, which are its role's alone
+    from scancell.service.ros2 import KEYS
+
+    mirror = {k.format(cell=c) for k in KEYS.values() for c in ("cell1", "cell2")}
+    for r in acl["rules"]:
+        for k in r["key_exprs"]:
+            assert k.startswith(("scancell/cell1/", "scancell/cell2/")) or (k in mirror and ".ros2/" in r["id"]), r
 
 
 def test_wrong_roles_cannot_plan_select_move_stop_or_impersonate(secure):
@@ -273,3 +279,26 @@ def test_an_unsigned_error_reply_does_not_win_over_the_planner_s_signed_answer(s
         assert not ok and err["code"] == "INVALID_REQUEST" and "signature" not in err, err
     finally:
         q.undeclare()
+
+
+def test_the_ros2_role_mirrors_the_secure_cell_and_can_do_nothing_else(secure):
+    """`scancell ros2` with the ros2 account: the arm's joint states reach it, its ROS 2 CDR reaches a bridge
+    with the same account, and it can neither move the arm nor read the planner's answers."""
+    from scancell.service import ros2
+
+    mirror_s, bridge = secure.session("ros2"), secure.session("ros2")
+    got = []
+    sub = bridge.declare_subscriber("cell1/joint_states", lambda s: got.append(s.payload.to_bytes()))
+    mirror = ros2.Mirror("cell1", mirror_s)
+    try:
+        eventually(lambda: len(got) >= 3, 60, "ROS 2 joint states through the secure router")
+        msg = ros2.from_cdr(got[-1], ros2.JOINT_STATE)
+        assert list(msg.name) == list(secure.cell.joint_names)
+        # nothing but its own keys: a trajectory put is dropped, a plan query goes unanswered
+        n = len(secure.robot.counts) and secure.robot.counts["refused"] + secure.robot.counts["accepted"]
+        mirror_s.put(K.trajectory, b"{}")
+        assert not list(mirror_s.get(K.plan, payload=b"{}", timeout=2.0))
+        assert secure.robot.counts["refused"] + secure.robot.counts["accepted"] == n
+    finally:
+        mirror.close()
+        sub.undeclare()
