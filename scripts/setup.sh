@@ -33,6 +33,15 @@ if [ "$BROWSER" -eq 1 ] && [ ! -x /usr/bin/chromium ]; then
   echo "[setup] installing chromium (the console's browser tests)" >&2
   apt_install chromium fonts-dejavu-core
 fi
+# the independent JavaScript clients the suite tests against (tests/js: @foxglove/ws-protocol), exactly
+# as their lock names them; Debian's nodejs when the machine has no node
+if [ "$BROWSER" -eq 1 ]; then
+  command -v node >/dev/null 2>&1 || apt_install nodejs npm
+  if [ ! -f tests/js/node_modules/.installed ] || ! cmp -s tests/js/package-lock.json tests/js/node_modules/.installed; then
+    echo "[setup] installing the JavaScript test clients (npm ci in tests/js)" >&2
+    (cd tests/js && npm ci --no-audit --no-fund --loglevel=error >&2) && cp tests/js/package-lock.json tests/js/node_modules/.installed
+  fi
+fi
 
 PY="${PYTHON:-python3}"
 if [ "$MODE" = latest ]; then

@@ -7,7 +7,7 @@ TLS with client certificates, and the signing keys, generated into one directory
   ``access_control`` with ``default_permission: deny`` and one allow rule set per role of each cell
   from ``cell/zenoh/roles.yaml`` (allow-lists only: a deny-list is bypassed by wildcard keys);
 - ``users.txt``: the dictionary (``user:password``, owner-only);
-- ``<cell>/<role>.json5`` for controller, operator, planner, robot, scanner, assembler, recorder, ros2: a
+- ``<cell>/<role>.json5`` for controller, operator, planner, robot, scanner, assembler, recorder, viewer, ros2: a
   client configuration with that role's account (owner-only; pass it as ``--zenoh``);
 - ``<cell>/planner.key``, ``<cell>/controller.key`` and ``<cell>/operator-<name>.key``: Ed25519
   signing keys (PKCS#8, encrypted with a passphrase when one is given), and ``<cell>/cell.yaml``:
@@ -43,7 +43,7 @@ SECRETS_MARKER = ".scancell-secrets"
 # accept_timeout ms is dropped, and up to accept_pending may be half-open at once, so idle connections
 # from an attacker cannot take the places of the cell's own sessions (Zenoh's defaults: 10 s, 100).
 ROUTER_ACCEPT = {"accept_timeout": 2000, "accept_pending": 4096, "max_sessions": 1000}
-ROLES = ("controller", "operator", "planner", "robot", "scanner", "assembler", "recorder", "ros2")
+ROLES = ("controller", "operator", "planner", "robot", "scanner", "assembler", "recorder", "viewer", "ros2")
 ROLES_FILE = CELL_DIR / "zenoh" / "roles.yaml"
 
 # the Zenoh access-control messages of each operation, by flow (ingress: from the session to the
@@ -90,9 +90,15 @@ def acl(cell_ids: list[str], tls: bool = False) -> dict:
                     if not messages:
                         continue
                     rid = f"{name}/{op_name}/{flow}"
+                    keys = [r[1:].format(cell=cell_id) if r.startswith("/") else f"{k.root}/{r}" for r in rel]
+                    if op_name == "publish" and flow == "egress":
+                        # a publisher learns of every subscription in the cell, the wide ones too (the
+                        # recorder's and the live view's scancell/{cell}/**): a Zenoh publisher that sees no
+                        # matching subscriber sends nothing, so without this declarations-only rule a wide
+                        # subscriber gets a key only while a narrow one happens to want it as well
+                        keys = sorted({*keys, f"{k.root}/**"})
                     rules.append({"id": rid, "permission": "allow", "flows": [flow], "messages": list(messages),
-                                  "key_exprs": [r[1:].format(cell=cell_id) if r.startswith("/") else f"{k.root}/{r}"
-                                                for r in rel]})
+                                  "key_exprs": keys})
                     ids.append(rid)
             subject = {"id": name, "usernames": [name]}
             if tls:

@@ -45,6 +45,9 @@ recorder:
   subscribe: ["**"]
   token: [alive/recorder]
   watch: [alive/**]
+viewer:              # the live view (`scancell foxglove`) and other read-only screens: all of the cell, nothing else
+  subscribe: ["**"]
+  watch: [alive/**]
 ros2:                # `scancell ros2` and the zenoh-bridge-ros2dds beside it (one account): the arm's states and
                      # trajectories in, their ROS 2 CDR out on the keys the bridge maps to ROS 2 topics
   subscribe: [robot/joint_states, robot/trajectory, "/{cell}/joint_states", "/{cell}/joint_trajectory"]

@@ -36,6 +36,9 @@ if TYPE_CHECKING:
 
 
 TF_RATE_HZ = 30.0
+# the WebSocket subprotocols a viewer may offer: the SDK's own, and the ws-protocol's original name that
+# Lichtblick's live player and @foxglove/ws-protocol's client offer (the same messages)
+SUBPROTOCOLS = ("foxglove.sdk.v1", "foxglove.websocket.v1")
 SCENE_PERIOD_S = 2.0         # the static scene is sent again this often, for viewers that join late
 MAX_LATCHED = 256            # latest messages kept for viewers that join late (oldest dropped)
 
@@ -63,6 +66,76 @@ class _Latch(foxglove.ServerListener):
             ch.log(msg, log_time=log_time, sink_id=client.id)
 
 
+class SubprotocolRelay:
+    """The public WebSocket of the live view: it accepts a viewer offering either subprotocol and relays
+    every frame, both ways and unchanged, to the SDK's server on a loopback port under the one the SDK
+    speaks (``foxglove.sdk.v1``; the SDK refuses ``foxglove.websocket.v1`` with HTTP 400)."""
+
+    def __init__(self, host: str, port: int, upstream_port: int, log=lambda m: None):
+        import asyncio
+
+        self.upstream, self.log = f"ws://127.0.0.1:{upstream_port}", log
+        self.loop = asyncio.new_event_loop()
+        self.ready = threading.Event()
+        self.error: BaseException | None = None
+        self.thread = threading.Thread(target=self._run, args=(host, port), name="foxglove-relay", daemon=True)
+        self.thread.start()
+        self.ready.wait(30)
+        if self.error is not None:
+            raise self.error
+
+    def _run(self, host: str, port: int) -> None:
+        import asyncio
+
+        import websockets
+
+        async def start():
+            self.server = await websockets.serve(self._relay, host, port, subprotocols=list(SUBPROTOCOLS),
+                                                 max_size=None, compression=None, ping_interval=None)
+            self.port = self.server.sockets[0].getsockname()[1]
+
+        asyncio.set_event_loop(self.loop)
+        try:
+            self.loop.run_until_complete(start())
+        except BaseException as exc:  # noqa: BLE001 - reported to the constructor
+            self.error = exc
+            self.ready.set()
+            return
+        self.ready.set()
+        self.loop.run_forever()
+
+    async def _relay(self, viewer) -> None:
+        import asyncio
+
+        import websockets
+
+        try:
+            async with websockets.connect(self.upstream, subprotocols=[SUBPROTOCOLS[0]], max_size=None,
+                                          compression=None, ping_interval=None) as sdk:
+                async def pump(src, dst):
+                    async for frame in src:
+                        await dst.send(frame)
+
+                tasks = [asyncio.ensure_future(pump(viewer, sdk)), asyncio.ensure_future(pump(sdk, viewer))]
+                _, pending = await asyncio.wait(tasks, return_when=asyncio.FIRST_COMPLETED)
+                for t in pending:
+                    t.cancel()
+        except (OSError, websockets.WebSocketException) as exc:
+            self.log(f"foxglove: a viewer's connection ended: {exc!r}")
+
+    def close(self) -> None:
+        import asyncio
+
+        async def stop():
+            self.server.close()
+            await self.server.wait_closed()
+
+        if self.loop.is_running():
+            asyncio.run_coroutine_threadsafe(stop(), self.loop).result(10)
+            self.loop.call_soon_threadsafe(self.loop.stop)
+        self.thread.join(10)
+
+
 class LiveView:
     """The bridge: a Zenoh subscriber on ``scancell/{cell}/**`` feeding a Foxglove WebSocket server."""
 
@@ -83,10 +156,12 @@ class LiveView:
         self.stop = threading.Event()
         self.maps = fox.CoverageMaps(cell, lambda cloud, t: self._log(self.coverage, cloud, t), self.stop.is_set,
                                      log, "foxglove")
-        self.server = foxglove.start_server(name=f"scancell {cell.cell_id}", host=host, port=port, context=self.ctx,
-                                            supported_encodings=["json"], server_listener=_Latch(self),
-                                            asset_handler=self._asset)
-        self.port = self.server.port
+        # the SDK's server on loopback, behind the relay that viewers connect to (either subprotocol)
+        self.server = foxglove.start_server(name=f"scancell {cell.cell_id}", host="127.0.0.1", port=0,
+                                            context=self.ctx, supported_encodings=["json"],
+                                            server_listener=_Latch(self), asset_handler=self._asset)
+        self.relay = SubprotocolRelay(host, port, self.server.port, log)
+        self.port = self.relay.port
         self.last_tf = 0
         self.counts = {"messages": 0}
         self.sub = session.declare_subscriber(self.k.all, self._on_sample)
@@ -165,4 +240,5 @@ class LiveView:
         try:
             self.sub.undeclare()
         finally:
+            self.relay.close()
             self.server.stop()

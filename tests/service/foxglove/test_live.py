@@ -181,3 +181,52 @@ def test_the_live_view_serves_the_urdf_to_foxglove_s_urdf_layer(cell):
     finally:
         view.close()
         net.close()
+
+
+def test_foxglove_s_own_client_sees_the_secure_cell_with_the_viewer_account(cell, tmp_path):
+    """@foxglove/ws-protocol's client (node, npm's package, offering foxglove.websocket.v1 as Lichtblick's
+    live player does) connects to the live view of a secure cell whose bridge uses the viewer account
+    (`scancell secure init`): the arm's states, its frames and the scene arrive; the viewer account can
+    read the cell and do nothing else (a trajectory it puts reaches no robot)."""
+    import shutil
+    import subprocess
+    from pathlib import Path
+
+    from scancell.cell import model as cell_model
+    from scancell.cell.config import DEFAULT_CELL, read_yaml
+    from scancell.service import security
+
+    js = Path(__file__).resolve().parents[2] / "js"
+    if shutil.which("node") is None or not (js / "node_modules" / "@foxglove" / "ws-protocol").is_dir():
+        pytest.fail("node and tests/js/node_modules are needed: run scripts/setup.sh --browser")
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    b = security.init(tmp_path / "bundle", [(read_yaml(DEFAULT_CELL), DEFAULT_CELL.parent)], [ep], [ep], ["alice"])
+    router = zenoh.open(zenoh.Config.from_file(str(b.router)))
+    secure_cell = cell_model.load(b.cell_file("cell1"))
+    sessions = {r: zenoh.open(zenoh.Config.from_file(str(b.config("cell1", r)))) for r in ("robot", "viewer")}
+    view = LiveView(secure_cell, sessions["viewer"], port=0)
+    robot = RobotSimulator(secure_cell, sessions["robot"], speed=40.0)
+    try:
+        eventually(lambda: view.counts["messages"] > 3, 60, "the arm's states at the bridge")
+        k = "scancell/cell1/"
+        want = [k + "robot/joint_states", k + "foxglove/tf", k + "foxglove/scene", k + "robot/status"]
+        proc = subprocess.run(["node", str(js / "ws_view.mjs"), f"ws://127.0.0.1:{view.port}", "60", ",".join(want)],
+                              capture_output=True, text=True, timeout=120, cwd=js)
+        assert proc.returncode == 0, (proc.stdout[-2000:], proc.stderr[-2000:])
+        seen = json.loads(proc.stdout.strip().splitlines()[-1])
+        assert seen["protocol"] == "foxglove.websocket.v1" and seen["server"] == "scancell cell1"
+        topics = {c["topic"]: c for c in seen["channels"]}
+        assert topics[k + "robot/joint_states"]["schemaName"] == "scancell.JointState"
+        assert topics[k + "foxglove/tf"]["schemaName"] == "foxglove.FrameTransforms"
+        assert all(seen["counts"].get(t, 0) > 0 for t in want), seen["counts"]
+        # read-only: the viewer account's put on the robot's trajectory key is dropped by the router
+        sessions["viewer"].put(k + "robot/trajectory", b"{}")
+        sessions["viewer"].put(k + "robot/stop", b"{}")
+        eventually(lambda: view.counts["messages"] > 20, 60, "more states")
+        assert robot.counts["refused"] == 0 and robot.counts["stops"] == 0
+    finally:
+        view.close()
+        robot.close()
+        for s in sessions.values():
+            s.close()
+        router.close()
