@@ -56,6 +56,21 @@ CHANNELS: tuple[Channel, ...] = (
 )
 
 
+LATEST = "latest/"
+
+
+def latest_of(relative_key: str) -> str | None:
+    """The stable topic (relative) where the recording and the live view also carry a per-task family's
+    messages: ``pareto/<task>`` also on ``latest/pareto``, ``planner/progress/<task>`` on
+    ``latest/planner/progress``, and so on (the task id is inside every message), so a Foxglove layout
+    or a ROS-minded tool names one topic whatever the task. Clouds have theirs already
+    (``foxglove/cloud``); keys that are one topic anyway have none."""
+    ch = channel(relative_key)
+    if ch is None or not ch.key.endswith("/") or ch.schema == "point_cloud":
+        return None
+    return LATEST + ch.key.rstrip("/")
+
+
 def channel(relative_key: str) -> Channel | None:
     """The channel of a key relative to ``scancell/{cell_id}/``; None if it is not in the contract."""
     return next((c for c in CHANNELS if c.matches(relative_key)), None)

@@ -27,7 +27,7 @@ from mcap.writer import CompressionType, Writer
 
 from scancell.cell.config import schema as load_schema
 from scancell.schemas.errors import PlanError
-from scancell.schemas.keys import CellKeys, Component
+from scancell.schemas.keys import CellKeys, Component, latest_of
 from scancell.schemas.messages import JointState, JointTrajectory, PlanRequest, PointCloud, StopRequest, for_key
 from scancell.schemas.results import PlanResult
 from scancell.schemas.signing import TrustStore
@@ -261,6 +261,9 @@ class Recorder:
                 return
         try:
             self.mcap.write(topic, suffix, data, stamp, stamp)
+            latest = latest_of(suffix)
+            if latest is not None:                       # the family's stable topic (schemas.keys.latest_of)
+                self.mcap.write(f"{self.k.root}/{latest}", suffix, data, stamp, stamp)
             if isinstance(msg, PlanRequest):
                 self.mcap.attach(f"task_{msg.task_id}.json", "application/json", json.dumps(msg.task).encode())
                 self.coverage.on_request(msg.task_id, msg.task)

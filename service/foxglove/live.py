@@ -25,7 +25,7 @@ from foxglove.channels import FrameTransformsChannel, PointCloudChannel, SceneUp
 
 from scancell.cell.config import schema as load_schema
 from scancell.schemas.errors import PlanError
-from scancell.schemas.keys import CHANNELS, CellKeys
+from scancell.schemas.keys import CHANNELS, LATEST, CellKeys, latest_of
 from scancell.schemas.messages import JointState, JointTrajectory, LaserProfile, PlanRequest, PointCloud, for_key
 from scancell.schemas.results import PlanResult
 from scancell.service.foxglove import scene as fox
@@ -49,7 +49,7 @@ def _json_schema(name: str, schema_file: str) -> foxglove.Schema:
 
 # the contract's latched channels (schemas.keys.CHANNELS) and the bridge's own scene, path and cloud
 LATCHED = tuple(c.key for c in CHANNELS if c.latched) + (fox.SCENE, fox.PATH, fox.CLOUD, fox.DEVIATION,
-                                                           fox.COVERAGE)
+                                                           fox.COVERAGE, LATEST)
 
 
 class _Latch(foxglove.ServerListener):
@@ -189,11 +189,12 @@ class LiveView:
             if self.stop.wait(SCENE_PERIOD_S):
                 return
 
-    def _channel(self, topic: str) -> foxglove.Channel | None:
+    def _channel(self, topic: str, key: str | None = None) -> foxglove.Channel | None:
+        """The channel of ``topic``, with the schema of the contract key ``key`` (default: the topic's own)."""
         with self.lock:
             ch = self.channels.get(topic)
             if ch is None:
-                cls = for_key(self.k.relative(topic))
+                cls = for_key(self.k.relative(key or topic))
                 if cls is None:
                     return None
                 ch = self.channels[topic] = foxglove.Channel(topic, schema=_json_schema(cls.NAME, cls.SCHEMA),
@@ -210,6 +211,11 @@ class LiveView:
                 return
             self._log(ch, data, stamp)
             self.counts["messages"] += 1
+            latest = latest_of(self.k.relative(topic))
+            if latest is not None:                    # the family's stable topic, as the recording has it
+                alias = self._channel(f"{self.k.root}/{latest}", topic)
+                if alias is not None:
+                    self._log(alias, data, stamp)
             cls = for_key(self.k.relative(topic))
             if cls is JointState:
                 js = JointState.from_wire(data, check=False)

@@ -79,3 +79,29 @@ def test_a_stop_is_logged_when_it_came_and_bounded_in_size(cell, tmp_path):
     assert [n["verdict"] for n in notes] == ["unsigned", "unreadable"] and notes[0]["operator"] == "alice"
     assert notes[1]["bytes"] == len(big) and notes[1]["sha256"] == hashlib.sha256(big).hexdigest()
     assert all(n["received_ns"] >= sent for n in notes)
+
+
+def test_a_per_task_family_is_also_on_its_stable_topic_and_audited_once(cell, tmp_path):
+    """Progress of two tasks on planner/progress/<task>: each also on latest/planner/progress (the topic a
+    Foxglove layout names), with the same schema and bytes; the audit counts each message once."""
+    from scancell.schemas.messages import PlanProgress, Stage
+
+    net = LoopbackPair()
+    rec = Recorder(cell, net.server, tmp_path, chunk_s=0.1)
+    try:
+        sent = []
+        for task in ("a", "b"):
+            key = f"scancell/cell1/planner/progress/{task}"
+            wait_subscribed(net.client, key)
+            msg = PlanProgress(task, time.time_ns(), Stage.OPTIMISE, 12.5).to_wire()
+            net.client.put(key, msg, encoding=encoding_for(key))
+            sent.append(msg)
+        eventually(lambda: rec.mcap.count >= 4, 60, "both progress messages and their stable copies")
+    finally:
+        rec.close()
+        net.close()
+    with open(rec.mcap.files[0], "rb") as f:
+        got = [(ch.topic, sc.name, bytes(m.data)) for sc, ch, m in make_reader(f).iter_messages()]
+    stable = [(s, d) for t, s, d in got if t == "scancell/cell1/latest/planner/progress"]
+    assert stable == [("scancell.PlanProgress", m) for m in sent]
+    assert len(audit.read(rec.mcap.files[0]).of(PlanProgress)) == 2

@@ -95,16 +95,18 @@ def test_a_viewer_watches_a_selection_it_cannot_make(cell, tmp_path):
                 v = Viewer(ws)
                 k = "scancell/cell1/"
                 await v.pump(lambda: {k + "robot/joint_states", k + "foxglove/tf", k + "foxglove/scene",
-                                      k + "pareto/fox-1"} <= set(v.channels))
+                                      k + "pareto/fox-1", k + "latest/pareto"} <= set(v.channels))
+                assert v.channels[k + "latest/pareto"]["schemaName"] == "scancell.ParetoFront"
                 assert v.services == {}                                   # read-only: nothing to call
                 js = v.channels[k + "robot/joint_states"]
                 assert js["encoding"] == "json" and js["schemaName"] == "scancell.JointState"
                 assert json.loads(js["schema"])["title"] == "JointState"
                 assert v.channels[k + "foxglove/tf"]["schemaName"] == "foxglove.FrameTransforms"
                 await v.subscribe([k + "robot/joint_states", k + "foxglove/tf", k + "foxglove/scene", k + "pareto/fox-1",
-                                   k + "foxglove/profiles"])
+                                   k + "foxglove/profiles", k + "latest/pareto"])
                 await v.pump(lambda: v.messages.get(k + "foxglove/scene") and v.messages.get(k + "foxglove/tf")
-                             and v.messages.get(k + "pareto/fox-1"))
+                             and v.messages.get(k + "pareto/fox-1") and v.messages.get(k + "latest/pareto"))
+                assert json.loads(v.messages[k + "latest/pareto"][-1])["task_id"] == "fox-1"   # latched too
                 front = json.loads(v.messages[k + "pareto/fox-1"][-1])       # latched: planned before we came
                 assert front["task_id"] == "fox-1" and len(front["candidates"]) == len(result["candidates"])
                 # an unauthenticated viewer calling a service the bridge never advertised: nothing runs

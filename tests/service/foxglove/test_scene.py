@@ -127,9 +127,13 @@ def test_the_committed_layout_shows_channels_the_recorder_writes():
         for path in [p["value"] for p in cfg.get("paths", [])] + [cfg.get("topicPath", "")]:
             topics |= set(re.findall(r'"([^"]+)"', path))
     assert topics
+    from scancell.schemas.keys import CHANNELS, latest_of
+
+    latest = {latest_of(c.key + "x") for c in CHANNELS} - {None}
     for t in topics:
         rel = t.split("scancell/cell1/", 1)[1]
-        assert rel in fox.CHANNELS or for_key(rel.replace("*", "x")) is not None, t
+        assert "*" not in rel, t                 # a Foxglove message path names one literal topic
+        assert rel in fox.CHANNELS or rel in latest or for_key(rel) is not None, t
     assert panels["3D!cell"]["layers"]["robot"]["url"] == "package://scancell/robot.urdf"
 
 
