@@ -54,6 +54,25 @@ LIVE_RECORDING_S = 5.0           # a recording written to this recently is taken
 PART_TRIANGLES = 6000            # the part's mesh in the 3-D views is decimated to about this many triangles
 # What /files serves: the outputs an operator looks at. Anything else (keys, passwords, accounts, Zenoh
 # configurations, certificates, YAML, text) is never served, wherever it lies.
+# what a browser is told each file is (a guess would make an .mcap text/plain, which some browsers mangle)
+MEDIA_TYPES = {".mcap": "application/octet-stream", ".ply": "application/octet-stream",
+               ".pcd": "application/octet-stream", ".md": "text/markdown; charset=utf-8", ".csv": "text/csv"}
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+
+
+def mcap_closed(path: Path) -> bool:
+    """Whether an MCAP file is complete: it ends with the format's magic, after its footer."""
+    try:
+        with open(path, "rb") as f:
+            f.seek(0, 2)
+            if f.tell() < 2 * len(MCAP_MAGIC):
+                return False
+            f.seek(-len(MCAP_MAGIC), 2)
+            return f.read() == MCAP_MAGIC
+    except OSError:
+        return False
+
+
 SERVED_SUFFIXES = frozenset({".ply", ".pcd", ".png", ".svg", ".jpg", ".jpeg", ".html", ".md", ".mcap", ".csv"})
 SERVED_JSON_NAMES = ("pareto.json", "result.json", "outcome.json", "free_knots.json", "summary.json", "timings.json")
 # The console's content security policy: scripts only from the console itself (Plotly's WebGL traces
@@ -491,7 +510,12 @@ class Console:
                 if not servable(p):
                     self.log(f"console: refused to serve {p} (not an operator's kind of file, or a secret)")
                     break
-                return FileResponse(p, filename=p.name)
+                if p.suffix == ".mcap" and not mcap_closed(p):
+                    return error("BUSY", f"{p.name} is still being written (its MCAP footer is not there yet): it "
+                                 "is served once the recorder closes it, at its next file or when it stops; the "
+                                 "audit panel reads it up to its last complete chunk meanwhile",
+                                 {"field": "path"}, 409)
+                return FileResponse(p, filename=p.name, media_type=MEDIA_TYPES.get(p.suffix))
         return error("INVALID_REQUEST", f"no file {rel} the console serves under its data folders (it serves "
                      "reports, plots, clouds, recordings and results only)", {"field": "path"}, 404)
 

@@ -258,3 +258,27 @@ def test_stop_goes_to_the_robot_key_and_https_sends_a_secure_cookie(cell, tmp_pa
         link.close()
         sub.undeclare()
         net.close()
+
+
+def test_a_recording_is_served_as_bytes_and_only_once_it_is_closed(served):
+    """An MCAP the recorder still writes (no footer yet) is a 409 that says when it will be served; a
+    closed one comes as application/octet-stream, byte for byte."""
+    import io
+
+    from mcap.writer import Writer
+
+    url, _, root = served
+    buf = io.BytesIO()
+    w = Writer(buf)
+    w.start()
+    ch = w.register_channel("t", "json", 0)
+    w.add_message(ch, 1, b"{}", 1)
+    w.finish()
+    (root / "data" / "closed.mcap").write_bytes(buf.getvalue())
+    (root / "data" / "open.mcap").write_bytes(buf.getvalue()[:-40])      # as a recorder mid-file leaves it
+    b = _logged_in(url)
+    req = urllib.request.Request(url + "/files/data/closed.mcap")
+    with b.opener.open(req, timeout=30) as r:
+        assert r.headers["Content-Type"] == "application/octet-stream" and r.read() == buf.getvalue()
+    s, doc = b.json("/files/data/open.mcap")
+    assert s == 409 and doc["code"] == "BUSY" and "still being written" in doc["message"]
