@@ -88,9 +88,11 @@ class SubprotocolRelay:
         import asyncio
 
         import websockets
+        from websockets.typing import Subprotocol
 
         async def start():
-            self.server = await websockets.serve(self._relay, host, port, subprotocols=list(SUBPROTOCOLS),
+            self.server = await websockets.serve(self._relay, host, port,
+                                                 subprotocols=[Subprotocol(p) for p in SUBPROTOCOLS],
                                                  max_size=None, compression=None, ping_interval=None)
             self.port = self.server.sockets[0].getsockname()[1]
 
@@ -108,9 +110,10 @@ class SubprotocolRelay:
         import asyncio
 
         import websockets
+        from websockets.typing import Subprotocol
 
         try:
-            async with websockets.connect(self.upstream, subprotocols=[SUBPROTOCOLS[0]], max_size=None,
+            async with websockets.connect(self.upstream, subprotocols=[Subprotocol(SUBPROTOCOLS[0])], max_size=None,
                                           compression=None, ping_interval=None) as sdk:
                 async def pump(src, dst):
                     async for frame in src:
