@@ -65,7 +65,7 @@ def console(cell, tmp_path_factory):
                   ["operator", "alice"], tls=True)
     for name, content in {"cloud.ply": b"ply\nformat ascii 1.0\nend_header\n", "report.md": b"# report\n",
                           "pareto.png": b"\x89PNG\r\n\x1a\n", "pareto.json": b'{"task_id": "t"}',
-                          "rec/cell1.mcap": b"\x89MCAP0\r\n", "stray.key": b"-----BEGIN PRIVATE KEY-----\n",
+                          "rec/cell1.mcap": b"\x89MCAP0\r\n" * 2, "stray.key": b"-----BEGIN PRIVATE KEY-----\n",
                           "planner.json5": b'{"usrpwd": {"password": "x"}}', "users.txt": b"u:password\n",
                           "console_accounts.yaml": b"accounts: {a: {password: 'scrypt:...'}}\n",
                           "notes.txt": b"password is hunter2\n", "cell.yaml": b"trust: {}\n"}.items():
