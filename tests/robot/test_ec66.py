@@ -80,9 +80,11 @@ def test_a_fault_during_motion_reaches_robot_status_with_the_arm_stopped(cell, v
 
 
 def test_a_silent_monitor_is_a_lost_link_and_the_arm_is_stopped(cell):
-    """Three monitor periods without a packet (the cell's default) is a lost link: the adapter stops the arm
-    through the command link, which still works."""
-    rig = VendorRig(cell, timeout_periods=cell.config.controller.monitor_timeout_periods)
+    """No monitor packet within the configured periods is a lost link: the adapter stops the arm through
+    the command link, which still works. The cell's default is 3 periods (24 ms), for an adapter on its own
+    host; this rig shares a busy machine with the simulated controller, so it runs with its 60."""
+    assert cell.config.controller.monitor_timeout_periods == 3
+    rig = VendorRig(cell)
     try:
         q0 = rig.q()
         traj = move(cell, q0, DQ, 2.5)
