@@ -60,7 +60,8 @@ services:
     profiles: ["ec66"]
     command: ["robot", "ec66", "--host", "${EC66_HOST:-192.168.1.200}", "--cell", "/secure/${CELL_ID:-cell1}/cell.yaml",
               "--zenoh", "/secure/${CELL_ID:-cell1}/robot.json5", "--replay-db", "/data/state/robot-${CELL_ID:-cell1}.sqlite3"]
-    network_mode: host                 # the controller is on the cell's network, not the compose one
+    # it reaches the controller on the cell's network through the host's routing (outbound TCP from the
+    # compose network), and the router by its compose name, as every component does
     volumes:
       - secure:/secure:ro
       - state:/data/state
