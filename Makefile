@@ -41,7 +41,7 @@ quick: lint
 	$(PYTEST) -m "not slow"
 
 lint: setup
-	.venv/bin/python -m ruff check cell service scanner_sim schemas tests benchmarks examples
+	.venv/bin/python -m ruff check cell service scanner_sim schemas robot tests benchmarks examples
 	bash scripts/typecheck.sh
 
 bench: setup
@@ -60,3 +60,4 @@ bench: setup
 	.venv/bin/python benchmarks/bench_signing.py
 	.venv/bin/python benchmarks/bench_recording.py
 	.venv/bin/python benchmarks/bench_reuse.py
+	.venv/bin/python benchmarks/bench_ec66.py
