@@ -23,20 +23,17 @@ from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import zenoh
 
 from scancell.cell.config import controller_alarms
 from scancell.cell.motion.trajectory import Trajectory
 from scancell.cell.motion.verify import verify
-from scancell.robot.admission import Admission, Admitted, plain
+from scancell.robot.admission import Admission, Admitted
 from scancell.robot.elite_client import ControllerError, EliteClient, LinkLost, MonitorStream
+from scancell.robot.link import RobotLink, status_payload, stop_sender
 from scancell.schemas import elite
 from scancell.schemas.elite import RobotMode, RobotState
-from scancell.schemas.errors import PlanError
-from scancell.schemas.keys import CellKeys, Component
-from scancell.schemas.messages import JointState, RobotStatus, StopRequest
+from scancell.schemas.messages import JointState
 from scancell.schemas.messages import RobotState as Status
-from scancell.schemas.transport.session import encoding_for, undeclare
 
 if TYPE_CHECKING:
     from scancell.cell.config import ControllerConfig
@@ -103,14 +100,7 @@ class EC66Robot:
         self.client = EliteClient(self.cfg.host, self.cfg.cmd_port)
         self.monitor: MonitorStream | None = MonitorStream(self.cfg.host, self.cfg.monitor_port, self._on_packet,
                                                            self._on_monitor_closed)
-        self.keys = k = CellKeys(cell.cell_id)
-        self.pub_js = session.declare_publisher(k.joint_states, congestion_control=zenoh.CongestionControl.BLOCK,
-                                                encoding=encoding_for(k.joint_states))
-        self.pub_st = session.declare_publisher(k.robot_status, congestion_control=zenoh.CongestionControl.BLOCK,
-                                                encoding=encoding_for(k.robot_status))
-        self.sub = session.declare_subscriber(k.trajectory, self._on_trajectory)
-        self.sub_stop = session.declare_subscriber(k.robot_stop, self._on_stop)
-        self.token = session.liveliness().declare_token(k.alive(Component.ROBOT))
+        self.link = RobotLink(session, cell.cell_id, self._on_trajectory, self._on_stop)
         self.watchdog = threading.Thread(target=self._watch, name="ec66-watchdog", daemon=True)
         self.watchdog.start()
         self._status(Status.IDLE, None, 0.0, None)
@@ -119,13 +109,7 @@ class EC66Robot:
 
     # ---- publishing ------------------------------------------------------------------------------
     def _status(self, state: Status, traj_id, progress: float, reason) -> None:
-        try:
-            payload = RobotStatus(time.time_ns(), state, traj_id, float(progress), plain(reason)).to_wire()
-        except PlanError:
-            payload = RobotStatus(time.time_ns(), state, None if traj_id is None else str(traj_id)[:128],
-                                  float(progress), None if reason is None else {"message": repr(reason)[:2000]}
-                                  ).to_wire()
-        self._put(self.pub_st, payload)
+        self._put(self.link.pub_st, status_payload(state, traj_id, progress, reason))
 
     def _put(self, pub, payload: bytes) -> None:
         """One put at a time on the adapter's publishers (a Zenoh publisher is not shared between threads)."""
@@ -177,7 +161,7 @@ class EC66Robot:
             self.last_idle_state = now
             msg = JointState(received_ns, self.names, q.tolist(), qd.tolist(), tau.tolist(),
                              run.trajectory_id if run is not None else None, t_plan)
-            self._put(self.pub_js, msg.to_wire(check=False))
+            self._put(self.link.pub_js, msg.to_wire(check=False))
             self.counts["states"] += 1
         if run is not None and not run.cancel.is_set():
             self._check_motion(run, fields)
@@ -318,7 +302,8 @@ class EC66Robot:
         with self.lock:
             if self.latest is None or time.monotonic() - self.latest_mono > self.timeout_s:
                 return None
-            return np.radians(np.asarray(self.latest["machinePos"][:6], dtype=float))
+            q = np.radians(np.asarray(self.latest["machinePos"][:6], dtype=float))
+        return q if np.all(np.isfinite(q)) else None          # a controller's NaN is no position
 
     def _on_trajectory(self, sample) -> None:
         try:
@@ -466,10 +451,7 @@ class EC66Robot:
     # ---- stops -----------------------------------------------------------------------------------
     def _on_stop(self, sample) -> None:
         """Obey every stop (never blocked by its form or signature); note who it says it is from."""
-        try:
-            sender = StopRequest.sender(sample.payload.to_bytes(), self.trust)
-        except Exception as exc:  # noqa: BLE001 - the stop is obeyed whatever its payload does
-            sender = {"verdict": "unreadable", "detail": repr(exc)[:200]}
+        sender = stop_sender(sample.payload.to_bytes(), self.trust)
         with self.lock:
             self.counts["stops"] += 1
             self.stops = [*self.stops[-99:], sender]
@@ -511,7 +493,7 @@ class EC66Robot:
             self.monitor.close()
         with self.pub_lock:
             self._undeclared = True
-            undeclare(self.sub, self.sub_stop, self.pub_js, self.pub_st, self.token)
+            self.link.close()
         self.client.close()
         self.admission.close()
 

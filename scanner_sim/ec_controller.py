@@ -122,8 +122,12 @@ class EliteControllerSim:
         self.host = host
         self.cmd_port = self.cmd_server.getsockname()[1]
         self.monitor_port = self.monitor_server.getsockname()[1]
-        self._threads = [threading.Thread(target=f, name=n, daemon=True) for f, n in (
-            (self._accept_cmd, "ec-cmd"), (self._accept_monitor, "ec-monitor"), (self._servo_loop, "ec-servo"))]
+        self._threads = [
+            threading.Thread(target=self._accept, args=(self.cmd_server, self._clients, self._serve_cmd),
+                             name="ec-cmd", daemon=True),
+            threading.Thread(target=self._accept, args=(self.monitor_server, self._monitors), name="ec-monitor",
+                             daemon=True),
+            threading.Thread(target=self._servo_loop, name="ec-servo", daemon=True)]
         for t in self._threads:
             t.start()
 
@@ -214,7 +218,9 @@ class EliteControllerSim:
     def drop_links(self) -> None:
         """Close every connection, as a controller restart or a switch failure would."""
         with self.lock:
-            socks, self._clients, self._monitors = self._clients + self._monitors, [], []
+            socks = self._clients + self._monitors
+            self._clients.clear()                       # in place: the accept loops hold these lists
+            self._monitors.clear()
         for s in socks:
             with contextlib.suppress(OSError):
                 s.shutdown(socket.SHUT_RDWR)
@@ -226,16 +232,20 @@ class EliteControllerSim:
             return np.array(self.executed_t), np.array(self.executed_q).reshape(-1, 6)
 
     # ---- the command port ------------------------------------------------------------------------
-    def _accept_cmd(self) -> None:
+    def _accept(self, server: socket.socket, kept: list, serve=None) -> None:
+        """Take connections on ``server`` (into ``kept``), each served by ``serve`` in a thread of its own if
+        given (commands); the monitor's are only written to."""
         while not self._closing.is_set():
             try:
-                conn, _ = self.cmd_server.accept()
+                conn, _ = server.accept()
             except (TimeoutError, OSError):
                 continue
             conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            conn.settimeout(None if serve else 1.0)
             with self.lock:
-                self._clients.append(conn)
-            threading.Thread(target=self._serve_cmd, args=(conn,), name="ec-cmd-client", daemon=True).start()
+                kept.append(conn)
+            if serve is not None:
+                threading.Thread(target=serve, args=(conn,), name="ec-cmd-client", daemon=True).start()
 
     def _serve_cmd(self, conn: socket.socket) -> None:
         buf = b""
@@ -479,10 +489,16 @@ class EliteControllerSim:
             state, servo, mode = self.state, self.servo, self.mode
             collision, estop = self.collision, self.estop
             age_s = time.monotonic() - self.t_state         # the packet carries the time of its state
-        X_WF, X_WT = fk_batch(self.cell, q[None])
-        tau = inverse_dynamics(self.cell, q[None], qd[None], qdd[None])[0]
+        if np.all(np.isfinite(q)):
+            X_WF, X_WT = fk_batch(self.cell, q[None])
+            tau = inverse_dynamics(self.cell, q[None], qd[None], qdd[None])[0]
+        else:                                  # a failed encoder reads NaN: the packet says so, poses and all
+            X_WF = X_WT = np.full((1, 4, 4), np.nan)
+            tau = np.full(6, np.nan)
 
         def pose(X):
+            if not np.all(np.isfinite(X)):
+                return [float("nan")] * 6
             return np.r_[X[:3, 3] * 1000.0, Rotation.from_matrix(X[:3, :3]).as_euler("xyz")].tolist()
 
         values: dict[str, Any] = {
@@ -511,17 +527,6 @@ class EliteControllerSim:
                     if s in self._monitors:
                         self._monitors.remove(s)
                 s.close()
-
-    def _accept_monitor(self) -> None:
-        while not self._closing.is_set():
-            try:
-                conn, _ = self.monitor_server.accept()
-            except (TimeoutError, OSError):
-                continue
-            conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-            conn.settimeout(1.0)
-            with self.lock:
-                self._monitors.append(conn)
 
     def close(self) -> None:
         self._closing.set()

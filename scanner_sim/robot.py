@@ -15,15 +15,12 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 import pinocchio as pin
-import zenoh
 
 from scancell.cell.dynamics import inverse_dynamics
 from scancell.cell.motion.trajectory import Trajectory
-from scancell.robot.admission import Admission, Admitted, plain, stop_trajectory
-from scancell.schemas.errors import PlanError
-from scancell.schemas.keys import CellKeys, Component
-from scancell.schemas.messages import JointState, RobotState, RobotStatus, StopRequest
-from scancell.schemas.transport.session import encoding_for, undeclare
+from scancell.robot.admission import Admission, Admitted, stop_trajectory
+from scancell.robot.link import RobotLink, stop_sender
+from scancell.schemas.messages import JointState
 
 if TYPE_CHECKING:
     from scancell.cell.model import CellModel
@@ -47,7 +44,6 @@ class RobotSimulator:
         self.executed = self.admission.executed      # accepted trajectory ids
         self.stops: list[dict] = []                  # who each stop was from (the newest 100)
         self.rate_hz, self.speed, self.idle_rate_hz = rate_hz, speed, idle_rate_hz
-        self.keys = k = CellKeys(cell.cell_id)
         self.q = np.array(cell.robot.home_q if q0 is None else q0, dtype=float)
         self.qd = np.zeros(6)
         self.qdd = np.zeros(6)
@@ -59,28 +55,14 @@ class RobotSimulator:
         self.t_sim = 0.0
         self.state = "idle"
         self.stop_flag = threading.Event()
-        self.pub_js = session.declare_publisher(k.joint_states, congestion_control=zenoh.CongestionControl.BLOCK,
-                                                encoding=encoding_for(k.joint_states))
-        self.pub_st = session.declare_publisher(k.robot_status, congestion_control=zenoh.CongestionControl.BLOCK,
-                                                encoding=encoding_for(k.robot_status))
-        self.sub = session.declare_subscriber(k.trajectory, self._on_trajectory)
-        self.sub_stop = session.declare_subscriber(k.robot_stop, self._on_stop)
-        self.token = session.liveliness().declare_token(k.alive(Component.ROBOT))
+        self.link = RobotLink(session, cell.cell_id, self._on_trajectory, self._on_stop)
         self.counts = {"accepted": 0, "refused": 0, "states": 0, "stops": 0}
         self.thread = threading.Thread(target=self._loop, name="robot-sim", daemon=True)
         self.thread.start()
         self._status("idle", None, 0.0, None)
 
     def _status(self, state: str, traj_id, progress: float, reason) -> None:
-        """Publish a RobotStatus; a reason that cannot be sent as it is (non-finite figures, odd types)
-        is sent as text, so a fault is always published."""
-        try:
-            payload = RobotStatus(time.time_ns(), RobotState(state), traj_id, float(progress), plain(reason)).to_wire()
-        except PlanError:
-            payload = RobotStatus(time.time_ns(), RobotState(state), None if traj_id is None else str(traj_id)[:128],
-                                  float(progress), None if reason is None else {"message": repr(reason)[:2000]}
-                                  ).to_wire()
-        self.pub_st.put(payload)
+        self.link.status(state, traj_id, progress, reason)
 
     def _fault(self, traj_id, reason: dict) -> None:
         with self.lock:
@@ -115,10 +97,7 @@ class RobotSimulator:
 
     def _on_stop(self, sample) -> None:
         """Obey every stop (never blocked by its form or signature); note who it says it is from."""
-        try:
-            sender = StopRequest.sender(sample.payload.to_bytes(), self.trust)
-        except Exception as exc:  # noqa: BLE001 - the stop is obeyed whatever its payload does
-            sender = {"verdict": "unreadable", "detail": repr(exc)[:200]}
+        sender = stop_sender(sample.payload.to_bytes(), self.trust)
         try:
             with self.lock:
                 self.counts["stops"] += 1
@@ -160,7 +139,7 @@ class RobotSimulator:
             tau = pin.rnea(self.model, self.data, self.q, self.qd, self.qdd)
         msg = JointState(int(stamp_ns), self.names, self.q.tolist(), self.qd.tolist(), np.asarray(tau).tolist(),
                          self.traj_id, t_traj)
-        self.pub_js.put(msg.to_wire(check=False))
+        self.link.pub_js.put(msg.to_wire(check=False))
         self.counts["states"] += 1
 
     def _loop(self) -> None:
@@ -186,10 +165,7 @@ class RobotSimulator:
             self._hold()
         self.log(f"control loop fault: {exc!r}")
         self._fault(traj_id, {"check": "controller", "message": f"control loop fault: {exc!r}; the arm is held"})
-        try:
-            self.token.undeclare()
-        finally:
-            self.token = self.session.liveliness().declare_token(self.keys.alive(Component.ROBOT))
+        self.link.redeclare_token()
 
     def _step(self, k: int, period: float, next_wall: float, last_status: float,
               idle_every: int) -> tuple[int, float, float]:
@@ -234,5 +210,5 @@ class RobotSimulator:
     def close(self) -> None:
         self.stop_flag.set()
         self.thread.join(5)
-        undeclare(self.sub, self.sub_stop, self.pub_js, self.pub_st, self.token)
+        self.link.close()
         self.admission.close()

@@ -249,7 +249,8 @@ def verify(traj: Trajectory, limits: JointLimits, cell: CellModel | None = None,
         if q_expect is None:
             continue
         dev = np.abs(d[0][idx] - np.asarray(q_expect, dtype=float))
-        if dev.max() > start_tol:
+        if not dev.max() <= start_tol:                  # a NaN in the expected joints fails too
+            dev = np.where(np.isfinite(dev), dev, np.inf)
             j = int(np.argmax(dev))
             viol.append(Violation(kind, names[j], float(t[idx]), float(d[0][idx][j]), float(np.asarray(q_expect)[j])))
     min_clear = None

@@ -227,3 +227,22 @@ def test_a_second_trajectory_while_moving_is_refused_and_the_first_runs_on(cell,
     assert st["reason"]["check"] == "busy" and "first" in st["reason"]["message"]
     assert vendor.wait_status("first", ("done", "fault"))["state"] == "done"
     assert np.allclose(vendor.q(), q0 + DQ, atol=1e-9)
+
+
+def test_a_controller_reporting_nan_joints_starts_nothing(cell, vendor):
+    """A monitor packet whose joints are NaN is no position: the adapter refuses to start from it (the
+    verifier's start check fails on a NaN too, it does not pass it)."""
+    from scancell.cell.motion.verify import verify
+
+    q0 = vendor.q()
+    traj = move(cell, q0, DQ, 1.0)
+    rep = verify(traj, cell.limits_vendor, cell, start_q=np.r_[q0[:5], np.nan], start_tol=1e-3)
+    assert not rep.ok and rep.violations[0].kind == "start"
+    with vendor.sim.lock:
+        vendor.sim.q = np.r_[q0[:5], np.nan]
+    eventually(lambda: vendor.robot.latest is not None and np.isnan(vendor.robot.latest["machinePos"][5]), 30,
+               "a NaN in the monitor stream")
+    vendor.send(traj, "nan")
+    st = eventually(lambda: [s for s in vendor.status if s["state"] == "fault" and "no current state" in
+                             (s.get("reason") or {}).get("message", "")], 30, "the refusal")[-1]
+    assert st["reason"]["check"] == "controller" and vendor.sim.counts["points"] == 0
