@@ -49,6 +49,7 @@ class RobotSimulator:
         self.qdd = np.zeros(6)
         self.model, self.data = cell.pin_model, cell.pin_model.createData()
         self.names = list(cell.joint_names)
+        self.last_idle_state = 0.0
         self.lock = threading.RLock()
         self.traj: Trajectory | None = None
         self.traj_id: str | None = None
@@ -146,12 +147,10 @@ class RobotSimulator:
         period = 1.0 / self.rate_hz
         next_wall = time.monotonic()
         last_status = 0.0
-        # idle states at idle_rate_hz of wall time
-        idle_every = max(1, int(self.rate_hz * self.speed / self.idle_rate_hz))
         k = 0
         while not self.stop_flag.is_set():
             try:
-                k, next_wall, last_status = self._step(k, period, next_wall, last_status, idle_every)
+                k, next_wall, last_status = self._step(k, period, next_wall, last_status)
             except Exception as exc:  # noqa: BLE001 - a crash of the loop is a fault, never a frozen robot
                 self._crashed(exc)
                 next_wall = time.monotonic()
@@ -167,8 +166,7 @@ class RobotSimulator:
         self._fault(traj_id, {"check": "controller", "message": f"control loop fault: {exc!r}; the arm is held"})
         self.link.redeclare_token()
 
-    def _step(self, k: int, period: float, next_wall: float, last_status: float,
-              idle_every: int) -> tuple[int, float, float]:
+    def _step(self, k: int, period: float, next_wall: float, last_status: float) -> tuple[int, float, float]:
         """One control period: the next state of the trajectory (or the idle state), its status."""
         with self.lock:
             traj = self.traj
@@ -189,7 +187,10 @@ class RobotSimulator:
                     self.qd = np.zeros(6)
                     self.qdd = np.zeros(6)
                     self.state = "done"
-            elif k % idle_every == 0:
+            elif time.monotonic() - self.last_idle_state >= 1.0 / self.idle_rate_hz:
+                # by the wall clock, not by ticks: a tick never bursts, so on a busy machine at a high
+                # --speed ticks come slower than simulated and a count of them would thin the idle states
+                self.last_idle_state = time.monotonic()
                 self._publish_state(time.time_ns())
         if executing:
             if done:
