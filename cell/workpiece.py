@@ -4,6 +4,7 @@ A workpiece is a closed triangle mesh in its own frame P (bottom face at z = 0),
 """
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -15,11 +16,30 @@ from scancell.cell.errors import CellConfigError
 
 
 @dataclass(frozen=True)
+class Hole:
+    """A round through-hole of the part (a feature the inspection measures): its centre where its
+    axis meets the face it opens into, that face's outward normal, its diameter, and the face group
+    it lies in. ``ring`` (top and bottom rim, (2, M) vertex indices) and ``patch`` / ``patch_w`` (the
+    vertices of the face around it and how far each follows the rim, 1 at the rim, 0 at the patch's
+    edge) let an as-built part move or fill it (scanner_sim/as_built.py)."""
+
+    name: str
+    center_P: np.ndarray
+    axis_P: np.ndarray
+    diameter_m: float
+    group: str
+    ring: np.ndarray
+    patch: np.ndarray
+    patch_w: np.ndarray
+
+
+@dataclass(frozen=True)
 class Workpiece:
     name: str
     vertices: np.ndarray   # (V, 3) in the workpiece frame
     triangles: np.ndarray  # (F, 3) int32 vertex indices, outward winding
     groups: dict | None = None   # named face groups: name -> triangle indices (a task's region.faces may name them)
+    holes: tuple[Hole, ...] = ()  # round through-holes (features the inspection measures)
 
     @property
     def bounds(self) -> np.ndarray:
@@ -88,17 +108,89 @@ def box(length: float = 0.22, width: float = 0.16, height: float = 0.12) -> Work
     return Workpiece("box", tf.frozen(V), _frozen_int(T))
 
 
+HOLE_PATCH_M = 0.010     # half the side of the square of flange meshed round a hole
+HOLE_SIDE_SEGMENTS = 16  # segments per side of that square (the rim is a 64-gon: 11 um from the circle)
+HOLE_LAYERS = 3          # rings of quads between the rim and the square
+
+
+def _drill(V: np.ndarray, T: np.ndarray, xs: np.ndarray, ys: np.ndarray, centers_xy, diameter: float,
+           height: float) -> tuple[np.ndarray, np.ndarray, list[dict]]:
+    """Round through-holes at ``centers_xy`` of a :func:`_heightfield` mesh over ``xs`` x ``ys`` whose
+    top is flat at ``height`` in each hole's square (``HOLE_PATCH_M`` either side, on grid lines):
+    the square's top and bottom cells are replaced by rings of quads from its edge to the rim, and a
+    bore joins the rims. Returns the mesh and, per hole, its rim, patch and bore (see :class:`Hole`)."""
+    nv = len(xs) * len(ys)
+    idx = np.arange(nv).reshape(len(xs), len(ys))
+    n_y, n_cells = len(ys) - 1, (len(xs) - 1) * (len(ys) - 1)
+    keep = np.ones(len(T), bool)
+    verts, added, squares = [V], [], []
+    n = len(V)
+    for cx, cy in centers_xy:
+        i0, i1 = (int(np.argmin(np.abs(xs - v))) for v in (cx - HOLE_PATCH_M, cx + HOLE_PATCH_M))
+        j0, j1 = (int(np.argmin(np.abs(ys - v))) for v in (cy - HOLE_PATCH_M, cy + HOLE_PATCH_M))
+        if i1 - i0 != HOLE_SIDE_SEGMENTS or j1 - j0 != HOLE_SIDE_SEGMENTS:
+            raise ValueError(f"the grid does not hold the hole at {(cx, cy)}'s square ({i1 - i0} x {j1 - j0} cells)")
+        cells = np.array([i * n_y + j for i in range(i0, i1) for j in range(j0, j1)])
+        for block in range(4):                       # top (two halves), bottom (two halves)
+            keep[cells + block * n_cells] = False
+        squares.append((np.array([cx, cy]), i0, i1, j0, j1))
+    for c, i0, i1, j0, j1 in squares:
+        # the square's edge, counter-clockwise seen from above
+        edge = np.concatenate([idx[i0:i1, j0], idx[i1, j0:j1], idx[i1:i0:-1, j1], idx[i0, j1:j0:-1]])
+        d = V[edge, :2] - c
+        R = np.linalg.norm(d, axis=1)
+        u = d / R[:, None]
+        M, r = len(edge), diameter / 2.0
+        tops, bots, weights = [], [], []
+        for layer in range(HOLE_LAYERS):                 # layer 0: the rim
+            xy = c + (r + (R - r) * layer / HOLE_LAYERS)[:, None] * u
+            verts += [np.column_stack([xy, np.full(M, height)]), np.column_stack([xy, np.zeros(M)])]
+            tops.append(np.arange(n, n + M))
+            bots.append(np.arange(n + M, n + 2 * M))
+            weights.append(np.full(M, 1.0 - layer / HOLE_LAYERS))
+            n += 2 * M
+        k, k1 = np.arange(M), (np.arange(M) + 1) % M
+        new = []
+        for a_t, b_t, a_b, b_b in zip(tops, [*tops[1:], edge], bots, [*bots[1:], edge + nv]):
+            new += [np.stack([a_t[k], b_t[k], b_t[k1]], 1), np.stack([a_t[k], b_t[k1], a_t[k1]], 1),
+                    np.stack([a_b[k], b_b[k1], b_b[k]], 1), np.stack([a_b[k], a_b[k1], b_b[k1]], 1)]
+        rim_t, rim_b = tops[0], bots[0]
+        bore = np.concatenate([np.stack([rim_t[k], rim_t[k1], rim_b[k]], 1),
+                               np.stack([rim_t[k1], rim_b[k1], rim_b[k]], 1)])
+        added.append((new, bore, {"center": np.r_[c, height], "ring": np.stack([rim_t, rim_b]),
+                                  "patch": np.concatenate([*tops, *bots]),
+                                  "patch_w": np.concatenate([*weights, *weights])}))
+    T_out = [T[keep]]
+    start = int(keep.sum())
+    features = []
+    for new, bore, feat in added:
+        face = np.concatenate(new)
+        T_out += [face, bore]
+        start += len(face)
+        features.append({**feat, "bore": np.arange(start, start + len(bore))})
+        start += len(bore)
+    return np.concatenate(verts), np.concatenate(T_out).astype(np.int64), features
+
+
 def housing(length: float = 0.34, width: float = 0.26, flange_t: float = 0.015, body=(0.20, 0.14),
-            height: float = 0.10) -> Workpiece:
+            height: float = 0.10, bolt_holes: tuple = (), bolt_hole_d: float = 0.011,
+            name: str = "housing") -> Workpiece:
     """A gearbox-like housing: a flange plate ``length`` x ``width`` x ``flange_t`` with a body of
     ``body`` (x, y) rising to ``height`` in its middle. Its walls hide the flange next to them from
     oblique views. Named face groups: ``top`` (the body's top), ``walls`` (the body's sides),
-    ``flange`` (the plate's top) and ``flange_edge`` (the plate's rim)."""
+    ``flange`` (the plate's top), ``flange_edge`` (the plate's rim) and, with ``bolt_holes`` (centres
+    (x, y) on the flange), ``bores`` (the holes' walls)."""
     bx, by = body[0] / 2, body[1] / 2
     xs, ys = _grid(length / 2, 0.005, (-bx, bx)), _grid(width / 2, 0.005, (-by, by))
+    for hx, hy in bolt_holes:                   # the holes' squares meshed finer, for a round rim
+        xs = np.unique(np.round(np.r_[xs[np.abs(xs - hx) > HOLE_PATCH_M + 1e-9],
+                                      np.linspace(hx - HOLE_PATCH_M, hx + HOLE_PATCH_M, HOLE_SIDE_SEGMENTS + 1)], 9))
+        ys = np.unique(np.round(np.r_[ys[np.abs(ys - hy) > HOLE_PATCH_M + 1e-9],
+                                      np.linspace(hy - HOLE_PATCH_M, hy + HOLE_PATCH_M, HOLE_SIDE_SEGMENTS + 1)], 9))
     X, Y = np.meshgrid(xs, ys, indexing="ij")
     Z = np.where((np.abs(X) < bx) & (np.abs(Y) < by), height, flange_t)
     V, T = _heightfield(xs, ys, Z)
+    V, T, drilled = _drill(V, T, xs, ys, bolt_holes, bolt_hole_d, flange_t)
     a, b, c = V[T[:, 0]], V[T[:, 1]], V[T[:, 2]]
     n = np.cross(b - a, c - a)
     n /= np.linalg.norm(n, axis=1, keepdims=True)
@@ -106,11 +198,25 @@ def housing(length: float = 0.34, width: float = 0.26, flange_t: float = 0.015, 
     rim = np.maximum(np.abs(a[:, 0]), np.abs(b[:, 0])) > length / 2 - 1e-9
     rim |= np.maximum(np.abs(a[:, 1]), np.abs(b[:, 1])) > width / 2 - 1e-9
     up = n[:, 2] > 0.9
+    bore = np.zeros(len(T), bool)
+    for f in drilled:
+        bore[f["bore"]] = True
     groups = {"top": np.flatnonzero(up & (zc > (height + flange_t) / 2)),
-              "walls": np.flatnonzero(~up & (n[:, 2] > -0.9) & ~rim),
+              "walls": np.flatnonzero(~up & (n[:, 2] > -0.9) & ~rim & ~bore),
               "flange": np.flatnonzero(up & (zc < (height + flange_t) / 2)),
               "flange_edge": np.flatnonzero(~up & (n[:, 2] > -0.9) & rim)}
-    return Workpiece("housing", tf.frozen(V), _frozen_int(T), {k: _frozen_int(v) for k, v in groups.items()})
+    if drilled:
+        groups["bores"] = np.flatnonzero(bore)
+    holes = tuple(Hole(f"hole_{k + 1}", tf.frozen(f["center"]), tf.frozen(np.array([0.0, 0.0, 1.0])),
+                       float(bolt_hole_d), "flange", _frozen_int(f["ring"]), _frozen_int(f["patch"]),
+                       tf.frozen(f["patch_w"])) for k, f in enumerate(drilled))
+    return Workpiece(name, tf.frozen(V), _frozen_int(T), {k: _frozen_int(v) for k, v in groups.items()}, holes)
+
+
+def bolted_housing() -> Workpiece:
+    """The housing with four bolt holes of 11 mm through its flange, 35 mm in from its corners."""
+    return housing(bolt_holes=((-0.135, -0.095), (0.135, -0.095), (-0.135, 0.095), (0.135, 0.095)),
+                   name="bolted_housing")
 
 
 def pipe(radius: float = 0.06, length: float = 0.36, segments: int = 96) -> Workpiece:
@@ -146,7 +252,7 @@ def plate(length: float = 0.36, width: float = 0.28, thickness: float = 0.02) ->
 
 
 BUILTIN: dict[str, Callable[[], Workpiece]] = {"door_panel": door_panel, "plate": plate, "box": box,
-                                               "housing": housing, "pipe": pipe}
+                                               "housing": housing, "pipe": pipe, "bolted_housing": bolted_housing}
 
 
 def load_mesh(path: str | Path, scale: float = 1.0) -> Workpiece:
@@ -177,6 +283,8 @@ def load(source: str, scale: float = 1.0) -> Workpiece:
             raise CellConfigError("workpiece.source", f"unknown built-in workpiece '{name}'; known: {sorted(BUILTIN)}")
         wp = BUILTIN[name]()
         if scale != 1.0:
-            wp = Workpiece(wp.name, tf.frozen(wp.vertices * scale), wp.triangles, wp.groups)
+            holes = tuple(dataclasses.replace(h, center_P=tf.frozen(h.center_P * scale), diameter_m=h.diameter_m * scale)
+                          for h in wp.holes)
+            wp = Workpiece(wp.name, tf.frozen(wp.vertices * scale), wp.triangles, wp.groups, holes)
         return wp
     return load_mesh(source, scale)

@@ -44,6 +44,20 @@ class Step:
 
 
 @dataclass(frozen=True)
+class HoleChange:
+    """A hole of the nominal part (by name) as built: ``missing`` (never drilled: the face is whole)
+    or ``shifted`` by ``shift_P`` (workpiece frame, in the face's plane)."""
+
+    hole: str
+    kind: str
+    shift_P: np.ndarray | None = None
+
+    def to_dict(self) -> dict:
+        return {"hole": self.hole, "kind": self.kind,
+                "shift_P": None if self.shift_P is None else [float(v) for v in self.shift_P]}
+
+
+@dataclass(frozen=True)
 class AsBuilt:
     """The part as built (in its own frame) and where it lies: ``X_PA`` maps the as-built frame into
     the nominal workpiece frame (the placement error)."""
@@ -54,6 +68,42 @@ class AsBuilt:
     warp_m: float = 0.0
     step: Step | None = None
     roughness_m: float = 0.0
+    holes: tuple[HoleChange, ...] = ()
+
+
+def _change_holes(nominal: Workpiece, V: np.ndarray, T: np.ndarray, changes: tuple[HoleChange, ...]) -> tuple:
+    """The mesh with its holes moved (the rim and the rings round it follow, the patch's edge stays)
+    or filled (the bore's triangles replaced by a fan across each rim)."""
+    by_name = {h.name: h for h in nominal.holes}
+    V = V.copy()
+    drop = np.zeros(len(T), bool)
+    caps = []
+    for ch in changes:
+        h = by_name.get(ch.hole)
+        if h is None:
+            raise ValueError(f"the part has no hole {ch.hole!r}; it has {sorted(by_name) or 'none'}")
+        if ch.kind == "shifted":
+            shift = np.asarray(ch.shift_P, float) if ch.shift_P is not None else np.zeros(3)
+            shift = shift - (shift @ h.axis_P) * h.axis_P
+            inner = np.min(np.linalg.norm(V[h.patch[h.patch_w == h.patch_w.min()]][:, :2] - h.center_P[:2], axis=1))
+            if not np.all(np.isfinite(shift)) or not 0 < np.linalg.norm(shift) < inner - h.diameter_m / 2:
+                raise ValueError(f"a hole is shifted in its face by a finite distance within its patch, not {ch.shift_P!r}")
+            V[h.patch] += h.patch_w[:, None] * shift
+        elif ch.kind == "missing":
+            rim = set(h.ring.ravel().tolist())
+            drop |= np.isin(T, list(rim)).all(axis=1)
+            top, bot = h.ring
+            k1 = np.roll(np.arange(len(top)), -1)
+            c_top = len(V) + 2 * len(caps)
+            caps.append((np.array([V[top].mean(axis=0), V[bot].mean(axis=0)]),
+                         np.concatenate([np.stack([np.full(len(top), c_top), top, top[k1]], 1),
+                                         np.stack([np.full(len(bot), c_top + 1), bot[k1], bot], 1)])))
+        else:
+            raise ValueError(f"a hole as built is 'missing' or 'shifted', not {ch.kind!r}")
+    if caps:
+        V = np.concatenate([V, *[c[0] for c in caps]])
+        T = np.concatenate([T[~drop], *[c[1] for c in caps]])
+    return V, T
 
 
 def _normals(V: np.ndarray, T: np.ndarray) -> np.ndarray:
@@ -95,16 +145,19 @@ def _refine(V: np.ndarray, T: np.ndarray, center: np.ndarray, radius: float, edg
 
 def build(nominal: Workpiece, defects: tuple[Defect, ...] = (), X_PA: np.ndarray | None = None,
           warp_m: float = 0.0, step: Step | None = None, roughness_m: float = 0.0,
-          rng: np.random.Generator | None = None) -> AsBuilt:
+          rng: np.random.Generator | None = None, holes: tuple[HoleChange, ...] = ()) -> AsBuilt:
     """The as-built part: ``defects`` pressed into (or raised from) the surface along its normal with
     a cosine profile, a ``step``, the part bent by ``warp_m`` at its corners (a twist about its long
     axis), a surface roughness of ``roughness_m`` (one standard deviation along the normal at every
-    vertex, drawn from ``rng``), and placed at ``X_PA`` (identity: exactly where the nominal lies)."""
+    vertex, drawn from ``rng``), its ``holes`` moved or missing, and placed at ``X_PA`` (identity:
+    exactly where the nominal lies)."""
     if roughness_m and (rng is None or not roughness_m > 0):
         raise ValueError(f"a roughness is a positive deviation drawn from a seeded generator, not {roughness_m!r} "
                          f"with rng {rng!r}")
     V = np.asarray(nominal.vertices, float).copy()
     T = np.asarray(nominal.triangles, np.int64).copy()
+    if holes:
+        V, T = _change_holes(nominal, V, T, tuple(holes))
     for d in defects:
         if d.kind not in ("dent", "bump") or not d.depth_m > 0 or not d.diameter_m > 0:
             raise ValueError(f"a defect is a dent or a bump of positive depth and diameter, not {d}")
@@ -139,7 +192,7 @@ def build(nominal: Workpiece, defects: tuple[Defect, ...] = (), X_PA: np.ndarray
         V[:, 2] += warp_m * u * v                            # a twist: opposite corners up and down
     wp = Workpiece(f"{nominal.name} as built", tf.frozen(V), tf.frozen(T.astype(np.int32)), nominal.groups)
     return AsBuilt(wp, tuple(defects), tf.frozen(np.eye(4) if X_PA is None else np.asarray(X_PA, float)), warp_m,
-                   step, float(roughness_m))
+                   step, float(roughness_m), tuple(holes))
 
 
 def placement(rng: np.random.Generator, shift_m: float = 0.003, tilt_deg: float = 1.0) -> np.ndarray:
@@ -162,8 +215,8 @@ def as_built_cell(cell, built: AsBuilt):
 
 def seeded(cell, seed: int, defects: int = 2) -> AsBuilt:
     """A seeded as-built part of ``cell``'s workpiece: ``defects`` dents and bumps (0.3-0.8 mm deep,
-    8-16 mm across) on its upward faces away from the edges, and a placement error of up to 3 mm
-    and 1 degree."""
+    8-16 mm across) on its upward faces away from the edges, a placement error of up to 3 mm and 1
+    degree and, on a part with holes, one of them missing or shifted by 1.5-2.5 mm."""
     import open3d as o3d
 
     from scancell.cell.raycast import tensor
@@ -188,4 +241,11 @@ def seeded(cell, seed: int, defects: int = 2) -> AsBuilt:
             continue
         out.append(Defect(str(rng.choice(["dent", "bump"])), c, float(rng.uniform(0.008, 0.016)),
                           float(rng.uniform(3e-4, 8e-4))))
-    return build(wp, tuple(out), placement(rng))
+    X_PA = placement(rng)
+    holes: tuple[HoleChange, ...] = ()
+    if wp.holes:
+        h = wp.holes[int(rng.integers(len(wp.holes)))]
+        a = rng.uniform(0.0, 2 * np.pi)
+        holes = (HoleChange(h.name, "missing"),) if rng.random() < 0.5 else \
+            (HoleChange(h.name, "shifted", rng.uniform(0.0015, 0.0025) * np.array([np.cos(a), np.sin(a), 0.0])),)
+    return build(wp, tuple(out), X_PA, holes=holes)

@@ -132,6 +132,16 @@ def task_region(cell: CellModel, spec, scene: CellScene | None = None) -> cov.Re
     return cov.sample_region(cell, spec or ScanSpec(), scene or CellScene(cell), np.random.default_rng(0))
 
 
+def _hole_doc(h) -> dict:
+    """A hole check as JSON; its measured figures only where it was measured."""
+    doc = {"name": h.name, "face_group": h.face_group, "status": h.status,
+           "center_W": [float(v) for v in h.center_W], "diameter_m": h.diameter_m}
+    if h.measured_center_W is not None:
+        doc.update(measured_center_W=[float(v) for v in h.measured_center_W],
+                   measured_diameter_m=h.measured_diameter_m, position_error_m=h.position_error_m)
+    return doc
+
+
 def inspection_doc(r) -> dict:
     """The inspection (cell.geometry.inspection.Inspection) as plain JSON for the quality report."""
     def num(v):
@@ -155,6 +165,7 @@ def inspection_doc(r) -> dict:
                          "extent_m": [float(v) for v in d.extent_m], "area_m2": d.area_m2,
                          "peak_deviation_m": d.peak_deviation_m, "face_group": d.face_group, "points": d.points}
                         for d in r.defects],
+            "holes": [_hole_doc(h) for h in r.holes],
             "not_inspected": list(r.not_inspected[:20])}
 
 

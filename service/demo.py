@@ -488,6 +488,14 @@ def _inspection_section(insp: dict) -> list[str]:
             L.append(f"| {k + 1} | {f['kind']} | {f['face_group']} | {abs(f['peak_deviation_m']) * 1e3:.2f} mm | "
                      f"{max(f['extent_m']) * 1e3:.1f} mm | {f['area_m2'] * 1e6:.0f} mm² | "
                      f"{[round(v, 4) for v in f['center_W']]} |")
+    if insp.get("holes"):
+        L += ["", "| hole | face group | status | position error | diameter (nominal / measured) |", "|---|---|---|---:|---:|"]
+        for h in insp["holes"]:
+            err = h.get("position_error_m")
+            meas = h.get("measured_diameter_m")
+            L.append(f"| {h['name']} | {h['face_group']} | {h['status']} | "
+                     f"{'—' if err is None else f'{err * 1e3:.2f} mm'} | {h['diameter_m'] * 1e3:.1f} / "
+                     f"{'—' if meas is None else f'{meas * 1e3:.1f}'} mm |")
     L += ["", "`deviation.png`: the cloud coloured by deviation, defects circled, areas not inspected dashed; "
           "`clouds/*.deviation.ply`: the same cloud coloured for a 3-D viewer.", ""]
     return L

@@ -35,6 +35,7 @@ class InspectionSpec:
     max_registration_rmse_m: float = 5e-4           # a registration worse than this is a finding, not a pass
     min_registration_fitness: float = 0.8           # the share of points that found the part
     min_registration_held: float = 0.01             # below: a finding that the fit is weakly held along a direction
+    hole_position_tolerance_m: float = 5e-4         # a hole whose centre lies farther off is shifted
 
     def tolerance_of(self, group: str) -> float:
         return float(self.group_tolerance_m.get(group, self.tolerance_m))
@@ -46,11 +47,13 @@ class InspectionSpec:
         d = dict(d or {})
         mm = {"tolerance_mm": d.get("tolerance_mm", 0.3), **{f"group_tolerance_mm.{k}": v for k, v in
                                                              (d.get("group_tolerance_mm") or {}).items()}}
+        mm["hole_position_tolerance_mm"] = d.get("hole_position_tolerance_mm", 0.5)
         for name, v in mm.items():
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0.0 < float(v) <= 10.0:
                 raise ValueError(f"inspection.{name} = {v!r} is not a tolerance in (0, 10] mm")
         tol = {k: float(v) * 1e-3 for k, v in (d.get("group_tolerance_mm") or {}).items()}
-        return InspectionSpec(float(mm["tolerance_mm"]) * 1e-3, tol)
+        return InspectionSpec(float(mm["tolerance_mm"]) * 1e-3, tol,
+                              hole_position_tolerance_m=float(mm["hole_position_tolerance_mm"]) * 1e-3)
 
 
 @dataclass(frozen=True)
@@ -77,6 +80,23 @@ class FoundDefect:
     peak_deviation_m: float                          # signed: negative for a dent
     face_group: str
     points: int
+
+
+@dataclass(frozen=True)
+class HoleCheck:
+    """A hole of the nominal part measured in the cloud: ``ok``, ``missing`` (material where it should
+    be), ``shifted`` (its centre farther from the nominal than the tolerance) or ``not_inspected``
+    (its rim not measured all round); the measured centre and diameter from a circle through the
+    rim (the innermost point of the face round it in each direction)."""
+
+    name: str
+    face_group: str
+    status: str
+    center_W: np.ndarray
+    diameter_m: float
+    measured_center_W: np.ndarray | None = None
+    measured_diameter_m: float | None = None
+    position_error_m: float | None = None
 
 
 @dataclass(frozen=True)
@@ -116,10 +136,13 @@ class Inspection:
     points_W: np.ndarray                             # (N, 3) the registered cloud
     findings: tuple[str, ...] = ()
     source_index: np.ndarray | None = None           # (N,) each registered point's index in the measured cloud
+    holes: tuple[HoleCheck, ...] = ()
 
     def summary(self) -> str:
         d = ", ".join(f"{x.kind} {abs(x.peak_deviation_m) * 1e3:.2f} mm on {x.face_group}" for x in self.defects)
-        return (f"{self.verdict}: {len(self.defects)} defect(s){': ' + d if d else ''}; "
+        bad = [h for h in self.holes if h.status in HOLE_FAILS]
+        hs = f"; {len(bad)} of {len(self.holes)} holes {', '.join(f'{h.name} {h.status}' for h in bad)}" if bad else ""
+        return (f"{self.verdict}: {len(self.defects)} defect(s){': ' + d if d else ''}{hs}; "
                 f"{self.inspected:.1%} of the region inspected; registration fitness "
                 f"{self.registration.fitness:.3f}, rmse {self.registration.rmse_m * 1e6:.0f} µm")
 
@@ -272,6 +295,61 @@ def _defects(P: np.ndarray, dev: np.ndarray, group_names: list[str], gid: np.nda
     return sorted(found, key=lambda x: -abs(x.peak_deviation_m))
 
 
+HOLE_FAILS = ("missing", "shifted")
+HOLE_PLANE_M = 0.0015        # points this close to a hole's face (along its axis) are the face round it
+HOLE_RING_M = (0.001, 0.006)  # the band beyond the rim that must be measured all round to inspect a hole
+HOLE_BINS = 24               # directions round a hole; 80 % of them measured in that band to inspect it
+
+
+def _holes(P: np.ndarray, tree: cKDTree, X_WP: np.ndarray, holes, spec: InspectionSpec) -> list[HoleCheck]:
+    """Each of the part's holes measured in the registered cloud ``P`` (its KD-tree ``tree``): the
+    largest empty circle of the face's points near the nominal centre is the hole (none: missing),
+    and a least-squares circle through its rim gives where it is and how large."""
+    out = []
+    for h in holes:
+        c = X_WP[:3, :3] @ h.center_P + X_WP[:3, 3]
+        n = X_WP[:3, :3] @ h.axis_P
+        r = h.diameter_m / 2.0
+        e1 = np.cross(n, [1.0, 0.0, 0.0] if abs(n[0]) < 0.9 else [0.0, 1.0, 0.0])
+        e1 /= np.linalg.norm(e1)
+        E = np.stack([e1, np.cross(n, e1)])
+        Q = P[tree.query_ball_point(c, r + HOLE_RING_M[1] + 0.003)] - c
+        uv = (Q[np.abs(Q @ n) < HOLE_PLANE_M]) @ E.T
+        rho = np.linalg.norm(uv, axis=1)
+        band = (rho > r + HOLE_RING_M[0]) & (rho < r + HOLE_RING_M[1])
+        seen = np.unique((np.arctan2(uv[band, 1], uv[band, 0]) / (2 * np.pi) * HOLE_BINS).astype(int) % HOLE_BINS)
+        check = HoleCheck(h.name, h.group, "not_inspected", c, h.diameter_m)
+        if len(seen) < 0.8 * HOLE_BINS:
+            out.append(check)
+            continue
+        # the largest empty circle of the face's points about the nominal centre
+        g = np.arange(-(r + 0.003), r + 0.003 + 1e-9, 2.5e-4)
+        G = np.stack(np.meshgrid(g, g), -1).reshape(-1, 2)
+        G = G[np.linalg.norm(G, axis=1) <= r + 0.003]
+        empty = cKDTree(uv).query(G)[0]
+        best = int(np.argmax(empty))
+        if empty[best] < 0.5 * r:
+            out.append(HoleCheck(h.name, h.group, "missing", c, h.diameter_m))
+            continue
+        # the rim: the innermost point in each of 72 directions about that circle's centre, a circle
+        # fitted through them (Kasa: linear least squares)
+        d = uv - G[best]
+        dist = np.linalg.norm(d, axis=1)
+        near = dist < empty[best] + 0.0015
+        ang = (np.arctan2(d[near, 1], d[near, 0]) / (2 * np.pi) * 72).astype(int) % 72
+        rim = [np.flatnonzero(near)[ang == a][np.argmin(dist[near][ang == a])] for a in np.unique(ang)]
+        if len(rim) < 24:
+            out.append(check)
+            continue
+        x, y = uv[rim, 0], uv[rim, 1]
+        a, b, k = np.linalg.lstsq(np.column_stack([2 * x, 2 * y, np.ones(len(x))]), x ** 2 + y ** 2, rcond=None)[0]
+        centre = c + a * E[0] + b * E[1]
+        err = float(np.hypot(a, b))
+        out.append(HoleCheck(h.name, h.group, "shifted" if err > spec.hole_position_tolerance_m else "ok", c,
+                             h.diameter_m, centre, float(2.0 * np.sqrt(max(k + a * a + b * b, 0.0))), err))
+    return out
+
+
 def _uncovered_areas(region: cov.Region, covered: np.ndarray, eps_m: float) -> list[dict]:
     o3d = _o3d()
     miss = np.flatnonzero(~covered)
@@ -325,6 +403,8 @@ def inspect(cell: CellModel, points_W: np.ndarray, region: cov.Region, spec: Ins
     tol = np.array([spec.tolerance_of(names[g]) if g >= 0 else np.inf for g in gid])
     covered = cov.covered_by(region, P[on], coverage_radius_m)
     defects = _defects(P, np.nan_to_num(dev, nan=0.0), names, gid, tol, spec) if registration.ok else []
+    mine = [h for h in wp.holes if h.group in names]            # the holes in the face groups inspected
+    holes = _holes(P, cKDTree(P), cell.X_WP, mine, spec) if registration.ok and mine else []
     w = region.weights
     groups = []
     for g, name in enumerate(names):
@@ -332,7 +412,8 @@ def inspect(cell: CellModel, points_W: np.ndarray, region: cov.Region, spec: Ins
         x = dev[m]
         samples = region.of_group(g)
         insp = float(covered[samples].mean()) if samples.any() else 0.0
-        n_def = sum(1 for f in defects if f.face_group == name)
+        n_def = sum(1 for f in defects if f.face_group == name) + \
+            sum(1 for h in holes if h.face_group == name and h.status in HOLE_FAILS)
         out = float(np.mean(np.abs(x) > spec.tolerance_of(name))) if len(x) else 0.0
         stats = [float(v) for v in (x.mean(), x.std(), x.min(), x.max(), *np.percentile(x, [5, 95]))] if len(x) \
             else [float("nan")] * 6
@@ -344,4 +425,4 @@ def inspect(cell: CellModel, points_W: np.ndarray, region: cov.Region, spec: Ins
         "fail" if any(g.verdict == "fail" for g in groups) else "pass"
     return Inspection(verdict, registration, tuple(groups), tuple(defects), cov.share(region, covered),
                       tuple(_uncovered_areas(region, covered, 2.0 * region.spacing_m)), dev, P, tuple(findings),
-                      source)
+                      source, tuple(holes))

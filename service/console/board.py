@@ -294,17 +294,20 @@ class Board:
 
 def inspection_view(doc) -> dict | None:
     """What the page shows of the verdict on the part: verdict, share inspected, tolerance, findings,
-    per face group its verdict, and the defects (at most 50)."""
+    per face group its verdict, the defects and the holes measured (at most 50 each)."""
     if not isinstance(doc, dict):
         return None
     groups = [{k: g.get(k) for k in ("name", "verdict", "inspected", "defects", "out_of_tolerance", "tolerance_m")}
               for g in doc.get("groups") or [] if isinstance(g, dict)]
     defects = [{k: d.get(k) for k in ("kind", "center_W", "extent_m", "peak_deviation_m", "face_group", "area_m2")}
                for d in (doc.get("defects") or [])[:50] if isinstance(d, dict)]
+    holes = [{k: h.get(k) for k in ("name", "face_group", "status", "position_error_m", "diameter_m",
+                                    "measured_diameter_m")} for h in (doc.get("holes") or [])[:50] if isinstance(h, dict)]
     reg = doc.get("registration")
     reg = reg if isinstance(reg, dict) else {}
     return {"verdict": doc.get("verdict"), "inspected": doc.get("inspected"), "tolerance_m": doc.get("tolerance_m"),
             "findings": [str(f) for f in doc.get("findings") or []], "groups": groups, "defects": defects,
+            "holes": holes,
             "registration": {k: reg.get(k) for k in ("fitness", "rmse_m", "ok")}}
 
 

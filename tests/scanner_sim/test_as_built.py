@@ -96,3 +96,34 @@ def test_roughness_is_seeded_and_as_large_as_asked(cell):
     assert np.sqrt(np.mean(d ** 2)) == pytest.approx(2e-5, rel=0.1)
     with pytest.raises(ValueError, match="seeded generator"):
         ab.build(wp, roughness_m=2e-5)                                          # never an unseeded draw
+
+
+def test_a_hole_as_built_is_missing_or_moved_and_the_part_stays_closed():
+    from scancell.cell import workpiece as w
+    from tests.cell.test_workpiece import closed_and_outward
+
+    nominal = w.bolted_housing()
+    h = nominal.holes[1]
+    shift = np.array([0.002, -0.001, 0.0])
+    built = ab.build(nominal, holes=(ab.HoleChange("hole_1", "missing"), ab.HoleChange(h.name, "shifted", shift)))
+    filled = np.pi * (nominal.holes[0].diameter_m / 2) ** 2 * nominal.holes[0].center_P[2]
+    assert closed_and_outward(built.workpiece) == pytest.approx(closed_and_outward(nominal) + filled, rel=1e-6)
+    V = np.asarray(built.workpiece.vertices)
+    rim = V[h.ring[0]]
+    assert np.allclose(np.linalg.norm(rim[:, :2] - (h.center_P + shift)[:2], axis=1), h.diameter_m / 2)
+    # the patch's edge (the mesh outside the rings) did not move
+    outside = np.setdiff1d(np.arange(len(nominal.vertices)), h.patch)
+    assert np.array_equal(V[outside], np.asarray(nominal.vertices)[outside])
+    assert built.holes[1].to_dict()["shift_P"] == pytest.approx(shift.tolist())
+
+
+@pytest.mark.parametrize("change, match", [(("hole_9", "missing", None), "no hole 'hole_9'"),
+                                           (("hole_1", "bent", None), "'missing' or 'shifted'"),
+                                           (("hole_1", "shifted", [0.01, 0.0, 0.0]), "within its patch"),
+                                           (("hole_1", "shifted", [np.nan, 0.0, 0.0]), "within its patch")])
+def test_a_hole_change_that_cannot_be_built_is_refused(change, match):
+    from scancell.cell import workpiece as w
+
+    name, kind, shift = change
+    with pytest.raises(ValueError, match=match):
+        ab.build(w.bolted_housing(), holes=(ab.HoleChange(name, kind, None if shift is None else np.array(shift)),))

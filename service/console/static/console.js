@@ -499,8 +499,11 @@ function showVerdict(insp) {
   p.hidden = table.hidden = !insp;
   if (!insp) return;
   const n = (insp.defects || []).length;
+  const badHoles = (insp.holes || []).filter((h) => h.status !== "ok");
   p.dataset.verdict = insp.verdict || "";
   p.textContent = `verdict: ${insp.verdict}` + (insp.verdict === "fail" ? ` (${n} defect${n === 1 ? "" : "s"})` : "") +
+    (badHoles.length ? ` · holes: ${badHoles.map((h) => `${h.name} ${h.status.replace("_", " ")}` +
+      (h.position_error_m != null ? ` by ${fmt(h.position_error_m * 1000, 2, "mm")}` : "")).join(", ")}` : "") +
     ` · ${pct(insp.inspected)} of the region inspected, the rest not inspected (never passed)` +
     (insp.tolerance_m ? ` · tolerance ±${fmt(insp.tolerance_m * 1000, 2, "mm")}` : "") +
     ((insp.findings || []).length ? ` · ${insp.findings.join("; ")}` : "");

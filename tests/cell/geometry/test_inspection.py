@@ -129,8 +129,9 @@ def test_a_cloud_that_is_not_the_part_gives_no_verdict(cell, region):
 
 @pytest.fixture(scope="module")
 def housing_scan(cell):
-    """The housing example planned once, its trajectory and its region (the simulated scanner scans
-    each as-built part along it)."""
+    """The housing example planned once on the bolted housing (the housing with four holes through
+    its flange), its trajectory and its region (the simulated scanner scans each as-built part
+    along it)."""
     import json
 
     from scancell.scanner_sim.assembler import task_region
@@ -139,6 +140,7 @@ def housing_scan(cell):
     from tests.helpers import SMALL, example
 
     doc = example("scan_housing.json", task_id="housing-reg", optimizer=SMALL)
+    doc["workpiece"]["source"] = "builtin:bolted_housing"
     task = parse(json.loads(json.dumps(doc)))
     tc = task_cell(task, cell)
     traj, windows, _ = chosen_trajectory(plan(doc, cell))
@@ -167,8 +169,64 @@ def test_a_part_with_walls_that_lies_mm_off_registers(housing_scan, seed, shift_
     assert np.allclose(r.registration.X_NC[:3, 3], expected[:3, 3], atol=2e-4)
 
 
+def test_a_missing_or_shifted_hole_fails_its_face_group_and_good_holes_measure_where_they_are(housing_scan):
+    """One hole never drilled, one 1.8 mm off and one 0.3 mm off (within the 0.5 mm tolerance), on a
+    part placed off in its fixture: the first two fail the flange, the others are found within
+    0.15 mm of where they were drilled."""
+    from scancell.scanner_sim.assembler import inspection_doc
+    from scancell.scanner_sim.scanner import simulate_scan
+    from scancell.schemas.messages import ScanQuality
+
+    tc, traj, windows, region = housing_scan
+    rng = np.random.default_rng(7)
+    shifts = {"hole_2": np.array([0.0015, -0.001, 0.0]), "hole_4": np.array([0.0, 0.0003, 0.0])}
+    built = ab.build(tc.workpiece, (), ab.placement(rng), holes=(
+        ab.HoleChange("hole_1", "missing"), *(ab.HoleChange(k, "shifted", v) for k, v in shifts.items())))
+    sim = simulate_scan(ab.as_built_cell(tc, built), traj, windows, rng)
+    r = ins.inspect(tc, sim["points"], region, ins.InspectionSpec(tolerance_m=2e-4))
+    assert r.registration.ok, r.summary()
+    status = {h.name: h.status for h in r.holes}
+    assert status == {"hole_1": "missing", "hole_2": "shifted", "hole_3": "ok", "hole_4": "ok"}, r.summary()
+    assert r.verdict == "fail" and not r.defects          # the filled hole is no bump: it is the missing hole
+    flange = next(g for g in r.groups if g.name == "flange")
+    assert flange.verdict == "fail" and flange.defects == 2
+    assert all(g.verdict == "pass" for g in r.groups if g.name != "flange")
+    R = tc.X_WP[:3, :3]
+    for h in r.holes[1:]:
+        true_W = h.center_W + R @ shifts.get(h.name, np.zeros(3))
+        assert np.linalg.norm(h.measured_center_W - true_W) < 1.5e-4, (h.name, h.measured_center_W - true_W)
+        # the rim's points lie just outside it: the diameter reads large by less than the profile spacing
+        assert 0.0 <= h.measured_diameter_m - h.diameter_m < 1e-3
+    doc = {**inspection_doc(r), "tolerance_m": 2e-4}
+    doc = ScanQuality.from_wire(ScanQuality(1, "t", {"inspection": doc}, "task").to_wire()).quality["inspection"]
+    assert [x["status"] for x in doc["holes"]] == ["missing", "shifted", "ok", "ok"]
+    assert "measured_center_W" not in doc["holes"][0] and doc["holes"][1]["position_error_m"] > 1.5e-3
+
+
+def test_a_hole_outside_the_region_is_not_checked_and_one_not_scanned_is_not_inspected(cell):
+    """The bolted housing's top alone in the region: its holes lie in the flange, so none is checked;
+    with the flange in the region but a cloud that stops short of the two holes at +x, those are not
+    inspected and the part passes on what was measured (the two others are ok)."""
+    import dataclasses
+
+    from scancell.cell import workpiece as w
+
+    tc = dataclasses.replace(cell, workpiece=w.bolted_housing())
+    rng = np.random.default_rng(2)
+    x_mid_W = float((tc.X_WP @ np.r_[0.0, 0.0, 0.0, 1.0])[0])
+    P = scan(tc, ab.build(tc.workpiece), rng, x_max_W=x_mid_W + 0.1)
+    top = cov.sample_region(tc, ScanSpec(), CellScene(tc), np.random.default_rng(0))
+    assert not ins.inspect(tc, P, top, ins.InspectionSpec()).holes
+    both = cov.sample_region(tc, ScanSpec(faces=("top", "flange")), CellScene(tc), np.random.default_rng(0))
+    r = ins.inspect(tc, P, both, ins.InspectionSpec())
+    status = {h.name: h.status for h in r.holes}
+    assert status == {"hole_1": "ok", "hole_2": "not_inspected", "hole_3": "ok", "hole_4": "not_inspected"}, status
+    assert r.verdict == "pass", r.summary()
+
+
 @pytest.mark.parametrize("section", [{"tolerance_mm": -0.1}, {"tolerance_mm": float("nan")}, {"tolerance_mm": True},
-                                     {"tolerance_mm": "0.3"}, {"group_tolerance_mm": {"top": 0}}])
+                                     {"tolerance_mm": "0.3"}, {"group_tolerance_mm": {"top": 0}},
+                                     {"hole_position_tolerance_mm": -0.5}, {"hole_position_tolerance_mm": None}])
 def test_a_tolerance_that_is_no_tolerance_is_refused(section):
     """What a trajectory from outside the planner may carry: never a silent zero or NaN tolerance."""
     with pytest.raises(ValueError, match="is not a tolerance"):
