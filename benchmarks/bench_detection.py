@@ -15,8 +15,12 @@ cosine profile beyond the tolerance), false alarms, and per diameter the smalles
 at least 95 % of the trials at it and every greater depth (the empirical rate over n trials: with
 n < 20 a single miss decides it).
 
+Holes: on the bolted housing (four holes through its flange) one hole per part is moved by 0.25-2
+mm or left undrilled; each hole's reported status is tabled against the truth, with the error of
+its measured centre.
+
 Run: ``.venv/bin/python benchmarks/bench_detection.py [--parts door housing sloped_plate ...]
-[--seeds N] [--tolerance-mm 0.2]``.
+[--seeds N] [--tolerance-mm 0.2] [--hole-parts 10]``.
 """
 from __future__ import annotations
 
@@ -148,12 +152,73 @@ def run_part(name: str, cell, doc: dict, seeds: int, tol: float, rng_seed: int, 
             "inspected": float(covered.mean())}
 
 
+HOLE_SHIFTS_MM = (0.25, 0.75, 1.0, 2.0)   # one hole per part moved this far (or, every fifth part, missing)
+
+
+def run_holes(cell, seeds: int, tol: float, log) -> list[dict]:
+    """The bolted housing example (its flange's four holes inspected): per seeded part one hole moved
+    by one of ``HOLE_SHIFTS_MM`` or left undrilled, and a placement error; each hole's status as
+    reported against the truth, and the position error of every hole measured."""
+    doc = json.loads((ROOT / "examples" / "scan_housing.json").read_text())
+    doc = {**doc, "workpiece": {**doc["workpiece"], "source": "builtin:bolted_housing"},
+           "optimizer": {"population": 16, "generations": 8, "seed": 3}}
+    task = parse(doc)
+    tc = task_cell(task, cell)
+    traj, windows, _ = chosen_trajectory(plan(doc, cell))
+    region = task_region(tc, task.waypoints)
+    rng = np.random.default_rng(77)
+    spec = ins.InspectionSpec(tolerance_m=tol)
+    R = tc.X_WP[:3, :3]
+    rows = []
+    for s in range(seeds):
+        hole = tc.workpiece.holes[s % len(tc.workpiece.holes)].name
+        a = rng.uniform(0.0, 2 * np.pi)
+        shift = HOLE_SHIFTS_MM[s % len(HOLE_SHIFTS_MM)] * 1e-3 * np.array([np.cos(a), np.sin(a), 0.0])
+        change = ab.HoleChange(hole, "missing") if s % 5 == 4 else ab.HoleChange(hole, "shifted", shift)
+        built = ab.build(tc.workpiece, (), ab.placement(rng), holes=(change,))
+        r = ins.inspect(tc, simulate_scan(ab.as_built_cell(tc, built), traj, windows, rng)["points"], region, spec)
+        for h in r.holes:
+            moved = h.name == hole and change.kind == "shifted"
+            true_W = h.center_W + (R @ shift if moved else 0.0)
+            truth = "missing" if h.name == hole and change.kind == "missing" else \
+                f"shifted {np.linalg.norm(shift) * 1e3:g} mm" if moved else "ok"
+            rows.append({"truth": truth, "reported": h.status, "should_fail": truth == "missing" or
+                         (moved and np.linalg.norm(shift) > spec.hole_position_tolerance_m),
+                         "pos_err_mm": None if h.measured_center_W is None else
+                         float(np.linalg.norm(h.measured_center_W - true_W)) * 1e3,
+                         "dia_err_mm": None if h.measured_diameter_m is None else
+                         (h.measured_diameter_m - h.diameter_m) * 1e3})
+        log(f"[holes] part {s}: {hole} {change.kind}{'' if change.kind == 'missing' else f' {np.linalg.norm(shift) * 1e3:g} mm'}"
+            f" -> {', '.join(f'{h.name} {h.status}' for h in r.holes)}; verdict {r.verdict}")
+    return rows
+
+
+def print_holes(rows: list[dict], tol_hole_mm: float) -> None:
+    print(f"\nHoles (bolted housing, {len(rows)} holes on {len(rows) // 4} parts; a hole is shifted beyond "
+          f"{tol_hole_mm:g} mm of the nominal):\n")
+    print("| hole as built | holes | reported ok / shifted / missing / not inspected | correct verdict "
+          "| position error of the measured centre median / max [mm] | diameter read large by median [mm] |")
+    print("|---|---:|---:|---:|---:|---:|")
+    for truth in ["ok", *(f"shifted {x:g} mm" for x in HOLE_SHIFTS_MM), "missing"]:
+        sel = [r for r in rows if r["truth"] == truth]
+        if not sel:
+            continue
+        counts = " / ".join(str(sum(r["reported"] == k for r in sel)) for k in ("ok", "shifted", "missing", "not_inspected"))
+        right = sum((r["reported"] in ("shifted", "missing")) == r["should_fail"] for r in sel)
+        pe = [r["pos_err_mm"] for r in sel if r["pos_err_mm"] is not None]
+        de = [r["dia_err_mm"] for r in sel if r["dia_err_mm"] is not None]
+        print(f"| {truth} | {len(sel)} | {counts} | {right}/{len(sel)} | "
+              + (f"{np.median(pe):.3f} / {max(pe):.3f}" if pe else "–") + " | "
+              + (f"{np.median(de):+.2f}" if de else "–") + " |")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--parts", nargs="*", default=["door", "housing", "sloped_plate", "stepped_bracket",
                                                     "convex_shell", "dome", "pipe_along"])
     ap.add_argument("--seeds", type=int, default=5, help="defective parts per part type (plus one defect-free)")
     ap.add_argument("--tolerance-mm", type=float, default=0.2)
+    ap.add_argument("--hole-parts", type=int, default=10, help="bolted housings with a hole moved or missing")
     args = ap.parse_args()
     tol = args.tolerance_mm * 1e-3
     log = lambda m: print(m, file=sys.stderr, flush=True)  # noqa: E731
@@ -164,6 +229,7 @@ def main() -> None:
         for k, name in enumerate(args.parts):
             cell, doc = _task(name, cases)
             results[name] = run_part(name, cell, doc, args.seeds, tol, 1000 + k, log)
+    holes = run_holes(cell_model.load(), args.hole_parts, tol, log) if args.hole_parts else []
     rows = [r for v in results.values() for r in v["rows"]]
     cell = cell_model.load()
     sc = cell.config.scanner
@@ -219,6 +285,8 @@ def main() -> None:
             else:
                 break
         print(f"| {dia:g} | " + (f"{best[0]:g} | {best[1]} | {best[2]:.0%} |" if best else "– | | |"))
+    if holes:
+        print_holes(holes, ins.InspectionSpec().hole_position_tolerance_m * 1e3)
 
 
 if __name__ == "__main__":

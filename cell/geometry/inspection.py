@@ -4,7 +4,9 @@ pass/fail per face group with what was not inspected said as such (never "passed
 
 Registration is open3d's point-to-plane ICP with a robust (Tukey) loss narrowed in stages (wide
 first, so a part that lies mm off slides into place; then three tolerances, so a defect does not
-pull the part towards itself); when the cloud starts too far from the part for ICP (the part lies more
+pull the part towards itself); when that leaves a large share of the part out of tolerance (a step
+or a warp over much of it), the fit that lays the most of the surface within tolerance is taken
+(patches fitted alone, scored on the whole; the nominal is the side that holds most of the part); when the cloud starts too far from the part for ICP (the part lies more
 than a few millimetres off), a coarse FPFH + RANSAC alignment comes first. Deviations are signed
 distances to the nominal surface along its outward normal at the closest point (open3d's
 ``RaycastingScene.compute_closest_points``; positive: material where there should be none, a bump).
@@ -67,6 +69,8 @@ class Registration:
     ok: bool
     held: float = 1.0                                # smallest over largest eigenvalue of the fit's translation
     weak_axis_W: np.ndarray | None = None            # information (sum of n n^T of its points), and its direction
+    majority: float | None = None                    # the share on the nominal, when the fit that lays most of
+                                                     # the part on it replaced the robust one (see _majority)
 
 
 @dataclass(frozen=True)
@@ -228,6 +232,7 @@ def register(points_W: np.ndarray, V_W: np.ndarray, T: np.ndarray, spec: Inspect
                                     reg.ICPConvergenceCriteria(relative_fitness=1e-8, relative_rmse=1e-8,
                                                                max_iteration=40))
         X = np.asarray(fine.transformation)
+    X, majority = _majority(sparse, target, V_W, T, X, spec, gate_m)
     # the residual to the surface itself (open3d's is to the nearest of the sampled nominal points)
     X = X.copy()
     P = points_W @ X[:3, :3].T + X[:3, 3]
@@ -241,7 +246,55 @@ def register(points_W: np.ndarray, V_W: np.ndarray, T: np.ndarray, spec: Inspect
     n_in = normals[inlier]
     w, v = np.linalg.eigh(n_in.T @ n_in / max(len(n_in), 1)) if len(n_in) else (np.ones(3), np.eye(3))
     held = float(np.clip(w[0] / max(w[-1], 1e-12), 0.0, 1.0))     # eigh may give -1e-20 for a flat top
-    return Registration(X, fitness, rmse, coarse, bool(ok), held, v[:, 0].copy()), P, dev, normals
+    return Registration(X, fitness, rmse, coarse, bool(ok), held, v[:, 0].copy(), majority), P, dev, normals
+
+
+MAJORITY_PATCHES = 8         # patches of the cloud each fitted alone when much of it lies off the nominal
+MAJORITY_BAND = 0.5          # a point lies on the nominal within this many tolerances
+MAJORITY_TRIGGER = 0.9       # fewer points on it than this share after the robust fit start the search
+MAJORITY_GAIN = 0.02         # a candidate must lay this share more of the points on it to be taken
+
+
+def _within(points: np.ndarray, X: np.ndarray, V_W: np.ndarray, T: np.ndarray, tol: float) -> float:
+    """The share of ``points`` within ``tol`` of the nominal surface once moved by ``X``."""
+    dev, _ = signed_deviation(points @ X[:3, :3].T + X[:3, 3], V_W, T)
+    return float(np.mean(np.abs(dev) < tol)) if len(dev) else 0.0
+
+
+def _majority(sparse, target, V_W: np.ndarray, T: np.ndarray, X: np.ndarray, spec: InspectionSpec,
+              gate_m: float) -> tuple[np.ndarray, float | None]:
+    """The fit that lays the most of the surface on the nominal (within ``MAJORITY_BAND`` tolerances),
+    when the robust fit leaves much of it off: a step over a large part of the part pulls a robust
+    fit into a tilt that splits it (each side half the step off, most points still within the
+    tolerance), since no loss can tell which side is nominal; the nominal is the side that holds most
+    of the part. Each of ``MAJORITY_PATCHES`` patches of the cloud is fitted alone from ``X``, then
+    on the whole cloud with a kernel as narrow as the tolerance (what lies beyond has no weight),
+    and scored by the share of the whole cloud on the nominal. Returns the fit and, when it is not
+    ``X``, the share of the cloud it lays on the nominal."""
+    from scipy.cluster.vq import kmeans2
+
+    o3d = _o3d()
+    reg = o3d.pipelines.registration
+    P = np.asarray(sparse.points)
+    tol = spec.tolerance_m
+    base = _within(P, X, V_W, T, MAJORITY_BAND * tol)
+    if len(P) < 20 * MAJORITY_PATCHES or base >= MAJORITY_TRIGGER:
+        return X, None
+    _, label = kmeans2(P, MAJORITY_PATCHES, seed=np.random.default_rng(0), minit="++")
+    narrow = reg.TransformationEstimationPointToPlane(reg.TukeyLoss(k=max(1.5 * tol, 3e-4)))
+    crit = reg.ICPConvergenceCriteria(relative_fitness=1e-8, relative_rmse=1e-8, max_iteration=40)
+    best, best_share = X, base
+    for k in range(MAJORITY_PATCHES):
+        mine = np.flatnonzero(label == k)
+        if len(mine) < 20:
+            continue
+        patch = sparse.select_by_index(mine.tolist())
+        X_k = np.asarray(reg.registration_icp(patch, target, min(gate_m, 0.002), X, narrow, crit).transformation)
+        X_k = np.asarray(reg.registration_icp(sparse, target, min(gate_m, 0.002), X_k, narrow, crit).transformation)
+        share = _within(P, X_k, V_W, T, MAJORITY_BAND * tol)
+        if share > best_share:
+            best, best_share = X_k, share
+    return (best, best_share) if best_share >= base + MAJORITY_GAIN else (X, None)
 
 
 def signed_deviation(points_W: np.ndarray, V_W: np.ndarray, T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -384,7 +437,11 @@ def inspect(cell: CellModel, points_W: np.ndarray, region: cov.Region, spec: Ins
         findings.append(f"the cloud does not register to the nominal part (fitness {registration.fitness:.3f}, "
                         f"rmse {registration.rmse_m * 1e6:.0f} µm; needs >= {spec.min_registration_fitness:g} and "
                         f"<= {spec.max_registration_rmse_m * 1e6:.0f} µm): no verdict on this part")
-    elif registration.held < spec.min_registration_held and registration.weak_axis_W is not None:
+    elif registration.majority is not None:
+        findings.append(f"much of the part lies off the nominal (a step or a large defect): it is registered by the "
+                        f"{registration.majority:.0%} of its surface that lies on it, and the rest is measured against "
+                        "that; the residual includes what lies off")
+    if registration.ok and registration.held < spec.min_registration_held and registration.weak_axis_W is not None:
         a = registration.weak_axis_W * np.sign(registration.weak_axis_W[np.argmax(np.abs(registration.weak_axis_W))])
         findings.append(f"the measured surface holds the part only weakly along ({a[0]:.2f}, {a[1]:.2f}, {a[2]:.2f}) "
                         f"in world (held {registration.held:.4f} < {spec.min_registration_held:g}: it sees little that "

@@ -61,7 +61,7 @@ def test_a_defect_free_part_placed_off_passes(cell, region):
     built = ab.build(cell.workpiece, (), ab.placement(rng, 0.003, 1.0))
     r = ins.inspect(cell, np.vstack([scan(cell, built, rng), _fixture_sides(cell, rng)]), region, ins.InspectionSpec())
     assert r.verdict == "pass" and not r.defects, r.summary()
-    assert r.registration.ok and r.registration.rmse_m < 4e-5
+    assert r.registration.ok and r.registration.rmse_m < 4e-5 and r.registration.majority is None
     # what lies inside the clamp bridge's box (the strip under it, 9 %) is the fixture's: not inspected
     assert 0.88 < r.inspected < 0.93 and r.groups[0].out_of_tolerance < 1e-3
     # registration undid the placement: the registered cloud lies on the nominal within the noise
@@ -82,7 +82,7 @@ def test_a_half_millimetre_defect_is_found_where_it_is_with_its_depth(cell, regi
     c = on_top(cell, *xy)
     built = ab.build(cell.workpiece, (ab.Defect(kind, c, 0.010, 0.0005),), ab.placement(rng, 0.003, 1.0))
     r = ins.inspect(cell, scan(cell, built, rng), region, ins.InspectionSpec(tolerance_m=3e-4))
-    assert r.verdict == "fail" and len(r.defects) == 1, r.summary()
+    assert r.verdict == "fail" and len(r.defects) == 1 and r.registration.majority is None, r.summary()
     d = r.defects[0]
     assert d.kind == kind and d.face_group == "top"
     assert abs(abs(d.peak_deviation_m) - 0.0005) <= 1e-4
@@ -264,3 +264,26 @@ def test_roughness_well_within_the_tolerance_is_no_defect(cell, region):
     rough = ab.build(cell.workpiece, (), ab.placement(rng, 0.002, 0.5), roughness_m=2e-5, rng=rng)
     r = ins.inspect(cell, scan(cell, rough, rng), region, ins.InspectionSpec(tolerance_m=3e-4))
     assert r.verdict == "pass" and not r.defects and r.registration.rmse_m < 6e-5, r.summary()
+
+
+@pytest.mark.parametrize("height_mm", [0.5, -0.4])
+def test_a_step_over_a_quarter_of_the_part_is_found_on_its_side_at_its_height(cell, region, height_mm):
+    """A face raised (or sunk) beyond a line over the door panel's last quarter: a robust fit alone
+    split the step with a tilt (each side half of it off: 19-35 small dents and bumps over the whole
+    panel, residual 114-142 µm); the fit that lays most of the part on the nominal finds the step
+    as what it is, on the stepped side only, at its height, and says how it registered."""
+    rng = np.random.default_rng(4)
+    x_line = 0.105                                            # workpiece frame: the door spans +-0.21 m in x
+    step = ab.Step(on_top(cell, x_line, 0.0), np.array([1.0, 0.0, 0.0]), height_mm * 1e-3)
+    built = ab.build(cell.workpiece, (), ab.placement(rng), step=step)
+    r = ins.inspect(cell, scan(cell, built, rng), region, ins.InspectionSpec(tolerance_m=2e-4))
+    assert r.verdict == "fail" and r.registration.ok and 0.7 < r.registration.majority < 0.9, r.summary()
+    assert any("registered by the" in f for f in r.findings)
+    kind = "bump" if height_mm > 0 else "dent"
+    big = [d for d in r.defects if d.area_m2 > 1e-4]
+    assert big and all(d.kind == kind for d in r.defects), r.summary()
+    assert all(abs(abs(d.peak_deviation_m) - abs(height_mm) * 1e-3) < 5e-5 for d in big), r.summary()
+    X_PW = np.linalg.inv(cell.X_WP)
+    assert all((X_PW @ np.r_[d.center_W, 1.0])[0] > x_line for d in r.defects), "a defect on the nominal side"
+    assert sum(d.area_m2 for d in big) > 0.02                 # most of the stepped face (0.3 x 0.105 m, crowned)
+
