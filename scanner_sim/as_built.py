@@ -77,7 +77,7 @@ def _change_holes(nominal: Workpiece, V: np.ndarray, T: np.ndarray, changes: tup
     by_name = {h.name: h for h in nominal.holes}
     V = V.copy()
     drop = np.zeros(len(T), bool)
-    caps = []
+    caps: list[tuple[np.ndarray, np.ndarray]] = []
     for ch in changes:
         h = by_name.get(ch.hole)
         if h is None:
