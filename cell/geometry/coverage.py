@@ -29,6 +29,8 @@ if TYPE_CHECKING:
 
 COVERAGE_RADIUS_M = 0.002   # a sample is covered by a return within this distance
 MIN_GROUP_SAMPLES = 4_000   # a thinner face group is topped up to this: coverage to +-0.5 point (1 sd) outside 10-90 %, +-0.8 at worst
+TARGET_SE = 0.005           # a measured coverage is sampled again, denser, until its error is within this (1 sd)
+MAX_GROUP_SAMPLES = 12_000  # ... up to this many samples per group (p(1 - p) / TARGET_SE^2 is 10,000 at worst)
 REASONS = ("covered", "occluded", "fixture", "reach", "collision", "incidence", "range", "tracking", "gap")
 COVERED, OCCLUDED, FIXTURE, REACH, COLLISION, INCIDENCE, RANGE, TRACKING, GAP = range(len(REASONS))
 
@@ -210,6 +212,26 @@ def coverage_error(region: Region, hit: np.ndarray, mask: np.ndarray | None = No
         var += a * a * p * (1.0 - p) / (k + 4.0)
         total += a
     return float(np.sqrt(var) / total) if total > 0 else 0.0
+
+
+def densified(cell: CellModel, spec, scene, region: Region, hit: np.ndarray, rng: np.random.Generator,
+              target_se: float = TARGET_SE) -> Region | None:
+    """The region sampled again with enough samples in every face group for its share ``hit`` (N,)
+    bool to be measured within ``target_se`` (one standard deviation; a group half covered needs
+    10,000), or None when every group already is. The planner's set cover works on the thinner
+    region (its cost grows with the samples); a measured coverage is reported on this one."""
+    need = 0
+    for g in range(len(region.groups)):
+        m = region.of_group(g)
+        k = int(m.sum())
+        p = (float(hit[m].sum()) + 2.0) / (k + 4.0)
+        n = int(np.ceil(p * (1.0 - p) / target_se ** 2)) - 4
+        if n > k:
+            need = max(need, min(n, MAX_GROUP_SAMPLES))
+    if not need:
+        return None
+    return sample_region(cell, spec, scene, rng, max_samples=max(60000, need * len(region.groups)),
+                         min_group_samples=need)
 
 
 def group_fractions(region: Region, state: np.ndarray) -> dict:

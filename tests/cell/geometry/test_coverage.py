@@ -72,3 +72,30 @@ def test_a_coverage_figure_s_sampling_error_is_what_its_samples_allow():
         assert 0.004 < se <= 0.0081
         z.append((float(hit[m].mean()) - 0.5) / se)
     assert np.max(np.abs(z)) < 3.0 and 0.4 < np.sqrt(np.mean(np.square(z))) < 1.6
+
+
+def test_a_measured_coverage_is_sampled_again_until_it_is_within_half_a_point():
+    """The box's +x end half covered: its 4000 samples leave 0.8 point; the denser sampling that the
+    measured figure is reported on brings every group within 0.5 point, and the estimate stays right.
+    A region already measured that closely is not sampled again."""
+    from scancell.cell.geometry import coverage as cov
+    from scancell.cell.raycast import CellScene
+    from scancell.schemas.task import ScanSpec
+
+    cell, region = _box_region(3)
+
+    def half(r):
+        P = (r.points - cell.X_WP[:3, 3]) @ cell.X_WP[:3, :3]
+        return r.of_group(1) & (P[:, 1] > 0.0) | ~r.of_group(1)
+
+    assert cov.coverage_error(region, half(region), region.of_group(1)) > 0.0075
+    dense = cov.densified(cell, ScanSpec(faces="all_visible"), CellScene(cell), region, half(region),
+                          np.random.default_rng(4))
+    assert dense is not None and dense.group_names == region.group_names
+    hit = half(dense)
+    for g in range(len(dense.groups)):
+        assert cov.coverage_error(dense, hit, dense.of_group(g)) <= cov.TARGET_SE
+    assert float(hit[dense.of_group(1)].mean()) == pytest.approx(0.5, abs=0.015)
+    assert dense.area_m2 == pytest.approx(region.area_m2, rel=0.01)
+    assert cov.densified(cell, ScanSpec(faces="all_visible"), CellScene(cell), dense, half(dense),
+                         np.random.default_rng(5)) is None
