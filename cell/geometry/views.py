@@ -43,6 +43,8 @@ SPLIT_ANGLE_DEG = 75.0         # a named group whose normals spread wider is spl
 SIDE_ELEVATIONS_DEG = (30.0, 55.0)  # extra views of a side group: its normal raised towards +z by these
 AWAY_TILT_DEG = 20.0           # extra views of a group beside a fixture: its normal leant away from the fixture
 AWAY_REACH_M = 0.12            # ... over the part of the group within this of the fixture (in the table plane)
+AWAY_YAW_DEG = 35.0            # extra views of a side group facing a fixture: its normal turned aside by this
+AWAY_FRONT_M = 0.45            # ... when the fixture stands within this in front of it (the standoff and the body)
 
 
 @dataclass(frozen=True)
@@ -146,6 +148,40 @@ def _away_views(cell: CellModel, normal_W: np.ndarray, R_WP: np.ndarray, points_
     return out
 
 
+def _wall_away_views(cell: CellModel, normal_W: np.ndarray, R_WP: np.ndarray, points_W: np.ndarray) -> list[View]:
+    """Views of a side group (a wall) facing a fixture that stands in front of it (within
+    ``AWAY_FRONT_M`` along its normal and across from it): its normal turned by ``AWAY_YAW_DEG``
+    about the vertical to either side, level and at the first side elevation, so the scanner stands
+    beside the fixture instead of in front of it (a view along the normal puts the body against it:
+    the housing's wall facing the clamp bridge lost 23 % to it)."""
+    out: list[View] = []
+    z_P = R_WP[:, 2]
+    horiz = normal_W - (normal_W @ z_P) * z_P
+    if not len(points_W) or np.linalg.norm(horiz) < 1e-6:
+        return out
+    horiz /= np.linalg.norm(horiz)
+    lateral = np.cross(z_P, horiz)
+    mid = points_W.mean(axis=0)
+    span = (points_W - mid) @ lateral
+    for f in cell.config.fixtures:
+        c, h = np.asarray(f.center, float), np.asarray(f.size, float) / 2.0
+        corners = c + h * np.array([[i, j, k] for i in (-1, 1) for j in (-1, 1) for k in (-1, 1)], float)
+        front, across = (corners - mid) @ horiz, (corners - mid) @ lateral
+        if front.max() <= 0.0 or front.min() > AWAY_FRONT_M:
+            continue                                   # behind the wall, or too far in front to be in the way
+        if across.max() < span.min() - AWAY_REACH_M or across.min() > span.max() + AWAY_REACH_M:
+            continue                                   # beside it, not in front
+        yaw = np.radians(AWAY_YAW_DEG)
+        for side in (-1.0, 1.0):
+            turned = np.cos(yaw) * horiz + side * np.sin(yaw) * lateral
+            for e in (0.0, SIDE_ELEVATIONS_DEG[0]):
+                z = np.cos(np.radians(e)) * turned + np.sin(np.radians(e)) * z_P
+                if z @ normal_W < np.cos(np.radians(80.0)):
+                    continue
+                out.append(View(z, _rotation(normal_W, z), view_frame(z, R_WP), float(e), f.name))
+    return out
+
+
 def _field(i: int | None = None) -> str:
     return "waypoints.scan.region.faces" + ("" if i is None else f"[{i}]")
 
@@ -209,13 +245,21 @@ def face_groups(cell: CellModel, spec, V_W: np.ndarray, T: np.ndarray, normals_W
                 sub = member & (nearest == k)
                 n_sub, spread_sub = _mean_normal(sub, normals_W, area)
                 if n_sub is not None:
-                    groups.append(FaceGroup(f"{name}{axis}", sub, n_sub, spread_sub, _views(n_sub, R_WP, False)))
+                    groups.append(FaceGroup(f"{name}{axis}", sub, n_sub, spread_sub,
+                                            _views(n_sub, R_WP, False) + _beside(cell, n_sub, R_WP, V_W[T[sub]])))
             continue
-        views = _views(normal, R_WP, own)
-        if np.degrees(np.arccos(np.clip(normal @ R_WP[:, 2], -1.0, 1.0))) <= SIDE_ANGLE_DEG:
-            views += tuple(_away_views(cell, normal, R_WP, V_W[T[member]].reshape(-1, 3)))
+        views = _views(normal, R_WP, own) + _beside(cell, normal, R_WP, V_W[T[member]])
         groups.append(FaceGroup(name, member, normal, spread if max_angle is None else max_angle, views, own))
     return groups
+
+
+def _beside(cell: CellModel, normal_W: np.ndarray, R_WP: np.ndarray, tri_W: np.ndarray) -> tuple:
+    """The extra views of a group beside a fixture (its triangles' corners ``tri_W`` (F, 3, 3)):
+    leant away from it for an upward group, turned aside for a wall facing it."""
+    P = tri_W.reshape(-1, 3)
+    if np.degrees(np.arccos(np.clip(normal_W @ R_WP[:, 2], -1.0, 1.0))) <= SIDE_ANGLE_DEG:
+        return tuple(_away_views(cell, normal_W, R_WP, P))
+    return tuple(_wall_away_views(cell, normal_W, R_WP, P))
 
 
 def _mean_normal(member: np.ndarray, normals_W: np.ndarray, area: np.ndarray) -> tuple:

@@ -143,8 +143,9 @@ def housing_scan(cell):
     doc["workpiece"]["source"] = "builtin:bolted_housing"
     task = parse(json.loads(json.dumps(doc)))
     tc = task_cell(task, cell)
-    traj, windows, _ = chosen_trajectory(plan(doc, cell))
-    return tc, traj, windows, task_region(tc, task.waypoints)
+    result = plan(doc, cell)
+    traj, windows, _ = chosen_trajectory(result)
+    return tc, traj, windows, task_region(tc, task.waypoints), result
 
 
 @pytest.mark.parametrize("seed, shift_mm", [(3, (-1.65, -1.91)), (5, (2.95, -2.42))])
@@ -154,7 +155,7 @@ def test_a_part_with_walls_that_lies_mm_off_registers(housing_scan, seed, shift_
     (residual 1.0-1.4 mm, no verdict, on 3 of 6 seeded placements in bench_detection.py)."""
     from scancell.scanner_sim.scanner import simulate_scan
 
-    tc, traj, windows, region = housing_scan
+    tc, traj, windows, region, _ = housing_scan
     rng = np.random.default_rng(seed)
     X_PA = ab.placement(rng)
     X_PA[:2, 3] = np.asarray(shift_mm) * 1e-3
@@ -169,6 +170,16 @@ def test_a_part_with_walls_that_lies_mm_off_registers(housing_scan, seed, shift_
     assert np.allclose(r.registration.X_NC[:3, 3], expected[:3, 3], atol=2e-4)
 
 
+def test_the_wall_facing_the_clamp_bridge_is_scanned_from_beside_it(housing_scan):
+    """The housing's +y wall faces the clamp bridge 0.28 m away: a view along its normal puts the
+    scanner body against the bridge (23 % of the wall lost to "fixture"); views turned 35 degrees
+    aside reach it all. The walls facing away get no such views."""
+    groups = {g["name"]: g for g in housing_scan[4].scan.groups}
+    assert groups["walls+y"]["coverage"] > 0.95 and groups["walls+y"]["uncovered"].get("fixture", 0.0) < 0.01
+    assert any(v.get("away_from") == "clamp_bridge" for v in groups["walls+y"]["views"])
+    assert not any(v.get("away_from") for n in ("walls-y", "walls-x", "walls+x") for v in groups[n]["views"])
+
+
 def test_a_missing_or_shifted_hole_fails_its_face_group_and_good_holes_measure_where_they_are(housing_scan):
     """One hole never drilled, one 1.8 mm off and one 0.3 mm off (within the 0.5 mm tolerance), on a
     part placed off in its fixture: the first two fail the flange, the others are found within
@@ -177,7 +188,7 @@ def test_a_missing_or_shifted_hole_fails_its_face_group_and_good_holes_measure_w
     from scancell.scanner_sim.scanner import simulate_scan
     from scancell.schemas.messages import ScanQuality
 
-    tc, traj, windows, region = housing_scan
+    tc, traj, windows, region, _ = housing_scan
     rng = np.random.default_rng(7)
     shifts = {"hole_2": np.array([0.0015, -0.001, 0.0]), "hole_4": np.array([0.0, 0.0003, 0.0])}
     built = ab.build(tc.workpiece, (), ab.placement(rng), holes=(
