@@ -34,12 +34,9 @@ def platform() -> str:
 
     import numba
 
-    cpu = ""
-    try:
-        cpu = next((ln.split(":", 1)[1].strip() for ln in Path("/proc/cpuinfo").read_text().splitlines()
-                    if ln.startswith("model name")), "")
-    except OSError:
-        pass
+    info = Path("/proc/cpuinfo")
+    lines = info.read_text().splitlines() if info.exists() else []
+    cpu = next((ln.split(":", 1)[1].strip() for ln in lines if ln.startswith("model name")), "")
     return f"{pf.machine()} {cpu or pf.processor()}; numpy {np.__version__}; numba {numba.__version__}"
 
 
