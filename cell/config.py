@@ -316,12 +316,14 @@ class IKRules:
     """The analytic IK's numerical rules, read by both of its implementations (``ik_rules`` in the
     robot YAML): below ``singular_sin`` of |sin q5| the wrist is singular; ``boundary`` is the slack
     of the shoulder-offset (m) and elbow-reach (cosine) tests; ``range_slack_rad`` that of the joint
-    ranges; a branch counts only when its FK reproduces the pose to ``pose_tol`` (m and rad)."""
+    ranges; a branch counts only when its FK reproduces the pose to ``pose_tol`` (m and rad); branches
+    whose distances to the reference differ by less than ``tie_rad`` are tied and ordered by slot."""
 
     singular_sin: float
     boundary: float
     range_slack_rad: float
     pose_tol: float
+    tie_rad: float
 
 
 @dataclass(frozen=True)
@@ -358,7 +360,7 @@ def _dh(doc: dict, field: str, source: str) -> DHTable:
 
 def _ik_rules(doc: dict, source: str) -> IKRules:
     vals = {}
-    for f in ("singular_sin", "boundary", "range_slack_rad", "pose_tol"):
+    for f in ("singular_sin", "boundary", "range_slack_rad", "pose_tol", "tie_rad"):
         v = doc.get(f) if isinstance(doc, dict) else None
         if not isinstance(v, (int, float)) or isinstance(v, bool) or not (0.0 < float(v) < 1e-3):
             raise CellConfigError(f"ik_rules.{f}", f"expected a number in (0, 1e-3), got {v!r}", source)

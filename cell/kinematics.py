@@ -347,7 +347,15 @@ def _solve(model, X_W: np.ndarray, frame: str, q_near, position_rad, tol, compil
     dp, dr = tf.pose_errors(X_check, X_WF[:, None])
     reproduces = np.maximum(dp, dr) <= tol
     # per pose: slots nearest first, those out of range after (they never count)
-    order = np.argsort(np.where(usable, np.linalg.norm(best - q_ref, axis=2), np.inf), axis=1, kind="stable")
+    # ties (a distance within tie_rad of the one before it, as at a wrist singularity where two
+    # branches coincide) go by slot, so both solvers order them alike on any CPU
+    d = np.where(usable, np.linalg.norm(best - q_ref, axis=2), np.inf)
+    first = np.argsort(d, axis=1, kind="stable")
+    d_sorted = np.take_along_axis(d, first, axis=1)
+    with np.errstate(invalid="ignore"):
+        step = np.diff(d_sorted, axis=1) > rules.tie_rad
+    tie_group = np.concatenate([np.zeros((K, 1), np.int64), np.cumsum(step, axis=1)], axis=1)
+    order = np.take_along_axis(first, np.argsort(tie_group * 8 + first, axis=1, kind="stable"), axis=1)
     counts = (usable & reproduces).sum(axis=1)
     n_usable, n_valid = usable.sum(axis=1), valid.sum(axis=1)
     solved = np.asarray(valid.any(axis=1))

@@ -76,6 +76,10 @@ ik_rules:
   boundary: 1.0e-12         # slack of the shoulder-offset (m) and elbow-reach (cosine) tests
   range_slack_rad: 1.0e-12  # slack of the joint ranges
   pose_tol: 1.0e-9          # a branch counts when its FK reproduces the pose to this (m and rad)
+  tie_rad: 1.0e-6           # branches this close in distance to the reference are tied: ordered by slot
+                            # (at a wrist singularity or a stretched elbow two branches coincide, to 1e-8
+                            # at the elbow, and each solver's last bits, which differ between CPUs,
+                            # would order them)
 
 # Collision capsules in link frames: segment p0-p1, radius; sized to the EC66 housings (reach 0.914 m).
 # base: pedestal; link1: shoulder housing along joint-2 axis; link2: upper arm; link3: elbow housing

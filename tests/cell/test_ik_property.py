@@ -74,7 +74,11 @@ KINDS = {"reachable": 0.35, "wrist_singular": 0.1, "near_wrist": 0.1, "elbow_str
 
 def _tolerance(sol: np.ndarray) -> np.ndarray:
     """Per joint, how precisely the pose fixes each angle of a solution (rad): 1e-9 in general;
-    q4, q6 near the wrist singularity, q2..q4 near a stretched elbow, by their conditioning."""
+    q4, q6 near the wrist singularity, q2..q4 near a stretched elbow, by their conditioning. Near the
+    wrist singularity q2 and q3 follow q6's error too (the wrist's position is found through q6 and
+    the d5 offset), by up to q6's bound over sin q3 (the elbow resolves a wrist moved by d5 times
+    q6's error with gain 1/sin q3): on an AMD EPYC q5 = 1.9e-8 gave 2.9e-9 in q2, and q5 = 2 pi -
+    7e-9 with q3 = 1.9e-4 gave 2.4e-5, each with the pose reproduced to 1e-9 (checked on its own)."""
     atol = np.full(sol.shape, 1e-9)
     s5 = np.abs(np.sin(sol[:, 4]))
     s3 = np.abs(np.sin(sol[:, 2]))
@@ -82,6 +86,9 @@ def _tolerance(sol: np.ndarray) -> np.ndarray:
         wrist = np.minimum(np.pi, 1e-13 / s5)
         elbow = np.minimum(1e-7, 1e-14 / s3)
     atol[:, [3, 5]] = np.maximum(atol[:, [3, 5]], wrist[:, None])
+    with np.errstate(divide="ignore"):
+        both = np.minimum(np.pi, wrist / s3)                  # ... amplified by the elbow's own conditioning
+    atol[:, 1:4] = np.maximum(atol[:, 1:4], both[:, None])
     atol[:, 1:4] = np.maximum(atol[:, 1:4], elbow[:, None])
     return atol
 
