@@ -152,7 +152,7 @@ def run_part(name: str, cell, doc: dict, seeds: int, tol: float, rng_seed: int, 
             "inspected": float(covered.mean())}
 
 
-HOLE_SHIFTS_MM = (0.25, 0.75, 1.0, 2.0)   # one hole per part moved this far (or, every fifth part, missing)
+HOLE_SHIFTS_MM = (0.25, 0.5, 1.0, 2.0)   # one hole per part moved this far (or, every fifth part, missing)
 
 
 def run_holes(cell, seeds: int, tol: float, log) -> list[dict]:
