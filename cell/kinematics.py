@@ -355,7 +355,7 @@ def _solve(model, X_W: np.ndarray, frame: str, q_near, position_rad, tol, compil
     with np.errstate(invalid="ignore"):
         step = np.diff(d_sorted, axis=1) > rules.tie_rad
     tie_group = np.concatenate([np.zeros((K, 1), np.int64), np.cumsum(step, axis=1)], axis=1)
-    order = np.take_along_axis(first, np.argsort(tie_group * 8 + first, axis=1, kind="stable"), axis=1)
+    order = np.take_along_axis(first, np.argsort(tie_group * first.shape[1] + first, axis=1, kind="stable"), axis=1)
     counts = (usable & reproduces).sum(axis=1)
     n_usable, n_valid = usable.sum(axis=1), valid.sum(axis=1)
     solved = np.asarray(valid.any(axis=1))

@@ -88,13 +88,14 @@ def quality(cell: CellModel, points: np.ndarray, pass_ids: np.ndarray, profile_i
     # coverage from the cloud thinned to 0.5 mm voxels (the radius is 2 mm), kept on the part
     thin = np.asarray(o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points)).voxel_down_sample(5e-4).points)
     d_thin = rc.compute_distance(tensor(o3d, thin, np.float32)).numpy()
-    covered = cov.covered_by(region, thin[d_thin < 0.01], coverage_radius_m)
+    on_part = thin[d_thin < 0.01]
+    covered = cov.covered_by(region, on_part, coverage_radius_m)
     # a face group whose coverage the region's samples leave uncertain beyond +-0.5 point is measured
     # on a denser sampling of it
     dense = cov.densified(cell, spec or ScanSpec(), scene, region, covered, np.random.default_rng(1))
     if dense is not None:
         region = dense
-        covered = cov.covered_by(region, thin[d_thin < 0.01], coverage_radius_m)
+        covered = cov.covered_by(region, on_part, coverage_radius_m)
         base["region_area_m2"] = region.area_m2
     d_reg, i_reg = cKDTree(region.points).query(points[sub], distance_upper_bound=max(2.0 * region.spacing_m,
                                                                                        coverage_radius_m))

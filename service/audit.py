@@ -337,12 +337,12 @@ def report(path: str | Path, task_id: str | None = None, trust: TrustStore | Non
         insp = q.get("inspection")
         if isinstance(insp, dict) and insp.get("verdict"):
             defects = insp.get("defects") or []
-            what = "; ".join(f"{d.get('kind')} {abs(float(d.get('peak_deviation_m', 0.0))) * 1e3:.2f} mm on "
-                             f"{_p(d.get('face_group'))}" for d in defects[:5])
             holes = [h for h in insp.get("holes") or [] if isinstance(h, dict) and h.get("status") != "ok"]
-            what += "".join(f"; {_p(h.get('name'))} {_p(h.get('status'))}" for h in holes[:5])
+            what = "; ".join([*(f"{d.get('kind')} {abs(float(d.get('peak_deviation_m', 0.0))) * 1e3:.2f} mm on "
+                                f"{_p(d.get('face_group'))}" for d in defects[:5]),
+                              *(f"{_p(h.get('name'))} {_p(h.get('status'))}" for h in holes[:5])])
             lines.append(f"  inspection: {_p(str(insp['verdict']).upper())}, {len(defects)} defect(s)"
-                         f"{': ' + what.lstrip('; ') if what else ''}; {float(insp.get('inspected', 0.0)):.1%} of the region "
+                         f"{': ' + what if what else ''}; {float(insp.get('inspected', 0.0)):.1%} of the region "
                          "inspected (the rest not inspected, not passed)"
                          + "".join(f"; {_p(x)}" for x in insp.get("findings", [])[:3]))
     invalid: dict = {}

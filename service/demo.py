@@ -459,7 +459,7 @@ def _report(out, task, res: PlanResult, q, stages, chain, mcap_path, figures, ra
 
 
 def _inspection_section(insp: dict) -> list[str]:
-    """The report's inspection: the verdict, the registration, each face group and each defect."""
+    """The report's inspection: the verdict, the registration, each face group, each defect and each hole."""
     if not insp:
         return []
     def mm(v):

@@ -4,10 +4,12 @@ pass/fail per face group with what was not inspected said as such (never "passed
 
 Registration is open3d's point-to-plane ICP with a robust (Tukey) loss narrowed in stages (wide
 first, so a part that lies mm off slides into place; then three tolerances, so a defect does not
-pull the part towards itself); when that leaves a large share of the part out of tolerance (a step
-or a warp over much of it), the fit that lays the most of the surface within tolerance is taken
-(patches fitted alone, scored on the whole; the nominal is the side that holds most of the part); when the cloud starts too far from the part for ICP (the part lies more
-than a few millimetres off), a coarse FPFH + RANSAC alignment comes first. Deviations are signed
+pull the part towards itself); when that leaves much of the part off the nominal (a step over a
+large part of it), the fit that lays the most of the surface on the nominal is taken (patches
+fitted alone, scored on the whole: the nominal is the side that holds most of the part); when the
+cloud starts too far from the part for ICP (the part lies more than a few millimetres off), a
+coarse FPFH + RANSAC alignment comes first. Holes of the part are measured in the cloud (found,
+where, how large). Deviations are signed
 distances to the nominal surface along its outward normal at the closest point (open3d's
 ``RaycastingScene.compute_closest_points``; positive: material where there should be none, a bump).
 Defects are DBSCAN clusters (open3d) of out-of-tolerance points.
@@ -268,7 +270,7 @@ def _majority(sparse, target, V_W: np.ndarray, T: np.ndarray, X: np.ndarray, spe
     fit into a tilt that splits it (each side half the step off, most points still within the
     tolerance), since no loss can tell which side is nominal; the nominal is the side that holds most
     of the part. Each of ``MAJORITY_PATCHES`` patches of the cloud is fitted alone from ``X``, then
-    on the whole cloud with a kernel as narrow as the tolerance (what lies beyond has no weight),
+    on the whole cloud with a kernel 1.5 tolerances wide (a step beyond it has no weight),
     and scored by the share of the whole cloud on the nominal. Returns the fit and, when it is not
     ``X``, the share of the cloud it lays on the nominal."""
     from scipy.cluster.vq import kmeans2

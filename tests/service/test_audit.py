@@ -110,7 +110,8 @@ def test_the_audit_states_the_recorded_verdict_and_escapes_what_it_quotes(tmp_pa
     rec = audit.read(GOLDEN)
     log = McapLog(tmp_path, model.load())
     inspection = {"verdict": "fail", "inspected": 0.776, "findings": ["forged\nline"],
-                  "defects": [{"kind": "dent", "peak_deviation_m": -4.3e-4, "face_group": "top\nOK"}]}
+                  "defects": [{"kind": "dent", "peak_deviation_m": -4.3e-4, "face_group": "top\nOK"}],
+                  "holes": [{"name": "hole_1", "status": "ok"}, {"name": "hole_2\nOK", "status": "missing"}]}
     for topic, t, data in rec.messages:
         log.write(topic, k.relative(topic), data, t)
     traj = next(json.loads(d) for topic, _, d in rec.messages if topic == k.trajectory)
@@ -122,5 +123,6 @@ def test_the_audit_states_the_recorded_verdict_and_escapes_what_it_quotes(tmp_pa
     log.close()
     text, _ = audit.report(log.path, "golden")
     line = next(x for x in text.splitlines() if "inspection:" in x)
-    assert "FAIL, 1 defect(s): dent 0.43 mm on top\\nOK" in line and "77.6% of the region inspected" in line
+    assert "FAIL, 1 defect(s): dent 0.43 mm on top\\nOK; hole_2\\nOK missing; 77.6% of the region inspected" in line
+    assert "hole_1" not in line                                       # a good hole is not news
     assert "not passed" in line and "forged\\nline" in line and "forged\nline" not in text

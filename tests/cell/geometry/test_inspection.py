@@ -235,6 +235,26 @@ def test_a_hole_outside_the_region_is_not_checked_and_one_not_scanned_is_not_ins
     assert r.verdict == "pass", r.summary()
 
 
+def test_holes_are_measured_where_the_part_lies_turned_on_the_table(cell):
+    """The bolted housing turned 30 degrees at another place, seen from above: the holes' nominal
+    centres follow the pose, a hole 1.1 mm off is shifted by what it is, a missing one is missing."""
+    from scancell.cell.model import with_workpiece
+
+    a = np.radians(15.0)                                      # a quaternion's half angle: the part turns 30 degrees
+    tc = with_workpiece(cell, "builtin:bolted_housing",
+                        {"position": [0.45, -0.2, 0.0], "quaternion": [0.0, 0.0, float(np.sin(a)), float(np.cos(a))]})
+    rng = np.random.default_rng(3)
+    shift = np.array([0.001, 0.0005, 0.0])
+    built = ab.build(tc.workpiece, (), ab.placement(rng),
+                     holes=(ab.HoleChange("hole_3", "shifted", shift), ab.HoleChange("hole_2", "missing")))
+    region = cov.sample_region(tc, ScanSpec(faces=("top", "flange")), CellScene(tc), np.random.default_rng(0))
+    r = ins.inspect(tc, scan(tc, built, rng), region, ins.InspectionSpec(tolerance_m=2e-4))
+    assert [h.status for h in r.holes] == ["ok", "missing", "shifted", "ok"], r.summary()
+    hole_3 = r.holes[2]
+    assert hole_3.position_error_m == pytest.approx(np.linalg.norm(shift), abs=1e-4)
+    assert np.linalg.norm(hole_3.measured_center_W - (hole_3.center_W + tc.X_WP[:3, :3] @ shift)) < 1e-4
+
+
 @pytest.mark.parametrize("section", [{"tolerance_mm": -0.1}, {"tolerance_mm": float("nan")}, {"tolerance_mm": True},
                                      {"tolerance_mm": "0.3"}, {"group_tolerance_mm": {"top": 0}},
                                      {"hole_position_tolerance_mm": -0.5}, {"hole_position_tolerance_mm": None}])

@@ -77,6 +77,9 @@ def test_an_inspected_cloud_brings_its_deviations_and_the_verdict(rng):
                         "tolerance_m": 3e-4, "mean_m": None}],
             "defects": [{"kind": "dent", "center_W": [0.1, 0.2, 0.3], "extent_m": [0.01, 0.01],
                          "peak_deviation_m": -5e-4, "face_group": "top", "area_m2": 1e-4, "points": 40}],
+            "holes": [{"name": "hole_1", "face_group": "top", "status": "shifted", "center_W": [0.1, 0.1, 0.0],
+                       "diameter_m": 0.011, "measured_center_W": [0.1, 0.102, 0.0], "measured_diameter_m": 0.0114,
+                       "position_error_m": 0.002}, "not a hole"],
             "registration": {"fitness": 1.0, "rmse_m": 2e-5, "ok": True}}
     b = Board("cell1")
     b.on_progress(_p("c", Stage.SELECTED, now_ns(), candidate=0, trajectory_id="tr"))
@@ -90,6 +93,8 @@ def test_an_inspected_cloud_brings_its_deviations_and_the_verdict(rng):
     assert t.summary()["verdict"] == "fail" and t.inspection["defects"][0]["kind"] == "dent"
     assert t.inspection["groups"] == [{"name": "top", "verdict": "fail", "inspected": 0.75, "defects": 1,
                                        "out_of_tolerance": 0.1, "tolerance_m": 3e-4}]
+    assert t.inspection["holes"] == [{"name": "hole_1", "face_group": "top", "status": "shifted",
+                                      "position_error_m": 0.002, "diameter_m": 0.011, "measured_diameter_m": 0.0114}]
 
 
 def test_a_late_console_catches_up_and_a_cell_with_keys_drops_unsigned_messages(cell):

@@ -218,7 +218,7 @@ def test_the_inspection_section_travels_to_the_trajectory_and_names_only_the_reg
     from scancell.service.planning.candidate import trajectory_message
 
     strip = {"region": {"bounds_m": [[0.1, -0.1], [0.2, 0.1]]}, "coverage": 0.5}
-    section = {"tolerance_mm": 0.2, "group_tolerance_mm": {"top": 0.25}}
+    section = {"tolerance_mm": 0.2, "group_tolerance_mm": {"top": 0.25}, "hole_position_tolerance_mm": 0.3}
     result = plan({"task_id": "insp-1", "end": "start", "optimizer": SMALL, "waypoints": {"scan": strip},
                    "inspection": section}, cell)
     assert result.scan.inspection == section
@@ -226,6 +226,11 @@ def test_the_inspection_section_travels_to_the_trajectory_and_names_only_the_reg
     assert msg.scan.inspection == section
     spec = InspectionSpec.from_dict(msg.scan.inspection)
     assert spec.tolerance_of("top") == pytest.approx(2.5e-4) and spec.tolerance_of("walls") == pytest.approx(2e-4)
+    assert spec.hole_position_tolerance_m == pytest.approx(3e-4)
+    with pytest.raises(PlanError) as exc:
+        plan({"task_id": "insp-3", "end": "start", "optimizer": SMALL, "waypoints": {"scan": strip},
+              "inspection": {"hole_position_tolerance_mm": -0.5}}, cell)
+    assert exc.value.details["field"] == "inspection.hole_position_tolerance_mm"
     with pytest.raises(PlanError) as exc:
         plan({"task_id": "insp-2", "end": "start", "optimizer": SMALL, "waypoints": {"scan": strip},
               "inspection": {"group_tolerance_mm": {"flange": 0.2}}}, cell)
