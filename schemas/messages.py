@@ -19,7 +19,7 @@ from scancell.cell.config import schema
 from scancell.schemas.errors import ErrorCode, PlanError
 from scancell.schemas.keys import channel
 from scancell.schemas.task import SelectionMode  # noqa: F401 - part of the message vocabulary
-from scancell.schemas.trajectory_scan import TrajectoryScan
+from scancell.schemas.trajectory_scan import POINT, TrajectoryScan
 from scancell.schemas.wire import MAX_PAYLOAD_BYTES, checked, dumps, loads, now_ns, plain, validate_message
 
 OBJECTIVES = ("time_s", "jerk_deg_s3", "energy_j")
@@ -105,6 +105,31 @@ def _field_names(cls: type) -> tuple[str, ...]:
     return names
 
 
+def rows_out(value: list, keys: tuple[str, ...]) -> list[dict]:
+    """Rows of a table as the wire's objects: one key holds the whole row (``("q",)``), or one key
+    per column (``("start_s", "end_s")``). Foxglove-family loaders take arrays of objects, never an
+    array of arrays."""
+    if len(keys) == 1:
+        return [{keys[0]: list(r)} for r in value]
+    return [dict(zip(keys, r, strict=True)) for r in value]
+
+
+def rows_in(value: list, keys: tuple[str, ...]) -> list[list]:
+    """The rows of a table from the wire's objects, or as they are when a recording or a peer from
+    before the objects sends arrays."""
+    if len(keys) == 1:
+        return [r[keys[0]] if isinstance(r, dict) else r for r in value]
+    return [[r[k] for k in keys] if isinstance(r, dict) else r for r in value]
+
+
+def _old_rows(value: object, keys: tuple[str, ...]) -> object:
+    """An array of arrays (the form before 0.5) as the wire's objects, so that it validates."""
+    if (isinstance(value, list) and value and all(isinstance(r, list) for r in value)
+            and (len(keys) == 1 or all(len(r) == len(keys) for r in value))):
+        return rows_out(value, keys)
+    return value
+
+
 @cache
 def _required(schema_name: str) -> frozenset[str]:
     return frozenset(schema(schema_name).get("required", ()))
@@ -117,6 +142,7 @@ class Message:
     SCHEMA: ClassVar[str] = ""
     NAME: ClassVar[str] = ""
     MAX_BYTES: ClassVar[int] = MAX_PAYLOAD_BYTES
+    ROWS: ClassVar[dict[str, tuple[str, ...]]] = {}   # table fields: in memory rows, on the wire objects
 
     @classmethod
     def required(cls) -> frozenset[str]:
@@ -129,7 +155,22 @@ class Message:
             v = getattr(self, name)
             if v is not None or name in req:
                 out[name] = _wire_value(v)
-        return out
+        return self._rows_to_wire(out)
+
+    @classmethod
+    def _rows_to_wire(cls, doc: dict) -> dict:
+        for name, keys in cls.ROWS.items():
+            if doc.get(name) is not None:
+                doc[name] = rows_out(doc[name], keys)
+        return doc
+
+    @classmethod
+    def _from_older(cls, doc: dict) -> dict:
+        """The document in today's wire form when an older peer or recording sent an earlier one
+        (a new document: ``doc`` is kept as it is for signature checks)."""
+        if not cls.ROWS:
+            return doc
+        return {k: _old_rows(v, cls.ROWS[k]) if k in cls.ROWS else v for k, v in doc.items()}
 
     def to_wire(self, check: bool = True, signer=None) -> bytes:
         """The JSON payload; ``check`` validates it against the schema (hot streams built from typed
@@ -143,9 +184,14 @@ class Message:
     @classmethod
     def from_doc(cls: type[M], doc: object, check: bool = True) -> M:
         doc = _without_nulls(doc)             # null was "absent" before the schemas dropped null types
+        if isinstance(doc, dict):
+            doc = cls._from_older(doc)
         if check:
             validate_message(doc, cls.SCHEMA)
         assert isinstance(doc, dict)
+        for name, keys in cls.ROWS.items():
+            if isinstance(doc.get(name), list):
+                doc[name] = rows_in(doc[name], keys)
         # an optional field left out of the wire form is None, whether or not the class gives a default
         return cls._build({f.name: doc.get(f.name) for f in dataclasses.fields(cls)
                            if f.name in doc or (f.default is dataclasses.MISSING
@@ -361,6 +407,7 @@ class JointTrajectory(Message):
     SCHEMA: ClassVar[str] = "joint_trajectory"
     NAME: ClassVar[str] = "scancell.JointTrajectory"
     MAX_BYTES: ClassVar[int] = 64 << 20          # streaming samples of a long trajectory
+    ROWS: ClassVar[dict[str, tuple[str, ...]]] = {"control_points": ("q",), "scan_windows_s": ("start_s", "end_s")}
     trajectory_id: str
     task_id: str
     joint_names: list
@@ -375,6 +422,16 @@ class JointTrajectory(Message):
     selection: dict | None = None
     expires_ns: int | None = None
     signature: dict | None = None
+
+    @classmethod
+    def _from_older(cls, doc: dict) -> dict:
+        doc = super()._from_older(doc)
+        scan = doc.get("scan")
+        if isinstance(scan, dict) and isinstance(scan.get("passes"), list):
+            passes = [{**p, "path_m": _old_rows(p["path_m"], POINT)} if isinstance(p, dict) and "path_m" in p else p
+                      for p in scan["passes"]]
+            doc = {**doc, "scan": {**scan, "passes": passes}}
+        return doc
 
     @classmethod
     def _build(cls, values):

@@ -201,6 +201,7 @@ class PlanResult(Message):
     SCHEMA: ClassVar[str] = "plan_result"
     NAME: ClassVar[str] = "scancell.PlanResult"
     MAX_BYTES: ClassVar[int] = 64 << 20
+    ROWS: ClassVar[dict[str, tuple[str, ...]]] = {"via_points": ("q",)}
     task_id: str
     candidates: list
     recommended: int
@@ -240,11 +241,22 @@ class PlanResult(Message):
                 d[f.name] = v.as_dict()
             elif hasattr(v, "to_dict"):
                 d[f.name] = v.to_dict()
+            elif f.name == "bounds_s":
+                lower, upper = _wire_value(v)
+                d[f.name] = {"lower": lower, "upper": upper}
             else:
                 d[f.name] = _wire_value(v)
-        return d
+        return self._rows_to_wire(d)
 
     to_dict = to_doc
+
+    @classmethod
+    def _from_older(cls, doc: dict) -> dict:
+        doc = super()._from_older(doc)
+        b = doc.get("bounds_s")
+        if isinstance(b, list) and len(b) == 2:                 # [lower, upper] before 0.5
+            doc = {**doc, "bounds_s": {"lower": b[0], "upper": b[1]}}
+        return doc
 
     @classmethod
     def _build(cls, values: dict) -> PlanResult:
@@ -253,6 +265,8 @@ class PlanResult(Message):
         v["recommended"] = int(v["recommended"])
         v["via_points"] = np.asarray(v["via_points"], float)
         v["timings_ms"] = dict(v.get("timings_ms", {}))
+        if isinstance(v.get("bounds_s"), dict):
+            v["bounds_s"] = [v["bounds_s"]["lower"], v["bounds_s"]["upper"]]
         if v.get("limits") is not None:
             lim = v["limits"]
             v["limits"] = JointLimits(**{k: np.asarray(x, float) for k, x in lim.items() if k != "name"},

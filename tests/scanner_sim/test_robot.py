@@ -194,7 +194,7 @@ def scan_message(cell):
 
 
 @pytest.mark.parametrize("kind, tamper", [
-    ("path", lambda p: p.update(path_m=(np.asarray(p["path_m"]) + [0.0, 0.0, 0.002]).tolist())),
+    ("path", lambda p: p.update(path_m=[{**q, "z": q["z"] + 0.002} for q in p["path_m"]])),
     ("pass_speed", lambda p: p.update(speed_m_s=p["speed_m_s"] * 1.1)),
     ("standoff", lambda p: p.update(standoff_m=p["standoff_m"] + 0.003, path_tolerance_m=0.01)),
 ])

@@ -1,6 +1,9 @@
-"""Every schema of the project (those a recording embeds above all) keeps to what Foxglove's
-JSON-Schema channel parser accepts: a definite (single, non-null) ``type`` on every field, typed
-array items, no type unions; and every one stays a valid 2020-12 schema."""
+"""Every schema a recording embeds keeps to what the Foxglove-family JSON-Schema channel parser
+(``parseJsonSchema`` of Lichtblick's and Foxglove's ``mcap-support``) accepts, rule for rule as that
+parser reads: every object has ``properties``; every field has one definite type (boolean, string
+(plain or base64), number, integer, object, array); array items are scalars or objects, never
+arrays; ``oneOf`` only as numeric constants. The parser is not on npm (Lichtblick keeps it inside its
+app), so the rules are written here from its source; every schema also stays valid 2020-12."""
 import json
 from pathlib import Path
 
@@ -10,28 +13,44 @@ import pytest
 from scancell.schemas.keys import CHANNELS
 
 SCHEMAS = Path(__file__).resolve().parents[2] / "schemas"
-RECORDED = sorted({c.schema for c in CHANNELS})
+RECORDED = sorted({c.schema for c in CHANNELS} | {"error"})
 ALL = sorted(p.name.removesuffix(".schema.json") for p in SCHEMAS.glob("*.schema.json"))
+SCALARS = ("boolean", "number", "integer")
 
 
 def problems(node: dict, path: str = "") -> list[str]:
+    """What the parser throws on, per field (an empty list: it parses)."""
+    where = path or "(root)"
+    if node.get("type") != "object":
+        return [f"{where}: type {node.get('type')!r} where an object is required"]
+    if not isinstance(node.get("properties"), dict):
+        return [f"{where}: an object without properties"]
     out = []
-    t = node.get("type")
-    if not isinstance(t, str):
-        out.append(f"{path or '(root)'}: type {t!r} (a single type is required)")
-    elif t == "null":
-        out.append(f"{path}: null type")
-    if t == "array":
-        items = node.get("items")
-        if not isinstance(items, dict):
-            out.append(f"{path}: array without typed items")
+    for name, f in node["properties"].items():
+        p = f"{path}.{name}" if path else name
+        if isinstance(f.get("oneOf"), list):
+            if not all(isinstance(a, dict) and type(a.get("const")) in (int, float) for a in f["oneOf"]):
+                out.append(f"{p}: oneOf alternatives must have number values")
+            continue
+        t = f.get("type")
+        if t in SCALARS:
+            continue
+        if t == "string":
+            if f.get("contentEncoding") not in (None, "base64"):
+                out.append(f"{p}: contentEncoding {f['contentEncoding']!r}")
+        elif t == "object":
+            out += problems(f, p)
+        elif t == "array":
+            items = f.get("items") if isinstance(f.get("items"), dict) else {}
+            ti = items.get("type")
+            if ti == "object":
+                out += problems(items, p + "[]")
+            elif ti == "string" and items.get("contentEncoding") is not None:
+                out.append(f"{p}[]: contentEncoding on array items")
+            elif ti not in (*SCALARS, "string"):
+                out.append(f"{p}[]: items of type {ti!r}")
         else:
-            out += problems(items, path + "[]")
-    for k, v in (node.get("properties") or {}).items():
-        out += problems(v, f"{path}.{k}" if path else k)
-    extra = node.get("additionalProperties")
-    if isinstance(extra, dict):
-        out += problems(extra, path + "{*}")
+            out.append(f"{p}: type {t!r}")
     return out
 
 
@@ -41,14 +60,23 @@ def test_the_recorded_channels_are_the_contract_s_messages():
 
 
 @pytest.mark.parametrize("name", ALL)
-def test_every_schema_has_a_definite_type_everywhere(name):
-    doc = json.loads((SCHEMAS / f"{name}.schema.json").read_text())
-    jsonschema.Draft202012Validator.check_schema(doc)
-    assert problems(doc) == []
+def test_every_schema_is_valid_2020_12(name):
+    jsonschema.Draft202012Validator.check_schema(json.loads((SCHEMAS / f"{name}.schema.json").read_text()))
+
+
+@pytest.mark.parametrize("name", RECORDED)
+def test_every_recorded_schema_parses_as_foxglove_and_lichtblick_read_it(name):
+    assert problems(json.loads((SCHEMAS / f"{name}.schema.json").read_text())) == []
 
 
 def test_the_checker_finds_what_the_loader_rejects():
-    assert problems({"type": "object", "properties": {"a": {"type": ["string", "null"]}, "b": {"enum": [1]},
-                                                      "c": {"type": "array"}}}) == [
-        "a: type ['string', 'null'] (a single type is required)", "b: type None (a single type is required)",
-        "c: array without typed items"]
+    assert problems({"type": "object", "properties": {
+        "a": {"type": ["string", "null"]}, "b": {"enum": [1]}, "c": {"type": "array"},
+        "d": {"type": "array", "items": {"type": "array", "items": {"type": "number"}}},
+        "e": {"type": "object"}, "f": {"oneOf": [{"required": ["x"]}, {"required": ["y"]}]},
+        "g": {"oneOf": [{"const": 1, "title": "ONE"}, {"const": 2, "title": "TWO"}]},
+        "h": {"type": "string", "contentEncoding": "base32"}}}) == [
+        "a: type ['string', 'null']", "b: type None", "c[]: items of type None", "d[]: items of type 'array'",
+        "e: an object without properties", "f: oneOf alternatives must have number values",
+        "h: contentEncoding 'base32'"]
+    assert problems({"type": "array"}) == ["(root): type 'array' where an object is required"]

@@ -195,3 +195,50 @@ def test_a_cloud_s_deviation_is_read_only_from_a_field_that_fits_its_points():
         msg = PointCloud(good.timestamp, good.frame_id, good.pose, 16, fields, good.data)
         assert msg.deviation_m() is None, bad
         assert np.allclose(msg.points_W(), pts)
+
+
+def _arrays_of_arrays(doc, path=""):
+    if isinstance(doc, dict):
+        return [p for k, v in doc.items() for p in _arrays_of_arrays(v, f"{path}.{k}")]
+    if isinstance(doc, list):
+        if any(isinstance(v, list) for v in doc):
+            return [path]
+        return [p for v in doc for p in _arrays_of_arrays(v, path + "[]")]
+    return []
+
+
+def test_tables_go_on_the_wire_as_arrays_of_objects_and_older_arrays_still_read(cell):
+    """via_points, control points, scan windows, pass paths and bounds are arrays of objects on the
+    wire (Foxglove-family loaders take no array of arrays); a recording or peer from before 0.5 that
+    sent arrays of arrays still reads, and its signature is checked on what it sent."""
+    import dataclasses
+
+    from scancell.schemas.messages import JointTrajectory
+    from scancell.schemas.signing import PLANNER_KEY_ID, Role, SigningKey, TrustStore, Verdict
+    from scancell.service.planning.plan import trajectory_message
+    from tests.helpers import small_joint_result
+
+    res = small_joint_result(cell)
+    res = dataclasses.replace(res, bounds_s=[[0.1] * (len(res.via_points) - 1), [9.0] * (len(res.via_points) - 1)])
+    doc = json.loads(res.to_wire())
+    typed = {k for k in doc if k not in ("scan", "limits", "verification", "settings", "segments")}
+    assert _arrays_of_arrays({k: doc[k] for k in typed}) == []
+    assert set(doc["via_points"][0]) == {"q"} and set(doc["bounds_s"]) == {"lower", "upper"}
+    older = {**doc, "via_points": [r["q"] for r in doc["via_points"]],
+             "bounds_s": [doc["bounds_s"]["lower"], doc["bounds_s"]["upper"]]}
+    back = PlanResult.from_doc(older)
+    assert np.array_equal(back.via_points, res.via_points) and back.bounds_s == res.bounds_s
+
+    msg = trajectory_message(res, res.recommended, "wire-rows-0", cell)
+    tdoc = json.loads(msg.to_wire())
+    assert _arrays_of_arrays(tdoc) == []
+    assert tdoc["control_points"][0] == {"q": list(msg.control_points[0])}
+    older = {**tdoc, "control_points": [r["q"] for r in tdoc["control_points"]]}
+    if tdoc.get("scan_windows_s"):
+        older["scan_windows_s"] = [[w["start_s"], w["end_s"]] for w in tdoc["scan_windows_s"]]
+    key = SigningKey.generate(PLANNER_KEY_ID)
+    signed = json.dumps(key.sign(older)).encode()
+    old_msg, check = JointTrajectory.from_wire_signed(signed, TrustStore(planner=key.public_b64), Role.PLANNER)
+    assert check.verdict is Verdict.VALID, check
+    assert np.array_equal(np.asarray(old_msg.control_points), np.asarray(msg.control_points))
+    assert old_msg.scan_windows_s == msg.scan_windows_s
