@@ -86,6 +86,11 @@ class McapLog:
         self.writer.add_attachment(now, now, f"workpiece_{self.cell.workpiece.name}.ply", "application/ply",
                                    _ply_bytes(self.cell.workpiece))
         self._write_foxglove(self.keys.root + "/" + fox.SCENE, fox.cell_scene(self.cell, now), now)
+        sid = self.writer.register_schema(fox.URDF_SCHEMA_NAME, "jsonschema", json.dumps(fox.URDF_SCHEMA).encode())
+        topic = self.keys.root + "/" + fox.ROBOT_DESCRIPTION     # what the layout's URDF layer loads in playback
+        self.channels[topic] = self.writer.register_channel(topic, "json", sid, {"derived_from": "the cell's URDF"})
+        self.writer.add_message(self.channels[topic], now, fox.robot_description(self.cell), now, self.count)
+        self.count += 1
         self.writer.flush()
 
     def _write_foxglove(self, topic: str, msg, log_ns: int) -> None:

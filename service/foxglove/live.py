@@ -49,7 +49,7 @@ def _json_schema(name: str, schema_file: str) -> foxglove.Schema:
 
 # the contract's latched channels (schemas.keys.CHANNELS) and the bridge's own scene, path and cloud
 LATCHED = tuple(c.key for c in CHANNELS if c.latched) + (fox.SCENE, fox.PATH, fox.CLOUD, fox.DEVIATION,
-                                                           fox.COVERAGE, LATEST)
+                                                           fox.COVERAGE, fox.ROBOT_DESCRIPTION, LATEST)
 
 
 class _Latch(foxglove.ServerListener):
@@ -156,6 +156,10 @@ class LiveView:
         self.deviation = PointCloudChannel(self.k.root + "/" + fox.DEVIATION, context=self.ctx)
         self.coverage = PointCloudChannel(self.k.root + "/" + fox.COVERAGE, context=self.ctx)
         self.profiles = PointCloudChannel(self.k.root + "/" + fox.PROFILES, context=self.ctx)
+        self.urdf = foxglove.Channel(self.k.root + "/" + fox.ROBOT_DESCRIPTION, message_encoding="json",
+                                     schema=foxglove.Schema(name=fox.URDF_SCHEMA_NAME, encoding="jsonschema",
+                                                            data=json.dumps(fox.URDF_SCHEMA).encode()),
+                                     context=self.ctx)
         self.stop = threading.Event()
         self.maps = fox.CoverageMaps(cell, lambda cloud, t: self._log(self.coverage, cloud, t), self.stop.is_set,
                                      log, "foxglove")
@@ -168,6 +172,7 @@ class LiveView:
         self.last_tf = 0
         self.counts = {"messages": 0}
         self.sub = session.declare_subscriber(self.k.all, self._on_sample)
+        self._log(self.urdf, fox.robot_description(cell), time.time_ns())   # latched: every viewer gets it
         self.timer = threading.Thread(target=self._scene_loop, name="foxglove-scene", daemon=True)
         self.timer.start()
 

@@ -9,6 +9,8 @@ schemas, and ``scancell foxglove`` streams them live. No transport here.
 """
 from __future__ import annotations
 
+import json
+
 import base64
 import threading
 from typing import TYPE_CHECKING
@@ -34,6 +36,17 @@ STATE_RGBA = {"covered": (44, 160, 44), "occluded": (105, 105, 105), "fixture": 
               "collision": (148, 103, 189), "incidence": (255, 127, 14), "range": (255, 215, 0),
               "tracking": (227, 119, 194), "gap": (31, 119, 180)}
 PATH_STEP_S = 0.02           # the planned tcp path is drawn from the spline at this period
+# the URDF as a message, for the URDF layer's "topic" source: Foxglove and Lichtblick load a robot
+# description from a topic whose schema is named std_msgs/String (its ``data``), in a recording as live
+ROBOT_DESCRIPTION = "foxglove/robot_description"
+URDF_SCHEMA_NAME = "std_msgs/String"
+URDF_SCHEMA = {"type": "object", "title": "std_msgs/String", "required": ["data"],
+               "properties": {"data": {"type": "string", "description": "the robot's URDF (XML)"}}}
+
+
+def robot_description(cell: CellModel) -> bytes:
+    """The URDF message (JSON) of the robot-description channel."""
+    return json.dumps({"data": cell.urdf}).encode()
 
 
 def timestamp(ns: int) -> fm.Timestamp:

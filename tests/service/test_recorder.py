@@ -36,6 +36,10 @@ def test_invalid_messages_are_kept_apart_and_reported(cell, tmp_path):
     text, chain = audit.report(path)
     assert chain["invalid"] == {"scancell/cell1/_invalid/robot/joint_states": 2} and "kept apart" in text
     assert (path.parent / "robot.urdf").read_text() == cell.urdf
+    with open(path, "rb") as f:              # the URDF the layout's URDF layer loads in playback
+        urdf = [(sc.name, ch.message_encoding, json.loads(m.data)["data"]) for sc, ch, m in make_reader(f).iter_messages()
+                if ch.topic == "scancell/cell1/foxglove/robot_description"]
+    assert urdf == [("std_msgs/String", "json", cell.urdf)]
 
 
 def test_a_stop_is_logged_when_it_came_and_bounded_in_size(cell, tmp_path):

@@ -257,6 +257,9 @@ def every_channel_opens_in_foxglove(mcap_path):
                 if schema.id not in checked:
                     assert problems(json.loads(schema.data)) == [], (channel.topic, schema.name)
                     checked.add(schema.id)
+                if channel.topic.endswith("foxglove/robot_description"):
+                    assert schema.name == "std_msgs/String" and "<robot" in json.loads(message.data)["data"]
+                    checked.add("urdf")
                 if channel.topic.endswith("robot/joint_states"):
                     assert abs(message.log_time - json.loads(message.data)["stamp_ns"]) <= 50_000_000
             elif channel.message_encoding == "protobuf":
@@ -267,7 +270,7 @@ def every_channel_opens_in_foxglove(mcap_path):
                 if schema.name == "foxglove.FrameTransforms":
                     stamp = decoded.transforms[0].timestamp
                     assert abs(message.log_time - (stamp.seconds * 10**9 + stamp.nanos)) <= 50_000_000
-    assert checked and {"foxglove.FrameTransforms", "foxglove.SceneUpdate", "foxglove.PointCloud"} <= {
+    assert "urdf" in checked and {"foxglove.FrameTransforms", "foxglove.SceneUpdate", "foxglove.PointCloud"} <= {
         cls.DESCRIPTOR.full_name for cls in decoders.values()}
 
 

@@ -180,6 +180,22 @@ def test_the_live_view_serves_the_urdf_to_foxglove_s_urdf_layer(cell):
         assert (rid, status) == (5, 0) and data.decode() == cell.urdf
         rid, status, error, data = asyncio.run(fetch("package://scancell/secrets.txt", 6))
         assert (rid, status) == (6, 1) and not data
+
+        async def description():             # the layout's URDF layer reads it from its topic, as in playback
+            async with websockets.connect(f"ws://127.0.0.1:{view.port}", subprotocols=["foxglove.websocket.v1"]) as ws:
+                while True:
+                    m = json.loads(await asyncio.wait_for(ws.recv(), 10))
+                    if m["op"] == "advertise":
+                        ch, = [c for c in m["channels"] if c["topic"].endswith("/foxglove/robot_description")]
+                        break
+                assert ch["schemaName"] == "std_msgs/String" and ch["encoding"] == "json"
+                await ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": 7, "channelId": ch["id"]}]}))
+                while True:
+                    m = await asyncio.wait_for(ws.recv(), 10)
+                    if isinstance(m, bytes) and m[0] == 1 and struct.unpack("<I", m[1:5])[0] == 7:
+                        return json.loads(m[13:])["data"]
+
+        assert asyncio.run(description()) == cell.urdf
     finally:
         view.close()
         net.close()

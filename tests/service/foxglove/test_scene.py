@@ -134,7 +134,8 @@ def test_the_committed_layout_shows_channels_the_recorder_writes():
         rel = t.split("scancell/cell1/", 1)[1]
         assert "*" not in rel, t                 # a Foxglove message path names one literal topic
         assert rel in fox.CHANNELS or rel in latest or for_key(rel) is not None, t
-    assert panels["3D!cell"]["layers"]["robot"]["url"] == "package://scancell/robot.urdf"
+    robot = panels["3D!cell"]["layers"]["robot"]       # the URDF from the recording's own channel, live too
+    assert robot["sourceType"] == "topic" and robot["topic"] == "scancell/cell1/" + fox.ROBOT_DESCRIPTION
 
 
 def test_the_coverage_map_colours_each_area_sample_by_its_state(cell):
