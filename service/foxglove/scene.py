@@ -9,9 +9,8 @@ schemas, and ``scancell foxglove`` streams them live. No transport here.
 """
 from __future__ import annotations
 
-import json
-
 import base64
+import json
 import threading
 from typing import TYPE_CHECKING
 
