@@ -109,7 +109,10 @@ class EC66Robot:
 
     # ---- publishing ------------------------------------------------------------------------------
     def _status(self, state: Status, traj_id, progress: float, reason) -> None:
-        self._put(self.link.pub_st, status_payload(state, traj_id, progress, reason))
+        payload = status_payload(state, traj_id, progress, reason)
+        with self.pub_lock:
+            if not self._undeclared:
+                self.link.put_status(payload)
 
     def _put(self, pub, payload: bytes) -> None:
         """One put at a time on the adapter's publishers (a Zenoh publisher is not shared between threads)."""

@@ -1,6 +1,7 @@
 """The robot role's side of the Zenoh contract, whichever arm fills it: the joint-state and status
 publishers (blocking, so a state or a fault is never dropped for congestion), the trajectory and stop
-subscriptions, the liveliness token, and a status that is always sendable."""
+subscriptions, the liveliness token, a status that is always sendable, and the current status for a
+screen that starts late (a queryable on the status key, answered with the last status sent)."""
 from __future__ import annotations
 
 import time
@@ -47,9 +48,24 @@ class RobotLink:
         self.sub = session.declare_subscriber(k.trajectory, on_trajectory)
         self.sub_stop = session.declare_subscriber(k.robot_stop, on_stop)
         self.token = session.liveliness().declare_token(k.alive(Component.ROBOT))
+        self.current: bytes | None = None             # the last status put: what a late joiner is told
+        self.q_status = session.declare_queryable(k.robot_status, self._on_status_query)
 
     def status(self, state: RobotState | str, traj_id, progress: float, reason) -> None:
-        self.pub_st.put(status_payload(state, traj_id, progress, reason))
+        self.put_status(status_payload(state, traj_id, progress, reason))
+
+    def put_status(self, payload: bytes) -> None:
+        """Put a status, and keep it as the one a late joiner's query is answered with."""
+        self.current = payload
+        self.pub_st.put(payload)
+
+    def _on_status_query(self, query) -> None:
+        try:
+            current = self.current
+            if current is not None:
+                query.reply(self.keys.robot_status, current, encoding=encoding_for(self.keys.robot_status))
+        finally:
+            query.drop()
 
     def redeclare_token(self) -> None:
         """Drop and declare the liveliness token again (observers see the arm go and come back)."""
@@ -59,4 +75,4 @@ class RobotLink:
             self.token = self.session.liveliness().declare_token(self.keys.alive(Component.ROBOT))
 
     def close(self) -> None:
-        undeclare(self.sub, self.sub_stop, self.pub_js, self.pub_st, self.token)
+        undeclare(self.q_status, self.sub, self.sub_stop, self.pub_js, self.pub_st, self.token)

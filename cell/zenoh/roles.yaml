@@ -10,13 +10,13 @@
 #   token      declare a liveliness token
 #   watch      liveliness subscriber and liveliness queries
 controller:
-  query: [planner/plan, pareto/**, planner/progress/**, planner/result/**, planner/selection/**]
+  query: [planner/plan, pareto/**, planner/progress/**, planner/result/**, planner/selection/**, robot/status]
   subscribe: [planner/progress/*, pareto/*, planner/result/*, planner/selection/*, robot/status, scanner/cloud/**,
               scanner/quality/*]
   publish: [robot/stop]
   watch: [alive/**]
 operator:
-  query: [planner/select, pareto/**, planner/progress/**, planner/result/**, planner/selection/**]
+  query: [planner/select, pareto/**, planner/progress/**, planner/result/**, planner/selection/**, robot/status]
   subscribe: [planner/progress/*, pareto/*, planner/result/*, planner/selection/*, planner/refused/*, robot/status,
               robot/joint_states,
               robot/trajectory, scanner/cloud/**, scanner/quality/*]
@@ -32,6 +32,7 @@ planner:
 robot:
   subscribe: [robot/trajectory, robot/stop]
   publish: [robot/joint_states, robot/status]
+  serve: [robot/status]       # the current status, for a screen that starts late
   token: [alive/robot]
 scanner:
   subscribe: [robot/trajectory, robot/joint_states]
@@ -47,6 +48,7 @@ recorder:
   watch: [alive/**]
 viewer:              # the live view (`scancell foxglove`) and other read-only screens: all of the cell, nothing else
   subscribe: ["**"]
+  query: [pareto/**, planner/progress/**, planner/result/**, planner/selection/**, robot/status]   # the state now
   watch: [alive/**]
 ros2:                # `scancell ros2` and the zenoh-bridge-ros2dds beside it (one account): the arm's states and
                      # trajectories in, their ROS 2 CDR out on the keys the bridge maps to ROS 2 topics

@@ -385,9 +385,9 @@ class CellLink:
 
     def catch_up(self, timeout: float = 3.0) -> int:
         """Ask the planner's late-joiner queryables for the fronts, results, selections and the
-        latest step of every task; returns how many replies came."""
+        latest step of every task, and the robot for its status now; returns how many replies came."""
         n = 0
-        for sel in (f"{self.k.root}/{c.key}**" for c in CHANNELS if c.stored):
+        for sel in [f"{self.k.root}/{c.key}**" for c in CHANNELS if c.stored] + [self.k.robot_status]:
             try:
                 for reply in self.session.get(sel, timeout=timeout, consolidation=zenoh.ConsolidationMode.NONE):
                     if reply.ok is not None:

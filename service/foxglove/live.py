@@ -21,6 +21,7 @@ from typing import TYPE_CHECKING
 
 import foxglove
 import numpy as np
+import zenoh
 from foxglove.channels import FrameTransformsChannel, PointCloudChannel, SceneUpdateChannel
 
 from scancell.cell.config import schema as load_schema
@@ -175,6 +176,8 @@ class LiveView:
         self._log(self.urdf, fox.robot_description(cell), time.time_ns())   # latched: every viewer gets it
         self.timer = threading.Thread(target=self._scene_loop, name="foxglove-scene", daemon=True)
         self.timer.start()
+        self.catching_up = threading.Thread(target=self._catch_up, name="foxglove-catch-up", daemon=True)
+        self.catching_up.start()
 
     def _asset(self, uri: str) -> bytes | None:
         """The URDF for Foxglove's URDF layer (URL ``package://scancell/robot.urdf``); nothing else."""
@@ -209,10 +212,31 @@ class LiveView:
                                                              message_encoding="json", context=self.ctx)
             return ch
 
+    def _catch_up(self, timeout: float = 3.0) -> None:
+        """The cell as it is now, for a bridge that starts after it: each task's latest front,
+        progress, result and selection from the planner's late-joiner queryables, and the robot's
+        status from the robot, logged (and latched) as if they had just been put."""
+        sels = [f"{self.k.root}/{c.key}**" for c in CHANNELS if c.stored] + [self.k.robot_status]
+        for sel in sels:
+            try:
+                replies = list(self.session.get(sel, timeout=timeout, consolidation=zenoh.ConsolidationMode.NONE))
+            except Exception as exc:  # noqa: BLE001 - zenoh raises its own error type while disconnected
+                self.log(f"foxglove: late-joiner query {sel}: {exc}")
+                continue
+            for reply in replies:
+                if reply.ok is not None and not self.stop.is_set():
+                    self._handle(str(reply.ok.key_expr), reply.ok.payload.to_bytes(), catch_up=True)
+
     def _on_sample(self, sample) -> None:
-        topic = str(sample.key_expr)
-        data = sample.payload.to_bytes()
+        self._handle(str(sample.key_expr), sample.payload.to_bytes())
+
+    def _handle(self, topic: str, data: bytes, catch_up: bool = False) -> None:
         stamp = log_stamp(data, time.time_ns())
+        if catch_up:
+            with self.lock:                      # a live sample that came first is newer: keep it
+                held = self.latest.get(topic)
+            if held is not None and held[2] >= stamp:
+                return
         try:
             ch = self._channel(topic)
             if ch is None:

@@ -111,14 +111,22 @@ def test_a_late_console_catches_up_and_a_cell_with_keys_drops_unsigned_messages(
         assert ok, result
         ok, ack = client.select("late-1", candidate=1, operator="alice")
         assert ok, ack
+        from scancell.robot.link import RobotLink
+
+        arm = RobotLink(server, cell.cell_id, lambda s: None, lambda s: None)   # the robot's role on the wire
+        arm.status("executing", "late-1-0", 0.39, None)
+        arm.status("done", "late-1-0", 1.0, None)
         board = Board(cell.cell_id)
         link = CellLink(board, sessions[2])      # starts after all of it
+        eventually(lambda: (board.snapshot().get("robot") or {}).get("state") == "done", 60,
+                   "the robot's status now, not a stale step")
+        arm.close()
         t = eventually(lambda: board.get("late-1"), 60, "the caught-up task")
         eventually(lambda: t.result is not None and t.ack is not None, 60, "the result and the ack")
         assert t.state == "selected" and t.candidate == 1 and t.operator == "alice"
         assert t.result.task_id == "late-1" and len(t.result.candidates) == len(result["candidates"])
         assert t.front is not None and t.front["recommended"] == result["recommended"]
-        assert board.snapshot()["alive"] == ["planner"]
+        assert "planner" in board.snapshot()["alive"]
         assert eventually(lambda: strict.dropped["unsigned"] >= 3, 60, "unsigned messages counted")
         s = strict.get("late-1")
         assert s is None or (s.front is None and s.result is None and s.ack is None)

@@ -242,9 +242,52 @@ def test_foxglove_s_own_client_sees_the_secure_cell_with_the_viewer_account(cell
         sessions["viewer"].put(k + "robot/stop", b"{}")
         eventually(lambda: view.counts["messages"] > 20, 60, "more states")
         assert robot.counts["refused"] == 0 and robot.counts["stops"] == 0
+        # a second bridge that starts now gets the robot's status (sent once, at its start) by asking the
+        # robot: the allow-list lets the viewer query it and the robot answer
+        sessions["late"] = zenoh.open(zenoh.Config.from_file(str(b.config("cell1", "viewer"))))
+        late = LiveView(secure_cell, sessions["late"], port=0)
+        try:
+            eventually(lambda: k + "robot/status" in late.latest, 60, "the robot's status at a late bridge")
+        finally:
+            late.close()
     finally:
         view.close()
         robot.close()
         for s in sessions.values():
             s.close()
         router.close()
+
+
+def test_a_bridge_that_starts_after_the_run_shows_the_robot_as_it_is_now(cell):
+    """A late joiner sees the finished robot, not a stale step: the robot answers a query for its
+    status with the last one it sent, and a bridge that starts after the run asks for it (and the
+    planner's latched families) and latches it for its viewers."""
+    from scancell.robot.link import RobotLink
+    from scancell.schemas.messages import RobotStatus
+    from tests.helpers import LoopbackPair
+
+    net = LoopbackPair()
+    link = RobotLink(net.server, cell.cell_id, lambda s: None, lambda s: None)
+    view = None
+    try:
+        link.status("executing", "t-late", 0.39, None)
+        link.status("done", "t-late", 1.0, None)
+        view = LiveView(cell, net.client, port=0)
+        topic = f"scancell/{cell.cell_id}/robot/status"
+
+        async def watch():
+            async with websockets.connect(f"ws://127.0.0.1:{view.port}", subprotocols=["foxglove.websocket.v1"]) as ws:
+                v = Viewer(ws)
+                await v.pump(lambda: topic in v.channels, 60, lambda: "no robot/status channel advertised")
+                await v.subscribe([topic])
+                await v.pump(lambda: v.messages.get(topic), 60)
+                return [RobotStatus.from_wire(m) for m in v.messages[topic]]
+
+        got = asyncio.run(watch())
+        assert got[-1].state.value == "done" and got[-1].trajectory_id == "t-late" and got[-1].progress == 1.0
+        assert all(s.state.value == "done" for s in got)
+    finally:
+        if view is not None:
+            view.close()
+        link.close()
+        net.close()
