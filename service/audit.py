@@ -243,7 +243,9 @@ def task_chain(rec: Recording, task_id: str | None = None) -> dict:
                 q = np.array([m.position for m in states])
                 dev = float(np.abs(q - sent.evaluate(tt)).max())
                 out["execution"] = {"joint_states": len(states), "max_deviation_rad": dev,
-                                    "tolerance_rad": EXECUTED_TOL_RAD, "executed_equals_selected": dev < EXECUTED_TOL_RAD}
+                                    "tolerance_rad": EXECUTED_TOL_RAD, "executed_equals_selected": dev < EXECUTED_TOL_RAD,
+                                    "span_s": [float(tt.min()), float(tt.max())],
+                                    "max_gap_s": float(np.diff(np.sort(tt)).max(initial=0.0))}
         status = [m for _, m in rec.of(RobotStatus) if m.trajectory_id == tid]
         final = status[-1].state.value if status else None
         out["robot"] = {"final_state": final, "complete": final == "done",
@@ -316,7 +318,10 @@ def report(path: str | Path, task_id: str | None = None, trust: TrustStore | Non
                      f"{'yes' if tr['equals_selected_candidate'] else 'NO'} (max difference {tr['max_difference']:.2e})")
     ex = chain.get("execution")
     if ex:
-        lines.append(f"  executed: {ex['joint_states']} joint states; executed equals selected: "
+        span = ex.get("span_s")
+        cover = (f" at t = {span[0]:.2f}..{span[1]:.2f} s of {tr['duration_s']:.2f} s (largest gap "
+                 f"{ex['max_gap_s']:.3f} s)" if span and tr else "")
+        lines.append(f"  executed: {ex['joint_states']} joint states{cover}; executed equals selected: "
                      f"{'yes' if ex['executed_equals_selected'] else 'NO'} (max deviation {ex['max_deviation_rad']:.2e} rad, "
                      f"tolerance {ex.get('tolerance_rad', EXECUTED_TOL_RAD):.0e})")
     rb = chain.get("robot")

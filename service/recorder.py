@@ -16,6 +16,7 @@ Crash tolerance: chunks are closed and flushed at most every ``chunk_s`` seconds
 from __future__ import annotations
 
 import json
+import queue
 import re
 import threading
 import time
@@ -206,6 +207,7 @@ def bounded_stop(data: bytes) -> bytes:
     return json.dumps({"oversized_stop": {"bytes": len(data), "sha256": hashlib.sha256(data).hexdigest()}}).encode()
 
 
+QUEUE_SAMPLES = 1 << 18        # received, not yet written: beyond it Zenoh's receive path waits (nothing is dropped)
 STOP_CHECKS = "recorder/stops"   # the recorder's note on each stop: when it came, its size and digest, its sender
 
 
@@ -234,7 +236,15 @@ class Recorder:
         self.stop = threading.Event()
         self.coverage = fox.CoverageMaps(cell, lambda cloud, t: self.mcap.write_foxglove(
             self.k.root + "/" + fox.COVERAGE, cloud, t), self.stop.is_set, log, "recorder")
-        self.sub = session.declare_subscriber(self.k.all, self._on_sample)
+        # Zenoh's callback only queues (with the time it came): validation, MCAP compression and the
+        # derived Foxglove messages run on the writer thread, so a busy machine delays the recording
+        # but never holds up Zenoh's receive path (where a blocking publisher, such as the robot's,
+        # would wait for it) or loses a sample; a queue this long holds minutes of the cell's traffic
+        self.queue: queue.Queue = queue.Queue(maxsize=QUEUE_SAMPLES)
+        self.writer = threading.Thread(target=self._drain, name="recorder-writer", daemon=True)
+        self.writer.start()
+        self.sub = session.declare_subscriber(
+            self.k.all, lambda sample: self.queue.put((str(sample.key_expr), sample.payload.to_bytes(), time.time_ns())))
         self.token = session.liveliness().declare_token(self.k.alive(Component.RECORDER))
         self.timer = threading.Thread(target=self._flusher, daemon=True)
         self.timer.start()
@@ -243,11 +253,18 @@ class Recorder:
         while not self.stop.wait(0.25):
             self.mcap.tick()
 
-    def _on_sample(self, sample) -> None:
-        topic = str(sample.key_expr)
+    def _drain(self) -> None:
+        while (item := self.queue.get()) is not None:
+            self._record(*item)
+
+    @property
+    def backlog(self) -> int:
+        """Samples received and not yet written."""
+        return self.queue.qsize()
+
+    def _record(self, topic: str, data: bytes, now: int) -> None:
+        """Write one sample received at ``now`` (ns)."""
         suffix = self.k.relative(topic)
-        data = sample.payload.to_bytes()
-        now = time.time_ns()
         if topic == self.k.robot_stop:
             note = stop_check(data, now, self.trust)
             stamp, data = now, bounded_stop(data)      # a stop is logged when it came, never at a stamp it claims
@@ -293,11 +310,16 @@ class Recorder:
         except Exception as exc:  # noqa: BLE001 - a bad sample must not stop the recording
             self.log(f"recorder: {topic}: {exc!r}")
 
-    def close(self) -> None:
-        self.stop.set()
+    def close(self, timeout: float = 60.0) -> None:
+        """Stop receiving, write what is queued (within ``timeout``), close the file."""
         try:
             self.sub.undeclare()
             self.token.undeclare()
         except Exception:  # noqa: BLE001
             pass
+        self.queue.put(None)
+        self.writer.join(timeout)
+        if self.writer.is_alive():
+            self.log(f"recorder: closed with {self.queue.qsize()} samples not written")
+        self.stop.set()
         self.mcap.close()

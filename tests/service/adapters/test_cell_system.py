@@ -231,10 +231,13 @@ def test_paper_joints_through_the_demo_cell_ends_with_the_robot_done(tmp_path):
     """The example as a cell controller sends it (auto-selected, no start_joints), through the demo's
     secure cell of processes with the arm behind the vendor's protocol (the simulated EC66 controller
     and the real adapter, `scancell robot ec66`): planned from where the arm is, executed in real time,
-    and the sender hears it; the recording's audit finds what ran equal to what was chosen."""
+    and the sender hears it; the recording's audit finds what ran equal to what was chosen. All of it
+    on a busy machine (two more processes burn both cores, as scripts/burn.sh does): the audit still
+    finds the run complete, its final status and its joint states to the end of the trajectory."""
     from scancell.service import audit, demo
 
     ep, procs, bundle = demo.start_cell(tmp_path, 40.0, lambda m: None, robot="ec66")
+    burners = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(2)]
     try:
         task = example("paper_joints.json", task_id="paper-through-demo", optimizer=SMALL)
         assert "start_joints" not in task and task["selection"]["mode"] == "auto"
@@ -257,7 +260,15 @@ def test_paper_joints_through_the_demo_cell_ends_with_the_robot_done(tmp_path):
         assert outcome["stage"] == "executed" and "executed:" in proc.stderr
         assert demo.wait_recorded(tmp_path / "recording", RobotStatus)
     finally:
+        for b in burners:
+            b.kill()
+            b.wait(30)
         demo.stop_cell(procs)
-    chain = audit.task_chain(audit.read(sorted((tmp_path / "recording").glob("*.mcap"))[-1]), "paper-through-demo")
-    assert chain["robot"]["final_state"] == "done", chain["robot"]
+    rec = audit.read(sorted((tmp_path / "recording").glob("*.mcap"))[-1])
+    chain = audit.task_chain(rec, "paper-through-demo")
+    assert chain["robot"]["final_state"] == "done" and chain["robot"]["complete"], chain["robot"]
     assert chain["execution"]["executed_equals_selected"], chain["execution"]
+    first, last = chain["execution"]["span_s"]
+    assert first < 0.5 and last > chain["trajectory"]["duration_s"] - 0.5, chain["execution"]
+    text, _ = audit.report(sorted((tmp_path / "recording").glob("*.mcap"))[-1])
+    assert "INCOMPLETE" not in text and "final state done" in text, text
