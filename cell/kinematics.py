@@ -53,6 +53,17 @@ def fk(model, ws, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return model.X_WB @ X_BF, model.X_WB @ X_BT
 
 
+def frame_origins_W(model, q: np.ndarray) -> np.ndarray:
+    """(K, 3) origins in world of the frames of ``link_transforms`` (base to tcp, in chain order): the arm
+    drawn as a polyline, for screens without the meshes."""
+    X = np.eye(4)
+    out = []
+    for _, _, X_pc in link_transforms(model, q):
+        X = X @ X_pc
+        out.append(X[:3, 3].copy())
+    return np.array(out)
+
+
 def link_transforms(model, q: np.ndarray) -> list[tuple[str, str, np.ndarray]]:
     """(parent, child, X_parent_child (4, 4)) of every URDF joint at ``q``, from ``world`` to ``tcp``:
     the frame tree a viewer needs to move the URDF, each frame with one parent."""

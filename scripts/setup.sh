@@ -43,6 +43,18 @@ if [ "$BROWSER" -eq 1 ]; then
   fi
 fi
 
+# the console page's partial Plotly bundle (service/console/web, 1.7 MB of the full 4.9 MB), when npm is
+# here; without it the console serves the Python plotly package's full bundle
+W=service/console/web
+if command -v npm >/dev/null 2>&1 && { [ ! -f $W/node_modules/.installed ] || ! cmp -s $W/package-lock.json $W/node_modules/.installed; }; then
+  echo "[setup] installing the console's Plotly partial bundle (npm ci in $W)" >&2
+  if (cd $W && npm ci --no-audit --no-fund --loglevel=error >&2); then
+    cp $W/package-lock.json $W/node_modules/.installed
+  else
+    echo "[setup] warning: npm ci in $W failed; the console serves the full Plotly bundle" >&2
+  fi
+fi
+
 PY="${PYTHON:-python3}"
 if [ "$MODE" = latest ]; then
   # Drift finder (make test-latest): no lock, the newest releases inside pyproject.toml's ranges.

@@ -18,10 +18,12 @@ account; ``/files`` serves only what an operator needs (reports, plots, clouds, 
 from __future__ import annotations
 
 import asyncio
+import gzip
 import json
 import secrets
 import threading
 import time
+from functools import cache
 from importlib import resources
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -92,10 +94,33 @@ def _static_dir() -> Path:
     return Path(str(resources.files("scancell.service.console").joinpath("static")))
 
 
+PARTIAL_PLOTLY = Path(__file__).resolve().parent / "web" / "node_modules" / "plotly.js-gl3d-dist-min" / "plotly-gl3d.min.js"
+VENDOR_CACHE = "public, max-age=86400"
+
+
 def _plotly_js() -> Path:
+    """Plotly's partial bundle with the page's traces (scatter, scatter3d, mesh3d; service/console/web,
+    installed by scripts/setup.sh), or the Python plotly package's full bundle without it."""
+    if PARTIAL_PLOTLY.is_file():
+        return PARTIAL_PLOTLY
     import plotly
 
     return Path(plotly.__file__).parent / "package_data" / "plotly.min.js"
+
+
+@cache
+def _gzipped(path: Path, mtime_ns: int) -> bytes:
+    return gzip.compress(path.read_bytes(), 6)
+
+
+def vendor_script(request: Request) -> Response:
+    """The page's Plotly, gzip-compressed once (a third of its size) and cacheable for a day."""
+    path = _plotly_js()
+    headers = {"cache-control": VENDOR_CACHE, "vary": "accept-encoding", "x-plotly-bundle": path.name}
+    if "gzip" in request.headers.get("accept-encoding", ""):
+        body = _gzipped(path, path.stat().st_mtime_ns)
+        return Response(body, media_type="text/javascript", headers={**headers, "content-encoding": "gzip"})
+    return FileResponse(path, media_type="text/javascript", headers=headers)
 
 
 def error(code: str, message: str, details: dict | None = None, status: int | None = None) -> JSONResponse:
@@ -159,8 +184,10 @@ class Guard:
             return await self.app(scope, receive, send)
 
         async def send_with_headers(message):
-            if message["type"] == "http.response.start":
-                message = {**message, "headers": [*message.get("headers", []), *SECURITY_HEADERS]}
+            if message["type"] == "http.response.start":   # a response's own cache-control stands (the vendor script)
+                own = {k.lower() for k, _ in message.get("headers", [])}
+                message = {**message, "headers": [*message.get("headers", []),
+                                                  *(h for h in SECURITY_HEADERS if h[0] not in own)]}
             await send(message)
 
         if scope["method"] not in ("GET", "HEAD", "OPTIONS"):
@@ -204,11 +231,12 @@ class Console:
             Route("/api/tasks/{task_id}/candidates/{index:int}", self.preview),
             Route("/api/tasks/{task_id}/select", self.select, methods=["POST"]),
             Route("/api/robot/stop", self.stop_robot, methods=["POST"]),
+            Route("/api/events/{event_id}/ack", self.ack_event, methods=["POST"]),
             Route("/api/tasks/{task_id}/cloud", self.cloud),
             Route("/api/tasks/{task_id}/coverage", self.coverage),
             Route("/api/tasks/{task_id}/audit", self.audit),
             Route("/files/{path:path}", self.file),
-            Route("/static/vendor/plotly.min.js", lambda r: FileResponse(_plotly_js(), media_type="text/javascript")),
+            Route("/static/vendor/plotly.min.js", vendor_script),
             Mount("/static", StaticFiles(directory=_static_dir()), name="static"),
             WebSocketRoute("/ws", self.ws),
         ], exception_handlers={HTTPException: self._http_error, Exception: self._internal})
@@ -555,6 +583,21 @@ class Console:
         self.log(f"console: {name} sent a protective stop")
         return JSONResponse({"stop": "sent", "operator": name,
                              "robot": None if self.board.robot is None else self.board.robot.get("state")})
+
+    async def ack_event(self, request: Request) -> Response:
+        """An operator acknowledges an event (a fault, a refusal, a failed plan); every page sees who."""
+        name = self.operator(request)
+        if name is None:
+            return error("UNAUTHORIZED", "log in first (your session may have expired)", {"field": "login"})
+        try:
+            event_id = int(request.path_params["event_id"])
+        except ValueError:
+            return error("INVALID_REQUEST", "an event id is a number", {"field": "event_id"})
+        ev = self.board.ack_event(event_id, name)
+        if ev is None:
+            return error("INVALID_REQUEST", f"no event {event_id}: it may have been dropped as old",
+                         {"field": "event_id"}, 404)
+        return JSONResponse(ev.view())
 
     # --- live updates -----------------------------------------------------------------------
     async def ws(self, websocket: WebSocket) -> None:

@@ -21,6 +21,7 @@ import zenoh
 from scancell.schemas.errors import PlanError
 from scancell.schemas.keys import CHANNELS, CellKeys
 from scancell.schemas.messages import (
+    JointState,
     ParetoFront,
     PlanProgress,
     PointCloud,
@@ -43,6 +44,8 @@ MAX_CLOUD_POINTS = 20000       # the point view's cloud is down-sampled to at mo
 STATUS_RATE_HZ = 5.0           # robot status shown at most this often while nothing changes state
 KEEP_FULL_CLOUDS = 4           # tasks whose whole cloud is kept (for their scanned coverage map)
 LINK_POLL_S = 0.5              # how often the link to the router is looked at
+ARM_RATE_HZ = 10.0             # the live arm (joint states) is shown at most this often
+MAX_EVENTS = 200               # events kept (the oldest acknowledged ones are dropped first)
 
 PLANNING = {Stage.QUEUED: "queued", Stage.WAYPOINTS: "planning", Stage.OPTIMISE: "planning",
             Stage.VERIFY: "planning", Stage.PLANNED: "front_ready", Stage.DONE: "front_ready", Stage.FAILED: "failed",
@@ -107,13 +110,36 @@ class TaskView:
         return plain(d)
 
 
-class Board:
-    """The tasks of one cell, thread-safe; listeners get ``{"type": ..., ...}`` events."""
+@dataclass
+class Event:
+    """Something an operator must see and acknowledge: a fault, a refusal, a failed plan, the link lost."""
 
-    def __init__(self, cell_id: str, max_tasks: int = MAX_TASKS):
-        self.cell_id, self.max_tasks = cell_id, max_tasks
+    id: int
+    stamp_ns: int
+    severity: str                    # "fault" (the arm or the cell stopped), "warning", "info"
+    text: str
+    task_id: str | None = None
+    acked_by: str | None = None
+    acked_ns: int | None = None
+
+    def view(self) -> dict:
+        return plain(self.__dict__)
+
+
+class Board:
+    """The tasks of one cell, thread-safe; listeners get ``{"type": ..., ...}`` events.
+
+    ``arm_points``: joint positions (rad, (6,)) -> the arm's link origins in world ((K, 3) m), for the
+    live arm (None: joint states are not shown)."""
+
+    def __init__(self, cell_id: str, max_tasks: int = MAX_TASKS, arm_points=None):
+        self.cell_id, self.max_tasks, self.arm_points = cell_id, max_tasks, arm_points
         self.tasks: OrderedDict[str, TaskView] = OrderedDict()
         self.robot: dict | None = None
+        self.arm: dict | None = None
+        self._arm_sent = 0.0
+        self.events: deque[Event] = deque()
+        self._event_ids = 0
         self._status_sent = 0.0
         self.lag_ms: deque = deque(maxlen=1000)     # a message's age when the board had it (stamped messages)
         self.alive: set[str] = set()
@@ -139,6 +165,27 @@ class Board:
             except Exception:  # noqa: BLE001 - a broken listener must not stop the board
                 self.unsubscribe(fn)
 
+    def _event(self, severity: str, text: str, task_id: str | None = None, stamp_ns: int | None = None) -> None:
+        """Add an event (the lock is held) and tell the listeners."""
+        self._event_ids += 1
+        ev = Event(self._event_ids, int(stamp_ns or time.time_ns()), severity, text, task_id)
+        self.events.append(ev)
+        while len(self.events) > MAX_EVENTS:
+            old = next((e for e in self.events if e.acked_by), self.events[0])
+            self.events.remove(old)
+        self._emit({"type": "event", "event": ev.view()})
+
+    def ack_event(self, event_id: int, operator: str) -> Event | None:
+        """Acknowledge an event for ``operator`` (the first acknowledgement stands); None: no such event."""
+        with self.lock:
+            ev = next((e for e in self.events if e.id == event_id), None)
+            if ev is None:
+                return None
+            if ev.acked_by is None:
+                ev.acked_by, ev.acked_ns = operator, time.time_ns()
+                self._emit({"type": "event", "event": ev.view()})
+            return ev
+
     def _task(self, task_id: str) -> TaskView:
         t = self.tasks.get(task_id)
         if t is None:
@@ -162,6 +209,7 @@ class Board:
             t = self._task(p.task_id)
             if p.stamp_ns < t.updated_ns:          # an older step (a late-joiner reply after a live one)
                 return
+            before_stage = t.stage
             new = PLANNING.get(p.stage, "planning")
             if new == "front_ready" and t.state in ORDER[3:]:   # the planner's 'done' after the auto-selection
                 new = t.state
@@ -173,6 +221,11 @@ class Board:
                     setattr(t, k, v)
             if p.stage is Stage.EXECUTED:
                 t.progress = 1.0
+            if p.stage in (Stage.FAILED, Stage.REFUSED, Stage.FAULT) and p.stage.value != before_stage:
+                what = {Stage.FAILED: "planning failed", Stage.REFUSED: "the robot refused the trajectory",
+                        Stage.FAULT: "the robot faulted while executing"}[p.stage]
+                self._event("warning" if p.stage is Stage.FAILED else "fault",
+                            f"{p.task_id}: {what}: {p.code or ''} {p.message or ''}".strip(), p.task_id, p.stamp_ns)
             self._changed(t, p.stamp_ns)
 
     def on_front(self, front: dict) -> None:
@@ -213,6 +266,9 @@ class Board:
             if entry not in t.refusals:
                 t.refusals.append(entry)
                 del t.refusals[:-20]
+                what = f"candidate {entry['candidate']}" if entry["candidate"] is not None else f"policy {entry['policy']}"
+                self._event("warning", f"{t.task_id}: a selection of {what} by {who or 'an unnamed sender'} was "
+                            f"refused: {entry['code']}: {entry['message']}", t.task_id, entry["stamp_ns"])
             self._changed(t)
 
     def on_status(self, st: RobotStatus) -> None:
@@ -221,6 +277,11 @@ class Board:
         with self.lock:
             before = self.robot
             self.robot = plain(st.to_doc())
+            if st.state.value == "fault" and (before is None or before.get("state") != "fault"
+                                              or before.get("reason") != self.robot.get("reason")):
+                reason = st.reason or {}
+                self._event("fault", "robot fault" + (f" on trajectory {st.trajectory_id}" if st.trajectory_id else "")
+                            + f": {reason.get('check', '')} {reason.get('message', '')}".rstrip(": "), None, st.stamp_ns)
             now = time.monotonic()
             if before is not None and before.get("state") == self.robot.get("state") and \
                     now - self._status_sent < 1.0 / STATUS_RATE_HZ:
@@ -264,6 +325,21 @@ class Board:
             for t in with_full[:-KEEP_FULL_CLOUDS]:
                 t.cloud_full = None
 
+    def on_joint_state(self, js: JointState) -> None:
+        """The arm as it moves, for the live view: at most ARM_RATE_HZ, and the joint cursor's time."""
+        if self.arm_points is None:
+            return
+        now = time.monotonic()
+        if now - self._arm_sent < 1.0 / ARM_RATE_HZ:
+            return
+        self._arm_sent = now
+        q = np.asarray(js.position, float)
+        arm = plain({"stamp_ns": js.stamp_ns, "q": q, "trajectory_id": js.trajectory_id,
+                     "t": js.trajectory_time_s, "points_W": np.round(np.asarray(self.arm_points(q)), 5)})
+        with self.lock:
+            self.arm = arm
+        self._emit({"type": "arm", "arm": arm})
+
     def on_alive(self, component: str, up: bool) -> None:
         with self.lock:
             (self.alive.add if up else self.alive.discard)(component)
@@ -272,7 +348,11 @@ class Board:
     def on_link(self, up: bool, routers: int) -> None:
         with self.lock:
             changed = up != self.link["zenoh"]
-            self.link = {"zenoh": up, "routers": routers,
+            if changed and not up and self.link.get("was_up"):
+                self._event("fault", "the console lost its link to the cell's Zenoh router (it reconnects by itself)")
+            elif changed and up and self.link.get("was_up"):
+                self._event("info", "the console's link to the cell's Zenoh router is back")
+            self.link = {"zenoh": up, "routers": routers, "was_up": bool(self.link.get("was_up") or up),
                          "since_ns": time.time_ns() if changed else self.link["since_ns"]}
         if changed:
             self._emit({"type": "link", "link": dict(self.link)})
@@ -283,6 +363,7 @@ class Board:
             tasks = [t.summary() for t in reversed(self.tasks.values())]
             lag = sorted(self.lag_ms)
             return {"type": "snapshot", "cell_id": self.cell_id, "tasks": tasks, "robot": self.robot,
+                    "arm": self.arm, "events": [e.view() for e in self.events],
                     "alive": sorted(self.alive), "link": dict(self.link), "dropped": dict(self.dropped),
                     "lag_ms": {"n": len(lag), "median": lag[len(lag) // 2] if lag else None,
                                "max": lag[-1] if lag else None}}
@@ -329,6 +410,8 @@ class CellLink:
         self.rng = rng if rng is not None else np.random.default_rng(0)
         self.stop = threading.Event()
         self.subs = [session.declare_subscriber(f"{self.k.root}/{rel}", self._on_sample) for rel in self.SUBSCRIBE]
+        if board.arm_points is not None:          # the live arm
+            self.subs.append(session.declare_subscriber(self.k.joint_states, self._on_sample))
         self.alive_sub = session.liveliness().declare_subscriber(self.k.alive_all, self._on_token, history=True)
         self.catch_up()
         self.thread = threading.Thread(target=self._watch_link, name="console-link", daemon=True)
@@ -351,7 +434,9 @@ class CellLink:
         if cls is None:
             return
         try:
-            if cls is PlanProgress:
+            if cls is JointState:
+                self.board.on_joint_state(JointState.from_wire(data, check=False))
+            elif cls is PlanProgress:
                 self.board.on_progress(PlanProgress.from_wire(data))
             elif cls is RobotStatus:
                 self.board.on_status(RobotStatus.from_wire(data))

@@ -8,6 +8,7 @@ from typing import TYPE_CHECKING
 
 import uvicorn
 
+from scancell.cell.kinematics import frame_origins_W
 from scancell.schemas.signing import TrustStore
 from scancell.service.console.accounts import Accounts
 from scancell.service.console.app import Console
@@ -64,7 +65,7 @@ class ConsoleServer:
         trust = TrustStore.of(cell.config.trust)
         if not isinstance(accounts, Accounts):
             accounts = Accounts.load(accounts, trust)
-        self.board = Board(cell.cell_id)
+        self.board = Board(cell.cell_id, arm_points=lambda q: frame_origins_W(cell, q))
         self.link = CellLink(self.board, session, trust, log)
         self.console = Console(cell, self.board, self.link, accounts, data_dirs, recordings, log,
                                secure_cookie=bool(tls))

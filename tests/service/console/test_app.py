@@ -172,9 +172,20 @@ def test_the_websocket_sends_a_snapshot_then_each_change_and_refuses_strangers(s
             board.on_refusal(json.loads(SelectionRefusal("t-ws", stamp, "INVALID_REQUEST", "already selected",
                                                          {"task_id": "t-ws", "candidate": 2, "operator": "bob"})
                                         .to_wire()))
+            ev = json.loads(await asyncio.wait_for(ws.recv(), 10))     # the refusal is an event to acknowledge
+            assert ev["type"] == "event" and ev["event"]["severity"] == "warning" and not ev["event"]["acked_by"]
+            assert "candidate 2 by bob was refused" in ev["event"]["text"] and ev["event"]["task_id"] == "t-ws"
+            event_id = ev["event"]["id"]
             ev = json.loads(await asyncio.wait_for(ws.recv(), 10))
             assert ev["type"] == "task" and ev["task"]["refusals"][0]["operator"] == "bob"
             assert ev["task"]["refusals"][0]["candidate"] == 2
+            status, acked = await asyncio.to_thread(b.json, f"/api/events/{event_id}/ack", {})
+            assert status == 200 and acked["acked_by"] == "alice"
+            ev = json.loads(await asyncio.wait_for(ws.recv(), 10))     # every page hears who acknowledged it
+            assert ev["type"] == "event" and ev["event"]["id"] == event_id and ev["event"]["acked_by"] == "alice"
+            assert (await asyncio.to_thread(b.json, "/api/events/999999/ack", {}))[0] == 404
+            assert (await asyncio.to_thread(b.json, "/api/events/x/ack", {}))[0] == 400
+            assert (await asyncio.to_thread(Browser(url).json, f"/api/events/{event_id}/ack", {}))[0] == 401
         with pytest.raises(websockets.exceptions.ConnectionClosed) as e:
             async with websockets.connect(ws_url) as ws:
                 await asyncio.wait_for(ws.recv(), 10)

@@ -137,3 +137,34 @@ def test_a_late_console_catches_up_and_a_cell_with_keys_drops_unsigned_messages(
         for s_ in sessions:
             s_.close()
         server.close()
+
+
+def test_faults_refusals_and_failures_are_events_to_acknowledge_and_the_arm_is_thinned():
+    from scancell.schemas.messages import JointState
+
+    board = Board("cell1", arm_points=lambda q: np.vstack([np.zeros(3), q[:3]]))
+    got = []
+    board.subscribe(got.append)
+    board.on_status(RobotStatus(now_ns(), RobotState.EXECUTING, "tr-1", 0.2, None))
+    fault = RobotStatus(now_ns(), RobotState.FAULT, "tr-1", 0.2, {"check": "controller", "message": "e-stop"})
+    board.on_status(fault)
+    board.on_status(fault)                                         # the same fault again: one event
+    board.on_progress(PlanProgress("t-f", now_ns(), Stage.FAILED, 10.0, code="NO_PATH", message="no way round"))
+    board.on_link(True, 1)
+    board.on_link(False, 0)
+    events = [e["event"] for e in got if e["type"] == "event"]
+    assert [e["severity"] for e in events] == ["fault", "warning", "fault"]
+    assert "robot fault on trajectory tr-1: controller e-stop" in events[0]["text"]
+    assert "t-f: planning failed: NO_PATH no way round" == events[1]["text"] and events[1]["task_id"] == "t-f"
+    assert "lost its link" in events[2]["text"]
+    assert board.ack_event(events[0]["id"], "alice").acked_by == "alice"
+    assert board.ack_event(events[0]["id"], "bob").acked_by == "alice"      # the first acknowledgement stands
+    assert board.ack_event(12345, "alice") is None
+    assert [e["acked_by"] for e in board.snapshot()["events"]] == ["alice", None, None]
+    q = [0.1, 0.2, 0.3, 0.0, 0.0, 0.0]
+    for i in range(5):                                             # within 1 / ARM_RATE_HZ: shown once
+        board.on_joint_state(JointState(now_ns(), ["j"] * 6, q, [0.0] * 6, [0.0] * 6, "tr-1", 0.01 * i))
+    arms = [e["arm"] for e in got if e["type"] == "arm"]
+    assert len(arms) == 1 and arms[0]["points_W"] == [[0.0, 0.0, 0.0], [0.1, 0.2, 0.3]] and arms[0]["t"] == 0.0
+    assert board.snapshot()["arm"]["trajectory_id"] == "tr-1"
+    assert Board("cell1").on_joint_state(JointState(now_ns(), ["j"] * 6, q, q, q)) is None   # no arm_points: nothing
