@@ -155,7 +155,7 @@ def test_faults_refusals_and_failures_are_events_to_acknowledge_and_the_arm_is_t
     events = [e["event"] for e in got if e["type"] == "event"]
     assert [e["severity"] for e in events] == ["fault", "warning", "fault"]
     assert "robot fault on trajectory tr-1: controller e-stop" in events[0]["text"]
-    assert "t-f: planning failed: NO_PATH no way round" == events[1]["text"] and events[1]["task_id"] == "t-f"
+    assert events[1]["text"] == "t-f: planning failed: NO_PATH no way round" and events[1]["task_id"] == "t-f"
     assert "lost its link" in events[2]["text"]
     assert board.ack_event(events[0]["id"], "alice").acked_by == "alice"
     assert board.ack_event(events[0]["id"], "bob").acked_by == "alice"      # the first acknowledgement stands
