@@ -13,15 +13,22 @@ const POLICY_TEXT = { knee: "knee", min_time: "fastest", min_jerk: "smoothest", 
 const JOINT_COLOURS = ["#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b"];
 const REASON_COLOURS = ["#1f8a4c", "#b3261e", "#b26b00", "#6a3fb5", "#1f5fbf", "#7a7a7a", "#c2185b"];
 
-const stats = window.consoleStats = { update_latency_ms: [] };
+const stats = window.consoleStats = { update_latency_ms: [], arm_frames: 0, select_feedback_ms: null };
 const ui = { tasks: new Map(), current: null, detail: null, candidate: null, part: null, ws: null, retry: 0,
-             me: null, shownAfter: null, detailKey: null };
+             me: null, shownAfter: null, detailKey: null, events: new Map(), robot: null, arm: null,
+             runs: new Map(), confirmFor: null, selecting: null, sort: { key: "index", dir: "asc" },
+             preview: null, armPlotted: null, auditFor: null };
+const PLOT_CONFIG = { responsive: true, displaylogo: false };
+const M_AXES = { xaxis: { title: { text: "x [m]" } }, yaxis: { title: { text: "y [m]" } },
+                 zaxis: { title: { text: "z [m]" } }, aspectmode: "data" };
 
 function fmt(v, digits = 2, unit = "") {
   if (v === null || v === undefined || Number.isNaN(v)) return "–";
   return `${Number(v).toFixed(digits)}${unit ? " " + unit : ""}`;
 }
 function pct(v) { return v === null || v === undefined ? "–" : `${(100 * v).toFixed(1)} %`; }
+function clock(ns) { return ns ? new Date(ns / 1e6).toLocaleTimeString() : ""; }
+function secs(s) { return s >= 90 ? `${Math.floor(s / 60)} min ${Math.round(s % 60)} s` : `${Math.max(0, s).toFixed(0)} s`; }
 function errorText(doc) {
   if (!doc || typeof doc !== "object") return String(doc);
   const field = doc.details && doc.details.field ? ` (field: ${doc.details.field})` : "";
@@ -50,6 +57,7 @@ const post = (path, body) => api(path, { method: "POST", headers: { "Content-Typ
 function showLogin(message) {
   if (ui.ws) { ui.ws.onclose = null; ui.ws.close(); ui.ws = null; }
   $("app").hidden = true; $("logout").hidden = true; $("stop-robot").hidden = true; $("who").textContent = "";
+  $("state-strip").hidden = true; $("faults").hidden = true;
   $("login-view").hidden = false;
   $("login-error").textContent = message || "";
 }
@@ -74,6 +82,7 @@ $("logout").addEventListener("click", async () => { try { await post("/api/logou
 async function start() {
   ui.me = await api("/api/me");
   $("login-view").hidden = true; $("app").hidden = false; $("logout").hidden = false; $("stop-robot").hidden = false;
+  $("state-strip").hidden = false;
   $("who").textContent = `operator ${ui.me.operator}${ui.me.signed ? " (signs selections)" : ""}`;
   $("cell-id").textContent = ui.me.cell_id;
   connect();
@@ -105,17 +114,28 @@ function onEvent(ev) {
     $("cell-id").textContent = ev.cell_id;
     ui.tasks.clear();
     for (const t of ev.tasks) ui.tasks.set(t.task_id, t);
+    ui.events.clear();
+    for (const e of ev.events || []) ui.events.set(e.id, e);
     showLink(ev.link); showAlive(ev.alive); showRobot(ev.robot);
-    renderTasks();
+    renderTasks(); renderEvents();
     if (ui.current) refreshDetail(true);
+    if (ev.arm) showArm(ev.arm);
+  } else if (ev.type === "event") {
+    ui.events.set(ev.event.id, ev.event);
+    renderEvents();
+  } else if (ev.type === "arm") {
+    showArm(ev.arm);
   } else if (ev.type === "task") {
     if (ev.stamp_ns) {   // the message's age when the page has it (the sender's clock; the cell's hosts are synchronised)
       stats.update_latency_ms.push([Date.now() - ev.stamp_ns / 1e6, ev.task.state]);
       if (stats.update_latency_ms.length > 1000) stats.update_latency_ms.shift();
     }
     ui.tasks.set(ev.task.task_id, ev.task);
+    noteRun(ev.task);
     renderTasks();
     if (ev.task.task_id === ui.current) refreshDetail(false);
+    checkConfirm(ev.task);
+    showState();
   } else if (ev.type === "robot") showRobot(ev.robot);
   else if (ev.type === "alive") showAlive(ev.alive);
   else if (ev.type === "link") showLink(ev.link);
@@ -128,36 +148,135 @@ function showLink(link) {
 }
 function showAlive(alive) { $("alive").textContent = alive && alive.length ? `alive: ${alive.join(", ")}` : "no component alive"; }
 function showRobot(r) {
-  $("robot").textContent = r ? `robot ${r.state}${r.state === "executing" ? " " + pct(r.progress) : ""}` : "";
+  ui.robot = r;
+  $("robot").textContent = r ? `robot ${r.state}${r.state === "executing" ? " " + pct(r.progress) : ""}` : "robot: no status yet";
+  $("robot").className = "badge " + (r ? r.state : "");
+  showState();
+}
+
+// --- the state at a glance: the task shown, the robot, progress with time remaining, active faults
+function noteRun(t) {
+  if (t.state !== "executing") return;
+  const run = ui.runs.get(t.task_id);
+  if (!run) ui.runs.set(t.task_id, { t0: Date.now(), p0: t.progress || 0 });
+}
+function remainingS(t) {
+  // from the progress seen since the run started (the arm's own pace), else the candidate's planned time
+  const p = t.progress || 0, run = ui.runs.get(t.task_id);
+  if (run && p - run.p0 > 0.02) return ((Date.now() - run.t0) / 1000) * (1 - p) / (p - run.p0);
+  const c = ui.detail && ui.detail.task_id === t.task_id && ui.detail.candidates_detail &&
+            ui.detail.candidates_detail[t.candidate];
+  return c ? c.time_s * (1 - p) : null;
+}
+function showState() {
+  const t = ui.tasks.get(ui.current);
+  $("state-task").textContent = t ? `task ${t.task_id}: ${STATE_TEXT[t.state] || t.state}` : "no task";
+  const r = ui.robot;
+  $("state-robot").textContent = r ? `robot ${r.state}` + (r.trajectory_id ? ` (trajectory ${r.trajectory_id})` : "") : "";
+  let prog = "";
+  if (t && t.state === "executing") {
+    const rem = remainingS(t);
+    prog = `executing ${pct(t.progress)}` + (rem != null ? `, about ${secs(rem)} remaining` : "");
+  } else if (t && (t.state === "planning" || t.state === "queued")) {
+    prog = taskLine(t);
+  }
+  $("state-progress").textContent = prog;
+  const open = [...ui.events.values()].filter((e) => !e.acked_by && e.severity === "fault");
+  const faults = open.length + (r && r.state === "fault" && !open.some((e) => e.text.startsWith("robot fault")) ? 1 : 0);
+  $("state-faults").textContent = faults ? `active faults: ${faults}` + (open.length ? ` (latest: ${open[open.length - 1].text})` : "") : "";
+  const unacked = [...ui.events.values()].filter((e) => !e.acked_by).length;
+  $("faults").hidden = !unacked;
+  $("faults").textContent = `${unacked} to acknowledge`;
+}
+$("faults").addEventListener("click", () => {
+  const first = document.querySelector("#event-list li:not(.acked) button");
+  if (first) first.focus();
+});
+
+// --- events, acknowledged by an operator (every page sees who)
+function renderEvents() {
+  const list = $("event-list");
+  list.replaceChildren();
+  const events = [...ui.events.values()].sort((a, b) => b.id - a.id);
+  $("no-events").hidden = events.length > 0;
+  for (const e of events.slice(0, 50)) {
+    const li = document.createElement("li");
+    li.className = `${e.severity}${e.acked_by ? " acked" : ""}`;
+    li.dataset.eventId = e.id;
+    li.innerHTML = `<span class="when"></span><span class="text"></span><div class="ack"></div>`;
+    li.querySelector(".when").textContent = clock(e.stamp_ns);
+    li.querySelector(".text").textContent = e.text;
+    if (e.acked_by) {
+      li.querySelector(".ack").textContent = `acknowledged by ${e.acked_by} at ${clock(e.acked_ns)}`;
+    } else {
+      const b = document.createElement("button");
+      b.textContent = "Acknowledge";
+      b.addEventListener("click", async () => {
+        b.disabled = true;
+        try { ui.events.set(e.id, await post(`/api/events/${e.id}/ack`, {})); renderEvents(); }
+        catch (err) { b.disabled = false; banner(`not acknowledged: ${errorText(err)}`); }
+      });
+      li.querySelector(".ack").append(b);
+    }
+    list.append(li);
+  }
+  showState();
 }
 
 function renderTasks() {
+  // the list is rebuilt only when its order changes; otherwise each entry is updated where it is, so a
+  // focused entry keeps the keyboard's focus while the cell's updates stream in
   const list = $("task-list");
-  list.replaceChildren();
   const tasks = [...ui.tasks.values()].sort((a, b) => (b.updated_ns || 0) - (a.updated_ns || 0));
   $("no-tasks").hidden = tasks.length > 0;
+  const want = tasks.map((t) => t.task_id).join("\n");
+  const have = [...list.children].map((li) => li.dataset.entry).join("\n");
+  if (want !== have) {
+    const focused = document.activeElement && document.activeElement.dataset ? document.activeElement.dataset.taskId : null;
+    list.replaceChildren(...tasks.map((t) => taskEntry(t.task_id)));
+    const again = focused && list.querySelector(`button.task[data-task-id="${CSS.escape(focused)}"]`);
+    if (again) again.focus();
+  }
   for (const t of tasks) {
-    const li = document.createElement("li");
-    li.dataset.taskId = t.task_id;
-    li.dataset.state = t.state;
-    li.className = t.task_id === ui.current ? "current" : "";
-    li.innerHTML = `<span class="state ${t.state}"></span><div class="id"></div><div class="muted line"></div>`;
-    li.querySelector(".state").textContent = t.state.replace("_", " ");
-    li.querySelector(".id").textContent = t.task_id;
-    li.querySelector(".line").textContent = taskLine(t);
-    li.addEventListener("click", () => openTask(t.task_id));
-    list.append(li);
+    const b = list.querySelector(`button.task[data-task-id="${CSS.escape(t.task_id)}"]`);
+    b.className = "task" + (t.task_id === ui.current ? " current" : "");
+    b.dataset.state = t.state;
+    b.setAttribute("aria-current", t.task_id === ui.current ? "true" : "false");
+    b.querySelector(".state").className = `state ${t.state}`;
+    b.querySelector(".state").textContent = t.state.replace("_", " ");
+    b.querySelector(".line").textContent = taskLine(t);
   }
   if (!ui.current && tasks.length) openTask(tasks[0].task_id);
+}
+function taskEntry(taskId) {
+  const li = document.createElement("li");
+  li.dataset.entry = taskId;
+  const b = document.createElement("button");
+  b.className = "task";
+  b.dataset.taskId = taskId;
+  b.innerHTML = `<span class="state"></span><div class="id"></div><div class="muted line"></div>`;
+  b.querySelector(".id").textContent = taskId;
+  b.addEventListener("click", () => openTask(taskId));
+  b.addEventListener("keydown", (ev) => {         // up and down move between tasks; Enter or Space opens one
+    if (ev.key !== "ArrowDown" && ev.key !== "ArrowUp") return;
+    ev.preventDefault();
+    const all = [...document.querySelectorAll("button.task")];
+    const next = all[all.indexOf(b) + (ev.key === "ArrowDown" ? 1 : -1)];
+    if (next) next.focus();
+  });
+  li.append(b);
+  return li;
 }
 function taskLine(t) {
   switch (t.state) {
     case "planning": return t.generation != null ? `generation ${t.generation}/${t.generations}` +
       (t.best ? `, fastest ${fmt(t.best[0])} s` : "") : `${t.stage} (${fmt((t.elapsed_ms || 0) / 1000, 1)} s)`;
-    case "front_ready": return `${t.candidates} candidates, recommended ${t.recommended}`;
+    case "front_ready": return t.candidates != null ? `${t.candidates} candidates, recommended ${t.recommended}` :
+      "front ready";
     case "selected": return `candidate ${t.candidate} by ${t.operator || "?"}`;
     case "executing": return `candidate ${t.candidate} by ${t.operator || "?"}: ${pct(t.progress)}`;
-    case "done": return t.quality ? `coverage ${pct(t.quality.coverage)}` : "scanned";
+    case "done": return (t.quality ? `coverage ${pct(t.quality.coverage)}` : "scanned") +
+      (t.verdict ? `, part ${t.verdict}` : "");
     case "failed": case "fault": case "refused": return `${t.code || ""} ${t.message || ""}`.trim();
     default: return "";
   }
@@ -165,11 +284,35 @@ function taskLine(t) {
 
 // --- a task ----------------------------------------------------------------------------------
 function openTask(taskId) {
-  if (ui.current !== taskId) { ui.candidate = null; ui.detail = null; ui.shownAfter = null; ui.detailKey = null; }
+  if (ui.current !== taskId) {
+    ui.candidate = null; ui.detail = null; ui.shownAfter = null; ui.detailKey = null; ui.preview = null;
+    ui.armPlotted = null;
+    const wasOpen = ui.auditFor !== null;
+    $("audit").hidden = true; $("audit").textContent = ""; ui.auditFor = null;
+    $("front-view").hidden = true; $("candidate").hidden = true; $("after-view").hidden = true;
+    if (wasOpen) ui.current = taskId, loadAudit();          // the audit panel follows the task
+  }
   ui.current = taskId;
   renderTasks();
   refreshDetail(true);
+  showState();
 }
+async function loadAudit() {
+  const id = ui.current;
+  if (!id) return;
+  ui.auditFor = id;
+  $("audit").hidden = false;
+  $("audit").dataset.taskId = id;
+  $("audit").textContent = `auditing task ${id}…`;
+  try {
+    const r = await api(`/api/tasks/${encodeURIComponent(id)}/audit`);
+    if (ui.auditFor === id) $("audit").textContent = r.text;
+  } catch (e) { if (ui.auditFor === id) $("audit").textContent = `no audit of task ${id}: ${errorText(e)}`; }
+}
+$("audit-button").addEventListener("click", () => {
+  if (ui.auditFor === ui.current) { $("audit").hidden = true; ui.auditFor = null; return; }
+  loadAudit();
+});
 
 async function refreshDetail(force) {
   const t = ui.tasks.get(ui.current);
@@ -180,7 +323,7 @@ async function refreshDetail(force) {
   const st = document.createElement("span");
   st.className = `state ${t.state}`; st.textContent = STATE_TEXT[t.state] || t.state;
   $("task-state").append(st);
-  showPlanning(t); showSelection(t); showRun(t);
+  showPlanning(t); showSelection(t); showRun(t); showSelecting();
   showError(["failed", "fault", "refused"].includes(t.state) ? { code: t.code, message: t.message, details:
     t.reason && t.reason.field ? { field: t.reason.field } : {} } : null);
   const key = `${t.has_front}|${t.has_result}|${t.candidates}|${t.state === "done"}|${t.has_cloud}`;
@@ -208,7 +351,7 @@ function showPlanning(t) {
 function showSelection(t) {
   const on = t.ack || (t.refusals && t.refusals.length) || t.candidate != null;
   $("selection-view").hidden = !on;
-  if (!on) return;
+  if (!on) { lockSelect(t); return; }
   const a = t.ack || { candidate: t.candidate, operator: t.operator, trajectory_id: t.trajectory_id };
   $("ack").textContent = a.candidate != null ?
     `Candidate ${a.candidate} selected by ${a.operator || (t.auto ? "auto" : "?")}; trajectory ${a.trajectory_id || "…"}` +
@@ -221,7 +364,12 @@ function showSelection(t) {
     li.textContent = `Refused: ${r.operator || "someone"} asked for ${what}: ${r.code}: ${r.message}`;
     ul.append(li);
   }
-  for (const b of document.querySelectorAll("[data-policy], #select-button")) b.disabled = t.state !== "front_ready";
+  lockSelect(t);
+}
+function lockSelect(t) {
+  const busy = ui.selecting && ui.selecting.task_id === t.task_id;
+  for (const b of document.querySelectorAll("#select-button")) b.disabled = t.state !== "front_ready" || !!busy;
+  for (const b of document.querySelectorAll("[data-policy]")) b.disabled = false;   // previews stay free
 }
 
 function showRun(t) {
@@ -229,8 +377,59 @@ function showRun(t) {
   $("run-view").hidden = !on;
   if (!on) return;
   $("run-progress").value = t.progress || (t.state === "done" || t.state === "executed" ? 1 : 0);
-  $("run-text").textContent = t.state === "executing" ? `${pct(t.progress)} of trajectory ${t.trajectory_id}` :
+  const rem = t.state === "executing" ? remainingS(t) : null;
+  $("run-text").textContent = t.state === "executing" ? `${pct(t.progress)} of trajectory ${t.trajectory_id}` +
+    (rem != null ? `, about ${secs(rem)} remaining` : "") :
     t.state === "fault" ? `fault: ${t.message || ""}` : "trajectory executed";
+  if (ui.arm && ui.arm.trajectory_id === t.trajectory_id && ui.armPlotted !== t.trajectory_id) showArm(ui.arm);
+}
+
+// --- the arm as it moves (joint states, at most 10 Hz): link origins over the part and the planned
+// tcp path, and a cursor on the joint profiles at the trajectory's time
+const ARM_DRAW_MS = 250;           // the 3-D arm and the cursor are redrawn at most this often (the newest frame)
+function showArm(arm) {
+  ui.arm = arm;
+  stats.arm_frames += 1;
+  if (ui.armTimer) return;          // a redraw is due: it takes the newest frame
+  const wait = Math.max(0, ARM_DRAW_MS - (performance.now() - (ui.armDrawn || 0)));
+  ui.armTimer = setTimeout(() => { ui.armTimer = null; ui.armDrawn = performance.now(); drawArm(ui.arm); }, wait);
+}
+function drawArm(arm) {
+  const t = ui.tasks.get(ui.current);
+  if (!t || !arm || arm.trajectory_id !== t.trajectory_id || $("run-view").hidden) return;
+  const P = arm.points_W, n = P.length;
+  const arm3 = [0, 1, 2].map((k) => P.slice(0, n - 1).map((p) => p[k]));
+  const laser = [0, 1, 2].map((k) => P.slice(n - 2).map((p) => p[k]));
+  const el = $("arm-plot");
+  el.dataset.t = arm.t != null ? arm.t.toFixed(3) : "";
+  if (ui.armPlotted !== t.trajectory_id) {
+    const traces = [
+      { type: "scatter3d", mode: "lines+markers", x: arm3[0], y: arm3[1], z: arm3[2], name: "arm (joint states)",
+        line: { color: "#333", width: 8 }, marker: { size: 3, color: "#333" } },
+      { type: "scatter3d", mode: "lines", x: laser[0], y: laser[1], z: laser[2], name: "scanner to tcp",
+        line: { color: "#d62728", width: 3, dash: "dash" } },
+    ];
+    if (ui.part) {
+      const V = ui.part.vertices, T = ui.part.triangles;
+      traces.push({ type: "mesh3d", x: V[0], y: V[1], z: V[2], i: T[0], j: T[1], k: T[2], color: "lightsteelblue",
+                    opacity: 0.5, name: ui.part.name, hoverinfo: "name" });
+    }
+    if (ui.preview && ui.preview.candidate === t.candidate) {
+      const [x, y, z] = ui.preview.tcp;
+      traces.push({ type: "scatter3d", mode: "lines", x, y, z, line: { color: "#1f8a4c", width: 2 }, name: "planned tcp path" });
+    }
+    Plotly.react(el, traces, { margin: { t: 10, l: 0, r: 0, b: 0 }, scene: M_AXES, legend: { orientation: "h" },
+                               uirevision: t.trajectory_id }, PLOT_CONFIG);
+    ui.armPlotted = t.trajectory_id;
+  } else {
+    Plotly.restyle(el, { x: [arm3[0], laser[0]], y: [arm3[1], laser[1]], z: [arm3[2], laser[2]] }, [0, 1]);
+  }
+  if (arm.t != null && ui.preview && ui.preview.candidate === t.candidate && ui.preview.shapes) {
+    const cursor = [0, 1, 2, 3].map((k) => ({ type: "line", xref: "x" + (k ? k + 1 : ""), yref: `y${k ? k + 1 : ""} domain`,
+      x0: arm.t, x1: arm.t, y0: 0, y1: 1, line: { color: "#d62728", width: 1.5 }, name: "now" }));
+    Plotly.relayout("joint-plot", { shapes: [...ui.preview.shapes, ...cursor] });
+    $("joint-plot").dataset.cursor = arm.t.toFixed(3);
+  }
 }
 
 // --- the front -------------------------------------------------------------------------------
@@ -276,7 +475,57 @@ function showFront(d) {
     const p = ev.points.find((q) => q.customdata !== undefined);
     if (p) showCandidate(p.customdata);
   });
+  renderCandidateTable(d);
   if (ui.candidate == null) showCandidate(d.candidate != null ? d.candidate : d.recommended);   // the chosen one, once chosen
+}
+
+// the candidates as a sortable table beside the plot: reachable by keyboard (Tab to a row, arrows,
+// Enter or Space previews it) and by touch
+function renderCandidateTable(d) {
+  const C = [...d.candidates_detail];
+  const { key, dir } = ui.sort;
+  C.sort((a, b) => (dir === "asc" ? 1 : -1) * (a[key] - b[key]));
+  for (const b of document.querySelectorAll("#candidate-table th button")) {
+    if (b.dataset.sort === key) b.dataset.dir = dir; else delete b.dataset.dir;
+    b.setAttribute("aria-sort", b.dataset.sort === key ? (dir === "asc" ? "ascending" : "descending") : "none");
+  }
+  const body = $("candidate-table").tBodies[0];
+  const focused = document.activeElement && document.activeElement.closest &&
+                  document.activeElement.closest("#candidate-table tbody tr");
+  const keepFocus = focused ? focused.dataset.index : null;
+  body.replaceChildren(...C.map((c) => {
+    const tr = document.createElement("tr");
+    tr.tabIndex = 0;
+    tr.dataset.index = c.index;
+    tr.className = (c.index === ui.candidate ? "current" : "") + (c.index === d.recommended ? " recommended" : "");
+    tr.setAttribute("aria-selected", c.index === ui.candidate ? "true" : "false");
+    for (const v of [String(c.index), fmt(c.time_s, 2), fmt(c.jerk_deg_s3, 1), fmt(c.energy_j, 1)]) {
+      const td = document.createElement("td");
+      td.className = "num";
+      td.textContent = v;
+      tr.append(td);
+    }
+    tr.addEventListener("click", () => showCandidate(c.index));
+    tr.addEventListener("keydown", (ev) => {
+      if (ev.key === "Enter" || ev.key === " ") { ev.preventDefault(); showCandidate(c.index); }
+      else if (ev.key === "ArrowDown" || ev.key === "ArrowUp") {
+        ev.preventDefault();
+        const next = ev.key === "ArrowDown" ? tr.nextElementSibling : tr.previousElementSibling;
+        if (next) { next.focus(); showCandidate(Number(next.dataset.index)); }
+      }
+    });
+    return tr;
+  }));
+  if (keepFocus !== null) {
+    const row = body.querySelector(`tr[data-index="${keepFocus}"]`);
+    if (row) row.focus();
+  }
+}
+for (const b of document.querySelectorAll("#candidate-table th button")) {
+  b.addEventListener("click", () => {
+    ui.sort = { key: b.dataset.sort, dir: ui.sort.key === b.dataset.sort && ui.sort.dir === "asc" ? "desc" : "asc" };
+    if (ui.detail && ui.detail.candidates_detail) renderCandidateTable(ui.detail);
+  });
 }
 $("front-3d").addEventListener("change", () => ui.detail && showFront(ui.detail));
 for (const b of document.querySelectorAll("[data-policy]")) {
@@ -311,6 +560,11 @@ async function showCandidate(index) {
     return tr;
   }));
   $("select-button").textContent = `Select candidate ${index}…`;
+  for (const tr of document.querySelectorAll("#candidate-table tbody tr")) {
+    const on = Number(tr.dataset.index) === index;
+    tr.classList.toggle("current", on);
+    tr.setAttribute("aria-selected", on ? "true" : "false");
+  }
   if (first) showFront(d);
   try {
     const [p, part] = await Promise.all([api(`/api/tasks/${encodeURIComponent(d.task_id)}/candidates/${index}`),
@@ -356,7 +610,9 @@ function showPreview(p, part) {
       x0: a, x1: b, y0: 0, y1: 1, fillcolor: "rgba(31,138,76,0.10)", line: { width: 0 } });
   });
   layout.xaxis4 = { title: { text: "time [s] (scan passes shaded)" } };
-  Plotly.react("joint-plot", traces, layout, { responsive: true, displaylogo: false });
+  ui.preview = { candidate: p.candidate, tcp: p.tcp, shapes: layout.shapes.slice() };
+  Plotly.react("joint-plot", traces, layout, PLOT_CONFIG);
+  ui.armPlotted = null;                               // the live arm redraws with this path
 
   const [x, y, z] = p.tcp;
   const scan = p.t.map((t) => p.scan_windows_s.some(([a, b]) => t >= a && t <= b));
@@ -368,8 +624,7 @@ function showPreview(p, part) {
     { type: "scatter3d", mode: "lines", x, y, z, line: { color: "grey", width: 2 }, name: "tcp: transitions" },
     { type: "scatter3d", mode: "lines", x: masked(x, true), y: masked(y, true), z: masked(z, true),
       line: { color: "#1f8a4c", width: 6 }, name: "tcp: scan passes", connectgaps: false },
-  ], { margin: { t: 10, l: 0, r: 0, b: 0 }, scene: { aspectmode: "data" }, legend: { orientation: "h" } },
-  { responsive: true, displaylogo: false });
+  ], { margin: { t: 10, l: 0, r: 0, b: 0 }, scene: M_AXES, legend: { orientation: "h" } }, PLOT_CONFIG);
 }
 
 // --- selecting -------------------------------------------------------------------------------
@@ -378,18 +633,65 @@ $("select-button").addEventListener("click", () => {
   if (!c) return;
   $("confirm-text").textContent = `Send candidate ${c.index} of task ${d.task_id} to the robot as ${ui.me.operator}? ` +
     `It takes ${fmt(c.time_s)} s; the arm moves as soon as the robot accepts it.`;
+  const t = ui.tasks.get(d.task_id);
+  ui.confirmFor = { task_id: d.task_id, candidate: c.index, state: t ? t.state : null };
+  $("confirm-stale").hidden = true;
+  $("confirm-send").disabled = false;
   $("confirm").returnValue = "";
   $("confirm").showModal();
+  if (t) checkConfirm(t);
 });
+// a confirmation is for the task as it was when it opened: once the task moves on (another operator
+// selected, the planner auto-selected), it can no longer be sent and says who selected what
+function checkConfirm(t) {
+  const f = ui.confirmFor;
+  if (!f || !$("confirm").open || f.task_id !== t.task_id || t.state === "front_ready") return;
+  $("confirm-send").disabled = true;
+  const who = t.operator || (t.auto ? "the automatic selection" : "someone");
+  $("confirm-stale").hidden = false;
+  $("confirm-stale").textContent = t.candidate != null ?
+    `Candidate ${t.candidate} of this task was selected by ${who}` +
+    (t.trajectory_id ? ` (trajectory ${t.trajectory_id})` : "") + ": this confirmation no longer applies." :
+    `The task is now ${STATE_TEXT[t.state] || t.state}: this confirmation no longer applies.`;
+}
+function showSelecting() {
+  const s = ui.selecting, el = $("select-status");
+  if (!s || s.task_id !== ui.current) { el.hidden = true; return; }
+  el.hidden = false;
+  el.className = "status-note";
+  el.textContent = `verifying candidate ${s.candidate} before it goes to the robot… ` +
+    `${((Date.now() - s.t0) / 1000).toFixed(1)} s`;
+}
 $("confirm").addEventListener("close", async () => {
-  if ($("confirm").returnValue !== "send") return;
-  const d = ui.detail, index = ui.candidate;
+  const f = ui.confirmFor;
+  ui.confirmFor = null;
+  if ($("confirm").returnValue !== "send" || !f || $("confirm-send").disabled) return;
+  const index = f.candidate;
   showError(null);
+  ui.selecting = { task_id: f.task_id, candidate: index, t0: Date.now() };
+  const t0 = performance.now();
+  $("select-button").disabled = true;
+  showSelecting();
+  stats.select_feedback_ms = performance.now() - t0;
+  const tick = setInterval(showSelecting, 200);
   try {
-    const ack = await post(`/api/tasks/${encodeURIComponent(d.task_id)}/select`, { candidate: index });
-    const t = ui.tasks.get(d.task_id);
-    if (t) { t.ack = ack; t.candidate = ack.candidate; t.operator = ack.operator; showSelection(t); }
-  } catch (e) { showError(e); }
+    const ack = await post(`/api/tasks/${encodeURIComponent(f.task_id)}/select`, { candidate: index });
+    const t = ui.tasks.get(f.task_id);
+    if (t) { t.ack = ack; t.candidate = ack.candidate; t.operator = ack.operator; }
+    ui.selecting = null;
+    if (t) showSelection(t);
+    $("select-status").hidden = false;
+    $("select-status").textContent = `sent: candidate ${ack.candidate} acknowledged in ` +
+      `${((performance.now() - t0) / 1000).toFixed(1)} s`;
+  } catch (e) {
+    ui.selecting = null;
+    showError(e);
+    $("select-status").hidden = false;
+    $("select-status").className = "status-note error";
+    $("select-status").textContent = `not sent: ${errorText(e)}`;
+    const t = ui.tasks.get(f.task_id);
+    if (t) lockSelect(t);
+  } finally { clearInterval(tick); }
 });
 
 // --- after the run ---------------------------------------------------------------------------
@@ -410,18 +712,24 @@ async function showAfter(t) {
   }));
   const id = encodeURIComponent(t.task_id);
   showVerdict(null);
+  showPartVerdict(t, null);
   try {
     const cov = await api(`/api/tasks/${id}/coverage`);
     const traces = [];
+    // at most about 8000 of the area samples drawn (each state keeps at least its 400 first): the figures
+    // in the title count them all
+    const stride = Math.max(1, Math.ceil(cov.x.length / 8000));
     cov.reasons.forEach((reason, r) => {
-      const idx = cov.planned.map((s, i) => (s === r ? i : -1)).filter((i) => i >= 0);
-      if (idx.length) traces.push({ type: "scattergl", mode: "markers", x: idx.map((i) => cov.x[i]), y: idx.map((i) => cov.y[i]),
-        marker: { size: 3, color: REASON_COLOURS[r % REASON_COLOURS.length] }, name: `planned: ${reason}` });
+      const all = cov.planned.map((s, i) => (s === r ? i : -1)).filter((i) => i >= 0);
+      const idx = all.filter((i, k) => k < 400 || i % stride === 0);
+      if (idx.length) traces.push({ type: "scatter", mode: "markers", x: idx.map((i) => cov.x[i]), y: idx.map((i) => cov.y[i]),
+        marker: { size: 3, color: REASON_COLOURS[r % REASON_COLOURS.length] }, name: `planned: ${reason} (${all.length})`,
+        hoverinfo: "skip" });
     });
     if (cov.scanned) {
       const covered = cov.reasons.indexOf("covered");
       const miss = cov.scanned.map((s, i) => (!s && cov.planned[i] === covered ? i : -1)).filter((i) => i >= 0);
-      traces.push({ type: "scattergl", mode: "markers", x: miss.map((i) => cov.x[i]), y: miss.map((i) => cov.y[i]),
+      traces.push({ type: "scatter", mode: "markers", x: miss.map((i) => cov.x[i]), y: miss.map((i) => cov.y[i]),
         marker: { size: 5, symbol: "x", color: "black" }, name: `planned covered, not seen by the scan (${miss.length})` });
     }
     Plotly.react("coverage-plot", traces, { margin: { t: 30 }, title: { text: `coverage map: planned ${pct(cov.planned_coverage)}` +
@@ -432,10 +740,11 @@ async function showAfter(t) {
   try {
     const cl = await api(`/api/tasks/${id}/cloud`);
     showVerdict(cl.inspection);
+    showPartVerdict(t, cl.inspection);
     Plotly.react("cloud-plot", cloudTraces(cl),
       { margin: { t: 30, l: 0, r: 0, b: 0 }, title: { text: (cl.deviation_mm ? "deviation from the nominal part: " :
         "point cloud: ") + `${cl.shown.toLocaleString()} of ${(cl.total || 0).toLocaleString()} points shown`,
-        font: { size: 13 } }, scene: { aspectmode: "data" }, legend: { orientation: "h", y: -0.05 } },
+        font: { size: 13 } }, scene: M_AXES, legend: { orientation: "h", y: -0.05 } },
       { responsive: true, displaylogo: false });
     const L = cl.links || {};
     const links = $("links");
@@ -451,13 +760,7 @@ async function showAfter(t) {
     if (L.audit) {
       const a = document.createElement("a");
       a.href = "#"; a.textContent = "audit"; a.dataset.testid = "audit-link";
-      a.addEventListener("click", async (ev) => {
-        ev.preventDefault();
-        try {
-          const r = await api(L.audit);
-          $("audit").hidden = false; $("audit").textContent = r.text;
-        } catch (e) { showError(e); }
-      });
+      a.addEventListener("click", (ev) => { ev.preventDefault(); loadAudit(); });
       links.append(a);
     }
   } catch (e) { if (t.has_cloud) showError(e); }
@@ -492,6 +795,30 @@ function cloudTraces(cl) {
       marker: { size: 14, symbol: "circle-open", color: "black", line: { width: 2 } }, name: "defects" });
   }
   return traces;
+}
+
+// the part passes when the scan covered what the task requires and, once inspected, the inspection passed
+function showPartVerdict(t, insp) {
+  const el = $("part-verdict"), q = t.quality || {};
+  const scan = ui.detail && ui.detail.task_id === t.task_id ? ui.detail.scan : null;
+  const need = scan ? scan.required_coverage : null;
+  const reasons = [];
+  let verdict = "pass";
+  if (q.coverage == null || need == null) {
+    verdict = "undetermined";
+    reasons.push("coverage against the task's requirement unknown");
+  } else if (q.coverage + 1e-12 < need) {
+    verdict = "fail";
+    reasons.push(`coverage ${pct(q.coverage)} below the required ${pct(need)}`);
+  } else reasons.push(`coverage ${pct(q.coverage)} ≥ required ${pct(need)}`);
+  const iv = insp ? insp.verdict : t.verdict;
+  if (iv) {
+    reasons.push(`inspection ${iv}`);
+    if (iv === "fail") verdict = "fail";
+    else if (iv !== "pass" && verdict === "pass") verdict = "undetermined";
+  }
+  el.dataset.verdict = verdict;
+  el.textContent = `Part: ${verdict.toUpperCase()} · ${reasons.join(" · ")}`;
 }
 
 function showVerdict(insp) {

@@ -203,6 +203,9 @@ def test_demo_with_an_operator_in_the_console_then_its_outputs(tmp_path, out_dir
         timings["selected_to_scanned_s"] = time.perf_counter() - t_sel
         expect(page.get_by_test_id("after")).to_be_visible()
         expect(page.get_by_test_id("quality")).to_contain_text("coverage (scanned)")
+        # the part's pass or fail: the scan's coverage against the task's requirement, and the inspection
+        expect(page.get_by_test_id("part-verdict")).to_contain_text("required", timeout=60_000)
+        expect(page.get_by_test_id("part-verdict")).to_have_text(re.compile(r"^Part: (PASS|FAIL|UNDETERMINED) · "))
         expect(page.locator("#cloud-plot .main-svg").first).to_be_attached(timeout=60_000)
         expect(page.locator("#coverage-plot .main-svg").first).to_be_attached()
         expect(page.get_by_test_id("links")).to_contain_text("point cloud (PLY)")
