@@ -311,7 +311,9 @@ class Recorder:
             self.log(f"recorder: {topic}: {exc!r}")
 
     def close(self, timeout: float = 60.0) -> None:
-        """Stop receiving, write what is queued (within ``timeout``), close the file."""
+        """Stop receiving, write what is queued (within ``timeout``), close the file (once)."""
+        if self.stop.is_set():
+            return
         try:
             self.sub.undeclare()
             self.token.undeclare()

@@ -30,8 +30,8 @@ class Trajectory:
     def from_message(msg: JointTrajectory | dict) -> Trajectory:
         if isinstance(msg, JointTrajectory):
             return Trajectory(np.asarray(msg.knots, float), np.asarray(msg.control_points, float), int(msg.degree))
-        return Trajectory(np.asarray(msg["knots"], dtype=float), np.asarray(msg["control_points"], dtype=float),
-                          int(msg["degree"]))
+        rows = [r["q"] if isinstance(r, dict) else r for r in msg["control_points"]]   # the wire's {q} (or older rows)
+        return Trajectory(np.asarray(msg["knots"], dtype=float), np.asarray(rows, dtype=float), int(msg["degree"]))
 
     @property
     def bspline(self) -> BSpline:

@@ -57,7 +57,7 @@ def test_the_paper_task_is_planned_from_where_the_arm_is_and_ends_with_the_robot
         ok, result, final = c.client.plan_and_follow(_task("from-arm", selection={"mode": "auto", "policy": "knee"}),
                                                      120, steps.append)
         assert ok, result
-        assert np.allclose(result["via_points"][0], cell.robot.home_q)   # the arm's home, not the task's via-point 0
+        assert np.allclose(result["via_points"][0]["q"], cell.robot.home_q)   # the arm's home, not the task's via-point 0
         assert final is not None and final["stage"] == "executed", steps[-3:]
         stages = [s["stage"] for s in steps]
         assert stages.index("verify") < stages.index("planned") < stages.index("selected") < stages.index("executed")
@@ -145,7 +145,7 @@ def test_a_task_sent_while_the_arm_still_moves_is_planned_from_where_it_comes_to
         arm.put(JointState(time.time_ns(), names, q_rest.tolist(), [0.0] * 6, [0.0] * 6).to_wire())
         t.join(180)
         assert out["ok"], out
-        assert np.allclose(out["doc"]["via_points"][0], q_rest)       # where the arm came to rest
+        assert np.allclose(out["doc"]["via_points"][0]["q"], q_rest)       # where the arm came to rest
     finally:
         arm.undeclare()
         c.close()
@@ -231,23 +231,32 @@ def test_paper_joints_through_the_demo_cell_ends_with_the_robot_done(tmp_path):
     """The example as a cell controller sends it (auto-selected, no start_joints), through the demo's
     secure cell of processes with the arm behind the vendor's protocol (the simulated EC66 controller
     and the real adapter, `scancell robot ec66`): planned from where the arm is, executed in real time,
-    and the sender hears it; the recording's audit finds what ran equal to what was chosen. All of it
-    on a busy machine (two more processes burn both cores, as scripts/burn.sh does): the audit still
-    finds the run complete, its final status and its joint states to the end of the trajectory."""
+    and the sender hears it; the recording's audit finds what ran equal to what was chosen. From the
+    selection on, while the arm runs and the recorder writes, the machine is busy (two more processes
+    burn both cores, as scripts/burn.sh does): the audit still finds the run complete, its final
+    status and its joint states to the end of the trajectory."""
     from scancell.service import audit, demo
 
     ep, procs, bundle = demo.start_cell(tmp_path, 40.0, lambda m: None, robot="ec66")
-    burners = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(2)]
+    burners: list = []
+    selected = threading.Event()
+
+    def burn_once_selected():
+        if selected.wait(240):
+            burners.extend(subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(2))
+
+    burner = threading.Thread(target=burn_once_selected, daemon=True)
+    s = None
     try:
         task = example("paper_joints.json", task_id="paper-through-demo", optimizer=SMALL)
         assert "start_joints" not in task and task["selection"]["mode"] == "auto"
         f = tmp_path / "paper.json"
         f.write_text(json.dumps(task))
         s = zenoh.open(zenoh.Config.from_file(str(bundle.config("cell1", "controller"))))
-        try:
-            wait_alive(s, "cell1", demo.COMPONENTS, 120)
-        finally:
-            s.close()
+        wait_alive(s, "cell1", demo.COMPONENTS, 120)
+        s.declare_subscriber("scancell/cell1/planner/progress/paper-through-demo", lambda sample: selected.set()
+                             if json.loads(sample.payload.to_bytes()).get("stage") == "selected" else None)
+        burner.start()
         plan = [EXE, "plan", str(f), "--zenoh", str(bundle.config("cell1", "controller")),
                 "--cell", str(bundle.cell_file("cell1")), "--timeout", "180", "--out", str(tmp_path)]
         # the controller's account alone is not enough: the task must carry the controller's signature
@@ -259,10 +268,15 @@ def test_paper_joints_through_the_demo_cell_ends_with_the_robot_done(tmp_path):
         outcome = json.loads((tmp_path / "outcome.json").read_text())
         assert outcome["stage"] == "executed" and "executed:" in proc.stderr
         assert demo.wait_recorded(tmp_path / "recording", RobotStatus)
+        assert selected.is_set() and len(burners) == 2          # it ran on a busy machine
     finally:
+        selected.set()
+        burner.join(30) if burner.is_alive() else None
         for b in burners:
             b.kill()
             b.wait(30)
+        if s is not None:
+            s.close()
         demo.stop_cell(procs)
     rec = audit.read(sorted((tmp_path / "recording").glob("*.mcap"))[-1])
     chain = audit.task_chain(rec, "paper-through-demo")

@@ -90,7 +90,7 @@ def test_paper_task_result_front_late_joiner_and_selection(cell, net):
     validate_message(trajs[0], "joint_trajectory")
     traj = Trajectory.from_message(trajs[0])
     assert verify(traj, cell.limits_paper, cell, certify_collision=True).ok
-    assert np.allclose(traj.evaluate([0.0])[0], result["via_points"][0], atol=1e-9)
+    assert np.allclose(traj.evaluate([0.0])[0], result["via_points"][0]["q"], atol=1e-9)
     # the streaming samples agree with the spline
     smp = trajs[0]["samples"][len(trajs[0]["samples"]) // 2]
     assert np.allclose(traj.evaluate([smp["t"]])[0], smp["q"], atol=1e-12)

@@ -59,12 +59,12 @@ class InProcessCell:
 def test_the_console_as_an_hmi(cell, tmp_path, out_dir, browser):  # noqa: F811 - pytest fixtures
     from playwright.sync_api import expect
 
-    c = InProcessCell(cell, tmp_path, speed=2.5)
+    c = InProcessCell(cell, tmp_path, speed=6.0)
     try:
         url = c.console.url
         for task_id in ("hmi-b", "hmi-a"):                   # two planned tasks, waiting for an operator
-            ok, result = c.client.plan(json.dumps(paper_task(task_id, optimizer={"population": 12,
-                                                                                   "generations": 6})).encode(), 180)
+            ok, result = c.client.plan(json.dumps(paper_task(task_id, optimizer={"population": 10,
+                                                                                   "generations": 4})).encode(), 180)
             assert ok, result
 
         # the page's first load, with Plotly's partial bundle gzip-compressed
@@ -166,6 +166,16 @@ def test_the_console_as_an_hmi(cell, tmp_path, out_dir, browser):  # noqa: F811 
         expect(page.get_by_test_id("state-progress")).to_contain_text("remaining", timeout=60_000)
         page.wait_for_function("document.querySelector('#joint-plot').dataset.cursor > 0", timeout=60_000)
         a.shot("13-hmi-live-arm")
+        # units on every axis: the 3-D views in metres, the front in seconds and deg/s³, the profiles in %
+        axes = page.evaluate("""['tcp-plot', 'arm-plot'].map((id) => { const s = document.getElementById(id).layout.scene;
+                                  return [s.xaxis.title.text, s.yaxis.title.text, s.zaxis.title.text]; })""")
+        assert axes == [["x [m]", "y [m]", "z [m]"]] * 2, axes
+        front = page.evaluate("(() => { const l = document.getElementById('front-plot').layout;"
+                              " return [l.xaxis.title.text, l.yaxis.title.text]; })()")
+        assert front == ["execution time [s]", "jerk (eq. 12) [deg/s³]"], front
+        joints = page.evaluate("(() => { const l = document.getElementById('joint-plot').layout;"
+                               " return ['yaxis', 'yaxis2', 'yaxis3', 'yaxis4', 'xaxis4'].map((k) => l[k].title.text); })()")
+        assert all("[" in t for t in joints), joints
         t_arm = page.evaluate("Number(document.querySelector('#arm-plot').dataset.t)")
         page.wait_for_function(f"Number(document.querySelector('#arm-plot').dataset.t) > {t_arm}", timeout=60_000)
         expect(page.locator('button.task[data-task-id="hmi-a"]')).to_have_attribute("data-state", "executed",

@@ -8,6 +8,7 @@ import struct
 import pytest
 import websockets
 import zenoh
+from mcap.reader import make_reader
 
 from scancell.scanner_sim.assembler import Assembler
 from scancell.scanner_sim.robot import RobotSimulator
@@ -16,6 +17,7 @@ from scancell.schemas.transport.client import PlannerClient
 from scancell.schemas.transport.session import wait_alive, zenoh_config
 from scancell.service.adapters.zenoh_service import PlannerService
 from scancell.service.foxglove.live import LiveView
+from scancell.service.recorder import Recorder
 from tests.helpers import SMALL, eventually, free_port
 
 
@@ -71,11 +73,12 @@ def test_a_viewer_watches_a_selection_it_cannot_make(cell, tmp_path):
     the planner, and the viewer watches the arm move and the cloud arrive."""
     ep = f"tcp/127.0.0.1:{free_port()}"
     a = zenoh.open(zenoh_config(listen=[ep]))
-    b, c, d, e = (zenoh.open(zenoh_config(connect=[ep])) for _ in range(4))
+    b, c, d, e, f = (zenoh.open(zenoh_config(connect=[ep])) for _ in range(5))
     planner = PlannerService(cell, a)
     robot = RobotSimulator(cell, b, speed=40.0)
     scanner = ScannerSimulator(cell, d, seed=1, log=print)
     assembler = Assembler(cell, e, tmp_path, log=print)
+    recorder = Recorder(cell, f, tmp_path / "recording", chunk_s=0.2)     # what the viewer must see too
     view = LiveView(cell, c, port=0)
     client = PlannerClient(c, "cell1")
     try:
@@ -144,17 +147,26 @@ def test_a_viewer_watches_a_selection_it_cannot_make(cell, tmp_path):
                 assert len(v.messages[k + "foxglove/cloud"][-1]) > 12 * 1000      # protobuf with the points
                 assert len(v.messages[k + "foxglove/coverage"][-1]) > 16 * 1000
                 assert len(v.messages[k + "foxglove/deviation"][-1]) > 16 * 1000
-                return ack
+                await v.pump(lambda: k + "latest/scanner/quality" in v.channels, 120, cell_state)   # the last message
+                return ack, v
 
-        ack = asyncio.run(session())
+        ack, v = asyncio.run(session())
         eventually(lambda: robot.counts["accepted"] == 1, 60, "the trajectory at the robot")
         assert planner.tasks.get("fox-1").selection.trajectory_id == ack["trajectory_id"]
+        # every channel the recording has, the viewer was offered (with the same schema); live only: the
+        # laser profiles in world as they come (the recording has each raw profile on scanner/profile)
+        recorder.close()
+        with open(recorder.mcap.files[0], "rb") as fh:
+            recorded = {ch.topic: (sc.name if sc else None) for sc, ch, _ in make_reader(fh).iter_messages()}
+        assert set(recorded) - set(v.channels) == set(), sorted(set(recorded) - set(v.channels))
+        assert all(v.channels[t]["schemaName"] == name for t, name in recorded.items()), recorded
+        assert set(v.channels) - set(recorded) <= {"scancell/cell1/foxglove/profiles"}, sorted(set(v.channels) - set(recorded))
     finally:
         view.close()
         planner.close(1.0)
-        for x in (assembler, scanner, robot):
+        for x in (assembler, scanner, robot, recorder):
             x.close()
-        for s in (e, d, c, b, a):
+        for s in (f, e, d, c, b, a):
             s.close()
 
 
