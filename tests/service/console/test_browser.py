@@ -273,6 +273,21 @@ def _demo_outputs(out: Path, summary: dict, cell, candidate: int) -> None:
         assert key in names, key
     assert "layout.json" in report
     every_channel_opens_in_foxglove(mcap)
+    # every panel of the shipped layout has data in this recording: each topic it names has messages
+    from mcap.reader import make_reader
+
+    from scancell.cell.config import CELL_DIR
+
+    panels = json.loads((CELL_DIR / "foxglove" / "layout.json").read_text())["configById"]
+    named = set(panels["3D!cell"]["topics"]) | {panels["3D!cell"]["layers"]["robot"]["topic"]}
+    for cfg in panels.values():
+        for path in [q["value"] for q in cfg.get("paths", [])] + [cfg.get("topicPath", "")]:
+            named |= set(re.findall(r'"([^"]+)"', path))
+    counts: dict = {}
+    with open(mcap, "rb") as f:
+        for _, ch, _ in make_reader(f).iter_messages():
+            counts[ch.topic] = counts.get(ch.topic, 0) + 1
+    assert {t: counts.get(t, 0) for t in named if not counts.get(t)} == {}, sorted(named)
 
 
 def test_the_page_reconnects_after_the_consoles_router_restarts(tmp_path, out_dir, browser, cell):
