@@ -36,7 +36,7 @@ def paper_problem(cell):
 # long end-to-end files start at once and the short ones fill in around them (the run then lasts about
 # half the work, not the work of whichever long file happened to come last).
 LONGEST_FIRST = ("tests/service/console/test_browser.py", "tests/scanner_sim/test_scanner.py",
-                 "tests/service/adapters/test_cell_system.py", "tests/service/console/test_hmi.py",
+                 "tests/service/adapters/test_cell_system.py",
                  "tests/service/test_cli.py", "tests/service/test_trust_chain.py",
                  "tests/service/adapters/test_deployment.py", "tests/service/planning/test_optimize.py",
                  "tests/service/test_security.py", "tests/cell/geometry/test_views.py",

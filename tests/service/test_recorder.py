@@ -92,6 +92,7 @@ def test_a_per_task_family_is_also_on_its_stable_topic_and_audited_once(cell, tm
 
     net = LoopbackPair()
     rec = Recorder(cell, net.server, tmp_path, chunk_s=0.1)
+    n0 = rec.mcap.count                            # what a file holds from its start (the scene, the URDF)
     try:
         sent = []
         for task in ("a", "b"):
@@ -100,7 +101,7 @@ def test_a_per_task_family_is_also_on_its_stable_topic_and_audited_once(cell, tm
             msg = PlanProgress(task, time.time_ns(), Stage.OPTIMISE, 12.5).to_wire()
             net.client.put(key, msg, encoding=encoding_for(key))
             sent.append(msg)
-        eventually(lambda: rec.mcap.count >= 4, 60, "both progress messages and their stable copies")
+        eventually(lambda: rec.mcap.count >= n0 + 4, 60, "both progress messages and their stable copies")
     finally:
         rec.close()
         net.close()

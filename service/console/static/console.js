@@ -386,7 +386,7 @@ function showRun(t) {
 
 // --- the arm as it moves (joint states, at most 10 Hz): link origins over the part and the planned
 // tcp path, and a cursor on the joint profiles at the trajectory's time
-const ARM_DRAW_MS = 250;           // the 3-D arm and the cursor are redrawn at most this often (the newest frame)
+const ARM_DRAW_MS = 500;           // the 3-D arm is redrawn at most this often (the newest frame; WebGL without a GPU is slow)
 function showArm(arm) {
   ui.arm = arm;
   stats.arm_frames += 1;
@@ -424,12 +424,25 @@ function drawArm(arm) {
   } else {
     Plotly.restyle(el, { x: [arm3[0], laser[0]], y: [arm3[1], laser[1]], z: [arm3[2], laser[2]] }, [0, 1]);
   }
-  if (arm.t != null && ui.preview && ui.preview.candidate === t.candidate && ui.preview.shapes) {
-    const cursor = [0, 1, 2, 3].map((k) => ({ type: "line", xref: "x" + (k ? k + 1 : ""), yref: `y${k ? k + 1 : ""} domain`,
-      x0: arm.t, x1: arm.t, y0: 0, y1: 1, line: { color: "#d62728", width: 1.5 }, name: "now" }));
-    Plotly.relayout("joint-plot", { shapes: [...ui.preview.shapes, ...cursor] });
-    $("joint-plot").dataset.cursor = arm.t.toFixed(3);
+  if (arm.t != null && ui.preview && ui.preview.candidate === t.candidate) showCursor(arm.t);
+}
+// the joint cursor: a line over the profiles at the trajectory's time (an element moved over the plot,
+// so the plot itself is not redrawn); every profile shares the time axis
+function showCursor(tS) {
+  const gd = $("joint-plot"), xa = gd._fullLayout && gd._fullLayout.xaxis;
+  if (!xa) return;
+  let el = gd.querySelector(".joint-cursor");
+  if (!el) {
+    el = document.createElement("div");
+    el.className = "joint-cursor";
+    el.title = "now";
+    gd.append(el);
   }
+  const top = gd._fullLayout.margin.t, bottom = gd._fullLayout.height - gd._fullLayout.margin.b;
+  el.style.left = `${xa._offset + xa.l2p(tS)}px`;
+  el.style.top = `${top}px`;
+  el.style.height = `${Math.max(0, bottom - top)}px`;
+  gd.dataset.cursor = tS.toFixed(3);
 }
 
 // --- the front -------------------------------------------------------------------------------
@@ -610,7 +623,7 @@ function showPreview(p, part) {
       x0: a, x1: b, y0: 0, y1: 1, fillcolor: "rgba(31,138,76,0.10)", line: { width: 0 } });
   });
   layout.xaxis4 = { title: { text: "time [s] (scan passes shaded)" } };
-  ui.preview = { candidate: p.candidate, tcp: p.tcp, shapes: layout.shapes.slice() };
+  ui.preview = { candidate: p.candidate, tcp: p.tcp };
   Plotly.react("joint-plot", traces, layout, PLOT_CONFIG);
   ui.armPlotted = null;                               // the live arm redraws with this path
 
