@@ -13,7 +13,7 @@ const POLICY_TEXT = { knee: "knee", min_time: "fastest", min_jerk: "smoothest", 
 const JOINT_COLOURS = ["#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b"];
 const REASON_COLOURS = ["#1f8a4c", "#b3261e", "#b26b00", "#6a3fb5", "#1f5fbf", "#7a7a7a", "#c2185b"];
 
-const stats = window.consoleStats = { update_latency_ms: [], arm_frames: 0, select_feedback_ms: null };
+const stats = window.consoleStats = { update_latency_ms: [], arm_frames: 0, arm_drawn_t: [], select_feedback_ms: null };
 const ui = { tasks: new Map(), current: null, detail: null, candidate: null, part: null, ws: null, retry: 0,
              me: null, shownAfter: null, detailKey: null, events: new Map(), robot: null, arm: null,
              runs: new Map(), confirmFor: null, selecting: null, sort: { key: "index", dir: "asc" },
@@ -402,6 +402,8 @@ function drawArm(arm) {
   const laser = [0, 1, 2].map((k) => P.slice(n - 2).map((p) => p[k]));
   const el = $("arm-plot");
   el.dataset.t = arm.t != null ? arm.t.toFixed(3) : "";
+  stats.arm_drawn_t.push(arm.t);                    // the trajectory times drawn (the newest 200)
+  if (stats.arm_drawn_t.length > 200) stats.arm_drawn_t.shift();
   if (ui.armPlotted !== t.trajectory_id) {
     const traces = [
       { type: "scatter3d", mode: "lines+markers", x: arm3[0], y: arm3[1], z: arm3[2], name: "arm (joint states)",

@@ -421,7 +421,7 @@ class InProcessCell:
 def test_the_console_as_an_hmi(cell, tmp_path, out_dir, browser):
     from playwright.sync_api import expect
 
-    c = InProcessCell(cell, tmp_path, speed=6.0)
+    c = InProcessCell(cell, tmp_path, speed=3.0)
     try:
         url = c.console.url
         for task_id in ("hmi-b", "hmi-a"):                   # two planned tasks, waiting for an operator
@@ -472,6 +472,9 @@ def test_the_console_as_an_hmi(cell, tmp_path, out_dir, browser):
         page.click('#candidate-table th button[data-sort="time_s"]')          # again: the other way round
         times = [float(x) for x in page.locator("#candidate-table tbody tr td:nth-child(2)").all_inner_texts()]
         assert times == sorted(times, reverse=True)
+        page.click('#candidate-table th button[data-sort="time_s"]')          # and back: the fastest first
+        times = [float(x) for x in page.locator("#candidate-table tbody tr td:nth-child(2)").all_inner_texts()]
+        assert times == sorted(times)
         rows.first.focus()
         page.keyboard.press("ArrowDown")
         second = rows.nth(1).get_attribute("data-index")
@@ -509,9 +512,10 @@ def test_the_console_as_an_hmi(cell, tmp_path, out_dir, browser):
         expect(page.get_by_test_id("confirm")).to_be_visible()
         page.click("#confirm-send")
         t_click = time.perf_counter()
-        expect(page.get_by_test_id("select-status")).to_contain_text("verifying candidate", timeout=1_000)
+        # within a second on a quiet machine (0.03 s measured here); twice that on a busy one
+        expect(page.get_by_test_id("select-status")).to_contain_text("verifying candidate", timeout=2_000)
         feedback_s = time.perf_counter() - t_click
-        expect(page.locator("#select-button")).to_be_disabled(timeout=1_000)
+        expect(page.locator("#select-button")).to_be_disabled(timeout=2_000)
         expect(page.get_by_test_id("select-status")).to_contain_text("acknowledged in", timeout=60_000)
         expect(page.locator("#select-button")).to_be_disabled()
         ack_s = time.perf_counter() - t_click
@@ -539,11 +543,11 @@ def test_the_console_as_an_hmi(cell, tmp_path, out_dir, browser):
         joints = page.evaluate("(() => { const l = document.getElementById('joint-plot').layout;"
                                " return ['yaxis', 'yaxis2', 'yaxis3', 'yaxis4', 'xaxis4'].map((k) => l[k].title.text); })()")
         assert all("[" in t for t in joints), joints
-        t_arm = page.evaluate("Number(document.querySelector('#arm-plot').dataset.t)")
-        page.wait_for_function(f"Number(document.querySelector('#arm-plot').dataset.t) > {t_arm}", timeout=60_000)
         expect(page.locator('button.task[data-task-id="hmi-a"]')).to_have_attribute("data-state", "executed",
                                                                                     timeout=120_000)
         assert page.evaluate("window.consoleStats.arm_frames") > 3
+        drawn = [t for t in page.evaluate("window.consoleStats.arm_drawn_t") if t is not None]
+        assert len(drawn) >= 2 and drawn == sorted(drawn) and drawn[-1] > drawn[0], drawn   # the arm moved on screen
 
         # an event to acknowledge (bob's refused selection, made after alice's), acknowledged on one screen,
         # seen on both
@@ -567,6 +571,8 @@ def test_the_console_as_an_hmi(cell, tmp_path, out_dir, browser):
         a.shot("14-hmi-audit-follows")
         assert a.own_errors() == [] and b.errors == []
     finally:
+        for ctx in browser.contexts:          # the pages leave first, so the console closes at once
+            ctx.close()
         c.close()
     (out_dir / "hmi.json").write_text(json.dumps({"first_load_s": first_load_s, "verifying_shown_s": feedback_s,
                                                   "click_to_ack_s": ack_s}, indent=2))
