@@ -109,16 +109,13 @@ class EC66Robot:
 
     # ---- publishing ------------------------------------------------------------------------------
     def _status(self, state: Status, traj_id, progress: float, reason) -> None:
-        payload = status_payload(state, traj_id, progress, reason)
-        with self.pub_lock:
-            if not self._undeclared:
-                self.link.put_status(payload)
+        self._put(self.link.put_status, status_payload(state, traj_id, progress, reason))
 
-    def _put(self, pub, payload: bytes) -> None:
+    def _put(self, put, payload: bytes) -> None:
         """One put at a time on the adapter's publishers (a Zenoh publisher is not shared between threads)."""
         with self.pub_lock:
             if not self._undeclared:
-                pub.put(payload)
+                put(payload)
 
     def _fault(self, traj_id, reason: dict) -> None:
         with self.lock:
@@ -164,7 +161,7 @@ class EC66Robot:
             self.last_idle_state = now
             msg = JointState(received_ns, self.names, q.tolist(), qd.tolist(), tau.tolist(),
                              run.trajectory_id if run is not None else None, t_plan)
-            self._put(self.link.pub_js, msg.to_wire(check=False))
+            self._put(self.link.pub_js.put, msg.to_wire(check=False))
             self.counts["states"] += 1
         if run is not None and not run.cancel.is_set():
             self._check_motion(run, fields)

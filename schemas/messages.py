@@ -20,7 +20,17 @@ from scancell.schemas.errors import ErrorCode, PlanError
 from scancell.schemas.keys import channel
 from scancell.schemas.task import SelectionMode  # noqa: F401 - part of the message vocabulary
 from scancell.schemas.trajectory_scan import POINT, TrajectoryScan
-from scancell.schemas.wire import MAX_PAYLOAD_BYTES, checked, dumps, loads, now_ns, plain, validate_message
+from scancell.schemas.wire import (
+    MAX_PAYLOAD_BYTES,
+    checked,
+    dumps,
+    loads,
+    now_ns,
+    plain,
+    rows_in,
+    rows_out,
+    validate_message,
+)
 
 OBJECTIVES = ("time_s", "jerk_deg_s3", "energy_j")
 M = TypeVar("M", bound="Message")
@@ -103,23 +113,6 @@ def _field_names(cls: type) -> tuple[str, ...]:
     if names is None:
         names = _FIELD_NAMES[cls] = tuple(f.name for f in dataclasses.fields(cls))
     return names
-
-
-def rows_out(value: list, keys: tuple[str, ...]) -> list[dict]:
-    """Rows of a table as the wire's objects: one key holds the whole row (``("q",)``), or one key
-    per column (``("start_s", "end_s")``). Foxglove-family loaders take arrays of objects, never an
-    array of arrays."""
-    if len(keys) == 1:
-        return [{keys[0]: list(r)} for r in value]
-    return [dict(zip(keys, r, strict=True)) for r in value]
-
-
-def rows_in(value: list, keys: tuple[str, ...]) -> list[list]:
-    """The rows of a table from the wire's objects, or as they are when a recording or a peer from
-    before the objects sends arrays."""
-    if len(keys) == 1:
-        return [r[keys[0]] if isinstance(r, dict) else r for r in value]
-    return [[r[k] for k in keys] if isinstance(r, dict) else r for r in value]
 
 
 def _old_rows(value: object, keys: tuple[str, ...]) -> object:

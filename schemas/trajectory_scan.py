@@ -9,13 +9,14 @@ from typing import Any
 
 import numpy as np
 
+from scancell.schemas.wire import rows_in, rows_out
+
 POINT = ("x", "y", "z")        # a point of a path on the wire (arrays of objects, never of arrays)
 
 
-def _points(path: object) -> np.ndarray:
+def _points(path: list) -> np.ndarray:
     """(M, 3) from the wire's ``[{x, y, z}, ...]`` (or the ``[[x, y, z], ...]`` of recordings before 0.5)."""
-    rows = [[p[k] for k in POINT] if isinstance(p, dict) else p for p in path]   # type: ignore[attr-defined]
-    return np.asarray(rows, float).reshape(-1, 3)
+    return np.asarray(rows_in(path, POINT), float).reshape(-1, 3)
 
 
 @dataclass(frozen=True)
@@ -35,7 +36,7 @@ class PassSpec:
     max_normal_angle_deg: float            # the pass spec carries the task's; the verifier holds it
 
     def to_dict(self) -> dict:
-        return {"window_s": [float(v) for v in self.window_s], "path_m": [dict(zip(POINT, r, strict=True)) for r in np.round(self.path_m, 7).tolist()],
+        return {"window_s": [float(v) for v in self.window_s], "path_m": rows_out(np.round(self.path_m, 7).tolist(), POINT),
                 "speed_m_s": float(self.speed_m_s), "standoff_m": float(self.standoff_m),
                 "path_tolerance_m": float(self.path_tolerance_m), "speed_tolerance": float(self.speed_tolerance),
                 "standoff_tolerance_m": float(self.standoff_tolerance_m),

@@ -133,3 +133,20 @@ def checked(doc: dict, schema_name: str) -> dict:
         raise PlanError(ErrorCode.INTERNAL, f"emitted {schema_name} does not match its schema: {exc.message}",
                         exc.details) from exc
     return doc
+
+
+def rows_out(value: list, keys: tuple[str, ...]) -> list[dict]:
+    """Rows of a table as the wire's objects: one key holds the whole row (``("q",)``), or one key
+    per column (``("start_s", "end_s")``). Foxglove-family loaders take arrays of objects, never an
+    array of arrays."""
+    if len(keys) == 1:
+        return [{keys[0]: list(r)} for r in value]
+    return [dict(zip(keys, r, strict=True)) for r in value]
+
+
+def rows_in(value: list, keys: tuple[str, ...]) -> list[list]:
+    """The rows of a table from the wire's objects, or as they are when a recording or a peer from
+    before the objects sends arrays."""
+    if len(keys) == 1:
+        return [r[keys[0]] if isinstance(r, dict) else r for r in value]
+    return [[r[k] for k in keys] if isinstance(r, dict) else r for r in value]

@@ -11,7 +11,7 @@ from functools import cache
 
 import zenoh
 
-from scancell.schemas.keys import CellKeys
+from scancell.schemas.keys import CHANNELS, CellKeys
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 
@@ -120,3 +120,18 @@ def undeclare(*entities) -> None:
     for ent in entities:
         with contextlib.suppress(Exception):
             ent.undeclare()
+
+
+def the_cell_now(session: zenoh.Session, keys: CellKeys, timeout: float = 3.0, log=lambda m: None) -> list:
+    """What a screen that starts late asks for, as (key, payload) replies: each task's latest front,
+    progress, result and selection (the planner's late-joiner queryables) and the robot's status now
+    (the robot's). A query that fails (no link yet) is logged and left out."""
+    out = []
+    for sel in [f"{keys.root}/{c.key}**" for c in CHANNELS if c.stored] + [keys.robot_status]:
+        try:
+            replies = list(session.get(sel, timeout=timeout, consolidation=zenoh.ConsolidationMode.NONE))
+        except Exception as exc:  # noqa: BLE001 - zenoh raises its own error type while disconnected
+            log(f"late-joiner query {sel}: {exc}")
+            continue
+        out += [(str(r.ok.key_expr), r.ok.payload.to_bytes()) for r in replies if r.ok is not None]
+    return out

@@ -36,7 +36,7 @@ from scancell.schemas.messages import (
 from scancell.schemas.results import PlanResult
 from scancell.schemas.signing import Role, TrustStore
 from scancell.schemas.transport.client import PlannerClient
-from scancell.schemas.transport.session import undeclare
+from scancell.schemas.transport.session import the_cell_now, undeclare
 from scancell.schemas.wire import plain
 
 MAX_TASKS = 64                 # tasks kept (the oldest finished ones are dropped first)
@@ -144,6 +144,7 @@ class Board:
         self.lag_ms: deque = deque(maxlen=1000)     # a message's age when the board had it (stamped messages)
         self.alive: set[str] = set()
         self.link = {"zenoh": False, "routers": 0, "since_ns": time.time_ns()}
+        self._link_was_up = False
         self.dropped = {"unsigned": 0, "invalid": 0}
         self.lock = threading.RLock()
         self.listeners: list = []
@@ -348,11 +349,11 @@ class Board:
     def on_link(self, up: bool, routers: int) -> None:
         with self.lock:
             changed = up != self.link["zenoh"]
-            if changed and not up and self.link.get("was_up"):
-                self._event("fault", "the console lost its link to the cell's Zenoh router (it reconnects by itself)")
-            elif changed and up and self.link.get("was_up"):
-                self._event("info", "the console's link to the cell's Zenoh router is back")
-            self.link = {"zenoh": up, "routers": routers, "was_up": bool(self.link.get("was_up") or up),
+            if changed and self._link_was_up:        # lost or back after it was up once (not the first connect)
+                self._event("info" if up else "fault", "the console's link to the cell's Zenoh router is back" if up
+                            else "the console lost its link to the cell's Zenoh router (it reconnects by itself)")
+            self._link_was_up |= up
+            self.link = {"zenoh": up, "routers": routers,
                          "since_ns": time.time_ns() if changed else self.link["since_ns"]}
         if changed:
             self._emit({"type": "link", "link": dict(self.link)})
@@ -471,15 +472,10 @@ class CellLink:
     def catch_up(self, timeout: float = 3.0) -> int:
         """Ask the planner's late-joiner queryables for the fronts, results, selections and the
         latest step of every task, and the robot for its status now; returns how many replies came."""
-        n = 0
-        for sel in [f"{self.k.root}/{c.key}**" for c in CHANNELS if c.stored] + [self.k.robot_status]:
-            try:
-                for reply in self.session.get(sel, timeout=timeout, consolidation=zenoh.ConsolidationMode.NONE):
-                    if reply.ok is not None:
-                        n += 1
-                        self.handle(str(reply.ok.key_expr), reply.ok.payload.to_bytes())
-            except Exception as exc:  # noqa: BLE001 - zenoh raises its own error type while disconnected
-                self.log(f"console: late-joiner query {sel}: {exc}")
+        replies = the_cell_now(self.session, self.k, timeout, lambda m: self.log(f"console: {m}"))
+        for key, payload in replies:
+            self.handle(key, payload)
+        n = len(replies)
         for comp in self._alive_now():
             self.board.on_alive(comp, True)
         return n

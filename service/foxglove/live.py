@@ -21,7 +21,6 @@ from typing import TYPE_CHECKING
 
 import foxglove
 import numpy as np
-import zenoh
 from foxglove.channels import FrameTransformsChannel, PointCloudChannel, SceneUpdateChannel
 
 from scancell.cell.config import schema as load_schema
@@ -29,6 +28,7 @@ from scancell.schemas.errors import PlanError
 from scancell.schemas.keys import CHANNELS, LATEST, CellKeys, latest_of
 from scancell.schemas.messages import JointState, JointTrajectory, LaserProfile, PlanRequest, PointCloud, for_key
 from scancell.schemas.results import PlanResult
+from scancell.schemas.transport.session import the_cell_now
 from scancell.service.foxglove import scene as fox
 from scancell.service.recorder import log_stamp
 
@@ -212,20 +212,13 @@ class LiveView:
                                                              message_encoding="json", context=self.ctx)
             return ch
 
-    def _catch_up(self, timeout: float = 3.0) -> None:
-        """The cell as it is now, for a bridge that starts after it: each task's latest front,
-        progress, result and selection from the planner's late-joiner queryables, and the robot's
-        status from the robot, logged (and latched) as if they had just been put."""
-        sels = [f"{self.k.root}/{c.key}**" for c in CHANNELS if c.stored] + [self.k.robot_status]
-        for sel in sels:
-            try:
-                replies = list(self.session.get(sel, timeout=timeout, consolidation=zenoh.ConsolidationMode.NONE))
-            except Exception as exc:  # noqa: BLE001 - zenoh raises its own error type while disconnected
-                self.log(f"foxglove: late-joiner query {sel}: {exc}")
-                continue
-            for reply in replies:
-                if reply.ok is not None and not self.stop.is_set():
-                    self._handle(str(reply.ok.key_expr), reply.ok.payload.to_bytes(), catch_up=True)
+    def _catch_up(self) -> None:
+        """The cell as it is now, for a bridge that starts after it (``the_cell_now``), logged (and
+        latched) as if it had just been put."""
+        for key, payload in the_cell_now(self.session, self.k, log=lambda m: self.log(f"foxglove: {m}")):
+            if self.stop.is_set():
+                return
+            self._handle(key, payload, catch_up=True)
 
     def _on_sample(self, sample) -> None:
         self._handle(str(sample.key_expr), sample.payload.to_bytes())

@@ -284,18 +284,18 @@ function taskLine(t) {
 
 // --- a task ----------------------------------------------------------------------------------
 function openTask(taskId) {
-  if (ui.current !== taskId) {
+  const other = ui.current !== taskId, auditOpen = ui.auditFor !== null;
+  if (other) {
     ui.candidate = null; ui.detail = null; ui.shownAfter = null; ui.detailKey = null; ui.preview = null;
     ui.armPlotted = null;
-    const wasOpen = ui.auditFor !== null;
     $("audit").hidden = true; $("audit").textContent = ""; ui.auditFor = null;
     $("front-view").hidden = true; $("candidate").hidden = true; $("after-view").hidden = true;
-    if (wasOpen) ui.current = taskId, loadAudit();          // the audit panel follows the task
   }
   ui.current = taskId;
   renderTasks();
   refreshDetail(true);
   showState();
+  if (other && auditOpen) loadAudit();                      // the audit panel follows the task
 }
 async function loadAudit() {
   const id = ui.current;
@@ -483,7 +483,7 @@ function showFront(d) {
                        : { margin: { t: 10 }, xaxis: { title: { text: "execution time [s]" } },
                            yaxis: { title: { text: "jerk (eq. 12) [deg/s³]" } }, hovermode: "closest",
                            legend: { orientation: "h", y: -0.2 } };
-  Plotly.react("front-plot", traces, layout, { responsive: true, displaylogo: false });
+  Plotly.react("front-plot", traces, layout, PLOT_CONFIG);
   const plot = $("front-plot");
   plot.removeAllListeners && plot.removeAllListeners("plotly_click");
   plot.on("plotly_click", (ev) => {
@@ -750,7 +750,7 @@ async function showAfter(t) {
     Plotly.react("coverage-plot", traces, { margin: { t: 30 }, title: { text: `coverage map: planned ${pct(cov.planned_coverage)}` +
       (cov.scanned_coverage != null ? `, scanned ${pct(cov.scanned_coverage)}` : ""), font: { size: 13 } },
       xaxis: { title: { text: "x in the part [m]" } }, yaxis: { title: { text: "y in the part [m]" }, scaleanchor: "x" },
-      legend: { orientation: "h", y: -0.2 } }, { responsive: true, displaylogo: false });
+      legend: { orientation: "h", y: -0.2 } }, PLOT_CONFIG);
   } catch (e) { showError(e); }
   try {
     const cl = await api(`/api/tasks/${id}/cloud`);
@@ -760,7 +760,7 @@ async function showAfter(t) {
       { margin: { t: 30, l: 0, r: 0, b: 0 }, title: { text: (cl.deviation_mm ? "deviation from the nominal part: " :
         "point cloud: ") + `${cl.shown.toLocaleString()} of ${(cl.total || 0).toLocaleString()} points shown`,
         font: { size: 13 } }, scene: M_AXES, legend: { orientation: "h", y: -0.05 } },
-      { responsive: true, displaylogo: false });
+      PLOT_CONFIG);
     const L = cl.links || {};
     const links = $("links");
     links.replaceChildren();

@@ -203,6 +203,8 @@ def test_demo_with_an_operator_in_the_console_then_its_outputs(tmp_path, out_dir
         # before the second screen's checks, which can take as long
         expect(card).to_have_attribute("data-state", "executing", timeout=60_000)
         expect(page.get_by_test_id("run")).to_be_visible()
+        # the live arm in the secure cell: the operator account reads the arm's joint states
+        page.wait_for_function("window.consoleStats.arm_frames > 0", timeout=60_000)
         a.shot("06-executing")
         expect(b.page.get_by_test_id("ack")).to_contain_text(f"Candidate {target} selected by operator")
         other = 1 if target != 1 else 0
