@@ -405,12 +405,15 @@ class CollisionWorkspace:
         U = active[:, :, None] * later[None] * R[mover][:, None, :]
         return base, U
 
-    def pair_distances(self, q: np.ndarray, cap_m: float = 0.08) -> np.ndarray:
+    def pair_distances(self, q: np.ndarray, cap_m: float = 0.08, only: np.ndarray | None = None) -> np.ndarray:
         """(pairs,) lower bounds of every checked pair's distance at q (0 when touching), exact below
-        ``cap_m``; a mesh pair whose bounding box is already ``cap_m`` away reports the box distance."""
+        ``cap_m``; a mesh pair whose bounding box is already ``cap_m`` away reports the box distance.
+        ``only`` (pairs,) bool: measure those pairs, the others are +inf."""
         self.set_configuration(q)
-        out = np.empty(len(self.spec.pairs_env) + len(self.spec.pairs_self))
+        out = np.full(len(self.spec.pairs_env) + len(self.spec.pairs_self), np.inf)
         for k, (a, b, _, kj) in enumerate(self._pairs()):
+            if only is not None and not only[k]:
+                continue
             bound = self.env_bound[kj[1]] if kj[0] == "env" else None
             if bound is not None:
                 d = fcl.distance(a, bound, self._dreq, fcl.DistanceResult())
@@ -528,7 +531,12 @@ class CoalWorkspace(CollisionWorkspace):
         return max(float(best) - self.DISTANCE_TOLERANCE_M, 0.0)
 
     def checked_pair_distances(self, q: np.ndarray, cap_m: float = 0.08) -> np.ndarray:
-        """(pairs,) the smaller of the coal and the python-fcl lower bound of each pair's distance at q:
-        the verifier's distances, right when either implementation is (libccd's GJK in python-fcl
-        over-estimates some capsule-box distances, by 5 mm in one case found)."""
-        return np.minimum(self.pair_distances(q, cap_m), CollisionWorkspace.pair_distances(self, q, cap_m))
+        """(pairs,) the verifier's distances at q: coal's lower bound of every pair, and for each pair
+        coal puts within ``cap_m`` the smaller of it and python-fcl's (libccd's GJK in python-fcl
+        over-estimates some capsule-box distances, by 5 mm in one case found, so neither alone is
+        trusted where a pair is near; a pair coal puts beyond the cap has that much slack)."""
+        dc = self.pair_distances(q, cap_m)
+        near = dc < cap_m
+        if not near.any():
+            return dc
+        return np.minimum(dc, CollisionWorkspace.pair_distances(self, q, cap_m, near))

@@ -6,9 +6,10 @@ sample in one C++ call), contacts and clearance from
 the python-fcl scene, and the clearance certificate from the smaller of the python-fcl and the coal
 distance of each pair (the planner searches with coal alone).
 
-Stated margin: a kinematic quantity f passes when, at every sample, |f| + dt^2/8 * max|f''| <= limit
-(max|f''| over the samples), which bounds the excursion between samples of spacing dt; a torque
-passes when its sampled magnitude is within its limit. Collision is checked at every sample and the
+Kinematic limits (position, velocity, acceleration, jerk) hold for all t: the spline is cut into its
+polynomial pieces and each quantity's exact extremes are taken over every piece's ends and its
+stationary points (the real roots of the next derivative, as companion-matrix eigenvalues). A torque
+passes when its magnitude at every 1 ms sample is within its limit. Collision is checked at every sample and the
 clearance at ``clearance_period_s`` must be at least ``clearance_margin_m``.
 """
 from __future__ import annotations
@@ -18,6 +19,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 import pinocchio as pin
+from numba import njit
 
 from scancell.cell.limits import JointLimits
 from scancell.cell.motion.trajectory import Trajectory
@@ -157,6 +159,12 @@ def _first_exceed(values: np.ndarray, bound: np.ndarray, t: np.ndarray, kind: st
     return out
 
 
+def _exceed_at(peak: np.ndarray, at: np.ndarray, bound: np.ndarray, kind: str, names, limits) -> list[Violation]:
+    """A violation per joint whose exact peak (J,) at times ``at`` is beyond ``bound``."""
+    return [Violation(kind, names[j], float(at[j]), float(peak[j]), float(limits[j]))
+            for j in np.flatnonzero(peak > bound)]
+
+
 def joint_torques(model: pin.Model, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> np.ndarray:
     """(N, nv) inverse-dynamics torques of N samples (N, nq), (N, nv), (N, nv) by Pinocchio's RNEA, all
     samples in one call on one thread (the thread policy: numerics single-threaded in a worker)."""
@@ -165,24 +173,226 @@ def joint_torques(model: pin.Model, q: np.ndarray, qd: np.ndarray, qdd: np.ndarr
                                          np.asfortranarray(qdd.T))).T
 
 
-def certify_clearance(traj: Trajectory, ws, required_m: float, period_s: float = 0.05,
-                      tol_m: float = 1e-2) -> tuple[bool, float, float]:
-    """Clearance of the trajectory for all t by conservative advancement per checked pair: between
-    samples t_k, t_k+1 a pair's distance changes by at most L = W @ (max|qd| (t_k+1 - t_k)), so it is
-    at least (d_k + d_k+1 - L) / 2 there; intervals whose bound is below ``required_m`` are bisected.
-    Returns (certified, certified lower bound, time of the lowest bound)."""
-    t = traj.times(period_s)
-    jerk_peak = np.abs(traj.evaluate(traj.times(1e-3), 3)).max(axis=0) * 1.01
+def piecewise(traj: Trajectory) -> tuple[np.ndarray, np.ndarray]:
+    """The spline as polynomial pieces: breakpoints x (P+1,) and coefficients C (6, P, J), highest
+    power first in the local time s = t - x_i (scipy's PPoly convention), from the B-spline's
+    derivatives at each piece's start."""
+    k = traj.degree
+    x = np.unique(traj.knots)
+    bs = traj.bspline
+    left = x[:-1]
+    C = np.empty((k + 1, len(left), traj.control_points.shape[1]))
+    fact = 1.0
+    for r in range(k + 1):
+        C[k - r] = bs(left, nu=r) / fact
+        fact *= r + 1
+    return x, C
+
+
+def _derivative(C: np.ndarray, r: int) -> np.ndarray:
+    """Coefficients (deg - r + 1, P, J) of the r-th derivative of the pieces C (deg + 1, P, J)."""
+    for _ in range(r):
+        n = C.shape[0] - 1
+        C = C[:-1] * np.arange(n, 0, -1)[:, None, None]
+    return C
+
+
+def _horner(C: np.ndarray, s: np.ndarray) -> np.ndarray:
+    """The pieces C (deg + 1, P, J) at local times s (n, P, J)."""
+    out = np.broadcast_to(C[0], s.shape).copy()
+    for c in C[1:]:
+        out = out * s + c
+    return out
+
+
+def _stationary(D: np.ndarray, h: np.ndarray) -> np.ndarray:
+    """Candidate local times (n, P, J) in [0, h] where the pieces D (deg + 1, P, J) may be extreme: the
+    real parts of every root of their derivative (companion-matrix eigenvalues, in u = s / h so the
+    coefficients are of one scale) clipped into the piece. A derivative whose leading coefficients
+    vanish is solved at the degree it has."""
+    E = _derivative(D, 1)                               # roots of E: stationary points of D
+    n = E.shape[0] - 1
+    P, J = E.shape[1:]
+    if n < 1:
+        return np.zeros((0, P, J))
+    U = E * (h[None, :, None] ** np.arange(n, -1, -1)[:, None, None])     # E(h u) in u
+    U = U.reshape(n + 1, -1).T                                             # (P J, n + 1)
+    scale = np.abs(U).max(axis=1, keepdims=True)
+    U = np.where(scale > 0, U / np.where(scale > 0, scale, 1.0), 0.0)
+    roots = np.full((U.shape[0], n), 0.5)
+    lead = np.argmax(np.abs(U) > 1e-12, axis=1)         # the first coefficient that counts
+    for first in np.unique(lead):
+        deg = n - int(first)
+        rows = np.flatnonzero((lead == first) & (np.abs(U).max(axis=1) > 0))
+        if deg < 1 or len(rows) == 0:
+            continue
+        a = U[rows, first:]
+        comp = np.zeros((len(rows), deg, deg))
+        comp[:, 0, :] = -a[:, 1:] / a[:, :1]
+        comp[:, np.arange(1, deg), np.arange(deg - 1)] = 1.0
+        roots[rows, :deg] = np.linalg.eigvals(comp).real
+    u = np.clip(roots, 0.0, 1.0)
+    return (u * np.repeat(h, J)[:, None]).T.reshape(n, P, J)
+
+
+def _candidates(x: np.ndarray, C: np.ndarray, r: int) -> tuple[np.ndarray, np.ndarray]:
+    """The r-th derivative of the pieces (x, C) at every candidate for an extreme, each piece's two
+    ends and the stationary points inside it: values and times, (n, P, J) each."""
+    D = _derivative(C, r)
+    h = np.diff(x)
+    P, J = D.shape[1:]
+    s = np.concatenate([np.zeros((1, P, J)), np.broadcast_to(h[None, :, None], (1, P, J)), _stationary(D, h)])
+    return _horner(D, s), s + x[:-1][None, :, None]
+
+
+def exact_extremes(x: np.ndarray, C: np.ndarray, r: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The exact minimum and maximum over all t of the r-th derivative of the pieces (x, C), per
+    joint, with their times: (min (J,), t_min (J,), max (J,), t_max (J,))."""
+    v, t = _candidates(x, C, r)
+    J = v.shape[2]
+    v2, t2 = v.reshape(-1, J), t.reshape(-1, J)
+    lo, hi = np.argmin(v2, axis=0), np.argmax(v2, axis=0)
+    cols = np.arange(J)
+    return v2[lo, cols], t2[lo, cols], v2[hi, cols], t2[hi, cols]
+
+
+def piece_peaks(x: np.ndarray, C: np.ndarray, r: int) -> np.ndarray:
+    """(P, J) the exact largest magnitude of the r-th derivative on each piece."""
+    return np.abs(_candidates(x, C, r)[0]).max(axis=0)
+
+
+def _exceed_at(peak: np.ndarray, at: np.ndarray, bound: np.ndarray, kind: str, names, limits) -> list[Violation]:
+    """A violation per joint whose exact peak (J,) at times ``at`` is beyond ``bound``."""
+    return [Violation(kind, names[j], float(at[j]), float(peak[j]), float(limits[j]))
+            for j in np.flatnonzero(peak > bound)]
+
+
+def joint_torques(model: pin.Model, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> np.ndarray:
+    """(N, nv) inverse-dynamics torques of N samples (N, nq), (N, nv), (N, nv) by Pinocchio's RNEA, all
+    samples in one call on one thread (the thread policy: numerics single-threaded in a worker)."""
+    pool = pin.ModelPool(model, 1)
+    return np.asarray(pin.rneaInParallel(1, pool, np.asfortranarray(q.T), np.asfortranarray(qd.T),
+                                         np.asfortranarray(qdd.T))).T
+
+
+def piecewise(traj: Trajectory) -> tuple[np.ndarray, np.ndarray]:
+    """The spline as polynomial pieces: breakpoints x (P+1,) and coefficients C (6, P, J), highest
+    power first in the local time s = t - x_i (scipy's PPoly convention), from the B-spline's
+    derivatives at each piece's start."""
+    k = traj.degree
+    x = np.unique(traj.knots)
+    bs = traj.bspline
+    left = x[:-1]
+    C = np.empty((k + 1, len(left), traj.control_points.shape[1]))
+    fact = 1.0
+    for r in range(k + 1):
+        C[k - r] = bs(left, nu=r) / fact
+        fact *= r + 1
+    return x, C
+
+
+def _derivative(C: np.ndarray, r: int) -> np.ndarray:
+    """Coefficients (deg - r + 1, P, J) of the r-th derivative of the pieces C (deg + 1, P, J)."""
+    for _ in range(r):
+        n = C.shape[0] - 1
+        C = C[:-1] * np.arange(n, 0, -1)[:, None, None]
+    return C
+
+
+def _horner(C: np.ndarray, s: np.ndarray) -> np.ndarray:
+    """The pieces C (deg + 1, P, J) at local times s (n, P, J)."""
+    out = np.broadcast_to(C[0], s.shape).copy()
+    for c in C[1:]:
+        out = out * s + c
+    return out
+
+
+def _stationary(D: np.ndarray, h: np.ndarray) -> np.ndarray:
+    """Candidate local times (n, P, J) in [0, h] where the pieces D (deg + 1, P, J) may be extreme: the
+    real parts of every root of their derivative (companion-matrix eigenvalues, in u = s / h so the
+    coefficients are of one scale) clipped into the piece. A derivative whose leading coefficients
+    vanish is solved at the degree it has."""
+    E = _derivative(D, 1)                               # roots of E: stationary points of D
+    n = E.shape[0] - 1
+    P, J = E.shape[1:]
+    if n < 1:
+        return np.zeros((0, P, J))
+    U = E * (h[None, :, None] ** np.arange(n, -1, -1)[:, None, None])     # E(h u) in u
+    U = U.reshape(n + 1, -1).T                                             # (P J, n + 1)
+    scale = np.abs(U).max(axis=1, keepdims=True)
+    U = np.where(scale > 0, U / np.where(scale > 0, scale, 1.0), 0.0)
+    roots = np.full((U.shape[0], n), 0.5)
+    lead = np.argmax(np.abs(U) > 1e-12, axis=1)         # the first coefficient that counts
+    for first in np.unique(lead):
+        deg = n - int(first)
+        rows = np.flatnonzero((lead == first) & (np.abs(U).max(axis=1) > 0))
+        if deg < 1 or len(rows) == 0:
+            continue
+        a = U[rows, first:]
+        comp = np.zeros((len(rows), deg, deg))
+        comp[:, 0, :] = -a[:, 1:] / a[:, :1]
+        comp[:, np.arange(1, deg), np.arange(deg - 1)] = 1.0
+        roots[rows, :deg] = np.linalg.eigvals(comp).real
+    u = np.clip(roots, 0.0, 1.0)
+    return (u * np.repeat(h, J)[:, None]).T.reshape(n, P, J)
+
+
+def exact_extremes(x: np.ndarray, C: np.ndarray, r: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The exact minimum and maximum over all t of the r-th derivative of the pieces (x, C), per
+    joint, with their times: (min (J,), t_min (J,), max (J,), t_max (J,)). Candidates are every
+    piece's two ends and the stationary points inside it."""
+    D = _derivative(C, r)
+    h = np.diff(x)
+    P, J = D.shape[1:]
+    s = np.concatenate([np.zeros((1, P, J)), np.broadcast_to(h[None, :, None], (1, P, J)), _stationary(D, h)])
+    v = _horner(D, s)
+    t = s + x[:-1][None, :, None]
+    v2, t2 = v.reshape(-1, J), t.reshape(-1, J)
+    lo, hi = np.argmin(v2, axis=0), np.argmax(v2, axis=0)
+    cols = np.arange(J)
+    return v2[lo, cols], t2[lo, cols], v2[hi, cols], t2[hi, cols]
+
+
+def certify_clearance(traj: Trajectory, ws, required_m: float, tol_m: float = 1e-2,
+                      max_step_s: float = 0.25, min_step_s: float = 1e-3) -> tuple[bool, float, float]:
+    """Clearance of the trajectory for all t by conservative advancement per checked pair.
+
+    Between times a < b a pair's distance changes by at most L = W @ (max|qd| on [a, b]) (b - a), the
+    velocity bound being the exact peak of the polynomial pieces [a, b] meets, so it is at least
+    (d_a + d_b - L) / 2 there. The samples advance by the step that keeps the nearest pair above
+    ``required_m`` (from ``min_step_s`` to ``max_step_s``: dense near obstacles, sparse away from
+    them); an interval is bisected while its bound is below ``required_m`` or more than ``tol_m``
+    below the smallest distance sampled anywhere, so the certified lower bound is within ``tol_m``
+    of the true minimum. Returns (certified, certified lower bound, time of the lowest bound)."""
+    x, C = piecewise(traj)
+    v_peak = piece_peaks(x, C, 1)                     # (P, J)
     W = ws.collision.spec.pair_weights
-    d = [ws.collision.checked_pair_distances(q) for q in traj.evaluate(t)]
-    qd = {float(ti): np.abs(v) for ti, v in zip(t, traj.evaluate(t, 1))}
+    T, P = traj.duration_s, len(x) - 1
 
-    def rate(a, b):
-        # |qd| on [a, b] is at most the larger end value plus (b - a)^2 / 8 max|jerk|
-        bound = np.maximum(qd[a], qd[b]) + (b - a) ** 2 / 8.0 * jerk_peak
-        return W @ bound
+    def rate(a: float, b: float) -> np.ndarray:
+        i0 = min(max(int(np.searchsorted(x, a, side="right")) - 1, 0), P - 1)
+        i1 = min(max(int(np.searchsorted(x, b, side="left")) - 1, i0), P - 1)
+        return W @ v_peak[i0:i1 + 1].max(axis=0)
 
-    stack = [(float(t[i]), float(t[i + 1]), d[i], d[i + 1]) for i in range(len(t) - 1)]
+    def dist(t: float) -> np.ndarray:
+        return ws.collision.checked_pair_distances(traj.evaluate([t])[0])
+
+    times, dists = [0.0], [dist(0.0)]
+    floor = float(dists[0].min())                      # the smallest distance sampled, lowered as found
+    while times[-1] < T:
+        a, da = times[-1], dists[-1]
+        if da.min() < required_m:
+            return False, max(float(da.min()), 0.0), a
+        r = rate(a, min(a + max_step_s, T))
+        target = max(required_m, floor - tol_m)        # the step that keeps the nearest pair above it
+        step = 2.0 * np.min(np.where(r > 0, (da - target) / np.where(r > 0, r, 1.0), np.inf))
+        b = min(a + float(np.clip(step, min_step_s, max_step_s)), T)
+        if T - b < min_step_s:
+            b = T
+        times.append(b)
+        dists.append(dist(b))
+        floor = min(floor, float(dists[-1].min()))
+    stack = [(times[i], times[i + 1], dists[i], dists[i + 1]) for i in range(len(times) - 1)]
     lower, t_low = np.inf, 0.0
     while stack:
         a, b, da, db = stack.pop()
@@ -190,13 +400,13 @@ def certify_clearance(traj: Trajectory, ws, required_m: float, period_s: float =
         worst_sample = min(da.min(), db.min())
         if worst_sample < required_m:
             return False, max(float(worst_sample), 0.0), float(a if da.min() < db.min() else b)
-        if (lb.min() >= required_m and lb.min() >= min(da.min(), db.min()) - tol_m) or (b - a) < 1e-4:
+        if (lb.min() >= required_m and lb.min() >= floor - tol_m) or (b - a) < 1e-4:
             if lb.min() < lower:
                 lower, t_low = float(lb.min()), (a + b) / 2.0
             continue
         m = (a + b) / 2.0
-        dm = ws.collision.checked_pair_distances(traj.evaluate([m])[0])
-        qd[m] = np.abs(traj.evaluate([m], 1)[0])
+        dm = dist(m)
+        floor = min(floor, float(dm.min()))
         stack += [(a, m, da, dm), (m, b, dm, db)]
     return bool(lower >= required_m), float(max(lower, 0.0)), float(t_low)
 
@@ -222,23 +432,25 @@ def verify(traj: Trajectory, limits: JointLimits, cell: CellModel | None = None,
     if problem is not None:
         return VerificationReport(False, period_s, 0, [Violation("shape", None, 0.0, 0.0, 0.0, detail=problem)])
     t = traj.times(period_s)
-    d = [traj.evaluate(t, r) for r in range(6)]  # position .. 5th derivative
-    bad = [r for r in range(6) if not np.all(np.isfinite(d[r]))]
-    if bad:
-        at = int(np.argmax(~np.all(np.isfinite(d[bad[0]]), axis=1)))
+    d = [traj.evaluate(t, r) for r in range(3)]  # position, velocity, acceleration at the samples
+    x, C = piecewise(traj)
+    if not (np.all(np.isfinite(C)) and all(np.all(np.isfinite(v)) for v in d)):
+        bad = next((r for r in range(3) if not np.all(np.isfinite(d[r]))), 0)
+        at = int(np.argmax(~np.all(np.isfinite(d[bad]), axis=1))) if not np.all(np.isfinite(d[bad])) else 0
         return VerificationReport(False, period_s, len(t), [Violation(
-            "non_finite", None, float(t[at]), 0.0, 0.0, detail=f"derivative {bad[0]} is not finite at t = {t[at]:.4f} s")])
-    dt2 = period_s ** 2 / 8.0
+            "non_finite", None, float(t[at]), 0.0, 0.0, detail=f"derivative {bad} is not finite at t = {t[at]:.4f} s")])
     lo, hi = limits.position_rad[:, 0], limits.position_rad[:, 1]
-    slack_q = dt2 * np.abs(d[2]).max(axis=0)
-    viol += _first_exceed(d[0] + slack_q, hi, t, "position", names, hi)
-    viol += _first_exceed(-(d[0] - slack_q), -lo, t, "position", names, lo)
+    q_min, t_min, q_max, t_max = exact_extremes(x, C, 0)
+    viol += _exceed_at(q_max, t_max, hi, "position", names, hi)
+    viol += _exceed_at(-q_min, t_min, -lo, "position", names, lo)
     peaks = {}
     for r, kind, lim in ((1, "velocity", limits.velocity_rad_s), (2, "acceleration", limits.acceleration_rad_s2),
                          (3, "jerk", limits.jerk_rad_s3)):
-        bound = np.abs(d[r]) + dt2 * np.abs(d[r + 2]).max(axis=0)
-        peaks[f"{kind}"] = bound.max(axis=0)
-        viol += _first_exceed(bound, np.asarray(lim) * (1 + 1e-9), t, kind, names, lim)
+        v_min, tv_min, v_max, tv_max = exact_extremes(x, C, r)
+        below = -v_min > v_max
+        peak, at = np.where(below, -v_min, v_max), np.where(below, tv_min, tv_max)
+        peaks[f"{kind}"] = peak
+        viol += _exceed_at(peak, at, np.asarray(lim) * (1 + 1e-9), kind, names, lim)
     for _end, idx in (("start", 0), ("end", -1)):
         for r in (1, 2):
             v = np.abs(d[r][idx])
@@ -254,27 +466,28 @@ def verify(traj: Trajectory, limits: JointLimits, cell: CellModel | None = None,
             j = int(np.argmax(dev))
             viol.append(Violation(kind, names[j], float(t[idx]), float(d[0][idx][j]), float(np.asarray(q_expect)[j])))
     min_clear = None
+    motions: dict = {}               # a scan window's samples and tcp motion, shared by the speed and pass checks
     if cell is not None:
-        model = cell.pin_model
-        data = model.createData()
-        tau = joint_torques(model, d[0], d[1], d[2])
+        tau = joint_torques(cell.pin_model, d[0], d[1], d[2])
         peaks["torque"] = np.abs(tau).max(axis=0)
         viol += _first_exceed(np.abs(tau), np.asarray(limits.torque_nm) * (1 + 1e-9), t, "torque", names,
                               limits.torque_nm)
         margin = cell.config.collision_margin_m if clearance_margin_m is None else clearance_margin_m
         if scan_windows and max_tcp_speed_m_s is not None:
-            inside = np.zeros(len(t), dtype=bool)
-            for a, b in scan_windows:
-                inside |= (t >= a) & (t <= b)
-            speeds = np.zeros(len(t))
-            for i in np.flatnonzero(inside):
-                pin.forwardKinematics(model, data, d[0][i], d[1][i])
-                speeds[i] = np.linalg.norm(pin.getFrameVelocity(model, data, cell.tcp_frame,
-                                                                pin.LOCAL_WORLD_ALIGNED).linear)
-            peaks["tcp_speed"] = np.array([speeds.max()])
-            if speeds.max() > max_tcp_speed_m_s * (1 + 1e-9):
-                w = int(np.argmax(speeds > max_tcp_speed_m_s * (1 + 1e-9)))
-                viol.append(Violation("scan_speed", None, float(t[w]), float(speeds[w]), max_tcp_speed_m_s))
+            top, t_top = 0.0, 0.0
+            for window in scan_windows:
+                w_key = (float(window[0]), float(window[1]))
+                if w_key not in motions and 0.0 <= w_key[0] < w_key[1] <= traj.duration_s + 1e-9:
+                    tw = pass_times(w_key, period_s)
+                    motions[w_key] = (tw, *tcp_motion(traj, cell, tw))
+                if w_key in motions:
+                    tw, _, _, vw = motions[w_key]
+                    sp = np.linalg.norm(vw, axis=1)
+                    if sp.max() > top:
+                        top, t_top = float(sp.max()), float(tw[int(np.argmax(sp))])
+            peaks["tcp_speed"] = np.array([top])
+            if top > max_tcp_speed_m_s * (1 + 1e-9):
+                viol.append(Violation("scan_speed", None, t_top, top, max_tcp_speed_m_s))
         if certify_collision:
             ok, lower, t_low = certify_clearance(traj, cell.workspace(), margin)
             min_clear = lower
@@ -295,7 +508,7 @@ def verify(traj: Trajectory, limits: JointLimits, cell: CellModel | None = None,
                 viol.append(Violation("clearance", None, float(tc[w]), min_clear, margin))
     figures: list[PassFigures] = []
     if passes and cell is not None:
-        more, figures = verify_passes(traj, cell, passes, period_s)
+        more, figures = verify_passes(traj, cell, passes, period_s, motions=motions)
         viol += more
     return VerificationReport(not viol, period_s, len(t), viol, peaks, min_clear, figures)
 
@@ -322,24 +535,65 @@ def simplify_path(path: np.ndarray, tol_m: float = 1e-5) -> np.ndarray:
     return path[keep]
 
 
+@njit(cache=True, nogil=True)
+def _polyline_distances(points, line, out):  # pragma: no cover
+    for i in range(points.shape[0]):
+        best = np.inf
+        for k in range(line.shape[0] - 1):
+            ab0, ab1, ab2 = line[k + 1, 0] - line[k, 0], line[k + 1, 1] - line[k, 1], line[k + 1, 2] - line[k, 2]
+            p0, p1, p2 = points[i, 0] - line[k, 0], points[i, 1] - line[k, 1], points[i, 2] - line[k, 2]
+            L2 = ab0 * ab0 + ab1 * ab1 + ab2 * ab2
+            u = (p0 * ab0 + p1 * ab1 + p2 * ab2) / L2 if L2 > 0.0 else 0.0
+            u = min(max(u, 0.0), 1.0)
+            d0, d1, d2 = p0 - u * ab0, p1 - u * ab1, p2 - u * ab2
+            best = min(best, d0 * d0 + d1 * d1 + d2 * d2)
+        out[i] = np.sqrt(best)
+
+
 def distance_to_polyline(points: np.ndarray, line: np.ndarray) -> np.ndarray:
-    """(N,) distance of points (N, 3) to the polyline ``line`` (M, 3)."""
-    a, b = line[:-1], line[1:]
-    ab = b - a
-    L2 = np.maximum((ab * ab).sum(axis=1), 1e-300)
+    """(N,) distance of points (N, 3) to the polyline ``line`` (M, 3), every segment tried (compiled)."""
+    points, line = np.ascontiguousarray(points, float), np.ascontiguousarray(line, float)
     out = np.full(len(points), np.inf)
-    for i in range(0, len(points), 2048):
-        P = points[i:i + 2048, None, :] - a[None]
-        t = np.clip((P * ab[None]).sum(axis=2) / L2[None], 0.0, 1.0)
-        d = np.linalg.norm(P - t[:, :, None] * ab[None], axis=2)
-        out[i:i + 2048] = d.min(axis=1)
+    if len(line) == 1:
+        return np.linalg.norm(points - line[0], axis=1)
+    if len(line) > 1:
+        _polyline_distances(points, line, out)
     return out
 
 
+def pass_times(window_s: tuple[float, float], period_s: float) -> np.ndarray:
+    """A measured section's samples: from its start at ``period_s`` to its end."""
+    t0, t1 = window_s
+    t = np.arange(t0, t1 + 1e-12, period_s)
+    return t if len(t) >= 2 else np.array([t0, t1])
+
+
+def tcp_motion(traj: Trajectory, cell: CellModel, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The tcp at times t by Pinocchio's kinematics: its position, z axis and linear velocity in world,
+    (N, 3) each."""
+    model = cell.pin_model
+    data = model.createData()
+    q, qd = traj.evaluate(t, 0), traj.evaluate(t, 1)
+    fid = cell.tcp_frame
+    p = np.empty((len(t), 3))
+    z = np.empty((len(t), 3))
+    v = np.empty((len(t), 3))
+    frame = pin.LOCAL_WORLD_ALIGNED
+    for i in range(len(t)):
+        pin.forwardKinematics(model, data, q[i], qd[i])
+        M = pin.updateFramePlacement(model, data, fid)
+        p[i] = M.translation
+        z[i] = M.rotation[:, 2]
+        v[i] = pin.getFrameVelocity(model, data, fid, frame).linear
+    R, o = cell.X_WB[:3, :3], cell.X_WB[:3, 3]
+    return p @ R.T + o, z @ R.T, v @ R.T
+
+
 def verify_passes(traj: Trajectory, cell: CellModel, passes, period_s: float = 1e-3,
-                  scene=None) -> tuple[list, list[PassFigures]]:
+                  scene=None, motions: dict | None = None) -> tuple[list, list[PassFigures]]:
     """Check every pass's measured section at ``period_s`` (<= 1 ms) with Pinocchio kinematics and
-    open3d ray casting: (violations, per-pass figures).
+    open3d ray casting: (violations, per-pass figures). ``motions``: the windows' samples and tcp motion
+    already computed ({window: (t, p, z, v)}, as :func:`verify` shares them with its speed check).
 
     Stated bounds between samples: the path deviation is raised by max|v| dt / 2 (the tcp moves at
     most that far from a sample), the speed deviation by max|d|v|| / 2 between neighbouring samples.
@@ -349,8 +603,6 @@ def verify_passes(traj: Trajectory, cell: CellModel, passes, period_s: float = 1
 
     if period_s > 1e-3:
         raise ValueError("the verifier samples at 1 ms or finer")
-    model = cell.pin_model
-    data = model.createData()
     scene = scene or CellScene(cell)
     viol: list[Violation] = []
     figures: list[PassFigures] = []
@@ -362,19 +614,12 @@ def verify_passes(traj: Trajectory, cell: CellModel, passes, period_s: float = 1
             nan = float("nan")            # nothing measured: the window is not the trajectory's
             figures.append(PassFigures(k, (float(t0), float(t1)), 0, nan, float(ps.speed_m_s), nan, nan, nan, nan, 0.0))
             continue
-        t = np.arange(t0, t1 + 1e-12, period_s)
-        if len(t) < 2:
-            t = np.array([t0, t1])
-        q, qd = traj.evaluate(t, 0), traj.evaluate(t, 1)
-        p = np.empty((len(t), 3))
-        z = np.empty((len(t), 3))
-        v = np.empty((len(t), 3))
-        for i in range(len(t)):
-            pin.forwardKinematics(model, data, q[i], qd[i])
-            pin.updateFramePlacement(model, data, cell.tcp_frame)
-            M = cell.X_WB @ data.oMf[cell.tcp_frame].homogeneous
-            p[i], z[i] = M[:3, 3], M[:3, 2]
-            v[i] = cell.X_WB[:3, :3] @ pin.getFrameVelocity(model, data, cell.tcp_frame, pin.LOCAL_WORLD_ALIGNED).linear
+        known = (motions or {}).get((float(t0), float(t1)))
+        if known is not None:
+            t, p, z, v = known
+        else:
+            t = pass_times(ps.window_s, period_s)
+            p, z, v = tcp_motion(traj, cell, t)
         speed = np.linalg.norm(v, axis=1)
         dt = float(np.diff(t).max())
         dev = distance_to_polyline(p, ps.path_m) + speed.max() * dt / 2.0
