@@ -508,9 +508,12 @@ class CoalWorkspace(CollisionWorkspace):
         pin.computeDistances(self.spec.pin_model, self._pdata, self._gm, self._gdist, np.asarray(q, dtype=float))
         return self._gdist.distanceResults
 
-    def pair_distances(self, q: np.ndarray, cap_m: float = 0.08) -> np.ndarray:
+    def pair_distances(self, q: np.ndarray, cap_m: float = 0.08, only: np.ndarray | None = None) -> np.ndarray:
         """(pairs,) lower bounds of every checked pair's distance at q (0 when touching), exact below
-        ``cap_m`` (to the tolerance); a mesh pair whose bounding box is ``cap_m`` away reports the box."""
+        ``cap_m`` (to the tolerance); a mesh pair whose bounding box is ``cap_m`` away reports the box.
+        ``only``: as the base class's (one call measures every pair; the others are reported +inf)."""
+        if only is not None:
+            return np.where(only, self.pair_distances(q, cap_m), np.inf)
         gd, res = self._gdist, self._distances(q)
         out = np.array([res[k].min_distance for k in range(self._n)])
         for k, kb in self._mesh:

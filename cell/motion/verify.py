@@ -261,98 +261,6 @@ def piece_peaks(x: np.ndarray, C: np.ndarray, r: int) -> np.ndarray:
     return np.abs(_candidates(x, C, r)[0]).max(axis=0)
 
 
-def _exceed_at(peak: np.ndarray, at: np.ndarray, bound: np.ndarray, kind: str, names, limits) -> list[Violation]:
-    """A violation per joint whose exact peak (J,) at times ``at`` is beyond ``bound``."""
-    return [Violation(kind, names[j], float(at[j]), float(peak[j]), float(limits[j]))
-            for j in np.flatnonzero(peak > bound)]
-
-
-def joint_torques(model: pin.Model, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> np.ndarray:
-    """(N, nv) inverse-dynamics torques of N samples (N, nq), (N, nv), (N, nv) by Pinocchio's RNEA, all
-    samples in one call on one thread (the thread policy: numerics single-threaded in a worker)."""
-    pool = pin.ModelPool(model, 1)
-    return np.asarray(pin.rneaInParallel(1, pool, np.asfortranarray(q.T), np.asfortranarray(qd.T),
-                                         np.asfortranarray(qdd.T))).T
-
-
-def piecewise(traj: Trajectory) -> tuple[np.ndarray, np.ndarray]:
-    """The spline as polynomial pieces: breakpoints x (P+1,) and coefficients C (6, P, J), highest
-    power first in the local time s = t - x_i (scipy's PPoly convention), from the B-spline's
-    derivatives at each piece's start."""
-    k = traj.degree
-    x = np.unique(traj.knots)
-    bs = traj.bspline
-    left = x[:-1]
-    C = np.empty((k + 1, len(left), traj.control_points.shape[1]))
-    fact = 1.0
-    for r in range(k + 1):
-        C[k - r] = bs(left, nu=r) / fact
-        fact *= r + 1
-    return x, C
-
-
-def _derivative(C: np.ndarray, r: int) -> np.ndarray:
-    """Coefficients (deg - r + 1, P, J) of the r-th derivative of the pieces C (deg + 1, P, J)."""
-    for _ in range(r):
-        n = C.shape[0] - 1
-        C = C[:-1] * np.arange(n, 0, -1)[:, None, None]
-    return C
-
-
-def _horner(C: np.ndarray, s: np.ndarray) -> np.ndarray:
-    """The pieces C (deg + 1, P, J) at local times s (n, P, J)."""
-    out = np.broadcast_to(C[0], s.shape).copy()
-    for c in C[1:]:
-        out = out * s + c
-    return out
-
-
-def _stationary(D: np.ndarray, h: np.ndarray) -> np.ndarray:
-    """Candidate local times (n, P, J) in [0, h] where the pieces D (deg + 1, P, J) may be extreme: the
-    real parts of every root of their derivative (companion-matrix eigenvalues, in u = s / h so the
-    coefficients are of one scale) clipped into the piece. A derivative whose leading coefficients
-    vanish is solved at the degree it has."""
-    E = _derivative(D, 1)                               # roots of E: stationary points of D
-    n = E.shape[0] - 1
-    P, J = E.shape[1:]
-    if n < 1:
-        return np.zeros((0, P, J))
-    U = E * (h[None, :, None] ** np.arange(n, -1, -1)[:, None, None])     # E(h u) in u
-    U = U.reshape(n + 1, -1).T                                             # (P J, n + 1)
-    scale = np.abs(U).max(axis=1, keepdims=True)
-    U = np.where(scale > 0, U / np.where(scale > 0, scale, 1.0), 0.0)
-    roots = np.full((U.shape[0], n), 0.5)
-    lead = np.argmax(np.abs(U) > 1e-12, axis=1)         # the first coefficient that counts
-    for first in np.unique(lead):
-        deg = n - int(first)
-        rows = np.flatnonzero((lead == first) & (np.abs(U).max(axis=1) > 0))
-        if deg < 1 or len(rows) == 0:
-            continue
-        a = U[rows, first:]
-        comp = np.zeros((len(rows), deg, deg))
-        comp[:, 0, :] = -a[:, 1:] / a[:, :1]
-        comp[:, np.arange(1, deg), np.arange(deg - 1)] = 1.0
-        roots[rows, :deg] = np.linalg.eigvals(comp).real
-    u = np.clip(roots, 0.0, 1.0)
-    return (u * np.repeat(h, J)[:, None]).T.reshape(n, P, J)
-
-
-def exact_extremes(x: np.ndarray, C: np.ndarray, r: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """The exact minimum and maximum over all t of the r-th derivative of the pieces (x, C), per
-    joint, with their times: (min (J,), t_min (J,), max (J,), t_max (J,)). Candidates are every
-    piece's two ends and the stationary points inside it."""
-    D = _derivative(C, r)
-    h = np.diff(x)
-    P, J = D.shape[1:]
-    s = np.concatenate([np.zeros((1, P, J)), np.broadcast_to(h[None, :, None], (1, P, J)), _stationary(D, h)])
-    v = _horner(D, s)
-    t = s + x[:-1][None, :, None]
-    v2, t2 = v.reshape(-1, J), t.reshape(-1, J)
-    lo, hi = np.argmin(v2, axis=0), np.argmax(v2, axis=0)
-    cols = np.arange(J)
-    return v2[lo, cols], t2[lo, cols], v2[hi, cols], t2[hi, cols]
-
-
 def certify_clearance(traj: Trajectory, ws, required_m: float, tol_m: float = 1e-2,
                       max_step_s: float = 0.25, min_step_s: float = 1e-3) -> tuple[bool, float, float]:
     """Clearance of the trajectory for all t by conservative advancement per checked pair.
@@ -448,9 +356,9 @@ def verify(traj: Trajectory, limits: JointLimits, cell: CellModel | None = None,
                          (3, "jerk", limits.jerk_rad_s3)):
         v_min, tv_min, v_max, tv_max = exact_extremes(x, C, r)
         below = -v_min > v_max
-        peak, at = np.where(below, -v_min, v_max), np.where(below, tv_min, tv_max)
+        peak, t_peak = np.where(below, -v_min, v_max), np.where(below, tv_min, tv_max)
         peaks[f"{kind}"] = peak
-        viol += _exceed_at(peak, at, np.asarray(lim) * (1 + 1e-9), kind, names, lim)
+        viol += _exceed_at(peak, t_peak, np.asarray(lim) * (1 + 1e-9), kind, names, lim)
     for _end, idx in (("start", 0), ("end", -1)):
         for r in (1, 2):
             v = np.abs(d[r][idx])
