@@ -13,6 +13,7 @@ import time
 from functools import cache
 
 import jsonschema
+import jsonschema_rs
 import numpy as np
 
 from scancell.cell.config import field_path, schema
@@ -108,6 +109,21 @@ def _validator(schema_name: str) -> jsonschema.Draft202012Validator:
     return jsonschema.Draft202012Validator(schema(schema_name))
 
 
+@cache
+def _fast_validator(schema_name: str):
+    """The same schema compiled by jsonschema-rs: a valid document (every outgoing message, nearly every
+    incoming one) is passed in microseconds where the reference validator takes ~0.1 s on a plan's
+    front; only a document it finds invalid goes to the reference, whose error names the field."""
+    return jsonschema_rs.validator_for(schema(schema_name))
+
+
+def _fast_valid(doc: dict, schema_name: str) -> bool:
+    try:
+        return bool(_fast_validator(schema_name).is_valid(doc))
+    except (ValueError, TypeError, OverflowError):     # a value it cannot take in (a huge integer): the reference decides
+        return False
+
+
 def validate_message(doc: object, schema_name: str) -> None:
     """Raise INVALID_REQUEST naming the field if doc does not satisfy the named schema."""
     if not isinstance(doc, dict):
@@ -117,6 +133,8 @@ def validate_message(doc: object, schema_name: str) -> None:
         _check_finite(doc)
     except RecursionError as exc:
         raise PlanError(ErrorCode.INVALID_REQUEST, "payload is nested too deeply", {"field": "(payload)"}) from exc
+    if _fast_valid(doc, schema_name):
+        return
     err = jsonschema.exceptions.best_match(_validator(schema_name).iter_errors(doc))
     if err is not None:
         where = field_path(err.absolute_path)

@@ -242,3 +242,40 @@ def test_tables_go_on_the_wire_as_arrays_of_objects_and_older_arrays_still_read(
     assert check.verdict is Verdict.VALID, check
     assert np.array_equal(np.asarray(old_msg.control_points), np.asarray(msg.control_points))
     assert old_msg.scan_windows_s == msg.scan_windows_s
+
+
+def test_the_fast_validator_never_passes_what_the_reference_refuses(cell):
+    """jsonschema-rs passes a document only when the reference (jsonschema) does too: 3000 seeded hostile
+    mutations of real messages (a plan result with its front, a scan task, a via-point task, a
+    selection), each against its own schema and every other, agree whenever the fast one says valid."""
+    import copy
+    from pathlib import Path
+
+    from scancell.schemas import wire
+    from tests.service.adapters.test_fuzz import _mutate
+
+    examples = Path(__file__).resolve().parents[2] / "examples"
+    from tests.helpers import small_joint_result
+
+    docs = {"scan_task": json.loads((examples / "scan_door_panel.json").read_text()),
+            "selection": {"task_id": "t-1", "candidate": 3, "operator": "ada"}}
+    docs["scan_task/joints"] = json.loads((examples / "paper_joints.json").read_text())
+    res = small_joint_result(cell)
+    docs["plan_result"] = json.loads(res.to_wire())
+    docs["pareto_front"] = json.loads(ParetoFront.of(res, "operator").to_wire())
+    rng = np.random.default_rng(31)
+    schema_dir = Path(__file__).resolve().parents[2] / "schemas"
+    names = sorted(p.name.removesuffix(".schema.json") for p in schema_dir.glob("*.schema.json"))
+    agreed_invalid = passed = 0
+    for i in range(3000):
+        kind = list(docs)[i % len(docs)]
+        doc = _mutate(rng, copy.deepcopy(docs[kind]))
+        if not isinstance(doc, dict):
+            continue
+        name = kind.split("/")[0] if rng.random() < 0.8 else names[int(rng.integers(len(names)))]
+        reference = wire._validator(name).is_valid(doc)
+        fast = wire._fast_valid(doc, name)
+        assert not (fast and not reference), (name, doc)
+        passed += fast
+        agreed_invalid += (not fast) and (not reference)
+    assert passed > 300 and agreed_invalid > 300, (passed, agreed_invalid)
