@@ -135,6 +135,8 @@ class PlanningConfig:
     selection_lifetime_s: float = 300.0              # a signed selection expires at most this long after it is made
     trajectory_lifetime_s: float = 120.0             # the robot refuses to start a trajectory older than this
     clock_skew_s: float = 5.0                        # how far ahead of the receiver's clock a stamp may be
+    adapt_max_translation_m: float = 0.010           # a stored plan is adapted to a part moved at most this far
+    adapt_max_rotation_deg: float = 3.0              # ... and turned at most this far; beyond, planned afresh
     optimizer: OptimizerConfig = OptimizerConfig()
 
     @staticmethod

@@ -222,6 +222,7 @@ class PlanResult(Message):
     verification: Verification | None = None
     scan: ScanSummary | None = None
     reused_from: str | None = None                 # the task whose stored plan this is (verified again)
+    adapted: dict | None = None                    # the stored plan adapted to a moved part (planning.adapt)
     signature: dict | None = None
 
     @property

@@ -146,6 +146,7 @@ class ScanTask:
     deadline_s: float | None = None
     operator: str | None = None
     inspection: dict | None = None         # the inspection section (tolerance_mm, group_tolerance_mm), as sent
+    adaptation: str = "auto"               # a stored plan of the part at another pose: adapt it (auto | require | off)
     raw: dict = field(default_factory=dict)
 
     @property
@@ -194,7 +195,8 @@ def parse(doc: object) -> ScanTask:
                     optimizer=dict(doc.get("optimizer", {})),
                     selection=SelectionSpec.from_dict(doc.get("selection", {})),
                     deadline_s=doc.get("deadline_s"), operator=doc.get("operator"),
-                    inspection=dict(doc["inspection"]) if "inspection" in doc else None, raw=doc,
+                    inspection=dict(doc["inspection"]) if "inspection" in doc else None,
+                    adaptation=doc.get("adaptation", "auto"), raw=doc,
                     end=doc.get("end", "last" if kind is TaskKind.JOINTS else "start"))
 
 

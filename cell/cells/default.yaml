@@ -82,4 +82,6 @@ planning:
   selection_lifetime_s: 300     # a signed selection expires at most this long after it is made
   trajectory_lifetime_s: 120    # the robot refuses to start a trajectory older than this
   clock_skew_s: 5               # the cell's clocks agree to this
+  adapt_max_translation_m: 0.010  # a stored plan is adapted to the same part moved at most this far
+  adapt_max_rotation_deg: 3.0     #   and turned at most this far (else the part is planned afresh)
   optimizer: { population: 40, generations: 50, seed: 1 }

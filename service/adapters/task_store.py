@@ -7,6 +7,7 @@ so a crash can lose an execution but never repeat one. Payloads are the messages
 """
 from __future__ import annotations
 
+import json
 import sqlite3
 import threading
 import time
@@ -31,7 +32,9 @@ CREATE TABLE IF NOT EXISTS plans (       -- plans by content address (service.pl
     task_id     TEXT NOT NULL,           -- the task it was planned for
     result      BLOB NOT NULL,           -- PlanResult wire form
     created_ns  INTEGER NOT NULL,
-    used_ns     INTEGER NOT NULL
+    used_ns     INTEGER NOT NULL,
+    family      TEXT,                    -- the same address without the part's pose (reuse.family_key)
+    pose        TEXT                     -- the part's pose X_WP it was planned at (JSON 4x4)
 );
 CREATE TABLE IF NOT EXISTS nonces (      -- the selection nonces seen per task: a selection is accepted once
     task_id     TEXT NOT NULL,
@@ -65,6 +68,11 @@ class TaskStore:
         self._db.execute("PRAGMA journal_mode=WAL")
         self._db.execute("PRAGMA synchronous=FULL")         # a stored selection survives power loss
         self._db.executescript(SCHEMA)
+        columns = {row[1] for row in self._db.execute("PRAGMA table_info(plans)")}
+        for column in ("family", "pose"):              # a state file from before adaptation: add them
+            if column not in columns:
+                self._db.execute(f"ALTER TABLE plans ADD COLUMN {column} TEXT")
+        self._db.execute("CREATE INDEX IF NOT EXISTS plans_by_family ON plans (family, used_ns)")
 
     def get(self, task_id: str) -> StoredTask | None:
         with self._lock:
@@ -99,14 +107,24 @@ class TaskStore:
                 self._db.execute("UPDATE plans SET used_ns = ? WHERE key = ?", (time.time_ns(), key))
         return None if row is None else bytes(row[0])
 
-    def plan_put(self, key: str, task_id: str, result: bytes, keep: int = 256) -> None:
-        """Store a plan under its content address; the ``keep`` most recently used are kept."""
+    def plan_put(self, key: str, task_id: str, result: bytes, keep: int = 256, family: str | None = None,
+                 pose: list | None = None) -> None:
+        """Store a plan under its content address (and its family: the part wherever it lies, with the
+        pose it was planned at); the ``keep`` most recently used are kept."""
         now = time.time_ns()
         with self._lock:
-            self._db.execute("INSERT OR REPLACE INTO plans (key, task_id, result, created_ns, used_ns) "
-                             "VALUES (?, ?, ?, ?, ?)", (key, task_id, result, now, now))
+            self._db.execute("INSERT OR REPLACE INTO plans (key, task_id, result, created_ns, used_ns, family, pose) "
+                             "VALUES (?, ?, ?, ?, ?, ?, ?)", (key, task_id, result, now, now, family,
+                                                              None if pose is None else json.dumps(pose)))
             self._db.execute("DELETE FROM plans WHERE key IN (SELECT key FROM plans ORDER BY used_ns DESC "
                              "LIMIT -1 OFFSET ?)", (keep,))
+
+    def plan_of_family(self, family: str) -> tuple[bytes, list] | None:
+        """The most recently used plan of the family and the part's pose it was planned at, or None."""
+        with self._lock:
+            row = self._db.execute("SELECT result, pose FROM plans WHERE family = ? AND pose IS NOT NULL "
+                                   "ORDER BY used_ns DESC LIMIT 1", (family,)).fetchone()
+        return None if row is None else (bytes(row[0]), json.loads(row[1]))
 
     def plan_count(self) -> int:
         with self._lock:

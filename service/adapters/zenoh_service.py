@@ -48,8 +48,9 @@ from scancell.service.adapters.arm_monitor import ArmMonitor
 from scancell.service.adapters.late_joiners import LateJoiners
 from scancell.service.adapters.progress_throttle import ProgressThrottle
 from scancell.service.planning import selection
+from scancell.service.planning.adapt import AdaptStatus, adapt
 from scancell.service.planning.plan import TaskContext, plan, resolve_limits, task_cell
-from scancell.service.planning.reuse import plan_key, reuse
+from scancell.service.planning.reuse import family_key, plan_key, reuse
 from scancell.service.planning.termination import Termination
 from scancell.service.tasks import TaskRecord, TaskRegistry, TaskState
 
@@ -105,7 +106,8 @@ class PlannerService:
         self.lock = threading.RLock()
         self.closing = threading.Event()
         self.cancel = threading.Event()
-        self.counts = {"plan_requests": 0, "busy": 0, "errors": 0, "planned": 0, "selected": 0, "reused": 0}
+        self.counts = {"plan_requests": 0, "busy": 0, "errors": 0, "planned": 0, "selected": 0, "reused": 0,
+                       "adapted": 0}
         self._q_plan = session.declare_queryable(self.k.plan, self._on_plan)
         self._q_select = session.declare_queryable(self.k.select, self._on_select)
         self._pub_traj = session.declare_publisher(self.k.trajectory, congestion_control=zenoh.CongestionControl.BLOCK,
@@ -216,6 +218,46 @@ class PlannerService:
                  f"{result.timings_ms['reuse_verify'] / 1e3:.2f} s)")
         return result
 
+    def _adapted(self, ctx, family: str | None, progress, termination) -> PlanResult | None:
+        """The stored plan of the same part at another pose, adapted to where this task has it
+        (planning.adapt); None to plan afresh. A task asking for ``adaptation: require`` is refused
+        (INVALID_REQUEST) when there is nothing to adapt or the part moved beyond the cell's bound."""
+        task = ctx.task
+        if family is None or task.adaptation == "off":
+            return None
+        found = self.store.plan_of_family(family)
+        if found is None:
+            if task.adaptation == "require":
+                raise PlanError(ErrorCode.INVALID_REQUEST, "adaptation: require, but the cell has no plan of this part "
+                                "at any pose; send it once with adaptation auto or off to plan it",
+                                {"field": "adaptation"})
+            return None
+        raw, pose = found
+        try:
+            stored = PlanResult.from_wire(raw, check=False)
+        except PlanError as exc:
+            self.log(f"stored plan of family {family[:12]} does not read ({exc.message}); planning {task.task_id} afresh")
+            return None
+        progress(Stage.VERIFY, {})
+        outcome = adapt(stored, np.asarray(pose, float), ctx, termination)
+        if outcome.ok:
+            self._count("adapted")
+            self.log(f"{task.task_id}: the plan of {stored.task_id} adapted to the part moved "
+                     f"{outcome.translation_m * 1e3:.2f} mm, {outcome.rotation_deg:.2f} deg "
+                     f"({sum(outcome.timings_ms.values()) / 1e3:.2f} s)")
+            return outcome.result
+        if task.adaptation == "require" and outcome.status is AdaptStatus.BEYOND_BOUND:
+            raise PlanError(ErrorCode.INVALID_REQUEST, f"adaptation: require, but {outcome.detail}",
+                            {"field": "workpiece.pose", "translation_mm": outcome.translation_m * 1e3,
+                             "rotation_deg": outcome.rotation_deg})
+        if task.adaptation == "require":
+            raise PlanError(ErrorCode.INVALID_REQUEST, f"adaptation: require, but the stored plan of {stored.task_id} "
+                            f"cannot be adapted ({outcome.status.value}): {outcome.detail}; send the task with "
+                            "adaptation auto to plan it afresh", {"field": "adaptation", "reason": outcome.status.value})
+        self.log(f"{task.task_id}: the plan of {stored.task_id} not adapted ({outcome.status.value}: "
+                 f"{outcome.detail}); planning afresh")
+        return None
+
     def _answer_known(self, query, rec: TaskRecord) -> None:
         """The stored answer of a task sent again."""
         try:
@@ -273,11 +315,15 @@ class PlannerService:
             ctx = TaskContext.of(task, self.cell)           # the task's cell and limits, made once
             rec.cell, rec.limits = ctx.cell, ctx.limits
             key = plan_key(task, rec.cell, rec.limits) if self.store is not None else None
+            family = family_key(task, rec.cell, rec.limits) if self.store is not None else None
             result = self._reused(task, rec, key, progress)
             if result is None:
+                result = self._adapted(ctx, family, progress, termination)
+            if result is None:
                 result = plan(ctx, self.cell, progress, termination)
-                if key is not None:
-                    self.store.plan_put(key, task.task_id, result.to_wire(check=False))
+            if key is not None and result.reused_from is None:
+                self.store.plan_put(key, task.task_id, result.to_wire(check=False), family=family,
+                                    pose=np.asarray(rec.cell.X_WP, float).tolist())
             wire = result.to_wire(signer=self.signer)
             self.tasks.planned(rec, result)
             self._count("planned")

@@ -29,7 +29,7 @@ if TYPE_CHECKING:
 
 
 # the task's fields that do not change the plan (who sent it, when it must be done, how it is signed)
-VOLATILE = ("task_id", "operator", "deadline_s", "selection", "signature", "start_joints")
+VOLATILE = ("task_id", "operator", "deadline_s", "selection", "signature", "start_joints", "adaptation")
 
 
 def _software() -> str:
@@ -48,19 +48,39 @@ def _sha(*arrays) -> str:
     return h.hexdigest()
 
 
-def plan_key(task: ScanTask, cell: CellModel, limits: JointLimits) -> str:
-    """The content address of ``task``'s plan in ``cell`` (its own workpiece) under ``limits``."""
+def _key_doc(task: ScanTask, cell: CellModel, limits: JointLimits) -> dict:
     start = None if task.start_joints is None else np.asarray(task.start_joints, float)
-    doc = {"software": _software(),
-           "cell": {k: v for k, v in cell.config.raw.items() if k != "trust"},
-           "urdf": hashlib.sha256(cell.urdf.encode()).hexdigest(),
-           "mesh": _sha(cell.workpiece.vertices, cell.workpiece.triangles),
-           "limits": limits.as_dict(),
-           "start": None if start is None else start.tolist(),
-           "policy": task.selection.policy,
-           "task": {k: v for k, v in task.raw.items() if k not in VOLATILE}}
+    return {"software": _software(),
+            "cell": {k: v for k, v in cell.config.raw.items() if k != "trust"},
+            "urdf": hashlib.sha256(cell.urdf.encode()).hexdigest(),
+            "mesh": _sha(cell.workpiece.vertices, cell.workpiece.triangles),
+            "limits": limits.as_dict(),
+            "start": None if start is None else start.tolist(),
+            "policy": task.selection.policy,
+            "task": {k: v for k, v in task.raw.items() if k not in VOLATILE}}
+
+
+def _digest(doc: dict) -> str:
     body = json.dumps(doc, sort_keys=True, separators=(",", ":"), default=str, allow_nan=False)
     return hashlib.sha256(body.encode()).hexdigest()
+
+
+def plan_key(task: ScanTask, cell: CellModel, limits: JointLimits) -> str:
+    """The content address of ``task``'s plan in ``cell`` (its own workpiece) under ``limits``."""
+    return _digest(_key_doc(task, cell, limits))
+
+
+def family_key(task: ScanTask, cell: CellModel, limits: JointLimits) -> str:
+    """The address of the plans of ``task``'s part wherever it lies: the content address without the
+    workpiece's pose (the cell's and the task's), under which a plan is adapted to a moved part."""
+    doc = _key_doc(task, cell, limits)
+    wp = dict(doc["cell"].get("workpiece") or {})
+    wp.pop("X_WP", None)
+    doc["cell"] = {**doc["cell"], "workpiece": wp}
+    if isinstance(doc["task"].get("workpiece"), dict):
+        rest = {k: v for k, v in doc["task"]["workpiece"].items() if k != "pose"}
+        doc["task"] = {k: v for k, v in doc["task"].items() if k != "workpiece"} | ({"workpiece": rest} if rest else {})
+    return _digest({"family": doc})
 
 
 def reuse(stored: PlanResult, task: ScanTask, cell: CellModel, limits: JointLimits) -> PlanResult | None:
