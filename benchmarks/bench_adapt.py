@@ -6,7 +6,7 @@ Run: ``.venv/bin/python benchmarks/bench_adapt.py [--task examples/scan_door_pan
 [--fresh 2] [--seed 1]``. Poses are drawn with ``numpy.random.default_rng(seed)``: the part's origin
 moved up to the cell's bound in the table plane and turned up to its bound about the vertical. For
 ``--fresh`` of them the displaced part is also planned from scratch: its time and its fastest candidate
-beside the adapted one's.
+beside the adapted one's (for the first ``--fresh`` poses adapted).
 """
 from __future__ import annotations
 
@@ -70,7 +70,7 @@ def main() -> None:
         out = adapt(stored, ctx0.cell.X_WP, ctx)
         took = time.perf_counter() - t0
         fresh = None
-        if i < args.fresh:
+        if out.ok and sum(r[3] is not None for r in rows) < args.fresh:
             t0 = time.perf_counter()
             f = plan(copy.deepcopy(d), cell)
             fresh = (time.perf_counter() - t0, float(f.F[:, 0].min()))

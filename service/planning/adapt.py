@@ -42,6 +42,7 @@ if TYPE_CHECKING:
 MAX_JOINT_MOVE_RAD = 0.35     # a pass via-point whose IK moved farther than this jumped branch or wrist
 MAX_PASS_STEP_RAD = 0.6       # consecutive pass via-points at most this far apart (as waypoints.solve_chain)
 CERTIFY_TOL_M = 2e-3          # the chord bounds are refined to this, as a fresh plan certifies them
+SPLIT_ROUNDS = 8              # halvings of the transition chords the spline strays too far from
 RETIME_ROUNDS = 4             # evaluations of the slowed candidates before one is dropped
 ORDER = {"velocity": 1.0, "acceleration": 2.0, "jerk": 3.0, "torque": 2.0}   # g + 1 ~ s^-order
 
@@ -110,8 +111,9 @@ def _moved_pass(cell, Q: np.ndarray, D: np.ndarray, ranges: np.ndarray) -> tuple
         d = np.where(inside, np.abs(sols - q_old).max(axis=1), np.inf)
         i = int(np.argmin(d))
         if not np.isfinite(d[i]) or d[i] > MAX_JOINT_MOVE_RAD:
-            return AdaptStatus.BRANCH, Q, f"a moved pass pose is {d[i]:.3g} rad from its stored joints (at most " \
-                                          f"{MAX_JOINT_MOVE_RAD} rad): the arm would change branch"
+            return AdaptStatus.UNREACHABLE, Q, f"a moved pass pose is out of reach on the pass's branch: its nearest " \
+                                               f"solution is {d[i]:.3g} rad from the stored joints (at most " \
+                                               f"{MAX_JOINT_MOVE_RAD} rad), on another branch"
         if branch is not None and r.branches[i] != branch:
             return AdaptStatus.BRANCH, Q, "the moved pass would change IK branch within the pass"
         branch = r.branches[i]
@@ -235,22 +237,45 @@ def adapt(stored: PlanResult, X_WP_old: np.ndarray, ctx: TaskContext, terminatio
         base += len(p[0]) - 1
     lap("adapt_certify")
 
-    # the stored durations as a warm start, each candidate slowed as far as its limits ask
-    weights = [ws.collision.segment_weights(qa, qb) for qa, qb in zip(Q[:-1], Q[1:])]
-    W, U = np.array([w for w, _ in weights]), weights[-1][1]       # U is the pairs' own, the same for every chord
-    n = len(Q) - 1
-    problem = TimingProblem(Q, limits, np.full(n, 1e-3), np.full(n, np.inf), cell.rnea,
-                            energy_model(stored.energy_model or task.energy_model, cell.robot), name=task.task_id,
-                            constraints=(ClearanceTube(clear, W, U, margin),), samples_per_segment=4)
+    # the stored durations as a warm start, each candidate slowed as far as its limits ask; a transition
+    # chord the spline strays too far from is halved first (as a fresh plan's timing problem does)
+    energy = energy_model(stored.energy_model or task.energy_model, cell.robot)
+    weights: dict = {}
+    for rounds in range(SPLIT_ROUNDS + 1):
+        for qa, qb in zip(Q[:-1], Q[1:]):
+            if (qa.tobytes(), qb.tobytes()) not in weights:
+                weights[qa.tobytes(), qb.tobytes()] = ws.collision.segment_weights(qa, qb)
+        W = np.array([weights[qa.tobytes(), qb.tobytes()][0] for qa, qb in zip(Q[:-1], Q[1:])])
+        U = next(iter(weights.values()))[1]                  # the pairs' own, the same for every chord
+        n = len(Q) - 1
+        problem = TimingProblem(Q, limits, np.full(n, 1e-3), np.full(n, np.inf), cell.rnea, energy,
+                                name=task.task_id, constraints=(ClearanceTube(clear, W, U, margin),),
+                                samples_per_segment=4)
+        ev = problem.evaluate(H)
+        split = np.flatnonzero((ev.G_extra_segments[:, :, 0] > 0).any(axis=0) & ~scan_new)
+        if not len(split) or rounds == SPLIT_ROUNDS:
+            break
+        Q = np.insert(Q, split + 1, (Q[split] + Q[split + 1]) / 2.0, axis=0)   # on the certified chord
+        clear = np.insert(clear, split + 1, clear[split], axis=0)
+        H = H.copy()
+        H[:, split] /= 2.0
+        H = np.insert(H, split + 1, H[:, split], axis=1)
+        scan_new = np.insert(scan_new, split + 1, scan_new[split])
+        new_index = {k: v + int((split < v).sum()) for k, v in new_index.items()}
     J = Q.shape[1]
     idx, scale = np.arange(len(H)), np.ones(len(H))        # the surviving stored candidates, their slow-down
-    ev = problem.evaluate(H)
     for _ in range(RETIME_ROUNDS):
         bad = ~ev.feasible
         if not bad.any():
             break
         need = _required_scale(ev.G, J)
         fixable = ~bad | np.isfinite(need)
+        if not fixable.any():
+            worst = np.argmax(ev.G.max(axis=0))
+            kinds = list(KINDS) + list(problem.extra_kinds)
+            why = kinds[worst // J] if worst < len(KINDS) * J else kinds[len(KINDS) + worst - len(KINDS) * J]
+            return stop(AdaptStatus.NOT_RETIMED, f"no stored candidate holds the limits on the moved via-points: "
+                        f"the {why} constraint, which no slow-down relaxes, binds every one")
         scale = np.where(bad, scale * need * 1.002, scale)
         idx, scale = idx[fixable], scale[fixable]
         if not len(idx):
