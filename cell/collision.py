@@ -429,11 +429,14 @@ class CollisionWorkspace:
         """Is the straight joint motion qa -> qb at least ``required_m`` from every obstacle, for all s?
 
         Conservative advancement per pair: with distances d_a, d_b at the ends and the pair's motion
-        bound L = W @ |qb - qa|, every intermediate configuration has the pair at least
-        (d_a + d_b - L) / 2 apart; sub-segments whose bound is below ``required_m`` are bisected.
+        bound L between them, every intermediate configuration has the pair at least (d_a + d_b - L) / 2
+        apart; sub-segments whose bound is below ``required_m`` are bisected. L is the chord's own
+        (:meth:`segment_weights`: base @ |dq| + |dq| @ U @ |dq| for a piece dq of the chord, the movers'
+        actual distances from the axes along it), never more than the global ``pair_weights @ |dq|``.
         Returns (certified, per-pair lower bounds (pairs,) over the whole segment, queries used).
         """
         qa, qb = np.asarray(qa, float), np.asarray(qb, float)
+        base, U = self.segment_weights(qa, qb)          # every point of the chord moves its pairs at most this
         W = self.spec.pair_weights
         checks = int(da is None) + int(db is None)
         da = self.pair_distances(qa) if da is None else da
@@ -442,7 +445,8 @@ class CollisionWorkspace:
         stack = [(qa, qb, da, db)]
         while stack:
             a, b, d0, d1 = stack.pop()
-            L = W @ np.abs(b - a)
+            step = np.abs(b - a)
+            L = np.minimum(base @ step + np.einsum("i,pij,j->p", step, U, step), W @ step)
             lb = (d0 + d1 - L) / 2.0
             sampled = np.minimum(d0, d1)
             if min(d0.min(), d1.min()) < required_m:

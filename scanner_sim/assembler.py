@@ -344,8 +344,18 @@ class Assembler:
         fixture = on_fixtures(cell, P) & ~table                     # fixtures are not the part: cropped
         keep = ~table & ~fixture
         P, pass_ids, prof = P[keep], np.concatenate(a.pass_ids)[keep], np.concatenate(a.profile_ids)[keep]
+        stage_ms: dict = {}
+        since = [t0]
+
+        def lap(name: str) -> None:
+            now = time.perf_counter()
+            stage_ms[name] = (now - since[0]) * 1e3
+            since[0] = now
+
         region = task_region(cell, spec)                    # once, for the quality and the inspection
+        lap("region")
         q = quality(cell, P, pass_ids, prof, spec, region=region)
+        lap("quality")
         q["points_cropped_at_table"], q["points_cropped_at_fixtures"] = int(table.sum()), int(fixture.sum())
         q["profiles"] = a.n_profiles
         q["profiles_dropped"] = a.dropped_profiles
@@ -354,6 +364,7 @@ class Assembler:
         if expected is not None:
             q["profiles_expected"] = expected
         pc = build_cloud(P, viewpoints=np.asarray(a.origins)[prof])
+        lap("cloud")
         import open3d as o3d
 
         name = safe_stem(a.task_id or trajectory_id)
@@ -362,12 +373,15 @@ class Assembler:
         q["cloud_points"] = int(len(pc.points))
         q["ply"] = str(ply)
         cloud_W = np.asarray(pc.points)
+        lap("ply")
         deviation = None
         try:
             q["inspection"], deviation = self._inspect(cell, region, inspection, cloud_W, name)
         except Exception as exc:  # noqa: BLE001 - the cloud and its quality still go out; the finding says why
             q["inspection"] = {"verdict": "undetermined", "findings": [f"the inspection failed: {exc!r}"]}
+        lap("inspection")
         q["assembly_s"] = time.perf_counter() - t0
+        q["assembly_ms"] = stage_ms
         (self.out / f"{name}.quality.json").write_text(json.dumps(q, indent=1))
         msg = foxglove_cloud(cloud_W, time.time_ns(), a.task_id, trajectory_id, q, deviation)
         self.session.put(self.k.cloud(name), msg.to_wire(), congestion_control=zenoh.CongestionControl.BLOCK,

@@ -224,3 +224,23 @@ def test_coal_min_distance_is_the_smallest_exact_pair_distance(cell, rng):
         exact = cw.pair_distances(q, cap_m=np.inf).min()
         assert abs(cw.min_distance(q) - exact) < 1e-9
         assert cw.min_distance(q) <= fw.clearance(q).distance_m + 1e-4
+
+
+def test_the_chord_motion_bound_certify_segment_uses_holds_along_random_chords(cell):
+    """Seeded: between any two points of a chord, every pair's distance changes by no more than the
+    chord's own bound (segment_weights: base @ |dq| + |dq| @ U @ |dq|), which certify_segment
+    advances by; and the bound is never looser than the global pair weights."""
+    col = cell.workspace().collision
+    rng = np.random.default_rng(5)
+    lim = np.asarray(cell.limits_vendor.position_rad)
+    s = np.linspace(0.0, 1.0, 21)
+    for _ in range(60):
+        qa = rng.uniform(lim[:, 0] * 0.6, lim[:, 1] * 0.6)
+        qb = qa + rng.normal(0.0, 0.3, 6)
+        base, U = col.segment_weights(qa, qb)
+        assert np.all(base <= col.spec.pair_weights + 1e-15)
+        D = np.array([col.pair_distances(qa + si * (qb - qa), cap_m=10.0) for si in s])
+        for i in range(0, 21, 4):
+            for j in range(i + 1, 21, 2):
+                step = np.abs((s[j] - s[i]) * (qb - qa))
+                assert np.all(np.abs(D[j] - D[i]) <= base @ step + np.einsum("i,pij,j->p", step, U, step) + 1e-12)
