@@ -361,8 +361,8 @@ class CollisionWorkspace:
         if key in cache:
             return cache[key]
         spec = self.spec
-        self.set_configuration(q)
         model, data = spec.pin_model, self.data
+        pin.framesForwardKinematics(model, data, q)       # the frames only: no collision object is moved
         nj = model.njoints - 1
         out = np.zeros((len(spec.robot), nj))
         O = np.array([data.oMi[j].translation for j in range(1, model.njoints)])  # noqa: E741 - joint origins (6, 3)
@@ -425,7 +425,7 @@ class CollisionWorkspace:
 
     def certify_segment(self, qa: np.ndarray, qb: np.ndarray, required_m: float, tol_m: float = 2e-3,
                         near_m: float = 0.06, max_checks: int = 2000, da: np.ndarray | None = None,
-                        db: np.ndarray | None = None) -> tuple[bool, np.ndarray, int]:
+                        db: np.ndarray | None = None, weights: tuple | None = None) -> tuple[bool, np.ndarray, int]:
         """Is the straight joint motion qa -> qb at least ``required_m`` from every obstacle, for all s?
 
         Conservative advancement per pair: with distances d_a, d_b at the ends and the pair's motion
@@ -433,10 +433,11 @@ class CollisionWorkspace:
         apart; sub-segments whose bound is below ``required_m`` are bisected. L is the chord's own
         (:meth:`segment_weights`: base @ |dq| + |dq| @ U @ |dq| for a piece dq of the chord, the movers'
         actual distances from the axes along it), never more than the global ``pair_weights @ |dq|``.
+        ``weights``: the chord's :meth:`segment_weights`, when the caller has them.
         Returns (certified, per-pair lower bounds (pairs,) over the whole segment, queries used).
         """
         qa, qb = np.asarray(qa, float), np.asarray(qb, float)
-        base, U = self.segment_weights(qa, qb)          # every point of the chord moves its pairs at most this
+        base, U = weights or self.segment_weights(qa, qb)   # every point of the chord moves its pairs at most this
         W = self.spec.pair_weights
         checks = int(da is None) + int(db is None)
         da = self.pair_distances(qa) if da is None else da
@@ -446,13 +447,13 @@ class CollisionWorkspace:
         while stack:
             a, b, d0, d1 = stack.pop()
             step = np.abs(b - a)
-            L = np.minimum(base @ step + np.einsum("i,pij,j->p", step, U, step), W @ step)
-            lb = (d0 + d1 - L) / 2.0
+            reach = np.minimum(base @ step + np.einsum("i,pij,j->p", step, U, step), W @ step)
+            lb = (d0 + d1 - reach) / 2.0
             sampled = np.minimum(d0, d1)
             if min(d0.min(), d1.min()) < required_m:
                 lower = np.minimum(lower, np.minimum(lb, sampled))
                 return False, np.maximum(lower, 0.0), checks
-            if (lb.min() >= required_m and np.all(lb >= np.minimum(sampled - tol_m, near_m))) or L.max() <= tol_m \
+            if (lb.min() >= required_m and np.all(lb >= np.minimum(sampled - tol_m, near_m))) or reach.max() <= tol_m \
                     or checks >= max_checks:
                 lower = np.minimum(lower, lb)
                 continue

@@ -197,6 +197,14 @@ def adapt(stored: PlanResult, X_WP_old: np.ndarray, ctx: TaskContext, terminatio
 
     # every chord certified again; a transition with one that is not is planned again
     d = [ws.collision.pair_distances(q) for q in Q]
+    weights: dict = {}                               # a chord's motion bounds, for its certificate and its tube
+
+    def chord_weights(qa: np.ndarray, qb: np.ndarray) -> tuple:
+        key = (qa.tobytes(), qb.tobytes())
+        if key not in weights:
+            weights[key] = ws.collision.segment_weights(qa, qb)
+        return weights[key]
+
     pieces: list[tuple[np.ndarray, np.ndarray, np.ndarray, bool, np.ndarray]] = []  # Q, clearance, H, scan, offsets
     replanned: list[Transition] = []
     settings = PlannerSettings.from_cell(cell)
@@ -204,7 +212,7 @@ def adapt(stored: PlanResult, X_WP_old: np.ndarray, ctx: TaskContext, terminatio
         lbs, ok = [], True
         for i in range(a, b):
             good, lb, _ = ws.collision.certify_segment(Q[i], Q[i + 1], margin, tol_m=CERTIFY_TOL_M, da=d[i],
-                                                       db=d[i + 1])
+                                                       db=d[i + 1], weights=chord_weights(Q[i], Q[i + 1]))
             lbs.append(lb)
             ok &= good
         if ok:
@@ -240,13 +248,9 @@ def adapt(stored: PlanResult, X_WP_old: np.ndarray, ctx: TaskContext, terminatio
     # the stored durations as a warm start, each candidate slowed as far as its limits ask; a transition
     # chord the spline strays too far from is halved first (as a fresh plan's timing problem does)
     energy = energy_model(stored.energy_model or task.energy_model, cell.robot)
-    weights: dict = {}
     for rounds in range(SPLIT_ROUNDS + 1):
-        for qa, qb in zip(Q[:-1], Q[1:]):
-            if (qa.tobytes(), qb.tobytes()) not in weights:
-                weights[qa.tobytes(), qb.tobytes()] = ws.collision.segment_weights(qa, qb)
-        W = np.array([weights[qa.tobytes(), qb.tobytes()][0] for qa, qb in zip(Q[:-1], Q[1:])])
-        U = next(iter(weights.values()))[1]                  # the pairs' own, the same for every chord
+        W = np.array([chord_weights(qa, qb)[0] for qa, qb in zip(Q[:-1], Q[1:])])
+        U = chord_weights(Q[0], Q[1])[1]                     # the pairs' own, the same for every chord
         n = len(Q) - 1
         problem = TimingProblem(Q, limits, np.full(n, 1e-3), np.full(n, np.inf), cell.rnea, energy,
                                 name=task.task_id, constraints=(ClearanceTube(clear, W, U, margin),),
