@@ -36,7 +36,7 @@ def moved_task(doc: dict, X_WP: np.ndarray, rng: np.random.Generator, max_m: flo
                 X_WP[:3, 3] + np.array([r * np.cos(phi), r * np.sin(phi), 0.0]))
     out = copy.deepcopy(doc)
     out["task_id"] = f"moved-{i}"
-    out["workpiece"] = {"pose": tf.to_pose(X)}
+    out["workpiece"] = {**(doc.get("workpiece") or {}), "pose": tf.to_pose(X)}
     return out
 
 

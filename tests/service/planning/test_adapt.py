@@ -26,7 +26,7 @@ def _moved(cell, doc: dict, task_id: str, dxyz_m, yaw_deg: float) -> dict:
     X1 = tf.make(R @ X[:3, :3], X[:3, 3] + np.asarray(dxyz_m, float))
     out = copy.deepcopy(doc)
     out["task_id"] = task_id
-    out["workpiece"] = {"pose": tf.to_pose(X1)}
+    out["workpiece"] = {**(doc.get("workpiece") or {}), "pose": tf.to_pose(X1)}
     return out
 
 
