@@ -72,6 +72,40 @@ def test_a_moved_part_gets_the_stored_plan_moved_with_it_and_verified(cell, stri
     assert back.adapted == r.adapted
 
 
+def test_a_transition_that_collides_after_the_move_is_planned_again(cell, strip_plan):
+    """A 3 cm box put on the tcp's path halfway through a stored transition (what a moved part can put
+    in a transition's way) makes that transition's chords fail their certificate: OMPL plans it again,
+    the passes keep their windows, and the adapted plan verifies with the box in the cell."""
+    from scancell.cell import model as cell_model
+    from scancell.cell.kinematics import fk_batch
+    from scancell.service.planning.adapt import _runs
+
+    scan = np.asarray(strip_plan.segments.scan, bool)
+    best = None
+    for a, b, is_pass in _runs(scan):
+        if is_pass:
+            continue
+        _, X = fk_batch(cell, strip_plan.via_points[a:b + 1])
+        P = X[:, :3, 3]
+        for k in range(1, len(P) - 1):
+            gap = min(np.linalg.norm(P[k] - P[0]), np.linalg.norm(P[k] - P[-1]))
+            if best is None or gap > best[0]:
+                best = (gap, P[k])
+    doc = dict(cell.config.raw)
+    doc["fixtures"] = list(doc["fixtures"]) + [{"name": "probe", "center": best[1].tolist(), "size": [0.03] * 3}]
+    boxed = cell_model.from_document(doc, cell.config.source)
+    ctx = TaskContext.of(parse(_moved(cell, STRIP, "strip-boxed", [0.002, 0.0, 0.0], 0.0)), boxed)
+    out = adapt(strip_plan, cell.X_WP, ctx)
+    assert out.ok, out.detail
+    r = out.result
+    assert r.adapted["replanned_transitions"] >= 1 and r.verification.ok
+    assert len(r.transitions) == len(strip_plan.transitions) + r.adapted["replanned_transitions"]
+    assert all(t.label.endswith("(adapted)") for t in r.transitions[len(strip_plan.transitions):])
+    for old, new in zip(strip_plan.scan.passes, r.scan.passes):     # each pass's window still spans its segments
+        assert new.via_window[1] - new.via_window[0] == old.via_window[1] - old.via_window[0]
+        assert np.all(np.asarray(r.segments.scan)[new.via_window[0]:new.via_window[1]])
+
+
 def test_a_move_beyond_the_bound_or_into_an_unreachable_pose_is_said_not_guessed(cell, strip_plan):
     far = TaskContext.of(parse(_moved(cell, STRIP, "strip-far", [0.011, 0.0, 0.0], 0.0)), cell)
     out = adapt(strip_plan, cell.X_WP, far)
