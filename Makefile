@@ -60,4 +60,6 @@ bench: setup
 	.venv/bin/python benchmarks/bench_signing.py
 	.venv/bin/python benchmarks/bench_recording.py
 	.venv/bin/python benchmarks/bench_reuse.py
+	.venv/bin/python benchmarks/bench_adapt.py
+	.venv/bin/python benchmarks/bench_cycle.py
 	.venv/bin/python benchmarks/bench_ec66.py
