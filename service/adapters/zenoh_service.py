@@ -201,12 +201,8 @@ class PlannerService:
         if key is None:
             return None
         raw = self.store.plan_get(key)
-        if raw is None:
-            return None
-        try:
-            stored = PlanResult.from_wire(raw, check=False)
-        except PlanError as exc:
-            self.log(f"stored plan {key[:12]} does not read ({exc.message}); planning {task.task_id} afresh")
+        stored = None if raw is None else self._stored_plan(raw, f"stored plan {key[:12]}", task.task_id)
+        if stored is None:
             return None
         progress(Stage.VERIFY, {})
         result = reuse(stored, task, *self._task_context(rec))
@@ -217,6 +213,14 @@ class PlannerService:
         self.log(f"{task.task_id}: the plan of {stored.task_id} reused (verified again in "
                  f"{result.timings_ms['reuse_verify'] / 1e3:.2f} s)")
         return result
+
+    def _stored_plan(self, raw: bytes, what: str, task_id: str) -> PlanResult | None:
+        """A stored plan read back, or None (said) when it does not read: the task is planned afresh."""
+        try:
+            return PlanResult.from_wire(raw, check=False)
+        except PlanError as exc:
+            self.log(f"{what} does not read ({exc.message}); planning {task_id} afresh")
+            return None
 
     def _adapted(self, ctx, family: str | None, progress, termination) -> PlanResult | None:
         """The stored plan of the same part at another pose, adapted to where this task has it
@@ -233,10 +237,8 @@ class PlannerService:
                                 {"field": "adaptation"})
             return None
         raw, pose = found
-        try:
-            stored = PlanResult.from_wire(raw, check=False)
-        except PlanError as exc:
-            self.log(f"stored plan of family {family[:12]} does not read ({exc.message}); planning {task.task_id} afresh")
+        stored = self._stored_plan(raw, f"stored plan of family {family[:12]}", task.task_id)
+        if stored is None:
             return None
         progress(Stage.VERIFY, {})
         outcome = adapt(stored, np.asarray(pose, float), ctx, termination)
