@@ -520,7 +520,7 @@ class CoalWorkspace(CollisionWorkspace):
         if only is not None:
             return np.where(only, self.pair_distances(q, cap_m), np.inf)
         gd, res = self._gdist, self._distances(q)
-        out = np.array([res[k].min_distance for k in range(self._n)])
+        out = np.array([r.min_distance for r in res])[:self._n]       # iterated: each index would wrap anew
         for k, kb in self._mesh:
             d = res[kb].min_distance
             out[k] = d if d >= cap_m else pin.computeDistance(self._gm, gd, k).min_distance

@@ -42,6 +42,7 @@ if TYPE_CHECKING:
 MAX_JOINT_MOVE_RAD = 0.35     # a pass via-point whose IK moved farther than this jumped branch or wrist
 MAX_PASS_STEP_RAD = 0.6       # consecutive pass via-points at most this far apart (as waypoints.solve_chain)
 CERTIFY_TOL_M = 2e-3          # the chord bounds are refined to this, as a fresh plan certifies them
+PASS_TOL_M = 1e-2             # ... a pass chord (short, its spline close to it) to this
 SPLIT_ROUNDS = 8              # halvings of the transition chords the spline strays too far from
 RETIME_ROUNDS = 4             # evaluations of the slowed candidates before one is dropped
 ORDER = {"velocity": 1.0, "acceleration": 2.0, "jerk": 3.0, "torque": 2.0}   # g + 1 ~ s^-order
@@ -211,7 +212,7 @@ def adapt(stored: PlanResult, X_WP_old: np.ndarray, ctx: TaskContext, terminatio
     for a, b, is_pass in runs:
         lbs, ok = [], True
         for i in range(a, b):
-            good, lb, _ = ws.collision.certify_segment(Q[i], Q[i + 1], margin, tol_m=CERTIFY_TOL_M, da=d[i],
+            good, lb, _ = ws.collision.certify_segment(Q[i], Q[i + 1], margin, tol_m=PASS_TOL_M if is_pass else CERTIFY_TOL_M, da=d[i],
                                                        db=d[i + 1], weights=chord_weights(Q[i], Q[i + 1]))
             lbs.append(lb)
             ok &= good
