@@ -437,7 +437,7 @@ class CollisionWorkspace:
         Returns (certified, per-pair lower bounds (pairs,) over the whole segment, queries used).
         """
         qa, qb = np.asarray(qa, float), np.asarray(qb, float)
-        base, U = weights or self.segment_weights(qa, qb)   # every point of the chord moves its pairs at most this
+        base, U = weights if weights is not None else self.segment_weights(qa, qb)  # every point of the chord moves its pairs at most this
         W = self.spec.pair_weights
         checks = int(da is None) + int(db is None)
         da = self.pair_distances(qa) if da is None else da

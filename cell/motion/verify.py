@@ -1,4 +1,5 @@
-"""Independent trajectory verifier: checks any B-spline trajectory against limits at 1 ms or finer.
+"""Independent trajectory verifier: checks any B-spline trajectory against its limits for all t (the
+kinematic ones exactly, torque at 1 ms or finer), its clearance and its scan passes.
 
 It shares no code with the optimiser's evaluation: positions and derivatives come from scipy's
 BSpline, torques from Pinocchio's RNEA on the cell's payload model (``pinocchio.rneaInParallel``: every
@@ -245,10 +246,12 @@ def _candidates(x: np.ndarray, C: np.ndarray, r: int) -> tuple[np.ndarray, np.nd
     return _horner(D, s), s + x[:-1][None, :, None]
 
 
-def exact_extremes(x: np.ndarray, C: np.ndarray, r: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def exact_extremes(x: np.ndarray, C: np.ndarray, r: int, candidates: tuple | None = None
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """The exact minimum and maximum over all t of the r-th derivative of the pieces (x, C), per
-    joint, with their times: (min (J,), t_min (J,), max (J,), t_max (J,))."""
-    v, t = _candidates(x, C, r)
+    joint, with their times: (min (J,), t_min (J,), max (J,), t_max (J,)). ``candidates``: that
+    derivative's :func:`_candidates`, when the caller has them."""
+    v, t = candidates if candidates is not None else _candidates(x, C, r)
     J = v.shape[2]
     v2, t2 = v.reshape(-1, J), t.reshape(-1, J)
     lo, hi = np.argmin(v2, axis=0), np.argmax(v2, axis=0)
@@ -256,13 +259,15 @@ def exact_extremes(x: np.ndarray, C: np.ndarray, r: int) -> tuple[np.ndarray, np
     return v2[lo, cols], t2[lo, cols], v2[hi, cols], t2[hi, cols]
 
 
-def piece_peaks(x: np.ndarray, C: np.ndarray, r: int) -> np.ndarray:
-    """(P, J) the exact largest magnitude of the r-th derivative on each piece."""
-    return np.abs(_candidates(x, C, r)[0]).max(axis=0)
+def piece_peaks(x: np.ndarray, C: np.ndarray, r: int, candidates: tuple | None = None) -> np.ndarray:
+    """(P, J) the exact largest magnitude of the r-th derivative on each piece (``candidates`` as in
+    :func:`exact_extremes`)."""
+    return np.abs((candidates if candidates is not None else _candidates(x, C, r))[0]).max(axis=0)
 
 
 def certify_clearance(traj: Trajectory, ws, required_m: float, tol_m: float = 1e-2,
-                      max_step_s: float = 0.25, min_step_s: float = 1e-3) -> tuple[bool, float, float]:
+                      max_step_s: float = 0.25, min_step_s: float = 1e-3, pieces: tuple | None = None,
+                      v_peak: np.ndarray | None = None) -> tuple[bool, float, float]:
     """Clearance of the trajectory for all t by conservative advancement per checked pair.
 
     Between times a < b a pair's distance changes by at most L = W @ (max|qd| on [a, b]) (b - a), the
@@ -271,9 +276,12 @@ def certify_clearance(traj: Trajectory, ws, required_m: float, tol_m: float = 1e
     ``required_m`` (from ``min_step_s`` to ``max_step_s``: dense near obstacles, sparse away from
     them); an interval is bisected while its bound is below ``required_m`` or more than ``tol_m``
     below the smallest distance sampled anywhere, so the certified lower bound is within ``tol_m``
-    of the true minimum. Returns (certified, certified lower bound, time of the lowest bound)."""
-    x, C = piecewise(traj)
-    v_peak = piece_peaks(x, C, 1)                     # (P, J)
+    of the true minimum. ``pieces`` (x, C) and ``v_peak`` (P, J): :func:`piecewise` and the pieces'
+    velocity peaks, when the caller has them. Returns (certified, certified lower bound, time of the
+    lowest bound)."""
+    x, C = piecewise(traj) if pieces is None else pieces
+    if v_peak is None:
+        v_peak = piece_peaks(x, C, 1)                 # (P, J)
     W = ws.collision.spec.pair_weights
     T, P = traj.duration_s, len(x) - 1
 
@@ -352,9 +360,13 @@ def verify(traj: Trajectory, limits: JointLimits, cell: CellModel | None = None,
     viol += _exceed_at(q_max, t_max, hi, "position", names, hi)
     viol += _exceed_at(-q_min, t_min, -lo, "position", names, lo)
     peaks = {}
+    v_peak = None
     for r, kind, lim in ((1, "velocity", limits.velocity_rad_s), (2, "acceleration", limits.acceleration_rad_s2),
                          (3, "jerk", limits.jerk_rad_s3)):
-        v_min, tv_min, v_max, tv_max = exact_extremes(x, C, r)
+        cand = _candidates(x, C, r)
+        if r == 1:
+            v_peak = piece_peaks(x, C, r, cand)             # for the clearance certificate
+        v_min, tv_min, v_max, tv_max = exact_extremes(x, C, r, cand)
         below = -v_min > v_max
         peak, t_peak = np.where(below, -v_min, v_max), np.where(below, tv_min, tv_max)
         peaks[f"{kind}"] = peak
@@ -397,7 +409,7 @@ def verify(traj: Trajectory, limits: JointLimits, cell: CellModel | None = None,
             if top > max_tcp_speed_m_s * (1 + 1e-9):
                 viol.append(Violation("scan_speed", None, t_top, top, max_tcp_speed_m_s))
         if certify_collision:
-            ok, lower, t_low = certify_clearance(traj, cell.workspace(), margin)
+            ok, lower, t_low = certify_clearance(traj, cell.workspace(), margin, pieces=(x, C), v_peak=v_peak)
             min_clear = lower
             if not ok:
                 viol.append(Violation("clearance", None, t_low, lower, margin))

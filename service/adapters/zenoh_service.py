@@ -50,7 +50,7 @@ from scancell.service.adapters.progress_throttle import ProgressThrottle
 from scancell.service.planning import selection
 from scancell.service.planning.adapt import AdaptStatus, adapt
 from scancell.service.planning.plan import TaskContext, plan, resolve_limits, task_cell
-from scancell.service.planning.reuse import family_key, plan_key, reuse
+from scancell.service.planning.reuse import plan_keys, reuse
 from scancell.service.planning.termination import Termination
 from scancell.service.tasks import TaskRecord, TaskRegistry, TaskState
 
@@ -238,10 +238,15 @@ class PlannerService:
             return None
         raw, pose = found
         stored = self._stored_plan(raw, f"stored plan of family {family[:12]}", task.task_id)
+        X_WP_old = np.asarray(pose, float) if isinstance(pose, list) else np.zeros(0)
+        if stored is not None and (X_WP_old.shape != (4, 4) or not np.all(np.isfinite(X_WP_old))):
+            self.log(f"stored pose of family {family[:12]} is not a finite 4x4 transform; planning {task.task_id} "
+                     "afresh")
+            stored = None
         if stored is None:
             return None
         progress(Stage.VERIFY, {})
-        outcome = adapt(stored, np.asarray(pose, float), ctx, termination)
+        outcome = adapt(stored, X_WP_old, ctx, termination)
         if outcome.ok:
             self._count("adapted")
             self.log(f"{task.task_id}: the plan of {stored.task_id} adapted to the part moved "
@@ -316,8 +321,7 @@ class PlannerService:
             self.tasks.move(rec, TaskState.PLANNING)
             ctx = TaskContext.of(task, self.cell)           # the task's cell and limits, made once
             rec.cell, rec.limits = ctx.cell, ctx.limits
-            key = plan_key(task, rec.cell, rec.limits) if self.store is not None else None
-            family = family_key(task, rec.cell, rec.limits) if self.store is not None else None
+            key, family = plan_keys(task, rec.cell, rec.limits) if self.store is not None else (None, None)
             result = self._reused(task, rec, key, progress)
             if result is None:
                 result = self._adapted(ctx, family, progress, termination)

@@ -171,6 +171,8 @@ def adapt(stored: PlanResult, X_WP_old: np.ndarray, ctx: TaskContext, terminatio
 
     if stored.scan is None or stored.segments is None:
         return stop(AdaptStatus.NOT_A_SCAN, "only a scan plan moves with its part")
+    if not (np.isfinite(moved) and np.isfinite(turned)):
+        return stop(AdaptStatus.BEYOND_BOUND, "the part's pose or the stored one is not a finite transform")
     if moved > cfg.adapt_max_translation_m or turned > cfg.adapt_max_rotation_deg:
         return stop(AdaptStatus.BEYOND_BOUND, f"the part moved {moved * 1e3:.2f} mm and turned {turned:.2f} deg from "
                     f"the stored plan's pose; a plan is adapted within {cfg.adapt_max_translation_m * 1e3:g} mm and "
@@ -210,10 +212,10 @@ def adapt(stored: PlanResult, X_WP_old: np.ndarray, ctx: TaskContext, terminatio
     replanned: list[Transition] = []
     settings = PlannerSettings.from_cell(cell)
     for a, b, is_pass in runs:
-        lbs, ok = [], True
+        lbs, ok, tol = [], True, PASS_TOL_M if is_pass else CERTIFY_TOL_M
         for i in range(a, b):
-            good, lb, _ = ws.collision.certify_segment(Q[i], Q[i + 1], margin, tol_m=PASS_TOL_M if is_pass else CERTIFY_TOL_M, da=d[i],
-                                                       db=d[i + 1], weights=chord_weights(Q[i], Q[i + 1]))
+            good, lb, _ = ws.collision.certify_segment(Q[i], Q[i + 1], margin, tol_m=tol, da=d[i], db=d[i + 1],
+                                                       weights=chord_weights(Q[i], Q[i + 1]))
             lbs.append(lb)
             ok &= good
         if ok:

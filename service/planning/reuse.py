@@ -70,17 +70,27 @@ def plan_key(task: ScanTask, cell: CellModel, limits: JointLimits) -> str:
     return _digest(_key_doc(task, cell, limits))
 
 
-def family_key(task: ScanTask, cell: CellModel, limits: JointLimits) -> str:
-    """The address of the plans of ``task``'s part wherever it lies: the content address without the
-    workpiece's pose (the cell's and the task's), under which a plan is adapted to a moved part."""
-    doc = _key_doc(task, cell, limits)
+def _without_pose(doc: dict) -> dict:
+    """The key document less the workpiece's pose (the cell's X_WP and the task's workpiece.pose)."""
     wp = dict(doc["cell"].get("workpiece") or {})
     wp.pop("X_WP", None)
-    doc["cell"] = {**doc["cell"], "workpiece": wp}
+    out = {**doc, "cell": {**doc["cell"], "workpiece": wp}}
     if isinstance(doc["task"].get("workpiece"), dict):
         rest = {k: v for k, v in doc["task"]["workpiece"].items() if k != "pose"}
-        doc["task"] = {k: v for k, v in doc["task"].items() if k != "workpiece"} | ({"workpiece": rest} if rest else {})
-    return _digest({"family": doc})
+        out["task"] = {k: v for k, v in doc["task"].items() if k != "workpiece"} | ({"workpiece": rest} if rest else {})
+    return {"family": out}
+
+
+def family_key(task: ScanTask, cell: CellModel, limits: JointLimits) -> str:
+    """The address of the plans of ``task``'s part wherever it lies: the content address without the
+    workpiece's pose, under which a plan is adapted to a moved part."""
+    return _digest(_without_pose(_key_doc(task, cell, limits)))
+
+
+def plan_keys(task: ScanTask, cell: CellModel, limits: JointLimits) -> tuple[str, str]:
+    """(:func:`plan_key`, :func:`family_key`) from one key document (the mesh hashed once)."""
+    doc = _key_doc(task, cell, limits)
+    return _digest(doc), _digest(_without_pose(doc))
 
 
 def reuse(stored: PlanResult, task: ScanTask, cell: CellModel, limits: JointLimits) -> PlanResult | None:

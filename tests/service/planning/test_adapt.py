@@ -106,12 +106,18 @@ def test_a_transition_that_collides_after_the_move_is_planned_again(cell, strip_
         assert np.all(np.asarray(r.segments.scan)[new.via_window[0]:new.via_window[1]])
 
 
-def test_a_move_beyond_the_bound_or_into_an_unreachable_pose_is_said_not_guessed(cell, strip_plan):
+def test_a_move_beyond_the_bound_a_non_finite_pose_or_a_joints_plan_is_said_not_guessed(cell, strip_plan):
     far = TaskContext.of(parse(_moved(cell, STRIP, "strip-far", [0.011, 0.0, 0.0], 0.0)), cell)
     out = adapt(strip_plan, cell.X_WP, far)
     assert out.status is AdaptStatus.BEYOND_BOUND and out.result is None and "11.00 mm" in out.detail
     turned = TaskContext.of(parse(_moved(cell, STRIP, "strip-turned", [0.0, 0.0, 0.0], 3.5)), cell)
     assert adapt(strip_plan, cell.X_WP, turned).status is AdaptStatus.BEYOND_BOUND
+    # a stored pose that is not a finite transform is never taken for a small move
+    here = TaskContext.of(parse(_moved(cell, STRIP, "strip-nan", [0.001, 0.0, 0.0], 0.0)), cell)
+    broken = np.array(cell.X_WP, float)
+    broken[0, 3] = np.nan
+    out = adapt(strip_plan, broken, here)
+    assert out.status is AdaptStatus.BEYOND_BOUND and out.result is None and "not a finite" in out.detail
     # a joints task has nothing bound to the part
     from tests.helpers import small_joint_result
 
@@ -188,6 +194,11 @@ def test_the_service_adapts_a_displaced_part_and_never_a_changed_one(cell, tmp_p
             other = _moved(cell, STRIP, "strip-5", [-0.004, 0.003, 0.0], 2.0)
             other["workpiece"]["scale"] = 1.001               # another mesh: its own family, planned afresh
             ok, fresh = client.plan(json.dumps(other).encode(), 180)
+            assert ok and "adapted" not in fresh and service.counts["adapted"] == 1
+            # a stored pose that does not read as a transform (a damaged state file): planned afresh
+            service.store._db.execute("UPDATE plans SET pose = ? WHERE task_id = 'strip-0'", (json.dumps([[1.0]]),))
+            service.store._db.execute("DELETE FROM plans WHERE task_id != 'strip-0'")
+            ok, fresh = client.plan(json.dumps(_moved(cell, STRIP, "strip-7", [-0.002, 0.0, 0.0], 1.0)).encode(), 180)
             assert ok and "adapted" not in fresh and service.counts["adapted"] == 1
             ok, err = client.plan(json.dumps({**other, "task_id": "strip-6", "workpiece": {
                 "pose": other["workpiece"]["pose"], "scale": 1.002}, "adaptation": "require"}).encode(), 180)
